@@ -60,17 +60,17 @@ PAPER_RUNTIME_S = {"MPPI (K=1)": 16.8, "Log-MPPI": 17.1, "M-MPPI (K=5)": 34.4, "
 GPU_SIZES = (256, 1024, 4096, 16384, 65536, 131072)
 CPU_SIZES = (256, 1024, 4096)
 XLA_FLAG_VARIANTS = {
-    "command buffers off": ("--xla_gpu_enable_command_buffer=", "baseline,all"),
-    "command buffers + WHILE/CONDITIONAL": ("--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL", "baseline,all"),
+    "command buffers off": ("--xla_gpu_enable_command_buffer=", "baseline"),
+    "command buffers + WHILE/CONDITIONAL": ("--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL", "baseline"),
     "command buffers + WHILE/CONDITIONAL + loop unroll": (
-        "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL --xla_gpu_command_buffer_unroll_loops=true", "baseline,all"),
-    "2 host devices": ("--xla_force_host_platform_device_count=2", "baseline,shard_batch,all_sharded"),
+        "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL --xla_gpu_command_buffer_unroll_loops=true", "baseline"),
+    "one host device per core": ("--xla_force_host_platform_device_count={cores}", "baseline,shard_batch"),
 }
 """Flag sets tried against the default by ``levers`` (flags, levers run under them): the GPU's
 command buffers (CUDA graphs), and on the CPU one XLA device per core so the batch can be
 split across cores (XLA's CPU backend runs a vmapped rollout on few threads)."""
 GPU_FLAG_VARIANTS = tuple(k for k in XLA_FLAG_VARIANTS if "command buffers" in k)
-CPU_FLAG_VARIANTS = ("2 host devices",)
+CPU_FLAG_VARIANTS = ("one host device per core",)
 
 
 @dataclasses.dataclass
@@ -561,11 +561,14 @@ def latency_knee(rows: list[dict]) -> dict | None:
 # -- profile --------------------------------------------------------------------------------------
 
 PROFILE_STAGES = (
-    "kinematics", "com_pos", "crb", "factor_m", "collision", "transmission", "fwd_position",
+    "kinematics", "com_pos", "crb", "factor_m", "transmission", "fwd_position",
     "fwd_velocity", "fwd_actuation", "fwd_acceleration", "implicit", "forward", "step",
+    "obstacle_distance",
 )
 """The pieces of ``mjx.step`` (implicitfast: forward = fwd_position, fwd_velocity, fwd_actuation,
-fwd_acceleration; then implicit), each timed alone on a batch of N states."""
+fwd_acceleration; then implicit), each timed alone on a batch of N states, and the rollout's
+closed-form obstacle distance (``collision.make_min_distance``). No MJX collision pass runs:
+task models with obstacles have contacts off (``collision.prepare_collision_model``)."""
 
 
 def _written_fields(stage, data):
@@ -593,8 +596,15 @@ def bench_profile(task, config: BenchConfig, floor, log) -> list[dict]:
         data = jax.jit(jax.vmap(lambda q, u: mjx.forward(model, template.replace(qpos=q, ctrl=u))))(qpos, ctrl)
         row: dict[str, Any] = {"N": n, "stages": {}}
         for stage in PROFILE_STAGES:
+            if stage == "obstacle_distance" and task.obstacles is None:
+                continue
             try:
-                jitted = jax.jit(_written_fields(jax.vmap(lambda d, fn=getattr(mjx, stage): fn(model, d)), data))
+                if stage == "obstacle_distance":
+                    from mjx_mppi import collision
+
+                    jitted = jax.jit(jax.vmap(collision.make_min_distance(task.mj_model, task.obstacles)))
+                else:
+                    jitted = jax.jit(_written_fields(jax.vmap(lambda d, fn=getattr(mjx, stage): fn(model, d)), data))
                 compiled, compile_s = compile_timed(jitted, data)
                 timing = time_calls(lambda: compiled(data), config)
                 row["stages"][stage] = {**timing, "compile_s": compile_s, "kernels": kernel_count(compiled),
@@ -662,26 +672,6 @@ def lean_mjx_task(task):
     return dataclasses.replace(task, mj_model=model)
 
 
-def sharded_rollout(batched):
-    """The batched rollout split over all devices of this process along the batch axis
-    (padded to a multiple of the device count): on the CPU, with one XLA device per core
-    (``--xla_force_host_platform_device_count``), each core rolls out its share."""
-    from jax.sharding import PartitionSpec
-
-    count = jax.device_count()
-    mesh = jax.make_mesh((count,), ("batch",), axis_types=(jax.sharding.AxisType.Auto,))
-    # check_vma=False: MJX's scan carries mix per-device and replicated values.
-    split = jax.shard_map(batched, mesh=mesh, in_specs=(PartitionSpec("batch"), PartitionSpec(), PartitionSpec()),
-                          out_specs=PartitionSpec("batch"), check_vma=False)
-
-    def rollout(controls, qpos0, qvel0):
-        n = controls.shape[0]
-        padded = jnp.concatenate([controls, jnp.zeros(((-n) % count, *controls.shape[1:]), controls.dtype)])
-        return jax.tree.map(lambda x: x[:n], split(padded, qpos0, qvel0))
-
-    return rollout
-
-
 LEVERS: dict[str, tuple[str, tuple[str, ...]]] = {
     "baseline": ("the library as it is", ()),
     "unroll_scan": ("rollout scan unrolled over T (rollout.py change)", ("unroll",)),
@@ -689,9 +679,15 @@ LEVERS: dict[str, tuple[str, tuple[str, ...]]] = {
     "mjx_options": ("springs, dampers, gravity, sensors off; solver iterations 1 (MJCF options)", ("lean",)),
     "donate_state": ("planner state donated to the jitted update", ("donate",)),
     "all": ("unroll_scan + no_curvature_diagnostic + mjx_options", ("unroll", "nocurv", "lean")),
-    "shard_batch": ("batch split over the process's devices (Planner(rollout=...))", ("shard",)),
-    "all_sharded": ("shard_batch + no_curvature_diagnostic + mjx_options", ("shard", "nocurv", "lean")),
+    "shard_batch": ("samples split over the process's devices (PlannerConfig(shard_samples=True), the CLI's CPU default)", ("shard",)),
 }
+
+
+def _sample_sharding():
+    """Samples split along their first axis over every device of this process."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    return NamedSharding(Mesh(np.array(jax.devices()), ("samples",)), PartitionSpec("samples"))
 
 
 def bench_levers(task, config: BenchConfig, log) -> list[dict]:
@@ -713,17 +709,18 @@ def bench_levers(task, config: BenchConfig, log) -> list[dict]:
                 if "nocurv" in parts:
                     stack.enter_context(no_curvature_diagnostic())
                 batched = make_rollout(lever_task).batched
+                inputs = controls
                 if "shard" in parts:
-                    batched = sharded_rollout(batched)
+                    inputs = jax.device_put(controls, _sample_sharding())
                 fn = _scored_rollout(batched, lever_task)
-                compiled, compile_s = compile_timed(fn, controls)
-                planner = _planner(lever_task, n_plan, config.iterations, rollout=batched if "shard" in parts else None)
+                compiled, compile_s = compile_timed(fn, inputs)
+                planner = _planner(lever_task, n_plan, config.iterations, shard_samples="shard" in parts)
                 iteration = time_update(planner, config, donate="donate" in parts)
-                plan = time_plan(planner, config) if name in ("baseline", "all", "all_sharded") else None
-            rollout = _row(config.lever_rollout_size, task.horizon, time_calls(lambda: compiled(controls), config), compile_s)
+                plan = time_plan(planner, config) if name in ("baseline", "all", "shard_batch") else None
+            rollout = _row(config.lever_rollout_size, task.horizon, time_calls(lambda: compiled(inputs), config), compile_s)
             rollout["kernels"] = kernel_count(compiled)
             rollout["bytes_accessed"] = bytes_accessed(compiled)
-            cost, feasible = (np.asarray(x) for x in compiled(controls))
+            cost, feasible = (np.asarray(x) for x in compiled(inputs))
             if reference is None:
                 reference = (cost, feasible)
             finite = np.isfinite(reference[0])
@@ -748,6 +745,7 @@ def bench_xla_flags(config: BenchConfig, log, on_row: Callable[[list[dict]], Non
     rows = []
     for name in config.xla_flag_variants:
         flags, levers = XLA_FLAG_VARIANTS[name]
+        flags = flags.format(cores=len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count())
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "child.json"
             argv = [sys.executable, "-m", "mjx_mppi.bench", "--sections", "levers", "--levers", levers,
@@ -828,8 +826,14 @@ def targets(results: dict) -> list[dict]:
         out.append({"target": f"K = {row['K']} plan at 100 Hz (under 10 ms)", "value": f"{p * 1e3:.2f} ms ({1 / p:.0f} Hz)", "met": p < 1e-2, "applies": gpu})
         native = _find(rollouts.get("native"), N=1024)
         if native:
+            # The CLI's CPU default: one XLA host device per core, samples sharded across them.
+            how = "one device"
+            for variant in results.get("xla_flags", []):
+                lever = _find(variant.get("levers", []), lever="shard_batch")
+                if lever and "iteration" in lever and lever["iteration"]["median_s"] < t:
+                    t, how = lever["iteration"]["median_s"], f"{variant['xla_flags'].split('=')[-1]} host devices, samples sharded"
             out.append({"target": "CPU: iteration no slower than native mujoco.rollout of the same rollouts",
-                        "value": f"{t * 1e3:.1f} ms vs {native['median_s'] * 1e3:.1f} ms", "met": t <= native["median_s"], "applies": not gpu})
+                        "value": f"{t * 1e3:.1f} ms ({how}) vs {native['median_s'] * 1e3:.1f} ms", "met": t <= native["median_s"], "applies": not gpu})
     for row in results.get("mpc", []):
         if "wall_time_s" in row and row.get("paper_runtime_s"):
             out.append({"target": f"{row['method']} episode ({row['plant']} plant) under a tenth of the paper's {row['paper_runtime_s']} s",

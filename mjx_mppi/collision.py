@@ -1,34 +1,34 @@
-"""Robot-obstacle signed distances from MJX collision detection.
+"""Robot-obstacle signed distances for hard feasibility, in closed form from MJX kinematics.
 
-This is the one module that knows how MJX reports contacts. A task names its obstacle geoms
-and its robot body; ``resolve_obstacles`` checks them once, on the host, and
-``prepare_collision_model`` returns a copy of the scene in which MJX collides exactly the
-robot x obstacle geom pairs and no contact force ever acts. Inside jitted code,
-``min_distance`` reads the smallest signed distance from the contacts a collision pass left in
-the data, and ``detect`` runs such a pass for the kinematics already in the data.
+A task names its obstacle geoms and its robot body; ``resolve_obstacles`` checks them once, on
+the host, and ``prepare_collision_model`` returns a copy of the scene with contacts off, so
+``mjx.step`` runs no collision pass at all (constraints are off too: no contact could act).
+``make_min_distance(mj_model, spec)`` returns a traceable function that computes the smallest
+robot x obstacle signed distance from the body poses in an ``mjx.Data``: closed-form
+distances for the geom-type pairs in ``EXACT_PAIRS`` (sphere, capsule, plane, ellipsoid-plane),
+the same numbers C MuJoCo's ``mj_geomDistance`` reports (tests/test_collision.py, 1e-5 m).
 
-What this relies on (measured with MJX 3.17; tests/test_collision.py checks the first two):
+Why not MJX's own collision pass (which this module used before): MJX collides every
+candidate pair with full contact frames and poses every geom, and the rollout only needs one
+number per state. Measured on the Dubins car (10 pillars, N = 1024, T = 20, 2-core CPU): the
+collision pass and the geom poses were ~40% of the rollout (41 -> 26 ms without them; the
+closed form here adds ~1-3 ms). Geoms of static bodies (welded to the world, not mocap) are
+posed once on the host; only the moving geoms are posed per state, from their body's pose.
 
-- Contacts live in ``data._impl.contact``: ``dist`` (ncon,), ``geom`` (ncon, 2). MJX keeps
-  every candidate pair with a static shape, so ``dist`` is the true signed distance however
-  far apart the geoms are, not only within the margin as in C MuJoCo.
-- ``mjx.step`` with Euler, implicit or implicitfast runs collision before integrating: after
-  a step the contacts describe the state *before* it, so the last state of a rollout needs its
-  own ``mjx.kinematics`` + ``detect`` pass. (RK4 leaves the contacts of its last stage, which
-  is neither state: there every state needs its own pass.)
-- Only some geom-type pairs are exact (``EXACT_PAIRS``). Cylinders and ellipsoids are
-  collided by a signed-distance-field search (errors of 0.01-0.17 m; cylinder pillars make the
-  car's rollout 45x slower than capsules), boxes and meshes by a convex routine that reports a
-  placeholder distance when the geoms are apart (errors up to 1 m).
+The pose convention: ``mjx.step`` with Euler, implicit or implicitfast runs kinematics before
+integrating, so after a step the body poses describe the state *before* it, and the last state
+of a rollout needs its own ``mjx.kinematics`` pass. (RK4 leaves the poses of its last stage,
+which is neither state: there every state needs its own pass.) In a rollout's scan body
+(states 1..T need distances; state 0 is the start)::
 
-In a rollout's scan body (states 1..T need distances; state 0 is the start)::
+    min_distance = collision.make_min_distance(mj_model, spec)
 
     def step(data, ctrl):
         data = mjx.step(model, data.replace(ctrl=ctrl))
-        return data, collision.min_distance(data, spec)   # distance of the state before the step
+        return data, min_distance(data)                  # distance of the state before the step
 
     final, dist = jax.lax.scan(step, data0, controls)     # dist[t]: state t, t = 0..T-1
-    last = collision.min_distance(collision.detect(model, mjx.kinematics(model, final)), spec)
+    last = min_distance(mjx.kinematics(model, final))
     dist = jnp.concatenate([dist[1:], last[None]])         # (T,): states 1..T
 """
 
@@ -37,12 +37,13 @@ from __future__ import annotations
 import copy
 import difflib
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 from mujoco import mjx
 
 from mjx_mppi.errors import TaskError
@@ -60,8 +61,8 @@ EXACT_PAIRS = frozenset(
         (_G.mjGEOM_PLANE, _G.mjGEOM_ELLIPSOID),
     ]
 )
-"""Unordered geom-type pairs whose MJX distance matches C MuJoCo's ``mj_geomDistance`` within
-2e-5 m at every separation (closed-form primitive colliders)."""
+"""Unordered geom-type pairs with a closed-form signed distance here (``_DISTANCE``), equal to
+C MuJoCo's ``mj_geomDistance`` at every separation and penetration (tests/test_collision.py)."""
 
 
 class ObstacleSpec(NamedTuple):
@@ -70,11 +71,15 @@ class ObstacleSpec(NamedTuple):
     robot_geoms: ids of the robot's collidable geoms, sorted.
     obstacle_geoms: ids of the obstacle geoms, sorted (never empty).
     margin: a state is feasible when ``min_distance >= margin`` (metres, >= 0).
+    robot_types, obstacle_types: the ``mjtGeom`` type of each geom, in the same order (which
+    closed-form distance each pair uses).
     """
 
     robot_geoms: tuple[int, ...]
     obstacle_geoms: tuple[int, ...]
     margin: float
+    robot_types: tuple[int, ...]
+    obstacle_types: tuple[int, ...]
 
 
 def resolve_obstacles(
@@ -141,13 +146,6 @@ def resolve_obstacles(
             '<option><flag constraint="disable"/></option> to the MJCF (use state bounds instead of '
             "joint limits)"
         )
-    if mj_model.npair:
-        raise TaskError(
-            f"model: the MJCF has {mj_model.npair} explicit <contact><pair> element(s), which MJX always "
-            "collides and would mix into the obstacle distance; remove them (robot-obstacle pairs "
-            "come from the obstacles.* fields)"
-        )
-
     weld = mj_model.body_weldid[mj_model.geom_bodyid]
     robot_welds = {int(weld[geom]) for geom in robot}
     for geom, field in sorted(selected_by.items()):
@@ -164,65 +162,227 @@ def resolve_obstacles(
                     f"{field}: robot geom {_geom_label(robot_geom, geom_names)} "
                     f"({_type_name(mj_model.geom_type[robot_geom])}) vs obstacle geom "
                     f"{_geom_label(geom, geom_names)} ({_type_name(mj_model.geom_type[geom])}) is not a pair "
-                    f"MJX collides exactly: {_why_inexact(pair)}. Supported pairs: sphere or capsule vs "
+                    f"with an exact distance here: {_why_inexact(pair)}. Supported pairs: sphere or capsule vs "
                     "sphere, capsule or plane, and ellipsoid vs plane; model the robot with spheres and "
                     "capsules and the obstacles with capsules (a vertical capsule per pillar, a row of "
                     "capsules for a wall), spheres or planes"
                 )
 
-    return ObstacleSpec(robot_geoms=tuple(robot), obstacle_geoms=tuple(sorted(selected_by)), margin=float(margin))
+    obstacle_geoms = tuple(sorted(selected_by))
+    return ObstacleSpec(
+        robot_geoms=tuple(robot),
+        obstacle_geoms=obstacle_geoms,
+        margin=float(margin),
+        robot_types=tuple(int(mj_model.geom_type[g]) for g in robot),
+        obstacle_types=tuple(int(mj_model.geom_type[g]) for g in obstacle_geoms),
+    )
 
 
 def prepare_collision_model(mj_model: mujoco.MjModel, spec: ObstacleSpec) -> mujoco.MjModel:
-    """A copy of ``mj_model`` in which MJX collides exactly the robot x obstacle pairs.
+    """A copy of ``mj_model`` for rolling out a task with obstacles: contacts switched off.
 
-    Geometry and dynamics are kept. Robot geoms get contype 1 and obstacle geoms conaffinity 1,
-    all others 0, so no other pair (robot-robot, obstacle-obstacle, ground) is collided.
-    Contacts are switched on (constraints are off, checked by ``resolve_obstacles``: distances,
-    no forces). Filters that could drop a robot x obstacle pair are lifted: the parent-child
-    filter, ``<exclude>`` elements, and the ``max_geom_pairs`` / ``max_contact_points`` numerics
-    (a pruned pair could hide a penetration). The data then holds one contact per robot x
-    obstacle pair (two for capsule-plane): ``len(robot_geoms) * len(obstacle_geoms)`` for the
-    car and its pillars.
+    Geometry and dynamics are kept. Constraints are off (checked by ``resolve_obstacles``), so
+    a contact could never act; with contacts off too, ``mjx.step`` runs no collision detection
+    at all, and ``min_distance`` computes the robot x obstacle distances in closed form from
+    the geom poses instead. Measured on the Dubins car (10 pillars, N = 1024, 2-core CPU): the
+    MJX collision pass was ~40% of a rollout. C MuJoCo's ``mj_geomDistance`` ignores the flag,
+    so host code can still measure distances on this model.
     """
     model = copy.deepcopy(mj_model)
-    model.geom_contype[:] = 0
-    model.geom_conaffinity[:] = 0
-    model.geom_contype[list(spec.robot_geoms)] = 1
-    model.geom_conaffinity[list(spec.obstacle_geoms)] = 1
-    model.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
-    model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_FILTERPARENT)
-    model.exclude_signature[:] = -1
-    for name in ("max_geom_pairs", "max_contact_points"):
-        numeric = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, name)
-        if numeric >= 0:
-            model.numeric_data[model.numeric_adr[numeric]] = -1
+    model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
     return model
 
 
-def detect(model: mjx.Model, data: mjx.Data) -> mjx.Data:
-    """Collide the geoms at the poses in ``data`` (run ``mjx.kinematics`` first if qpos changed).
+def make_pair_distances(mj_model: mujoco.MjModel, spec: ObstacleSpec) -> Callable[[mjx.Data], jax.Array]:
+    """``distances(data) -> (len(robot_geoms) * len(obstacle_geoms),)``: the signed distance
+    of every robot x obstacle geom pair (metres, negative when penetrating), in ``pairs(spec)``
+    order, for the geom poses in ``data``.
 
-    ``model`` is the ``mjx.Model`` of ``prepare_collision_model``'s output; returns ``data``
-    with its contacts describing its current kinematics. Traceable; no host sync.
+    Poses come from ``data.geom_xpos`` / ``data.geom_xmat``: run ``mjx.kinematics`` first if
+    qpos changed (after ``mjx.step`` with Euler or implicit integrators they describe the state
+    *before* the step). Geoms of static bodies (welded to the world, not mocap) are constants,
+    posed once here on the host with C MuJoCo's kinematics; sizes come from ``mj_model``.
+    Closed form for every pair in ``EXACT_PAIRS``: the distance C MuJoCo's ``mj_geomDistance``
+    reports (tests/test_collision.py). Traceable, no host sync; vmap it for a batch.
     """
-    return mjx.collision(model, data)
+    data = mujoco.MjData(mj_model)
+    mujoco.mj_kinematics(mj_model, data)
+    static = mj_model.body_weldid[mj_model.geom_bodyid] == 0
+    dtype = jnp.result_type(float)
+
+    def pose(d, g):
+        """World pose of geom g: a constant for static geoms; else from its body's pose and the
+        geom's local offset. Only the geoms named here are posed: MJX's kinematics poses every
+        geom, which measured as a third of a Dubins rollout on the CPU when the step needs no
+        geom pose itself."""
+        if static[g]:
+            return jnp.asarray(data.geom_xpos[g], dtype), jnp.asarray(data.geom_xmat[g].reshape(3, 3), dtype)
+        body = int(mj_model.geom_bodyid[g])
+        local_pos = np.asarray(mj_model.geom_pos[g], np.float64)
+        local_mat = np.zeros(9)
+        mujoco.mju_quat2Mat(local_mat, mj_model.geom_quat[g])
+        local_mat = local_mat.reshape(3, 3)
+        pos, mat = d.xpos[body], d.xmat[body]
+        if np.any(local_pos != 0):
+            pos = pos + mat @ jnp.asarray(local_pos, dtype)
+        if not np.array_equal(local_mat, np.eye(3)):
+            mat = mat @ jnp.asarray(local_mat, dtype)
+        return pos, mat
+
+    groups = []
+    order = []
+    for kinds, (geoms_a, geoms_b, index) in _grouped(spec).items():
+        sizes = tuple(jnp.asarray(mj_model.geom_size[geoms], dtype) for geoms in (geoms_a, geoms_b))
+        groups.append((kinds, (geoms_a, geoms_b), sizes))
+        order.extend(index)
+    inverse = np.argsort(np.asarray(order))
+
+    def poses(d, geoms):
+        posed = [pose(d, g) for g in dict.fromkeys(geoms)]  # each distinct geom once
+        table = dict(zip(dict.fromkeys(geoms), posed))
+        return jnp.stack([table[g][0] for g in geoms]), jnp.stack([table[g][1] for g in geoms])
+
+    def distances(d: mjx.Data) -> jax.Array:
+        out = []
+        for kinds, geoms, sizes in groups:
+            a, b = (_Geom(kind, *poses(d, g), size) for kind, g, size in zip(kinds, geoms, sizes))
+            out.append(_DISTANCE[kinds](a, b))
+        dist = jnp.concatenate(out)
+        return dist if np.array_equal(inverse, np.arange(inverse.size)) else dist[inverse]
+
+    return distances
 
 
-def min_distance(data: mjx.Data, spec: ObstacleSpec) -> jax.Array:
-    """Smallest robot-obstacle signed distance (metres, negative when penetrating), shape ().
+def make_min_distance(mj_model: mujoco.MjModel, spec: ObstacleSpec) -> Callable[[mjx.Data], jax.Array]:
+    """``min_distance(data) -> ()``: the smallest robot-obstacle signed distance, the minimum
+    of ``make_pair_distances``' output (see there)."""
+    distances = make_pair_distances(mj_model, spec)
+    return lambda d: jnp.min(distances(d))
 
-    Reads the contacts of the last collision pass in ``data``: after ``mjx.step`` that is the
-    state before the step; after ``detect`` the kinematics in ``data``. Under ``vmap``, one per
-    sample. ``data`` must come from the model of ``prepare_collision_model(..., spec)``.
-    """
-    dist = data._impl.contact.dist
-    if dist.shape[0] == 0:
-        raise ValueError(
-            "min_distance: the data has no contacts; build the MJX model from "
-            "prepare_collision_model(mj_model, spec) so the robot x obstacle pairs are collided"
-        )
-    return jnp.min(dist)
+
+def pairs(spec: ObstacleSpec) -> list[tuple[int, int]]:
+    """The (robot geom, obstacle geom) pairs, in the order of ``make_pair_distances``."""
+    return [(r, o) for r in spec.robot_geoms for o in spec.obstacle_geoms]
+
+
+# -- closed-form distances --------------------------------------------------------------------------
+# Each function takes two batches of geoms of fixed kinds (pos (k, 3), mat (k, 3, 3) row-major as
+# MJX stores geom_xmat, size (k, 3)) and returns (k,) signed distances. Sphere: radius size[0].
+# Capsule: radius size[0], half-length size[1] along the local z axis. Plane: infinite, normal
+# along local z. Ellipsoid: semi-axes size[0:3].
+
+
+class _Geom(NamedTuple):
+    kind: int
+    pos: jax.Array
+    mat: jax.Array
+    size: jax.Array
+
+
+def _axis(g: _Geom) -> jax.Array:
+    return g.mat[:, :, 2]  # local z in world coordinates (column 2 of the rotation matrix)
+
+
+def _segment(g: _Geom) -> tuple[jax.Array, jax.Array]:
+    half = _axis(g) * g.size[:, 1:2]
+    return g.pos - half, g.pos + half
+
+
+def _norm(x: jax.Array) -> jax.Array:
+    return jnp.sqrt(jnp.sum(x * x, axis=-1))
+
+
+def _point_segment(p, s0, s1):
+    """Closest point to p on segment [s0, s1] (batched)."""
+    d = s1 - s0
+    length2 = jnp.sum(d * d, axis=-1, keepdims=True)
+    t = jnp.clip(jnp.sum((p - s0) * d, axis=-1, keepdims=True) / jnp.where(length2 > 0, length2, 1.0), 0.0, 1.0)
+    return s0 + t * d
+
+
+def _segment_segment(p1, q1, p2, q2):
+    """Closest points of segments [p1, q1] and [p2, q2] (Ericson, Real-Time Collision Detection,
+    5.1.9), robust to parallel and degenerate segments."""
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a = jnp.sum(d1 * d1, -1)
+    e = jnp.sum(d2 * d2, -1)
+    f = jnp.sum(d2 * r, -1)
+    c = jnp.sum(d1 * r, -1)
+    b = jnp.sum(d1 * d2, -1)
+    eps = 1e-12
+    safe_a = jnp.where(a > eps, a, 1.0)
+    safe_e = jnp.where(e > eps, e, 1.0)
+    denom = a * e - b * b
+    s = jnp.where(denom > eps * jnp.maximum(a * e, eps), jnp.clip((b * f - c * e) / jnp.where(denom > 0, denom, 1.0), 0, 1), 0.0)
+    t = (b * s + f) / safe_e
+    # t outside [0, 1]: clamp it and recompute s for the clamped t.
+    s = jnp.where(t < 0, jnp.clip(-c / safe_a, 0, 1), jnp.where(t > 1, jnp.clip((b - c) / safe_a, 0, 1), s))
+    t = jnp.clip(t, 0, 1)
+    # Degenerate segments (points): the other parameter comes from the point-segment case.
+    s = jnp.where(a > eps, s, 0.0)
+    t = jnp.where(e > eps, t, 0.0)
+    t = jnp.where((a <= eps) & (e > eps), jnp.clip(f / safe_e, 0, 1), t)
+    s = jnp.where((e <= eps) & (a > eps), jnp.clip(-c / safe_a, 0, 1), s)
+    return p1 + s[:, None] * d1, p2 + t[:, None] * d2
+
+
+def _sphere_sphere(a: _Geom, b: _Geom):
+    return _norm(a.pos - b.pos) - a.size[:, 0] - b.size[:, 0]
+
+
+def _sphere_capsule(a: _Geom, b: _Geom):
+    s0, s1 = _segment(b)
+    return _norm(a.pos - _point_segment(a.pos, s0, s1)) - a.size[:, 0] - b.size[:, 0]
+
+
+def _capsule_capsule(a: _Geom, b: _Geom):
+    pa, pb = _segment_segment(*_segment(a), *_segment(b))
+    return _norm(pa - pb) - a.size[:, 0] - b.size[:, 0]
+
+
+def _plane_height(plane: _Geom, point):
+    return jnp.sum((point - plane.pos) * _axis(plane), axis=-1)
+
+
+def _plane_sphere(a: _Geom, b: _Geom):
+    return _plane_height(a, b.pos) - b.size[:, 0]
+
+
+def _plane_capsule(a: _Geom, b: _Geom):
+    s0, s1 = _segment(b)
+    return jnp.minimum(_plane_height(a, s0), _plane_height(a, s1)) - b.size[:, 0]
+
+
+def _plane_ellipsoid(a: _Geom, b: _Geom):
+    # Support of the ellipsoid along -n: |diag(size) R^T n| below its centre.
+    local_normal = jnp.einsum("kji,kj->ki", b.mat, _axis(a))
+    return _plane_height(a, b.pos) - _norm(local_normal * b.size)
+
+
+_DISTANCE = {
+    (_G.mjGEOM_SPHERE, _G.mjGEOM_SPHERE): _sphere_sphere,
+    (_G.mjGEOM_SPHERE, _G.mjGEOM_CAPSULE): _sphere_capsule,
+    (_G.mjGEOM_CAPSULE, _G.mjGEOM_CAPSULE): _capsule_capsule,
+    (_G.mjGEOM_PLANE, _G.mjGEOM_SPHERE): _plane_sphere,
+    (_G.mjGEOM_PLANE, _G.mjGEOM_CAPSULE): _plane_capsule,
+    (_G.mjGEOM_PLANE, _G.mjGEOM_ELLIPSOID): _plane_ellipsoid,
+}
+assert {frozenset(k) for k in _DISTANCE} == EXACT_PAIRS
+
+
+def _grouped(spec: ObstacleSpec):
+    """Pairs grouped by (kind_a, kind_b) in ``_DISTANCE`` order of the kinds: {kinds: (geoms a,
+    geoms b, positions of these pairs in ``pairs(spec)``)}. Host-side, static numpy indices."""
+    groups: dict[tuple, tuple[list, list, list]] = {}
+    types = dict(zip(spec.robot_geoms, spec.robot_types)) | dict(zip(spec.obstacle_geoms, spec.obstacle_types))
+    for index, (r, o) in enumerate(pairs(spec)):
+        kr, ko = _G(types[r]), _G(types[o])
+        (first, kf), (second, ks) = ((r, kr), (o, ko)) if (kr, ko) in _DISTANCE else ((o, ko), (r, kr))
+        ga, gb, idx = groups.setdefault((kf, ks), ([], [], []))
+        ga.append(first)
+        gb.append(second)
+        idx.append(index)
+    return groups
 
 
 def _robot_geoms(
@@ -267,11 +427,9 @@ def _robot_geoms(
 
 
 def _why_inexact(pair: frozenset) -> str:
-    if pair & {_G.mjGEOM_BOX, _G.mjGEOM_MESH}:
-        return "its convex collider reports a placeholder distance when the geoms are apart"
-    if pair & {_G.mjGEOM_CYLINDER, _G.mjGEOM_ELLIPSOID}:
-        return "it is approximated by a signed-distance-field search (errors of centimetres, and slow)"
-    return "MJX has no exact distance for it"
+    if pair & {_G.mjGEOM_BOX, _G.mjGEOM_MESH, _G.mjGEOM_CYLINDER, _G.mjGEOM_ELLIPSOID}:
+        return "distances to boxes, cylinders, meshes and ellipsoids (except ellipsoid-plane) need an iterative convex search, which MJX gets wrong when the geoms are apart (errors of centimetres to 1 m) and which is slow"
+    return "it has no closed-form distance"
 
 
 def _type_name(geom_type: int) -> str:

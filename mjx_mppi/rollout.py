@@ -84,6 +84,8 @@ def make_single_rollout(task: Task):
     if task.obstacles is not None:
         from mjx_mppi import collision
 
+        min_distance = collision.make_min_distance(task.mj_model, task.obstacles)
+
     model = task.mjx_model
     dtype = jnp.result_type(float)
     template = mjx.make_data(model)
@@ -98,21 +100,18 @@ def make_single_rollout(task: Task):
     clip = task.control_bounds == "clip"
 
     # With Euler and implicit integrators mjx.step runs forward dynamics once, at the current
-    # state, before integrating: the positions and contacts it leaves in `data` describe the
+    # state, before integrating: the body and geom poses it leaves in `data` describe the
     # pre-step state, so they are reused and only the final state needs its own pass. RK4's
     # last stage leaves them at an intermediate state, so there every state gets its own pass.
     pre_step_valid = task.mj_model.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4
 
     def geometry(data):
         """(body position (3,), obstacle distance) of the state in `data`, after kinematics."""
-        distance = collision.min_distance(data, obstacles) if obstacles is not None else jnp.asarray(jnp.inf, dtype)
+        distance = min_distance(data) if obstacles is not None else jnp.asarray(jnp.inf, dtype)
         return data.xpos[body], distance
 
     def fresh_geometry(data):
-        data = mjx.kinematics(model, data)
-        if obstacles is not None:
-            data = collision.detect(model, data)
-        return geometry(data)
+        return geometry(mjx.kinematics(model, data))
 
     def step(data, u):
         applied = jnp.clip(u, lower, upper) if clip else u

@@ -33,11 +33,13 @@ def rollouts(scene):
     Half start anywhere in the arena with yaw rates over the whole bound; the other half are
     aimed (by running the Dubins recursion backwards) to end inside a pillar, so that the final
     pass sees penetrations too. Returns qpos (N, T+1, 3); min_distance (N, T+1) for states
-    0..T (0..T-1 read after each mjx.step, T from the final pass); contact dist (N, T, ncon)
-    and geom (N, T, ncon, 2) as mjx.step left them.
+    0..T (0..T-1 read after each mjx.step, T from the final kinematics pass); pair distances
+    (N, T, num_pairs) as read after each mjx.step.
     """
     mj_model, spec, prepared = scene
     model = mjx.put_model(prepared)
+    pair_distances = collision.make_pair_distances(prepared, spec)
+    min_distance = collision.make_min_distance(prepared, spec)
     rng = np.random.default_rng(1)
     half = N // 2
     qpos0 = np.column_stack([rng.uniform(-1.5, 6.5, N), rng.uniform(-1.0, 7.0, N), rng.uniform(-np.pi, np.pi, N)])
@@ -54,18 +56,17 @@ def rollouts(scene):
     def rollout(q0, ws):
         def step(data, w):
             data = mjx.step(model, data.replace(ctrl=jnp.stack([4.0, 0.0, w])))
-            contact = data._impl.contact
-            return data, (data.qpos, collision.min_distance(data, spec), contact.dist, contact.geom)
+            return data, (data.qpos, min_distance(data), pair_distances(data))
 
         data0 = mjx.make_data(model).replace(qpos=q0)
-        final, (qpos, dist, contact_dist, contact_geom) = jax.lax.scan(step, data0, ws)
-        last = collision.min_distance(collision.detect(model, mjx.kinematics(model, final)), spec)
-        return qpos, jnp.append(dist, last), contact_dist, contact_geom
+        final, (qpos, dist, pair_dist) = jax.lax.scan(step, data0, ws)
+        last = min_distance(mjx.kinematics(model, final))
+        return qpos, jnp.append(dist, last), pair_dist
 
-    qpos, dist, contact_dist, contact_geom = map(
+    qpos, dist, pair_dist = map(
         np.asarray, jax.jit(jax.vmap(rollout))(jnp.asarray(qpos0, jnp.float32), jnp.asarray(yaw_rates, jnp.float32))
     )
-    return np.concatenate([qpos0[:, None], qpos], axis=1), dist, contact_dist, contact_geom
+    return np.concatenate([qpos0[:, None], qpos], axis=1), dist, pair_dist
 
 
 def analytic_distances(mj_model, spec, qpos):
@@ -79,29 +80,25 @@ def analytic_distances(mj_model, spec, qpos):
     return np.linalg.norm(qpos[..., None, :2] - centres, axis=-1) - radii - car_radius
 
 
-def test_only_robot_obstacle_pairs_are_collided(scene, rollouts):
+def test_pairs_are_exactly_robot_times_obstacle(scene, rollouts):
     mj_model, spec, _ = scene
-    _, _, _, contact_geom = rollouts
-    pairs = {tuple(sorted(pair)) for pair in contact_geom.reshape(-1, 2).tolist()}
-    assert pairs == {tuple(sorted((spec.robot_geoms[0], g))) for g in spec.obstacle_geoms}
-    assert contact_geom.shape[2] == len(spec.obstacle_geoms)
+    _, _, pair_dist = rollouts
+    assert collision.pairs(spec) == [(spec.robot_geoms[0], g) for g in spec.obstacle_geoms]
+    assert pair_dist.shape == (N, T, len(spec.obstacle_geoms))
     assert all(mj_model.geom(g).name.startswith("pillar_") for g in spec.obstacle_geoms)
 
 
-def test_every_contact_distance_is_exact_even_far_past_the_margin(scene, rollouts):
+def test_every_pair_distance_is_exact_even_far_past_the_margin(scene, rollouts):
     mj_model, spec, _ = scene
-    qpos, _, contact_dist, contact_geom = rollouts
-    exact = analytic_distances(mj_model, spec, qpos[:, :T])  # contacts after step t: state t
-    robot = spec.robot_geoms[0]
-    obstacle = np.where(contact_geom[..., 0] == robot, contact_geom[..., 1], contact_geom[..., 0])
-    expected = np.take_along_axis(exact, np.searchsorted(spec.obstacle_geoms, obstacle), axis=-1)
-    np.testing.assert_allclose(contact_dist, expected, atol=1e-4, rtol=0)
-    assert expected.max() > 5.0  # margin is 0, yet MJX reports pairs metres apart
+    qpos, _, pair_dist = rollouts
+    expected = analytic_distances(mj_model, spec, qpos[:, :T])  # read after step t: state t
+    np.testing.assert_allclose(pair_dist, expected, atol=1e-4, rtol=0)
+    assert expected.max() > 5.0  # margin is 0, yet pairs metres apart get their true distance
 
 
 def test_min_distance_matches_analytic_and_never_reports_a_penetration_feasible(scene, rollouts):
     mj_model, spec, _ = scene
-    qpos, dist, _, _ = rollouts
+    qpos, dist, _ = rollouts
     exact = analytic_distances(mj_model, spec, qpos).min(axis=-1)  # (N, T+1)
     np.testing.assert_allclose(dist, exact, atol=1e-4, rtol=0)
     penetrating = exact < 0
@@ -109,20 +106,24 @@ def test_min_distance_matches_analytic_and_never_reports_a_penetration_feasible(
     assert (dist[penetrating] < 0).all()
 
 
-def test_contacts_after_a_step_describe_the_state_before_it(scene, rollouts):
+def test_poses_after_a_step_describe_the_state_before_it(scene, rollouts):
     mj_model, spec, _ = scene
-    qpos, dist, _, _ = rollouts
+    qpos, dist, _ = rollouts
     after = analytic_distances(mj_model, spec, qpos[:, 1:]).min(axis=-1)
     assert np.abs(dist[:, :T] - after).max() > 0.1  # the state after the step is 0.4 m away
 
 
-def test_prepare_keeps_the_original_model(scene):
+def test_prepare_switches_contacts_off_and_keeps_the_original_model(scene):
     mj_model, _, prepared = scene
     original = mujoco.MjModel.from_xml_path(str(SCENE))
     np.testing.assert_array_equal(mj_model.geom_contype, original.geom_contype)
+    assert mj_model.opt.disableflags == original.opt.disableflags
     np.testing.assert_array_equal(prepared.geom_size, original.geom_size)
     np.testing.assert_array_equal(prepared.actuator_gainprm, original.actuator_gainprm)
     assert prepared.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+    assert prepared.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
+    # No collision pass runs in the rollout's step: MJX leaves no contacts.
+    assert mjx.make_data(mjx.put_model(prepared))._impl.contact.dist.shape[0] == 0
 
 
 # A robot arm on a moving cart: every filter that could hide a robot x obstacle pair is present
@@ -164,47 +165,113 @@ def geom_id(m, name):
     return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
 
 
-def test_prepare_collides_exactly_the_robot_obstacle_pairs_through_every_filter():
-    m = arm_model()
-    spec = collision.resolve_obstacles(m, "arm", ["bumper"], ["post_"])
-    assert spec.robot_geoms == (geom_id(m, "link"),)
-    assert spec.obstacle_geoms == tuple(sorted(geom_id(m, n) for n in ["bumper", "post_a", "post_b"]))
-    model = mjx.put_model(collision.prepare_collision_model(m, spec))
-    qpos = jnp.array([0.2, 0.7])
-
-    @jax.jit
-    def contacts(q):
-        data = mjx.kinematics(model, mjx.make_data(model).replace(qpos=q))
-        data = collision.detect(model, data)
-        return data._impl.contact.geom, data._impl.contact.dist, collision.min_distance(data, spec)
-
-    pairs, dist, smallest = contacts(qpos)
-    link = geom_id(m, "link")
-    assert sorted(tuple(sorted(p)) for p in np.asarray(pairs).tolist()) == sorted(
-        tuple(sorted((link, g))) for g in spec.obstacle_geoms
-    )
+def c_distances(m, spec, qpos, mocap_pos=None):
+    """mj_geomDistance of every pair of collision.pairs(spec) at qpos, float64 (C MuJoCo)."""
     data = mujoco.MjData(m)
     data.qpos[:] = qpos
+    if mocap_pos is not None:
+        data.mocap_pos[:] = mocap_pos
     mujoco.mj_kinematics(m, data)
-    exact = {
-        tuple(sorted((link, g))): mujoco.mj_geomDistance(m, data, link, g, 10.0, None) for g in spec.obstacle_geoms
-    }
-    for pair, d in zip(np.asarray(pairs).tolist(), np.asarray(dist)):
-        assert d == pytest.approx(exact[tuple(sorted(pair))], abs=1e-5)
-    assert float(smallest) == pytest.approx(min(exact.values()), abs=1e-5)
+    return np.array([mujoco.mj_geomDistance(m, data, r, o, 50.0, None) for r, o in collision.pairs(spec)])
+
+
+def test_arm_distances_match_c_mujoco_through_every_filter():
+    """The obstacle on the robot's parent body, the <exclude> and the max_geom_pairs numeric
+    would all hide pairs from a collision pass; the closed form computes every pair."""
+    m = arm_model()
+    spec = collision.resolve_obstacles(m, "arm", ["bumper"], ["post_"])
+    link = geom_id(m, "link")
+    assert spec.robot_geoms == (link,)
+    assert spec.obstacle_geoms == tuple(sorted(geom_id(m, n) for n in ["bumper", "post_a", "post_b"]))
+    prepared = collision.prepare_collision_model(m, spec)
+    model = mjx.put_model(prepared)
+    distances = jax.jit(jax.vmap(lambda q: collision.make_pair_distances(prepared, spec)(
+        mjx.kinematics(model, mjx.make_data(model).replace(qpos=q)))))
+    rng = np.random.default_rng(3)
+    qpos = np.column_stack([rng.uniform(-1.5, 1.5, 200), rng.uniform(-np.pi, np.pi, 200)])
+    got = np.asarray(distances(jnp.asarray(qpos, jnp.float32)))
+    expected = np.array([c_distances(m, spec, q) for q in qpos])
+    np.testing.assert_allclose(got, expected, atol=2e-5, rtol=0)
+    assert (expected < 0).any() and (expected > 0.5).any()
+
+
+# Every pair type of EXACT_PAIRS, with geoms offset and rotated inside their bodies, obstacles
+# on the world (static), on a moving body and on a mocap body, capsules at every relative angle
+# (parallel ones included) and penetrations as deep as the geoms.
+EVERY_PAIR = """
+<mujoco>
+  <option gravity="0 0 0"><flag constraint="disable"/></option>
+  <worldbody>
+    <geom name="ob_plane" type="plane" size="0 0 1" pos="0 0 -0.3" euler="0.2 -0.1 0"/>
+    <geom name="ob_sphere" type="sphere" size="0.3" pos="0.6 0.2 0.1"/>
+    <geom name="ob_capsule" type="capsule" size="0.15 0.4" pos="-0.4 0.3 0.2" euler="0.4 1.1 0"/>
+    <geom name="ob_upright" type="capsule" size="0.1 0.3" pos="0 -0.6 0"/>
+    <body name="spinner" pos="0.2 0.8 0">
+      <joint name="spin" type="hinge" axis="0 0 1"/>
+      <geom name="ob_spin_capsule" type="capsule" size="0.1 0.5" pos="0.1 0 0" euler="0 1.5707963 0"/>
+    </body>
+    <body name="target" mocap="true" pos="-0.5 -0.5 0.3">
+      <geom name="ob_mocap_sphere" type="sphere" size="0.2"/>
+    </body>
+    <body name="robot">
+      <freejoint/>
+      <geom name="r_sphere" type="sphere" size="0.12" pos="0.1 -0.05 0.02"/>
+      <geom name="r_capsule" type="capsule" size="0.08 0.3" pos="-0.1 0.1 0" euler="0.3 0.5 0.7"/>
+      <geom name="r_ellipsoid" type="ellipsoid" size="0.1 0.2 0.05" pos="0 0 -0.1" euler="0.5 0 0.9"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_every_exact_pair_type_matches_c_mujoco():
+    m = mujoco.MjModel.from_xml_string(EVERY_PAIR)
+    # The ellipsoid is only exact against the plane: it gets a spec of its own (built by hand,
+    # as resolve_obstacles would refuse ellipsoid-sphere pairs).
+    r_ids = {n: geom_id(m, n) for n in ["r_sphere", "r_capsule", "r_ellipsoid"]}
+    obstacles = ["ob_plane", "ob_sphere", "ob_capsule", "ob_upright", "ob_spin_capsule", "ob_mocap_sphere"]
+    spec_spheres_capsules = collision.ObstacleSpec(
+        robot_geoms=(r_ids["r_sphere"], r_ids["r_capsule"]),
+        obstacle_geoms=tuple(sorted(geom_id(m, n) for n in obstacles)),
+        margin=0.0,
+        robot_types=(int(mujoco.mjtGeom.mjGEOM_SPHERE), int(mujoco.mjtGeom.mjGEOM_CAPSULE)),
+        obstacle_types=tuple(int(m.geom_type[g]) for g in sorted(geom_id(m, n) for n in obstacles)),
+    )
+    spec_ellipsoid = collision.ObstacleSpec(
+        robot_geoms=(r_ids["r_ellipsoid"],), obstacle_geoms=(geom_id(m, "ob_plane"),), margin=0.0,
+        robot_types=(int(mujoco.mjtGeom.mjGEOM_ELLIPSOID),), obstacle_types=(int(mujoco.mjtGeom.mjGEOM_PLANE),),
+    )
+    model = mjx.put_model(m)
+    rng = np.random.default_rng(7)
+    count = 300
+    qpos = np.zeros((count, m.nq))
+    qpos[:, :3] = rng.uniform(-1.0, 1.0, (count, 3))
+    quat = rng.normal(size=(count, 4))
+    qpos[:, 3:7] = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+    qpos[:, 7] = rng.uniform(-np.pi, np.pi, count)  # the spinner
+    mocap = np.column_stack([rng.uniform(-1, 1, count), rng.uniform(-1, 1, count), rng.uniform(-0.2, 0.6, count)])
+    # A few exactly parallel capsule pairs: the robot capsule aligned with the upright one.
+    qpos[:20, 3:7] = 0
+    for i in range(20):
+        # r_capsule's local frame has euler (0.3, 0.5, 0.7); undo it so its axis is world z.
+        local = np.zeros(4)
+        mujoco.mju_euler2Quat(local, np.array([0.3, 0.5, 0.7]), "xyz")
+        inverse = np.zeros(4)
+        mujoco.mju_negQuat(inverse, local)
+        qpos[i, 3:7] = inverse
+    for spec in (spec_spheres_capsules, spec_ellipsoid):
+        fn = collision.make_pair_distances(m, spec)
+        distances = jax.jit(jax.vmap(lambda q, mp: fn(mjx.kinematics(model, mjx.make_data(model).replace(qpos=q, mocap_pos=mp[None])))))
+        got = np.asarray(distances(jnp.asarray(qpos, jnp.float32), jnp.asarray(mocap, jnp.float32)))
+        expected = np.array([c_distances(m, spec, q, mp) for q, mp in zip(qpos, mocap)])
+        np.testing.assert_allclose(got, expected, atol=5e-5, rtol=0)
+        assert (expected < -0.05).sum() > 10 and (expected > 0.3).sum() > 10  # both sides of contact
 
 
 def test_body_none_takes_every_moving_collidable_geom_except_obstacles():
     m = arm_model()
     spec = collision.resolve_obstacles(m, None, ["post_a"], [])
     assert spec.robot_geoms == tuple(sorted(geom_id(m, n) for n in ["bumper", "link"]))
-
-
-def test_min_distance_refuses_data_without_contacts():
-    m = arm_model(flags='<flag constraint="disable" contact="disable"/>')
-    spec = collision.resolve_obstacles(m, "arm", ["post_a"], [])
-    with pytest.raises(ValueError, match="prepare_collision_model"):
-        collision.min_distance(mjx.make_data(mjx.put_model(m)), spec)
 
 
 @pytest.mark.parametrize(
@@ -255,8 +322,22 @@ def test_inexact_pairs_are_rejected_with_the_pair_and_the_fix(obstacle_type, pai
 def test_scenes_whose_contacts_would_act_are_rejected():
     with pytest.raises(TaskError, match=r'^model: .*constraint="disable"'):
         collision.resolve_obstacles(arm_model(flags=""), "arm", ["post_a"], [])
-    paired = ARM.format(world_extra="crate", world_extra_type="sphere").replace(
+
+
+def test_explicit_contact_pairs_change_no_distance():
+    """<pair> elements are collided by MuJoCo's own pass, which the prepared model switches
+    off: they are accepted and leave every distance as it is."""
+    paired = mujoco.MjModel.from_xml_string(ARM.format(world_extra="crate", world_extra_type="sphere").replace(
         "<contact>", '<contact><pair geom1="bumper" geom2="post_b"/>'
-    )
-    with pytest.raises(TaskError, match=r"^model: .*<pair>"):
-        collision.resolve_obstacles(mujoco.MjModel.from_xml_string(paired), "arm", ["post_a"], [])
+    ))
+    plain = arm_model()
+    qpos = np.array([0.4, -0.3])
+    results = []
+    for m in (paired, plain):
+        spec = collision.resolve_obstacles(m, "arm", ["post_a", "post_b"], [])
+        prepared = collision.prepare_collision_model(m, spec)
+        model = mjx.put_model(prepared)
+        data = mjx.kinematics(model, mjx.make_data(model).replace(qpos=jnp.asarray(qpos, jnp.float32)))
+        results.append(np.asarray(collision.make_pair_distances(prepared, spec)(data)))
+        np.testing.assert_allclose(results[-1], c_distances(m, spec, qpos), atol=2e-5)
+    np.testing.assert_array_equal(results[0], results[1])
