@@ -83,7 +83,8 @@ class MpcResult(NamedTuple):
     reached; reason: why the loop stopped; executed_cost: the task cost summed along the
     executed path; step_time (S,): wall time per step; wall_time: the episode without
     compilation and without the time spent in ``on_step``; compile_time: compilation plus
-    one warm-up run of the K-loop (a planner compiled before reports only that run).
+    one warm-up run of the K-loop (a planner that ran an episode before keeps its compiled
+    step or episode and reports only that run, or nothing).
     """
 
     qpos: np.ndarray
@@ -152,6 +153,21 @@ def warm_start(planner: Planner, state: PlannerState) -> PlannerState:
     )
 
 
+def _mpc_step(planner: Planner):
+    """One C-plant MPC step's device work as one compiled call: ``(state, qpos0, qvel0) ->
+    (state after the K-loop, its diagnostics, the plan choice, updates run, the warm-started
+    state for the next step)``. Measured (H100, run A of docs/BENCHMARKS.md): the separate
+    optimize / choose / warm-start calls and their host reads cost 24.6 ms per K = 1 step
+    against 4.5 ms for the same work inside the compiled MJX episode."""
+
+    def step(state, qpos0, qvel0):
+        state = state._replace(qpos0=qpos0, qvel0=qvel0)
+        solved, diagnostics = planner._optimize(state)
+        return solved, diagnostics, planner._choose(solved), solved.iteration - state.iteration, warm_start(planner, solved)
+
+    return jax.jit(step)
+
+
 def _goal_coordinates(task, config: MpcConfig) -> np.ndarray:
     coords = np.flatnonzero(task.qpos_weight > 0) if config.goal_coordinates is None else np.asarray(config.goal_coordinates)
     if coords.size == 0 or coords.max() >= task.mj_model.nq:
@@ -197,14 +213,16 @@ def run_mpc(
 
     t0 = time.perf_counter()
     state = planner.initial_state(seed=seed)
-    shift = jax.jit(lambda s: warm_start(planner, s))
-    # Compile the K-loop, the plan choice and the warm start once, outside the timed episode.
-    warm, _ = planner.optimize(state)
-    planner.choose(warm).cost.block_until_ready()
-    jax.block_until_ready(shift(warm))
+    # Kept on the planner, so later episodes of the same planner reuse the compiled step.
+    if "_compiled_mpc_step" not in planner.__dict__:
+        planner.__dict__["_compiled_mpc_step"] = _mpc_step(planner)
+    solve = planner.__dict__["_compiled_mpc_step"]
+    # Compile the MPC step (K-loop, plan choice, warm start: one program) outside the timed episode.
+    jax.block_until_ready(solve(state, state.qpos0, state.qvel0))
     compile_time = time.perf_counter() - t0
 
     start_qpos, start_qvel, start_pos = data.qpos.copy(), data.qvel.copy(), data.xpos[task.body_id].copy()
+    dtype = np.dtype(state.qpos0.dtype)
     history: list[_StepRecord] = []
     callback_time = 0.0
     margin = task.obstacles.margin if task.obstacles is not None else 0.0
@@ -213,10 +231,8 @@ def run_mpc(
     try:
         for step in range(config.max_steps):
             step_start = time.perf_counter()
-            state = state._replace(qpos0=jnp.asarray(data.qpos, state.qpos0.dtype), qvel0=jnp.asarray(data.qvel, state.qvel0.dtype))
-            start_iteration = int(state.iteration)
-            state, diagnostics = planner.optimize(state)
-            result = planner.finalize(state, diagnostics, int(state.iteration) - start_iteration)
+            solved, diagnostics, choice, ran, shifted = solve(state, data.qpos.astype(dtype), data.qvel.astype(dtype))
+            result = planner.finalize(solved, diagnostics, ran, choice)
             if not result.feasible:
                 reason = f"no feasible plan at MPC step {step}: stopped instead of applying an infeasible control"
                 break
@@ -250,7 +266,7 @@ def run_mpc(
             if np.linalg.norm(data.qpos[coords] - task.qpos_target[coords]) <= config.goal_tolerance:
                 reason, success = f"goal reached within {config.goal_tolerance} at MPC step {step}", True
                 break
-            state = shift(state)
+            state = shifted
     except KeyboardInterrupt:
         # Ctrl-C ends the episode cleanly: the steps done so far are returned (and recorded).
         reason = f"interrupted after {len(history)} MPC steps"
@@ -308,12 +324,15 @@ def _run_mpc_mjx(planner: Planner, config: MpcConfig, *, seed: int | None) -> Mp
     max_steps = config.max_steps
     nq, nv, T = task.mj_model.nq, task.mj_model.nv, task.horizon
 
+    if spec is not None:
+        from mjx_mppi import collision
+
+        min_distance = collision.make_min_distance(task.mj_model, spec)
+
     def clearance_of(data):
         if spec is None:
             return jnp.asarray(jnp.inf, dtype)
-        from mjx_mppi import collision
-
-        return collision.min_distance(collision.detect(model, mjx.kinematics(model, data)), spec)
+        return min_distance(mjx.kinematics(model, data))
 
     def episode(state, plant):
         buffers = dict(
@@ -364,11 +383,17 @@ def _run_mpc_mjx(planner: Planner, config: MpcConfig, *, seed: int | None) -> Mp
         steps, _, stop, _, _, buffers = jax.lax.while_loop(cond, body, init)
         return steps, stop, buffers
 
-    compiled = jax.jit(episode)
     state = planner.initial_state(seed=seed)
     plant = mjx.make_data(model).replace(qpos=jnp.asarray(task.qpos0, dtype), qvel=jnp.asarray(task.qvel0, dtype))
     t0 = time.perf_counter()
-    lowered = compiled.lower(state, plant).compile()
+    # The compiled episode is kept on the planner: another episode of the same planner and
+    # episode settings (seeds, repeats) reuses it instead of compiling again (12-14 s on the
+    # H100, more on a CPU). Only the seed changes between such episodes, and it is an input.
+    cache = planner.__dict__.setdefault("_compiled_mpc_episodes", {})
+    key = (max_steps, float(config.goal_tolerance), tuple(int(c) for c in np.asarray(coords)))
+    if key not in cache:
+        cache[key] = jax.jit(episode).lower(state, plant).compile()
+    lowered = cache[key]
     compile_time = time.perf_counter() - t0
     t0 = time.perf_counter()
     steps, stop, buffers = lowered(state, plant)

@@ -612,20 +612,28 @@ class Planner:
             mean_feasible=mean_feasible,
         )
 
-    def finalize(self, state: PlannerState, diagnostics: IterationInfo, iterations: int) -> PlanResult:
-        """The host ``PlanResult`` of a finished run (see ``_choose`` for which plan)."""
-        choice = jax.tree.map(np.asarray, self.choose(state))
+    def finalize(self, state: PlannerState, diagnostics: IterationInfo, iterations: int, choice: "PlanChoice | None" = None) -> PlanResult:
+        """The host ``PlanResult`` of a finished run (see ``_choose`` for which plan).
+
+        ``choice``: ``self.choose(state)`` if the caller computed it already; ``iterations``
+        may be a device scalar. All device values are fetched in one transfer.
+        """
+        choice = self.choose(state) if choice is None else choice
+        choice, diagnostics, converged, final_mean, iterations = jax.device_get(
+            (choice, diagnostics, state.converged, self.family.mean(state.theta), iterations)
+        )
+        iterations = int(iterations)
         return PlanResult(
-            controls=choice.controls,
+            controls=np.asarray(choice.controls),
             cost=float(choice.cost),
             feasible=bool(choice.feasible),
             source="mean" if bool(choice.from_mean) else "best_sample",
             iterations=iterations,
-            converged=bool(state.converged),
-            final_mean=np.asarray(self.family.mean(state.theta)),
+            converged=bool(converged),
+            final_mean=np.asarray(final_mean),
             final_mean_cost=float(choice.mean_cost),
             final_mean_feasible=bool(choice.mean_feasible),
-            body_pos=choice.body_pos,
+            body_pos=np.asarray(choice.body_pos),
             diagnostics=jax.tree.map(lambda x: np.asarray(x)[:iterations], diagnostics),
             state=state,
         )

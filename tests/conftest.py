@@ -4,6 +4,7 @@ Compilation dominates the run time on two CPU cores, so fixtures that compile ar
 session-scoped and tests reuse their shapes.
 """
 
+import jax
 import pytest
 
 from mjx_mppi.planner import Planner, PlannerConfig
@@ -37,3 +38,17 @@ def small_config():
 @pytest.fixture(scope="session")
 def small_planner(di_task, small_config):
     return Planner(di_task, small_config)
+
+
+@pytest.fixture
+def compile_counter():
+    """Counts XLA backend compilations through JAX's own monitoring events."""
+    events = []
+
+    def listener(event, duration, **kwargs):
+        if "backend_compile" in event:
+            events.append(event)
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    yield events
+    jax.monitoring.unregister_event_duration_listener(listener)

@@ -97,20 +97,6 @@ MJCF_CASES = [
 ]
 
 
-@pytest.fixture(scope="module")
-def compile_counter():
-    """Counts XLA backend compilations through JAX's own monitoring events."""
-    events = []
-
-    def listener(event, duration, **kwargs):
-        if "backend_compile" in event:
-            events.append(event)
-
-    jax.monitoring.register_event_duration_secs_listener(listener)
-    yield events
-    jax.monitoring.unregister_event_duration_listener(listener)
-
-
 def materialise(tmp_path: Path, text: str) -> Path:
     for name in ("double_integrator.xml", "dubins_car.xml"):
         shutil.copy(models_dir() / name, tmp_path / name)

@@ -39,6 +39,19 @@ def test_c_mujoco_and_mjx_plants_run_the_same_episode(dubins_planner):
     assert a.compile_time > 0 and a.wall_time > 0
 
 
+@pytest.mark.parametrize("plant", ["mujoco", "mjx"])
+def test_a_second_episode_of_a_planner_compiles_nothing_and_repeats_the_first(dubins_planner, plant, compile_counter):
+    config = MpcConfig(max_steps=3, goal_tolerance=0.1, plant=plant)
+    first = run_mpc(dubins_planner, config, seed=4)
+    before = len(compile_counter)
+    second = run_mpc(dubins_planner, config, seed=4)
+    assert len(compile_counter) == before, f"the second {plant} episode compiled again"
+    np.testing.assert_array_equal(first.qpos, second.qpos)
+    np.testing.assert_array_equal(first.plan_cost, second.plan_cost)
+    other = run_mpc(dubins_planner, config, seed=5)  # the seed is an input, not a constant
+    assert len(compile_counter) == before and not np.array_equal(other.plan_cost, first.plan_cost)
+
+
 def test_goal_reached_stops_the_loop(small_planner):
     # The double integrator regulated towards 0 from 2.5: stop once |x| <= 1.5.
     episode = run_mpc(small_planner, MpcConfig(max_steps=20, goal_tolerance=1.5))
