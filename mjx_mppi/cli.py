@@ -98,9 +98,11 @@ def _planner_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--shard-samples",
         dest="shard_samples",
-        action="store_const",
-        const=True,
-        help="split the samples across all visible devices (JAX NamedSharding); N must divide evenly (default: off)",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="split the samples across all visible devices (JAX NamedSharding); N must divide evenly "
+        "(default: on when JAX runs on a CPU with several cores, where mjx-mppi makes one XLA device per "
+        "core (see MJX_MPPI_CPU_DEVICES) and N divides evenly; off elsewhere)",
     )
 
 
@@ -183,6 +185,44 @@ def _enable_compilation_cache() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
+CPU_DEVICES_FLAG = "--xla_force_host_platform_device_count"
+
+
+def use_every_cpu_core() -> None:
+    """Give XLA's CPU backend one device per CPU core, so the planner can split its samples
+    across cores (``_shard_by_default``). XLA runs one vmapped rollout on about one core;
+    measured on the 2-core CPU (Dubins car, N = 1024): 33 -> 20 ms per iteration, at native
+    ``mujoco.rollout``'s 21 ms on the same cores (docs/BENCHMARKS.md).
+
+    Called by the console entry point before JAX starts, never at import, and only for
+    ``plan`` and ``mpc``. ``$MJX_MPPI_CPU_DEVICES`` sets the count (``1``: leave XLA as it is);
+    an ``XLA_FLAGS`` that already sets the count wins. Does nothing once JAX is imported (XLA
+    reads its flags when the backend starts) or where the backend is a GPU (the flag only
+    shapes the host platform).
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    if CPU_DEVICES_FLAG in flags or "jax" in sys.modules:
+        return
+    requested = os.environ.get("MJX_MPPI_CPU_DEVICES", "")
+    if requested:
+        if not requested.isdigit() or int(requested) < 1:
+            raise CliError(f"MJX_MPPI_CPU_DEVICES must be a whole number >= 1, got {requested!r}")
+        count = int(requested)
+    else:
+        count = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if count > 1:
+        os.environ["XLA_FLAGS"] = f"{flags} {CPU_DEVICES_FLAG}={count}".strip()
+
+
+def _shard_by_default(config) -> bool:
+    """Shard the samples when JAX runs on several CPU devices (``use_every_cpu_core``) and
+    N divides evenly among them."""
+    import jax
+
+    count = jax.device_count()
+    return jax.default_backend() == "cpu" and count > 1 and config.num_samples % count == 0
+
+
 def _progress(total: int, quiet: bool):
     from tqdm import tqdm
 
@@ -208,6 +248,8 @@ def _setup(args: argparse.Namespace):
             "shard_samples",
         )
     }
+    if overrides["shard_samples"] is None:
+        overrides["shard_samples"] = _shard_by_default(PlannerConfig.for_task(task, **{**overrides, "shard_samples": False}))
     config = PlannerConfig.for_task(task, **overrides)
     mpc_config = None
     if args.command == "mpc":
@@ -277,6 +319,7 @@ def run_mpc_command(args: argparse.Namespace) -> dict:
         if recorder is not None:
             recorder.close()
     summary = {"task": task.name, "plant": mpc_config.plant, "iterations_per_step": planner.config.iterations}
+    summary.update(_device_fields(planner))
     summary.update(episode.metrics())
     summary["executed_qpos"] = episode.qpos.tolist()
     if recorder is not None:
@@ -328,12 +371,19 @@ def run_plan(args: argparse.Namespace) -> dict:
         "wall_time_s": elapsed,
         "interrupted": interrupted,
         "controls": result.controls.tolist(),
+        **_device_fields(planner),
     }
     summary.update(_qp_gap(task, result.cost))
     if recorder is not None:
         summary["recording"] = str(args.record)
     _write_json(json_path, summary)
     return summary
+
+
+def _device_fields(planner) -> dict:
+    import jax
+
+    return {"backend": jax.default_backend(), "devices": jax.device_count(), "shard_samples": planner.config.shard_samples}
 
 
 def _qp_gap(task, cost: float) -> dict:
@@ -417,5 +467,18 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
 
 
+def console_main() -> int:
+    """The ``mjx-mppi`` console script: ``main`` with every CPU core in use for ``plan`` and
+    ``mpc`` (``use_every_cpu_core``)."""
+    argv = sys.argv[1:]
+    if argv[:1] in (["plan"], ["mpc"]):
+        try:
+            use_every_cpu_core()
+        except ConfigError as exc:
+            print(f"mjx-mppi: error: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+    return main(argv)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console_main())

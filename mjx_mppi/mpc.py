@@ -218,7 +218,8 @@ def run_mpc(
         planner.__dict__["_compiled_mpc_step"] = _mpc_step(planner)
     solve = planner.__dict__["_compiled_mpc_step"]
     # Compile the MPC step (K-loop, plan choice, warm start: one program) outside the timed episode.
-    jax.block_until_ready(solve(state, state.qpos0, state.qvel0))
+    # (host arrays, as in the loop: device arrays of another placement would compile again there)
+    jax.block_until_ready(solve(state, np.asarray(state.qpos0), np.asarray(state.qvel0)))
     compile_time = time.perf_counter() - t0
 
     start_qpos, start_qvel, start_pos = data.qpos.copy(), data.qvel.copy(), data.xpos[task.body_id].copy()

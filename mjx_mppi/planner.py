@@ -346,6 +346,9 @@ class Planner:
 
             mesh = Mesh(np.array(devices), ("samples",))
             self._sample_sharding = NamedSharding(mesh, PartitionSpec("samples"))
+            # The state is replicated over the mesh from the start, as every update returns it:
+            # a state on one device would make the second call of every program compile again.
+            self._replicated = NamedSharding(mesh, PartitionSpec())
         self.task = task
         self.config = config
         self.family = family or GaussianFamily.make(sigma, task.horizon, task.nu, config.antithetic)
@@ -355,7 +358,7 @@ class Planner:
             )
         self._batched = rollout if rollout is not None else make_rollout(task).batched
         self.rollout = jax.jit(self._batched)
-        self.init = jax.jit(self._init)
+        self.init = jax.jit(self._init, out_shardings=self._replicated) if config.shard_samples else jax.jit(self._init)
         self.update = jax.jit(self._update)
         self.optimize = jax.jit(self._optimize, static_argnames="num_iterations")
         self.choose = jax.jit(self._choose)

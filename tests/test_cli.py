@@ -75,3 +75,37 @@ def test_the_wheel_installs_the_bundled_models_with_the_package(tmp_path):
     for model in ("double_integrator", "dubins_car"):
         assert f"mjx_mppi/models/{model}.xml" in names and f"mjx_mppi/models/{model}.toml" in names
     assert any(name.endswith("entry_points.txt") for name in names)
+
+
+def _cli_process(tmp_path, env_changes, *args):
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"} | {"JAX_PLATFORMS": "cpu", **env_changes}
+    out = tmp_path / "summary.json"
+    out.unlink(missing_ok=True)
+    result = subprocess.run(
+        [sys.executable, "-m", "mjx_mppi.cli", "plan", "dubins_car", "--iterations", "2", "--samples", "64",
+         "--quiet", "--json", str(out), *args],
+        capture_output=True, text=True, env=env, timeout=600,
+    )
+    return result, (json.loads(out.read_text()) if out.exists() else None)
+
+
+def test_the_command_uses_every_cpu_core_unless_told_otherwise(tmp_path):
+    import os
+
+    cores = len(os.sched_getaffinity(0))
+    result, summary = _cli_process(tmp_path, {})
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert summary["backend"] == "cpu" and summary["devices"] == cores
+    assert summary["shard_samples"] is (cores > 1 and 64 % cores == 0)
+    result, summary = _cli_process(tmp_path, {"MJX_MPPI_CPU_DEVICES": "4"}, "--no-shard-samples")
+    assert result.returncode == 0 and summary["devices"] == 4 and summary["shard_samples"] is False
+    # An explicit XLA_FLAGS wins over the default.
+    result, summary = _cli_process(tmp_path, {"XLA_FLAGS": "--xla_force_host_platform_device_count=1"})
+    assert result.returncode == 0 and summary["devices"] == 1 and summary["shard_samples"] is False
+    result, summary = _cli_process(tmp_path, {"MJX_MPPI_CPU_DEVICES": "two"})
+    assert result.returncode == 2 and summary is None
+    assert "MJX_MPPI_CPU_DEVICES must be a whole number" in result.stderr
