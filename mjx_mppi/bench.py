@@ -724,6 +724,16 @@ def bench_levers(task, config: BenchConfig, log) -> list[dict]:
             if reference is None:
                 reference = (cost, feasible)
             finite = np.isfinite(reference[0])
+            if jax.default_backend() == "cpu" and "shard" in parts:
+                # The CPU target compares the iteration with native mujoco.rollout of the same
+                # N rollouts: timed here, in the same process and minute, since this shared
+                # machine's speed drifts by tens of percent between sections.
+                native = NativeRollout(lever_task, config.native_threads)
+                try:
+                    full = native.full_controls(np.asarray(_controls(task, n_plan), np.float64))
+                    row["native_rollout"] = _row(n_plan, task.horizon, time_calls(lambda: native.states(full), config))
+                finally:
+                    native.close()
             row.update(
                 rollout=rollout, iteration=iteration, plan=plan,
                 max_cost_difference_vs_first=float(np.max(np.abs(cost[finite] - reference[0][finite]), initial=0.0)),
@@ -826,14 +836,16 @@ def targets(results: dict) -> list[dict]:
         out.append({"target": f"K = {row['K']} plan at 100 Hz (under 10 ms)", "value": f"{p * 1e3:.2f} ms ({1 / p:.0f} Hz)", "met": p < 1e-2, "applies": gpu})
         native = _find(rollouts.get("native"), N=1024)
         if native:
-            # The CLI's CPU default: one XLA host device per core, samples sharded across them.
-            how = "one device"
+            # The CLI's CPU default: one XLA host device per core, samples sharded across them,
+            # compared with native timed in the same child process (paired, see bench_levers).
+            how, reference = "one device", native["median_s"]
             for variant in results.get("xla_flags", []):
                 lever = _find(variant.get("levers", []), lever="shard_batch")
-                if lever and "iteration" in lever and lever["iteration"]["median_s"] < t:
-                    t, how = lever["iteration"]["median_s"], f"{variant['xla_flags'].split('=')[-1]} host devices, samples sharded"
+                if lever and "iteration" in lever and "native_rollout" in lever:
+                    t, reference = lever["iteration"]["median_s"], lever["native_rollout"]["median_s"]
+                    how = f"{variant['xla_flags'].split('=')[-1]} host devices, samples sharded, native timed beside it"
             out.append({"target": "CPU: iteration no slower than native mujoco.rollout of the same rollouts",
-                        "value": f"{t * 1e3:.1f} ms ({how}) vs {native['median_s'] * 1e3:.1f} ms", "met": t <= native["median_s"], "applies": not gpu})
+                        "value": f"{t * 1e3:.1f} ms ({how}) vs {reference * 1e3:.1f} ms", "met": t <= reference, "applies": not gpu})
     for row in results.get("mpc", []):
         if "wall_time_s" in row and row.get("paper_runtime_s"):
             out.append({"target": f"{row['method']} episode ({row['plant']} plant) under a tenth of the paper's {row['paper_runtime_s']} s",
@@ -975,17 +987,19 @@ def markdown(results: dict) -> str:
         lines += ["| floor: one step + scoring | " + " | ".join(cells) + " |", ""]
     flags = results.get("xla_flags")
     if isinstance(flags, list) and flags:
-        lines += ["**XLA_FLAGS variants** (child process each)", "", "| flags | lever | rollout ms | iteration ms | K-plan ms | rollout compile s |",
-                  "|---|---|---:|---:|---:|---:|"]
+        lines += ["**XLA_FLAGS variants** (child process each; native = `mujoco.rollout` of the iteration's N rollouts, timed in the same child)", "",
+                  "| flags | lever | rollout ms | iteration ms | K-plan ms | native ms | rollout compile s |",
+                  "|---|---|---:|---:|---:|---:|---:|"]
         for row in flags:
             if "error" in row:
-                lines.append(f"| `{row['xla_flags']}` | failed | | | | |")
+                lines.append(f"| `{row['xla_flags']}` | failed | | | | | |")
                 continue
             for lever in row["levers"] if isinstance(row["levers"], list) else []:
                 if "rollout" in lever:
-                    plan = lever.get("plan")
+                    plan, native = lever.get("plan"), lever.get("native_rollout")
                     lines.append(f"| `{row['xla_flags']}` | {lever['lever']} | {_ms(lever['rollout']['median_s'])} | "
-                                 f"{_ms(lever['iteration']['median_s'])} | {_ms(plan and plan['median_s'])} | {lever['rollout']['compile_s']:.1f} |")
+                                 f"{_ms(lever['iteration']['median_s'])} | {_ms(plan and plan['median_s'])} | "
+                                 f"{_ms(native and native['median_s'])} | {lever['rollout']['compile_s']:.1f} |")
         lines.append("")
     cache = results.get("cache")
     if cache and "task" in cache:
