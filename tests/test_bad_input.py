@@ -9,7 +9,6 @@ import re
 import shutil
 from pathlib import Path
 
-import jax
 import pytest
 
 from mjx_mppi.cli import main
