@@ -15,10 +15,10 @@
      - yaw_rate: the decision variable w, bounded by the paper's [-1.5 pi, 1.5 pi].
      The full control vector is therefore [4, 0, w].
 
-     Collision: the car is a sphere and the pillars are vertical capsules, a pair MJX collides
-     exactly and cheaply (mjx_mppi/collision.py lists the pairs it accepts). Constraints are
-     disabled, so contact distances are computed but no contact force ever acts: feasibility is
-     judged from the distances, never by the simulator pushing the car out of a pillar. -->
+     Collision: the car is a sphere and the pillars are vertical capsules, a pair with an exact
+     closed-form distance (mjx_mppi/collision.py lists the pairs it accepts and computes them
+     from the car's pose). Constraints are disabled, so no contact force ever acts: feasibility
+     is judged from the distances, never by the simulator pushing the car out of a pillar. -->
 <mujoco model="dubins_car">
   <compiler angle="radian"/>
   <option timestep="0.1" integrator="implicitfast" gravity="0 0 0">
