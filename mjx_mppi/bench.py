@@ -791,8 +791,9 @@ def bench_cache(log, task: str = "dubins_car") -> dict:
         for label, cache in (("no_cache", None), ("cold_cache", tmp), ("warm_cache", tmp)):
             env = dict(os.environ)
             env.pop("JAX_COMPILATION_CACHE_DIR", None)
-            if cache is not None:
-                env.update(JAX_COMPILATION_CACHE_DIR=cache, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+            # The CLI turns on its own cache (~/.cache/mjx_mppi/jax) unless told where or "off":
+            # without this, every row would read the user's warm cache.
+            env["MJX_MPPI_COMPILATION_CACHE"] = "off" if cache is None else cache
             summary = Path(tmp) / f"{label}.json"
             t0 = time.perf_counter()
             proc = subprocess.run([sys.executable, "-c", code, task, str(summary)], env=env, capture_output=True, text=True)
@@ -1004,7 +1005,7 @@ def markdown(results: dict) -> str:
     cache = results.get("cache")
     if cache and "task" in cache:
         lines += [f"**First plan from the CLI** (`mjx-mppi plan {cache['task']}` in a fresh process; persistent compilation cache via "
-                  "JAX_COMPILATION_CACHE_DIR)", "", "| cache | process s | plan s (compile + run) |", "|---|---:|---:|"]
+                  "MJX_MPPI_COMPILATION_CACHE: off, then a new empty folder, then the same folder again)", "", "| cache | process s | plan s (compile + run) |", "|---|---:|---:|"]
         for label in ("no_cache", "cold_cache", "warm_cache"):
             e = cache.get(label, {})
             lines.append(f"| {label.replace('_', ' ')} | {e.get('process_s', float('nan')):.2f} | {e.get('plan_wall_time_s', float('nan')):.2f} |")

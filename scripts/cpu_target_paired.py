@@ -1,0 +1,75 @@
+"""The CPU target of docs/BENCHMARKS.md, measured in interleaved pairs on a noisy machine.
+
+    python scripts/cpu_target_paired.py [--json docs/cpu_target_paired.json] [--pairs 7]
+
+One sharded planner iteration (Dubins car, N = 1024, T = 20, one XLA host device per core, as
+``mjx-mppi plan|mpc`` run on a CPU) against native ``mujoco.rollout`` of the same 1024
+rollouts on all cores: each pair is the median of 10 chained iterations, then the median of
+10 native calls, so both see the same machine load. Sets XLA_FLAGS itself (before JAX
+starts) unless they already set the device count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+FLAG = "--xla_force_host_platform_device_count"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--json", help="write the pairs here")
+    parser.add_argument("--pairs", type=int, default=7)
+    args = parser.parse_args()
+    if FLAG not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FLAG}={len(os.sched_getaffinity(0))}".strip()
+    import jax
+    import numpy as np
+
+    from mjx_mppi.bench import NativeRollout, _controls, machine_info
+    from mjx_mppi.planner import Planner, PlannerConfig
+    from mjx_mppi.task import load_task
+
+    task = load_task("dubins_car")
+    config = PlannerConfig.for_task(task, num_samples=1024, iterations=10, tolerance=0.0, step_size="mppi",
+                                    shard_samples=jax.device_count() > 1)
+    planner = Planner(task, config)
+    state, _ = planner.update(planner.initial_state())
+    jax.block_until_ready(state)
+    native = NativeRollout(task)
+    full = native.full_controls(np.asarray(_controls(task, 1024), np.float64))
+    native.states(full)
+    pairs = []
+    try:
+        for _ in range(args.pairs):
+            iteration, rollout = [], []
+            for _ in range(10):
+                t = time.perf_counter()
+                state, info = planner.update(state)
+                jax.block_until_ready((state, info))
+                iteration.append(time.perf_counter() - t)
+            for _ in range(10):
+                t = time.perf_counter()
+                native.states(full)
+                rollout.append(time.perf_counter() - t)
+            pairs.append({"iteration_s": float(np.median(iteration)), "native_s": float(np.median(rollout))})
+            print(f"iteration {pairs[-1]['iteration_s'] * 1e3:6.1f} ms   native {pairs[-1]['native_s'] * 1e3:6.1f} ms", flush=True)
+    finally:
+        native.close()
+    ratios = [p["iteration_s"] / p["native_s"] for p in pairs]
+    summary = {"machine": machine_info(), "devices": jax.device_count(), "shard_samples": config.shard_samples,
+               "native_threads": native.threads, "pairs": pairs, "median_ratio": float(np.median(ratios)),
+               "min_ratio": float(min(ratios)), "max_ratio": float(max(ratios))}
+    print(f"iteration / native: median {summary['median_ratio']:.2f} (range {summary['min_ratio']:.2f}-{summary['max_ratio']:.2f}) "
+          f"on {summary['devices']} XLA devices, native on {native.threads} threads")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(summary, f, indent=1)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
