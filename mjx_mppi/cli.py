@@ -191,8 +191,8 @@ CPU_DEVICES_FLAG = "--xla_force_host_platform_device_count"
 def use_every_cpu_core() -> None:
     """Give XLA's CPU backend one device per CPU core, so the planner can split its samples
     across cores (``_shard_by_default``). XLA runs one vmapped rollout on about one core;
-    measured on the 2-core CPU (Dubins car, N = 1024): 33 -> 20 ms per iteration, at native
-    ``mujoco.rollout``'s 21 ms on the same cores (docs/BENCHMARKS.md).
+    measured on the 2-core CPU (Dubins car, N = 1024): 33 -> 20-25 ms per iteration, 0.90x
+    native ``mujoco.rollout`` on the same cores in interleaved pairs (docs/BENCHMARKS.md).
 
     Called by the console entry point before JAX starts, never at import, and only for
     ``plan`` and ``mpc``. ``$MJX_MPPI_CPU_DEVICES`` sets the count (``1``: leave XLA as it is);
@@ -248,9 +248,9 @@ def _setup(args: argparse.Namespace):
             "shard_samples",
         )
     }
-    if overrides["shard_samples"] is None:
-        overrides["shard_samples"] = _shard_by_default(PlannerConfig.for_task(task, **{**overrides, "shard_samples": False}))
-    config = PlannerConfig.for_task(task, **overrides)
+    config = PlannerConfig.for_task(task, **{**overrides, "shard_samples": bool(overrides["shard_samples"])})
+    if overrides["shard_samples"] is None and _shard_by_default(config):
+        config = dataclasses.replace(config, shard_samples=True)
     mpc_config = None
     if args.command == "mpc":
         from mjx_mppi.mpc import MpcConfig

@@ -6,7 +6,8 @@ the host, and ``prepare_collision_model`` returns a copy of the scene with conta
 ``make_min_distance(mj_model, spec)`` returns a traceable function that computes the smallest
 robot x obstacle signed distance from the body poses in an ``mjx.Data``: closed-form
 distances for the geom-type pairs in ``EXACT_PAIRS`` (sphere, capsule, plane, ellipsoid-plane),
-the same numbers C MuJoCo's ``mj_geomDistance`` reports (tests/test_collision.py, 1e-5 m).
+the same numbers C MuJoCo's ``mj_geomDistance`` reports (tests/test_collision.py: within
+5e-5 m in float32, penetrations and parallel capsules included).
 
 Why not MJX's own collision pass (which this module used before): MJX collides every
 candidate pair with full contact frames and poses every geom, and the rollout only needs one

@@ -156,9 +156,9 @@ def warm_start(planner: Planner, state: PlannerState) -> PlannerState:
 def _mpc_step(planner: Planner):
     """One C-plant MPC step's device work as one compiled call: ``(state, qpos0, qvel0) ->
     (state after the K-loop, its diagnostics, the plan choice, updates run, the warm-started
-    state for the next step)``. Measured (H100, run A of docs/BENCHMARKS.md): the separate
-    optimize / choose / warm-start calls and their host reads cost 24.6 ms per K = 1 step
-    against 4.5 ms for the same work inside the compiled MJX episode."""
+    state for the next step)``. Measured on one H100 against the separate optimize / choose /
+    warm-start calls and host reads it replaced (docs/mpc_step_h100.json, Dubins, N = 1024):
+    15.95 -> 6.69 ms per K = 1 MPC step, 31.4 -> 22.8 ms per K = 10 step."""
 
     def step(state, qpos0, qvel0):
         state = state._replace(qpos0=qpos0, qvel0=qvel0)
