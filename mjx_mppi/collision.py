@@ -199,36 +199,19 @@ def make_pair_distances(mj_model: mujoco.MjModel, spec: ObstacleSpec) -> Callabl
     of every robot x obstacle geom pair (metres, negative when penetrating), in ``pairs(spec)``
     order, for the geom poses in ``data``.
 
-    Poses come from ``data.geom_xpos`` / ``data.geom_xmat``: run ``mjx.kinematics`` first if
+    Poses come from the bodies' ``data.xpos`` / ``data.xmat``: run ``mjx.kinematics`` first if
     qpos changed (after ``mjx.step`` with Euler or implicit integrators they describe the state
-    *before* the step). Geoms of static bodies (welded to the world, not mocap) are constants,
-    posed once here on the host with C MuJoCo's kinematics; sizes come from ``mj_model``.
-    Closed form for every pair in ``EXACT_PAIRS``: the distance C MuJoCo's ``mj_geomDistance``
-    reports (tests/test_collision.py). Traceable, no host sync; vmap it for a batch.
+    *before* the step). Only the geoms named in ``spec`` are posed, each from its body's pose and
+    its local offset: MJX's kinematics poses every geom, which measured as a third of a Dubins
+    rollout on the CPU when the step needs no geom pose itself. Geoms of static bodies (welded
+    to the world, not mocap) are constants, posed once here on the host with C MuJoCo's
+    kinematics; sizes come from ``mj_model``. Closed form for every pair in ``EXACT_PAIRS``: the
+    distance C MuJoCo's ``mj_geomDistance`` reports (tests/test_collision.py). Traceable, no
+    host sync; vmap it for a batch.
     """
     data = mujoco.MjData(mj_model)
     mujoco.mj_kinematics(mj_model, data)
-    static = mj_model.body_weldid[mj_model.geom_bodyid] == 0
     dtype = jnp.result_type(float)
-
-    def pose(d, g):
-        """World pose of geom g: a constant for static geoms; else from its body's pose and the
-        geom's local offset. Only the geoms named here are posed: MJX's kinematics poses every
-        geom, which measured as a third of a Dubins rollout on the CPU when the step needs no
-        geom pose itself."""
-        if static[g]:
-            return jnp.asarray(data.geom_xpos[g], dtype), jnp.asarray(data.geom_xmat[g].reshape(3, 3), dtype)
-        body = int(mj_model.geom_bodyid[g])
-        local_pos = np.asarray(mj_model.geom_pos[g], np.float64)
-        local_mat = np.zeros(9)
-        mujoco.mju_quat2Mat(local_mat, mj_model.geom_quat[g])
-        local_mat = local_mat.reshape(3, 3)
-        pos, mat = d.xpos[body], d.xmat[body]
-        if np.any(local_pos != 0):
-            pos = pos + mat @ jnp.asarray(local_pos, dtype)
-        if not np.array_equal(local_mat, np.eye(3)):
-            mat = mat @ jnp.asarray(local_mat, dtype)
-        return pos, mat
 
     groups = []
     order = []
@@ -238,15 +221,40 @@ def make_pair_distances(mj_model: mujoco.MjModel, spec: ObstacleSpec) -> Callabl
         order.extend(index)
     inverse = np.argsort(np.asarray(order))
 
-    def poses(d, geoms):
-        posed = [pose(d, g) for g in dict.fromkeys(geoms)]  # each distinct geom once
-        table = dict(zip(dict.fromkeys(geoms), posed))
-        return jnp.stack([table[g][0] for g in geoms]), jnp.stack([table[g][1] for g in geoms])
+    # Host-side, once per geom: a constant world pose (static body) or the body id and the
+    # geom's local frame, None where it is the identity (no multiply is traced for it).
+    frames = {}
+    for g in dict.fromkeys(spec.robot_geoms + spec.obstacle_geoms):
+        if mj_model.body_weldid[mj_model.geom_bodyid[g]] == 0:
+            frames[g] = ("static", jnp.asarray(data.geom_xpos[g], dtype), jnp.asarray(data.geom_xmat[g].reshape(3, 3), dtype))
+            continue
+        local_mat = np.zeros(9)
+        mujoco.mju_quat2Mat(local_mat, mj_model.geom_quat[g])
+        local_mat = local_mat.reshape(3, 3)
+        local_pos = np.asarray(mj_model.geom_pos[g], np.float64)
+        frames[g] = (int(mj_model.geom_bodyid[g]),
+                     jnp.asarray(local_pos, dtype) if np.any(local_pos != 0) else None,
+                     None if np.array_equal(local_mat, np.eye(3)) else jnp.asarray(local_mat, dtype))
+
+    def pose(d, g):
+        body, local_pos, local_mat = frames[g]
+        if body == "static":
+            return local_pos, local_mat
+        pos, mat = d.xpos[body], d.xmat[body]
+        if local_pos is not None:
+            pos = pos + mat @ local_pos
+        if local_mat is not None:
+            mat = mat @ local_mat
+        return pos, mat
 
     def distances(d: mjx.Data) -> jax.Array:
+        posed = {g: pose(d, g) for g in frames}  # each geom once, whatever groups it is in
         out = []
         for kinds, geoms, sizes in groups:
-            a, b = (_Geom(kind, *poses(d, g), size) for kind, g, size in zip(kinds, geoms, sizes))
+            a, b = (
+                _Geom(kind, jnp.stack([posed[x][0] for x in g]), jnp.stack([posed[x][1] for x in g]), size)
+                for kind, g, size in zip(kinds, geoms, sizes)
+            )
             out.append(_DISTANCE[kinds](a, b))
         dist = jnp.concatenate(out)
         return dist if np.array_equal(inverse, np.arange(inverse.size)) else dist[inverse]
