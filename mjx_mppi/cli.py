@@ -2,13 +2,11 @@
 
 ``mjx-mppi plan TASK``  trajectory optimisation on a task file or a bundled task name.
 ``mjx-mppi mpc TASK``   a receding-horizon closed-loop episode.
-``mjx-mppi bench``      the benchmarks of ``mjx_mppi.bench`` (``mjx-mppi bench --help``).
 ``mjx-mppi tasks``      list the bundled tasks.
 
 Compiled programs are kept in JAX's persistent compilation cache (``~/.cache/mjx_mppi/jax``,
 or ``$MJX_MPPI_COMPILATION_CACHE``; set it to ``off`` to disable), so a second run of the same
-plan skips most compilation (measured on the 2-core CPU: first ``mjx-mppi plan`` 12-15 s of
-compilation, 5.4 s with a warm cache). It is switched on in ``main``, never at import.
+plan skips most compilation (docs/BENCHMARKS.md). It is switched on in ``main``, never at import.
 
 Everything the user passes is validated (task, hyperparameters, output paths) before anything
 is compiled; a bad input exits with status 2 and a one-line message on stderr.
@@ -25,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mjx_mppi import devices
+from mjx_mppi.config import STEP_SIZE_POLICIES, MpcConfig, PlannerConfig
 from mjx_mppi.errors import ConfigError
 
 EXIT_BAD_INPUT = 2
@@ -64,8 +64,6 @@ def _defaults(config_class) -> dict:
 
 
 def _planner_options(parser: argparse.ArgumentParser) -> None:
-    from mjx_mppi.planner import STEP_SIZE_POLICIES, PlannerConfig
-
     d = _defaults(PlannerConfig)
 
     def default(name: str) -> str:
@@ -107,8 +105,6 @@ def _planner_options(parser: argparse.ArgumentParser) -> None:
 
 
 def _mpc_options(parser: argparse.ArgumentParser) -> None:
-    from mjx_mppi.mpc import MpcConfig
-
     d = _defaults(MpcConfig)
 
     def default(name: str) -> str:
@@ -169,7 +165,6 @@ def build_parser() -> argparse.ArgumentParser:
     _planner_options(mpc)
     _mpc_options(mpc)
     _output_options(mpc)
-    sub.add_parser("bench", help="benchmarks: rollouts, planner, closed loop (see `mjx-mppi bench --help`)", add_help=False)
     sub.add_parser("tasks", help="list the bundled tasks")
     return parser
 
@@ -185,44 +180,6 @@ def _enable_compilation_cache() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
-CPU_DEVICES_FLAG = "--xla_force_host_platform_device_count"
-
-
-def use_every_cpu_core() -> None:
-    """Give XLA's CPU backend one device per CPU core, so the planner can split its samples
-    across cores (``_shard_by_default``). XLA runs one vmapped rollout on about one core;
-    measured on the 2-core CPU (Dubins car, N = 1024): 33 -> 20-25 ms per iteration, 0.90x
-    native ``mujoco.rollout`` on the same cores in interleaved pairs (docs/BENCHMARKS.md).
-
-    Called by the console entry point before JAX starts, never at import, and only for
-    ``plan`` and ``mpc``. ``$MJX_MPPI_CPU_DEVICES`` sets the count (``1``: leave XLA as it is);
-    an ``XLA_FLAGS`` that already sets the count wins. Does nothing once JAX is imported (XLA
-    reads its flags when the backend starts) or where the backend is a GPU (the flag only
-    shapes the host platform).
-    """
-    flags = os.environ.get("XLA_FLAGS", "")
-    if CPU_DEVICES_FLAG in flags or "jax" in sys.modules:
-        return
-    requested = os.environ.get("MJX_MPPI_CPU_DEVICES", "")
-    if requested:
-        if not requested.isdigit() or int(requested) < 1:
-            raise CliError(f"MJX_MPPI_CPU_DEVICES must be a whole number >= 1, got {requested!r}")
-        count = int(requested)
-    else:
-        count = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    if count > 1:
-        os.environ["XLA_FLAGS"] = f"{flags} {CPU_DEVICES_FLAG}={count}".strip()
-
-
-def _shard_by_default(config) -> bool:
-    """Shard the samples when JAX runs on several CPU devices (``use_every_cpu_core``) and
-    N divides evenly among them."""
-    import jax
-
-    count = jax.device_count()
-    return jax.default_backend() == "cpu" and count > 1 and config.num_samples % count == 0
-
-
 def _progress(total: int, quiet: bool):
     from tqdm import tqdm
 
@@ -233,8 +190,8 @@ def _setup(args: argparse.Namespace):
     """Validate every input (paths, task, hyperparameters) and build the planner and recorder."""
     import dataclasses
 
-    from mjx_mppi.planner import Planner, PlannerConfig
-    from mjx_mppi.task import load_task
+    from mjx_mppi.planner import Planner
+    from mjx_mppi.task_file import load_task
 
     record_path = _check_output_path(args.record, "--record")
     json_path = _check_output_path(args.json, "--json")
@@ -249,12 +206,10 @@ def _setup(args: argparse.Namespace):
         )
     }
     config = PlannerConfig.for_task(task, **{**overrides, "shard_samples": bool(overrides["shard_samples"])})
-    if overrides["shard_samples"] is None and _shard_by_default(config):
+    if overrides["shard_samples"] is None and devices.shard_by_default(config.num_samples):
         config = dataclasses.replace(config, shard_samples=True)
     mpc_config = None
     if args.command == "mpc":
-        from mjx_mppi.mpc import MpcConfig
-
         mpc_config = MpcConfig.for_task(
             task, max_steps=args.max_steps, goal_tolerance=args.goal_tolerance, plant=args.plant
         )
@@ -333,7 +288,7 @@ def run_plan(args: argparse.Namespace) -> dict:
     task, planner, _, recorder, json_path = _setup(args)
     config = planner.config
     t0 = time.perf_counter()
-    state = planner.initial_state()
+    state = planner.init()
     chunks = []
     interrupted = False
     try:
@@ -353,7 +308,7 @@ def run_plan(args: argparse.Namespace) -> dict:
     if not chunks:
         raise KeyboardInterrupt
     diagnostics = type(chunks[0])(*(np.concatenate(field) for field in zip(*chunks)))
-    result = planner.finalize(state, diagnostics, len(diagnostics.free_energy))
+    result = planner.result(planner.summarize(state, diagnostics, len(diagnostics.free_energy)), state)
     elapsed = time.perf_counter() - t0
 
     summary = {
@@ -440,16 +395,12 @@ def _print_mpc_summary(summary: dict) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["bench"]:
-        from mjx_mppi.bench import main as bench_main
-
-        return bench_main(argv[1:])
     args = build_parser().parse_args(argv)
     if args.command in ("plan", "mpc"):
         _enable_compilation_cache()
     try:
         if args.command == "tasks":
-            from mjx_mppi.task import bundled_tasks
+            from mjx_mppi.task_file import bundled_tasks
 
             print("\n".join(bundled_tasks()))
             return 0
@@ -469,11 +420,11 @@ def main(argv: list[str] | None = None) -> int:
 
 def console_main() -> int:
     """The ``mjx-mppi`` console script: ``main`` with every CPU core in use for ``plan`` and
-    ``mpc`` (``use_every_cpu_core``)."""
+    ``mpc`` (``devices.use_every_cpu_core``)."""
     argv = sys.argv[1:]
     if argv[:1] in (["plan"], ["mpc"]):
         try:
-            use_every_cpu_core()
+            devices.use_every_cpu_core()
         except ConfigError as exc:
             print(f"mjx-mppi: error: {exc}", file=sys.stderr)
             return EXIT_BAD_INPUT

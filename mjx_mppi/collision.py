@@ -452,3 +452,14 @@ def _geom_label(geom: int, geom_names: list[str]) -> str:
 def _did_you_mean(name: str, candidates: list[str]) -> str:
     close = difflib.get_close_matches(name, [c for c in candidates if c], n=3)
     return f" (did you mean {', '.join(map(repr, close))}?)" if close else ""
+
+
+def host_clearance(model: mujoco.MjModel, data: mujoco.MjData, spec: ObstacleSpec | None) -> float:
+    """Smallest robot-obstacle signed distance in C MuJoCo (``mj_geomDistance``), for the
+    kinematics in ``data``; inf without obstacles."""
+    if spec is None:
+        return math.inf
+    fromto = np.zeros(6)
+    return min(
+        mujoco.mj_geomDistance(model, data, g1, g2, 1e3, fromto) for g1 in spec.robot_geoms for g2 in spec.obstacle_geoms
+    )

@@ -47,31 +47,54 @@ class Rollout(NamedTuple):
     feasible: Any
 
 
-def quadratic_cost(task: Task):
-    """The task's quadratic cost as a function of a ``Trajectory`` (see ``mjx_mppi.task``)."""
+def mjx_step(task: Task, model, data, controls):
+    """One MJX step of ``data`` under decision controls (nu,): ``(next data, applied controls)``.
+
+    The controls are applied as the task says (``Task.applied_controls``) and assembled into
+    the full ``ctrl`` (``Task.full_controls``); the rollout and the MJX plant both step here.
+    """
+    from mujoco import mjx
+
+    applied = task.applied_controls(controls)
+    return mjx.step(model, data.replace(ctrl=task.full_controls(applied))), applied
+
+
+def make_geometry(task: Task):
+    """``geometry(data) -> (body position (3,), obstacle distance ())`` for the kinematics in
+    ``data`` (distance inf without obstacles)."""
     dtype = jnp.result_type(float)
-    c = {
-        k: jnp.asarray(getattr(task, k), dtype)
-        for k in (
-            "qpos_target",
-            "qvel_target",
-            "qpos_weight",
-            "qvel_weight",
-            "terminal_qpos_weight",
-            "terminal_qvel_weight",
-            "control_weight",
-        )
-    }
+    if task.obstacles is None:
+        return lambda data: (data.xpos[task.body_id], jnp.asarray(jnp.inf, dtype))
+    from mjx_mppi import collision
 
-    def cost(traj: Trajectory):
-        dq = traj.qpos[1:] - c["qpos_target"]
-        dv = traj.qvel[1:] - c["qvel_target"]
-        running = jnp.sum(dq**2 * c["qpos_weight"]) + jnp.sum(dv**2 * c["qvel_weight"])
-        terminal = jnp.sum(dq[-1] ** 2 * c["terminal_qpos_weight"]) + jnp.sum(dv[-1] ** 2 * c["terminal_qvel_weight"])
-        effort = jnp.sum(traj.controls**2 * c["control_weight"])
-        return running + terminal + effort
+    min_distance = collision.make_min_distance(task.mj_model, task.obstacles)
+    return lambda data: (data.xpos[task.body_id], min_distance(data))
 
-    return cost
+
+def _violation(task: Task, qpos, qvel, controls, cost, obstacle_distance):
+    """(violation bit mask, finite) of one rollout; qpos (T+1, nq), qvel (T+1, nv), controls
+    (T, nu) as sampled, cost (), obstacle_distance () over states 1..T."""
+    dtype = jnp.result_type(float)
+    q_lo, q_hi = jnp.asarray(task.qpos_lower, dtype), jnp.asarray(task.qpos_upper, dtype)
+    v_lo, v_hi = jnp.asarray(task.qvel_lower, dtype), jnp.asarray(task.qvel_upper, dtype)
+    lower, upper = jnp.asarray(task.ctrl_lower, dtype), jnp.asarray(task.ctrl_upper, dtype)
+    finite = jnp.isfinite(qpos).all() & jnp.isfinite(qvel).all() & jnp.isfinite(cost)
+    out_of_bounds = (
+        (qpos[1:] < q_lo).any() | (qpos[1:] > q_hi).any() | (qvel[1:] < v_lo).any() | (qvel[1:] > v_hi).any()
+    )
+    if task.control_bounds == "clip":
+        control_violation = jnp.asarray(False)
+    else:
+        control_violation = (controls < lower).any() | (controls > upper).any()
+    margin = task.obstacles.margin if task.obstacles is not None else 0.0
+    collided = obstacle_distance < margin if task.obstacles is not None else jnp.asarray(False)
+    violation = (
+        control_violation.astype(jnp.int32) * CONTROL_BOUND
+        + out_of_bounds.astype(jnp.int32) * STATE_BOUND
+        + (~finite).astype(jnp.int32) * NON_FINITE
+        + (collided & finite).astype(jnp.int32) * COLLISION
+    )
+    return violation, finite
 
 
 def make_single_rollout(task: Task):
@@ -81,41 +104,21 @@ def make_single_rollout(task: Task):
     """
     from mujoco import mjx
 
-    if task.obstacles is not None:
-        from mjx_mppi import collision
-
-        min_distance = collision.make_min_distance(task.mj_model, task.obstacles)
-
     model = task.mjx_model
     dtype = jnp.result_type(float)
     template = mjx.make_data(model)
-    decision = jnp.asarray(task.decision_actuators)
-    ctrl_fixed = jnp.asarray(task.ctrl_fixed, dtype)
-    lower, upper = jnp.asarray(task.ctrl_lower, dtype), jnp.asarray(task.ctrl_upper, dtype)
-    q_lo, q_hi = jnp.asarray(task.qpos_lower, dtype), jnp.asarray(task.qpos_upper, dtype)
-    v_lo, v_hi = jnp.asarray(task.qvel_lower, dtype), jnp.asarray(task.qvel_upper, dtype)
-    cost_fn = task.custom_cost or quadratic_cost(task)
-    body = task.body_id
-    obstacles = task.obstacles
-    clip = task.control_bounds == "clip"
-
+    geometry = make_geometry(task)
     # With Euler and implicit integrators mjx.step runs forward dynamics once, at the current
     # state, before integrating: the body and geom poses it leaves in `data` describe the
     # pre-step state, so they are reused and only the final state needs its own pass. RK4's
     # last stage leaves them at an intermediate state, so there every state gets its own pass.
     pre_step_valid = task.mj_model.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4
 
-    def geometry(data):
-        """(body position (3,), obstacle distance) of the state in `data`, after kinematics."""
-        distance = min_distance(data) if obstacles is not None else jnp.asarray(jnp.inf, dtype)
-        return data.xpos[body], distance
-
     def fresh_geometry(data):
         return geometry(mjx.kinematics(model, data))
 
     def step(data, u):
-        applied = jnp.clip(u, lower, upper) if clip else u
-        data = mjx.step(model, data.replace(ctrl=ctrl_fixed.at[decision].set(applied)))
+        data, applied = mjx_step(task, model, data, u)
         pos, distance = geometry(data) if pre_step_valid else fresh_geometry(data)
         return data, (data.qpos, data.qvel, applied, pos, distance)
 
@@ -132,32 +135,15 @@ def make_single_rollout(task: Task):
             pos = jnp.concatenate([fresh_geometry(data)[0][None], pos])
         qpos = jnp.concatenate([data.qpos[None], qpos])
         qvel = jnp.concatenate([data.qvel[None], qvel])
-        body_pos = pos
-        if obstacles is not None:
-            # dist covers states 1..T: the start state is not a decision.
-            obstacle_distance = jnp.min(dist)
-            collided = obstacle_distance < obstacles.margin
-        else:
-            obstacle_distance = jnp.asarray(jnp.inf, dtype)
-            collided = jnp.asarray(False)
-        traj = Trajectory(qpos=qpos, qvel=qvel, controls=applied, body_pos=body_pos)
-        cost = cost_fn(traj)
-        finite = jnp.isfinite(qpos).all() & jnp.isfinite(qvel).all() & jnp.isfinite(cost)
-        out_of_bounds = (
-            (qpos[1:] < q_lo).any() | (qpos[1:] > q_hi).any() | (qvel[1:] < v_lo).any() | (qvel[1:] > v_hi).any()
-        )
-        control_violation = jnp.asarray(False) if clip else ((controls < lower).any() | (controls > upper).any())
-        violation = (
-            control_violation.astype(jnp.int32) * CONTROL_BOUND
-            + out_of_bounds.astype(jnp.int32) * STATE_BOUND
-            + (~finite).astype(jnp.int32) * NON_FINITE
-            + (collided & finite).astype(jnp.int32) * COLLISION
-        )
+        # dist covers states 1..T: the start state is not a decision.
+        obstacle_distance = jnp.min(dist) if task.obstacles is not None else jnp.asarray(jnp.inf, dtype)
+        cost = task.cost(Trajectory(qpos=qpos, qvel=qvel, controls=applied, body_pos=pos))
+        violation, finite = _violation(task, qpos, qvel, controls, cost, obstacle_distance)
         return Rollout(
             qpos=qpos,
             qvel=qvel,
             controls=applied,
-            body_pos=body_pos,
+            body_pos=pos,
             obstacle_distance=obstacle_distance,
             cost=jnp.where(finite, cost, jnp.inf),
             violation=violation,
@@ -171,7 +157,8 @@ def make_rollout(task: Task):
     """The batched, jitted rollout ``(N, T, nu) controls -> Rollout`` from the task's start.
 
     Optional keyword arguments ``qpos0 (nq,)`` and ``qvel0 (nv,)`` start elsewhere (MPC)
-    without recompiling.
+    without recompiling. ``rollout.batched`` is the unjitted ``vmap`` for use inside other
+    programs (the planner's update).
     """
     single = make_single_rollout(task)
     batched = jax.vmap(single, in_axes=(0, None, None))

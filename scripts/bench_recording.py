@@ -24,9 +24,9 @@ import mujoco
 import numpy as np
 
 from mjx_mppi.bench import machine_info
-from mjx_mppi.planner import Planner, PlannerConfig
+from mjx_mppi import Planner, PlannerConfig
 from mjx_mppi.record import Recorder
-from mjx_mppi.task import load_task
+from mjx_mppi import load_task
 
 
 def timed(fn, repeats: int) -> float:
@@ -55,7 +55,7 @@ def main(argv=None) -> dict:
     sizes = []
 
     def run(planner):
-        state, diagnostics = planner.optimize(planner.initial_state())
+        state, diagnostics = planner.optimize(planner.init())
         jax.block_until_ready(diagnostics)
         return diagnostics
 

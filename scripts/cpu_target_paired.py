@@ -31,14 +31,14 @@ def main() -> None:
     import numpy as np
 
     from mjx_mppi.bench import NativeRollout, _controls, machine_info
-    from mjx_mppi.planner import Planner, PlannerConfig
-    from mjx_mppi.task import load_task
+    from mjx_mppi import Planner, PlannerConfig
+    from mjx_mppi import load_task
 
     task = load_task("dubins_car")
     config = PlannerConfig.for_task(task, num_samples=1024, iterations=10, tolerance=0.0, step_size="mppi",
                                     shard_samples=jax.device_count() > 1)
     planner = Planner(task, config)
-    state, _ = planner.update(planner.initial_state())
+    state, _ = planner.update(planner.init())
     jax.block_until_ready(state)
     native = NativeRollout(task)
     full = native.full_controls(np.asarray(_controls(task, 1024), np.float64))

@@ -21,9 +21,9 @@ import json
 import numpy as np
 
 import mjx_mppi
-from mjx_mppi.mpc import MpcConfig, run_mpc
-from mjx_mppi.planner import Planner, PlannerConfig
-from mjx_mppi.task import load_task
+from mjx_mppi import MpcConfig, run_mpc
+from mjx_mppi import Planner, PlannerConfig
+from mjx_mppi import load_task
 
 
 def main() -> None:

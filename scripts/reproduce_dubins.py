@@ -70,10 +70,10 @@ from tqdm import tqdm
 import draw_dubins_scene as scene
 from mjx_mppi.bench import machine_info
 from mjx_mppi.families import LogNormalMixtureFamily
-from mjx_mppi.mpc import MpcConfig, MpcResult, run_mpc
-from mjx_mppi.planner import Planner, PlannerConfig
-from mjx_mppi.rollout import make_rollout
-from mjx_mppi.task import load_task
+from mjx_mppi import MpcConfig, MpcResult, run_mpc
+from mjx_mppi import Planner, PlannerConfig
+from mjx_mppi import make_rollout
+from mjx_mppi import load_task
 
 REPO = Path(__file__).resolve().parents[1]
 # Log-MPPI's log-normal spread (see the module docstring): the authors' default, variance-matched.

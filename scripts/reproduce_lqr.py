@@ -57,8 +57,9 @@ from tqdm import tqdm
 from lqr_linear_rollout import make_linear_rollout
 from mjx_mppi.bench import machine_info
 from mjx_mppi import baselines
-from mjx_mppi.planner import Planner, PlannerConfig, lipschitz_constant
-from mjx_mppi.task import load_task
+from mjx_mppi import Planner, PlannerConfig
+from mjx_mppi.step_size import lipschitz_constant
+from mjx_mppi import load_task
 
 REPO = Path(__file__).resolve().parents[1]
 NUM_SAMPLES = 1000
@@ -135,7 +136,8 @@ def verify_linear_rollout(task, qp, linear_rollout, *, seed: int) -> dict:
     MuJoCo clamps ctrl to ctrlrange while the linear model does not, and both reject the sample
     anyway. Then ``VERIFY_ITERATIONS`` planner updates from the same seed must give the same means.
     """
-    from mjx_mppi.rollout import CONTROL_BOUND, make_rollout
+    from mjx_mppi import make_rollout
+    from mjx_mppi.rollout import CONTROL_BOUND
 
     rng = np.random.default_rng(seed)
     # Spreads chosen so that about half the sequences are feasible and every violation kind occurs.
@@ -162,7 +164,7 @@ def verify_linear_rollout(task, qp, linear_rollout, *, seed: int) -> dict:
     means = []
     for rollout in (None, linear_rollout):
         planner = Planner(task, config, rollout=rollout)
-        state, info = planner.optimize(planner.initial_state(), num_iterations=VERIFY_ITERATIONS)
+        state, info = planner.optimize(planner.init(), num_iterations=VERIFY_ITERATIONS)
         means.append(np.concatenate([np.asarray(info.mean), np.asarray(state.theta)[None]]))
     mean_error = float(np.max(np.abs(means[0] - means[1])))
     report = dict(
@@ -192,7 +194,7 @@ def run_mppi(task, runs: list[Run], linear_rollout, iterations: int, seed: int, 
     the planner's L_Sigma.
     """
     planners = {run: Planner(task, config_for(run, seed), rollout=linear_rollout) for run in runs}
-    states = {run: planners[run].initial_state() for run in runs}
+    states = {run: planners[run].init() for run in runs}
     results = {}
     for adaptive in (False, True):
         group = [run for run in runs if (run.policy == "adaptive") == adaptive]

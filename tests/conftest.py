@@ -7,8 +7,8 @@ session-scoped and tests reuse their shapes.
 import jax
 import pytest
 
-from mjx_mppi.planner import Planner, PlannerConfig
-from mjx_mppi.task import load_task
+from mjx_mppi import Planner, PlannerConfig
+from mjx_mppi import load_task
 
 
 @pytest.fixture(scope="session")
@@ -18,7 +18,7 @@ def di_task():
 
 @pytest.fixture(scope="session")
 def di_rollout(di_task):
-    from mjx_mppi.rollout import make_rollout
+    from mjx_mppi import make_rollout
 
     return make_rollout(di_task)
 

@@ -13,7 +13,7 @@ import pytest
 
 from mjx_mppi.cli import main
 from mjx_mppi.errors import ConfigError
-from mjx_mppi.task import load_task, models_dir
+from mjx_mppi import load_task, models_dir
 
 DI = (models_dir() / "double_integrator.toml").read_text()
 DUBINS = (models_dir() / "dubins_car.toml").read_text()

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from mjx_mppi.task import load_task
+from mjx_mppi import load_task
 
 ROOT = Path(__file__).resolve().parent.parent
 V, DT, T = 4.0, 0.1, 20

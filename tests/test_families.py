@@ -8,7 +8,7 @@ from scipy.special import softmax
 
 from mjx_mppi.errors import HyperparameterError
 from mjx_mppi.families import GaussianFamily, LogNormalMixtureFamily
-from mjx_mppi.planner import Planner, PlannerConfig
+from mjx_mppi import Planner, PlannerConfig
 
 HORIZON, NU = 4, 2
 # Per-element parameters, so a broadcasting slip between them would show.
@@ -85,10 +85,10 @@ def nln_planner(di_task):
 
 
 def test_unit_step_is_the_weighted_mean_of_the_nln_samples(nln_planner, di_task):
-    state = nln_planner.initial_state(np.full((10, 1), -0.1))
+    state = nln_planner.init(np.full((10, 1), -0.1))
     new_state, info = nln_planner.update(state)
     _, sample_key, _ = jax.random.split(state.key, 3)  # the key split of Planner._update
-    u = np.asarray(nln_planner.family.sample(state.theta, sample_key, 64), np.float64)
+    u = np.asarray(state.family.sample(state.theta, sample_key, 64), np.float64)
     out = nln_planner.rollout(u, di_task.qpos0, di_task.qvel0)
     cost, feasible = np.asarray(out.cost, np.float64), np.asarray(out.feasible)
     assert 0 < feasible.sum() < len(feasible)
@@ -104,7 +104,7 @@ def test_the_family_plugs_into_the_planner_and_its_parameters_are_array_leaves(n
     assert np.all(d.status == 0) and np.all(np.isfinite(d.grad_norm)) and np.all(np.isfinite(d.lipschitz_estimate))
     assert result.cost <= np.min(d.best_sample_cost) + 1e-5
     # sigma_n, mu_ln, sigma_ln live in the state: another value reuses the compiled update.
-    state = nln_planner.initial_state()
+    state = nln_planner.init()
     nln_planner.update(state)
     compiled = nln_planner.update._cache_size()
     wider = LogNormalMixtureFamily.with_variance(0.6, 0.8, 10, 1)

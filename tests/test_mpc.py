@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from mjx_mppi.errors import HyperparameterError
-from mjx_mppi.mpc import MpcConfig, run_mpc, warm_start
-from mjx_mppi.planner import Planner, PlannerConfig
-from mjx_mppi.task import load_task, models_dir
+from mjx_mppi import MpcConfig, run_mpc
+from mjx_mppi import Planner, PlannerConfig
+from mjx_mppi import load_task, models_dir
 
 
 @pytest.fixture(scope="module")
@@ -17,9 +17,9 @@ def dubins_planner():
 
 def test_warm_start_shifts_the_mean_and_forgets_the_best_plan(small_planner):
     mean = np.arange(10, dtype=np.float64).reshape(10, 1) / 10
-    state = small_planner.initial_state(mean)
+    state = small_planner.init(mean)
     state, _ = small_planner.update(state)
-    shifted = warm_start(small_planner, state)
+    shifted = small_planner.warm_start(state)
     theta = np.asarray(state.theta)
     np.testing.assert_array_equal(np.asarray(shifted.theta)[:-1], theta[1:])
     np.testing.assert_array_equal(np.asarray(shifted.theta)[-1], theta[-1])
@@ -62,7 +62,7 @@ def test_goal_reached_stops_the_loop(small_planner):
 def test_no_feasible_plan_stops_without_applying_a_control():
     # Start inside a pillar: every sample collides, so the loop must stop at once.
     task = load_task(models_dir() / "dubins_car.toml")
-    from mjx_mppi.task import make_task
+    from mjx_mppi import make_task
 
     inside = make_task(
         task.mj_model,

@@ -8,17 +8,19 @@ from scipy.special import softmax
 
 from mjx_mppi.baselines import solve_qp
 from mjx_mppi.errors import HyperparameterError
-from mjx_mppi.planner import NO_FEASIBLE_SAMPLE, Planner, PlannerConfig, lipschitz_constant
+from mjx_mppi import Planner, PlannerConfig
+from mjx_mppi.datatypes import NO_FEASIBLE_SAMPLE
+from mjx_mppi.step_size import lipschitz_constant
 
 
 def samples_of(planner, state):
     """The samples an update draws from `state` (same key split as Planner._update)."""
     _, sample_key, _ = jax.random.split(state.key, 3)
-    return np.asarray(planner.family.sample(state.theta, sample_key, planner.config.num_samples), np.float64)
+    return np.asarray(state.family.sample(state.theta, sample_key, planner.config.num_samples), np.float64)
 
 
 def test_unit_step_with_sigma_over_tau_is_classical_mppi(small_planner, di_task):
-    state = small_planner.initial_state(np.full((10, 1), -0.1))
+    state = small_planner.init(np.full((10, 1), -0.1))
     new_state, info = small_planner.update(state)
     u = samples_of(small_planner, state)
     out = small_planner.rollout(u, di_task.qpos0, di_task.qvel0)
@@ -31,7 +33,7 @@ def test_unit_step_with_sigma_over_tau_is_classical_mppi(small_planner, di_task)
 
 
 def test_k_iterations_equal_k_single_updates_bitwise(small_planner):
-    state = small_planner.initial_state()
+    state = small_planner.init()
     looped, diagnostics = small_planner.optimize(state)
     single = state
     for k in range(small_planner.config.iterations):
@@ -58,7 +60,7 @@ def test_diagnostics_are_consistent(small_planner):
 def test_all_samples_infeasible_skips_the_update_without_nan(small_planner):
     # A mean far outside |u| <= 1: with sigma = 0.3 no sample is within the control bounds.
     start = np.full((10, 1), 5.0)
-    state = small_planner.initial_state(start)
+    state = small_planner.init(start)
     new_state, info = small_planner.update(state)
     assert int(info.status) == NO_FEASIBLE_SAMPLE and float(info.acceptance) == 0.0
     np.testing.assert_array_equal(np.asarray(new_state.theta), start.astype(np.float32))
@@ -71,7 +73,7 @@ def test_all_samples_infeasible_skips_the_update_without_nan(small_planner):
 
 
 def test_many_infeasible_iterations_keep_the_last_usable_plan(small_planner):
-    state, _ = small_planner.optimize(small_planner.initial_state())
+    state, _ = small_planner.optimize(small_planner.init())
     assert np.isfinite(float(state.best_cost))
     # Move the start outside the state bounds' reach: x0 = 4.9, v0 = 1 leaves [-5, 5] at once.
     stuck = state._replace(qpos0=state.qpos0 * 0 + 4.9, qvel0=state.qvel0 * 0 + 1.0)
@@ -103,7 +105,7 @@ def test_sampled_update_converges_to_the_closed_form_gaussian_tilt(di_task, di_q
     exact = gaussian_tilt(di_qp, mean.reshape(-1), sigma**2, tau)
     errors = []
     for seed in range(4):
-        state, info = planner.update(planner.initial_state(mean, seed=seed))
+        state, info = planner.update(planner.init(mean, seed=seed))
         assert float(info.acceptance) == 1.0
         errors.append(np.linalg.norm(np.asarray(state.theta).reshape(-1) - exact) / sigma)
     error = float(np.mean(errors))
@@ -183,6 +185,6 @@ def test_bad_hyperparameters_raise_before_compiling(changes, field):
 
 def test_diameter_policy_uses_theorem_2_bound(di_task):
     planner = Planner(di_task, PlannerConfig(num_samples=64, iterations=1, sigma=0.5, step_size="diameter"))
-    planner.initial_state()
+    planner.init()
     diameter_sq = 10 * 2.0**2 / 0.25
     assert planner.lipschitz == pytest.approx(max(1.0, diameter_sq / 4 - 1))

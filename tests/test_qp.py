@@ -5,7 +5,7 @@ import pytest
 
 from mjx_mppi.baselines import FeasibleSetProjection, lqr_qp, solve_qp
 from mjx_mppi.errors import TaskError
-from mjx_mppi.task import make_task, models_dir
+from mjx_mppi import make_task, models_dir
 
 
 def test_qp_objective_equals_rollout_cost(di_qp, di_rollout):

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from mjx_mppi.families import GaussianFamily
-from mjx_mppi.mpc import MpcConfig, run_mpc
-from mjx_mppi.planner import Planner, PlannerConfig
-from mjx_mppi.task import make_task, models_dir
+from mjx_mppi import MpcConfig, run_mpc
+from mjx_mppi import Planner, PlannerConfig
+from mjx_mppi import make_task, models_dir
 
 DI_XML = models_dir() / "double_integrator.xml"
 
@@ -51,13 +51,13 @@ def test_planner_state_stays_finite_under_random_hyperparameters(di_task):
     qvel0 = rng.uniform(-1, 1, (n, 1))
     means = rng.uniform(-1, 1, (n, 10, 1))
     keys = jax.random.split(jax.random.key(0), n)
-    states = jax.vmap(planner.init)(means, keys, eta, qpos0, qvel0)
+    states = jax.vmap(planner.make_state)(means, keys, eta, qpos0, qvel0)
     f32 = jnp.float32
     states = states._replace(
         family=GaussianFamily(sigma=jnp.broadcast_to(jnp.asarray(sigma, f32)[:, None, None], (n, 10, 1))),
         hyper=states.hyper._replace(temperature=jnp.asarray(tau, f32)),
     )
-    update = jax.jit(jax.vmap(planner._update))
+    update = jax.jit(jax.vmap(planner.update))
     for _ in range(3):
         states, info = update(states)
         assert np.isfinite(np.asarray(states.theta)).all()

@@ -22,9 +22,9 @@ from pathlib import Path
 
 import pytest
 
-from mjx_mppi.mpc import MpcConfig, run_mpc
-from mjx_mppi.planner import Planner, PlannerConfig
-from mjx_mppi.task import load_task
+from mjx_mppi import MpcConfig, run_mpc
+from mjx_mppi import Planner, PlannerConfig
+from mjx_mppi import load_task
 
 REPO = Path(__file__).resolve().parents[1]
 SEED = 0

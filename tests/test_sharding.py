@@ -13,8 +13,8 @@ import textwrap
 SCRIPT = textwrap.dedent(
     """
     import json, jax, numpy as np
-    from mjx_mppi.planner import Planner, PlannerConfig
-    from mjx_mppi.task import load_task
+    from mjx_mppi import Planner, PlannerConfig
+    from mjx_mppi import load_task
 
     assert jax.device_count() == 4, jax.devices()
     out = {}
@@ -24,10 +24,10 @@ SCRIPT = textwrap.dedent(
         for shard in (False, True):
             config = PlannerConfig.for_task(task, num_samples=64, iterations=5, seed=3, shard_samples=shard, **overrides)
             planner = Planner(task, config)
-            state, info = planner.optimize(planner.initial_state())
+            state, info = planner.optimize(planner.init())
             plans[shard] = dict(theta=np.asarray(state.theta).tolist(), free_energy=np.asarray(info.free_energy).tolist(),
                                 acceptance=np.asarray(info.acceptance).tolist(),
-                                sharding=str(planner._sample_sharding))
+                                sharding=str(planner.sample_sharding))
         out[name] = plans
     print(json.dumps(out))
     """
@@ -54,8 +54,8 @@ def test_sample_count_must_divide_across_devices():
     code = textwrap.dedent(
         """
         from mjx_mppi.errors import HyperparameterError
-        from mjx_mppi.planner import Planner, PlannerConfig
-        from mjx_mppi.task import load_task
+        from mjx_mppi import Planner, PlannerConfig
+        from mjx_mppi import load_task
         try:
             Planner(load_task("double_integrator"), PlannerConfig(num_samples=10, shard_samples=True))
         except HyperparameterError as e:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from mjx_mppi.errors import ConfigError, TaskError
-from mjx_mppi.task import bundled_tasks, load_task, make_task, models_dir
+from mjx_mppi import bundled_tasks, load_task, make_task, models_dir
 
 MODELS = models_dir()
 DI_XML = MODELS / "double_integrator.xml"
@@ -71,7 +71,7 @@ def test_fixed_control_actuator_is_held_and_not_a_decision(tmp_path):
 def test_custom_cost_replaces_the_quadratic_cost(di_task, tmp_path):
     import jax.numpy as jnp
 
-    from mjx_mppi.rollout import make_rollout
+    from mjx_mppi import make_rollout
 
     t = make_task(DI_XML, horizon=4, qpos0=[1.0], cost=lambda traj: jnp.sum(traj.qpos[1:, 0]))
     out = make_rollout(t)(np.zeros((1, 4, 1)))

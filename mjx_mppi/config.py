@@ -1,0 +1,156 @@
+"""Planner and closed-loop options: plain, immutable data, validated on construction.
+
+A config holds what the user chose; the planner and the MPC loop read it. Both classes
+raise ``HyperparameterError`` naming the field, the value and the fix, and ``for_task``
+merges a task file's ``[planner]`` / ``[mpc]`` defaults with keyword overrides. This module
+imports only the validators, so every layer (task files included) can use it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from mjx_mppi import validate
+from mjx_mppi.errors import HyperparameterError, TaskError
+
+STEP_SIZE_POLICIES = ("mppi", "fixed", "lipschitz", "diameter", "adaptive")
+PLANTS = ("mujoco", "mjx")
+
+
+def _merge(cls, defaults: Mapping[str, Any], overrides: Mapping[str, Any], kind: str):
+    """``cls(**defaults, **overrides)``, overrides of None keeping the default."""
+    fields = {f.name for f in dataclasses.fields(cls)}
+    for key in overrides:
+        if key not in fields:
+            raise HyperparameterError(f"unknown {kind} option {key!r}; options are {sorted(fields)}")
+    values = dict(defaults)
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    return cls(**values)
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerConfig:
+    """Planner hyperparameters, validated on construction (``HyperparameterError``).
+
+    num_samples: N rollouts per iteration (even when ``antithetic``).
+    iterations: K, the most inner updates per plan.
+    temperature: tau > 0.
+    sigma: sampling standard deviation > 0: a scalar, or one per (horizon step, actuator).
+    step_size: one of ``STEP_SIZE_POLICIES``.
+    eta: the step for ``step_size="fixed"``.
+    tolerance: stop when ``||grad F_hat||_P <= tolerance`` (0 never stops early).
+    antithetic: sample ``mu +- eps`` pairs.
+    seed: PRNG seed.
+    adaptive_min_step, adaptive_max_step: bounds on the adaptive step.
+    logged_samples: M samples per iteration kept in the trace for recordings (0: no trace).
+    curvature_diagnostic: report ``L_hat`` every iteration even when the step policy does not
+    need it (an (m, m) covariance and its eigendecomposition per iteration, so off by
+    default; ``adaptive`` always computes it).
+    shard_samples: split the N samples across all visible devices (``jax.devices()``, every
+    host's after ``jax.distributed.initialize``) with a ``NamedSharding`` along N; the
+    reductions over samples become cross-device. N must be a multiple of the device count.
+    """
+
+    num_samples: int = 1024
+    iterations: int = 10
+    temperature: float = 1.0
+    sigma: Any = 1.0
+    step_size: str = "mppi"
+    eta: float = 1.0
+    tolerance: float = 0.0
+    antithetic: bool = True
+    seed: int = 0
+    adaptive_min_step: float = 0.1
+    adaptive_max_step: float = 20.0
+    logged_samples: int = 0
+    curvature_diagnostic: bool = False
+    shard_samples: bool = False
+
+    def __post_init__(self):
+        for name, minimum in (("num_samples", 2), ("iterations", 1), ("seed", 0), ("logged_samples", 0)):
+            validate.integer(name, getattr(self, name), minimum)
+        for name in ("antithetic", "shard_samples", "curvature_diagnostic"):
+            validate.flag(name, getattr(self, name))
+        if self.antithetic and self.num_samples % 2:
+            raise HyperparameterError(
+                f"num_samples must be even with antithetic sampling (pairs mu +- eps), got "
+                f"{self.num_samples}; use {self.num_samples + 1} or antithetic=False"
+            )
+        for name in ("temperature", "eta", "adaptive_min_step", "adaptive_max_step"):
+            validate.finite(name, getattr(self, name), positive=True)
+        validate.finite("tolerance", self.tolerance, positive=True, allow_zero=True)
+        if self.adaptive_min_step > self.adaptive_max_step:
+            raise HyperparameterError(
+                f"adaptive_min_step ({self.adaptive_min_step}) must not exceed adaptive_max_step "
+                f"({self.adaptive_max_step})"
+            )
+        sigma = validate.real_array(self.sigma)
+        if sigma is None or not np.isfinite(sigma).all() or (sigma <= 0).any():
+            raise HyperparameterError(
+                f"sigma must be a finite number > 0 (or an array of them, one per step and actuator), "
+                f"got {self.sigma!r}"
+            )
+        validate.one_of("step_size", self.step_size, STEP_SIZE_POLICIES)
+
+    @classmethod
+    def for_task(cls, task, **overrides) -> "PlannerConfig":
+        """``task.planner_defaults`` (its file's ``[planner]``) with keyword overrides (None = keep)."""
+        return _merge(cls, task.planner_defaults, overrides, "planner")
+
+
+@dataclasses.dataclass(frozen=True)
+class MpcConfig:
+    """Receding-horizon options, validated on construction (``HyperparameterError``).
+
+    max_steps: the most MPC steps (plant steps).
+    goal_tolerance: success when ``||q[goal_coordinates] - q*[goal_coordinates]|| <= tol``.
+    goal_coordinates: qpos indices of the goal test (default: every qpos with a cost weight).
+    plant: ``"mujoco"`` (C MuJoCo, default) or ``"mjx"`` (one compiled episode).
+    """
+
+    max_steps: int = 100
+    goal_tolerance: float = 0.25
+    goal_coordinates: Sequence[int] | None = None
+    plant: str = "mujoco"
+
+    def __post_init__(self):
+        validate.integer("max_steps", self.max_steps, 1)
+        validate.finite("goal_tolerance", self.goal_tolerance, positive=True, allow_zero=True)
+        validate.one_of("plant", self.plant, PLANTS)
+        coords = self.goal_coordinates
+        if coords is not None:
+            if (
+                isinstance(coords, (str, bytes))
+                or not isinstance(coords, Sequence)
+                or not coords
+                or not all(isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in coords)
+            ):
+                raise HyperparameterError(f"goal_coordinates must be a non-empty list of qpos indices, got {coords!r}")
+            # A tuple, so the config is hashable (compiled episodes are cached by it).
+            object.__setattr__(self, "goal_coordinates", tuple(coords))
+
+    @classmethod
+    def for_task(cls, task, **overrides) -> "MpcConfig":
+        """``task.mpc_defaults`` (its file's ``[mpc]``) with keyword overrides (None = keep)."""
+        return _merge(cls, task.mpc_defaults, overrides, "MPC")
+
+
+def check_defaults(values: Mapping[str, Any], section: str, where: str) -> dict[str, Any]:
+    """Validate ``[planner]`` / ``[mpc]`` defaults now, so a bad one fails when the task is
+    built and names its source."""
+    config_class = {"planner": PlannerConfig, "mpc": MpcConfig}[section]
+    if not isinstance(values, Mapping):
+        raise TaskError(f"{where}: [{section}] must be a table, got {values!r}")
+    fields = {f.name for f in dataclasses.fields(config_class)}
+    for key in values:
+        if key not in fields:
+            raise TaskError(f"{where}: unknown key {key!r} in [{section}]; allowed keys are {sorted(fields)}")
+    try:
+        config_class(**values)
+    except HyperparameterError as exc:
+        raise TaskError(f"{where}: [{section}] {exc}") from None
+    return dict(values)

@@ -1,0 +1,157 @@
+"""The planner's data: its state, per-iteration diagnostics, the chosen plan, host results.
+
+Device-side types (``PlannerState``, ``IterationInfo``, ``PlanChoice``, ``StepInfo``) are
+NamedTuples of arrays, read and returned by jitted code; ``PlanResult`` is the host (numpy)
+form of a finished run. Status codes
+report faults inside jitted code instead of raising (MJPC's treatment of diverged rollouts).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import numpy as np
+
+# Per-iteration status codes.
+OK = 0
+NO_FEASIBLE_SAMPLE = 1  # every sample infeasible: update skipped, mean unchanged
+NON_FINITE_UPDATE = 2  # the step produced a non-finite mean: update skipped
+STATUS_NAMES = {OK: "ok", NO_FEASIBLE_SAMPLE: "no feasible sample", NON_FINITE_UPDATE: "non-finite update"}
+
+
+class Hyperparams(NamedTuple):
+    """Continuous hyperparameters as arrays (sweepable without recompiling)."""
+
+    temperature: jax.Array
+    step_size: jax.Array  # eta for the constant policies
+    tolerance: jax.Array
+    adaptive_min_step: jax.Array
+    adaptive_max_step: jax.Array
+
+
+class PlannerState(NamedTuple):
+    """Everything one planner update reads and writes.
+
+    theta: family parameters (for the Gaussian family, the mean (T, nu)).
+    family: the sampling family with its own hyperparameters (e.g. sigma).
+    key: PRNG key, split once per update.
+    qpos0 (nq,), qvel0 (nv,): the start state the rollouts begin at.
+    best_controls (T, nu), best_cost (): the best feasible control sequence evaluated so far.
+    iteration (): updates done.
+    converged (): the last update met the stopping rule.
+    """
+
+    theta: Any
+    family: Any
+    hyper: Hyperparams
+    key: jax.Array
+    qpos0: jax.Array
+    qvel0: jax.Array
+    best_controls: jax.Array
+    best_cost: jax.Array
+    iteration: jax.Array
+    converged: jax.Array
+
+
+class IterationInfo(NamedTuple):
+    """Diagnostics of one update (scalars unless noted), stacked with a leading K by ``optimize``.
+
+    free_energy: F_hat; mean_cost: cost of the mean sampled around (inf if it is not finite);
+    mean_feasible; best_sample_cost: best feasible sample cost this iteration (inf if none);
+    grad_norm: ||grad F_hat||_P; ess; acceptance; step_size: eta used; lipschitz_estimate:
+    L_hat from the tilted covariance (NaN unless the adaptive policy or
+    ``curvature_diagnostic`` asks for it); non_finite_samples: samples
+    whose rollout went non-finite (counted infeasible); status: see STATUS_NAMES;
+    mean (T, nu): the mean before the update. The trace fields are empty arrays unless
+    ``logged_samples > 0``: sample_positions (M, T+1, 3), sample_weights (M,),
+    sample_feasible (M,), weights (N,), mean_positions (T+1, 3).
+    """
+
+    free_energy: jax.Array
+    mean_cost: jax.Array
+    mean_feasible: jax.Array
+    best_sample_cost: jax.Array
+    grad_norm: jax.Array
+    ess: jax.Array
+    acceptance: jax.Array
+    step_size: jax.Array
+    lipschitz_estimate: jax.Array
+    non_finite_samples: jax.Array
+    status: jax.Array
+    mean: jax.Array
+    sample_positions: jax.Array
+    sample_weights: jax.Array
+    sample_feasible: jax.Array
+    weights: jax.Array
+    mean_positions: jax.Array
+
+
+class PlanChoice(NamedTuple):
+    """The plan picked from a state (device arrays): controls (T, nu), cost, feasible,
+    from_mean, body_pos (T+1, 3), and the final mean (T, nu) with its cost and feasibility."""
+
+    controls: jax.Array
+    cost: jax.Array
+    feasible: jax.Array
+    from_mean: jax.Array
+    body_pos: jax.Array
+    mean: jax.Array
+    mean_cost: jax.Array
+    mean_feasible: jax.Array
+
+
+class StepInfo(NamedTuple):
+    """One finished run of the K-loop (device arrays): the plan chosen, the diagnostics
+    (K, ...) of which the first ``iterations`` rows are filled, and whether the stopping rule
+    was met."""
+
+    choice: PlanChoice
+    diagnostics: IterationInfo
+    iterations: jax.Array
+    converged: jax.Array
+
+
+class PlanResult(NamedTuple):
+    """A finished run on the host, as numpy (``Planner.result``).
+
+    controls (T, nu): the plan (the decision actuators' controls); cost: its cost; feasible;
+    source: ``"mean"`` (the final mean) or ``"best_sample"`` (the best feasible sample seen);
+    iterations: updates run; converged: the stopping rule was met; final_mean (T, nu);
+    final_mean_cost; final_mean_feasible; body_pos (T+1, 3): the body's path under the plan;
+    diagnostics: ``IterationInfo`` trimmed to ``iterations`` rows; state: the
+    ``PlannerState`` after the run (to continue, or warm-started after an MPC step).
+    """
+
+    controls: np.ndarray
+    cost: float
+    feasible: bool
+    source: str
+    iterations: int
+    converged: bool
+    final_mean: np.ndarray
+    final_mean_cost: float
+    final_mean_feasible: bool
+    body_pos: np.ndarray
+    diagnostics: IterationInfo
+    state: Any
+
+    @classmethod
+    def from_step(cls, info: StepInfo, state) -> "PlanResult":
+        """The host form of ``info`` (one device transfer); ``state`` is kept as it is."""
+        info = jax.device_get(info)
+        choice, iterations = info.choice, int(info.iterations)
+        return cls(
+            controls=np.asarray(choice.controls),
+            cost=float(choice.cost),
+            feasible=bool(choice.feasible),
+            source="mean" if bool(choice.from_mean) else "best_sample",
+            iterations=iterations,
+            converged=bool(info.converged),
+            final_mean=np.asarray(choice.mean),
+            final_mean_cost=float(choice.mean_cost),
+            final_mean_feasible=bool(choice.mean_feasible),
+            body_pos=np.asarray(choice.body_pos),
+            diagnostics=jax.tree.map(lambda x: np.asarray(x)[:iterations], info.diagnostics),
+            state=state,
+        )

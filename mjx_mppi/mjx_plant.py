@@ -1,0 +1,111 @@
+"""The MJX plant: a whole closed-loop episode as one compiled program.
+
+The plant is MJX on the task's model, stepped with the same helper as the rollouts
+(``rollout.mjx_step``); each MPC step is the planner's public ``Planner.step`` inside a
+``while_loop`` over steps, so an episode makes no host round trip. The compiled episode is
+owned by this module: ``_EPISODES`` maps a planner (weakly, so it dies with the planner) to
+its compiled episodes by MPC config, and another episode of the same planner and config
+(seeds, repeats) compiles nothing; only the seed changes between them, and it is an input.
+"""
+
+from __future__ import annotations
+
+import time
+import weakref
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_mppi.config import MpcConfig
+from mjx_mppi.episode import (
+    GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, STEP_LIMIT, MpcResult, episode_result, goal_coordinates,
+    stop_reason,
+)
+from mjx_mppi.planner import Planner
+from mjx_mppi.rollout import make_geometry, mjx_step
+
+_EPISODES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _buffers(planner: Planner, max_steps: int) -> dict:
+    """Zeroed per-step outputs of an episode, (max_steps, ...) each."""
+    task, dtype = planner.task, jnp.result_type(float)
+    nq, nv, T = task.mj_model.nq, task.mj_model.nv, task.horizon
+    return dict(
+        qpos=jnp.zeros((max_steps, nq), dtype), qvel=jnp.zeros((max_steps, nv), dtype),
+        controls=jnp.zeros((max_steps, task.nu), dtype), body_pos=jnp.zeros((max_steps, 3), dtype),
+        plan_cost=jnp.zeros((max_steps,), dtype), plan_feasible=jnp.zeros((max_steps,), bool),
+        plan_body_pos=jnp.zeros((max_steps, T + 1, 3), dtype), acceptance=jnp.zeros((max_steps,), dtype),
+        iterations=jnp.zeros((max_steps,), jnp.int32), clearance=jnp.zeros((max_steps,), dtype),
+    )
+
+
+def make_episode(planner: Planner, config: MpcConfig):
+    """``episode(state, plant) -> (steps run, stop code, buffers)``, traceable: MPC steps in a
+    ``while_loop`` until the goal, the step limit, no feasible plan or a non-finite plant."""
+    from mujoco import mjx
+
+    task = planner.task
+    model = task.mjx_model
+    coords = jnp.asarray(goal_coordinates(task, config))
+    target = jnp.asarray(task.qpos_target, jnp.result_type(float))[coords]
+    geometry = make_geometry(task)
+
+    def body(carry):
+        step, _, stop, state, plant, buffers = carry
+        controls, next_state, info = planner.step(state, plant.qpos, plant.qvel)
+        choice, ran = info.choice, info.iterations
+        infeasible = ~choice.feasible
+        stepped, applied = mjx_step(task, model, plant, controls[0])
+        plant = jax.tree.map(lambda new, old: jnp.where(infeasible, old, new), stepped, plant)
+        rows = jnp.arange(info.diagnostics.acceptance.shape[0]) < ran
+        pos, clearance = geometry(mjx.kinematics(model, plant))
+        values = dict(
+            qpos=plant.qpos, qvel=plant.qvel, controls=applied, body_pos=pos,
+            plan_cost=choice.cost, plan_feasible=choice.feasible, plan_body_pos=choice.body_pos,
+            acceptance=jnp.sum(jnp.where(rows, info.diagnostics.acceptance, 0.0)) / jnp.maximum(ran, 1),
+            iterations=ran.astype(jnp.int32), clearance=clearance,
+        )
+        buffers = {k: buffers[k].at[step].set(values[k]) for k in buffers}
+        reached = jnp.linalg.norm(plant.qpos[coords] - target) <= config.goal_tolerance
+        non_finite = ~jnp.isfinite(plant.qpos).all()
+        stop = jnp.where(infeasible, NO_FEASIBLE_PLAN,
+                         jnp.where(non_finite, NON_FINITE_PLANT, jnp.where(reached, GOAL_REACHED, STEP_LIMIT)))
+        return step + jnp.where(infeasible, 0, 1), stop != STEP_LIMIT, stop, next_state, plant, buffers
+
+    def episode(state, plant):
+        init = (jnp.asarray(0), jnp.asarray(False), jnp.asarray(STEP_LIMIT), state, plant, _buffers(planner, config.max_steps))
+        steps, _, stop, _, _, buffers = jax.lax.while_loop(lambda c: (c[0] < config.max_steps) & ~c[1], body, init)
+        return steps, stop, buffers
+
+    return episode
+
+
+def run_mjx_episode(planner: Planner, config: MpcConfig, *, seed: int | None = None) -> MpcResult:
+    """One episode on the MJX plant (``run_mpc(..., MpcConfig(plant="mjx"))``)."""
+    from mujoco import mjx
+
+    task = planner.task
+    dtype = jnp.result_type(float)
+    state = planner.init(seed=seed)
+    plant = mjx.make_data(task.mjx_model).replace(qpos=jnp.asarray(task.qpos0, dtype), qvel=jnp.asarray(task.qvel0, dtype))
+    t0 = time.perf_counter()
+    compiled = _EPISODES.setdefault(planner, {})
+    if config not in compiled:
+        compiled[config] = jax.jit(make_episode(planner, config)).lower(state, plant).compile()
+    compile_time = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    steps, stop, buffers = compiled[config](state, plant)
+    jax.block_until_ready(buffers)
+    wall_time = time.perf_counter() - t0
+    steps, stop = int(steps), int(stop)
+    b = {k: np.asarray(v)[:steps] for k, v in buffers.items()}
+    start_pos = np.asarray(make_geometry(task)(mjx.kinematics(task.mjx_model, plant))[0])
+    columns = dict(b, qpos=[task.qpos0, *b["qpos"]], qvel=[task.qvel0, *b["qvel"]], body_pos=[start_pos, *b["body_pos"]],
+                   step_time=np.full(steps, wall_time / max(steps, 1)))
+    # The stop code is set at the step that ended the episode: a goal or a non-finite plant
+    # after applying step `steps - 1`, no feasible plan before applying step `steps`.
+    at = steps if stop == NO_FEASIBLE_PLAN else steps - 1
+    return episode_result(task, columns, success=stop == GOAL_REACHED, reason=stop_reason(stop, at, config),
+                          wall_time=wall_time, compile_time=compile_time)

@@ -1,0 +1,137 @@
+"""Task files: a TOML file beside an MJCF model, and the bundled tasks in ``models/``.
+
+Schema (every key optional unless marked; unknown keys are errors)::
+
+    model = "scene.xml"          # required: MJCF path, relative to the task file
+    horizon = 10                 # required: T, number of control steps
+    body = "car"                 # body whose path is drawn and whose geoms meet obstacles
+    [fixed_controls]  forward = 4.0      # actuators held at a value: not decision variables
+    [start]     qpos = [...], qvel = [...]                  # default: the model's qpos0, zeros
+    [cost]      qpos_target, qvel_target, qpos_weight, qvel_weight,
+                terminal_qpos_weight, terminal_qvel_weight  # length nq / nv
+                control_weight                              # length = number of decision actuators
+    [bounds]    qpos_lower, qpos_upper, qvel_lower, qvel_upper  (inf allowed)
+                controls = "reject" | "clip"
+    [obstacles] geoms = [names], prefixes = [name prefixes], margin = 0.0
+    [planner]   defaults for the planner (see ``mjx_mppi.config.PlannerConfig``)
+    [mpc]       defaults for the receding-horizon loop (see ``mjx_mppi.config.MpcConfig``)
+
+Every field is validated by ``mjx_mppi.task.make_task``, whose ``TaskError`` names the file.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from mjx_mppi.errors import TaskError
+from mjx_mppi.config import check_defaults
+from mjx_mppi.task import BOUND_VECTORS, COST_VECTORS, CostFn, Task, make_task
+
+SCHEMA: dict[str | None, set[str]] = {
+    None: {"model", "horizon", "body", "fixed_controls", "start", "cost", "bounds", "obstacles", "planner", "mpc"},
+    "start": {"qpos", "qvel"},
+    "cost": set(COST_VECTORS),
+    "bounds": {*BOUND_VECTORS, "controls"},
+    "obstacles": {"geoms", "prefixes", "margin"},
+}
+
+# make_task's argument for each task-file key that is not named alike.
+_ARGUMENT = {
+    ("start", "qpos"): "qpos0",
+    ("start", "qvel"): "qvel0",
+    ("bounds", "controls"): "control_bounds",
+    ("obstacles", "geoms"): "obstacle_geoms",
+    ("obstacles", "prefixes"): "obstacle_prefixes",
+    ("obstacles", "margin"): "obstacle_margin",
+}
+
+
+def models_dir() -> Path:
+    """The folder of bundled models (installed as the package ``mjx_mppi.models``)."""
+    import importlib.resources
+
+    try:
+        return Path(str(importlib.resources.files("mjx_mppi.models")))
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parent.parent / "models"
+
+
+def bundled_tasks() -> list[str]:
+    """Names of the bundled tasks, loadable with ``load_task(name)``."""
+    return sorted(p.stem for p in models_dir().glob("*.toml"))
+
+
+def resolve_task_path(name_or_path: str | Path) -> Path:
+    """Map a bundled task name or a path to a task file, raising ``TaskError`` if missing."""
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists() or path.parent != Path("."):
+        if not path.is_file():
+            raise TaskError(
+                f"task file {str(path)!r} does not exist; pass an existing .toml task file or "
+                f"one of the bundled task names {bundled_tasks()}"
+            )
+        return path
+    bundled = models_dir() / f"{path.name}.toml"
+    if not bundled.is_file():
+        raise TaskError(
+            f"unknown task {str(name_or_path)!r}: not a file and not a bundled task; "
+            f"bundled tasks are {bundled_tasks()}"
+        )
+    return bundled
+
+
+def load_task(name_or_path: str | Path, *, cost: CostFn | None = None) -> Task:
+    """Load a task from a TOML file, or a bundled task by name (e.g. ``"double_integrator"``).
+
+    ``cost`` optionally replaces the file's quadratic cost with a JAX function of a
+    ``Trajectory`` returning a scalar.
+    """
+    path = resolve_task_path(name_or_path)
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise TaskError(f"{path}: not valid TOML ({exc}); fix the syntax of the task file") from None
+    where = str(path)
+    _check_keys(raw, where)
+    if "model" not in raw:
+        raise TaskError(f"{where}: missing required key 'model' (the MJCF file, relative to the task file)")
+    if not isinstance(raw["model"], str):
+        raise TaskError(f"{where}: 'model' must be a string path to an MJCF file, got {raw['model']!r}")
+    if "horizon" not in raw:
+        raise TaskError(f"{where}: missing required key 'horizon' (number of control steps T)")
+    planner = check_defaults(raw.get("planner", {}), "planner", where)
+    mpc = check_defaults(raw.get("mpc", {}), "mpc", where)
+    arguments: dict[str, Any] = {}
+    for section in ("start", "cost", "bounds", "obstacles"):
+        for key, value in raw.get(section, {}).items():
+            arguments[_ARGUMENT.get((section, key), key)] = value
+    return make_task(
+        path.parent / raw["model"],
+        horizon=raw["horizon"],
+        body=raw.get("body"),
+        fixed_controls=raw.get("fixed_controls"),
+        cost=cost,
+        planner_defaults=planner,
+        mpc_defaults=mpc,
+        name=path.stem,
+        source=where,
+        **arguments,
+    )
+
+
+def _check_keys(raw: Mapping[str, Any], where: str) -> None:
+    """Unknown keys and non-table sections, named with the allowed keys."""
+    for key in raw:
+        if key not in SCHEMA[None]:
+            raise TaskError(f"{where}: unknown key {key!r}; allowed top-level keys are {sorted(SCHEMA[None])}")
+    for section in ("start", "cost", "bounds", "obstacles", "planner", "mpc", "fixed_controls"):
+        if section in raw and not isinstance(raw[section], dict):
+            raise TaskError(f"{where}: [{section}] must be a table, got {raw[section]!r}")
+    for section, allowed in SCHEMA.items():
+        for key in raw.get(section, {}) if section is not None else ():
+            if key not in allowed:
+                raise TaskError(f"{where}: unknown key {key!r} in [{section}]; allowed keys are {sorted(allowed)}")

@@ -1,0 +1,82 @@
+"""Validators for user input, shared by every config and task field.
+
+Each checks one value where it enters the library and raises the given ``ConfigError``
+subclass with a message naming the field, the value received and what was expected, so the
+fix is in the message (diffrax/equinox style). Nothing here imports JAX.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from mjx_mppi.errors import ConfigError, HyperparameterError
+
+
+def is_number(value: Any) -> bool:
+    """A real number that is not a bool (``True`` is an int in Python, never a number here)."""
+    return not isinstance(value, bool) and isinstance(value, (int, float, np.integer, np.floating))
+
+
+def integer(name: str, value: Any, minimum: int, error: type[ConfigError] = HyperparameterError) -> int:
+    """``value`` as an int ``>= minimum``; bools, floats and strings are refused."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise error(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def finite(
+    name: str, value: Any, *, positive: bool = False, allow_zero: bool = False,
+    error: type[ConfigError] = HyperparameterError,
+) -> float:
+    """``value`` as a finite float; with ``positive``, ``> 0`` (``>= 0`` with ``allow_zero``)."""
+    ok = is_number(value) and math.isfinite(value)
+    if ok and positive:
+        ok = value > 0 or (allow_zero and value == 0)
+    if not ok:
+        bound = (" >= 0" if allow_zero else " > 0") if positive else ""
+        raise error(f"{name} must be a finite number{bound}, got {value!r}")
+    return float(value)
+
+
+def flag(name: str, value: Any, error: type[ConfigError] = HyperparameterError) -> bool:
+    """``value`` as a bool; 0/1 and strings are refused."""
+    if not isinstance(value, bool):
+        raise error(f"{name} must be true or false, got {value!r}")
+    return value
+
+
+def one_of(name: str, value: Any, options: Sequence[str], error: type[ConfigError] = HyperparameterError) -> str:
+    """``value`` if it is one of ``options``."""
+    if not isinstance(value, str) or value not in options:
+        raise error(f"{name} must be one of {list(options)}, got {value!r}")
+    return value
+
+
+def real_array(value: Any) -> np.ndarray | None:
+    """``value`` as a float64 array if every element is a real number, else None.
+
+    Strings and booleans are refused even inside lists (``np.asarray(["2.5"], float)`` would
+    read the string as a number, and ``[True, 1]`` as integers); ragged nesting is refused.
+    """
+    if isinstance(value, (str, bytes, bool)):
+        return None
+    try:
+        elements = np.asarray(value, dtype=object)
+    except (TypeError, ValueError):
+        return None
+    if not all(is_number(v) for v in elements.reshape(-1)):
+        return None
+    return elements.astype(np.float64)
+
+
+def vector(name: str, value: Any, length: int, error: type[ConfigError] = HyperparameterError) -> np.ndarray:
+    """``value`` as a finite float64 vector of shape (length,)."""
+    array = real_array(value)
+    if array is None or array.shape != (length,) or not np.isfinite(array).all():
+        shape = "not numeric" if array is None else f"shape {array.shape}"
+        raise error(f"{name} must be a finite vector of {length} numbers, got {shape}; pass one value per coordinate")
+    return array
