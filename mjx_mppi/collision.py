@@ -1,36 +1,14 @@
-"""Robot-obstacle signed distances for hard feasibility, in closed form from MJX kinematics.
+"""Obstacle selection and validation for hard feasibility: which robot geoms are checked
+against which obstacle geoms, and the scene the rollout steps.
 
 A task names its obstacle geoms and its robot body; ``resolve_obstacles`` checks them once, on
-the host, and ``prepare_collision_model`` returns a copy of the scene with contacts off, so
-``mjx.step`` runs no collision pass at all (constraints are off too: no contact could act).
-``make_min_distance(mj_model, spec)`` returns a traceable function that computes the smallest
-robot x obstacle signed distance from the body poses in an ``mjx.Data``: closed-form
-distances for the geom-type pairs in ``EXACT_PAIRS`` (sphere, capsule, plane, ellipsoid-plane),
-the same numbers C MuJoCo's ``mj_geomDistance`` reports (tests/test_collision.py: within
-5e-5 m in float32, penetrations and parallel capsules included).
-
-Why not MJX's own collision pass (which this module used before): MJX collides every
-candidate pair with full contact frames and poses every geom, and the rollout only needs one
-number per state. Measured on the Dubins car (10 pillars, N = 1024, T = 20, 2-core CPU): the
-collision pass and the geom poses were ~40% of the rollout (41 -> 26 ms without them; the
-closed form here adds ~1-3 ms). Geoms of static bodies (welded to the world, not mocap) are
-posed once on the host; only the moving geoms are posed per state, from their body's pose.
-
-The pose convention: ``mjx.step`` with Euler, implicit or implicitfast runs kinematics before
-integrating, so after a step the body poses describe the state *before* it, and the last state
-of a rollout needs its own ``mjx.kinematics`` pass. (RK4 leaves the poses of its last stage,
-which is neither state: there every state needs its own pass.) In a rollout's scan body
-(states 1..T need distances; state 0 is the start)::
-
-    min_distance = collision.make_min_distance(mj_model, spec)
-
-    def step(data, ctrl):
-        data = mjx.step(model, data.replace(ctrl=ctrl))
-        return data, min_distance(data)                  # distance of the state before the step
-
-    final, dist = jax.lax.scan(step, data0, controls)     # dist[t]: state t, t = 0..T-1
-    last = min_distance(mjx.kinematics(model, final))
-    dist = jnp.concatenate([dist[1:], last[None]])         # (T,): states 1..T
+the host, and returns an ``ObstacleSpec``; ``prepare_collision_model`` returns a copy of the
+scene with contacts off, so ``mjx.step`` runs no collision pass at all (constraints are off
+too: no contact could act). The signed distances themselves are computed in closed form by
+``mjx_mppi.distance`` (``make_min_distance``, ``make_pair_distances``) for the geom-type pairs
+in ``EXACT_PAIRS``; ``host_clearance`` measures the same distances on the host with C MuJoCo's
+``mj_geomDistance``. ``mjx_mppi.distance`` is the lower layer: it imports no module of the
+package, and this module imports it only to check that ``EXACT_PAIRS`` is its ``PAIR_TYPES``.
 """
 
 from __future__ import annotations
@@ -38,15 +16,13 @@ from __future__ import annotations
 import copy
 import difflib
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import NamedTuple
 
-import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
+from mjx_mppi import distance
 from mjx_mppi.errors import TaskError
 
 _G = mujoco.mjtGeom
@@ -62,8 +38,9 @@ EXACT_PAIRS = frozenset(
         (_G.mjGEOM_PLANE, _G.mjGEOM_ELLIPSOID),
     ]
 )
-"""Unordered geom-type pairs with a closed-form signed distance here (``_DISTANCE``), equal to
+"""Unordered geom-type pairs with a closed-form signed distance (``mjx_mppi.distance``), equal to
 C MuJoCo's ``mj_geomDistance`` at every separation and penetration (tests/test_collision.py)."""
+assert distance.PAIR_TYPES == EXACT_PAIRS
 
 
 class ObstacleSpec(NamedTuple):
@@ -97,12 +74,35 @@ def resolve_obstacles(
     geoms are MuJoCo's visual-only convention) of ``body`` and its descendants, or, with
     ``body=None``, of every body that can move (not welded to the world), obstacles excepted.
 
-    Raises ``TaskError`` naming the field (``obstacles.geoms``, ``obstacles.prefixes``,
-    ``obstacles.margin``, ``body``, ``model``) when a name, prefix or body matches nothing,
-    when the robot has no collidable geom, when an obstacle is rigidly attached to the robot,
-    when a robot/obstacle type pair is not in ``EXACT_PAIRS``, or when the model cannot
-    report distances without forces (constraints enabled, explicit ``<pair>`` elements).
+    Raises ``TaskError`` naming the field (``obstacles``, ``obstacles.geoms``,
+    ``obstacles.prefixes``, ``obstacles.margin``, ``body``, ``model``) when there are neither
+    names nor prefixes, when the margin is not a finite number >= 0, when a name, prefix or
+    body matches nothing, when a prefix is empty, when the robot has no collidable geom or one
+    of its geoms is also selected as an obstacle, when the model has constraints enabled
+    (contact forces would hide infeasible states; the MJCF must disable them), when an
+    obstacle is rigidly attached to the robot, or when a robot/obstacle type pair is not in
+    ``EXACT_PAIRS``. Explicit ``<pair>`` elements are accepted: ``prepare_collision_model``
+    switches contacts off, so they change no distance.
     """
+    _check_fields(names, prefixes, margin)
+    geom_names = [mj_model.geom(i).name for i in range(mj_model.ngeom)]
+    selected_by = _select_obstacles(mj_model, names, prefixes, geom_names)
+    robot = _robot_geoms(mj_model, body, selected_by, geom_names)
+    _check_constraints_off(mj_model)
+    _check_obstacles_against_robot(mj_model, robot, selected_by, geom_names)
+
+    obstacle_geoms = tuple(sorted(selected_by))
+    return ObstacleSpec(
+        robot_geoms=tuple(robot),
+        obstacle_geoms=obstacle_geoms,
+        margin=float(margin),
+        robot_types=tuple(int(mj_model.geom_type[g]) for g in robot),
+        obstacle_types=tuple(int(mj_model.geom_type[g]) for g in obstacle_geoms),
+    )
+
+
+def _check_fields(names: Sequence[str], prefixes: Sequence[str], margin: float) -> None:
+    """``TaskError`` if there are neither names nor prefixes, or the margin is not finite >= 0."""
     if not names and not prefixes:
         raise TaskError(
             "obstacles: got no geom names and no prefixes; list the obstacle geoms in obstacles.geoms "
@@ -110,8 +110,13 @@ def resolve_obstacles(
         )
     if not (math.isfinite(margin) and margin >= 0):
         raise TaskError(f"obstacles.margin: must be a finite clearance >= 0 in metres, got {margin!r}")
-    geom_names = [mj_model.geom(i).name for i in range(mj_model.ngeom)]
 
+
+def _select_obstacles(
+    mj_model: mujoco.MjModel, names: Sequence[str], prefixes: Sequence[str], geom_names: list[str]
+) -> dict[int, str]:
+    """{obstacle geom id: the field that selected it first}; ``TaskError`` if a name or a
+    prefix matches no geom, or a prefix is empty."""
     selected_by: dict[int, str] = {}
     for name in names:
         geom = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_GEOM, name)
@@ -135,10 +140,11 @@ def resolve_obstacles(
             )
         for geom in matched:
             selected_by.setdefault(geom, "obstacles.prefixes")
+    return selected_by
 
-    robot = _robot_geoms(mj_model, body, selected_by, geom_names)
-    robot_body_name = mj_model.body(int(mj_model.geom_bodyid[robot[0]])).name
 
+def _check_constraints_off(mj_model: mujoco.MjModel) -> None:
+    """``TaskError`` unless the model disables constraints (so no contact force can act)."""
     if not mj_model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT:
         raise TaskError(
             "model: obstacles need a scene with constraints disabled; with them on, contact forces "
@@ -147,6 +153,14 @@ def resolve_obstacles(
             '<option><flag constraint="disable"/></option> to the MJCF (use state bounds instead of '
             "joint limits)"
         )
+
+
+def _check_obstacles_against_robot(
+    mj_model: mujoco.MjModel, robot: list[int], selected_by: dict[int, str], geom_names: list[str]
+) -> None:
+    """``TaskError`` if an obstacle is welded to the robot, or a robot x obstacle geom-type pair
+    is not in ``EXACT_PAIRS``; obstacles in id order, each against every robot geom."""
+    robot_body_name = mj_model.body(int(mj_model.geom_bodyid[robot[0]])).name
     weld = mj_model.body_weldid[mj_model.geom_bodyid]
     robot_welds = {int(weld[geom]) for geom in robot}
     for geom, field in sorted(selected_by.items()):
@@ -169,229 +183,26 @@ def resolve_obstacles(
                     "capsules for a wall), spheres or planes"
                 )
 
-    obstacle_geoms = tuple(sorted(selected_by))
-    return ObstacleSpec(
-        robot_geoms=tuple(robot),
-        obstacle_geoms=obstacle_geoms,
-        margin=float(margin),
-        robot_types=tuple(int(mj_model.geom_type[g]) for g in robot),
-        obstacle_types=tuple(int(mj_model.geom_type[g]) for g in obstacle_geoms),
-    )
-
 
 def prepare_collision_model(mj_model: mujoco.MjModel, spec: ObstacleSpec) -> mujoco.MjModel:
     """A copy of ``mj_model`` for rolling out a task with obstacles: contacts switched off.
 
     Geometry and dynamics are kept. Constraints are off (checked by ``resolve_obstacles``), so
     a contact could never act; with contacts off too, ``mjx.step`` runs no collision detection
-    at all, and ``min_distance`` computes the robot x obstacle distances in closed form from
-    the geom poses instead. Measured on the Dubins car (10 pillars, N = 1024, 2-core CPU): the
-    MJX collision pass was ~40% of a rollout. C MuJoCo's ``mj_geomDistance`` ignores the flag,
-    so host code can still measure distances on this model.
+    at all, and ``distance.make_min_distance`` computes the robot x obstacle distances in
+    closed form from the body poses instead (docs/BENCHMARKS.md, "Measurements behind design
+    choices"). C MuJoCo's ``mj_geomDistance`` ignores the flag, so host code can still measure
+    distances on this model.
     """
     model = copy.deepcopy(mj_model)
     model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
     return model
 
 
-def make_pair_distances(mj_model: mujoco.MjModel, spec: ObstacleSpec) -> Callable[[mjx.Data], jax.Array]:
-    """``distances(data) -> (len(robot_geoms) * len(obstacle_geoms),)``: the signed distance
-    of every robot x obstacle geom pair (metres, negative when penetrating), in ``pairs(spec)``
-    order, for the geom poses in ``data``.
-
-    Poses come from the bodies' ``data.xpos`` / ``data.xmat``: run ``mjx.kinematics`` first if
-    qpos changed (after ``mjx.step`` with Euler or implicit integrators they describe the state
-    *before* the step). Only the geoms named in ``spec`` are posed, each from its body's pose and
-    its local offset: MJX's kinematics poses every geom, which measured as a third of a Dubins
-    rollout on the CPU when the step needs no geom pose itself. Geoms of static bodies (welded
-    to the world, not mocap) are constants, posed once here on the host with C MuJoCo's
-    kinematics; sizes come from ``mj_model``. Closed form for every pair in ``EXACT_PAIRS``: the
-    distance C MuJoCo's ``mj_geomDistance`` reports (tests/test_collision.py). Traceable, no
-    host sync; vmap it for a batch.
-    """
-    data = mujoco.MjData(mj_model)
-    mujoco.mj_kinematics(mj_model, data)
-    dtype = jnp.result_type(float)
-
-    groups = []
-    order = []
-    for kinds, (geoms_a, geoms_b, index) in _grouped(spec).items():
-        sizes = tuple(jnp.asarray(mj_model.geom_size[geoms], dtype) for geoms in (geoms_a, geoms_b))
-        groups.append((kinds, (geoms_a, geoms_b), sizes))
-        order.extend(index)
-    inverse = np.argsort(np.asarray(order))
-
-    # Host-side, once per geom: a constant world pose (static body) or the body id and the
-    # geom's local frame, None where it is the identity (no multiply is traced for it).
-    frames = {}
-    for g in dict.fromkeys(spec.robot_geoms + spec.obstacle_geoms):
-        if mj_model.body_weldid[mj_model.geom_bodyid[g]] == 0:
-            frames[g] = ("static", jnp.asarray(data.geom_xpos[g], dtype), jnp.asarray(data.geom_xmat[g].reshape(3, 3), dtype))
-            continue
-        local_mat = np.zeros(9)
-        mujoco.mju_quat2Mat(local_mat, mj_model.geom_quat[g])
-        local_mat = local_mat.reshape(3, 3)
-        local_pos = np.asarray(mj_model.geom_pos[g], np.float64)
-        frames[g] = (int(mj_model.geom_bodyid[g]),
-                     jnp.asarray(local_pos, dtype) if np.any(local_pos != 0) else None,
-                     None if np.array_equal(local_mat, np.eye(3)) else jnp.asarray(local_mat, dtype))
-
-    def pose(d, g):
-        body, local_pos, local_mat = frames[g]
-        if body == "static":
-            return local_pos, local_mat
-        pos, mat = d.xpos[body], d.xmat[body]
-        if local_pos is not None:
-            pos = pos + mat @ local_pos
-        if local_mat is not None:
-            mat = mat @ local_mat
-        return pos, mat
-
-    def distances(d: mjx.Data) -> jax.Array:
-        posed = {g: pose(d, g) for g in frames}  # each geom once, whatever groups it is in
-        out = []
-        for kinds, geoms, sizes in groups:
-            a, b = (
-                _Geom(kind, jnp.stack([posed[x][0] for x in g]), jnp.stack([posed[x][1] for x in g]), size)
-                for kind, g, size in zip(kinds, geoms, sizes)
-            )
-            out.append(_DISTANCE[kinds](a, b))
-        dist = jnp.concatenate(out)
-        return dist if np.array_equal(inverse, np.arange(inverse.size)) else dist[inverse]
-
-    return distances
-
-
-def make_min_distance(mj_model: mujoco.MjModel, spec: ObstacleSpec) -> Callable[[mjx.Data], jax.Array]:
-    """``min_distance(data) -> ()``: the smallest robot-obstacle signed distance, the minimum
-    of ``make_pair_distances``' output (see there)."""
-    distances = make_pair_distances(mj_model, spec)
-    return lambda d: jnp.min(distances(d))
-
-
 def pairs(spec: ObstacleSpec) -> list[tuple[int, int]]:
-    """The (robot geom, obstacle geom) pairs, in the order of ``make_pair_distances``."""
+    """The (robot geom, obstacle geom) pairs, robot-major: the order of the (P,) output of
+    ``distance.make_pair_distances``."""
     return [(r, o) for r in spec.robot_geoms for o in spec.obstacle_geoms]
-
-
-# -- closed-form distances --------------------------------------------------------------------------
-# Each function takes two batches of geoms of fixed kinds (pos (k, 3), mat (k, 3, 3) row-major as
-# MJX stores geom_xmat, size (k, 3)) and returns (k,) signed distances. Sphere: radius size[0].
-# Capsule: radius size[0], half-length size[1] along the local z axis. Plane: infinite, normal
-# along local z. Ellipsoid: semi-axes size[0:3].
-
-
-class _Geom(NamedTuple):
-    kind: int
-    pos: jax.Array
-    mat: jax.Array
-    size: jax.Array
-
-
-def _axis(g: _Geom) -> jax.Array:
-    return g.mat[:, :, 2]  # local z in world coordinates (column 2 of the rotation matrix)
-
-
-def _segment(g: _Geom) -> tuple[jax.Array, jax.Array]:
-    half = _axis(g) * g.size[:, 1:2]
-    return g.pos - half, g.pos + half
-
-
-def _norm(x: jax.Array) -> jax.Array:
-    return jnp.sqrt(jnp.sum(x * x, axis=-1))
-
-
-def _point_segment(p, s0, s1):
-    """Closest point to p on segment [s0, s1] (batched)."""
-    d = s1 - s0
-    length2 = jnp.sum(d * d, axis=-1, keepdims=True)
-    t = jnp.clip(jnp.sum((p - s0) * d, axis=-1, keepdims=True) / jnp.where(length2 > 0, length2, 1.0), 0.0, 1.0)
-    return s0 + t * d
-
-
-def _segment_segment(p1, q1, p2, q2):
-    """Closest points of segments [p1, q1] and [p2, q2] (Ericson, Real-Time Collision Detection,
-    5.1.9), robust to parallel and degenerate segments."""
-    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a = jnp.sum(d1 * d1, -1)
-    e = jnp.sum(d2 * d2, -1)
-    f = jnp.sum(d2 * r, -1)
-    c = jnp.sum(d1 * r, -1)
-    b = jnp.sum(d1 * d2, -1)
-    eps = 1e-12
-    safe_a = jnp.where(a > eps, a, 1.0)
-    safe_e = jnp.where(e > eps, e, 1.0)
-    denom = a * e - b * b
-    s = jnp.where(denom > eps * jnp.maximum(a * e, eps), jnp.clip((b * f - c * e) / jnp.where(denom > 0, denom, 1.0), 0, 1), 0.0)
-    t = (b * s + f) / safe_e
-    # t outside [0, 1]: clamp it and recompute s for the clamped t.
-    s = jnp.where(t < 0, jnp.clip(-c / safe_a, 0, 1), jnp.where(t > 1, jnp.clip((b - c) / safe_a, 0, 1), s))
-    t = jnp.clip(t, 0, 1)
-    # Degenerate segments (points): the other parameter comes from the point-segment case.
-    s = jnp.where(a > eps, s, 0.0)
-    t = jnp.where(e > eps, t, 0.0)
-    t = jnp.where((a <= eps) & (e > eps), jnp.clip(f / safe_e, 0, 1), t)
-    s = jnp.where((e <= eps) & (a > eps), jnp.clip(-c / safe_a, 0, 1), s)
-    return p1 + s[:, None] * d1, p2 + t[:, None] * d2
-
-
-def _sphere_sphere(a: _Geom, b: _Geom):
-    return _norm(a.pos - b.pos) - a.size[:, 0] - b.size[:, 0]
-
-
-def _sphere_capsule(a: _Geom, b: _Geom):
-    s0, s1 = _segment(b)
-    return _norm(a.pos - _point_segment(a.pos, s0, s1)) - a.size[:, 0] - b.size[:, 0]
-
-
-def _capsule_capsule(a: _Geom, b: _Geom):
-    pa, pb = _segment_segment(*_segment(a), *_segment(b))
-    return _norm(pa - pb) - a.size[:, 0] - b.size[:, 0]
-
-
-def _plane_height(plane: _Geom, point):
-    return jnp.sum((point - plane.pos) * _axis(plane), axis=-1)
-
-
-def _plane_sphere(a: _Geom, b: _Geom):
-    return _plane_height(a, b.pos) - b.size[:, 0]
-
-
-def _plane_capsule(a: _Geom, b: _Geom):
-    s0, s1 = _segment(b)
-    return jnp.minimum(_plane_height(a, s0), _plane_height(a, s1)) - b.size[:, 0]
-
-
-def _plane_ellipsoid(a: _Geom, b: _Geom):
-    # Support of the ellipsoid along -n: |diag(size) R^T n| below its centre.
-    local_normal = jnp.einsum("kji,kj->ki", b.mat, _axis(a))
-    return _plane_height(a, b.pos) - _norm(local_normal * b.size)
-
-
-_DISTANCE = {
-    (_G.mjGEOM_SPHERE, _G.mjGEOM_SPHERE): _sphere_sphere,
-    (_G.mjGEOM_SPHERE, _G.mjGEOM_CAPSULE): _sphere_capsule,
-    (_G.mjGEOM_CAPSULE, _G.mjGEOM_CAPSULE): _capsule_capsule,
-    (_G.mjGEOM_PLANE, _G.mjGEOM_SPHERE): _plane_sphere,
-    (_G.mjGEOM_PLANE, _G.mjGEOM_CAPSULE): _plane_capsule,
-    (_G.mjGEOM_PLANE, _G.mjGEOM_ELLIPSOID): _plane_ellipsoid,
-}
-assert {frozenset(k) for k in _DISTANCE} == EXACT_PAIRS
-
-
-def _grouped(spec: ObstacleSpec):
-    """Pairs grouped by (kind_a, kind_b) in ``_DISTANCE`` order of the kinds: {kinds: (geoms a,
-    geoms b, positions of these pairs in ``pairs(spec)``)}. Host-side, static numpy indices."""
-    groups: dict[tuple, tuple[list, list, list]] = {}
-    types = dict(zip(spec.robot_geoms, spec.robot_types)) | dict(zip(spec.obstacle_geoms, spec.obstacle_types))
-    for index, (r, o) in enumerate(pairs(spec)):
-        kr, ko = _G(types[r]), _G(types[o])
-        (first, kf), (second, ks) = ((r, kr), (o, ko)) if (kr, ko) in _DISTANCE else ((o, ko), (r, kr))
-        ga, gb, idx = groups.setdefault((kf, ks), ([], [], []))
-        ga.append(first)
-        gb.append(second)
-        idx.append(index)
-    return groups
 
 
 def _robot_geoms(
@@ -436,20 +247,24 @@ def _robot_geoms(
 
 
 def _why_inexact(pair: frozenset) -> str:
+    """Why a geom-type pair outside ``EXACT_PAIRS`` is not supported, for the error message."""
     if pair & {_G.mjGEOM_BOX, _G.mjGEOM_MESH, _G.mjGEOM_CYLINDER, _G.mjGEOM_ELLIPSOID}:
         return "distances to boxes, cylinders, meshes and ellipsoids (except ellipsoid-plane) need an iterative convex search, which MJX gets wrong when the geoms are apart (errors of centimetres to 1 m) and which is slow"
     return "it has no closed-form distance"
 
 
 def _type_name(geom_type: int) -> str:
+    """``mjtGeom`` value -> its MJCF type name, e.g. ``capsule``."""
     return _G(geom_type).name.removeprefix("mjGEOM_").lower()
 
 
 def _geom_label(geom: int, geom_names: list[str]) -> str:
+    """A geom for messages: its quoted name, or its id when it has none."""
     return repr(geom_names[geom]) if geom_names[geom] else f"#{geom} (unnamed)"
 
 
 def _did_you_mean(name: str, candidates: list[str]) -> str:
+    """`` (did you mean ...?)`` with up to 3 close matches among ``candidates``, else ``''``."""
     close = difflib.get_close_matches(name, [c for c in candidates if c], n=3)
     return f" (did you mean {', '.join(map(repr, close))}?)" if close else ""
 

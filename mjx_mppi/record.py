@@ -4,8 +4,9 @@ A `Recorder` streams to an ``.rrd`` file: the MJCF scene once (static), then wha
 planner returns after each ``plan`` call or MPC step, flushed to the file before the call
 returns, so a run killed midway leaves a readable file holding every flushed iteration (such
 a file has no RRD footer; ``rerun rrd verify --check-footers false`` accepts it). Nothing
-here runs inside jitted code, and nothing else in the package imports this module, so
-``import mjx_mppi`` does not import rerun.
+here runs inside jitted code, and no other module of the package imports this one (or
+``record_scene``) at import time (the CLI imports it only to record), so ``import mjx_mppi``
+does not import rerun.
 
 Timelines: ``iteration`` is a global planner-iteration counter that successive calls continue
 (chunks of one long plan, or successive MPC steps); ``mpc_step`` counts receding-horizon steps.
@@ -13,63 +14,18 @@ Iterations logged within an MPC step carry both, so scrubbing either timeline wo
 automatic ``log_time`` and ``log_tick`` timelines are disabled: wall-clock time belongs in the
 metrics (e.g. solve time), and without them the viewer has only these two to choose from.
 
-Entity paths (``<field>`` is a `Diagnostics` field name, ``<name>`` an MPC metric name):
-
-============================ ================ ===================== ============================
-entity path                  archetype        timelines             content
-============================ ================ ===================== ============================
-``scene/<body>/<geom>``      Transform3D +    static                every visible geom (groups
-                             Boxes3D,                               0-2, alpha > 0) at the start
-                             Ellipsoids3D,                          state: type, size, pose,
-                             Capsules3D,                            colour (geom rgba, else its
-                             Cylinders3D or                         material's); planes as a
-                             Mesh3D                                 quad, meshes from the
-                                                                    model's vertices and faces
-``/``                        ViewCoordinates  static                world frame, right-handed,
-                                                                    z up (MuJoCo's)
-``plan/samples/feasible``    LineStrips3D +   iteration [mpc_step]  logged feasible samples' body
-                             AnyValues                              paths coloured by weight
-                             ``weight``                             (viridis, 0 to the largest
-                                                                    logged weight); ``weight``
-                                                                    holds each one's normalised
-                                                                    weight
-``plan/samples/infeasible``  LineStrips3D     iteration [mpc_step]  logged infeasible samples
-``plan/mean``                LineStrips3D     iteration [mpc_step]  body path of the mean
-``plan/controls/<j>``        BarChart         iteration [mpc_step]  mean control sequence of
-                                                                    planner actuator j, (T,)
-``weights/histogram``        BarChart         iteration [mpc_step]  histogram of log10(N wbar)
-                                                                    over all N normalised
-                                                                    weights, equal bins on
-                                                                    [-4, log10 N]: 0 is the
-                                                                    uniform weight; smaller
-                                                                    ones (infeasible included)
-                                                                    count in the first bin, so
-                                                                    the counts sum to N
-``weights/sorted``           BarChart         iteration [mpc_step]  all N normalised weights,
-                                                                    largest first
-``diagnostics/<field>``      Scalars          iteration [mpc_step]  free_energy, mean_cost,
-                                                                    best_sample_cost, grad_norm,
-                                                                    ess, acceptance, step_size,
-                                                                    status; non-finite values
-                                                                    are not logged
-``diagnostics/events``       TextLog          iteration [mpc_step]  one warning per iteration
-                                                                    whose status is not 0
-``mpc/executed``             LineStrips3D     mpc_step              executed body path so far
-``mpc/plan``                 LineStrips3D     mpc_step              body path of the chosen plan
-``mpc/metrics/<name>``       Scalars          mpc_step              per-step metrics (cost,
-                                                                    acceptance, solve time, ...)
-============================ ================ ===================== ============================
+The entity paths and what each holds are tabled in ``mjx_mppi.record_scene``, which draws the
+scene, the sampled and planned paths and the weight charts; `Recorder` logs the rest.
 
 The default blueprint, sent when the recording starts, opens on a 3D view of ``scene``,
 ``plan`` and the MPC paths, one time-series plot per diagnostic (and per declared MPC
 metric), and tabs with the weight histogram, the sorted weights, the mean controls and the
 events; the time panel starts on ``mpc_step`` when MPC metrics are declared, else on
-``iteration``. Height fields and SDF geoms are not drawn.
+``iteration``.
 """
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
@@ -80,10 +36,12 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
+from mjx_mppi import record_scene
+
 if TYPE_CHECKING:
-    # The planner's IterationInfo carries both the diagnostics and the trace fields.
-    from mjx_mppi.planner import IterationInfo as Diagnostics
-    from mjx_mppi.planner import IterationInfo as Trace
+    # IterationInfo carries both the diagnostics and the trace fields.
+    from mjx_mppi.datatypes import IterationInfo as Diagnostics
+    from mjx_mppi.datatypes import IterationInfo as Trace
 
 SCALAR_FIELDS = (
     "free_energy",
@@ -101,30 +59,6 @@ _STATUS_MESSAGES = {
     1: "no feasible sample; update skipped",
     2: "non-finite value in this iteration",
 }
-
-# MuJoCo's compiled default rgba: a geom left at it shows its material's colour, any other
-# value takes precedence over the material (MJCF reference, geom/rgba).
-_DEFAULT_GEOM_RGBA = np.array([0.5, 0.5, 0.5, 1.0], dtype=np.float32)
-# mjvOption's default geomgroup shows groups 0, 1 and 2; higher groups are conventionally
-# collision-only or hidden geometry.
-_NUM_VISIBLE_GEOM_GROUPS = 3
-
-# Lower edge of the weight histogram in log10(N wbar): a sample at 1e-4 of the uniform weight
-# already contributes nothing visible to the update, and a fixed range keeps the axis still
-# while scrubbing iterations.
-_LOG_RELATIVE_WEIGHT_FLOOR = -4.0
-# Viridis at 0, 0.25, 0.5, 0.75 and 1: weight -> colour without a matplotlib dependency.
-_VIRIDIS = np.array(
-    [[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]], dtype=np.float64
-)
-_INFEASIBLE_RGBA = (230, 60, 60, 110)
-_MEAN_RGBA = (255, 255, 255, 255)
-_EXECUTED_RGBA = (255, 160, 0, 255)
-_MPC_PLAN_RGBA = (0, 200, 255, 255)
-# In UI points (negative radii in Rerun), so lines read the same at any scene scale.
-_SAMPLE_RADIUS = rr.components.Radius.ui_points(1.0)
-_PATH_RADIUS = rr.components.Radius.ui_points(3.0)
-
 
 class RecordingSummary(NamedTuple):
     """What a recording holds, as read back by `read_summary`."""
@@ -167,6 +101,7 @@ class Recorder:
         mpc_metrics: Sequence[str] = (),
         application_id: str = "mjx_mppi",
     ) -> None:
+        """Opens ``path``, sends the blueprint and draws the scene (arguments: see the class)."""
         if max_logged_samples < 1:
             raise ValueError(
                 f"max_logged_samples must be a positive integer, got {max_logged_samples!r}; "
@@ -190,7 +125,7 @@ class Recorder:
         # views this recording is meant to be read with.
         self._stream.send_blueprint(_default_blueprint(self.mpc_metrics), make_active=True)
         self._stream.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        _log_scene(self._stream, model, data)
+        record_scene.log_scene(self._stream, model, data)
         self._stream.flush()
 
     @property
@@ -236,7 +171,7 @@ class Recorder:
                 event = rr.TextLog(message, level=rr.TextLogLevel.WARN)
                 self._stream.log("diagnostics/events", event)
             if trace is not None:
-                self._log_trace_iteration(trace, k)
+                record_scene.log_samples(self._stream, trace, k, self.histogram_bins)
         self._stream.flush()
         return iterations
 
@@ -266,14 +201,7 @@ class Recorder:
                 "declare every per-step metric in Recorder(..., mpc_metrics=...)."
             )
         self._set_time(mpc_step=step)
-        self._stream.log(
-            "mpc/executed",
-            rr.LineStrips3D([executed_positions], colors=_EXECUTED_RGBA, radii=_PATH_RADIUS),
-        )
-        self._stream.log(
-            "mpc/plan",
-            rr.LineStrips3D([plan_positions], colors=_MPC_PLAN_RGBA, radii=_PATH_RADIUS),
-        )
+        record_scene.log_mpc_paths(self._stream, executed_positions, plan_positions)
         for name, value in metrics.items():
             if np.isfinite(value):
                 self._stream.log(["mpc", "metrics", name], rr.Scalars(float(value)))
@@ -288,16 +216,20 @@ class Recorder:
         self._closed = True
 
     def __enter__(self) -> Recorder:
+        """Returns this recorder; leaving the ``with`` block calls `close`."""
         return self
 
     def __exit__(self, *exc_info: object) -> None:
+        """Closes the recording, whether or not the block raised."""
         self.close()
 
     def _check_open(self) -> None:
+        """``RuntimeError`` once `close` has run."""
         if self._closed:
             raise RuntimeError("this Recorder is closed; create a new one to record again.")
 
     def _set_time(self, *, iteration: int | None = None, mpc_step: int | None = None) -> None:
+        """Sets the timelines of the next entries: exactly the ones given."""
         # Rerun's time is sticky per thread: clear it so an iteration logged outside MPC does
         # not inherit the mpc_step of an earlier call, and vice versa.
         self._stream.reset_time()
@@ -305,46 +237,6 @@ class Recorder:
             self._stream.set_time("iteration", sequence=iteration)
         if mpc_step is not None:
             self._stream.set_time("mpc_step", sequence=mpc_step)
-
-    def _log_trace_iteration(self, trace: Trace, k: int) -> None:
-        positions = np.asarray(trace.sample_positions[k], dtype=np.float32)
-        sample_weights = np.asarray(trace.sample_weights[k], dtype=np.float64)
-        feasible = np.asarray(trace.sample_feasible[k], dtype=bool)
-        weights = np.asarray(trace.weights[k], dtype=np.float64)
-
-        feasible_weights = sample_weights[feasible]
-        # Colour relative to the heaviest logged sample: absolute weights shrink as 1/N.
-        heaviest = feasible_weights.max(initial=0.0)
-        relative_weights = feasible_weights / heaviest if heaviest > 0 else feasible_weights
-        self._stream.log(
-            "plan/samples/feasible",
-            rr.LineStrips3D(
-                positions[feasible], colors=_viridis(relative_weights), radii=_SAMPLE_RADIUS
-            ),
-            rr.AnyValues(weight=feasible_weights),
-        )
-        self._stream.log(
-            "plan/samples/infeasible",
-            rr.LineStrips3D(positions[~feasible], colors=_INFEASIBLE_RGBA, radii=_SAMPLE_RADIUS),
-        )
-        self._stream.log(
-            "plan/mean",
-            rr.LineStrips3D(
-                [np.asarray(trace.mean_positions[k], dtype=np.float32)],
-                colors=_MEAN_RGBA,
-                radii=_PATH_RADIUS,
-            ),
-        )
-        # Clipping at the floor keeps zero weights (log10 0 = -inf) in the first bin.
-        floor, ceiling = _LOG_RELATIVE_WEIGHT_FLOOR, np.log10(weights.size)
-        relative = np.log10(np.maximum(weights * weights.size, 10.0**floor))
-        edges = np.linspace(floor, ceiling, self.histogram_bins + 1)
-        counts, _ = np.histogram(relative, bins=edges)
-        self._stream.log(
-            "weights/histogram",
-            rr.BarChart(counts, abscissa=0.5 * (edges[:-1] + edges[1:]), widths=np.diff(edges)),
-        )
-        self._stream.log("weights/sorted", rr.BarChart(np.sort(weights)[::-1]))
 
 
 def read_summary(path: str | Path) -> RecordingSummary:
@@ -379,7 +271,7 @@ def read_summary(path: str | Path) -> RecordingSummary:
 
 
 def _check_diagnostics(diagnostics: Diagnostics) -> int:
-    """Validates field shapes and returns K."""
+    """Validates field shapes (``SCALAR_FIELDS`` (K,), ``mean`` (K, T, nu)) and returns K."""
     free_energy_shape = np.shape(diagnostics.free_energy)
     if len(free_energy_shape) != 1:
         raise ValueError(f"diagnostics.free_energy has shape {free_energy_shape}, expected (K,).")
@@ -401,6 +293,8 @@ def _check_diagnostics(diagnostics: Diagnostics) -> int:
 
 
 def _check_trace(trace: Trace, num_iterations: int, max_logged_samples: int) -> None:
+    """``ValueError`` unless ``sample_positions`` is (K, M, T+1, 3) with M <= ``max_logged_samples``,
+    ``sample_weights`` and ``sample_feasible`` (K, M), ``mean_positions`` (K, T+1, 3), ``weights`` (K, N)."""
     positions_shape = np.shape(trace.sample_positions)
     if len(positions_shape) != 4 or positions_shape[0] != num_iterations or positions_shape[3] != 3:
         raise ValueError(
@@ -433,6 +327,7 @@ def _check_trace(trace: Trace, num_iterations: int, max_logged_samples: int) -> 
 
 
 def _as_path(positions: np.ndarray, name: str, expected: str) -> np.ndarray:
+    """``positions`` as a float32 (n, 3) array; ``ValueError`` naming ``expected`` otherwise."""
     positions = np.asarray(positions, dtype=np.float32)
     if positions.ndim != 2 or positions.shape[1] != 3:
         raise ValueError(f"{name} has shape {positions.shape}, expected {expected}.")
@@ -445,7 +340,8 @@ def _send_scalars(
     iterations: range,
     mpc_step: int | None,
 ) -> None:
-    """One column per diagnostic for all K iterations: one call each instead of K."""
+    """Logs ``diagnostics/<field>`` for all K iterations, (K,) each: one column per field, one
+    call each instead of K; non-finite values are skipped."""
     iteration_index = np.asarray(iterations, dtype=np.int64)
     for name in SCALAR_FIELDS:
         values = np.asarray(getattr(diagnostics, name), dtype=np.float64)
@@ -457,128 +353,6 @@ def _send_scalars(
             indexes.append(rr.TimeColumn("mpc_step", sequence=np.full(finite.sum(), mpc_step)))
         columns = rr.Scalars.columns(scalars=values[finite])
         stream.send_columns(f"diagnostics/{name}", indexes=indexes, columns=columns)
-
-
-def _viridis(fraction: np.ndarray) -> np.ndarray:
-    """(n,) values in [0, 1] -> (n, 3) uint8 colours."""
-    anchors = np.linspace(0.0, 1.0, len(_VIRIDIS))
-    fraction = np.clip(fraction, 0.0, 1.0)
-    channels = [np.interp(fraction, anchors, _VIRIDIS[:, c]) for c in range(3)]
-    return np.stack(channels, axis=-1).round().astype(np.uint8)
-
-
-def _log_scene(
-    stream: rr.RecordingStream, model: mujoco.MjModel, data: mujoco.MjData | None
-) -> None:
-    """Logs every visible geom, static, at the pose of ``data`` after a forward pass."""
-    # A copy, so that the caller's data is not changed by the forward pass.
-    start = mujoco.MjData(model) if data is None else copy.copy(data)
-    mujoco.mj_forward(model, start)
-    for geom in range(model.ngeom):
-        rgba = _geom_rgba(model, geom)
-        if model.geom_group[geom] >= _NUM_VISIBLE_GEOM_GROUPS or rgba[3] == 0:
-            continue
-        shape = _geom_shape(model, start, geom, (rgba * 255).round().astype(np.uint8))
-        if shape is None:
-            continue
-        quaternion_wxyz = np.empty(4)
-        mujoco.mju_mat2Quat(quaternion_wxyz, start.geom_xmat[geom])
-        body = model.geom_bodyid[geom]
-        entity_path = [
-            "scene",
-            mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, body) or f"body{body}",
-            mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, geom) or f"geom{geom}",
-        ]
-        pose = rr.Transform3D(
-            translation=start.geom_xpos[geom],
-            quaternion=rr.Quaternion(xyzw=np.roll(quaternion_wxyz, -1)),
-        )
-        stream.log(entity_path, pose, shape, static=True)
-
-
-def _geom_rgba(model: mujoco.MjModel, geom: int) -> np.ndarray:
-    """(4,) float rgba in [0, 1] as MuJoCo's renderer picks it."""
-    material = model.geom_matid[geom]
-    rgba = model.geom_rgba[geom]
-    if material >= 0 and np.array_equal(rgba, _DEFAULT_GEOM_RGBA):
-        return model.mat_rgba[material]
-    return rgba
-
-
-def _geom_shape(
-    model: mujoco.MjModel, start: mujoco.MjData, geom: int, colour: np.ndarray
-) -> rr.AsComponents | None:
-    """The geom's shape in its own frame (MuJoCo's axis conventions), or None if not drawn."""
-    kind = model.geom_type[geom]
-    size = model.geom_size[geom]
-    solid = rr.components.FillMode.Solid
-    if kind == mujoco.mjtGeom.mjGEOM_PLANE:
-        return rr.Mesh3D(
-            vertex_positions=_plane_corners(model, start, geom),
-            triangle_indices=[[0, 1, 2], [0, 2, 3]],
-            vertex_normals=np.tile([0.0, 0.0, 1.0], (4, 1)),
-            albedo_factor=colour,
-        )
-    if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
-        return rr.Ellipsoids3D(half_sizes=[np.full(3, size[0])], colors=colour, fill_mode=solid)
-    if kind == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
-        return rr.Ellipsoids3D(half_sizes=[size], colors=colour, fill_mode=solid)
-    if kind == mujoco.mjtGeom.mjGEOM_BOX:
-        return rr.Boxes3D(half_sizes=[size], colors=colour, fill_mode=solid)
-    if kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
-        return rr.Cylinders3D(lengths=2 * size[1], radii=size[0], colors=colour, fill_mode=solid)
-    if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
-        # Rerun's capsule runs from its origin along +z; MuJoCo's is centred on the geom frame.
-        return rr.Capsules3D(
-            lengths=2 * size[1],
-            radii=size[0],
-            translations=[[0.0, 0.0, -size[1]]],
-            colors=colour,
-            fill_mode=solid,
-        )
-    if kind == mujoco.mjtGeom.mjGEOM_MESH:
-        return _mesh(model, model.geom_dataid[geom], colour)
-    return None
-
-
-def _plane_corners(model: mujoco.MjModel, start: mujoco.MjData, geom: int) -> np.ndarray:
-    """(4, 3) corners of a plane geom in its frame, counter-clockwise seen from +z.
-
-    An infinite side (size 0) spans the model's extent either side of the model's centre
-    projected on the plane: the viewer frames its camera on everything drawn, and a floor much
-    larger than the scene would leave the scene a speck.
-    """
-    size = model.geom_size[geom, :2]
-    rotation = start.geom_xmat[geom].reshape(3, 3)
-    centre = (rotation.T @ (model.stat.center - start.geom_xpos[geom]))[:2]
-    infinite = size == 0
-    half = np.where(infinite, model.stat.extent, size)
-    offset = np.where(infinite, centre, 0.0)
-    signs = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]])
-    return np.column_stack([offset + signs * half, np.zeros(4)])
-
-
-def _mesh(model: mujoco.MjModel, mesh: int, colour: np.ndarray) -> rr.Mesh3D:
-    """A mesh asset in its geom's frame (the compiler already moved it there)."""
-    first_vertex, num_vertices = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
-    first_face, num_faces = model.mesh_faceadr[mesh], model.mesh_facenum[mesh]
-    vertices = model.mesh_vert[first_vertex : first_vertex + num_vertices]
-    faces = model.mesh_face[first_face : first_face + num_faces]
-    # Area-weighted vertex normals for shading: MuJoCo's mesh_normal are indexed per face
-    # corner, not per vertex as Rerun's Mesh3D needs.
-    edge_1 = vertices[faces[:, 1]] - vertices[faces[:, 0]]
-    edge_2 = vertices[faces[:, 2]] - vertices[faces[:, 0]]
-    face_normals = np.cross(edge_1, edge_2)
-    normals = np.zeros_like(vertices)
-    for corner in range(3):
-        np.add.at(normals, faces[:, corner], face_normals)
-    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
-    return rr.Mesh3D(
-        vertex_positions=vertices,
-        triangle_indices=faces,
-        vertex_normals=normals,
-        albedo_factor=colour,
-    )
 
 
 def _default_blueprint(mpc_metrics: tuple[str, ...]) -> rrb.Blueprint:

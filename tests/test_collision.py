@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from mjx_mppi import collision
+from mjx_mppi import collision, distance
 from mjx_mppi.errors import TaskError
 
 SCENE = Path(__file__).resolve().parent.parent / "models" / "dubins_car.xml"
@@ -38,8 +38,8 @@ def rollouts(scene):
     """
     mj_model, spec, prepared = scene
     model = mjx.put_model(prepared)
-    pair_distances = collision.make_pair_distances(prepared, spec)
-    min_distance = collision.make_min_distance(prepared, spec)
+    pair_distances = distance.make_pair_distances(prepared, spec)
+    min_distance = distance.make_min_distance(prepared, spec)
     rng = np.random.default_rng(1)
     half = N // 2
     qpos0 = np.column_stack([rng.uniform(-1.5, 6.5, N), rng.uniform(-1.0, 7.0, N), rng.uniform(-np.pi, np.pi, N)])
@@ -185,7 +185,7 @@ def test_arm_distances_match_c_mujoco_through_every_filter():
     assert spec.obstacle_geoms == tuple(sorted(geom_id(m, n) for n in ["bumper", "post_a", "post_b"]))
     prepared = collision.prepare_collision_model(m, spec)
     model = mjx.put_model(prepared)
-    distances = jax.jit(jax.vmap(lambda q: collision.make_pair_distances(prepared, spec)(
+    distances = jax.jit(jax.vmap(lambda q: distance.make_pair_distances(prepared, spec)(
         mjx.kinematics(model, mjx.make_data(model).replace(qpos=q)))))
     rng = np.random.default_rng(3)
     qpos = np.column_stack([rng.uniform(-1.5, 1.5, 200), rng.uniform(-np.pi, np.pi, 200)])
@@ -260,7 +260,7 @@ def test_every_exact_pair_type_matches_c_mujoco():
         mujoco.mju_negQuat(inverse, local)
         qpos[i, 3:7] = inverse
     for spec in (spec_spheres_capsules, spec_ellipsoid):
-        fn = collision.make_pair_distances(m, spec)
+        fn = distance.make_pair_distances(m, spec)
         distances = jax.jit(jax.vmap(lambda q, mp: fn(mjx.kinematics(model, mjx.make_data(model).replace(qpos=q, mocap_pos=mp[None])))))
         got = np.asarray(distances(jnp.asarray(qpos, jnp.float32), jnp.asarray(mocap, jnp.float32)))
         expected = np.array([c_distances(m, spec, q, mp) for q, mp in zip(qpos, mocap)])
@@ -338,6 +338,6 @@ def test_explicit_contact_pairs_change_no_distance():
         prepared = collision.prepare_collision_model(m, spec)
         model = mjx.put_model(prepared)
         data = mjx.kinematics(model, mjx.make_data(model).replace(qpos=jnp.asarray(qpos, jnp.float32)))
-        results.append(np.asarray(collision.make_pair_distances(prepared, spec)(data)))
+        results.append(np.asarray(distance.make_pair_distances(prepared, spec)(data)))
         np.testing.assert_allclose(results[-1], c_distances(m, spec, qpos), atol=2e-5)
     np.testing.assert_array_equal(results[0], results[1])
