@@ -48,6 +48,7 @@ class LqrQp:
         return float(0.5 * u @ self.Q @ u + self.c @ u + self.constant)
 
     def is_feasible(self, u, tol: float = 1e-6) -> bool:
+        """u (T, nu) or (m,) satisfies the control and state bounds within ``tol``."""
         u = np.asarray(u, np.float64).reshape(-1)
         x = self.M @ u + self.b
         return bool(
@@ -108,6 +109,7 @@ def lqr_qp(task: Task, *, linearity_tol: float = 1e-3, seed: int = 0) -> LqrQp:
 
 
 def _constraints(qp: LqrQp, u):
+    """The CVXPY constraints of the QP (control box, state bounds through x = M u + b) on ``u`` (m,)."""
     constraints = []
     for bound, sign in ((qp.lower, 1), (qp.upper, -1)):
         finite = np.isfinite(bound)
@@ -142,6 +144,7 @@ class FeasibleSetProjection:
     """
 
     def __init__(self, qp: LqrQp):
+        """The projection problem, parametrised by the point to project."""
         import cvxpy as cp
 
         self._point = cp.Parameter(qp.Q.shape[0])
@@ -150,6 +153,7 @@ class FeasibleSetProjection:
         self._shape = (qp.horizon, qp.nu)
 
     def __call__(self, u) -> np.ndarray:
+        """The Euclidean projection of u (T, nu) onto C, (T, nu)."""
         import cvxpy as cp
 
         self._point.value = np.asarray(u, np.float64).reshape(-1)

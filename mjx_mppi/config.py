@@ -71,6 +71,7 @@ class PlannerConfig:
     shard_samples: bool = False
 
     def __post_init__(self):
+        """Validate every field (``HyperparameterError`` naming it)."""
         for name, minimum in (("num_samples", 2), ("iterations", 1), ("seed", 0), ("logged_samples", 0)):
             validate.integer(name, getattr(self, name), minimum)
         for name in ("antithetic", "shard_samples", "curvature_diagnostic"):
@@ -118,6 +119,7 @@ class MpcConfig:
     plant: str = "mujoco"
 
     def __post_init__(self):
+        """Validate every field; ``goal_coordinates`` becomes a tuple (hashable)."""
         validate.integer("max_steps", self.max_steps, 1)
         validate.finite("goal_tolerance", self.goal_tolerance, positive=True, allow_zero=True)
         validate.one_of("plant", self.plant, PLANTS)

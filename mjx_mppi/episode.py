@@ -67,6 +67,7 @@ class MpcResult(NamedTuple):
 
     @property
     def steps(self) -> int:
+        """S, the MPC steps run."""
         return len(self.controls)
 
     def metrics(self) -> dict[str, Any]:

@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_mppi import validate
 from mjx_mppi.errors import HyperparameterError
 
 
@@ -56,28 +57,36 @@ class GaussianFamily:
 
     @classmethod
     def make(cls, sigma, horizon: int, nu: int, antithetic: bool = True) -> "GaussianFamily":
+        """The family with ``sigma`` (a scalar, (nu,) or (T, nu); validated by ``PlannerConfig``) broadcast to (horizon, nu)."""
         sigma = jnp.broadcast_to(jnp.asarray(sigma, jnp.result_type(float)), (horizon, nu))
         return cls(sigma=sigma, antithetic=antithetic)
 
     def init(self, mean):
+        """theta = the mean (T, nu)."""
         return mean
 
     def mean(self, theta):
+        """The mean (T, nu) of ``theta``."""
         return theta
 
     def sample(self, theta, key, num_samples: int):
+        """(N, T, nu) samples ``mu + sigma * eps`` (antithetic pairs when asked)."""
         return theta + self.sigma * _standard_normal(key, num_samples, theta.shape, self.antithetic)
 
     def score(self, theta, samples):
+        """``Sigma^-1 (u - mu)`` for samples (N, T, nu) -> (N, T, nu)."""
         return (samples - theta) / self.sigma**2
 
     def precondition(self, theta, grad, temperature):
+        """``P grad = Sigma / tau * grad``, grad (T, nu) -> (T, nu)."""
         return self.sigma**2 / temperature * grad
 
     def covariance(self, theta):
+        """The diagonal of Sigma, (T, nu)."""
         return self.sigma**2
 
     def shift(self, theta):
+        """The receding-horizon warm start of the mean, (T, nu) -> (T, nu)."""
         return shift_sequence(theta)
 
 
@@ -108,9 +117,9 @@ class LogNormalMixtureFamily:
     estimate ``L_hat`` are those of that Gaussian surrogate evaluated on NLN samples, not of
     the free energy of this family. ``covariance()`` returns ``Var(n l)``.
 
-    The planner's ``PlannerConfig.sigma`` and ``antithetic`` do not reach this family; the
-    ``lipschitz`` and ``diameter`` step rules still read ``PlannerConfig.sigma``, so use
-    ``step_size="mppi"`` (or ``fixed``) with it.
+    The planner's ``PlannerConfig.sigma`` and ``antithetic`` do not reach this family (its own
+    parameters and ``antithetic`` do); the ``lipschitz`` and ``diameter`` step rules measure
+    L_Sigma in this family's ``covariance()``, ``Var(n l)``, the moment-matched Gaussian's.
 
     ``sigma_n``, ``mu_ln`` and ``sigma_ln`` have shape (T, nu) (scalars are broadcast by ``make``).
     """
@@ -126,7 +135,7 @@ class LogNormalMixtureFamily:
         rules = (("sigma_n", sigma_n, np.greater, " > 0"), ("mu_ln", mu_ln, None, ""), ("sigma_ln", sigma_ln, np.greater_equal, " >= 0"))
         leaves = {}
         for name, value, compare, bound in rules:
-            array = None if isinstance(value, (bool, str)) else np.asarray(value, np.float64)
+            array = validate.real_array(value)
             if array is None or not np.isfinite(array).all() or (compare is not None and not compare(array, 0).all()):
                 raise HyperparameterError(f"{name} must be a finite number{bound} (or an array of them), got {value!r}")
             if array.shape not in ((), (nu,), (horizon, nu), (horizon, 1)):
@@ -148,12 +157,15 @@ class LogNormalMixtureFamily:
         return cls.make(sigma, -(sigma_ln**2), sigma_ln, horizon, nu, antithetic)
 
     def init(self, mean):
+        """theta = the mean (T, nu)."""
         return mean
 
     def mean(self, theta):
+        """The mean (T, nu) of ``theta``."""
         return theta
 
     def sample(self, theta, key, num_samples: int):
+        """(N, T, nu) samples ``mu + n * l`` (antithetic pairs share l)."""
         normal_key, log_key = jax.random.split(key)
         n = _standard_normal(normal_key, num_samples, theta.shape, self.antithetic)
         if self.antithetic:
@@ -166,14 +178,18 @@ class LogNormalMixtureFamily:
         return theta + self.sigma_n * n * log_normal
 
     def score(self, theta, samples):
+        """The moment-matched Gaussian's score ``Cov^-1 (u - mu)``, (N, T, nu) -> (N, T, nu)."""
         # The moment-matched Gaussian's score (see the class docstring), not the NLN's.
         return (samples - theta) / self.covariance(theta)
 
     def precondition(self, theta, grad, temperature):
+        """``P grad = Cov / tau * grad``, grad (T, nu) -> (T, nu)."""
         return self.covariance(theta) / temperature * grad
 
     def covariance(self, theta):
+        """``Var(n l)`` per element, (T, nu)."""
         return self.sigma_n**2 * jnp.exp(2.0 * self.mu_ln + 2.0 * self.sigma_ln**2)
 
     def shift(self, theta):
+        """The receding-horizon warm start of the mean, (T, nu) -> (T, nu)."""
         return shift_sequence(theta)

@@ -54,6 +54,7 @@ class _CPlantEpisode:
     """One C MuJoCo episode: the plant on the host, one ``Planner.step`` call per MPC step."""
 
     def __init__(self, planner: Planner, config: MpcConfig, seed: int | None, on_step):
+        """The plant at the task's start, the planner's state and its compiled step warmed up."""
         self.planner, self.config, self.on_step = planner, config, on_step
         self.task = task = planner.task
         self.coords = goal_coordinates(task, config)
@@ -74,6 +75,7 @@ class _CPlantEpisode:
         self.callback_time = 0.0
 
     def run(self) -> MpcResult:
+        """Step until a stop code or the step limit (Ctrl-C ends it cleanly); the episode."""
         code, step, reason = STEP_LIMIT, 0, None
         start = time.perf_counter()
         try:
@@ -127,6 +129,7 @@ class _CPlantEpisode:
         return STEP_LIMIT
 
     def _append(self, row: dict) -> None:
+        """Add one step's values (``STEP_COLUMNS``) to the episode's columns."""
         # Every column grows together, the controls last: an interrupt never leaves the
         # episode ragged (run() trims the state columns to the controls' length).
         for k in STEP_COLUMNS:

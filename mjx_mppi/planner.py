@@ -40,6 +40,7 @@ _MAX_CURVATURE_DIAGNOSTIC_DIM = 512
 
 
 def _tree_dot(a, b):
+    """Sum of the inner products of matching leaves of two pytrees (a scalar)."""
     return sum(jnp.vdot(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
 
 
@@ -52,6 +53,7 @@ def _select_logged(key, weights, num_logged):
 
 
 def _check_sigma_shape(config: PlannerConfig, task: Task) -> np.ndarray:
+    """``config.sigma`` as an array: a scalar, (nu,), (T, 1) or (T, nu)."""
     sigma = np.asarray(config.sigma, dtype=np.float64)
     if sigma.ndim and sigma.shape not in ((task.horizon, task.nu), (task.nu,), (task.horizon, 1)):
         raise HyperparameterError(
@@ -76,6 +78,7 @@ class Planner:
     """
 
     def __init__(self, task: Task, config: PlannerConfig | None = None, *, family=None, rollout=None):
+        """Validate ``config`` against ``task`` (``HyperparameterError``) and jit the pure functions."""
         if not isinstance(task, Task):
             raise TaskError(f"Planner needs a Task (from load_task or make_task), got {type(task).__name__}")
         config = config if config is not None else PlannerConfig.for_task(task)
@@ -107,6 +110,7 @@ class Planner:
         self._step_rule: tuple[float, float | None] | None = None
 
     def _make_sharding(self) -> None:
+        """The sample-axis and replicated ``NamedSharding`` over all visible devices."""
         devices = jax.devices()
         if self.config.num_samples % len(devices):
             raise HyperparameterError(
@@ -338,6 +342,7 @@ class Planner:
         return info.choice.controls, self._warm_start(solved), info
 
     def _summary(self, state: PlannerState, diagnostics: IterationInfo, iterations) -> StepInfo:
+        """The traceable ``StepInfo`` of a run that ended in ``state`` (see ``summarize``)."""
         return StepInfo(choice=self._choose(state), diagnostics=diagnostics,
                         iterations=jnp.asarray(iterations, jnp.int32), converged=state.converged)
 

@@ -65,9 +65,9 @@ def make_geometry(task: Task):
     dtype = jnp.result_type(float)
     if task.obstacles is None:
         return lambda data: (data.xpos[task.body_id], jnp.asarray(jnp.inf, dtype))
-    from mjx_mppi import collision
+    from mjx_mppi.distance import make_min_distance
 
-    min_distance = collision.make_min_distance(task.mj_model, task.obstacles)
+    min_distance = make_min_distance(task.mj_model, task.obstacles)
     return lambda data: (data.xpos[task.body_id], min_distance(data))
 
 

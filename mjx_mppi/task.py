@@ -39,12 +39,8 @@ BOUND_VECTORS = ("qpos_lower", "qpos_upper", "qvel_lower", "qvel_upper")
 
 # The task-file name of each make_task argument, for error messages.
 FIELD_LABEL = {
-    "qpos0": "start.qpos",
-    "qvel0": "start.qvel",
-    "control_bounds": "bounds.controls",
-    "obstacle_geoms": "obstacles.geoms",
-    "obstacle_prefixes": "obstacles.prefixes",
-    "obstacle_margin": "obstacles.margin",
+    "qpos0": "start.qpos", "qvel0": "start.qvel", "control_bounds": "bounds.controls",
+    "obstacle_geoms": "obstacles.geoms", "obstacle_prefixes": "obstacles.prefixes", "obstacle_margin": "obstacles.margin",
     **{k: f"cost.{k}" for k in COST_VECTORS},
     **{k: f"bounds.{k}" for k in BOUND_VECTORS},
 }
@@ -146,6 +142,7 @@ class Task:
         return jnp.clip(controls, jnp.asarray(self.ctrl_lower, dtype), jnp.asarray(self.ctrl_upper, dtype))
 
     def __repr__(self) -> str:
+        """A one-line description: name, horizon, nu, control mode, obstacle count."""
         return (
             f"Task({self.name!r}, horizon={self.horizon}, nu={self.nu}, "
             f"control_bounds={self.control_bounds!r}, obstacles="
@@ -171,6 +168,7 @@ def quadratic_cost(task: Task) -> CostFn:
 
 
 def _load_model(model: str | Path | mujoco.MjModel, where: str) -> tuple[mujoco.MjModel, str]:
+    """(the compiled model, where it came from); ``TaskError`` for a missing or rejected MJCF."""
     if isinstance(model, mujoco.MjModel):
         return model, where
     path = Path(model)
@@ -209,6 +207,7 @@ def _vector(
 
 
 def _names(value: Any, field: str, where: str) -> list[str]:
+    """A validated list of geom names (empty for None)."""
     label = FIELD_LABEL[field]
     if value is None:
         return []
@@ -319,6 +318,27 @@ def _body_id(mj_model: mujoco.MjModel, body: str | None, where: str) -> int:
     return int(moving[0]) if moving.size else 0
 
 
+def _check_arguments(mj_model, horizon, control_bounds, cost, vectors, where: str, where_model: str) -> None:
+    """The scalar arguments of ``make_task`` and the model's actuators."""
+    unknown = sorted(set(vectors) - set(COST_VECTORS) - set(BOUND_VECTORS))
+    if unknown:
+        raise TaskError(f"{where}: unknown argument {unknown[0]!r}; cost and bound vectors are "
+                        f"{list(COST_VECTORS + BOUND_VECTORS)}")
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
+        raise TaskError(f"{where}: horizon must be a positive integer number of steps, got {horizon!r}")
+    if control_bounds not in CONTROL_BOUND_MODES:
+        raise TaskError(
+            f"{where}: bounds.controls must be one of {list(CONTROL_BOUND_MODES)}, got {control_bounds!r}"
+        )
+    if cost is not None and not callable(cost):
+        raise TaskError(f"{where}: cost must be a function of a Trajectory returning a scalar, got {cost!r}")
+    if mj_model.nu == 0:
+        raise TaskError(
+            f"{where_model}: the model has no actuators, so there is nothing to plan; add an "
+            "<actuator> (e.g. <motor joint=... ctrlrange=...>)"
+        )
+
+
 def make_task(
     model: str | Path | mujoco.MjModel,
     *,
@@ -351,23 +371,7 @@ def make_task(
     """
     mj_model, where_model = _load_model(model, source)
     where = source
-    unknown = sorted(set(vectors) - set(COST_VECTORS) - set(BOUND_VECTORS))
-    if unknown:
-        raise TaskError(f"{where}: unknown argument {unknown[0]!r}; cost and bound vectors are "
-                        f"{list(COST_VECTORS + BOUND_VECTORS)}")
-    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
-        raise TaskError(f"{where}: horizon must be a positive integer number of steps, got {horizon!r}")
-    if control_bounds not in CONTROL_BOUND_MODES:
-        raise TaskError(
-            f"{where}: bounds.controls must be one of {list(CONTROL_BOUND_MODES)}, got {control_bounds!r}"
-        )
-    if cost is not None and not callable(cost):
-        raise TaskError(f"{where}: cost must be a function of a Trajectory returning a scalar, got {cost!r}")
-    if mj_model.nu == 0:
-        raise TaskError(
-            f"{where_model}: the model has no actuators, so there is nothing to plan; add an "
-            "<actuator> (e.g. <motor joint=... ctrlrange=...>)"
-        )
+    _check_arguments(mj_model, horizon, control_bounds, cost, vectors, where, where_model)
     controls = _controls(mj_model, fixed_controls, where)
     nq, nv, nu = mj_model.nq, mj_model.nv, controls["decision_actuators"].size
     start_qpos = mj_model.qpos0.copy() if qpos0 is None else _vector(qpos0, nq, "qpos0", where, default=None)

@@ -1,0 +1,124 @@
+"""The ``mjx-mppi`` argument parser: every option with its default stated in ``--help``."""
+
+from __future__ import annotations
+
+import argparse
+
+from mjx_mppi.config import STEP_SIZE_POLICIES, MpcConfig, PlannerConfig
+
+
+def _defaults(config_class) -> dict:
+    """Each field of a config dataclass and its default."""
+    import dataclasses
+
+    return {f.name: f.default for f in dataclasses.fields(config_class)}
+
+
+def _planner_options(parser: argparse.ArgumentParser) -> None:
+    """The planner options of ``plan`` and ``mpc``."""
+    d = _defaults(PlannerConfig)
+
+    def default(name: str) -> str:
+        return f"(default: the task file's [planner] {name}, else {d[name]})"
+
+    g = parser.add_argument_group("planner")
+    g.add_argument("--samples", type=int, dest="num_samples", metavar="N", help=f"samples per iteration {default('num_samples')}")
+    g.add_argument("--iterations", type=int, metavar="K", help=f"most inner iterations per plan {default('iterations')}")
+    g.add_argument("--temperature", type=float, metavar="TAU", help=f"temperature tau > 0 {default('temperature')}")
+    g.add_argument("--sigma", type=float, help=f"sampling standard deviation > 0 {default('sigma')}")
+    g.add_argument(
+        "--step-size",
+        choices=STEP_SIZE_POLICIES,
+        dest="step_size",
+        help="step-size policy: mppi (eta=1), fixed (--eta), lipschitz (1/L_Sigma), diameter "
+        f"(Theorem 2 bound), adaptive (1/L_hat each iteration) {default('step_size')}",
+    )
+    g.add_argument("--eta", type=float, help=f"step size for --step-size fixed {default('eta')}")
+    g.add_argument(
+        "--tolerance", type=float, metavar="TOL", help=f"stop when ||grad F||_P <= TOL, 0 never stops early {default('tolerance')}"
+    )
+    g.add_argument("--seed", type=int, help=f"PRNG seed {default('seed')}")
+    g.add_argument(
+        "--no-antithetic",
+        dest="antithetic",
+        action="store_const",
+        const=False,
+        help="plain instead of antithetic (mu +- eps) sampling (default: antithetic)",
+    )
+    g.add_argument(
+        "--shard-samples",
+        dest="shard_samples",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="split the samples across all visible devices (JAX NamedSharding); N must divide evenly "
+        "(default: on when JAX runs on a CPU with several cores, where mjx-mppi makes one XLA device per "
+        "core (see MJX_MPPI_CPU_DEVICES) and N divides evenly; off elsewhere)",
+    )
+
+
+def _mpc_options(parser: argparse.ArgumentParser) -> None:
+    """The closed-loop options of ``mpc``."""
+    d = _defaults(MpcConfig)
+
+    def default(name: str) -> str:
+        return f"(default: the task file's [mpc] {name}, else {d[name]})"
+
+    g = parser.add_argument_group("closed loop")
+    g.add_argument("--max-steps", type=int, metavar="S", help=f"most MPC steps {default('max_steps')}")
+    g.add_argument(
+        "--goal-tolerance",
+        type=float,
+        metavar="D",
+        help=f"goal reached when the goal coordinates are within D of the target {default('goal_tolerance')}",
+    )
+    g.add_argument(
+        "--plant",
+        choices=("mujoco", "mjx"),
+        help="the system controlled: C MuJoCo on the same MJCF, or MJX (the whole episode is then one "
+        f"compiled program, and recordings hold the MPC steps but not the per-iteration samples) {default('plant')}",
+    )
+
+
+def _output_options(parser: argparse.ArgumentParser) -> None:
+    """Recording, JSON and progress options."""
+    g = parser.add_argument_group("output")
+    g.add_argument("--record", metavar="PATH", help="write a Rerun recording (.rrd) here as the run goes (default: none)")
+    g.add_argument(
+        "--max-logged-samples",
+        type=int,
+        default=64,
+        metavar="M",
+        help="sampled trajectories logged per iteration: the top-weighted half plus a random subset (default: 64)",
+    )
+    g.add_argument("--json", metavar="PATH", help="write the summary as JSON here (default: none)")
+    g.add_argument("--quiet", action="store_true", help="no progress bar (default: show it)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``mjx-mppi`` parser: ``plan``, ``mpc`` and ``tasks``."""
+    parser = argparse.ArgumentParser(
+        prog="mjx-mppi",
+        description="Sampling-based trajectory planning on MuJoCo scenes: MPPI as preconditioned "
+        "gradient descent on the free energy, rolled out with MJX.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    plan = sub.add_parser(
+        "plan",
+        help="optimise one open-loop control sequence",
+        description="Optimise an open-loop control sequence for TASK and print a summary.",
+    )
+    plan.add_argument("task", metavar="TASK", help="a task file (.toml) or a bundled task name (see `mjx-mppi tasks`)")
+    _planner_options(plan)
+    _output_options(plan)
+    mpc = sub.add_parser(
+        "mpc",
+        help="run a receding-horizon closed-loop episode",
+        description="Plan with K inner iterations, apply the first control to the plant, warm-start, repeat "
+        "until the goal is reached, a step limit, or no feasible plan.",
+    )
+    mpc.add_argument("task", metavar="TASK", help="a task file (.toml) or a bundled task name (see `mjx-mppi tasks`)")
+    _planner_options(mpc)
+    _mpc_options(mpc)
+    _output_options(mpc)
+    sub.add_parser("tasks", help="list the bundled tasks")
+    return parser

@@ -1,0 +1,105 @@
+"""What the command line prints and writes: summaries, JSON files, output-path checks.
+
+The library returns results; this module turns them into the lines a user reads and the
+files a user keeps, and checks output paths before any work starts.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from mjx_mppi.errors import ConfigError
+
+
+class CliError(ConfigError):
+    """A bad command-line input (e.g. an unwritable output path)."""
+
+
+def check_output_path(path: str | None, option: str) -> Path | None:
+    """Fail now, not after compiling, if ``path`` cannot be written."""
+    if path is None:
+        return None
+    out = Path(path)
+    if out.is_dir():
+        raise CliError(f"{option} {path}: is a directory; give a file path such as {out / 'run.rrd'}")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise CliError(f"{option} {path}: directory {str(parent)!r} does not exist; create it first")
+    existed = out.exists()
+    try:
+        # A real write probe: permission bits say nothing for root or read-only mounts.
+        with open(out, "a"):
+            pass
+    except OSError as exc:
+        raise CliError(f"{option} {path}: not writable ({exc.strerror}); choose a path in a writable directory") from None
+    if not existed:
+        out.unlink()
+    return out
+
+
+def write_json(path: Path | None, summary: dict) -> None:
+    """Write ``summary`` as indented JSON to ``path`` (nothing if None)."""
+    if path is not None:
+        path.write_text(json.dumps(summary, indent=2))
+
+
+def device_fields(planner) -> dict:
+    """The JAX backend, device count and sharding the planner ran with."""
+    import jax
+
+    return {"backend": jax.default_backend(), "devices": jax.device_count(), "shard_samples": planner.config.shard_samples}
+
+
+def qp_gap(task, cost: float) -> dict:
+    """Gap to the exact QP optimum where the task is a linear-quadratic one."""
+    from mjx_mppi.baselines import lqr_qp, solve_qp
+    from mjx_mppi.errors import TaskError
+
+    if task.obstacles is not None or task.custom_cost is not None:
+        return {}
+    try:
+        _, f_star = solve_qp(lqr_qp(task))
+    except TaskError:
+        return {}
+    return {"qp_optimum": f_star, "optimality_gap": cost - f_star}
+
+
+def print_plan_summary(summary: dict) -> None:
+    """Print the ``mjx-mppi plan`` summary (one fact a line)."""
+    lines = [
+        f"task            {summary['task']}",
+        f"final cost      {summary['final_cost']:.6g}  ({'feasible' if summary['feasible'] else 'INFEASIBLE'}, "
+        f"from the {summary['plan_source'].replace('_', ' ')})",
+    ]
+    if "optimality_gap" in summary:
+        lines.append(f"QP optimum      {summary['qp_optimum']:.6g}  (gap {summary['optimality_gap']:.3g})")
+    lines += [
+        f"iterations      {summary['iterations']}{'  (converged)' if summary['converged'] else ''}"
+        + ("  (interrupted)" if summary["interrupted"] else ""),
+        f"acceptance      {100 * summary['mean_acceptance']:.1f}% mean over iterations",
+        f"step size       {summary['step_size']:.4g} ({summary['step_size_policy']}"
+        + (f", L = {summary['lipschitz']:.4g})" if summary["lipschitz"] is not None else ")"),
+        f"wall time       {summary['wall_time_s']:.2f} s (compilation included)",
+    ]
+    if "recording" in summary:
+        lines.append(f"recording       {summary['recording']}")
+    print("\n".join(lines))
+
+
+def print_mpc_summary(summary: dict) -> None:
+    """Print the ``mjx-mppi mpc`` summary (one fact a line)."""
+    lines = [
+        f"task            {summary['task']} (plant: {summary['plant']}, K = {summary['iterations_per_step']})",
+        f"outcome         {'success' if summary['success'] else 'FAILED'}: {summary['reason']}",
+        f"steps           {summary['steps']}",
+        f"collisions      {summary['collisions']} (min clearance {summary['min_clearance']:.3g})",
+        f"acceptance      {100 * summary['mean_acceptance']:.1f}% mean",
+        f"plan cost       {summary['average_plan_cost']:.6g} average over steps",
+        f"executed cost   {summary['executed_cost']:.6g}",
+        f"wall time       {summary['wall_time_s']:.2f} s ({1e3 * summary['time_per_step_s']:.1f} ms per step; "
+        f"compilation {summary['compile_time_s']:.1f} s excluded)",
+    ]
+    if "recording" in summary:
+        lines.append(f"recording       {summary['recording']}")
+    print("\n".join(lines))
