@@ -1,14 +1,17 @@
-"""Benchmark the rollouts, the planner and the closed loop (see mjx_mppi/bench.py).
+"""Benchmark the rollouts, the planner and the closed loop (the harness is scripts/benchmarks/).
 
     python scripts/bench.py --json docs/bench_cpu.json --markdown docs/BENCHMARKS.md --plot docs/scaling.png
+    python scripts/bench.py --quick --json /tmp/bench.json      # smoke run, tiny sizes
 
-The floor baseline (scripts/jax_floor.py) is loaded from beside this file.
+The floor baseline (scripts/benchmarks/jax_floor.py) is loaded from beside the harness.
 """
 
 import sys
 from pathlib import Path
 
-from mjx_mppi.bench import load_floor, main
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from benchmarks.cli import main  # noqa: E402 - after the scripts folder is on sys.path
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:], floor=load_floor(Path(__file__).resolve().parent / "jax_floor.py")))
+    sys.exit(main(sys.argv[1:]))

@@ -23,7 +23,7 @@ import jax
 import mujoco
 import numpy as np
 
-from mjx_mppi.bench import machine_info
+from benchmarks.machine import machine_info
 from mjx_mppi import Planner, PlannerConfig
 from mjx_mppi.record import Recorder
 from mjx_mppi import load_task

@@ -30,7 +30,8 @@ def main() -> None:
     import jax
     import numpy as np
 
-    from mjx_mppi.bench import NativeRollout, _controls, machine_info
+    from benchmarks.baselines import NativeRollout, sample_controls as _controls
+    from benchmarks.machine import machine_info
     from mjx_mppi import Planner, PlannerConfig
     from mjx_mppi import load_task
 

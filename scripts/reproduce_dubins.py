@@ -68,7 +68,7 @@ from scipy.stats import fisher_exact
 from tqdm import tqdm
 
 import draw_dubins_scene as scene
-from mjx_mppi.bench import machine_info
+from benchmarks.machine import machine_info
 from mjx_mppi.families import LogNormalMixtureFamily
 from mjx_mppi import MpcConfig, MpcResult, run_mpc
 from mjx_mppi import Planner, PlannerConfig
@@ -121,7 +121,7 @@ def make_planner(task, method: Method, num_samples: int | None) -> Planner:
 def log_mppi_parameters(task) -> dict:
     """The Log-MPPI row's NLN parameters, its variance against MPPI's and its kurtosis."""
     config = PlannerConfig.for_task(task)
-    family = make_planner(task, METHODS[1], None).family
+    family = make_planner(task, METHODS[1], None).init().family
     return dict(
         sigma_n=float(family.sigma_n[0, 0]),
         mu_ln=float(family.mu_ln[0, 0]),
@@ -498,7 +498,7 @@ def main(argv: list[str] | None = None) -> dict:
     first_batch = None
     if not args.quick:
         print("sampling diagnostic: first batches around the zero mean")
-        families = {m.key: make_planner(task, m, num_samples).family for m in METHODS if m.iterations == 1}
+        families = {m.key: make_planner(task, m, num_samples).init().family for m in METHODS if m.iterations == 1}
         first_batch = first_batch_route_a(task, families, PlannerConfig.for_task(task).num_samples, FIRST_BATCH_SEEDS)
     figure_methods = ("mppi_k1", "m_mppi_k10")
     figure_file = "dubins_trajectories.png"

@@ -55,7 +55,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lqr_linear_rollout import make_linear_rollout
-from mjx_mppi.bench import machine_info
+from benchmarks.machine import machine_info
 from mjx_mppi import baselines
 from mjx_mppi import Planner, PlannerConfig
 from mjx_mppi.step_size import lipschitz_constant

@@ -8,10 +8,14 @@ different function would mean nothing.
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
-from mjx_mppi import bench
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+sys.path.insert(0, str(SCRIPTS))
+
+from benchmarks import cli, levers, planning, tables, targets  # noqa: E402 - after sys.path
 
 
 @pytest.fixture(scope="module")
@@ -19,7 +23,7 @@ def quick_results(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
     argv = ["--quick", "--sections", "rollouts", "--json", str(out / "bench.json"),
             "--markdown", str(out / "BENCHMARKS.md"), "--label", "smoke", "--quiet"]
-    assert bench.main(argv) == 0
+    assert cli.main(argv) == 0
     return out
 
 
@@ -46,8 +50,8 @@ def test_markdown_block_is_replaced_not_duplicated(quick_results, tmp_path):
     assert text.count("<!-- bench:smoke:begin -->") == 1 and "Rollout throughput, dubins_car" in text
     path = tmp_path / "B.md"
     path.write_text("# Benchmarks\n\nnotes\n")
-    bench.write_markdown_block(path, "x", "first")
-    bench.write_markdown_block(path, "x", "second")
+    tables.write_markdown_block(path, "x", "first")
+    tables.write_markdown_block(path, "x", "second")
     text = path.read_text()
     assert "notes" in text and "second" in text and "first" not in text and text.count("bench:x:begin") == 1
 
@@ -55,27 +59,54 @@ def test_markdown_block_is_replaced_not_duplicated(quick_results, tmp_path):
 def test_from_json_renders_plot(quick_results, tmp_path):
     pytest.importorskip("matplotlib")
     png = tmp_path / "scaling.png"
-    assert bench.main(["--from-json", str(quick_results / "bench.json"), "--plot", str(png), "--quiet"]) == 0
+    assert cli.main(["--from-json", str(quick_results / "bench.json"), "--plot", str(png), "--quiet"]) == 0
     assert png.read_bytes()[:4] == b"\x89PNG"
 
 
 def test_import_pulls_in_neither_rerun_nor_matplotlib():
-    code = "import sys, mjx_mppi.bench; print('matplotlib' in sys.modules or 'rerun' in sys.modules)"
-    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "False"
+    code = (f"import sys; sys.path.insert(0, {str(SCRIPTS)!r}); import benchmarks.cli; "
+            "print('benchmarks.levers' in sys.modules, 'matplotlib' in sys.modules or 'rerun' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["True", "False"]
 
 
 def test_latency_knee_and_targets_from_known_numbers():
     rows = [{"N": n, "median_s": t} for n, t in [(256, 1e-3), (1024, 1.1e-3), (4096, 1.5e-3), (16384, 4e-3), (65536, 1.5e-2)]]
-    knee = bench.latency_knee(rows)
+    knee = planning.latency_knee(rows)
     assert knee["flat_until_N"] == 4096 and knee["throughput_within_2x_from_N"] == 4096
     results = {
         "machine": {"backend": "gpu"},
         "rollouts": {"dubins_car": {"mjx": [{"N": 131072, "median_s": 0.01}], "floor": [{"N": 131072, "median_s": 0.001}]}},
         "planner": {"dubins_car": [{"N": 1024, "K": 10, "iteration": {"median_s": 5e-4}, "plan": {"median_s": 2e-2}}]},
     }
-    met = {g["target"]: g["met"] for g in bench.targets(results)}
+    met = {g["target"]: g["met"] for g in targets.targets(results)}
     assert met == {
         "Dubins rollouts at N = 131072 within 5x of the JAX floor": False,
         "one iteration at N = 1024, T = 20 under 1 ms": True,
         "K = 10 plan at 100 Hz (under 10 ms)": False,
     }
+
+
+def test_entry_script_help_and_unknown_lever():
+    script = SCRIPTS / "bench.py"
+    proc = subprocess.run([sys.executable, str(script), "--help"], capture_output=True, text=True, check=True)
+    assert "--quick" in proc.stdout and "--from-json" in proc.stdout
+    # The levers that patched JAX or the library are gone: asking for one is an error, not a no-op.
+    for lever in ("unroll_scan", "no_curvature_diagnostic", "all"):
+        assert lever not in levers.LEVERS
+        assert cli.main(["--levers", lever, "--quiet"]) == 2
+
+
+def test_lean_task_is_a_new_task_and_leaves_the_original_alone():
+    import mujoco
+
+    from mjx_mppi import Task, load_task
+
+    task = load_task("dubins_car")
+    flags_before = int(task.mj_model.opt.disableflags)
+    lean = levers.lean_mjx_task(task)
+    assert isinstance(lean, Task) and lean is not task and lean.mj_model is not task.mj_model
+    assert int(task.mj_model.opt.disableflags) == flags_before
+    assert lean.mj_model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_GRAVITY)
+    assert lean.mj_model.opt.iterations == 1
+    assert lean.horizon == task.horizon and lean.obstacles is task.obstacles

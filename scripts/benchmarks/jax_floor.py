@@ -4,7 +4,7 @@ Each model's dynamics are written out in closed form (no MJX, no generic rigid-b
 the same cost and the same feasibility test as ``mjx_mppi.rollout``: control bounds
 (``controls = "reject"``), state bounds at steps 1..T, finite states, and for the Dubins car the
 car-pillar clearance at states 1..T. What this costs on a device is about the least any
-rollout of these problems can cost there, so ``mjx_mppi.bench`` reports the MJX rollout as a
+rollout of these problems can cost there, so ``scripts/bench.py`` reports the MJX rollout as a
 multiple of it.
 
 - Double integrator (paper section 6.1): ``x_{t+1} = [[1, dt], [0, 1]] x_t + [dt^2/2, dt] u_t / m``
@@ -101,6 +101,7 @@ def planar_clearance(discs: Pillars, xy, xp=jnp):
 
 
 def _check_controls(task, names):
+    """``ValueError`` unless the task's decision actuators are ``names``, in that order."""
     decision = [task.mj_model.actuator(int(i)).name for i in task.decision_actuators]
     if decision != names:
         raise ValueError(f"floor for {task.name}: expected decision actuators {names}, got {decision}")
@@ -121,9 +122,11 @@ def dubins_floor(task):
     lo, hi = float(task.ctrl_lower[0]), float(task.ctrl_upper[0])
 
     def single(controls, qpos0, qvel0):
+        """One car: controls (T, 1), qpos0 (3,) -> qpos (T, 3), qvel (T, 3) after steps 1..T."""
         w = jnp.clip(controls[:, 0], lo, hi)  # MuJoCo clamps ctrl to ctrlrange before acting
 
         def step(x, w_t):
+            """One Euler step of the state x (3,) under yaw rate w_t (): (x', (x', velocity (3,)))."""
             vel = jnp.stack([speed * jnp.cos(x[2]), speed * jnp.sin(x[2]), w_t])
             x = x + vel * dt
             return x, (x, vel)
@@ -132,6 +135,7 @@ def dubins_floor(task):
         return qpos, qvel
 
     def rollout(controls, qpos0, qvel0):
+        """controls (N, T, 1), qpos0 (3,), qvel0 (3,) -> (cost (N,), feasible (N,))."""
         controls = controls.astype(dtype)
         qpos, qvel = jax.vmap(single, in_axes=(0, None, None))(controls, qpos0, qvel0)
         clearance = planar_clearance(discs, qpos[..., :2]).min(axis=1) if discs is not None else jnp.full(controls.shape[0], jnp.inf, dtype)
@@ -153,11 +157,13 @@ def double_integrator_floor(task):
     dtype = jnp.result_type(float)
 
     def rollout(controls, qpos0, qvel0):
+        """controls (N, T, 1), qpos0 (1,), qvel0 (1,) -> (cost (N,), feasible (N,))."""
         controls = controls.astype(dtype)
         n = controls.shape[0]
         acc = gain * jnp.clip(controls[..., 0], lo, hi)  # (N, T); MuJoCo clamps ctrl to ctrlrange
 
         def step(x, a):
+            """Exact constant-acceleration step of (p (N,), v (N,)) under a (N,)."""
             p, v = x
             p, v = p + v * dt + 0.5 * a * dt * dt, v + a * dt
             return (p, v), (p, v)
