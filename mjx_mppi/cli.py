@@ -68,7 +68,7 @@ def _setup(args: argparse.Namespace):
         k: getattr(args, k)
         for k in (
             "num_samples", "iterations", "temperature", "sigma", "step_size", "eta", "tolerance", "seed", "antithetic",
-            "shard_samples",
+            "plan_choice", "shard_samples",
         )
     }
     config = PlannerConfig.for_task(task, **{**overrides, "shard_samples": bool(overrides["shard_samples"])})
@@ -134,7 +134,8 @@ def run_mpc_command(args: argparse.Namespace) -> dict:
     finally:
         if recorder is not None:
             recorder.close()
-    summary = {"task": task.name, "plant": mpc_config.plant, "iterations_per_step": planner.config.iterations}
+    summary = {"task": task.name, "plant": mpc_config.plant, "iterations_per_step": planner.config.iterations,
+               "plan_choice": planner.config.plan_choice}
     summary.update(device_fields(planner))
     summary.update(episode.metrics())
     summary["executed_qpos"] = episode.qpos.tolist()
@@ -174,9 +175,13 @@ def run_plan(args: argparse.Namespace) -> dict:
 
     summary = {
         "task": task.name,
+        "plan_choice": config.plan_choice,
+        "applied": result.source,
         "final_cost": result.cost,
         "feasible": result.feasible,
-        "plan_source": result.source,
+        "mean_cost": result.final_mean_cost,
+        "mean_feasible": result.final_mean_feasible,
+        "best_sample_cost": result.best_sample_cost,
         "iterations": result.iterations,
         "converged": result.converged,
         "mean_acceptance": float(np.mean(result.diagnostics.acceptance)),
@@ -184,12 +189,14 @@ def run_plan(args: argparse.Namespace) -> dict:
         "step_size_policy": config.step_size,
         "step_size": float(result.diagnostics.step_size[-1]),
         "lipschitz": planner.lipschitz,
+        "lipschitz_local": float(planner.local_lipschitz(state)),
         "wall_time_s": elapsed,
         "interrupted": interrupted,
         "controls": result.controls.tolist(),
         **device_fields(planner),
     }
-    summary.update(qp_gap(task, result.cost))
+    summary.update(qp_gap(task, {"optimality_gap": result.cost, "mean_gap": result.final_mean_cost,
+                                 "best_sample_gap": result.best_sample_cost}))
     if recorder is not None:
         summary["recording"] = str(args.record)
     write_json(json_path, summary)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from mjx_mppi.config import STEP_SIZE_POLICIES, MpcConfig, PlannerConfig
+from mjx_mppi.config import PLAN_CHOICES, STEP_SIZE_POLICIES, MpcConfig, PlannerConfig
 
 
 def _defaults(config_class) -> dict:
@@ -38,6 +38,13 @@ def _planner_options(parser: argparse.ArgumentParser) -> None:
         "--tolerance", type=float, metavar="TOL", help=f"stop when ||grad F||_P <= TOL, 0 never stops early {default('tolerance')}"
     )
     g.add_argument("--seed", type=int, help=f"PRNG seed {default('seed')}")
+    g.add_argument(
+        "--plan-choice",
+        choices=PLAN_CHOICES,
+        dest="plan_choice",
+        help="the plan applied and reported: mean (the family's mean, Algorithm 1) or best (the cheaper of the "
+        f"mean and the best feasible sample seen: an ablation beyond the paper) {default('plan_choice')}",
+    )
     g.add_argument(
         "--no-antithetic",
         dest="antithetic",

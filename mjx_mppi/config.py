@@ -18,6 +18,7 @@ from mjx_mppi import validate
 from mjx_mppi.errors import HyperparameterError, TaskError
 
 STEP_SIZE_POLICIES = ("mppi", "fixed", "lipschitz", "diameter", "adaptive")
+PLAN_CHOICES = ("mean", "best")
 PLANTS = ("mujoco", "mjx")
 
 
@@ -50,6 +51,9 @@ class PlannerConfig:
     curvature_diagnostic: report ``L_hat`` every iteration even when the step policy does not
     need it (an (m, m) covariance and its eigendecomposition per iteration, so off by
     default; ``adaptive`` always computes it).
+    plan_choice: the plan applied and reported. ``"mean"`` (default): the family's mean after
+    the last update, as in Algorithm 1. ``"best"`` (an ablation beyond the paper): the
+    cheaper of that mean (when feasible) and the best feasible sample evaluated in the run.
     shard_samples: split the N samples across all visible devices (``jax.devices()``, every
     host's after ``jax.distributed.initialize``) with a ``NamedSharding`` along N; the
     reductions over samples become cross-device. N must be a multiple of the device count.
@@ -68,6 +72,7 @@ class PlannerConfig:
     adaptive_max_step: float = 20.0
     logged_samples: int = 0
     curvature_diagnostic: bool = False
+    plan_choice: str = "mean"
     shard_samples: bool = False
 
     def __post_init__(self):
@@ -96,6 +101,18 @@ class PlannerConfig:
                 f"got {self.sigma!r}"
             )
         validate.one_of("step_size", self.step_size, STEP_SIZE_POLICIES)
+        validate.one_of("plan_choice", self.plan_choice, PLAN_CHOICES)
+
+    def sigma_array(self, horizon: int, nu: int) -> np.ndarray:
+        """``sigma`` as an array for a task of this horizon and nu: a scalar, (nu,), (T, 1) or
+        (T, nu), else ``HyperparameterError``."""
+        sigma = np.asarray(self.sigma, dtype=np.float64)
+        if sigma.ndim and sigma.shape not in ((horizon, nu), (nu,), (horizon, 1)):
+            raise HyperparameterError(
+                f"sigma has shape {sigma.shape}; expected a scalar, ({nu},) or "
+                f"({horizon}, {nu}) for horizon {horizon} and {nu} decision actuators"
+            )
+        return sigma
 
     @classmethod
     def for_task(cls, task, **overrides) -> "PlannerConfig":

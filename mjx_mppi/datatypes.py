@@ -89,7 +89,9 @@ class IterationInfo(NamedTuple):
 
 class PlanChoice(NamedTuple):
     """The plan picked from a state (device arrays): controls (T, nu), cost, feasible,
-    from_mean, body_pos (T+1, 3), and the final mean (T, nu) with its cost and feasibility."""
+    from_mean, body_pos (T+1, 3); the final mean (T, nu) with its cost and feasibility; and
+    best_cost, the cost of the best feasible sample evaluated in the run (inf if none), which
+    ``plan_choice="best"`` may apply and every summary reports beside the mean's."""
 
     controls: jax.Array
     cost: jax.Array
@@ -99,6 +101,7 @@ class PlanChoice(NamedTuple):
     mean: jax.Array
     mean_cost: jax.Array
     mean_feasible: jax.Array
+    best_cost: jax.Array
 
 
 class StepInfo(NamedTuple):
@@ -116,7 +119,8 @@ class PlanResult(NamedTuple):
     """A finished run on the host, as numpy (``Planner.result``).
 
     controls (T, nu): the plan (the decision actuators' controls); cost: its cost; feasible;
-    source: ``"mean"`` (the final mean) or ``"best_sample"`` (the best feasible sample seen);
+    source: ``"mean"`` (the final mean) or ``"best_sample"`` (the best feasible sample seen,
+    only under ``plan_choice="best"``); best_sample_cost: that sample's cost (inf if none);
     iterations: updates run; converged: the stopping rule was met; final_mean (T, nu);
     final_mean_cost; final_mean_feasible; body_pos (T+1, 3): the body's path under the plan;
     diagnostics: ``IterationInfo`` trimmed to ``iterations`` rows; state: the
@@ -133,6 +137,7 @@ class PlanResult(NamedTuple):
     final_mean_cost: float
     final_mean_feasible: bool
     body_pos: np.ndarray
+    best_sample_cost: float
     diagnostics: IterationInfo
     state: Any
 
@@ -152,6 +157,7 @@ class PlanResult(NamedTuple):
             final_mean_cost=float(choice.mean_cost),
             final_mean_feasible=bool(choice.mean_feasible),
             body_pos=np.asarray(choice.body_pos),
+            best_sample_cost=float(choice.best_cost),
             diagnostics=jax.tree.map(lambda x: np.asarray(x)[:iterations], info.diagnostics),
             state=state,
         )

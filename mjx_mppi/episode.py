@@ -36,7 +36,9 @@ class MpcResult(NamedTuple):
 
     qpos (S+1, nq), qvel (S+1, nv): the executed plant states; controls (S, nu): applied
     decision controls; body_pos (S+1, 3): executed path of the task's body; plan_cost (S,):
-    cost of the chosen plan at each step; plan_feasible (S,); plan_body_pos (S, T+1, 3);
+    cost of the chosen plan at each step; plan_feasible (S,); plan_from_mean (S,): the plan
+    applied was the family's mean (False: the best sample, only under plan_choice="best");
+    plan_body_pos (S, T+1, 3);
     acceptance (S,): mean sample acceptance over the step's iterations; iterations (S,);
     clearance (S,): robot-obstacle distance of each executed state 1..S (inf without
     obstacles); collisions: executed states with clearance below the margin; success: goal
@@ -53,6 +55,9 @@ class MpcResult(NamedTuple):
     body_pos: np.ndarray
     plan_cost: np.ndarray
     plan_feasible: np.ndarray
+    mean_cost: np.ndarray
+    best_sample_cost: np.ndarray
+    plan_from_mean: np.ndarray
     plan_body_pos: np.ndarray
     acceptance: np.ndarray
     iterations: np.ndarray
@@ -81,14 +86,24 @@ class MpcResult(NamedTuple):
             "time_per_step_s": self.wall_time / max(self.steps, 1),
             "mean_acceptance": float(np.mean(self.acceptance)) if self.steps else 0.0,
             "average_plan_cost": float(np.mean(self.plan_cost)) if self.steps else math.nan,
+            "average_mean_cost": _finite_mean(self.mean_cost),
+            "average_best_sample_cost": _finite_mean(self.best_sample_cost),
+            "best_sample_steps": int(np.sum(~self.plan_from_mean)),
             "executed_cost": self.executed_cost,
             "collisions": self.collisions,
             "min_clearance": float(np.min(self.clearance)) if self.steps else math.inf,
         }
 
 
+def _finite_mean(values: np.ndarray) -> float:
+    """Mean of the finite entries of a (S,) column (NaN if none)."""
+    finite = values[np.isfinite(values)]
+    return float(np.mean(finite)) if finite.size else math.nan
+
+
 # Per-step columns of an episode (the rows of MpcResult with a leading S or S+1).
-STEP_COLUMNS = ("qpos", "qvel", "controls", "body_pos", "plan_cost", "plan_feasible", "plan_body_pos",
+STEP_COLUMNS = ("qpos", "qvel", "controls", "body_pos", "plan_cost", "plan_feasible", "mean_cost", "best_sample_cost",
+                "plan_from_mean", "plan_body_pos",
                 "acceptance", "iterations", "clearance", "step_time")
 
 
@@ -108,6 +123,8 @@ def episode_result(task: Task, columns: dict[str, Any], *, success: bool, reason
     return MpcResult(
         qpos=c["qpos"], qvel=c["qvel"], controls=controls, body_pos=c["body_pos"],
         plan_cost=c["plan_cost"].astype(np.float64), plan_feasible=c["plan_feasible"].astype(bool),
+        mean_cost=c["mean_cost"].astype(np.float64), best_sample_cost=c["best_sample_cost"].astype(np.float64),
+        plan_from_mean=c["plan_from_mean"].astype(bool),
         plan_body_pos=c["plan_body_pos"].reshape(-1, task.horizon + 1, 3),
         acceptance=c["acceptance"].astype(np.float64), iterations=c["iterations"].astype(np.int64),
         clearance=clearance, collisions=int(np.sum(clearance < margin)), success=success, reason=reason,

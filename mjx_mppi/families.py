@@ -1,4 +1,4 @@
-"""Sampling families pi_theta over control sequences (the paper's section 4).
+"""Sampling families pi_theta over control sequences (the paper's section 3).
 
 A family is a small immutable pytree: its continuous hyperparameters (e.g. ``sigma``) are array
 leaves, so they can be swept with ``vmap`` without recompiling; options that set shapes or
@@ -45,7 +45,7 @@ def _standard_normal(key, num_samples, shape, antithetic):
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class GaussianFamily:
-    """``N(mu, Sigma)`` with fixed diagonal ``Sigma = diag(sigma^2)`` (section 5); theta = mu.
+    """``N(mu, Sigma)`` with fixed diagonal ``Sigma = diag(sigma^2)`` (section 4); theta = mu.
 
     ``sigma`` has shape (T, nu) (a scalar is broadcast by ``make``). Score
     ``Sigma^-1 (u - mu)``; default preconditioner ``P = Sigma / tau``, with which a unit step

@@ -71,3 +71,11 @@ def tilted_covariance(weights, samples):
     flat = samples.reshape(samples.shape[0], -1)
     centred = flat - tilted_mean(weights, flat)
     return (centred * weights[:, None]).T @ centred
+
+
+def preconditioned_norm(grad, direction):
+    """``||grad F||_P = sqrt(grad^T P grad)`` from ``grad`` and ``direction = P grad`` (pytrees of
+    the same structure), Theorem 1's stationarity measure; the stopping rule compares it with
+    the tolerance. Clamped at 0 against rounding."""
+    inner = sum(jnp.vdot(g, d) for g, d in zip(jax.tree.leaves(grad), jax.tree.leaves(direction)))
+    return jnp.sqrt(jnp.maximum(inner, 0.0))

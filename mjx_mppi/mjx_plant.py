@@ -36,6 +36,8 @@ def _buffers(planner: Planner, max_steps: int) -> dict:
         qpos=jnp.zeros((max_steps, nq), dtype), qvel=jnp.zeros((max_steps, nv), dtype),
         controls=jnp.zeros((max_steps, task.nu), dtype), body_pos=jnp.zeros((max_steps, 3), dtype),
         plan_cost=jnp.zeros((max_steps,), dtype), plan_feasible=jnp.zeros((max_steps,), bool),
+        mean_cost=jnp.zeros((max_steps,), dtype), best_sample_cost=jnp.zeros((max_steps,), dtype),
+        plan_from_mean=jnp.zeros((max_steps,), bool),
         plan_body_pos=jnp.zeros((max_steps, T + 1, 3), dtype), acceptance=jnp.zeros((max_steps,), dtype),
         iterations=jnp.zeros((max_steps,), jnp.int32), clearance=jnp.zeros((max_steps,), dtype),
     )
@@ -63,7 +65,9 @@ def make_episode(planner: Planner, config: MpcConfig):
         pos, clearance = geometry(mjx.kinematics(model, plant))
         values = dict(
             qpos=plant.qpos, qvel=plant.qvel, controls=applied, body_pos=pos,
-            plan_cost=choice.cost, plan_feasible=choice.feasible, plan_body_pos=choice.body_pos,
+            plan_cost=choice.cost, plan_feasible=choice.feasible, plan_from_mean=choice.from_mean,
+            mean_cost=choice.mean_cost, best_sample_cost=choice.best_cost,
+            plan_body_pos=choice.body_pos,
             acceptance=jnp.sum(jnp.where(rows, info.diagnostics.acceptance, 0.0)) / jnp.maximum(ran, 1),
             iterations=ran.astype(jnp.int32), clearance=clearance,
         )

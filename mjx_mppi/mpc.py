@@ -109,6 +109,8 @@ class _CPlantEpisode:
         row = dict(
             qpos=data.qpos.copy(), qvel=data.qvel.copy(), controls=result.controls[0].copy(),
             body_pos=data.xpos[task.body_id].copy(), plan_cost=result.cost, plan_feasible=result.feasible,
+            mean_cost=result.final_mean_cost, best_sample_cost=result.best_sample_cost,
+            plan_from_mean=result.source == "mean",
             plan_body_pos=result.body_pos, acceptance=float(np.mean(result.diagnostics.acceptance)),
             iterations=result.iterations, clearance=host_clearance(model, data, task.obstacles),
             step_time=time.perf_counter() - step_start,

@@ -39,28 +39,12 @@ from mjx_mppi.task import Task
 _MAX_CURVATURE_DIAGNOSTIC_DIM = 512
 
 
-def _tree_dot(a, b):
-    """Sum of the inner products of matching leaves of two pytrees (a scalar)."""
-    return sum(jnp.vdot(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
-
-
 def _select_logged(key, weights, num_logged):
     """Indices (M,) of the logged samples: the top-weighted half plus a random subset of the rest."""
     order = jnp.argsort(-weights)
     top = num_logged // 2
     rest = jax.random.choice(key, weights.shape[0] - top, (num_logged - top,), replace=False) + top
     return jnp.concatenate([order[:top], order[rest]])
-
-
-def _check_sigma_shape(config: PlannerConfig, task: Task) -> np.ndarray:
-    """``config.sigma`` as an array: a scalar, (nu,), (T, 1) or (T, nu)."""
-    sigma = np.asarray(config.sigma, dtype=np.float64)
-    if sigma.ndim and sigma.shape not in ((task.horizon, task.nu), (task.nu,), (task.horizon, 1)):
-        raise HyperparameterError(
-            f"sigma has shape {sigma.shape}; expected a scalar, ({task.nu},) or "
-            f"({task.horizon}, {task.nu}) for horizon {task.horizon} and {task.nu} decision actuators"
-        )
-    return sigma
 
 
 class Planner:
@@ -88,7 +72,7 @@ class Planner:
             raise HyperparameterError(
                 f"logged_samples ({config.logged_samples}) cannot exceed num_samples ({config.num_samples})"
             )
-        sigma = _check_sigma_shape(config, task)
+        sigma = config.sigma_array(task.horizon, task.nu)
         steps.check_policy(config, task)
         self.task, self.config = task, config
         self._family = family or GaussianFamily.make(sigma, task.horizon, task.nu, config.antithetic)
@@ -107,6 +91,7 @@ class Planner:
         self.choose = jax.jit(self._choose)
         self.warm_start = jax.jit(self._warm_start)
         self.step = jax.jit(self._step)
+        self.local_lipschitz = jax.jit(self._local_lipschitz)
         self._step_rule: tuple[float, float | None] | None = None
 
     def _make_sharding(self) -> None:
@@ -237,7 +222,7 @@ class Planner:
         any_feasible = jnp.any(feasible)
         grad = fe.gradient(weights, family.score(state.theta, samples), tau)
         direction = family.precondition(state.theta, grad, tau)  # P grad
-        grad_norm = jnp.sqrt(jnp.maximum(_tree_dot(grad, direction), 0.0))
+        grad_norm = fe.preconditioned_norm(grad, direction)
         step_size, lipschitz_estimate = self._step_size(state, weights, samples, cost.dtype)
 
         stepped = jax.tree.map(lambda t, d: t - step_size * d, state.theta, direction)  # eq. (pgd_sampled)
@@ -304,12 +289,16 @@ class Planner:
         return jax.lax.while_loop(cond, body, (state, buffer))
 
     def _choose(self, state: PlannerState) -> PlanChoice:
-        """Pick the plan (traceable): the final mean if feasible and no worse than the best
-        feasible sample seen, else that sample; the mean, flagged infeasible, if neither is."""
+        """Pick the plan (traceable). ``plan_choice="mean"``: the final mean, flagged
+        infeasible when it is (Algorithm 1). ``"best"``: the final mean if feasible and no worse
+        than the best feasible sample seen, else that sample; the mean if neither is feasible."""
         mean = state.family.mean(state.theta)
         out = self._batched(jnp.stack([mean, state.best_controls]), state.qpos0, state.qvel0)
         mean_cost, mean_feasible = out.cost[0], out.feasible[0]
-        use_mean = (mean_feasible & (mean_cost <= state.best_cost)) | ~jnp.isfinite(state.best_cost)
+        if self.config.plan_choice == "mean":
+            use_mean = jnp.asarray(True)
+        else:
+            use_mean = (mean_feasible & (mean_cost <= state.best_cost)) | ~jnp.isfinite(state.best_cost)
         return PlanChoice(
             controls=jnp.where(use_mean, mean, state.best_controls),
             cost=jnp.where(use_mean, mean_cost, state.best_cost),
@@ -319,7 +308,22 @@ class Planner:
             mean=mean,
             mean_cost=mean_cost,
             mean_feasible=mean_feasible,
+            best_cost=state.best_cost,
         )
+
+    def _local_lipschitz(self, state: PlannerState) -> jax.Array:
+        """``L_hat = ||I - Sigma^-1/2 Cov_rho Sigma^-1/2||`` at the state's iterate, from one
+        fresh batch of N samples weighted with the feasibility mask (the constrained tilt the
+        closed-form L_Sigma ignores); a scalar, NaN above 512 decisions or with no feasible
+        sample. The state is not changed (the batch uses the key the next update would)."""
+        family, tau = state.family, state.hyper.temperature
+        samples = family.sample(state.theta, jax.random.split(state.key, 3)[1], self.config.num_samples)
+        sample_out, _ = self._rollout_samples(state, samples, family.mean(state.theta))
+        weights = fe.normalized_weights(fe.log_weights(sample_out.cost, sample_out.feasible, tau))
+        if samples[0].size > _MAX_CURVATURE_DIAGNOSTIC_DIM:
+            return jnp.asarray(jnp.nan, sample_out.cost.dtype)
+        estimate = steps.curvature_estimate(weights, samples, family.covariance(state.theta))
+        return jnp.where(jnp.any(sample_out.feasible), estimate, jnp.nan)
 
     def _warm_start(self, state: PlannerState) -> PlannerState:
         """The next MPC problem's state: the family shifted one step (``family.shift``: the new

@@ -51,8 +51,9 @@ def device_fields(planner) -> dict:
     return {"backend": jax.default_backend(), "devices": jax.device_count(), "shard_samples": planner.config.shard_samples}
 
 
-def qp_gap(task, cost: float) -> dict:
-    """Gap to the exact QP optimum where the task is a linear-quadratic one."""
+def qp_gap(task, costs: dict[str, float]) -> dict:
+    """``{name: cost - f*}`` for each cost, and ``qp_optimum = f*``, where the task is a
+    linear-quadratic one (the exact QP optimum by CVXPY); empty otherwise."""
     from mjx_mppi.baselines import lqr_qp, solve_qp
     from mjx_mppi.errors import TaskError
 
@@ -62,24 +63,38 @@ def qp_gap(task, cost: float) -> dict:
         _, f_star = solve_qp(lqr_qp(task))
     except TaskError:
         return {}
-    return {"qp_optimum": f_star, "optimality_gap": cost - f_star}
+    return {"qp_optimum": f_star, **{name: cost - f_star for name, cost in costs.items()}}
+
+
+def _cost_line(label: str, cost: float, feasible: bool | None, gap: float | None) -> str:
+    """``label  cost  (feasible; gap g)`` for the plan summary."""
+    notes = [] if feasible is None else ["feasible" if feasible else "INFEASIBLE"]
+    if gap is not None:
+        notes.append(f"gap {gap:.3g}")
+    return f"{label:<16}{cost:.6g}" + (f"  ({'; '.join(notes)})" if notes else "")
 
 
 def print_plan_summary(summary: dict) -> None:
-    """Print the ``mjx-mppi plan`` summary (one fact a line)."""
+    """Print the ``mjx-mppi plan`` summary (one fact a line): the plan applied, and the mean's
+    and the best sample's cost and gap side by side, whichever was applied."""
+    applied = "the mean" if summary["applied"] == "mean" else "the best sample"
     lines = [
         f"task            {summary['task']}",
-        f"final cost      {summary['final_cost']:.6g}  ({'feasible' if summary['feasible'] else 'INFEASIBLE'}, "
-        f"from the {summary['plan_source'].replace('_', ' ')})",
+        f"plan applied    {applied} (plan_choice = {summary['plan_choice']}); "
+        f"{'feasible' if summary['feasible'] else 'INFEASIBLE'}",
+        _cost_line("mean cost", summary["mean_cost"], summary["mean_feasible"], summary.get("mean_gap")),
+        _cost_line("best sample", summary["best_sample_cost"], None, summary.get("best_sample_gap")),
     ]
-    if "optimality_gap" in summary:
-        lines.append(f"QP optimum      {summary['qp_optimum']:.6g}  (gap {summary['optimality_gap']:.3g})")
+    if "qp_optimum" in summary:
+        lines.append(f"QP optimum      {summary['qp_optimum']:.6g}  (CVXPY)")
+    lipschitz = summary["lipschitz"]
     lines += [
         f"iterations      {summary['iterations']}{'  (converged)' if summary['converged'] else ''}"
         + ("  (interrupted)" if summary["interrupted"] else ""),
         f"acceptance      {100 * summary['mean_acceptance']:.1f}% mean over iterations",
         f"step size       {summary['step_size']:.4g} ({summary['step_size_policy']}"
-        + (f", L = {summary['lipschitz']:.4g})" if summary["lipschitz"] is not None else ")"),
+        + (f", L = {lipschitz:.4g} unconstrained" if lipschitz is not None else "") + ")",
+        f"local L_hat     {summary['lipschitz_local']:.4g} at the final iterate (feasible samples' tilted covariance)",
         f"wall time       {summary['wall_time_s']:.2f} s (compilation included)",
     ]
     if "recording" in summary:
@@ -95,7 +110,11 @@ def print_mpc_summary(summary: dict) -> None:
         f"steps           {summary['steps']}",
         f"collisions      {summary['collisions']} (min clearance {summary['min_clearance']:.3g})",
         f"acceptance      {100 * summary['mean_acceptance']:.1f}% mean",
-        f"plan cost       {summary['average_plan_cost']:.6g} average over steps",
+        f"plan applied    plan_choice = {summary['plan_choice']}: the mean at "
+        f"{summary['steps'] - summary['best_sample_steps']} of {summary['steps']} steps, the best sample at "
+        f"{summary['best_sample_steps']}",
+        f"plan cost       {summary['average_plan_cost']:.6g} average over steps (the plan applied; mean "
+        f"{summary['average_mean_cost']:.6g}, best sample {summary['average_best_sample_cost']:.6g})",
         f"executed cost   {summary['executed_cost']:.6g}",
         f"wall time       {summary['wall_time_s']:.2f} s ({1e3 * summary['time_per_step_s']:.1f} ms per step; "
         f"compilation {summary['compile_time_s']:.1f} s excluded)",

@@ -7,7 +7,7 @@ and how a decision vector becomes a full ``ctrl`` (``full_controls``), and the c
 an MJCF model (``mjx_mppi.task_file.load_task``); both go through the same validation, which
 raises ``TaskError`` naming the field and the fix before anything is compiled.
 
-Cost (the paper's section 6): with q_t, v_t the state after t steps and u_t the decision
+Cost (the paper's section 5): with q_t, v_t the state after t steps and u_t the decision
 controls actually applied,
 ``sum_{t=1..T} |q_t - q*|^2_Wq + |v_t - v*|^2_Wv  +  |q_T - q*|^2_WqT + |v_T - v*|^2_WvT
   + sum_{t=0..T-1} |u_t|^2_R``.

@@ -1,4 +1,4 @@
-<!-- The paper's LQR benchmark (section 6.1): x_{t+1} = [[1,1],[0,1]] x_t + [0.5, 1] u_t.
+<!-- The paper's LQR benchmark (section 5.1): x_{t+1} = [[1,1],[0,1]] x_t + [0.5, 1] u_t.
      One slide joint with unit mass and a unit-gear motor. timestep=1 with RK4 integrates the
      constant-force double integrator exactly (x += v + u/2, v += u); Euler and implicitfast
      do not, so do not change the integrator. -->

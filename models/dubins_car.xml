@@ -1,4 +1,4 @@
-<!-- The paper's Dubins car benchmark (section 6.2) in a cluttered scene of this project's design
+<!-- The paper's Dubins car benchmark (section 5.2) in a cluttered scene of this project's design
      (the paper does not publish its layout; docs/dubins_scene.md documents this one).
 
      Dynamics: x_{t+1} = x_t + [v cos th_t, v sin th_t, w_t] dt with v = 4, dt = 0.1.

@@ -7,9 +7,9 @@ car-pillar clearance at states 1..T. What this costs on a device is about the le
 rollout of these problems can cost there, so ``scripts/bench.py`` reports the MJX rollout as a
 multiple of it.
 
-- Double integrator (paper section 6.1): ``x_{t+1} = [[1, dt], [0, 1]] x_t + [dt^2/2, dt] u_t / m``
+- Double integrator (paper section 5.1): ``x_{t+1} = [[1, dt], [0, 1]] x_t + [dt^2/2, dt] u_t / m``
   (dt = 1, m = 1: the paper's A and B), which MJX's RK4 integrates exactly.
-- Dubins car (section 6.2): ``x_{t+1} = x_t + [v cos th_t, v sin th_t, w_t] dt``; the velocity
+- Dubins car (section 5.2): ``x_{t+1} = x_t + [v cos th_t, v sin th_t, w_t] dt``; the velocity
   after a step is the one commanded during it. The pillars are vertical capsules whose segment
   spans the car's height, so the car-pillar signed distance is the planar
   ``|p - c| - r_pillar - r_car`` (docs/dubins_scene.md).
