@@ -4,11 +4,125 @@ Compilation dominates the run time on two CPU cores, so fixtures that compile ar
 session-scoped and tests reuse their shapes.
 """
 
+import os
+import subprocess
+import threading
+
 import jax
 import pytest
 
 from mjx_mppi import Planner, PlannerConfig
 from mjx_mppi import load_task
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compilation_cache(tmp_path_factory):
+    """A per-session JAX compilation cache for the command line (``MJX_MPPI_COMPILATION_CACHE``,
+    read by ``mjx_mppi.cli``): subprocesses that compile the same program compile it once, and
+    nothing is read from or written to the user's own cache (~/.cache/mjx_mppi)."""
+    location = tmp_path_factory.mktemp("jax_compilation_cache")
+    old = os.environ.get("MJX_MPPI_COMPILATION_CACHE")
+    os.environ["MJX_MPPI_COMPILATION_CACHE"] = str(location)
+    yield location
+    if old is None:
+        os.environ.pop("MJX_MPPI_COMPILATION_CACHE", None)
+    else:
+        os.environ["MJX_MPPI_COMPILATION_CACHE"] = old
+
+
+class BackgroundRuns:
+    """Jobs of subprocess tests, run one after another in a worker thread from the start of the
+    session, so that they overlap with the in-process tests: XLA compiles on one core, the
+    machine has two. A test marked ``@pytest.mark.background.with_args(job)`` (``with_args``:
+    a lone callable would be taken for the decorated test) has ``job(out, run)`` called there,
+    once for all the tests marked with the same job (``out``: a fresh directory;
+    ``run``: ``BackgroundRuns.run``, whose process the session kills when it ends), and reads
+    ``(return value, out)`` from the ``background`` fixture (a job's exception is re-raised).
+    The assertions stay in the tests, on the returned values."""
+
+    def __init__(self):
+        self._jobs, self._current, self._stopped = {}, None, False
+        self._thread = threading.Thread(target=self._work, daemon=True)
+
+    def add(self, job, out):
+        """Queue ``job`` (once, however many tests share it)."""
+        if job not in self._jobs:
+            self._jobs[job] = dict(job=job, out=out, done=threading.Event(), value=None, error=None)
+
+    def start(self):
+        self._env = dict(os.environ)
+        if self._jobs:
+            self._thread.start()
+
+    def run(self, command, *, env_changes=None, drop_env=(), timeout=600, **kwargs):
+        """``subprocess.run(command, capture_output=True)`` in the environment of the session's
+        start (tests that change ``os.environ`` meanwhile do not leak into it), less the
+        variables in ``drop_env``, plus ``env_changes``."""
+        if self._stopped:
+            raise RuntimeError("the test session ended")
+        env = {k: v for k, v in self._env.items() if k not in drop_env}
+        kwargs["env"] = {**env, **(env_changes or {})}
+        kwargs.setdefault("stdout", subprocess.PIPE)
+        kwargs.setdefault("stderr", subprocess.PIPE)
+        with subprocess.Popen(command, **kwargs) as process:
+            self._current = process
+            try:
+                stdout, stderr = process.communicate(timeout=timeout)
+            finally:
+                process.kill()
+                self._current = None
+        return subprocess.CompletedProcess(command, process.returncode, stdout, stderr)
+
+    def _work(self):
+        for entry in self._jobs.values():
+            if self._stopped:
+                break
+            try:
+                entry["value"] = entry["job"](entry["out"], self.run)
+            except BaseException as error:  # handed to the test
+                entry["error"] = error
+            entry["done"].set()
+
+    def result(self, job):
+        entry = self._jobs[job]
+        entry["done"].wait()
+        if entry["error"] is not None:
+            raise entry["error"]
+        return entry["value"], entry["out"]
+
+    def stop(self):
+        self._stopped = True
+        if self._current is not None:
+            self._current.kill()
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests of background jobs run last, when their jobs are done: the in-process tests
+    never wait for them (the order of the others is kept; no test depends on another)."""
+    items[:] = [i for i in items if i.get_closest_marker("background") is None] + [
+        i for i in items if i.get_closest_marker("background") is not None
+    ]
+
+
+@pytest.fixture(scope="session", autouse=True)
+def background_runs(request, tmp_path_factory, compilation_cache):
+    runs = BackgroundRuns()
+    for item in request.session.items:
+        marker = item.get_closest_marker("background")
+        if marker is not None:
+            runs.add(marker.args[0], tmp_path_factory.mktemp(marker.args[0].__name__.strip("_")[:40]))
+    runs.start()
+    yield runs
+    runs.stop()
+
+
+@pytest.fixture
+def background(request, background_runs):
+    """(value, out) of this test's background job (see ``BackgroundRuns``)."""
+    marker = request.node.get_closest_marker("background")
+    if marker is None:
+        raise pytest.UsageError(f"{request.node.nodeid} uses the background fixture without a background marker")
+    return background_runs.result(marker.args[0])
 
 
 @pytest.fixture(scope="session")

@@ -113,8 +113,19 @@ def check_cli(argv, expected, capsys, output: Path):
     assert not output.exists()
 
 
-def test_corpus_is_large_enough():
-    assert len(TASK_CASES) + len(MJCF_CASES) + len(CLI_CASES) >= 50
+def test_corpus_has_the_listed_cases_each_distinct_and_each_malformed():
+    # 59 task-file edits, 5 MJCF files, 11 command lines, as listed above: a case lost (a
+    # duplicated id, an edit list cut short) changes these counts.
+    assert (len(TASK_CASES), len(MJCF_CASES), len(CLI_CASES)) == (59, 5, 11)
+    for cases in (TASK_CASES, MJCF_CASES, CLI_CASES):
+        assert len({case[0] for case in cases}) == len(cases), "duplicate case names"
+    # Every edit changes its base text (a no-op edit would test the valid file) and no two
+    # edits produce the same file.
+    edited = [edit(base) for _, base, edit, _ in TASK_CASES]
+    assert all(text not in (DI, DUBINS) for text in edited)
+    assert len(set(edited)) == len(edited)
+    assert len({xml for _, xml, _ in MJCF_CASES}) == len(MJCF_CASES)
+    assert len({tuple(argv) for _, argv, _ in CLI_CASES}) == len(CLI_CASES)
 
 
 @pytest.mark.parametrize("name, base, edit, expected", TASK_CASES, ids=[c[0] for c in TASK_CASES])
@@ -164,15 +175,16 @@ def test_malformed_command_line(name, argv, expected, tmp_path, capsys, compile_
     assert len(compile_counter) == before
 
 
-def test_cli_exit_status_in_a_real_process(tmp_path):
-    import subprocess
+def _zero_sigma_in_a_real_process(out, run):
     import sys
 
+    return run([sys.executable, "-m", "mjx_mppi.cli", "plan", "double_integrator", "--sigma", "0", "--json", str(out / "x.json")],
+               text=True, timeout=600)
+
+
+@pytest.mark.background.with_args(_zero_sigma_in_a_real_process)
+def test_cli_exit_status_in_a_real_process(background):
+    result, tmp_path = background
     out = tmp_path / "x.json"
-    result = subprocess.run(
-        [sys.executable, "-m", "mjx_mppi.cli", "plan", "double_integrator", "--sigma", "0", "--json", str(out)],
-        capture_output=True,
-        text=True,
-    )
     assert result.returncode == 2 and not out.exists()
     assert re.fullmatch(r"mjx-mppi: error: sigma must be [^\n]+\n", result.stderr.split("warp\n")[-1])

@@ -66,8 +66,9 @@ def test_from_json_renders_plot(quick_results, tmp_path):
 def test_import_pulls_in_neither_rerun_nor_matplotlib():
     code = (f"import sys; sys.path.insert(0, {str(SCRIPTS)!r}); import benchmarks.cli; "
             "print('benchmarks.levers' in sys.modules, 'matplotlib' in sys.modules or 'rerun' in sys.modules)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
-    assert out == ["True", "False"]
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    # The last line is ours (MuJoCo may print "Failed to import warp" lines before it).
+    assert out.strip().splitlines()[-1].split() == ["True", "False"]
 
 
 def test_latency_knee_and_targets_from_known_numbers():

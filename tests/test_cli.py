@@ -1,7 +1,6 @@
 """The mjx-mppi command: a small plan with a recording, and bad input exiting with status 2."""
 
 import json
-import subprocess
 import sys
 
 import pytest
@@ -9,6 +8,7 @@ import pytest
 from mjx_mppi.cli import main
 
 
+@pytest.mark.slow
 def test_plan_writes_summary_and_a_recording_read_back_by_rerun(tmp_path, capsys):
     from mjx_mppi.record import read_summary
 
@@ -43,33 +43,47 @@ def test_bad_input_exits_2_with_one_line_before_compiling(argv, message, capsys)
     assert err.startswith("mjx-mppi: error:") and message in err and "\n" not in err
 
 
-def test_importing_the_planner_does_not_import_rerun():
-    code = "import sys, mjx_mppi, mjx_mppi.planner, mjx_mppi.cli; assert 'rerun' not in sys.modules"
-    subprocess.run([sys.executable, "-c", code], check=True)
+def _import_the_planner(out, run):
+    return run([sys.executable, "-c", "import sys, mjx_mppi, mjx_mppi.planner, mjx_mppi.cli; assert 'rerun' not in sys.modules"], text=True)
 
 
-def test_help_lists_options_with_defaults():
-    result = subprocess.run([sys.executable, "-m", "mjx_mppi.cli", "plan", "--help"], capture_output=True, text=True)
+@pytest.mark.background.with_args(_import_the_planner)
+def test_importing_the_planner_does_not_import_rerun(background):
+    result, _ = background
+    assert result.returncode == 0, result.stderr[-2000:]
+
+
+def _plan_help(out, run):
+    return run([sys.executable, "-m", "mjx_mppi.cli", "plan", "--help"], text=True)
+
+
+@pytest.mark.background.with_args(_plan_help)
+def test_help_lists_options_with_defaults(background):
+    result, _ = background
     assert result.returncode == 0
-    for option in ("--samples", "--iterations", "--temperature", "--sigma", "--step-size", "--tolerance", "--seed", "--record", "--max-logged-samples", "--quiet"):
+    for option in ("--samples", "--iterations", "--temperature", "--sigma", "--step-size", "--tolerance", "--seed",
+                   "--plan-choice", "--record", "--max-logged-samples", "--quiet"):
         assert option in result.stdout
     assert "default: 64" in result.stdout
     # Every option but --help states its default.
     options = [line for line in result.stdout.splitlines() if line.strip().startswith("--") and "--help" not in line]
-    assert result.stdout.count("(default:") == len(options) == 14
+    assert result.stdout.count("(default:") == len(options) == 15
 
 
-def test_the_wheel_installs_the_bundled_models_with_the_package(tmp_path):
-    """`pip install .` must carry models/ along, so bundled tasks load outside the repository."""
-    import zipfile
+def _build_the_wheel(out, run):
     from pathlib import Path
 
     repo = Path(__file__).resolve().parent.parent
-    subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(repo)],
-        check=True,
-        capture_output=True,
-    )
+    return run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(out), str(repo)], text=True, timeout=600)
+
+
+@pytest.mark.background.with_args(_build_the_wheel)
+def test_the_wheel_installs_the_bundled_models_with_the_package(background):
+    """`pip install .` must carry models/ along, so bundled tasks load outside the repository."""
+    import zipfile
+
+    result, tmp_path = background
+    assert result.returncode == 0, result.stderr[-2000:]
     (wheel,) = tmp_path.glob("mjx_mppi-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
     for model in ("double_integrator", "dubins_car"):
@@ -77,35 +91,44 @@ def test_the_wheel_installs_the_bundled_models_with_the_package(tmp_path):
     assert any(name.endswith("entry_points.txt") for name in names)
 
 
-def _cli_process(tmp_path, env_changes, *args):
-    import os
-    import subprocess
-    import sys
-
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"} | {"JAX_PLATFORMS": "cpu", **env_changes}
+def _cli_process(run, tmp_path, env_changes, *args):
     out = tmp_path / "summary.json"
     out.unlink(missing_ok=True)
-    result = subprocess.run(
-        [sys.executable, "-m", "mjx_mppi.cli", "plan", "dubins_car", "--iterations", "2", "--samples", "64",
-         "--quiet", "--json", str(out), *args],
-        capture_output=True, text=True, env=env, timeout=600,
+    result = run(
+        # The double integrator: the device count does not depend on the task, and it compiles fastest.
+        [sys.executable, "-m", "mjx_mppi.cli", "plan", "double_integrator", "--iterations", "2", "--samples", "64",
+         "--sigma", "0.3", "--quiet", "--json", str(out), *args],
+        drop_env=("XLA_FLAGS",), env_changes={"JAX_PLATFORMS": "cpu", **env_changes}, text=True, timeout=600,
     )
     return result, (json.loads(out.read_text()) if out.exists() else None)
 
 
-def test_the_command_uses_every_cpu_core_unless_told_otherwise(tmp_path):
+def _four_device_settings(out, run):
+    return [
+        _cli_process(run, out, {}),
+        _cli_process(run, out, {"MJX_MPPI_CPU_DEVICES": "4"}, "--no-shard-samples"),
+        # An explicit XLA_FLAGS wins over the default.
+        _cli_process(run, out, {"XLA_FLAGS": "--xla_force_host_platform_device_count=1"}),
+        _cli_process(run, out, {"MJX_MPPI_CPU_DEVICES": "two"}),
+    ]
+
+
+@pytest.mark.slow
+@pytest.mark.background.with_args(_four_device_settings)
+def test_the_command_uses_every_cpu_core_unless_told_otherwise(background):
     import os
 
     cores = len(os.sched_getaffinity(0))
-    result, summary = _cli_process(tmp_path, {})
+    (default, four, explicit, bad), _ = background
+    result, summary = default
     assert result.returncode == 0, result.stderr[-2000:]
     assert summary["backend"] == "cpu" and summary["devices"] == cores
     assert summary["shard_samples"] is (cores > 1 and 64 % cores == 0)
-    result, summary = _cli_process(tmp_path, {"MJX_MPPI_CPU_DEVICES": "4"}, "--no-shard-samples")
-    assert result.returncode == 0 and summary["devices"] == 4 and summary["shard_samples"] is False
+    result, summary = four
+    assert result.returncode == 0 and summary["devices"] == 4 and summary["shard_samples"] is False, result.stderr[-2000:]
     # An explicit XLA_FLAGS wins over the default.
-    result, summary = _cli_process(tmp_path, {"XLA_FLAGS": "--xla_force_host_platform_device_count=1"})
-    assert result.returncode == 0 and summary["devices"] == 1 and summary["shard_samples"] is False
-    result, summary = _cli_process(tmp_path, {"MJX_MPPI_CPU_DEVICES": "two"})
+    result, summary = explicit
+    assert result.returncode == 0 and summary["devices"] == 1 and summary["shard_samples"] is False, result.stderr[-2000:]
+    result, summary = bad
     assert result.returncode == 2 and summary is None
     assert "MJX_MPPI_CPU_DEVICES must be a whole number" in result.stderr

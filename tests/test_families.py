@@ -102,7 +102,10 @@ def test_the_family_plugs_into_the_planner_and_its_parameters_are_array_leaves(n
     d = result.diagnostics
     assert result.iterations == 5 and result.feasible
     assert np.all(d.status == 0) and np.all(np.isfinite(d.grad_norm)) and np.all(np.isfinite(d.lipschitz_estimate))
-    assert result.cost <= np.min(d.best_sample_cost) + 1e-5
+    if getattr(nln_planner.config, "plan_choice", "best") == "best":  # never worse than a recorded sample
+        assert result.cost <= np.min(d.best_sample_cost) + 1e-5
+    else:  # "mean": the final mean
+        np.testing.assert_array_equal(result.controls, result.final_mean)
     # sigma_n, mu_ln, sigma_ln live in the state: another value reuses the compiled update.
     state = nln_planner.init()
     nln_planner.update(state)

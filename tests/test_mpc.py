@@ -26,9 +26,15 @@ def test_warm_start_shifts_the_mean_and_forgets_the_best_plan(small_planner):
     assert float(shifted.best_cost) == np.inf
 
 
-def test_c_mujoco_and_mjx_plants_run_the_same_episode(dubins_planner):
-    episodes = {plant: run_mpc(dubins_planner, MpcConfig(max_steps=6, goal_tolerance=0.1, plant=plant)) for plant in ("mujoco", "mjx")}
-    a, b = episodes["mujoco"], episodes["mjx"]
+@pytest.fixture(scope="module")
+def first_episodes(dubins_planner):
+    """The first episode on each plant of a planner that has compiled nothing yet."""
+    return {plant: run_mpc(dubins_planner, MpcConfig(max_steps=6, goal_tolerance=0.1, plant=plant)) for plant in ("mujoco", "mjx")}
+
+
+@pytest.mark.slow
+def test_c_mujoco_and_mjx_plants_run_the_same_episode(first_episodes):
+    a, b = first_episodes["mujoco"], first_episodes["mjx"]
     assert a.steps == b.steps == 6 and a.reason == b.reason == "step limit (6) reached"
     np.testing.assert_allclose(a.qpos, b.qpos, atol=2e-3)
     np.testing.assert_allclose(a.plan_cost, b.plan_cost, rtol=1e-3)
@@ -36,16 +42,22 @@ def test_c_mujoco_and_mjx_plants_run_the_same_episode(dubins_planner):
     # The executed path is the first step of each chosen plan: x_1 of plan k is state k+1.
     np.testing.assert_allclose(a.plan_body_pos[:, 1, :2], a.body_pos[1:, :2], atol=1e-3)
     assert a.collisions == 0 and np.all(a.clearance >= 0)
-    assert a.compile_time > 0 and a.wall_time > 0
+    # Compilation is timed apart from the episode: the steps fit in the wall time, and six
+    # steps of N = 64, K = 2 take far less than compiling them (measured: ~0.1 s against > 5 s).
+    for episode in (a, b):
+        assert episode.step_time.sum() <= episode.wall_time * (1 + 1e-9) < episode.compile_time
 
 
 @pytest.mark.parametrize("plant", ["mujoco", "mjx"])
-def test_a_second_episode_of_a_planner_compiles_nothing_and_repeats_the_first(dubins_planner, plant, compile_counter):
+def test_a_second_episode_of_a_planner_compiles_nothing_and_repeats_the_first(first_episodes, dubins_planner, plant, compile_counter):
     config = MpcConfig(max_steps=3, goal_tolerance=0.1, plant=plant)
     first = run_mpc(dubins_planner, config, seed=4)
     before = len(compile_counter)
     second = run_mpc(dubins_planner, config, seed=4)
     assert len(compile_counter) == before, f"the second {plant} episode compiled again"
+    # ... and reports (almost) no compile time: a warm-up step at most, against the compilation
+    # that the planner's first episode on this plant reported.
+    assert second.compile_time < 0.5 * first_episodes[plant].compile_time
     np.testing.assert_array_equal(first.qpos, second.qpos)
     np.testing.assert_array_equal(first.plan_cost, second.plan_cost)
     other = run_mpc(dubins_planner, config, seed=5)  # the seed is an input, not a constant
@@ -59,6 +71,7 @@ def test_goal_reached_stops_the_loop(small_planner):
     assert abs(episode.qpos[-1, 0]) <= 1.5 < abs(episode.qpos[-2, 0])
 
 
+@pytest.mark.slow
 def test_no_feasible_plan_stops_without_applying_a_control():
     # Start inside a pillar: every sample collides, so the loop must stop at once.
     task = load_task(models_dir() / "dubins_car.toml")

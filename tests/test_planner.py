@@ -1,6 +1,11 @@
 """The preconditioned-gradient planner: MPPI identity, determinism, the Gaussian tilt, Theorem 1,
 the paper's LQR optimality gap, and hyperparameter validation."""
 
+import dataclasses
+import json
+import sys
+import textwrap
+
 import jax
 import numpy as np
 import pytest
@@ -52,9 +57,31 @@ def test_diagnostics_are_consistent(small_planner):
     assert np.all((d.ess >= 1) & (d.ess <= 64 + 1e-3))
     assert np.all(d.status == 0) and np.all(np.isfinite(d.grad_norm))
     assert np.all(np.isnan(d.lipschitz_estimate))  # opt-in diagnostic (PlannerConfig.curvature_diagnostic)
-    # The plan is the best feasible candidate seen; it cannot be worse than any recorded one.
-    assert result.feasible and result.cost <= np.min(d.best_sample_cost) + 1e-5
-    assert result.source in ("mean", "best_sample")
+    assert result.feasible
+    check_plan_source(small_planner, result)
+    if hasattr(small_planner.config, "plan_choice"):  # and the other policy, on the same samples
+        other = "best" if small_planner.config.plan_choice == "mean" else "mean"
+        planner = Planner(small_planner.task, dataclasses.replace(small_planner.config, plan_choice=other))
+        check_plan_source(planner, planner.plan())
+
+
+def check_plan_source(planner, result):
+    """The plan is the candidate the policy picks. ``plan_choice="best"`` (the only policy
+    before ``PlannerConfig.plan_choice``): the final mean if feasible and no worse than the best
+    feasible sample seen, else that sample, so never worse than a recorded sample.
+    ``"mean"``: the final mean, always. The mean is rolled out here again."""
+    choice = getattr(planner.config, "plan_choice", "best")
+    again = planner.rollout(np.stack([result.final_mean] * 2), planner.task.qpos0, planner.task.qvel0)
+    mean_cost, mean_feasible = float(again.cost[0]), bool(again.feasible[0])
+    assert mean_cost == pytest.approx(result.final_mean_cost, rel=1e-6) and mean_feasible == result.final_mean_feasible
+    best_sample_cost = float(result.state.best_cost)
+    assert best_sample_cost == pytest.approx(np.min(result.diagnostics.best_sample_cost), rel=1e-6)
+    use_mean = choice == "mean" or (mean_feasible and mean_cost <= best_sample_cost)
+    assert result.source == ("mean" if use_mean else "best_sample"), choice
+    assert result.cost == pytest.approx(mean_cost if use_mean else best_sample_cost, rel=1e-6)
+    np.testing.assert_array_equal(result.controls, result.final_mean if use_mean else np.asarray(result.state.best_controls))
+    if choice == "best":
+        assert result.cost <= np.min(result.diagnostics.best_sample_cost) + 1e-5
 
 
 def test_all_samples_infeasible_skips_the_update_without_nan(small_planner):
@@ -96,26 +123,33 @@ def gaussian_tilt(qp, mean, sigma_sq, tau):
     return np.linalg.solve(precision, mean / sigma_sq - qp.c / tau)
 
 
-@pytest.mark.parametrize("num_samples", [100, 10000])
-def test_sampled_update_converges_to_the_closed_form_gaussian_tilt(di_task, di_qp, num_samples, request):
+@pytest.mark.slow
+def test_sampled_update_converges_to_the_closed_form_gaussian_tilt(di_task, di_qp):
+    """One MPPI update from mu = 0 against E_rho[u], for N = 100 and N = 10000 in one test
+    (no state shared between tests). Error in units of sigma, mean over 4 seeds.
+
+    Measured (seeds 0..3): N = 100: 0.62, N = 10000: 0.069 (Monte Carlo error ~ 1/sqrt(N)).
+    A frozen mean (an update that never moves mu = 0) scores ||E_rho[u]|| / sigma = 1.371 at
+    every N, so it fails both thresholds (1.0 and 0.15) and the ratio test (1.371 / 1.371 = 1 > 1/3).
+    """
     sigma, tau = 0.02, 5.0
-    config = PlannerConfig(num_samples=num_samples, iterations=1, sigma=sigma, temperature=tau, step_size="mppi")
-    planner = Planner(di_task, config)
     mean = np.zeros((10, 1))  # the state stays at rest at 2.5: far from every bound
     exact = gaussian_tilt(di_qp, mean.reshape(-1), sigma**2, tau)
-    errors = []
-    for seed in range(4):
-        state, info = planner.update(planner.init(mean, seed=seed))
-        assert float(info.acceptance) == 1.0
-        errors.append(np.linalg.norm(np.asarray(state.theta).reshape(-1) - exact) / sigma)
-    error = float(np.mean(errors))
-    request.config.cache.set(f"tilt_error/{num_samples}", error)
-    # Monte Carlo error ~ 1/sqrt(N) in units of sigma.
-    assert error < {100: 1.5, 10000: 0.15}[num_samples]
-    if num_samples == 10000:
-        small = request.config.cache.get("tilt_error/100", None)
-        if small is not None:
-            assert error < small / 3
+    frozen = np.linalg.norm(exact) / sigma
+    assert frozen == pytest.approx(1.371, abs=1e-3)
+    error = {}
+    for num_samples in (100, 10000):
+        config = PlannerConfig(num_samples=num_samples, iterations=1, sigma=sigma, temperature=tau, step_size="mppi")
+        planner = Planner(di_task, config)
+        errors = []
+        for seed in range(4):
+            state, info = planner.update(planner.init(mean, seed=seed))
+            assert float(info.acceptance) == 1.0
+            errors.append(np.linalg.norm(np.asarray(state.theta).reshape(-1) - exact) / sigma)
+        error[num_samples] = float(np.mean(errors))
+    assert error[100] < 1.0 < frozen, error
+    assert error[10000] < 0.15, error
+    assert error[10000] < error[100] / 3, error
 
 
 def exact_free_energy(qp, mean, sigma_sq, tau):
@@ -151,15 +185,45 @@ def test_theorem_1_descent_on_the_exact_iteration(di_qp, sigma_sq, tau):
     assert values[-1] > values[0]
 
 
-def test_lqr_reaches_the_papers_optimality_gap(di_task, di_qp):
-    """The paper's settings (N=1000, sigma^2=1e-4, tau=1, eta=1/L) within 2000 iterations."""
-    planner = Planner(di_task)  # the task file's defaults are the paper's settings
-    assert planner.config.step_size == "lipschitz" and planner.config.iterations == 2000
+# The paper's LQR run (N = 1000, 2000 iterations: the longest in-process plan) runs in a
+# subprocess, a background job (tests/conftest.py), on one CPU device as in this process.
+PAPER_LQR_RUN = textwrap.dedent(
+    """
+    import json
+    from mjx_mppi import Planner, load_task
+
+    planner = Planner(load_task("double_integrator"))  # the task file's defaults are the paper's settings
     result = planner.plan()
+    print(json.dumps(dict(step_size=planner.config.step_size, iterations=planner.config.iterations,
+                          lipschitz=planner.lipschitz, feasible=result.feasible, cost=result.cost,
+                          source=result.source, best_sample_cost=result.best_sample_cost,
+                          controls=result.controls.tolist())))
+    """
+)
+
+
+def _paper_lqr_run(out, run):
+    done = run([sys.executable, "-c", PAPER_LQR_RUN], drop_env=("XLA_FLAGS",), env_changes={"JAX_PLATFORMS": "cpu"}, text=True)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.slow
+@pytest.mark.background.with_args(_paper_lqr_run)
+def test_lqr_reaches_the_papers_optimality_gap(background, di_qp):
+    """The paper's settings (N=1000, sigma^2=1e-4, tau=1, eta=1/L) within 2000 iterations: the
+    plan applied is the mean iterate (Algorithm 1), whose gap plateaus near 0.0275 (seed 0);
+    the best single sample seen (reported, not applied) is closer (0.0025)."""
+    run, _ = background
+    assert run["step_size"] == "lipschitz" and run["iterations"] == 2000
     _, f_star = solve_qp(di_qp)
-    assert planner.lipschitz == pytest.approx(1 - 1 / (1 + 1e-4 * np.linalg.eigvalsh(di_qp.Q)[-1]), rel=1e-4)
-    assert result.feasible and result.cost - f_star < 0.1
-    assert di_qp.is_feasible(result.controls, tol=1e-5)
+    assert run["lipschitz"] == pytest.approx(1 - 1 / (1 + 1e-4 * np.linalg.eigvalsh(di_qp.Q)[-1]), rel=1e-4)
+    controls = np.asarray(run["controls"])
+    assert run["source"] == "mean" and run["feasible"]
+    assert 0 < run["cost"] - f_star < 0.05  # the zero mean it starts from has gap 53.9
+    assert f_star <= run["best_sample_cost"] <= run["cost"]
+    assert di_qp.objective(controls) == pytest.approx(run["cost"], rel=1e-5)
+    assert di_qp.is_feasible(controls, tol=1e-5)
 
 
 @pytest.mark.parametrize(

@@ -85,13 +85,25 @@ def _recording_content(path):
     return {k: sorted(v) for k, v in content.items()}
 
 
-def test_same_seed_gives_bitwise_the_same_plan_and_recording_in_separate_processes(tmp_path):
+def _two_seeded_plans(out, run):
+    # Run 0 compiles into the session's compilation cache (the interrupted runs below plan the
+    # same program: 64 samples, chunks of 100 iterations, 4 logged samples); run 1 compiles
+    # afresh with the cache off, so the compiled program itself must be reproducible too.
+    done = []
+    for index, env_changes in enumerate(({}, {"MJX_MPPI_COMPILATION_CACHE": "off"})):
+        rrd, summary = out / f"run{index}.rrd", out / f"run{index}.json"
+        command = [sys.executable, "-m", "mjx_mppi.cli", "plan", "double_integrator", "--samples", "64", "--iterations", "150",
+                   "--sigma", "0.3", "--seed", "7", "--max-logged-samples", "4", "--record", str(rrd), "--json", str(summary), "--quiet"]
+        done.append((run(command, env_changes=env_changes, text=True, timeout=600), rrd, summary))
+    return done
+
+
+@pytest.mark.slow
+@pytest.mark.background.with_args(_two_seeded_plans)
+def test_same_seed_gives_bitwise_the_same_plan_and_recording_in_separate_processes(background):
     outputs = []
-    for run in range(2):
-        rrd, summary = tmp_path / f"run{run}.rrd", tmp_path / f"run{run}.json"
-        command = [sys.executable, "-m", "mjx_mppi.cli", "plan", "double_integrator", "--samples", "64", "--iterations", "4",
-                   "--sigma", "0.3", "--seed", "7", "--max-logged-samples", "8", "--record", str(rrd), "--json", str(summary), "--quiet"]
-        subprocess.run(command, check=True, capture_output=True)
+    for result, rrd, summary in background[0]:
+        assert result.returncode == 0, result.stderr[-3000:]
         outputs.append((json.loads(summary.read_text()), _recording_content(rrd)))
     (a, rec_a), (b, rec_b) = outputs
     assert a["controls"] == b["controls"] and a["final_cost"] == b["final_cost"]
@@ -141,29 +153,53 @@ def _verify(path, footers=True):
     return subprocess.run(command, capture_output=True, text=True)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
-def test_interrupted_or_killed_run_leaves_a_verifiable_recording(tmp_path, sig):
-    rrd, summary = tmp_path / "long.rrd", tmp_path / "long.json"
-    command = [sys.executable, "-m", "mjx_mppi.cli", "plan", "double_integrator", "--samples", "64", "--iterations", "100000",
-               "--sigma", "0.3", "--max-logged-samples", "4", "--record", str(rrd), "--json", str(summary), "--quiet"]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+# SIGINT as in a terminal: a pytest started in the background of a non-interactive shell
+# ignores SIGINT, and a child that inherits SIG_IGN never raises KeyboardInterrupt. This shim
+# restores the default disposition and execs the command (no preexec_fn: the job runs in a
+# thread of a multithreaded JAX process, which must not fork Python code).
+_DEFAULT_SIGINT = "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_DFL); os.execv(sys.executable, [sys.executable, *sys.argv[1:]])"
+
+
+def _interrupted_run(sig):
+    def job(out, run):
+        rrd, summary = out / "long.rrd", out / "long.json"
+        command = [sys.executable, "-c", _DEFAULT_SIGINT, "-m", "mjx_mppi.cli", "plan", "double_integrator", "--samples", "64",
+                   "--iterations", "100000", "--sigma", "0.3", "--max-logged-samples", "4", "--record", str(rrd),
+                   "--json", str(summary), "--quiet"]
+        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.time() + 120
+            while time.time() < deadline:  # wait until a few chunks of iterations are in the file
+                time.sleep(1.0)
+                if rrd.exists() and rrd.stat().st_size > 400_000:
+                    break
+            process.send_signal(sig)
+            out_text, err_text = process.communicate(timeout=60)
+        finally:
+            process.kill()
+        verified = _verify(rrd, footers=sig == signal.SIGINT)
+        return dict(returncode=process.returncode, out=out_text, err=err_text, rrd=rrd, summary=summary, verified=verified)
+
+    job.__name__ = f"interrupted_run_{signal.Signals(sig).name}"
+    return job
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "sig",
+    [pytest.param(sig, marks=pytest.mark.background.with_args(_interrupted_run(sig))) for sig in (signal.SIGINT, signal.SIGKILL)],
+)
+def test_interrupted_or_killed_run_leaves_a_verifiable_recording(sig, background):
     from mjx_mppi.record import read_summary
 
-    deadline = time.time() + 120
-    while time.time() < deadline:  # wait until a few chunks of iterations are in the file
-        time.sleep(1.0)
-        if rrd.exists() and rrd.stat().st_size > 400_000:
-            break
-    process.send_signal(sig)
-    out, err = process.communicate(timeout=60)
+    done, _ = background
+    rrd, summary, result = done["rrd"], done["summary"], done["verified"]
     if sig == signal.SIGINT:
-        assert process.returncode == 130, err
-        assert "(interrupted)" in out and json.loads(summary.read_text())["interrupted"]
-        result = _verify(rrd)
+        assert done["returncode"] == 130, done["err"]
+        assert "(interrupted)" in done["out"] and json.loads(summary.read_text())["interrupted"]
         assert result.returncode == 0, result.stderr
         iterations = read_summary(rrd).iterations
         assert iterations == tuple(range(len(iterations))) and len(iterations) >= 100
     else:
-        assert process.returncode == -signal.SIGKILL
-        result = _verify(rrd, footers=False)
+        assert done["returncode"] == -signal.SIGKILL
         assert result.returncode == 0, result.stderr

@@ -16,15 +16,13 @@ C MuJoCo plant, seeds 0..7, this repository's two-core CPU):
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
+import textwrap
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
-from mjx_mppi import MpcConfig, run_mpc
-from mjx_mppi import Planner, PlannerConfig
-from mjx_mppi import load_task
 
 REPO = Path(__file__).resolve().parents[1]
 SEED = 0
@@ -32,13 +30,14 @@ SEED = 0
 K10_EXECUTED_COST_BELOW = 530.0
 
 
-def test_quick_run_writes_the_table_the_record_and_the_figure(tmp_path):
-    done = subprocess.run(
-        [sys.executable, str(REPO / "scripts" / "reproduce_dubins.py"), "--quick", "--out", str(tmp_path)],
-        timeout=300,
-        capture_output=True,
-        text=True,
-    )
+def _quick_run(out, run):
+    return run([sys.executable, str(REPO / "scripts" / "reproduce_dubins.py"), "--quick", "--out", str(out)], timeout=300, text=True)
+
+
+@pytest.mark.slow
+@pytest.mark.background.with_args(_quick_run)
+def test_quick_run_writes_the_table_the_record_and_the_figure(background):
+    done, tmp_path = background
     assert done.returncode == 0, done.stderr[-3000:]
     record = json.loads((tmp_path / "dubins_table.json").read_text())
     assert {"settings", "log_mppi", "definitions", "paper_table", "methods", "verdicts", "figure", "machine", "date", "runtime_s"} <= record.keys()
@@ -54,35 +53,60 @@ def test_quick_run_writes_the_table_the_record_and_the_figure(tmp_path):
         summary = method["summary"]
         for metric in ("wall_time_s", "mean_acceptance", "average_plan_cost", "executed_cost"):
             assert summary[metric]["mean"] == pytest.approx(episode[metric]) and summary[metric]["std"] is None
-        assert summary["compile_time_s"] > 0 and summary["episodes"] == 1
+        # Compilation is timed apart from the episode: 3 steps of N = 64 take far less than
+        # compiling the step (a wrong split, or no timing, fails this).
+        assert summary["compile_time_s"] == episode["compile_time_s"] > episode["wall_time_s"]
+        assert summary["episodes"] == 1
     assert set(record["verdicts"]) == {"average_plan_cost", "executed_cost", "routes", "runtime", "acceptance"}
     assert (tmp_path / "dubins_trajectories.png").stat().st_size > 20_000
     table = (tmp_path / "dubins_table.md").read_text()
     assert "| method | runtime per episode (s) |" in table and "M-MPPI (K = 10)" in table
 
 
-@pytest.fixture(scope="module")
-def dubins_task():
-    return load_task("dubins_car")
+# The two closed-loop episodes run in one subprocess (a background job, tests/conftest.py) at
+# the task file's settings, on one CPU device as in this process; the tests read its JSON.
+EPISODES = textwrap.dedent(
+    """
+    import json, sys
+    from mjx_mppi import MpcConfig, Planner, PlannerConfig, load_task, run_mpc
+
+    task = load_task("dubins_car")
+    out = {}
+    for iterations in (10, 1):
+        planner = Planner(task, PlannerConfig.for_task(task, iterations=iterations))
+        e = run_mpc(planner, MpcConfig.for_task(task, plant="mujoco"), seed=int(sys.argv[1]))
+        out[iterations] = dict(success=bool(e.success), reason=e.reason, collisions=int(e.collisions),
+                               min_clearance=float(e.clearance.min()), executed_cost=float(e.executed_cost))
+    print(json.dumps(out))
+    """
+)
 
 
-def episode(task, iterations):
-    planner = Planner(task, PlannerConfig.for_task(task, iterations=iterations))
-    return run_mpc(planner, MpcConfig.for_task(task, plant="mujoco"), seed=SEED)
+def _k10_and_k1_episodes(out, run):
+    done = run([sys.executable, "-c", EPISODES, str(SEED)], drop_env=("XLA_FLAGS",), env_changes={"JAX_PLATFORMS": "cpu"},
+               text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-@pytest.fixture(scope="module")
-def k10_episode(dubins_task):
-    return episode(dubins_task, 10)
+@pytest.fixture
+def episodes(background):
+    by_iterations, _ = background
+    return {int(k): SimpleNamespace(**v) for k, v in by_iterations.items()}
 
 
-def test_ten_step_mppi_reaches_the_goal_without_collision_below_the_measured_cost(k10_episode):
-    assert k10_episode.success, k10_episode.reason
-    assert k10_episode.collisions == 0 and k10_episode.clearance.min() >= 0.0
-    assert k10_episode.executed_cost < K10_EXECUTED_COST_BELOW
+@pytest.mark.slow
+@pytest.mark.background.with_args(_k10_and_k1_episodes)
+def test_ten_step_mppi_reaches_the_goal_without_collision_below_the_measured_cost(episodes):
+    k10 = episodes[10]
+    assert k10.success, k10.reason
+    assert k10.collisions == 0 and k10.min_clearance >= 0.0
+    assert k10.executed_cost < K10_EXECUTED_COST_BELOW
 
 
-def test_one_step_mppi_is_not_cheaper_than_ten_steps_at_the_same_seed(dubins_task, k10_episode):
-    k1 = episode(dubins_task, 1)
+@pytest.mark.slow
+@pytest.mark.background.with_args(_k10_and_k1_episodes)
+def test_one_step_mppi_is_not_cheaper_than_ten_steps_at_the_same_seed(episodes):
+    k1, k10 = episodes[1], episodes[10]
     assert k1.success and k1.collisions == 0
-    assert k1.executed_cost >= k10_episode.executed_cost
+    assert k1.executed_cost >= k10.executed_cost

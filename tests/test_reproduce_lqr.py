@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -49,13 +48,14 @@ def test_linear_rollout_matches_mjx_on_random_controls(di_task, di_rollout, line
     np.testing.assert_array_equal(np.asarray(got.violation) & CONTROL_BOUND, np.asarray(expected.violation) & CONTROL_BOUND)
 
 
-def test_quick_run_writes_the_figure_and_a_complete_record(tmp_path):
-    done = subprocess.run(
-        [sys.executable, str(REPO / "scripts" / "reproduce_lqr.py"), "--quick", "--out", str(tmp_path)],
-        timeout=300,
-        capture_output=True,
-        text=True,
-    )
+def _quick_run(out, run):
+    return run([sys.executable, str(REPO / "scripts" / "reproduce_lqr.py"), "--quick", "--out", str(out)], timeout=300, text=True)
+
+
+@pytest.mark.slow
+@pytest.mark.background.with_args(_quick_run)
+def test_quick_run_writes_the_figure_and_a_complete_record(background):
+    done, tmp_path = background
     assert done.returncode == 0, done.stderr[-3000:]
     record = json.loads((tmp_path / "lqr_figure.json").read_text())
     assert record["iterations"] == 50 and record["checkpoints"] == [50]
@@ -64,7 +64,11 @@ def test_quick_run_writes_the_figure_and_a_complete_record(tmp_path):
     check = record["verification"]
     assert check["feasibility_agrees"] and check["violation_bits_agree"] and check["max_relative_cost_error"] < 1e-9
     assert check["planner_iterations"] == 20 and check["max_mean_error"] < 1e-9
-    assert {"cpu", "versions"} <= record["machine"].keys() and record["runtime_s"]["total"] > 0
+    assert {"cpu", "versions"} <= record["machine"].keys()
+    # The total covers its parts (timed one after another inside it).
+    runtime = record["runtime_s"]
+    parts = [runtime[k] for k in ("setup", "mppi", "finite_differences")]
+    assert min(parts) > 0 and sum(parts) <= runtime["total"]
     policies = {(c["policy"], c["sigma_sq"], c["temperature"]) for c in record["curves"]}
     assert len(policies) == len(record["curves"]) == 9
     for curve in record["curves"]:

@@ -77,6 +77,7 @@ def test_state_bound_violated_at_one_step_is_infeasible_touching_is_feasible(di_
     assert not bool(out.feasible[1]) and int(out.violation[1]) == STATE_BOUND
 
 
+@pytest.mark.slow
 def test_control_outside_ctrlrange_rejected_or_clipped(di_rollout):
     controls = np.zeros((1, 10, 1))
     controls[0, 3] = 1.5

@@ -5,10 +5,10 @@ so the rest of the suite keeps one device.
 """
 
 import json
-import os
-import subprocess
 import sys
 import textwrap
+
+import pytest
 
 SCRIPT = textwrap.dedent(
     """
@@ -18,7 +18,9 @@ SCRIPT = textwrap.dedent(
 
     assert jax.device_count() == 4, jax.devices()
     out = {}
-    for name, overrides in (("double_integrator", dict(sigma=0.3)), ("dubins_car", {})):
+    # One task: the sharding (Planner._rollout_samples) does not depend on the task's dynamics,
+    # and the double integrator compiles in a fraction of the Dubins car's time.
+    for name, overrides in (("double_integrator", dict(sigma=0.3)),):
         task = load_task(name)
         plans = {}
         for shard in (False, True):
@@ -34,9 +36,17 @@ SCRIPT = textwrap.dedent(
 )
 
 
-def test_sharded_plan_equals_single_device_plan_on_four_virtual_devices():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
-    result = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=600)
+FOUR_DEVICES = dict(XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+
+
+def _sharded_and_single_device_plans(out, run):
+    return run([sys.executable, "-c", SCRIPT], env_changes=FOUR_DEVICES, text=True, timeout=600)
+
+
+@pytest.mark.slow
+@pytest.mark.background.with_args(_sharded_and_single_device_plans)
+def test_sharded_plan_equals_single_device_plan_on_four_virtual_devices(background):
+    result, _ = background
     assert result.returncode == 0, result.stderr[-3000:]
     import numpy as np
 
@@ -49,8 +59,7 @@ def test_sharded_plan_equals_single_device_plan_on_four_virtual_devices():
         np.testing.assert_array_equal(sharded["acceptance"], single["acceptance"], err_msg=name)
 
 
-def test_sample_count_must_divide_across_devices():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+def _ten_samples_on_four_devices(out, run):
     code = textwrap.dedent(
         """
         from mjx_mppi.errors import HyperparameterError
@@ -62,5 +71,10 @@ def test_sample_count_must_divide_across_devices():
             print("REJECTED", e)
         """
     )
-    result = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    return run([sys.executable, "-c", code], env_changes=FOUR_DEVICES, text=True, timeout=300)
+
+
+@pytest.mark.background.with_args(_ten_samples_on_four_devices)
+def test_sample_count_must_divide_across_devices(background):
+    result, _ = background
     assert "REJECTED num_samples (10) must be a multiple of the 4 devices" in result.stdout, result.stderr[-2000:]

@@ -105,7 +105,7 @@ def test_bad_task_files_raise_a_task_error_naming_the_field(tmp_path, edit, expe
     with pytest.raises(TaskError) as info:
         load_task(path)
     assert expected in str(info.value)
-    assert isinstance(info.value, ValueError)
+    assert str(path) in str(info.value)  # the message names the file it is about
 
 
 def test_missing_task_file_and_unknown_bundled_name(tmp_path):
@@ -138,5 +138,13 @@ def test_model_without_actuators_is_rejected(tmp_path):
         make_task(tmp_path / "passive.xml", horizon=5)
 
 
-def test_errors_are_config_errors_and_value_errors():
-    assert issubclass(TaskError, ConfigError) and issubclass(ConfigError, ValueError)
+def test_task_errors_are_caught_as_config_errors_and_value_errors(tmp_path):
+    # Real calls, caught the way a caller that knows nothing of TaskError would catch them.
+    for call in (lambda: load_task(tmp_path / "nope.toml"), lambda: make_task(DI_XML, horizon=0)):
+        for handler in (ValueError, ConfigError):
+            try:
+                call()
+            except handler as error:
+                assert type(error) is TaskError and str(error)
+            else:
+                pytest.fail(f"{call} raised nothing")
