@@ -13,11 +13,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 
-FLAG = "--xla_force_host_platform_device_count"
 
 
 def main() -> None:
@@ -25,8 +23,10 @@ def main() -> None:
     parser.add_argument("--json", help="write the pairs here")
     parser.add_argument("--pairs", type=int, default=7)
     args = parser.parse_args()
-    if FLAG not in os.environ.get("XLA_FLAGS", ""):
-        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FLAG}={len(os.sched_getaffinity(0))}".strip()
+    # One XLA device per core, as the CLI does (before JAX starts; devices imports no JAX).
+    from mjx_mppi import devices
+
+    devices.use_every_cpu_core()
     import jax
     import numpy as np
 
