@@ -3,17 +3,18 @@
 Every check compares the library with something computed another way: numpy float64 weights
 from independently reproduced samples, Gaussian closed forms (completing the square), numerical
 quadrature, or the library's own estimators against their large-N limits. Rollouts are pure JAX
-(``Planner(rollout=...)``), so no MJX program is compiled; four planners are built in all and
-reused through module-scoped fixtures, with their continuous hyperparameters (temperature,
+(``Planner(rollout=...)``), so no MJX program is compiled; five planners are built in all and
+reused through module-scoped fixtures (plus one small jitted estimator), with their continuous hyperparameters (temperature,
 step size, tolerance, sigma) changed through the state, which does not recompile.
 
 Problems:
 
 - QUAD: an unconstrained quadratic ``f(u) = 1/2 u^T Q u + c^T u`` in m = T * nu = 4 * 2 = 8
   dimensions (Q with eigenvalues 0.5 .. 6, a random rotation), rolled out as one matrix
-  product. Feasibility is the box ``|u_i| <= 4``: the tilt / free-energy tests sample within
-  7 sigma of 0, where no sample leaves it (asserted: acceptance 1), and the MPPI identity test
-  samples around 2.5 with sigma up to 1.3, where a large fraction does.
+  product. Feasibility is the box ``|u_i| <= 6`` for the tilt / free-energy / Theorem 1 /
+  curvature tests, which sample within 1.5 of 0 with sigma <= 0.9, where no sample leaves it
+  (asserted: acceptance 1); the MPPI identity test's planner uses ``u_i >= -0.25`` instead,
+  which rejects about 60 % of its samples, the cheaper ones.
 - BOX: Theorem 2's bounded set, one decision (T = nu = 1), C = [-1, 1] (``control_bounds=
   "reject"``), sigma = 0.8, so ``D^2 = 2^2 / 0.64 = 6.25 < 12`` and the cost a tilted double well.
 - LQR: the paper's double integrator with the pure-JAX linear rollout of
@@ -43,14 +44,14 @@ from lqr_linear_rollout import make_linear_rollout  # noqa: E402 - after sys.pat
 
 T, NU = 4, 2
 M = T * NU
-BOX = 4.0
+BOX = 6.0
 _rng = np.random.default_rng(20240607)
 _V = np.linalg.qr(_rng.standard_normal((M, M)))[0]
 Q = _V @ np.diag(np.geomspace(0.5, 6.0, M)) @ _V.T
 Q = 0.5 * (Q + Q.T)
 U_OPT = _rng.uniform(-0.5, 0.5, M)  # argmin f, well inside the box
 C = -Q @ U_OPT
-F0_MIN = -0.5 * C @ U_OPT  # min f = f(U_OPT) = -1/2 c^T Q^-1 c
+F0_MIN = 0.5 * C @ U_OPT  # min f = f(U_OPT) = -1/2 c^T Q^-1 c (Q^-1 c = -U_OPT)
 # A per-step, per-actuator sigma (T, nu): a broadcasting slip between steps or actuators shows.
 SIGMA_STEP = np.array([[0.25, 0.35], [0.3, 0.4], [0.2, 0.45], [0.3, 0.3]])
 N_BIG = 20000
@@ -163,31 +164,40 @@ def reproduced_samples(state, num_samples):
     return mu + sigma * eps
 
 
-def sigma_sq_of(state):
-    return np.asarray(state.family.covariance(state.theta), np.float64).reshape(-1)
-
-
 # ---- the MPPI identity ---------------------------------------------------------------------------
 
 
+IDENTITY_LOWER = -0.25  # the identity planner's feasible set: u_i >= -0.25, cutting into the cheap side
+
+
+@pytest.fixture(scope="module")
+def identity_planner(quad_task):
+    """N = 4096 antithetic, feasible iff every u_i >= -0.25: about 60 % of the samples around the
+    identity test's mean are infeasible, and those are the cheaper ones (toward U_OPT)."""
+    config = PlannerConfig(num_samples=4096, iterations=1, temperature=1.0, sigma=0.3, step_size="fixed", eta=1.0, seed=0)
+    return Planner(quad_task, config, rollout=_rollout_of(quad_cost_jax, T, NU, 2, IDENTITY_LOWER, np.inf))
+
+
 @pytest.mark.parametrize("tau", [0.3, 1.0, 5.0])
-def test_update_is_the_relaxed_mppi_weighted_mean(quad_planner, tau):
+def test_update_is_the_relaxed_mppi_weighted_mean(identity_planner, tau):
     """eq. (relaxed_mppi_exact) / (mppi_exact_update): mu <- (1-eta) mu + eta sum_j wbar_j u_j,
-    wbar ∝ exp(-f/tau) on the feasible samples only, for eta = 1 and 0.4.
+    wbar ∝ exp(-f/tau) on the feasible samples only, for eta = 1 and 0.4, per-step sigma (T, nu).
 
     Reference: float64 numpy from samples rebuilt from the key (not the family's sampler), the
-    cost evaluated in numpy (not the rollout) and feasibility from the box. A mutation that keeps
-    eta = 1 at tau = 1 (P = Sigma instead of Sigma/tau) moves the mean by tau^{+-1} times the
-    step, i.e. by O(1) here at tau = 0.3 and 5; float32 rounding of costs ~50 perturbs
-    the log-weights by ~1e-5/tau, so the tolerance is 5e-4 in units of sigma.
+    cost evaluated in numpy (not the rollout) and feasibility from the bound. Tolerance 1e-4 in
+    units of sigma (measured <= 1e-5: float32 rounding of the costs and of the sums). The test
+    checks it can fail: the same update without the feasibility mask, and with the step scaled
+    by tau or 1/tau (P = Sigma or Sigma tau^2 instead of Sigma/tau, identical at tau = 1 only),
+    land over 100x the tolerance away.
     """
-    sigma = 3.0 * SIGMA_STEP  # 0.6 .. 1.35: a large fraction of samples leaves |u| <= 4
-    mu0 = np.full((T, NU), 2.5) + np.linspace(-0.3, 0.3, M).reshape(T, NU)
+    num = identity_planner.config.num_samples
+    sigma = 1.5 * SIGMA_STEP  # 0.3 .. 0.68
+    mu0 = np.full((T, NU), 0.3) + np.linspace(-0.1, 0.1, M).reshape(T, NU)
     for eta in (1.0, 0.4):
-        state = configure(quad_planner.init(mu0, seed=11), sigma=sigma, temperature=tau, step_size=eta)
-        new_state, info = quad_planner.update(state)
-        u = reproduced_samples(state, N_BIG).reshape(N_BIG, M)
-        feasible = np.all(np.abs(u) <= BOX, axis=1)
+        state = configure(identity_planner.init(mu0, seed=11), sigma=sigma, temperature=tau, step_size=eta)
+        new_state, info = identity_planner.update(state)
+        u = reproduced_samples(state, num).reshape(num, M)
+        feasible = np.all(u >= IDENTITY_LOWER, axis=1)
         assert 0.2 < feasible.mean() < 0.8, feasible.mean()
         cost = quad_cost_np(u)
         log_w = -cost[feasible] / tau
@@ -195,17 +205,26 @@ def test_update_is_the_relaxed_mppi_weighted_mean(quad_planner, tau):
         w /= w.sum()
         weighted = w @ u[feasible]
         expected = (1.0 - eta) * mu0.reshape(-1) + eta * weighted
-        error = np.abs(np.asarray(new_state.theta, np.float64).reshape(-1) - expected) / sigma.reshape(-1)
-        assert error.max() < 5e-4, (eta, error.max())
+        scale = sigma.reshape(-1)
+        error = np.abs(np.asarray(new_state.theta, np.float64).reshape(-1) - expected) / scale
+        assert error.max() < 1e-4, (eta, error.max())
+        # Sensitivity of this check to the mutations it is meant to catch.
+        w_all = np.exp(-cost / tau - (-cost / tau).max())
+        unmasked = (1.0 - eta) * mu0.reshape(-1) + eta * (w_all / w_all.sum()) @ u
+        assert np.abs(unmasked - expected).max() / scale.min() > 1e-2
+        if tau != 1.0:
+            for factor in (tau, 1.0 / tau):
+                scaled = mu0.reshape(-1) + eta * factor * (weighted - mu0.reshape(-1))
+                assert np.abs(scaled - expected).max() / scale.min() > 1e-2
         assert float(info.step_size) == pytest.approx(eta)
         assert float(info.acceptance) == pytest.approx(feasible.mean(), abs=1e-6)
         # The stationarity measure of Theorem 1: ||g||_P^2 = g^T (Sigma/tau) g with
         # g = -tau Sigma^-1 (sum_j wbar_j u_j - mu) (eq. grad_F_theta_2).
         drift = weighted - mu0.reshape(-1)
         grad_norm = np.sqrt(tau * np.sum(drift**2 / sigma.reshape(-1) ** 2))
-        assert float(info.grad_norm) == pytest.approx(grad_norm, rel=1e-3)
+        assert float(info.grad_norm) == pytest.approx(grad_norm, rel=1e-4)
         # F_hat = -tau (logsumexp(log w) - log N) over all N samples (infeasible: w = 0).
-        f_hat = -tau * (logsumexp(log_w) - np.log(N_BIG))
+        f_hat = -tau * (logsumexp(log_w) - np.log(num))
         assert float(info.free_energy) == pytest.approx(f_hat, rel=1e-5, abs=1e-4 * tau)
 
 
@@ -218,12 +237,12 @@ def test_sampled_update_matches_the_closed_form_gaussian_tilt(quad_planner):
     samples (with the planner's own weights, from the trace) against (Sigma^-1 + Q/tau)^-1.
 
     Errors in the Sigma^-1 metric: mean ||Sigma^-1/2 (mu_1 - E_rho u)||; covariance
-    ||Sigma^-1/2 (Cov_hat - Cov_rho) Sigma^-1/2||_F. Monte Carlo scale: sqrt(tr(whitened
-    Cov_rho) / ESS) ~ sqrt(5 / 7000) ~ 0.03 for the mean (measured ~0.01: antithetic pairs cancel
-    the linear part) and ~ sqrt(2 m^2 / ESS) * 0.6 ~ 0.08 for the covariance. Thresholds 0.08
-    and 0.15. A frozen mean scores ||Sigma^-1/2 (mu_0 - E_rho u)|| (computed below, ~4.3), and
-    the untilted covariance Sigma (uniform weights) scores ||I - Sigma^-1/2 Cov_rho Sigma^-1/2||_F
-    (~1.2): both fail by over 8x.
+    ||Sigma^-1/2 (Cov_hat - Cov_rho) Sigma^-1/2||_F. Monte Carlo scale (ESS ~ 8300): sqrt(tr(whitened
+    Cov_rho) / ESS) ~ sqrt(6 / 8300) ~ 0.03 for the mean (measured 0.015 .. 0.025 on seeds 5, 6)
+    and ~ sqrt(2 m^2 / ESS) * 0.7 ~ 0.09 for the covariance (measured 0.06 .. 0.08). Thresholds
+    0.08 and 0.15. A frozen mean scores ||Sigma^-1/2 (mu_0 - E_rho u)|| = 0.883 (computed below)
+    and fails by 11x; the untilted covariance Sigma (uniform weights, e.g. weights that ignore
+    the cost) scores ||I - Sigma^-1/2 Cov_rho Sigma^-1/2||_F = 0.668 and fails by 4.5x.
     """
     tau = 1.0
     mu0 = np.array([[0.5, -0.5], [0.3, 0.0], [-0.4, 0.2], [0.0, 0.6]])
@@ -236,8 +255,8 @@ def test_sampled_update_matches_the_closed_form_gaussian_tilt(quad_planner):
 
     frozen = np.linalg.norm((mu0.reshape(-1) - mean) / root)
     error = np.linalg.norm((np.asarray(new_state.theta, np.float64).reshape(-1) - mean) / root)
-    assert frozen > 3.0, frozen
-    assert error < 0.08 < frozen / 8, (error, frozen)
+    assert frozen == pytest.approx(0.883, abs=1e-3)
+    assert error < 0.08 < frozen / 11, (error, frozen)
 
     u = reproduced_samples(state, N_BIG).reshape(N_BIG, M)
     w = np.asarray(info.weights, np.float64)
@@ -247,7 +266,7 @@ def test_sampled_update_matches_the_closed_form_gaussian_tilt(quad_planner):
     whiten = 1.0 / np.sqrt(np.outer(sigma_sq, sigma_sq))
     cov_error = np.linalg.norm((cov_hat - cov) * whiten)
     untilted = np.linalg.norm(np.eye(M) - cov * whiten)
-    assert cov_error < 0.15 < untilted / 8, (cov_error, untilted)
+    assert cov_error < 0.15 < untilted / 4.4, (cov_error, untilted)
     # The library's own estimate (step_size.curvature_estimate's input) is this same covariance.
     np.testing.assert_allclose(np.asarray(fe.tilted_covariance(info.weights, jnp.asarray(u, jnp.float32))), cov_hat,
                                atol=2e-5)
@@ -320,14 +339,17 @@ def test_theorem_1_exact_iteration_descends_below_2_over_L_and_diverges_above():
 
 
 def test_theorem_1_sampled_iteration_descends_and_diverges_beyond_2_over_L(quad_planner):
-    """The planner's sampled iteration (N = 20000, fixed eta from the state, per-step sigma):
-    the exact F of its iterates is non-increasing for eta = 1/L and 1.5/L (up to 0.02 tau: Monte
-    Carlo error of the mean, ~0.02 sigma per coordinate, at curvature L tau / sigma^2 ~ 1 in
-    whitened units is ~0.01 tau; F starts ~7 tau above its minimum, and drops by over 95 %), and
-    grows for eta = 3/L, started 0.02 sigma off the minimiser along the stiffest direction (exact
-    growth factor |1 - 3| = 2 per iteration: 2^6 = 64, asserted > 10). Along the way the
-    variational bound F_hat >= min f0 (a sample average of weights can't beat the best sample)
-    and exact F >= min f0 + (tau/2) logdet(I + Sigma Q / tau) (the value at the minimiser)."""
+    """The planner's sampled iteration (N = 20000, fixed eta from the state, sigma = 2 x the
+    per-step sigma, L = 0.80): the exact (closed-form) F of its iterates, started 1.56 tau above
+    min F, is non-increasing for eta = 1/L and 1.5/L up to 2e-3 tau (the Monte Carlo floor: a
+    whitened error of sqrt(m / ESS) ~ 0.036 in the mean costs ~ L delta^2 / 2 ~ 6e-4 tau; measured:
+    strictly decreasing on seeds 21..23) and ends within 1 % of min F after 8 iterations
+    (measured 0.3 % and 0.02 %; a frozen mean stays at 100 %). For eta = 3/L, started 0.02 sigma
+    off the minimiser along the stiffest direction, the distance grows by |1 - 3| = 2 per
+    iteration (measured 0.02 -> 1.2 in 6: asserted > 30x) and F's excess by ~4x (asserted > 300x).
+    Along the way the variational bound F_hat >= min f0 (a weighted average of the sample
+    weights cannot beat the best sample) and exact F >= min F = min f0 + (tau/2) logdet(I +
+    Sigma Q / tau) (the value at the minimiser of f, where grad F = 0)."""
     tau = 1.0
     sigma = 2.0 * SIGMA_STEP
     sigma_sq = sigma.reshape(-1) ** 2
@@ -344,9 +366,9 @@ def test_theorem_1_sampled_iteration_descends_and_diverges_beyond_2_over_L(quad_
             values.append(exact_F(np.asarray(state.theta, np.float64).reshape(-1), sigma_sq, tau))
         values = np.array(values)
         assert np.all(values >= F_min - 1e-6)
-        assert np.all(np.diff(values) <= 0.02 * tau), (eta * L, values - F_min)
-        assert values[-1] - F_min < 0.05 * (values[0] - F_min), (eta * L, values - F_min)
-        assert values[0] - F_min > 3 * tau
+        assert np.all(np.diff(values) <= 2e-3 * tau), (eta * L, values - F_min)
+        assert values[-1] - F_min < 0.01 * (values[0] - F_min), (eta * L, values - F_min)
+        assert values[0] - F_min > 1.5 * tau
 
     root = np.sqrt(sigma_sq)
     _, vectors = np.linalg.eigh(root[:, None] * Q * root[None, :])
@@ -360,8 +382,8 @@ def test_theorem_1_sampled_iteration_descends_and_diverges_beyond_2_over_L(quad_
         distance.append(np.linalg.norm((mu - U_OPT) / root))
         values.append(exact_F(mu, sigma_sq, tau))
         assert float(info.free_energy) >= F0_MIN
-    assert distance[-1] > 10 * distance[0], distance
-    assert values[-1] - F_min > 30 * (values[0] - F_min), values
+    assert distance[-1] > 30 * distance[0], distance
+    assert values[-1] - F_min > 300 * (values[0] - F_min), values
 
 
 def test_variational_bound_on_the_closed_form():
@@ -373,8 +395,9 @@ def test_variational_bound_on_the_closed_form():
         sigma_sq = rng.uniform(0.01, 2.0, M)
         tau = float(np.exp(rng.uniform(np.log(0.01), np.log(10))))
         assert exact_F(mu, sigma_sq, tau) >= F0_MIN - 1e-9
-    gaps = [exact_F(U_OPT, np.full(M, 0.1), tau) - F0_MIN for tau in (1.0, 0.1, 0.01)]
-    assert gaps[0] > gaps[1] > gaps[2] > 0 and gaps[2] < 1e-2
+    # At the minimiser the gap is (tau/2) logdet(I + Sigma Q / tau) ~ tau log(1/tau) -> 0.
+    gaps = np.array([exact_F(U_OPT, np.full(M, 0.1), tau) - F0_MIN for tau in (1.0, 0.1, 0.01, 0.001)])
+    assert np.all(np.diff(gaps) < 0) and gaps[-1] > 0 and gaps[-1] < 0.03, gaps
 
 
 # ---- curvature estimate -------------------------------------------------------------------------------
@@ -412,14 +435,21 @@ def _gaussian_tilt_1d(mu, s2, a, tau):
 
 def test_self_normalised_gradient_bias_shrinks_like_one_over_n():
     """Remark 1: the self-normalised estimate grad F_hat = -tau sum_j wbar_j score(u_j) is biased,
-    with bias O(1/N). One dimension, f = u^2 / 2, N(mu = 2, 1), tau = 1, i.i.d. samples (the
-    library's family, log-weights, weights and gradient). The delta method gives the limit
+    with bias O(1/N). One dimension, f = u^2 / 2, N(mu = 2, 1), tau = 1, i.i.d. samples, the
+    estimate from the library (family sample and score, log_weights, normalized_weights,
+    gradient). The delta method gives the limit
     N * bias -> (tau / sigma^2) E[w^2 (u - m_1)] / E[w]^2 = (tau / sigma^2) (Z_2 / Z_1^2)(m_2 - m_1)
     with Z_k, m_k the partition function and mean of the tilt at temperature tau / k: here
-    2.25 * (2/3 - 1) = -0.75. Mean over 2^25 / N seeds (2^25 samples per N): standard error of
-    N * bias is sqrt(N v / 2^25) with v ~ 1 (0.04 at N = 256). Asserted: N * bias within 25 % of
-    the limit at N = 64 and 256 and 40 % at N = 16 (O(1/N^2) terms), and bias(16) / bias(256) > 10
-    (16 for exact 1/N). A frozen or wrong-exponent estimator has an O(1) error instead."""
+    (2 / sqrt(3)) e^(2/3) (2/3 - 1) = -0.7497.
+
+    Mean over 2^14 seeds per N. To resolve a bias of 0.003 at N = 256 with that many seeds, the
+    first-order (delta-method) term of the ratio, tau [(A - a)/b - a (B - b)/b^2] with A, B the
+    sample means of w * score and w and a = E[w score], b = E[w] in closed form, is added to
+    each estimate: it has mean exactly zero, so the mean is unchanged, and it cancels the O(1/sqrt N)
+    fluctuation, leaving an O(1/N) one (standard error of N * bias ~ 0.01). Asserted: N * bias
+    within 5 % of the limit at N = 64 and 256 and 15 % at N = 16 (O(1/N^2) terms; measured
+    -0.828, -0.757, -0.753 at N = 16, 64, 256), and bias(16) / bias(256) > 12 (16 for exact
+    1/N). A frozen or wrong-exponent estimator has an O(1) error instead; an unbiased one, 0."""
     mu, sigma, tau = 2.0, 1.0, 1.0
     family = GaussianFamily.make(sigma, 1, 1, antithetic=False)
     theta = jnp.full((1, 1), mu, jnp.float32)
@@ -427,27 +457,31 @@ def test_self_normalised_gradient_bias_shrinks_like_one_over_n():
     log_z2, m2 = _gaussian_tilt_1d(mu, sigma**2, 2.0, tau)
     exact = tau * (mu - m1) / sigma**2
     limit = tau / sigma**2 * np.exp(log_z2 - 2 * log_z1) * (m2 - m1)
-    assert limit == pytest.approx(-0.75, rel=1e-6)
+    assert limit == pytest.approx(-0.7497, abs=1e-4)
+    b = np.exp(log_z1)  # E[w], w = exp(-u^2 / (2 tau))
+    a = b * (m1 - mu) / sigma**2  # E[w score] = E[w] E_rho[score]
 
     def estimates(keys, num_samples):
         def one(key):
             u = family.sample(theta, key, num_samples)
-            weights = fe.normalized_weights(fe.log_weights(0.5 * u[:, 0, 0] ** 2, jnp.ones(num_samples, bool), tau))
-            return fe.gradient(weights, family.score(theta, u), tau)[0, 0]
+            cost = 0.5 * u[:, 0, 0] ** 2
+            score = family.score(theta, u)
+            weights = fe.normalized_weights(fe.log_weights(cost, jnp.ones(num_samples, bool), tau))
+            estimate = fe.gradient(weights, score, tau)[0, 0]
+            w = jnp.exp(-cost / tau)
+            big_a, big_b = jnp.mean(w * score[:, 0, 0]), jnp.mean(w)
+            return estimate + tau * ((big_a - a) / b - a * (big_b - b) / b**2)
 
         return jax.vmap(one)(keys)
 
-    total = 2**25
+    run = jax.jit(estimates, static_argnums=1)
     scaled_bias = {}
     for num_samples in (16, 64, 256):
-        seeds = total // num_samples
-        run = jax.jit(estimates, static_argnums=1)
-        chunks = [np.asarray(run(jax.random.split(jax.random.key(100 + num_samples + i), seeds // 8), num_samples), np.float64)
-                  for i in range(8)]
-        scaled_bias[num_samples] = num_samples * (np.concatenate(chunks).mean() - exact)
-    for num_samples, tolerance in ((16, 0.4), (64, 0.25), (256, 0.25)):
+        values = np.asarray(run(jax.random.split(jax.random.key(100 + num_samples), 2**14), num_samples), np.float64)
+        scaled_bias[num_samples] = num_samples * (values.mean() - exact)
+    for num_samples, tolerance in ((16, 0.15), (64, 0.05), (256, 0.05)):
         assert scaled_bias[num_samples] == pytest.approx(limit, rel=tolerance), scaled_bias
-    assert (scaled_bias[16] / 16) / (scaled_bias[256] / 256) > 10, scaled_bias
+    assert (scaled_bias[16] / 16) / (scaled_bias[256] / 256) > 12, scaled_bias
 
 
 # ---- Theorem 2: the unit step on a bounded set --------------------------------------------------------------
@@ -457,8 +491,9 @@ GRID = np.linspace(-1.0, 1.0, 40001)
 
 
 def double_well(u):
-    """A tilted double well on C = [-1, 1]: minima near -0.63 and +0.7, the right one lower."""
-    return 4.0 * (u**2 - 0.45) ** 2 - 0.4 * u
+    """A tilted double well centred at 0.5: minima near -0.17 and 1.17, the right (lower) one
+    outside C = [-1, 1], so the constraint is active: the cheapest samples are infeasible."""
+    return 4.0 * ((u - 0.5) ** 2 - 0.45) ** 2 - 0.4 * (u - 0.5)
 
 
 def box_F_and_mean(mu):
@@ -482,14 +517,18 @@ def box_planner():
 def test_theorem_2_unit_step_descends_when_the_diameter_is_small(box_planner):
     """D_{Sigma^-1}^2 = (2 / 0.8)^2 = 6.25 < 12, so L_Sigma <= max(1, D^2/4 - 1) = 1 and the
     'diameter' policy takes the unit step, i.e. classical MPPI, which Theorem 2 makes a descent
-    method. The cost is a non-convex double well, where only the bound on C gives L_Sigma.
+    method. The cost is a non-convex double well whose lower minimum lies outside C, so the
+    constraint is active (about 25 % of the samples are rejected at the iterates), and only the
+    bound on C gives L_Sigma.
 
     Asserted: (a) the policy's L and eta (1 and 1); (b) the exact iteration mu <- E_rho[u]
-    (quadrature) decreases F monotonically from 9 starts; (c) along the planner's sampled
-    iteration from mu = -1.5 (N = 20000), the quadrature F of the iterates never rises by more
-    than 2e-3 (Monte Carlo error of the mean ~ 0.4 / sqrt(ESS ~ 10^4) = 0.004 times |F'| < 0.3,
-    plus the curvature term), falls by over 0.1 in total, and the iteration's F_hat matches the
-    quadrature F at each iterate within 0.01 (its standard error is ~1e-3)."""
+    (quadrature over C) decreases F monotonically from 9 starts; (c) along the planner's sampled
+    iteration from mu = -1.5 (N = 20000, ESS ~ 10^4), the quadrature F of the iterates never
+    rises by more than 2e-3 (the Monte Carlo error of the mean, ~0.4 / sqrt(ESS) = 0.004, times
+    |F'| < 0.3 near the fixed point, plus the curvature term; measured <= 1e-6), falls by over
+    0.1 in total (measured 0.95), and the iteration's F_hat matches the quadrature F (over C, i.e.
+    with the feasibility mask) at each iterate within 0.02 (standard error ~0.004; measured <= 0.007).
+    Dropping the mask or the -1 in the bound fails (c) or (a)."""
     assert box_planner.lipschitz == pytest.approx(1.0)
     assert diameter_lipschitz_bound([-1.0], [1.0], [BOX_SIGMA**2]) == 1.0
     assert (2.0 / BOX_SIGMA) ** 2 < 12
@@ -508,7 +547,7 @@ def test_theorem_2_unit_step_descends_when_the_diameter_is_small(box_planner):
     values = np.array([box_F_and_mean(mu)[0] for mu in means])
     assert np.all(np.diff(values) <= 2e-3), values
     assert values[0] - values[-1] > 0.1, values
-    np.testing.assert_allclose(np.asarray(d.free_energy, np.float64), values[:-1], atol=0.01)
+    np.testing.assert_allclose(np.asarray(d.free_energy, np.float64), values[:-1], atol=0.02)
 
 
 def test_stopping_rule_stops_at_the_first_iterate_below_the_tolerance(box_planner):
@@ -554,9 +593,9 @@ def closed_form_lqr_qp(task):
 
 def test_adaptive_step_converges_on_the_lqr():
     """step_size='adaptive' (eta = clip(1 / L_hat, 0.1, 20) per iteration) on the paper's
-    constrained LQR, N = 256, sigma = 0.1, tau = 0.1, from u = 0, K = 30: the final mean is
-    feasible and its QP cost is within 0.3 of the CVXPY optimum f* = 8.584 (measured ~0.06 over
-    seeds 0..2). A step of 0 stays at u = 0, gap 53.9; the rollout's cost is the QP objective
+    constrained LQR, N = 256, sigma = 0.1, tau = 0.1, from u = 0, K = 40: the final mean is
+    feasible and its QP cost is within 0.3 of the CVXPY optimum f* = 8.584 (measured 0.05 .. 0.07
+    over seeds 0..2; 0.2 at K = 30). A step of 0 stays at u = 0, gap 53.9; the rollout's cost is the QP objective
     (checked). The step reported is the policy's, from the L_hat reported."""
     task = load_task("double_integrator")
     qp = closed_form_lqr_qp(task)
@@ -567,7 +606,7 @@ def test_adaptive_step_converges_on_the_lqr():
     np.testing.assert_allclose(costs, [qp.objective(p) for p in probe], rtol=1e-5)
     _, f_star = solve_qp(qp)
     assert f_star == pytest.approx(8.58375, abs=1e-3)
-    config = PlannerConfig(num_samples=256, iterations=30, temperature=0.1, sigma=0.1, step_size="adaptive", seed=0)
+    config = PlannerConfig(num_samples=256, iterations=40, temperature=0.1, sigma=0.1, step_size="adaptive", seed=0)
     planner = Planner(task, config, rollout=rollout)
     state, d = planner.optimize(planner.init())
     mu = np.asarray(state.theta, np.float64)
