@@ -1,54 +1,67 @@
-"""Reproduce the paper's Dubins car table (section 6.2, tab:dubins) and figure (fig:dubins).
+"""Reproduce the paper's Dubins car table (section 6.2, tab:dubins) and figure (fig:dubins),
+with the hyperparameters chosen by a rule stated before the run and intervals on every number.
 
 Closed-loop MPC on this project's cluttered Dubins scene (``load_task("dubins_car")``,
-docs/dubins_scene.md) with the task file's planner settings (N = 1024 antithetic samples,
-sigma = 1.5, tau = 10, unit step, mean initialised at zero and shifted one step between MPC
-steps) and its MPC settings (at most 50 steps, success inside the 2 m disk around the goal),
-the plant being C MuJoCo (``plant="mujoco"``). Four methods, as in the paper's table:
+docs/dubins_scene.md) with the task file's settings (N = 1024 antithetic samples, T = 20, unit
+step, mean initialised at zero and shifted one step between MPC steps, at most 50 MPC steps,
+success inside the 2 m disk around the goal), the plant being C MuJoCo (``plant="mujoco"``).
 
-- MPPI (K = 1): one update per MPC step, the Gaussian family.
-- Log-MPPI (K = 1): one update per MPC step, Log-MPPI's normal log-normal noise
-  (``LogNormalMixtureFamily``). Its variance is matched to MPPI's: ``sigma_n = 1.5``,
-  ``mu_ln = -sigma_ln^2`` (so ``E[l^2] = 1`` and ``Var(n l) = 1.5^2``, exactly MPPI's), and
-  ``sigma_ln = 0.222``, the log-normal spread that the authors' code (log-MPPI_ros) derives
-  from its default noise (``std_n = 0.046``: ``sigma_ln = sqrt(e^v (e^v - 1))``, v = 0.046).
-  Only ``sigma_n e^mu_ln`` and ``sigma_ln`` shape the NLN law, so this is the authors'
-  noise distribution rescaled to MPPI's variance; its tails are heavier (kurtosis 3.65, not 3).
-- M-MPPI (K = 5) and (K = 10): Algorithm 1 with K updates per MPC step (no early stop).
+Rules, fixed before any result was seen (they are also written, before the results, at the
+top of docs/dubins_table.md):
 
-Every method runs the same seeds (``--seeds N``: 0..N-1, default 3 as in the paper). Reported
-per episode, then as mean, sample std (ddof = 1) and min/max over seeds:
+1. Tuning rule (sigma, tau). Grid: sigma in {0.5, 1.0, 1.5, 2.0, 3.0} rad/s x tau in
+   {1, 10, 100}. Each cell runs classical MPPI (K = 1, Gaussian family, plan_choice="mean",
+   N = 1024) on the tuning seeds 1000..1019, disjoint from the table's seeds 0..19. The chosen
+   cell is the one with the highest success rate; ties are broken by the lower mean executed
+   cost (then by the smaller sigma, then the smaller tau). Every cell is published.
+2. Tolerance rule (the stopping-rule row). tolerance = the median, over every MPC step of every
+   seed of the M-MPPI (K = 10, mean) row, of ``||grad F_hat||_P`` at that step's last (10th)
+   iteration. The row "M-MPPI (K = 10, tol)" then runs K <= 10 with that tolerance; it reports
+   the iterations per MPC step (against 10) and the executed-cost difference to K = 10.
+3. Statistics. Seeds 0..S-1 (``--seeds``, default 20), the same for every row. Continuous
+   metrics: mean and 95 % t-interval over seeds (``t_{0.975, n-1} s / sqrt(n)``). Rates
+   (success, collision): k/n with the 95 % Wilson score interval. Differences between two rows:
+   the 95 % paired t-interval of the per-seed differences (every row runs the same seeds, and a
+   seed gives the same first batch to every Gaussian row). Route choice: Fisher's exact test
+   (two-sided) on the 2x2 table (route A, not route A) x (row 1, row 2). A claim "holds" when
+   the interval of the difference excludes 0 in the claimed direction, is "reversed" when it
+   excludes 0 in the other, and is "not shown" otherwise.
 
-- runtime: wall time of the episode excluding compilation (``MpcResult.wall_time``), and per
-  MPC step. Compile time is that of the method's first episode (``run_mpc`` compiles the
-  planner before its timed loop; later seeds reuse the compiled planner, so their
-  ``compile_time`` is one untimed warm-up plan only and is recorded but not summarised).
-- sample acceptance: the fraction of feasible samples (no pillar contact, |w| <= 1.5 pi),
-  averaged over the K iterations of a step and then over the episode's steps.
-- average plan cost ("average cost of the chosen trajectory"): at every MPC step the cost
-  f0 of the plan the planner chose (the final mean, or the best feasible sample if cheaper),
-  over its 20-step horizon from the current state; averaged over the episode's MPC steps.
-- executed cost: the task cost summed along the executed path (states 1..S, controls 0..S-1).
-  Episodes stop when the goal disk is entered, so a longer route both costs more per state
-  and runs more steps.
-- success (goal disk reached) and collisions (executed states with clearance < margin = 0,
-  C MuJoCo ``mj_geomDistance``).
-- route: "A" if the executed path passes between ``pillar_spine_0`` and ``pillar_front_0``
-  (the narrow gate), "B" if it passes over the top of the spine (between ``pillar_spine_3``
-  and y = +inf), else "other" (docs/dubins_scene.md describes the routes).
+Rows (all at the chosen sigma, tau): MPPI (K = 1), Log-MPPI (K = 1), M-MPPI (K = 5) and
+(K = 10), each with plan_choice="mean" (the paper's Algorithm 1: the applied plan is the final
+mean) and again with plan_choice="best" (ablation: the cheaper of the mean and the best
+feasible sample seen); an equal-rollout-budget row, MPPI (K = 1) with N = 10240 (10 x 1024
+rollouts per MPC step, as K = 10 with N = 1024); and the stopping-rule row (rule 2).
 
-A sampling diagnostic (skipped by ``--quick``) draws 64 first batches (N samples around the
-zero mean, where every episode starts) from each K = 1 family and counts those holding a
-feasible route-A sample; the verdicts use it, with Fisher's exact test on the route counts, to
-say why the costs order as they do.
+- Log-MPPI: Log-MPPI's normal log-normal noise (``LogNormalMixtureFamily.with_variance``),
+  variance matched to MPPI's (``sigma_n = sigma``, ``mu_ln = -sigma_ln^2``, so ``Var(n l) =
+  sigma^2``) with ``sigma_ln = 0.222``, the spread that the authors' code (log-MPPI_ros) derives
+  from its default noise (std_n = 0.046: ``sigma_ln = sqrt(e^v (e^v - 1))``, v = 0.046); its
+  tails are heavier (kurtosis 3.65, not 3).
 
-Outputs (``--out``, default docs/): dubins_table.md (table and generated verdicts),
-dubins_table.json (everything, with machine, versions and date) and dubins_trajectories.png
-(the paper's figure: the executed paths of K = 1 and K = 10 for the first seed, segments blue
-where the state reached is safe, clearance >= margin, and red where it is not).
-The full run takes about 2.5 minutes on two CPU cores. ``--quick`` (1 seed, 3 MPC steps,
-N = 64) is a smoke test of the pipeline; its numbers mean nothing.
-Usage: ``python scripts/reproduce_dubins.py [--seeds 3] [--quick] [--out DIR]``.
+Per episode: runtime (``MpcResult.wall_time``, compilation excluded) and per MPC step; sample
+acceptance (feasible fraction, averaged over a step's iterations, then over steps); average
+plan cost (cost f0 of the applied plan over its horizon, averaged over MPC steps); executed
+cost (task cost along the executed path; a failed episode runs all 50 steps); success; collision
+(an executed state with clearance below the margin, C MuJoCo ``mj_geomDistance``); iterations
+per MPC step; best-sample steps (MPC steps whose applied plan was the best sample, not the mean;
+always 0 under plan_choice="mean"); route: "A" through the gate ``pillar_spine_0`` /
+``pillar_front_0``, "B" over the top of the spine, else "other" (docs/dubins_scene.md).
+
+The grid reuses one compiled planner for all its cells: sigma (in the family) and tau (in the
+hyperparameters) are arrays of the planner state (mjx_mppi/planner.py), so ``RetunedPlanner``
+sets them per cell in ``init`` without recompiling; likewise the tolerance row reuses the K = 10
+planner. Runs every row on one JAX device (``jax.devices()[0]``: the GPU if there is one).
+
+Outputs (``--out``, default docs/): dubins_table.md (rules, grid, table, generated verdicts),
+dubins_table.json (everything, with machine, device, versions and date), dubins_grid.json (the
+grid alone, written as soon as it is done) and dubins_trajectories.png (the paper's figure:
+executed paths of MPPI (K = 1) and M-MPPI (K = 10), plan_choice="mean", first seed; blue where
+the state reached is safe, red where not).
+``--grid-only`` runs the grid only; ``--table-only`` runs the table at ``--sigma``/``--tau`` or at
+the choice read from ``--grid-json`` (a dubins_grid.json), so the two can run as separate calls.
+``--quick`` (2 seeds, 2 tuning seeds, 3 MPC steps, N = 64) is a smoke test; its numbers mean nothing.
+Usage: ``python scripts/reproduce_dubins.py [--seeds 20] [--tuning-seeds 20] [--quick] [--out DIR]``.
 """
 
 from __future__ import annotations
@@ -57,6 +70,7 @@ import argparse
 import dataclasses
 import datetime
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -65,72 +79,124 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from scipy.stats import fisher_exact
+from scipy.stats import t as student_t
 from tqdm import tqdm
 
 import draw_dubins_scene as scene
 from benchmarks.machine import machine_info
-from mjx_mppi.families import LogNormalMixtureFamily
+from mjx_mppi.families import GaussianFamily, LogNormalMixtureFamily
 from mjx_mppi import MpcConfig, MpcResult, run_mpc
 from mjx_mppi import Planner, PlannerConfig
-from mjx_mppi import make_rollout
 from mjx_mppi import load_task
 
 REPO = Path(__file__).resolve().parents[1]
 # Log-MPPI's log-normal spread (see the module docstring): the authors' default, variance-matched.
 LOG_MPPI_SIGMA_LN = 0.222
-QUICK = dict(seeds=1, max_steps=3, num_samples=64)
-# Sampling diagnostic (skipped by --quick): first batches drawn from the zero mean, per K = 1 family.
-FIRST_BATCH_SEEDS = 64
-# The paper's Table 1, for the verdicts: runtime (s), acceptance (fraction), average cost.
+QUICK = dict(seeds=2, tuning_seeds=2, max_steps=3, num_samples=64)
+GRID_SIGMAS = (0.5, 1.0, 1.5, 2.0, 3.0)
+GRID_TAUS = (1.0, 10.0, 100.0)
+TUNING_SEED0 = 1000
+EQUAL_BUDGET_FACTOR = 10  # K = 1 with 10 N rollouts per MPC step, against K = 10 with N
+Z95 = 1.959963984540054
+TUNING_RULE = (
+    "Grid sigma in {0.5, 1.0, 1.5, 2.0, 3.0} x tau in {1, 10, 100}; each cell runs classical MPPI (K = 1, Gaussian, "
+    "plan_choice=\"mean\", N = 1024) on the tuning seeds 1000..1019 (disjoint from the table's seeds 0..19). Chosen: "
+    "the cell with the highest success rate; ties broken by the lower mean executed cost (then the smaller sigma, "
+    "then the smaller tau)."
+)
+TOLERANCE_RULE = (
+    "tolerance = the median, over every MPC step of every seed of the M-MPPI (K = 10, mean) row, of ||grad F_hat||_P "
+    "at the step's last (10th) iteration; the stopping-rule row runs K <= 10 with it."
+)
+STATISTICS_RULE = (
+    "Mean and 95 % t-interval over seeds for continuous metrics; k/n with the 95 % Wilson interval for rates; "
+    "the 95 % paired t-interval of per-seed differences between rows (same seeds in every row); Fisher's exact test "
+    "(two-sided) on route A vs not between two rows. A claim holds when the interval of the difference excludes 0 "
+    "in the claimed direction, is reversed when it excludes 0 in the other direction, and is not shown otherwise."
+)
+# The paper's Table 1, for comparison: runtime (s), acceptance (fraction), average cost.
 PAPER = {
     "mppi_k1": (16.8, 0.75, 26.14),
     "log_mppi_k1": (17.1, 0.75, 24.3),
     "m_mppi_k5": (34.4, 0.79, 23.98),
     "m_mppi_k10": (47.8, 0.80, 23.85),
 }
-SUMMARISED = ("wall_time_s", "time_per_step_s", "mean_acceptance", "average_plan_cost", "executed_cost", "steps", "collisions", "min_clearance")
+CONTINUOUS = ("executed_cost", "average_plan_cost", "mean_acceptance", "mean_iterations", "steps", "time_per_step_s",
+              "wall_time_s", "best_sample_steps", "min_clearance")
 
 
 @dataclasses.dataclass(frozen=True)
-class Method:
-    """One row of the table: K updates per MPC step with the Gaussian or the NLN family."""
+class Row:
+    """One row of the table."""
 
     key: str
     name: str
     iterations: int
     log_mppi: bool = False
+    plan_choice: str = "mean"
+    samples_factor: int = 1
+    stopping_rule: bool = False
 
 
-METHODS = (
-    Method("mppi_k1", "MPPI (K = 1)", 1),
-    Method("log_mppi_k1", "Log-MPPI (K = 1)", 1, log_mppi=True),
-    Method("m_mppi_k5", "M-MPPI (K = 5)", 5),
-    Method("m_mppi_k10", "M-MPPI (K = 10)", 10),
+ROWS = (
+    Row("mppi_k1", "MPPI (K = 1)", 1),
+    Row("log_mppi_k1", "Log-MPPI (K = 1)", 1, log_mppi=True),
+    Row("m_mppi_k5", "M-MPPI (K = 5)", 5),
+    Row("m_mppi_k10", "M-MPPI (K = 10)", 10),
+    Row("mppi_k1_best", "MPPI (K = 1)", 1, plan_choice="best"),
+    Row("log_mppi_k1_best", "Log-MPPI (K = 1)", 1, log_mppi=True, plan_choice="best"),
+    Row("m_mppi_k5_best", "M-MPPI (K = 5)", 5, plan_choice="best"),
+    Row("m_mppi_k10_best", "M-MPPI (K = 10)", 10, plan_choice="best"),
+    Row("mppi_k1_budget", f"MPPI (K = 1, {EQUAL_BUDGET_FACTOR} N samples)", 1, samples_factor=EQUAL_BUDGET_FACTOR),
+    Row("m_mppi_k10_tol", "M-MPPI (K = 10, tol)", 10, stopping_rule=True),
 )
 
 
-def make_planner(task, method: Method, num_samples: int | None) -> Planner:
-    """The task file's planner with K = ``method.iterations`` (and the NLN family for Log-MPPI)."""
-    config = PlannerConfig.for_task(task, iterations=method.iterations, num_samples=num_samples, step_size="mppi")
+class RetunedPlanner(Planner):
+    """A planner whose sigma (Gaussian family), tau and tolerance are set per episode.
+
+    They are arrays of the planner state (mjx_mppi/planner.py), so changing them in ``init``
+    reuses the compiled step: one compilation serves every cell of the grid."""
+
+    overrides: dict = {}
+
+    def retune(self, **overrides) -> "RetunedPlanner":
+        self.overrides = {k: v for k, v in overrides.items() if v is not None}
+        return self
+
+    def init(self, *args, **kwargs):
+        state = super().init(*args, **kwargs)
+        o, dtype = self.overrides, state.hyper.temperature.dtype
+        hyper = state.hyper._replace(**{k: jnp.asarray(o[k], dtype) for k in ("temperature", "tolerance") if k in o})
+        family = state.family
+        if "sigma" in o:
+            family = GaussianFamily.make(o["sigma"], self.task.horizon, self.task.nu, family.antithetic)
+        return state._replace(hyper=hyper, family=family)
+
+
+def make_planner(task, row: Row, sigma: float, tau: float, num_samples: int) -> RetunedPlanner:
+    config = PlannerConfig.for_task(task, iterations=row.iterations, num_samples=num_samples * row.samples_factor,
+                                    step_size="mppi", sigma=sigma, temperature=tau, plan_choice=row.plan_choice,
+                                    tolerance=0.0)
     family = None
-    if method.log_mppi:
+    if row.log_mppi:
         family = LogNormalMixtureFamily.with_variance(config.sigma, LOG_MPPI_SIGMA_LN, task.horizon, task.nu, config.antithetic)
-    return Planner(task, config, family=family)
+    return RetunedPlanner(task, config, family=family)
 
 
-def log_mppi_parameters(task) -> dict:
-    """The Log-MPPI row's NLN parameters, its variance against MPPI's and its kurtosis."""
-    config = PlannerConfig.for_task(task)
-    family = make_planner(task, METHODS[1], None).init().family
+def log_mppi_parameters(task, sigma: float) -> dict:
+    family = LogNormalMixtureFamily.with_variance(sigma, LOG_MPPI_SIGMA_LN, task.horizon, task.nu, True)
     return dict(
         sigma_n=float(family.sigma_n[0, 0]),
         mu_ln=float(family.mu_ln[0, 0]),
         sigma_ln=float(family.sigma_ln[0, 0]),
         variance=float(family.covariance(None)[0, 0]),
-        gaussian_variance=float(config.sigma) ** 2,
+        gaussian_variance=float(sigma) ** 2,
         kurtosis=3.0 * float(np.exp(4 * LOG_MPPI_SIGMA_LN**2)),
     )
 
+
+# -- routes -----------------------------------------------------------------------------------
 
 def _crosses(path: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
     """Whether the polyline ``path`` (S+1, 2) crosses the segment a-b."""
@@ -157,183 +223,255 @@ def pillar_centres(task) -> dict[str, np.ndarray]:
     return {name.removeprefix("pillar_"): np.array([x, y]) for name, x, y, _ in scene.pillars(task.mj_model, toml["obstacles"]["prefixes"])}
 
 
-def episode_record(seed: int, result: MpcResult, centres) -> dict:
-    """The episode's metrics, its route and its executed (x, y) path."""
-    path = result.body_pos[:, :2]
-    return dict(seed=seed, route=route_of(path, centres), **result.metrics(), path=np.round(path, 4).tolist())
+def run_episode(planner, mpc_config, seed: int, centres, keep_path: bool = True) -> tuple[dict, MpcResult]:
+    """One episode: its metrics, route, iterations and last-iteration gradient norms."""
+    last_grad = []
+
+    def on_step(step, result, info):
+        last_grad.append(float(np.asarray(result.diagnostics.grad_norm)[result.iterations - 1]) if result.iterations else math.nan)
+
+    result = run_mpc(planner, mpc_config, seed=seed, on_step=on_step)
+    metrics = result.metrics()
+    record = dict(seed=seed, route=route_of(result.body_pos[:, :2], centres), **metrics,
+                  collided=bool(result.collisions > 0),
+                  mean_iterations=float(np.mean(result.iterations)) if result.steps else 0.0,
+                  last_grad_norm=[round(g, 6) for g in last_grad])
+    if keep_path:
+        record["path"] = np.round(result.body_pos[:, :2], 4).tolist()
+    return record, result
 
 
-def first_batch_route_a(task, families: dict, num_samples: int, num_seeds: int) -> dict:
-    """How often one batch drawn around the zero mean (every episode's first plan starts there)
-    holds a feasible route-A sample, per family: the chance that a single update can see the gate.
+# -- statistics -------------------------------------------------------------------------------
 
-    Keys ``jax.random.key(seed)`` for seed in 0..num_seeds-1, so the batches are not the episodes' own.
-    """
-    rollout = jax.jit(make_rollout(task).batched)
-    centres = pillar_centres(task)
-    mean = np.zeros((task.horizon, task.nu), jnp.result_type(float))
-    out = {}
-    for key, family in families.items():
-        hits, acceptance = 0, []
-        for seed in range(num_seeds):
-            result = rollout(family.sample(mean, jax.random.key(seed), num_samples), task.qpos0, task.qvel0)
-            feasible = np.asarray(result.feasible)
-            paths = np.asarray(result.body_pos)[feasible, :, :2]
-            hits += any(route_of(path, centres) == "A" for path in paths)
-            acceptance.append(float(feasible.mean()))
-        out[key] = dict(batches_with_route_a=hits / num_seeds, acceptance=float(np.mean(acceptance)), seeds=num_seeds, num_samples=num_samples)
-    return out
+def t_interval(values) -> dict:
+    """Mean, sample std and the 95 % t-interval (None for fewer than 2 values)."""
+    v = np.asarray(values, np.float64)
+    n = len(v)
+    mean = float(v.mean())
+    if n < 2:
+        return dict(mean=mean, std=None, lo=None, hi=None, n=n)
+    std = float(v.std(ddof=1))
+    half = float(student_t.ppf(0.975, n - 1)) * std / math.sqrt(n)
+    return dict(mean=mean, std=std, lo=mean - half, hi=mean + half, n=n)
 
 
-def spread(values) -> dict:
-    """Mean, sample std (ddof = 1; None for one seed), min and max."""
-    values = np.asarray(values, np.float64)
-    return dict(
-        mean=float(values.mean()),
-        std=float(values.std(ddof=1)) if len(values) > 1 else None,
-        min=float(values.min()),
-        max=float(values.max()),
-    )
+def wilson(k: int, n: int) -> dict:
+    """k/n with its 95 % Wilson score interval."""
+    p = k / n
+    denom = 1 + Z95**2 / n
+    centre = (p + Z95**2 / (2 * n)) / denom
+    half = Z95 * math.sqrt(p * (1 - p) / n + Z95**2 / (4 * n * n)) / denom
+    return dict(k=k, n=n, rate=p, lo=max(0.0, centre - half), hi=min(1.0, centre + half))
 
 
 def summarise(episodes: list[dict]) -> dict:
-    summary = {name: spread([e[name] for e in episodes]) for name in SUMMARISED}
-    summary["compile_time_s"] = episodes[0]["compile_time_s"]
-    summary["successes"] = sum(e["success"] for e in episodes)
-    summary["collisions_total"] = sum(e["collisions"] for e in episodes)
-    summary["routes"] = {r: sum(e["route"] == r for e in episodes) for r in ("A", "B", "other")}
-    summary["episodes"] = len(episodes)
-    return summary
+    n = len(episodes)
+    out = {name: t_interval([e[name] for e in episodes]) for name in CONTINUOUS}
+    out["success"] = wilson(sum(e["success"] for e in episodes), n)
+    out["collision"] = wilson(sum(e["collided"] for e in episodes), n)
+    out["collisions_total"] = sum(e["collisions"] for e in episodes)
+    out["routes"] = {r: sum(e["route"] == r for e in episodes) for r in ("A", "B", "other")}
+    out["compile_time_s"] = episodes[0]["compile_time_s"]
+    out["episodes"] = n
+    return out
 
 
-def _pm(s: dict, fmt: str, scale: float = 1.0) -> str:
-    """'mean ± std [min, max]' of a spread."""
-    mean, lo, hi = (s[k] * scale for k in ("mean", "min", "max"))
-    std = "" if s["std"] is None else f" ± {s['std'] * scale:{fmt}}"
-    return f"{mean:{fmt}}{std} [{lo:{fmt}}, {hi:{fmt}}]"
+def paired(rows: dict, a: str, b: str, metric: str) -> dict:
+    """Per-seed difference a - b of ``metric`` with its paired t-interval."""
+    ea, eb = rows[a]["episodes"], rows[b]["episodes"]
+    assert [e["seed"] for e in ea] == [e["seed"] for e in eb]
+    return dict(a=a, b=b, metric=metric, **t_interval([x[metric] - y[metric] for x, y in zip(ea, eb)]))
 
 
-def ordering_verdict(rows: dict[str, dict], metric: str, label: str) -> str:
-    """Is K = 10 the cheapest and K = 1 (MPPI) the dearest on the means of ``metric``, and how
-    robust is that over seeds? If not, which method breaks it and on how many route-B episodes."""
-    means = {k: rows[k]["summary"][metric]["mean"] for k in rows}
-    names = {k: rows[k]["name"] for k in rows}
-    route_b = {k: rows[k]["summary"]["routes"]["B"] for k in rows}
-    n = rows["mppi_k1"]["summary"]["episodes"]
-    order = sorted(means, key=means.get)
-    cheapest_ok, dearest_ok = order[0] == "m_mppi_k10", order[-1] == "mppi_k1"
-    verdict = "holds" if cheapest_ok and dearest_ok else "holds in part" if cheapest_ok or dearest_ok else "does NOT hold"
-    text = (
-        f"{label}: the paper's ordering (K = 10 cheapest, K = 1 dearest) {verdict} on the means over {n} seed(s): "
-        + " < ".join(f"{names[k]} {means[k]:.1f}" for k in order)
-        + "."
-    )
-    for ok, k, role in ((cheapest_ok, order[0], "cheaper than M-MPPI (K = 10)"), (dearest_ok, order[-1], "dearer than MPPI (K = 1)")):
-        if not ok:
-            other = "m_mppi_k10" if role.startswith("cheaper") else "mppi_k1"
-            text += (
-                f" {names[k]} is {role}: it took route B in {route_b[k]} of {n} episodes, "
-                f"{names[other]} in {route_b[other]}."
+def route_test(rows: dict, a: str, b: str) -> dict:
+    """Fisher's exact test on route A vs not, rows a and b."""
+    ra, rb = rows[a]["summary"], rows[b]["summary"]
+    table = [[ra["routes"]["A"], ra["episodes"] - ra["routes"]["A"]], [rb["routes"]["A"], rb["episodes"] - rb["routes"]["A"]]]
+    return dict(a=a, b=b, table=table, p=float(fisher_exact(table).pvalue))
+
+
+def judge(diff: dict, claimed_sign: int) -> str:
+    """'holds' / 'reversed' / 'not shown' for a claim that ``diff`` has sign ``claimed_sign``."""
+    if diff["lo"] is None:
+        return "not shown (one seed: no interval)"
+    if claimed_sign * diff["lo"] > 0 and claimed_sign * diff["hi"] > 0:
+        return "holds"
+    if claimed_sign * diff["lo"] < 0 and claimed_sign * diff["hi"] < 0:
+        return "reversed"
+    return "not shown"
+
+
+def fmt_ci(s: dict, fmt: str = ".1f", scale: float = 1.0) -> str:
+    mean = s["mean"] * scale
+    if s["lo"] is None:
+        return f"{mean:{fmt}}"
+    return f"{mean:{fmt}} [{s['lo'] * scale:{fmt}}, {s['hi'] * scale:{fmt}}]"
+
+
+def fmt_rate(r: dict) -> str:
+    return f"{r['k']}/{r['n']} ({100 * r['rate']:.0f} % [{100 * r['lo']:.0f}, {100 * r['hi']:.0f}])"
+
+
+# -- the grid ---------------------------------------------------------------------------------
+
+def choose_cell(cells: list[dict]) -> dict:
+    """Rule 1: highest success rate, then lower mean executed cost, then smaller sigma, then smaller tau."""
+    return min(cells, key=lambda c: (-c["summary"]["success"]["rate"], c["summary"]["executed_cost"]["mean"], c["sigma"], c["tau"]))
+
+
+def run_grid(task, mpc_config, num_samples: int, tuning_seeds: list[int], centres) -> dict:
+    base = Row("grid", "MPPI (K = 1)", 1)
+    planner = make_planner(task, base, GRID_SIGMAS[0], GRID_TAUS[0], num_samples)
+    cells = []
+    started = time.perf_counter()
+    with tqdm(total=len(GRID_SIGMAS) * len(GRID_TAUS) * len(tuning_seeds), desc="grid", unit="ep") as bar:
+        for sigma in GRID_SIGMAS:
+            for tau in GRID_TAUS:
+                planner.retune(sigma=sigma, temperature=tau)
+                episodes = []
+                for seed in tuning_seeds:
+                    bar.set_postfix_str(f"sigma {sigma:g}, tau {tau:g}, seed {seed}")
+                    episodes.append(run_episode(planner, mpc_config, seed, centres, keep_path=False)[0])
+                    bar.update()
+                for e in episodes:
+                    e.pop("last_grad_norm")
+                cells.append(dict(sigma=sigma, tau=tau, summary=summarise(episodes), episodes=episodes))
+    chosen = choose_cell(cells)
+    return planner, dict(rule=TUNING_RULE, sigmas=list(GRID_SIGMAS), taus=list(GRID_TAUS), tuning_seeds=tuning_seeds,
+                num_samples=num_samples, max_steps=mpc_config.max_steps, cells=cells,
+                chosen=dict(sigma=chosen["sigma"], tau=chosen["tau"]), runtime_s=time.perf_counter() - started,
+                machine=machine_info())
+
+
+# -- the table --------------------------------------------------------------------------------
+
+def run_table(task, mpc_config, num_samples: int, seeds: list[int], sigma: float, tau: float, centres, grid_planner=None):
+    """Every row of ``ROWS`` on ``seeds`` at (sigma, tau). ``grid_planner`` (the grid's compiled K = 1 planner, same N)
+    serves the MPPI (K = 1, mean) row, retuned to (sigma, tau): one compilation fewer."""
+    rows, figure, planners = {}, {}, {}
+    tolerance = None
+    with tqdm(total=len(ROWS) * len(seeds), desc="table", unit="ep") as bar:
+        for row in ROWS:
+            if row.stopping_rule:
+                grads = [g for e in rows["m_mppi_k10"]["episodes"] for g in e["last_grad_norm"]]
+                tolerance = float(np.median(grads))
+                planner = planners["m_mppi_k10"].retune(tolerance=tolerance)
+            elif row.key == "mppi_k1" and grid_planner is not None:
+                planner = planners[row.key] = grid_planner.retune(sigma=sigma, temperature=tau)
+            else:
+                planner = make_planner(task, row, sigma, tau, num_samples)
+                planners[row.key] = planner
+            episodes = []
+            for seed in seeds:
+                bar.set_postfix_str(f"{row.key}, seed {seed}")
+                record, result = run_episode(planner, mpc_config, seed, centres)
+                episodes.append(record)
+                if seed == seeds[0] and row.key in ("mppi_k1", "m_mppi_k10"):
+                    figure[row.key] = (record, result)
+                bar.update()
+            rows[row.key] = dict(
+                name=row.name, iterations=row.iterations, plan_choice=row.plan_choice,
+                family="normal log-normal (Log-MPPI)" if row.log_mppi else "Gaussian",
+                num_samples=planner.config.num_samples,
+                tolerance=tolerance if row.stopping_rule else 0.0,
+                episodes=episodes, summary=summarise(episodes),
             )
-    gaussian = [means[k] for k in ("mppi_k1", "m_mppi_k5", "m_mppi_k10")]
-    falls = gaussian[0] >= gaussian[1] >= gaussian[2]
-    text += f" Among the Gaussian-family methods the cost {'falls' if falls else 'does not fall monotonically'} with K (K = 1, 5, 10: {', '.join(f'{g:.1f}' for g in gaussian)})."
-    k1, k10 = rows["mppi_k1"]["episodes"], rows["m_mppi_k10"]["episodes"]
-    paired = [a[metric] - b[metric] for a, b in zip(k1, k10)]
-    worst_k10, best_k1 = max(e[metric] for e in k10), min(e[metric] for e in k1)
-    text += f" Per seed, K = 1 minus K = 10 is {', '.join(f'{d:+.1f}' for d in paired)} (K = 1 dearer at {sum(d > 0 for d in paired)} of {n}); "
-    if worst_k10 < best_k1:
-        text += f"every K = 10 episode ({worst_k10:.1f} at worst) is cheaper than every K = 1 episode ({best_k1:.1f} at best)."
-    else:
-        text += (
-            f"the seed ranges overlap (K = 10 worst {worst_k10:.1f}, K = 1 best {best_k1:.1f}): the gap between the means "
-            "comes from the route-B episodes, not from a uniform margin."
+    return rows, figure, tolerance
+
+
+def comparisons(rows: dict) -> dict:
+    """The paired differences and route tests behind the verdicts."""
+    d = {}
+    for plan, suffix in (("mean", ""), ("best", "_best")):
+        k1, k5, k10, log = (f"{k}{suffix}" for k in ("mppi_k1", "m_mppi_k5", "m_mppi_k10", "log_mppi_k1"))
+        d[plan] = dict(
+            executed_k1_minus_k10=paired(rows, k1, k10, "executed_cost"),
+            executed_k1_minus_k5=paired(rows, k1, k5, "executed_cost"),
+            executed_k5_minus_k10=paired(rows, k5, k10, "executed_cost"),
+            plan_cost_k1_minus_k10=paired(rows, k1, k10, "average_plan_cost"),
+            acceptance_k10_minus_k1=paired(rows, k10, k1, "mean_acceptance"),
+            acceptance_k5_minus_k1=paired(rows, k5, k1, "mean_acceptance"),
+            executed_log_minus_mppi=paired(rows, log, k1, "executed_cost"),
+            plan_cost_log_minus_mppi=paired(rows, log, k1, "average_plan_cost"),
+            routes_k1_vs_k10=route_test(rows, k1, k10),
+            routes_log_vs_mppi=route_test(rows, log, k1),
         )
-    return text
+    d["best_minus_mean"] = {k: paired(rows, f"{k}_best", k, "executed_cost") for k in ("mppi_k1", "log_mppi_k1", "m_mppi_k5", "m_mppi_k10")}
+    d["equal_budget"] = dict(
+        executed_budget_minus_k10=paired(rows, "mppi_k1_budget", "m_mppi_k10", "executed_cost"),
+        executed_budget_minus_k1=paired(rows, "mppi_k1_budget", "mppi_k1", "executed_cost"),
+        routes_budget_vs_k10=route_test(rows, "mppi_k1_budget", "m_mppi_k10"),
+    )
+    d["stopping_rule"] = dict(
+        executed_tol_minus_k10=paired(rows, "m_mppi_k10_tol", "m_mppi_k10", "executed_cost"),
+        iterations_tol=rows["m_mppi_k10_tol"]["summary"]["mean_iterations"],
+        routes_tol_vs_k10=route_test(rows, "m_mppi_k10_tol", "m_mppi_k10"),
+    )
+    return d
 
 
-def route_verdict(rows: dict[str, dict], first_batch: dict | None) -> str:
-    """Why the costs order as they do: they are bimodal by route, and route counts over a few
-    seeds are noisy (Fisher's exact test on the route-B counts against MPPI, K = 1)."""
-    parts = []
-    for row in rows.values():
-        by_route = {r: [e["executed_cost"] for e in row["episodes"] if e["route"] == r] for r in ("A", "B", "other")}
-        text = ", ".join(f"route {r} {len(c)}x (executed cost {np.mean(c):.0f})" for r, c in by_route.items() if c)
-        parts.append(f"{row['name']}: {text}")
-    text = (
-        "Costs are bimodal by route (docs/dubins_scene.md: route A through the narrow gate, best open-loop cost 503; "
-        "route B around the spine, 711), so each method's mean is set mostly by how many of its episodes took route B: "
-        + "; ".join(parts)
-        + "."
-    )
-    base = rows["mppi_k1"]["summary"]
-    pvalues = {}
-    for k in ("log_mppi_k1", "m_mppi_k10"):
-        other = rows[k]["summary"]
-        table = [[base["routes"]["B"], base["episodes"] - base["routes"]["B"]], [other["routes"]["B"], other["episodes"] - other["routes"]["B"]]]
-        pvalues[k] = float(fisher_exact(table).pvalue)
-    text += " Fisher's exact test on the route-B counts against MPPI (K = 1): " + ", ".join(
-        f"{rows[k]['name']} p = {p:.2f}" for k, p in pvalues.items()
-    )
-    if all(p > 0.05 for p in pvalues.values()):
-        text += "; neither difference is significant at 5%: this few seeds cannot tell the methods' route choices apart (more can: `--seeds`)."
-    else:
-        text += "; " + ", ".join(rows[k]["name"] for k, p in pvalues.items() if p <= 0.05) + " differs at 5%."
-    if first_batch:
-        rates = ", ".join(
-            f"{rows[k]['name']} {100 * v['batches_with_route_a']:.0f}%" for k, v in first_batch.items()
+def _diff_text(diff: dict, fmt: str = ".1f", scale: float = 1.0) -> str:
+    return f"{fmt_ci(diff, fmt, scale)}"
+
+
+def verdicts(rows: dict, comp: dict, device: str) -> dict[str, str]:
+    out = {}
+    m = comp["mean"]
+    for plan in ("mean", "best"):
+        c = comp[plan]
+        sfx = "" if plan == "mean" else "_best"
+        costs = ", ".join(f"K = {k} {fmt_ci(rows[key + sfx]['summary']['executed_cost'])}"
+                          for k, key in ((1, "mppi_k1"), (5, "m_mppi_k5"), (10, "m_mppi_k10")))
+        out[f"cost_falls_with_k_{plan}"] = (
+            f"Lower cost with more inner iterations K (plan = {plan}): executed cost {costs}. K = 1 minus K = 10: "
+            f"{_diff_text(c['executed_k1_minus_k10'])} -> {judge(c['executed_k1_minus_k10'], +1)}; K = 1 minus K = 5: "
+            f"{_diff_text(c['executed_k1_minus_k5'])} -> {judge(c['executed_k1_minus_k5'], +1)}; K = 5 minus K = 10: "
+            f"{_diff_text(c['executed_k5_minus_k10'])} -> {judge(c['executed_k5_minus_k10'], +1)}. Average plan cost, "
+            f"K = 1 minus K = 10: {_diff_text(c['plan_cost_k1_minus_k10'])} -> {judge(c['plan_cost_k1_minus_k10'], +1)}. "
+            f"Route A: K = 1 {c['routes_k1_vs_k10']['table'][0][0]}/{rows['mppi_k1' + sfx]['summary']['episodes']}, "
+            f"K = 10 {c['routes_k1_vs_k10']['table'][1][0]}/{rows['m_mppi_k10' + sfx]['summary']['episodes']} "
+            f"(Fisher p = {c['routes_k1_vs_k10']['p']:.3g})."
         )
-        any_entry = next(iter(first_batch.values()))
-        text += (
-            f" A single batch of {any_entry['num_samples']} samples around the zero mean, where every episode starts, holds a "
-            f"feasible route-A sample in {rates} of {any_entry['seeds']} seeds: one update rarely sees the gate whichever "
-            "the family, while K = 10 updates move the mean toward it (docs/dubins_scene.md)."
+        acc = ", ".join(f"K = {k} {fmt_ci(rows[key + sfx]['summary']['mean_acceptance'], '.1f', 100)} %"
+                        for k, key in ((1, "mppi_k1"), (5, "m_mppi_k5"), (10, "m_mppi_k10")))
+        out[f"acceptance_rises_with_k_{plan}"] = (
+            f"Acceptance rising with K (plan = {plan}; the paper: 75 % -> 80 %): {acc}. K = 10 minus K = 1: "
+            f"{_diff_text(c['acceptance_k10_minus_k1'], '.1f', 100)} points -> {judge(c['acceptance_k10_minus_k1'], +1)}; "
+            f"K = 5 minus K = 1: {_diff_text(c['acceptance_k5_minus_k1'], '.1f', 100)} points -> {judge(c['acceptance_k5_minus_k1'], +1)}."
         )
-    return text
-
-
-def runtime_verdict(rows: dict[str, dict], load: dict) -> str:
-    step = {k: rows[k]["summary"]["time_per_step_s"]["mean"] for k in rows}
-    episode = {k: rows[k]["summary"]["wall_time_s"]["mean"] for k in rows}
-    fastest = min(episode, key=episode.get)
-    text = (
-        f"Runtime: {rows[fastest]['name']} has the shortest episodes. Per MPC step K = 5 costs "
-        f"{step['m_mppi_k5'] / step['mppi_k1']:.1f}x and K = 10 {step['m_mppi_k10'] / step['mppi_k1']:.1f}x K = 1 "
-        f"({step['mppi_k1']:.3f}, {step['m_mppi_k5']:.3f}, {step['m_mppi_k10']:.3f} s); per episode K = 10 costs "
-        f"{episode['m_mppi_k10'] / episode['mppi_k1']:.1f}x K = 1 ({episode['m_mppi_k10']:.1f} s against "
-        f"{episode['mppi_k1']:.1f} s), against the paper's {PAPER['m_mppi_k10'][0] / PAPER['mppi_k1'][0]:.1f}x "
-        "(47.8 s / 16.8 s on its machine). Here almost all of a step is its K rollout batches."
-    )
-    busiest = max(load["start"][0], load["end"][0])
-    # This script alone keeps the load near 1-2 (XLA runs on every core); more is other work.
-    if busiest > load["cpu_count"] + 1:
-        text += (
-            f" Other work shared the machine during this run (1-minute load average up to {busiest:.1f} on "
-            f"{load['cpu_count']} cores), so the absolute times are inflated and noisy."
+        out[f"log_mppi_vs_mppi_{plan}"] = (
+            f"Log-MPPI cheaper than MPPI, both K = 1 (plan = {plan}; the paper: 24.3 vs 26.14): executed cost Log-MPPI "
+            f"minus MPPI {_diff_text(c['executed_log_minus_mppi'])} -> {judge(c['executed_log_minus_mppi'], -1)}; average "
+            f"plan cost {_diff_text(c['plan_cost_log_minus_mppi'])} -> {judge(c['plan_cost_log_minus_mppi'], -1)}; route A "
+            f"{c['routes_log_vs_mppi']['table'][0][0]} vs {c['routes_log_vs_mppi']['table'][1][0]} of "
+            f"{rows['mppi_k1']['summary']['episodes']} (Fisher p = {c['routes_log_vs_mppi']['p']:.3g})."
         )
-    return text
-
-
-def acceptance_verdict(rows: dict[str, dict]) -> str:
-    acc = {k: rows[k]["summary"]["mean_acceptance"]["mean"] for k in rows}
-    increasing = acc["mppi_k1"] <= acc["m_mppi_k5"] <= acc["m_mppi_k10"]
-    text = ", ".join(f"{rows[k]['name']} {100 * acc[k]:.1f}%" for k in rows)
-    return (
-        f"Sample acceptance: {text}. The paper's acceptance rises with K (75% to 80%); here it "
-        + ("also rises with K." if increasing else "does not rise with K.")
-        + " It is averaged over each step's K iterations, and later iterations sample around a mean that already "
-        "passes close to pillars (docs/dubins_scene.md, open loop from the start: 38% at the first iteration, 8% at the tenth)."
+    bm = comp["best_minus_mean"]
+    out["best_vs_mean"] = "Best-sample ablation minus mean plan, executed cost: " + "; ".join(
+        f"{rows[k]['name']} {_diff_text(v)} ({judge(v, -1).replace('holds', 'best cheaper').replace('reversed', 'mean cheaper').replace('not shown', 'no difference shown')})"
+        for k, v in bm.items()
+    ) + "."
+    eb = comp["equal_budget"]
+    out["equal_budget"] = (
+        f"Equal rollout budget (plan = mean): MPPI K = 1 with N = {rows['mppi_k1_budget']['num_samples']} minus M-MPPI "
+        f"K = 10 with N = {rows['m_mppi_k10']['num_samples']}, executed cost {_diff_text(eb['executed_budget_minus_k10'])} "
+        f"-> K = 10 cheaper at equal budget: {judge(eb['executed_budget_minus_k10'], +1)}; route A "
+        f"{eb['routes_budget_vs_k10']['table'][0][0]} vs {eb['routes_budget_vs_k10']['table'][1][0]} "
+        f"(Fisher p = {eb['routes_budget_vs_k10']['p']:.3g}). Against K = 1 with N = {rows['mppi_k1']['num_samples']}: "
+        f"{_diff_text(eb['executed_budget_minus_k1'])}. Time per MPC step: "
+        f"{fmt_ci(rows['mppi_k1_budget']['summary']['time_per_step_s'], '.1f', 1e3)} ms vs "
+        f"{fmt_ci(rows['m_mppi_k10']['summary']['time_per_step_s'], '.1f', 1e3)} ms ({device})."
     )
-
-
-def verdicts(rows: dict[str, dict], load: dict, first_batch: dict | None) -> dict[str, str]:
-    return dict(
-        average_plan_cost=ordering_verdict(rows, "average_plan_cost", "Average plan cost"),
-        executed_cost=ordering_verdict(rows, "executed_cost", "Executed cost"),
-        routes=route_verdict(rows, first_batch),
-        runtime=runtime_verdict(rows, load),
-        acceptance=acceptance_verdict(rows),
+    sr = comp["stopping_rule"]
+    out["stopping_rule"] = (
+        f"Stopping rule (plan = mean, tolerance {rows['m_mppi_k10_tol']['tolerance']:.4g} by the tolerance rule): "
+        f"{fmt_ci(sr['iterations_tol'], '.2f')} iterations per MPC step instead of 10 "
+        f"({100 * (1 - sr['iterations_tol']['mean'] / 10):.0f} % saved); executed cost with the rule minus without "
+        f"{_diff_text(sr['executed_tol_minus_k10'])} ({judge(sr['executed_tol_minus_k10'], +1).replace('holds', 'a cost is paid').replace('reversed', 'cheaper with the rule').replace('not shown', 'no cost difference shown')}); "
+        f"route A {sr['routes_tol_vs_k10']['table'][0][0]} vs {sr['routes_tol_vs_k10']['table'][1][0]} "
+        f"(Fisher p = {sr['routes_tol_vs_k10']['p']:.3g})."
     )
+    return out
 
 
 def plot(path: Path, panels: list[tuple[str, dict, MpcResult]], margin: float, goal_tolerance: float) -> None:
@@ -384,173 +522,221 @@ def plot(path: Path, panels: list[tuple[str, dict, MpcResult]], margin: float, g
         Line2D([], [], color="tab:red", marker="*", ms=12, ls="", label="goal (6, 6)"),
     ]
     fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize=8, frameon=False)
-    fig.suptitle("Dubins car in clutter, closed loop (C MuJoCo plant): MPPI vs 10-step MPPI", fontsize=11)
+    fig.suptitle("Dubins car in clutter, closed loop (C MuJoCo plant): MPPI vs 10-step MPPI (plan = mean)", fontsize=11)
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
 
 def markdown(record: dict) -> str:
-    rows = record["methods"]
     s = record["settings"]
-    ln = record["log_mppi"]
+    mach = record["machine"]
+    device = f"{mach['device']} ({mach['backend']}), host CPU {mach['cpu']}"
     lines = [
         "# Dubins car: the paper's Table 1 in this project's scene",
         "",
-        f"Generated by `scripts/reproduce_dubins.py` on {record['date']} ({record['machine']['cpu']}, "
-        f"{record['machine']['cpu_cores']} cores, jax {record['machine']['versions']['jax']}, "
-        f"mujoco {record['machine']['versions']['mujoco']}). Closed-loop MPC with the C MuJoCo plant, "
-        f"seeds {record['seeds']}, N = {s['num_samples']} antithetic samples, sigma = {s['sigma']:g}, tau = {s['temperature']:g}, "
-        f"T = {s['horizon']}, unit step, at most {s['max_steps']} MPC steps, success inside {s['goal_tolerance']:g} m of the goal."
+        f"Generated by `scripts/reproduce_dubins.py` on {record['date']}. Every number below comes from this run on "
+        f"**{device}**, jax {mach['versions']['jax']}, mujoco {mach['versions']['mujoco']}. Closed-loop MPC with the C "
+        f"MuJoCo plant, N = {s['num_samples']} antithetic samples (unless the row says otherwise), T = {s['horizon']}, "
+        f"unit step, at most {s['max_steps']} MPC steps, success inside {s['goal_tolerance']:g} m of the goal."
         + (" **Quick mode: a smoke test, the numbers mean nothing.**" if record["quick"] else ""),
         "",
-        "Each cell: mean ± sample std [min, max] over seeds.",
+        "## Rules, fixed before the run",
         "",
-        "| method | runtime per episode (s) | compile (s) | time per MPC step (s) | sample acceptance (%) | average plan cost | executed cost | success | collisions | route A / B |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        f"1. **Tuning rule (sigma, tau).** {record['rules']['tuning']}",
+        f"2. **Tolerance rule (stopping-rule row).** {record['rules']['tolerance']}",
+        f"3. **Statistics.** {record['rules']['statistics']}",
+        "4. **Plan.** `plan=mean`: the applied and reported plan is the family's mean after the last update (the paper's "
+        "Algorithm 1; `plan_choice=\"mean\"`). `plan=best`: the ablation `plan_choice=\"best\"`, the cheaper of that mean "
+        "and the best feasible sample seen. The table before this version always used `best`.",
+        "",
+    ]
+    grid = record.get("grid")
+    if grid is not None:
+        lines += [
+            f"## Tuning grid (MPPI K = 1, plan = mean, N = {grid['num_samples']}, tuning seeds "
+            f"{grid['tuning_seeds'][0]}..{grid['tuning_seeds'][-1]}, {grid['machine']['device']})",
+            "",
+            "| sigma | tau | success [95 % Wilson] | executed cost [95 % t] | route A / B / other | acceptance % [95 % t] | collision episodes |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for c in grid["cells"]:
+            m = c["summary"]
+            mark = " **(chosen)**" if (c["sigma"], c["tau"]) == (grid["chosen"]["sigma"], grid["chosen"]["tau"]) else ""
+            lines.append(
+                f"| {c['sigma']:g}{mark} | {c['tau']:g} | {fmt_rate(m['success'])} | {fmt_ci(m['executed_cost'])} | "
+                f"{m['routes']['A']} / {m['routes']['B']} / {m['routes']['other']} | {fmt_ci(m['mean_acceptance'], '.1f', 100)} | "
+                f"{m['collision']['k']}/{m['collision']['n']} |"
+            )
+        lines += ["", f"Chosen by the rule: **sigma = {grid['chosen']['sigma']:g}, tau = {grid['chosen']['tau']:g}**.", ""]
+    else:
+        lines += [f"No grid in this run: sigma = {s['sigma']:g}, tau = {s['temperature']:g} given as {s['hyper_source']}.", ""]
+    rows = record["methods"]
+    lines += [
+        f"## Table (seeds {record['seeds'][0]}..{record['seeds'][-1]}, sigma = {s['sigma']:g}, tau = {s['temperature']:g}, {mach['device']})",
+        "",
+        "Cells: mean [95 % t-interval] over seeds; rates k/n (% [95 % Wilson]). Times are of this device.",
+        "",
+        "| method | plan | N | success | collision episodes | route A / B / other | executed cost | average plan cost | "
+        "acceptance % | iterations / step | best-sample steps | ms per MPC step | episode s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows.values():
         m = row["summary"]
         lines.append(
-            f"| {row['name']} | {_pm(m['wall_time_s'], '.2f')} | {m['compile_time_s']:.1f} | {_pm(m['time_per_step_s'], '.3f')} | "
-            f"{_pm(m['mean_acceptance'], '.1f', 100)} | {_pm(m['average_plan_cost'], '.1f')} | {_pm(m['executed_cost'], '.1f')} | "
-            f"{m['successes']}/{m['episodes']} | {m['collisions_total']} | {m['routes']['A']} / {m['routes']['B']} |"
+            f"| {row['name']} | {row['plan_choice']} | {row['num_samples']} | {fmt_rate(m['success'])} | {fmt_rate(m['collision'])} | "
+            f"{m['routes']['A']} / {m['routes']['B']} / {m['routes']['other']} | {fmt_ci(m['executed_cost'])} | "
+            f"{fmt_ci(m['average_plan_cost'])} | {fmt_ci(m['mean_acceptance'], '.1f', 100)} | {fmt_ci(m['mean_iterations'], '.2f')} | "
+            f"{fmt_ci(m['best_sample_steps'], '.1f')} | {fmt_ci(m['time_per_step_s'], '.1f', 1e3)} | {fmt_ci(m['wall_time_s'], '.2f')} |"
         )
     lines += [
         "",
-        "## Verdicts (generated from the numbers)",
+        f"Stopping-rule row: tolerance = {record['tolerance']:.4g} (rule 2). Compile time (first episode of a row, "
+        "not in the times above): " + ", ".join(f"{r['name']} [{r['plan_choice']}] {r['summary']['compile_time_s']:.1f} s" for r in rows.values()) + ".",
+        "",
+        "## Verdicts on the paper's claims (generated from the numbers)",
         "",
         *[f"- {text}" for text in record["verdicts"].values()],
         "",
         "## What the columns are",
         "",
-        "- **runtime per episode**: wall time of the closed-loop episode, compilation excluded; episodes end when the car "
-        "enters the goal disk, so their lengths differ (see time per MPC step). **compile**: the method's first episode's "
-        "compile time (later seeds reuse the compiled planner).",
-        "- **sample acceptance**: feasible fraction of the N samples (no pillar contact, |w| <= 1.5 pi), averaged over a "
-        "step's K iterations and the episode's steps.",
-        "- **average plan cost** (the paper's \"average cost of the chosen trajectory\"): the cost f0 over the 20-step "
-        "horizon of the plan chosen at each MPC step (final mean, or the best feasible sample if cheaper), from the "
-        "current state, averaged over the episode's MPC steps. **executed cost**: the task cost summed along the executed "
-        "path. The paper's costs (about 24 to 26) are on an unpublished scene and scale; compare orderings, not values.",
-        "- **collisions**: executed states whose clearance (C MuJoCo `mj_geomDistance`) is below the margin "
-        f"({s['margin']:g} m). **route**: A through the gate between `pillar_spine_0` and `pillar_front_0`, B over the top of the spine.",
+        "- **success**: the goal disk reached within the step limit. **collision episodes**: episodes with an executed "
+        f"state whose clearance (C MuJoCo `mj_geomDistance`) is below the margin ({s['margin']:g} m).",
+        "- **route**: A through the gate between `pillar_spine_0` and `pillar_front_0`, B over the top of the spine "
+        "(docs/dubins_scene.md; best open-loop costs 503 and 711).",
+        "- **executed cost**: the task cost summed along the executed path; episodes stop in the goal disk, and a failed "
+        "one runs all steps. **average plan cost** (the paper's \"average cost of the chosen trajectory\"): the horizon cost "
+        "of the applied plan at each MPC step, averaged over the episode. The paper's costs (24 to 26) are on its own, "
+        "unpublished scene and scale: compare orderings, not values.",
+        "- **acceptance**: feasible fraction of the samples (no pillar contact, |w| <= 1.5 pi), averaged over a step's "
+        "iterations and the episode's steps. **iterations / step**: inner updates per MPC step (K unless the stopping "
+        "rule ends earlier). **best-sample steps**: MPC steps per episode whose applied plan was the best sample (0 "
+        "under plan = mean).",
+        "- **ms per MPC step, episode s**: wall time, compilation excluded, on the device named above (the plant is C "
+        "MuJoCo on the host CPU). The paper's runtimes (16.8 to 47.8 s per episode) are of its own machine.",
+    ]
+    ln = record["log_mppi"]
+    lines += [
         f"- **Log-MPPI**: the normal log-normal family with sigma_n = {ln['sigma_n']:g}, mu_ln = {ln['mu_ln']:.4f}, "
-        f"sigma_ln = {ln['sigma_ln']:g}: variance {ln['variance']:.3f}, equal to MPPI's sigma^2 = {ln['gaussian_variance']:g} "
-        f"(mu_ln = -sigma_ln^2 makes E[l^2] = 1), kurtosis {ln['kurtosis']:.2f} against the Gaussian's 3. sigma_ln is the "
-        "spread that the authors' code derives from its default noise; the update is the MPPI weighted average of the "
-        "NLN samples (the moment-matched Gaussian score, `LogNormalMixtureFamily`).",
-        "- The paper's Table 1 (its scene, its machine): MPPI 16.8 s, 0.75, 26.14; Log-MPPI 17.1 s, 0.75, 24.3; "
-        "M-MPPI K = 5 34.4 s, 0.79, 23.98; K = 10 47.8 s, 0.80, 23.85 (runtime, acceptance, average cost), averaged over 3 seeds.",
+        f"sigma_ln = {ln['sigma_ln']:g}: variance {ln['variance']:.3f}, equal to MPPI's sigma^2 = {ln['gaussian_variance']:g}, "
+        f"kurtosis {ln['kurtosis']:.2f} against the Gaussian's 3; the update is the MPPI weighted average of its samples.",
+        "- The paper's Table 1 (its scene, its machine, 3 seeds): MPPI 16.8 s, 0.75, 26.14; Log-MPPI 17.1 s, 0.75, 24.3; "
+        "M-MPPI K = 5 34.4 s, 0.79, 23.98; K = 10 47.8 s, 0.80, 23.85 (runtime, acceptance, average cost).",
         "",
         f"![executed trajectories]({record['figure']['file']})",
         "",
         f"`{record['figure']['file']}`: the executed paths of {record['figure']['methods'][0]} and "
-        f"{record['figure']['methods'][1]} for seed {record['figure']['seed']}, blue where the state reached is safe "
-        "(clearance >= margin), red where it is not; the thin grey line is the plan chosen at the first MPC step.",
+        f"{record['figure']['methods'][1]}, plan = mean, seed {record['figure']['seed']}, blue where the state reached is "
+        "safe (clearance >= margin), red where it is not; the thin grey line is the plan applied at the first MPC step.",
         "",
-        f"Script runtime: {record['runtime_s']:.0f} s.",
+        f"Script runtime: {record['runtime_s']:.0f} s (grid {record.get('grid_runtime_s') or 0:.0f} s).",
         "",
     ]
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> dict:
-    """Run every method on every seed, write the table, JSON and figure, and return the record."""
+    """Run the grid, choose sigma and tau by the rule, run the table, write the outputs."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seeds", type=int, default=3, help="seeds 0..N-1 per method (default 3, as in the paper)")
-    parser.add_argument("--quick", action="store_true", help="1 seed, 3 MPC steps, N = 64: a smoke test")
+    parser.add_argument("--seeds", type=int, default=20, help="table seeds 0..S-1 (default 20)")
+    parser.add_argument("--tuning-seeds", type=int, default=20, help=f"grid seeds {TUNING_SEED0}..{TUNING_SEED0}+S-1 (default 20)")
+    parser.add_argument("--quick", action="store_true", help="2 seeds, 2 tuning seeds, 3 MPC steps, N = 64: a smoke test")
+    parser.add_argument("--grid-only", action="store_true", help="run the grid and write dubins_grid.json only")
+    parser.add_argument("--table-only", action="store_true", help="skip the grid: --sigma/--tau, or the choice of --grid-json")
+    parser.add_argument("--grid-json", type=Path, help="a dubins_grid.json whose chosen cell (and grid) the table uses")
+    parser.add_argument("--sigma", type=float)
+    parser.add_argument("--tau", type=float)
     parser.add_argument("--out", type=Path, default=REPO / "docs", help="output folder (default docs/)")
     args = parser.parse_args(argv)
     num_seeds = QUICK["seeds"] if args.quick else args.seeds
-    if num_seeds < 1:
-        parser.error(f"--seeds must be >= 1, got {num_seeds}")
+    num_tuning = QUICK["tuning_seeds"] if args.quick else args.tuning_seeds
+    if num_seeds < 1 or num_tuning < 1:
+        parser.error("--seeds and --tuning-seeds must be >= 1")
+    if args.table_only and args.grid_json is None and (args.sigma is None or args.tau is None):
+        parser.error("--table-only needs --grid-json or both --sigma and --tau")
     args.out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    load_start = list(os.getloadavg())  # other work on the machine inflates the timings: recorded
+    if args.quick:
+        # A smoke test: compile fast (about ten planners are compiled); its numbers mean nothing anyway.
+        jax.config.update("jax_disable_most_optimizations", True)
 
     task = load_task("dubins_car")
     mpc_config = MpcConfig.for_task(task, plant="mujoco", max_steps=QUICK["max_steps"] if args.quick else None)
-    num_samples = QUICK["num_samples"] if args.quick else None
-    margin = task.obstacles.margin
+    num_samples = QUICK["num_samples"] if args.quick else PlannerConfig.for_task(task).num_samples
     centres = pillar_centres(task)
-    seeds = list(range(num_seeds))
-    figure_seed = seeds[0]
-    rows, figure_results = {}, {}
-    with tqdm(total=len(METHODS) * len(seeds), desc="episodes", unit="ep") as bar:
-        for method in METHODS:
-            planner = make_planner(task, method, num_samples)
-            episodes = []
-            for seed in seeds:
-                bar.set_postfix_str(f"{method.name}, seed {seed}")
-                result = run_mpc(planner, mpc_config, seed=seed)
-                episodes.append(episode_record(seed, result, centres))
-                if seed == figure_seed:
-                    figure_results[method.key] = (episodes[-1], result)
-                bar.update()
-            rows[method.key] = dict(
-                name=method.name,
-                iterations=method.iterations,
-                family="normal log-normal (Log-MPPI)" if method.log_mppi else "Gaussian",
-                episodes=episodes,
-                summary=summarise(episodes),
-            )
+    print(f"device: {jax.devices()[0]}")
 
-    first_batch = None
-    if not args.quick:
-        print("sampling diagnostic: first batches around the zero mean")
-        families = {m.key: make_planner(task, m, num_samples).init().family for m in METHODS if m.iterations == 1}
-        first_batch = first_batch_route_a(task, families, PlannerConfig.for_task(task).num_samples, FIRST_BATCH_SEEDS)
+    grid, grid_planner = None, None
+    if args.grid_json is not None:
+        grid = json.loads(args.grid_json.read_text())
+    elif not args.table_only:
+        grid_planner, grid = run_grid(task, mpc_config, num_samples, list(range(TUNING_SEED0, TUNING_SEED0 + num_tuning)), centres)
+        (args.out / "dubins_grid.json").write_text(json.dumps(grid, indent=1) + "\n")
+        for c in grid["cells"]:
+            m = c["summary"]
+            print(f"sigma {c['sigma']:g} tau {c['tau']:g}: success {fmt_rate(m['success'])}, executed {fmt_ci(m['executed_cost'])}, routes {m['routes']}")
+        print(f"chosen: {grid['chosen']}")
+        if args.grid_only:
+            return grid
+    if args.sigma is not None and args.tau is not None:
+        sigma, tau, source = args.sigma, args.tau, "--sigma/--tau"
+    else:
+        sigma, tau, source = grid["chosen"]["sigma"], grid["chosen"]["tau"], "the tuning rule's choice"
+
+    table_start = time.perf_counter()
+    seeds = list(range(num_seeds))
+    rows, figure_results, tolerance = run_table(task, mpc_config, num_samples, seeds, sigma, tau, centres, grid_planner)
+    comp = comparisons(rows)
     figure_methods = ("mppi_k1", "m_mppi_k10")
     figure_file = "dubins_trajectories.png"
-    plot(
-        args.out / figure_file,
-        [(rows[k]["name"], *figure_results[k]) for k in figure_methods],
-        margin,
-        mpc_config.goal_tolerance,
-    )
+    plot(args.out / figure_file, [(rows[k]["name"], *figure_results[k]) for k in figure_methods], task.obstacles.margin,
+         mpc_config.goal_tolerance)
+    machine = machine_info()
     config = PlannerConfig.for_task(task, num_samples=num_samples)
     record = dict(
         description="The paper's Dubins car Table 1 (tab:dubins) and Figure 3 (fig:dubins), closed loop, this project's scene",
         task="dubins_car",
         quick=args.quick,
         seeds=seeds,
+        rules=dict(tuning=TUNING_RULE, tolerance=TOLERANCE_RULE, statistics=STATISTICS_RULE),
         settings=dict(
-            num_samples=config.num_samples,
-            antithetic=config.antithetic,
-            sigma=float(config.sigma),
-            temperature=config.temperature,
-            step_size="mppi",
-            horizon=task.horizon,
-            max_steps=mpc_config.max_steps,
-            goal_tolerance=mpc_config.goal_tolerance,
-            plant=mpc_config.plant,
-            margin=margin,
+            num_samples=num_samples, antithetic=config.antithetic, sigma=float(sigma), temperature=float(tau),
+            hyper_source=source, step_size="mppi", horizon=task.horizon, max_steps=mpc_config.max_steps,
+            goal_tolerance=mpc_config.goal_tolerance, plant=mpc_config.plant, margin=task.obstacles.margin,
             dtype=str(np.dtype(jnp.result_type(float))),
         ),
-        log_mppi=log_mppi_parameters(task),
+        tolerance=tolerance,
+        log_mppi=log_mppi_parameters(task, sigma),
+        grid=grid,
+        grid_runtime_s=None if grid is None else grid["runtime_s"],
         definitions=dict(
-            wall_time_s="episode wall time excluding compilation (MpcResult.wall_time)",
-            compile_time_s="first episode's compile time (later seeds reuse the compiled planner)",
+            wall_time_s="episode wall time excluding compilation (MpcResult.wall_time), on machine.device",
             mean_acceptance="feasible fraction of samples, averaged over iterations and MPC steps",
-            average_plan_cost="cost f0 of the plan chosen at each MPC step over its horizon, averaged over MPC steps",
+            average_plan_cost="cost f0 of the applied plan at each MPC step over its horizon, averaged over MPC steps",
             executed_cost="task cost summed along the executed path",
-            collisions="executed states with clearance below the margin",
+            collided="an executed state with clearance below the margin",
+            mean_iterations="inner iterations per MPC step, averaged over the episode",
+            best_sample_steps="MPC steps whose applied plan was the best sample (plan_choice='best' only)",
+            last_grad_norm="||grad F_hat||_P at each MPC step's last iteration",
             route="A: through the gate pillar_spine_0 / pillar_front_0; B: over the top of the spine",
-            spread="mean, sample std (ddof = 1, null for one seed), min, max over seeds",
+            interval="t-interval (mean, std, lo, hi, n) for continuous metrics; Wilson (k, n, rate, lo, hi) for rates; 95 %",
         ),
         paper_table=dict(columns=["runtime_s", "acceptance", "average_cost"], rows=PAPER),
         methods=rows,
-        first_batch_route_a=first_batch,
-        figure=dict(file=figure_file, seed=figure_seed, methods=[rows[k]["name"] for k in figure_methods]),
-        machine=machine_info(),
+        comparisons=comp,
+        figure=dict(file=figure_file, seed=seeds[0], plan_choice="mean", methods=[rows[k]["name"] for k in figure_methods]),
+        machine=machine,
         date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        load_average=list(os.getloadavg()),
+        table_runtime_s=time.perf_counter() - table_start,
     )
-    load = dict(start=load_start, end=list(os.getloadavg()), cpu_count=os.cpu_count())
-    record["load_average"] = load
-    record["verdicts"] = verdicts(rows, load, first_batch)
+    record["verdicts"] = verdicts(rows, comp, machine["device"])
     record["runtime_s"] = time.perf_counter() - started
-    (args.out / "dubins_table.json").write_text(json.dumps(record, indent=2) + "\n")
+    (args.out / "dubins_table.json").write_text(json.dumps(record, indent=1) + "\n")
     (args.out / "dubins_table.md").write_text(markdown(record))
+    for row in rows.values():
+        m = row["summary"]
+        print(f"{row['name']} [{row['plan_choice']}]: success {fmt_rate(m['success'])}, executed {fmt_ci(m['executed_cost'])}, "
+              f"acc {fmt_ci(m['mean_acceptance'], '.1f', 100)}, it {fmt_ci(m['mean_iterations'], '.2f')}, routes {m['routes']}")
     for text in record["verdicts"].values():
         print(text)
     print(f"wrote {args.out / 'dubins_table.md'}, dubins_table.json, {figure_file} in {record['runtime_s']:.0f} s")
