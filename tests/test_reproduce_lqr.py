@@ -83,4 +83,4 @@ def test_quick_run_writes_the_figure_and_a_complete_record(background):
     assert all(np.isfinite(fd["gap_at"]["50"]) for fd in record["finite_differences"])
     assert set(record["verdicts"]) == {"left", "middle", "right"}
     assert (tmp_path / "lqr_figure.png").stat().st_size > 10_000
-    assert "| panel | curve | L_Sigma | eta | gap@50 |" in (tmp_path / "lqr_results.md").read_text()
+    assert "| panel | curve | L_Sigma | eta | iterate gap@50 |" in (tmp_path / "lqr_results.md").read_text()
