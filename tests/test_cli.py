@@ -17,9 +17,14 @@ def test_plan_writes_summary_and_a_recording_read_back_by_rerun(tmp_path, capsys
     argv += ["--record", str(rrd), "--max-logged-samples", "8", "--json", str(summary), "--quiet"]
     assert main(argv) == 0
     out = capsys.readouterr().out
-    assert "final cost" in out and "QP optimum" in out
+    assert "plan applied    the mean (plan_choice = mean)" in out and "QP optimum" in out
+    assert "mean cost" in out and "best sample" in out and "local L_hat" in out
     data = json.loads(summary.read_text())
     assert data["iterations"] == 3 and data["feasible"] and data["optimality_gap"] >= -1e-6
+    # The plan applied is the mean, and both candidates are reported with their gaps.
+    assert data["applied"] == "mean" and data["final_cost"] == data["mean_cost"]
+    assert data["optimality_gap"] == data["mean_gap"] == pytest.approx(data["mean_cost"] - data["qp_optimum"])
+    assert data["best_sample_gap"] == pytest.approx(data["best_sample_cost"] - data["qp_optimum"])
     recording = read_summary(rrd)
     assert recording.iterations == (0, 1, 2)
     assert {"plan/samples/feasible", "plan/mean", "weights/histogram", "diagnostics/free_energy"} <= recording.entity_paths

@@ -221,7 +221,8 @@ def test_lqr_reaches_the_papers_optimality_gap(background, di_qp):
     controls = np.asarray(run["controls"])
     assert run["source"] == "mean" and run["feasible"]
     assert 0 < run["cost"] - f_star < 0.05  # the zero mean it starts from has gap 53.9
-    assert f_star <= run["best_sample_cost"] <= run["cost"]
+    # Measured (seed 0): best sample 8.58628 < mean 8.61129; f* = 8.58375 bounds every feasible cost.
+    assert f_star - 1e-6 <= run["best_sample_cost"] < run["cost"]
     assert di_qp.objective(controls) == pytest.approx(run["cost"], rel=1e-5)
     assert di_qp.is_feasible(controls, tol=1e-5)
 
