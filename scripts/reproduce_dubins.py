@@ -1,4 +1,4 @@
-"""Reproduce the paper's Dubins car table (section 6.2, tab:dubins) and figure (fig:dubins),
+"""Reproduce the paper's Dubins car table (section 5.2, tab:dubins) and figure (fig:dubins),
 with the hyperparameters chosen by a rule stated before the run and intervals on every number.
 
 Closed-loop MPC on this project's cluttered Dubins scene (``load_task("dubins_car")``,

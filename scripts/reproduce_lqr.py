@@ -1,4 +1,4 @@
-"""Reproduce the paper's LQR figure (section 6.1, fig:LQR) over seeds: optimality gap of MPPI's iterate.
+"""Reproduce the paper's LQR figure (section 5.1, fig:LQR) over seeds: optimality gap of MPPI's iterate.
 
 Three panels on the constrained double-integrator LQR (``load_task("double_integrator")``,
 cost ``J = sum_t ||x_t||^2 + ||u_t||^2``), N = 1000 antithetic samples, mean initialised at
