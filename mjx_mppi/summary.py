@@ -7,6 +7,7 @@ files a user keeps, and checks output paths before any work starts.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 from mjx_mppi.errors import ConfigError
@@ -38,10 +39,23 @@ def check_output_path(path: str | None, option: str) -> Path | None:
     return out
 
 
+def _strict(value):
+    """``value`` with every non-finite float (no feasible sample: inf; a diagnostic not computed:
+    NaN) replaced by None, which strict JSON readers accept."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v) for v in value]
+    return value
+
+
 def write_json(path: Path | None, summary: dict) -> None:
-    """Write ``summary`` as indented JSON to ``path`` (nothing if None)."""
+    """Write ``summary`` as indented, strict JSON to ``path`` (nothing if None); non-finite
+    numbers are written as null."""
     if path is not None:
-        path.write_text(json.dumps(summary, indent=2))
+        path.write_text(json.dumps(_strict(summary), indent=2, allow_nan=False))
 
 
 def device_fields(planner) -> dict:

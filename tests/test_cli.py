@@ -137,3 +137,17 @@ def test_the_command_uses_every_cpu_core_unless_told_otherwise(background):
     result, summary = bad
     assert result.returncode == 2 and summary is None
     assert "MJX_MPPI_CPU_DEVICES must be a whole number" in result.stderr
+
+
+def test_json_summaries_are_strict_json(tmp_path):
+    """inf (no feasible sample) and NaN (a diagnostic not computed) are written as null, so a
+    strict JSON reader (parse_constant raising on Infinity/NaN) reads the file."""
+    from mjx_mppi.summary import write_json
+
+    path = tmp_path / "s.json"
+    write_json(path, {"best_sample_cost": float("inf"), "lipschitz_local": float("nan"), "costs": [1.5, float("-inf")]})
+
+    def refuse(constant):
+        raise ValueError(f"non-strict JSON constant {constant}")
+
+    assert json.loads(path.read_text(), parse_constant=refuse) == {"best_sample_cost": None, "lipschitz_local": None, "costs": [1.5, None]}
