@@ -36,7 +36,9 @@ class MpcResult(NamedTuple):
 
     qpos (S+1, nq), qvel (S+1, nv): the executed plant states; controls (S, nu): applied
     decision controls; body_pos (S+1, 3): executed path of the task's body; plan_cost (S,):
-    cost of the chosen plan at each step; plan_feasible (S,); plan_from_mean (S,): the plan
+    cost of the chosen plan at each step; plan_feasible (S,); mean_cost (S,), best_sample_cost
+    (S,): the final mean's cost and the best feasible sample's (inf if none) at each step,
+    whichever was applied; plan_from_mean (S,): the plan
     applied was the family's mean (False: the best sample, only under plan_choice="best");
     plan_body_pos (S, T+1, 3);
     acceptance (S,): mean sample acceptance over the step's iterations; iterations (S,);

@@ -316,12 +316,12 @@ class Planner:
         fresh batch of N samples weighted with the feasibility mask (the constrained tilt the
         closed-form L_Sigma ignores); a scalar, NaN above 512 decisions or with no feasible
         sample. The state is not changed (the batch uses the key the next update would)."""
+        if self.task.num_decisions > _MAX_CURVATURE_DIAGNOSTIC_DIM:  # decided before any rollout
+            return jnp.asarray(jnp.nan, jnp.result_type(float))
         family, tau = state.family, state.hyper.temperature
         samples = family.sample(state.theta, jax.random.split(state.key, 3)[1], self.config.num_samples)
         sample_out, _ = self._rollout_samples(state, samples, family.mean(state.theta))
         weights = fe.normalized_weights(fe.log_weights(sample_out.cost, sample_out.feasible, tau))
-        if samples[0].size > _MAX_CURVATURE_DIAGNOSTIC_DIM:
-            return jnp.asarray(jnp.nan, sample_out.cost.dtype)
         estimate = steps.curvature_estimate(weights, samples, family.covariance(state.theta))
         return jnp.where(jnp.any(sample_out.feasible), estimate, jnp.nan)
 
@@ -345,9 +345,10 @@ class Planner:
         info = self._summary(solved, diagnostics, solved.iteration - start.iteration)
         return info.choice.controls, self._warm_start(solved), info
 
-    def _summary(self, state: PlannerState, diagnostics: IterationInfo, iterations) -> StepInfo:
-        """The traceable ``StepInfo`` of a run that ended in ``state`` (see ``summarize``)."""
-        return StepInfo(choice=self._choose(state), diagnostics=diagnostics,
+    def _summary(self, state: PlannerState, diagnostics: IterationInfo, iterations, choose=None) -> StepInfo:
+        """The ``StepInfo`` of a run that ended in ``state``; traceable with the default
+        ``choose`` (``_choose``), on the host with the jitted ``choose`` (``summarize``)."""
+        return StepInfo(choice=(choose or self._choose)(state), diagnostics=diagnostics,
                         iterations=jnp.asarray(iterations, jnp.int32), converged=state.converged)
 
     # -- host convenience ------------------------------------------------------------------
@@ -355,8 +356,7 @@ class Planner:
     def summarize(self, state: PlannerState, diagnostics: IterationInfo, iterations: int) -> StepInfo:
         """The ``StepInfo`` of a run that ended in ``state`` after ``iterations`` updates
         (diagnostics of any length: e.g. chunks of ``run_chunks`` joined on the host)."""
-        return StepInfo(choice=self.choose(state), diagnostics=diagnostics,
-                        iterations=jnp.asarray(iterations, jnp.int32), converged=state.converged)
+        return self._summary(state, diagnostics, iterations, self.choose)
 
     def result(self, info: StepInfo, state: PlannerState) -> PlanResult:
         """The host ``PlanResult`` of ``info`` (one device transfer), carrying ``state``."""
