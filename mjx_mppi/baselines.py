@@ -66,8 +66,8 @@ def lqr_qp(task: Task, *, linearity_tol: float = 1e-3, seed: int = 0) -> LqrQp:
     coordinate i. Raises ``TaskError`` if the task's dynamics are not linear (checked on random
     controls, to ``linearity_tol`` relative) or it has a custom cost.
     """
-    if task.custom_cost is not None:
-        raise TaskError("lqr_qp needs the task's quadratic cost; this task has a custom cost function")
+    if not task.is_quadratic:
+        raise TaskError("lqr_qp needs the task's quadratic cost; this task has a custom cost function or named cost terms")
     if task.obstacles is not None:
         raise TaskError("lqr_qp handles box and state-bound constraints only; this task has obstacles")
     T, nu = task.horizon, task.nu

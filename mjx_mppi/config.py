@@ -125,14 +125,21 @@ class MpcConfig:
     """Receding-horizon options, validated on construction (``HyperparameterError``).
 
     max_steps: the most MPC steps (plant steps).
-    goal_tolerance: success when ``||q[goal_coordinates] - q*[goal_coordinates]|| <= tol``.
+    goal_tolerance: success when ``||q[goal_coordinates] - q*[goal_coordinates]|| <= tol``,
+    or, with ``goal_site``/``goal_body``, when that site's/body's world position is within tol
+    of its cost term's target (the task needs a ``[[cost.site]]``/``[[cost.body]]`` on it).
     goal_coordinates: qpos indices of the goal test (default: every qpos with a cost weight).
+    goal_site, goal_body: a task-space goal (names; at most one of the three goal fields).
     plant: ``"mujoco"`` (C MuJoCo, default) or ``"mjx"`` (one compiled episode).
+    A task file's ``[mpc] goal = { site = "fingertip", tolerance = 0.02 }`` (or ``body = ...``,
+    or ``qpos = [indices]``) sets these.
     """
 
     max_steps: int = 100
     goal_tolerance: float = 0.25
     goal_coordinates: Sequence[int] | None = None
+    goal_site: str | None = None
+    goal_body: str | None = None
     plant: str = "mujoco"
 
     def __post_init__(self):
@@ -151,11 +158,30 @@ class MpcConfig:
                 raise HyperparameterError(f"goal_coordinates must be a non-empty list of qpos indices, got {coords!r}")
             # A tuple, so the config is hashable (compiled episodes are cached by it).
             object.__setattr__(self, "goal_coordinates", tuple(coords))
+        for name in ("goal_site", "goal_body"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, str) or not value):
+                raise HyperparameterError(f"{name} must be a site/body name (a string), got {value!r}")
+        given = [n for n in ("goal_coordinates", "goal_site", "goal_body") if getattr(self, n) is not None]
+        if len(given) > 1:
+            raise HyperparameterError(f"give one goal, not {' and '.join(given)}; drop all but one")
 
     @classmethod
     def for_task(cls, task, **overrides) -> "MpcConfig":
         """``task.mpc_defaults`` (its file's ``[mpc]``) with keyword overrides (None = keep)."""
         return _merge(cls, task.mpc_defaults, overrides, "MPC")
+
+
+def _goal_fields(goal: Any, where: str) -> dict[str, Any]:
+    """``[mpc] goal = { site | body | qpos = ..., tolerance = ... }`` as MpcConfig fields."""
+    keys = {"site": "goal_site", "body": "goal_body", "qpos": "goal_coordinates"}
+    if not isinstance(goal, Mapping) or len(set(goal) & set(keys)) != 1 or set(goal) - {*keys, "tolerance"}:
+        raise TaskError(f"{where}: [mpc] goal must be a table with one of site, body or qpos (and optionally "
+                        f"tolerance), e.g. goal = {{ site = \"fingertip\", tolerance = 0.02 }}; got {goal!r}")
+    fields = {keys[k]: v for k, v in goal.items() if k in keys}
+    if "tolerance" in goal:
+        fields["goal_tolerance"] = goal["tolerance"]
+    return fields
 
 
 def check_defaults(values: Mapping[str, Any], section: str, where: str) -> dict[str, Any]:
@@ -164,6 +190,8 @@ def check_defaults(values: Mapping[str, Any], section: str, where: str) -> dict[
     config_class = {"planner": PlannerConfig, "mpc": MpcConfig}[section]
     if not isinstance(values, Mapping):
         raise TaskError(f"{where}: [{section}] must be a table, got {values!r}")
+    if section == "mpc" and "goal" in values:
+        values = {**{k: v for k, v in values.items() if k != "goal"}, **_goal_fields(values["goal"], where)}
     fields = {f.name for f in dataclasses.fields(config_class)}
     for key in values:
         if key not in fields:

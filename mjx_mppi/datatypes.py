@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 # Per-iteration status codes.
@@ -37,6 +38,9 @@ class PlannerState(NamedTuple):
     family: the sampling family with its own hyperparameters (e.g. sigma).
     key: PRNG key, split once per update.
     qpos0 (nq,), qvel0 (nv,): the start state the rollouts begin at.
+    params: the task's run-time parameters (``Task.params``: name -> array), read by the cost
+    and the rollout (mocap poses); replace them (``Planner.with_params``) between MPC steps
+    to move a goal or change a weight without recompiling.
     best_controls (T, nu), best_cost (): the best feasible control sequence evaluated so far.
     iteration (): updates done.
     converged (): the last update met the stopping rule.
@@ -48,6 +52,7 @@ class PlannerState(NamedTuple):
     key: jax.Array
     qpos0: jax.Array
     qvel0: jax.Array
+    params: Any
     best_controls: jax.Array
     best_cost: jax.Array
     iteration: jax.Array
@@ -161,3 +166,23 @@ class PlanResult(NamedTuple):
             diagnostics=jax.tree.map(lambda x: np.asarray(x)[:iterations], info.diagnostics),
             state=state,
         )
+
+
+def _select_logged(key, weights, num_logged):
+    """Indices (M,) of the logged samples: the top-weighted half plus a random subset of the rest."""
+    order = jnp.argsort(-weights)
+    top = num_logged // 2
+    rest = jax.random.choice(key, weights.shape[0] - top, (num_logged - top,), replace=False) + top
+    return jnp.concatenate([order[:top], order[rest]])
+
+
+def logged_trace(num_logged: int, key, weights, sample_out, feasible, mean_positions) -> dict:
+    """The recording fields of ``IterationInfo`` for ``num_logged`` samples (empty arrays when
+    0): weights (N,), feasible (N,), the samples' ``Rollout`` and the mean's body path (T+1, 3)."""
+    if num_logged:
+        idx = _select_logged(key, weights, num_logged)
+        return dict(sample_positions=sample_out.body_pos[idx], sample_weights=weights[idx],
+                    sample_feasible=feasible[idx], weights=weights, mean_positions=mean_positions)
+    empty = jnp.zeros((0,), weights.dtype)
+    return dict(sample_positions=empty, sample_weights=empty, sample_feasible=jnp.zeros((0,), bool),
+                weights=empty, mean_positions=empty)

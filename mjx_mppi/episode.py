@@ -2,7 +2,7 @@
 
 ``MpcResult`` is one episode on the host; ``episode_result`` builds it from per-step columns
 (the executed cost and the collision count computed once, here); ``stop_reason`` is the one
-place the stop sentences are written; ``goal_coordinates`` resolves the goal test.
+place the stop sentences are written; ``make_goal`` is the goal test of both plants.
 """
 
 from __future__ import annotations
@@ -13,6 +13,9 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+import mujoco
+
+from mjx_mppi import terms
 from mjx_mppi.config import MpcConfig
 from mjx_mppi.errors import HyperparameterError
 from mjx_mppi.task import Task, Trajectory
@@ -109,18 +112,38 @@ STEP_COLUMNS = ("qpos", "qvel", "controls", "body_pos", "plan_cost", "plan_feasi
                 "acceptance", "iterations", "clearance", "step_time")
 
 
+def executed_trajectory(task: Task, qpos, qvel, controls, body_pos, params) -> Trajectory:
+    """The executed path (S+1 states, S controls) as a ``Trajectory`` for the task's cost; the
+    traced sites, bodies and sensors (``Task.trace``) measured on the host with C MuJoCo's
+    forward pass at each state (under the control applied there, the last one at the end)."""
+    traced = {}
+    if any(task.trace):
+        model, data = task.mj_model, mujoco.MjData(task.mj_model)
+        if model.nmocap:
+            data.mocap_pos[:], data.mocap_quat[:] = params["mocap_pos"], params["mocap_quat"]
+        rows = []
+        for t in range(len(qpos)):
+            data.qpos[:], data.qvel[:] = qpos[t], qvel[t]
+            data.ctrl[:] = np.asarray(task.full_controls(controls[min(t, len(controls) - 1)]))
+            mujoco.mj_forward(model, data)
+            rows.append({k: {n: np.array(v) for n, v in d.items()} for k, d in terms.observe(model, task.trace, data).items()})
+        traced = {k: {n: jnp.asarray(np.stack([r[k][n] for r in rows])) for n in rows[0][k]} for k in rows[0]}
+    return Trajectory(jnp.asarray(qpos), jnp.asarray(qvel), jnp.asarray(controls), jnp.asarray(body_pos), **traced)
+
+
 def episode_result(task: Task, columns: dict[str, Any], *, success: bool, reason: str,
-                   wall_time: float, compile_time: float) -> MpcResult:
+                   wall_time: float, compile_time: float, params=None) -> MpcResult:
     """An ``MpcResult`` from its ``STEP_COLUMNS`` (states with the start first, S + 1 rows;
-    the rest S rows), with the executed cost and the collision count computed here."""
+    the rest S rows), with the executed cost (under ``params``, default the task's) and the
+    collision count computed here."""
+    params = task.params if params is None else {k: np.asarray(v) for k, v in params.items()}
     c = {k: np.asarray(columns[k]) for k in STEP_COLUMNS}
     controls = c["controls"].reshape(-1, task.nu)
     clearance = c["clearance"].astype(np.float64)
     executed = 0.0
     if len(controls):
-        traj = Trajectory(qpos=jnp.asarray(c["qpos"]), qvel=jnp.asarray(c["qvel"]),
-                          controls=jnp.asarray(controls), body_pos=jnp.asarray(c["body_pos"]))
-        executed = float(task.cost(traj))
+        executed = float(task.cost(executed_trajectory(task, c["qpos"], c["qvel"], controls, c["body_pos"], params),
+                                   terms.cast_params(params, jnp.result_type(float))))
     margin = task.obstacles.margin if task.obstacles is not None else 0.0
     return MpcResult(
         qpos=c["qpos"], qvel=c["qvel"], controls=controls, body_pos=c["body_pos"],
@@ -141,6 +164,35 @@ def goal_coordinates(task: Task, config: MpcConfig) -> np.ndarray:
     if coords.size == 0 or coords.max() >= task.mj_model.nq:
         raise HyperparameterError(
             f"goal_coordinates {coords.tolist()} must be qpos indices below nq = {task.mj_model.nq}; "
-            "set [mpc] goal_coordinates or give the task a qpos cost weight"
+            "set [mpc] goal_coordinates (or goal = { site = ... }) or give the task a qpos cost weight"
         )
     return coords
+
+
+def make_goal(task: Task, config: MpcConfig):
+    """``distance(data, params)``: how far the plant state in ``data`` (an ``mjx.Data`` or
+    ``mujoco.MjData`` after its kinematics) is from the goal, under the run-time ``params``
+    (so a moved target moves the goal). The goal is reached when it is <= ``goal_tolerance``.
+    Checked here, before any episode compiles (``HyperparameterError``)."""
+    kind = "site" if config.goal_site is not None else "body" if config.goal_body is not None else None
+    if kind is None:
+        coords = goal_coordinates(task, config)
+        return lambda data, params: _xp(data).linalg.norm(data.qpos[coords] - params["qpos_target"][coords])
+    name = config.goal_site if kind == "site" else config.goal_body
+    term = next((t for t in task.terms if t.kind == kind and t.name == name), None)
+    if term is None:
+        raise HyperparameterError(
+            f"goal_{kind} {name!r} has no cost term to take its target from; add a [[cost.{kind}]] with "
+            f"name = {name!r} and a target to the task"
+        )
+
+    def distance(data, params):
+        observed = terms.observe(task.mj_model, task.trace, data)
+        return _xp(data).linalg.norm(terms.point_position(term, observed) - terms.point_target(term, observed, params))
+
+    return distance
+
+
+def _xp(data):
+    """numpy for C MuJoCo's data (the host plant's goal test in float64), else jax.numpy."""
+    return np if isinstance(data, mujoco.MjData) else jnp

@@ -19,11 +19,10 @@ import numpy as np
 
 from mjx_mppi.config import MpcConfig
 from mjx_mppi.episode import (
-    GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, STEP_LIMIT, MpcResult, episode_result, goal_coordinates,
-    stop_reason,
+    GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, STEP_LIMIT, MpcResult, episode_result, make_goal, stop_reason,
 )
 from mjx_mppi.planner import Planner
-from mjx_mppi.rollout import make_geometry, mjx_step
+from mjx_mppi.rollout import make_geometry, mjx_step, with_params
 
 _EPISODES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
@@ -50,8 +49,7 @@ def make_episode(planner: Planner, config: MpcConfig):
 
     task = planner.task
     model = task.mjx_model
-    coords = jnp.asarray(goal_coordinates(task, config))
-    target = jnp.asarray(task.qpos_target, jnp.result_type(float))[coords]
+    goal = make_goal(task, config)
     geometry = make_geometry(task)
 
     def body(carry):
@@ -62,7 +60,8 @@ def make_episode(planner: Planner, config: MpcConfig):
         stepped, applied = mjx_step(task, model, plant, controls[0])
         plant = jax.tree.map(lambda new, old: jnp.where(infeasible, old, new), stepped, plant)
         rows = jnp.arange(info.diagnostics.acceptance.shape[0]) < ran
-        pos, clearance = geometry(mjx.kinematics(model, plant))
+        kinematics = mjx.kinematics(model, plant)
+        pos, clearance = geometry(kinematics)
         values = dict(
             qpos=plant.qpos, qvel=plant.qvel, controls=applied, body_pos=pos,
             plan_cost=choice.cost, plan_feasible=choice.feasible, plan_from_mean=choice.from_mean,
@@ -72,7 +71,7 @@ def make_episode(planner: Planner, config: MpcConfig):
             iterations=ran.astype(jnp.int32), clearance=clearance,
         )
         buffers = {k: buffers[k].at[step].set(values[k]) for k in buffers}
-        reached = jnp.linalg.norm(plant.qpos[coords] - target) <= config.goal_tolerance
+        reached = goal(kinematics, state.params) <= config.goal_tolerance
         non_finite = ~jnp.isfinite(plant.qpos).all()
         stop = jnp.where(infeasible, NO_FEASIBLE_PLAN,
                          jnp.where(non_finite, NON_FINITE_PLANT, jnp.where(reached, GOAL_REACHED, STEP_LIMIT)))
@@ -86,14 +85,15 @@ def make_episode(planner: Planner, config: MpcConfig):
     return episode
 
 
-def run_mjx_episode(planner: Planner, config: MpcConfig, *, seed: int | None = None) -> MpcResult:
+def run_mjx_episode(planner: Planner, config: MpcConfig, *, seed: int | None = None, params=None) -> MpcResult:
     """One episode on the MJX plant (``run_mpc(..., MpcConfig(plant="mjx"))``)."""
     from mujoco import mjx
 
     task = planner.task
     dtype = jnp.result_type(float)
-    state = planner.init(seed=seed)
+    state = planner.init(seed=seed, params=params)
     plant = mjx.make_data(task.mjx_model).replace(qpos=jnp.asarray(task.qpos0, dtype), qvel=jnp.asarray(task.qvel0, dtype))
+    plant = with_params(task, plant, state.params)
     t0 = time.perf_counter()
     compiled = _EPISODES.setdefault(planner, {})
     if config not in compiled:
@@ -112,4 +112,4 @@ def run_mjx_episode(planner: Planner, config: MpcConfig, *, seed: int | None = N
     # after applying step `steps - 1`, no feasible plan before applying step `steps`.
     at = steps if stop == NO_FEASIBLE_PLAN else steps - 1
     return episode_result(task, columns, success=stop == GOAL_REACHED, reason=stop_reason(stop, at, config),
-                          wall_time=wall_time, compile_time=compile_time)
+                          wall_time=wall_time, compile_time=compile_time, params=jax.device_get(state.params))

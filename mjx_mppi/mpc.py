@@ -25,8 +25,8 @@ import numpy as np
 from mjx_mppi.collision import host_clearance
 from mjx_mppi.config import MpcConfig
 from mjx_mppi.episode import (
-    GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, STEP_COLUMNS, STEP_LIMIT, MpcResult, episode_result,
-    goal_coordinates, stop_reason,
+    GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, STEP_COLUMNS, STEP_LIMIT, MpcResult, episode_result, make_goal,
+    stop_reason,
 )
 from mjx_mppi.mjx_plant import run_mjx_episode
 from mjx_mppi.planner import Planner
@@ -36,33 +36,40 @@ def run_mpc(
     config: MpcConfig | None = None,
     *,
     seed: int | None = None,
+    params=None,
     on_step: Callable[[int, Any, dict], None] | None = None,
 ) -> MpcResult:
     """Run one closed-loop episode of ``planner`` on its task's plant.
 
+    ``params`` (name -> array) replaces some of the task's run-time parameters for the whole
+    episode (a moved target or mocap body, another weight): nothing is recompiled for it.
     ``on_step(step, plan_result, info)`` is called on the host after each MPC step of the C
     MuJoCo plant (progress bars, recordings); ``info`` holds the executed path so far and the
     step's metrics. The MJX plant runs as one program and calls nothing.
     """
     config = config if config is not None else MpcConfig.for_task(planner.task)
     if config.plant == "mjx":
-        return run_mjx_episode(planner, config, seed=seed)
-    return _CPlantEpisode(planner, config, seed, on_step).run()
+        return run_mjx_episode(planner, config, seed=seed, params=params)
+    return _CPlantEpisode(planner, config, seed, params, on_step).run()
 
 
 class _CPlantEpisode:
     """One C MuJoCo episode: the plant on the host, one ``Planner.step`` call per MPC step."""
 
-    def __init__(self, planner: Planner, config: MpcConfig, seed: int | None, on_step):
+    def __init__(self, planner: Planner, config: MpcConfig, seed: int | None, params, on_step):
         """The plant at the task's start, the planner's state and its compiled step warmed up."""
         self.planner, self.config, self.on_step = planner, config, on_step
         self.task = task = planner.task
-        self.coords = goal_coordinates(task, config)
+        self.goal = make_goal(task, config)
         self.data = mujoco.MjData(task.mj_model)
         self.data.qpos[:], self.data.qvel[:] = task.qpos0, task.qvel0
-        mujoco.mj_forward(task.mj_model, self.data)
         t0 = time.perf_counter()
-        self.state = planner.init(seed=seed)
+        self.state = planner.init(seed=seed, params=params)
+        # The plant's mocap bodies (moved targets, obstacles) follow the planner's parameters.
+        self.params = {k: np.asarray(v) for k, v in jax.device_get(self.state.params).items()}
+        if task.mj_model.nmocap:
+            self.data.mocap_pos[:], self.data.mocap_quat[:] = self.params["mocap_pos"], self.params["mocap_quat"]
+        mujoco.mj_forward(task.mj_model, self.data)
         # Compile the step (K-loop, plan choice, warm start: one program) outside the timed
         # episode, with host arrays as in the loop (device arrays of another placement would
         # compile again there). A planner that ran an episode before compiles nothing here.
@@ -92,6 +99,7 @@ class _CPlantEpisode:
         return episode_result(
             self.task, columns, success=code == GOAL_REACHED and reason is None,
             reason=reason or stop_reason(code, step, self.config), wall_time=wall_time, compile_time=self.compile_time,
+            params=self.params,
         )
 
     def _step(self, step: int) -> int:
@@ -126,7 +134,7 @@ class _CPlantEpisode:
         self.state = next_state
         if not np.isfinite(data.qpos).all():
             return NON_FINITE_PLANT
-        if np.linalg.norm(data.qpos[self.coords] - task.qpos_target[self.coords]) <= self.config.goal_tolerance:
+        if float(self.goal(data, self.params)) <= self.config.goal_tolerance:
             return GOAL_REACHED
         return STEP_LIMIT
 

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_mppi import free_energy as fe
+from mjx_mppi import terms
 from mjx_mppi import step_size as steps
 from mjx_mppi import validate
 from mjx_mppi.config import PlannerConfig
@@ -30,6 +31,7 @@ from mjx_mppi.errors import HyperparameterError, TaskError
 from mjx_mppi.families import GaussianFamily
 from mjx_mppi.datatypes import (
     NO_FEASIBLE_SAMPLE, NON_FINITE_UPDATE, OK, Hyperparams, IterationInfo, PlanChoice, PlannerState, PlanResult, StepInfo,
+    logged_trace,
 )
 from mjx_mppi.rollout import NON_FINITE, make_rollout
 from mjx_mppi.task import Task
@@ -37,14 +39,6 @@ from mjx_mppi.task import Task
 # Above this many decision variables the (m, m) tilted covariance is not formed for the
 # optional curvature diagnostic (only the adaptive policy needs it); L_hat is then NaN.
 _MAX_CURVATURE_DIAGNOSTIC_DIM = 512
-
-
-def _select_logged(key, weights, num_logged):
-    """Indices (M,) of the logged samples: the top-weighted half plus a random subset of the rest."""
-    order = jnp.argsort(-weights)
-    top = num_logged // 2
-    rest = jax.random.choice(key, weights.shape[0] - top, (num_logged - top,), replace=False) + top
-    return jnp.concatenate([order[:top], order[rest]])
 
 
 class Planner:
@@ -57,7 +51,7 @@ class Planner:
     ``family`` replaces the default ``GaussianFamily`` (see ``mjx_mppi.families``); it is the
     family ``init`` puts into a new state, after which the state's family is the one used.
     ``rollout`` replaces the MJX rollout with another batched, unjitted function
-    ``(controls (N, T, nu), qpos0, qvel0) -> Rollout`` of the same dynamics (for example a
+    ``(controls (N, T, nu), qpos0, qvel0, params) -> Rollout`` (``params`` may be left out) of the same dynamics (for example a
     hand-written JAX model of a linear scene, as the paper's figure script uses for speed).
     """
 
@@ -83,8 +77,10 @@ class Planner:
         self._sample_sharding = self._replicated = None
         if config.shard_samples:
             self._make_sharding()
-        self._batched = rollout if rollout is not None else make_rollout(task).batched
-        self.rollout = jax.jit(self._batched)
+        if rollout is not None and not validate.accepts(rollout, 4):  # written before run-time parameters
+            rollout = (lambda f: lambda controls, qpos0, qvel0, params: f(controls, qpos0, qvel0))(rollout)
+        self._batched = make_rollout(task).batched if rollout is None else rollout
+        self._rollout = jax.jit(self._batched)
         self.make_state = jax.jit(self._make_state, out_shardings=self._replicated) if config.shard_samples else jax.jit(self._make_state)
         self.update = jax.jit(self._update)
         self.optimize = jax.jit(self._optimize, static_argnames="num_iterations")
@@ -120,8 +116,19 @@ class Planner:
         if self._step_rule is None:
             task = self.task
             sigma_sq = self._family.covariance(self._family.init(jnp.zeros((task.horizon, task.nu))))
-            self._step_rule = steps.constant_step_size(self.config, task, sigma_sq, self.rollout)
+            self._step_rule = steps.constant_step_size(self.config, task, sigma_sq, self._rollout)
         return self._step_rule
+
+    def rollout(self, controls, qpos0=None, qvel0=None, params=None):
+        """The planner's rollout of ``controls`` (N, T, nu) from ``qpos0``/``qvel0`` (default the
+        task's start) with the task's parameters, ``params`` replacing some: a ``Rollout``."""
+        task, dtype = self.task, jnp.result_type(float)
+        return self._rollout(jnp.asarray(controls, dtype), jnp.asarray(task.qpos0 if qpos0 is None else qpos0, dtype),
+                             jnp.asarray(task.qvel0 if qvel0 is None else qvel0, dtype), self._params(params))
+
+    def _params(self, params=None) -> dict:
+        """The task's parameters with ``params`` (name -> array, validated) replacing some."""
+        return terms.cast_params({**self.task.params, **self.task.check_params(params or {})}, jnp.result_type(float))
 
     @property
     def lipschitz(self) -> float | None:
@@ -130,9 +137,10 @@ class Planner:
 
     # -- pure functions --------------------------------------------------------------------
 
-    def _make_state(self, mean, key, step_size, qpos0, qvel0) -> PlannerState:
+    def _make_state(self, mean, key, step_size, qpos0, qvel0, params=None) -> PlannerState:
         """The pure init (``make_state``, jitted): mean (T, nu), a PRNG key, the constant step
-        size eta, qpos0 (nq,), qvel0 (nv,), all arrays, so it vmaps over any of them."""
+        size eta, qpos0 (nq,), qvel0 (nv,) and the task's parameters (a dict of arrays; None:
+        the task's defaults), all arrays, so it vmaps over any of them."""
         dtype = jnp.result_type(float)
         config = self.config
         hyper = Hyperparams(
@@ -150,16 +158,18 @@ class Planner:
             key=key,
             qpos0=jnp.asarray(qpos0, dtype),
             qvel0=jnp.asarray(qvel0, dtype),
+            params=terms.cast_params(self.task.params if params is None else params, dtype),
             best_controls=mean,
             best_cost=jnp.asarray(jnp.inf, dtype),
             iteration=jnp.asarray(0, jnp.int32),
             converged=jnp.asarray(False),
         )
 
-    def init(self, mean=None, *, seed: int | None = None, qpos0=None, qvel0=None) -> PlannerState:
+    def init(self, mean=None, *, seed: int | None = None, qpos0=None, qvel0=None, params=None) -> PlannerState:
         """The planner state at iteration 0 around ``mean`` (T, nu) (default zeros), its rollouts
         starting at ``qpos0`` (nq,) / ``qvel0`` (nv,) (default the task's start), the PRNG
-        seeded with ``seed`` (default the config's). Validated on the host."""
+        seeded with ``seed`` (default the config's), the task's parameters with ``params``
+        (name -> array) replacing some. Validated on the host."""
         task = self.task
         mean = np.zeros((task.horizon, task.nu)) if mean is None else np.asarray(mean, dtype=np.float64)
         if mean.shape != (task.horizon, task.nu) or not np.isfinite(mean).all():
@@ -169,21 +179,28 @@ class Planner:
         qpos0 = task.qpos0 if qpos0 is None else validate.vector("qpos0", qpos0, task.mj_model.nq)
         qvel0 = task.qvel0 if qvel0 is None else validate.vector("qvel0", qvel0, task.mj_model.nv)
         key = jax.random.key(self.config.seed if seed is None else seed)
-        return self.make_state(mean, key, self._constant_step()[0], qpos0, qvel0)
+        return self.make_state(mean, key, self._constant_step()[0], qpos0, qvel0, self._params(params))
+
+    def with_params(self, state: PlannerState, params) -> PlannerState:
+        """``state`` with some run-time parameters replaced (name -> array of the same shape,
+        e.g. ``{"site.fingertip.target": [0.1, 0.2, 0.0]}`` or ``{"mocap_pos": ...}``): a moved
+        goal or a new weight, with nothing recompiled. Validated on the host (``TaskError``)."""
+        changed = terms.cast_params(self.task.check_params(params), jnp.result_type(float))
+        return state._replace(params={**state.params, **changed})
 
     def _rollout_samples(self, state: PlannerState, samples, mean):
         """Rollouts of the samples (N, T, nu) and of the mean (T, nu): (sample Rollout, mean Rollout)."""
         if self._sample_sharding is None:
             # The mean rides along as one extra rollout: its cost is a diagnostic and a candidate plan.
-            out = self._batched(jnp.concatenate([samples, mean[None]]), state.qpos0, state.qvel0)
+            out = self._batched(jnp.concatenate([samples, mean[None]]), state.qpos0, state.qvel0, state.params)
             return jax.tree.map(lambda x: x[:-1], out), jax.tree.map(lambda x: x[-1], out)
         # Only the rollouts are split across devices along N (N+1 would not divide). Their
         # results are gathered once, and everything after them (weights, gradient,
         # diagnostics: O(N m) work) runs replicated on every device: one all-gather instead
         # of a cross-device reduction per sum.
         split = jax.lax.with_sharding_constraint(samples, self._sample_sharding)
-        sample_out = jax.lax.with_sharding_constraint(self._batched(split, state.qpos0, state.qvel0), self._replicated)
-        mean_out = jax.tree.map(lambda x: x[0], self._batched(mean[None], state.qpos0, state.qvel0))
+        sample_out = jax.lax.with_sharding_constraint(self._batched(split, state.qpos0, state.qvel0, state.params), self._replicated)
+        mean_out = jax.tree.map(lambda x: x[0], self._batched(mean[None], state.qpos0, state.qvel0, state.params))
         return sample_out, mean_out
 
     def _step_size(self, state: PlannerState, weights, samples, dtype):
@@ -197,16 +214,6 @@ class Planner:
         if config.step_size == "adaptive":
             return jnp.clip(1.0 / lipschitz_estimate, hyper.adaptive_min_step, hyper.adaptive_max_step), lipschitz_estimate
         return hyper.step_size, lipschitz_estimate
-
-    def _trace(self, key, weights, sample_out, mean_out, feasible, dtype):
-        """The recording trace of ``IterationInfo`` (empty arrays unless ``logged_samples``)."""
-        if self.config.logged_samples:
-            idx = _select_logged(key, weights, self.config.logged_samples)
-            return dict(sample_positions=sample_out.body_pos[idx], sample_weights=weights[idx],
-                        sample_feasible=feasible[idx], weights=weights, mean_positions=mean_out.body_pos)
-        empty = jnp.zeros((0,), dtype)
-        return dict(sample_positions=empty, sample_weights=empty, sample_feasible=jnp.zeros((0,), bool),
-                    weights=empty, mean_positions=empty)
 
     def _update(self, state: PlannerState) -> tuple[PlannerState, IterationInfo]:
         """One iteration of Algorithm 1: sample, roll out, weight, preconditioned step."""
@@ -248,7 +255,7 @@ class Planner:
             non_finite_samples=jnp.sum((sample_out.violation & NON_FINITE) != 0).astype(jnp.int32),
             status=status.astype(jnp.int32),
             mean=mean,
-            **self._trace(log_key, weights, sample_out, mean_out, feasible, cost.dtype),
+            **logged_trace(self.config.logged_samples, log_key, weights, sample_out, feasible, mean_out.body_pos),
         )
         new_state = state._replace(
             theta=theta,
@@ -293,7 +300,7 @@ class Planner:
         infeasible when it is (Algorithm 1). ``"best"``: the final mean if feasible and no worse
         than the best feasible sample seen, else that sample; the mean if neither is feasible."""
         mean = state.family.mean(state.theta)
-        out = self._batched(jnp.stack([mean, state.best_controls]), state.qpos0, state.qvel0)
+        out = self._batched(jnp.stack([mean, state.best_controls]), state.qpos0, state.qvel0, state.params)
         mean_cost, mean_feasible = out.cost[0], out.feasible[0]
         if self.config.plan_choice == "mean":
             use_mean = jnp.asarray(True)
@@ -382,9 +389,11 @@ class Planner:
                 return
 
     def plan(self, mean=None, *, seed: int | None = None, state: PlannerState | None = None) -> PlanResult:
-        """Run up to K iterations from ``mean`` (T, nu) (default zeros) or from a given ``state``."""
+        """Up to K iterations from ``mean`` (T, nu) (default zeros) or from a given ``state``:
+        one call of ``step`` (the program an MPC episode on the C plant runs, so a plan and an
+        episode compile once between them). The result's ``state`` is warm-started for the
+        next receding-horizon step; to keep iterating on the same problem, use ``optimize``."""
         if state is None:
             state = self.init(mean, seed=seed)
-        start = int(state.iteration)
-        state, diagnostics = self.optimize(state)
-        return self.result(self.summarize(state, diagnostics, int(state.iteration) - start), state)
+        _, next_state, info = self.step(state, np.asarray(state.qpos0), np.asarray(state.qvel0))
+        return self.result(info, next_state)

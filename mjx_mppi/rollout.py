@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 
+from mjx_mppi import terms
 from mjx_mppi.task import Task, Trajectory
 
 CONTROL_BOUND = 1
@@ -71,6 +72,14 @@ def make_geometry(task: Task):
     return lambda data: (data.xpos[task.body_id], min_distance(data))
 
 
+def with_params(task: Task, data, params):
+    """``data`` with the mocap poses of ``params`` (unchanged for a model without mocap bodies)."""
+    if task.mj_model.nmocap == 0:
+        return data
+    return data.replace(mocap_pos=params["mocap_pos"].astype(data.mocap_pos.dtype),
+                        mocap_quat=params["mocap_quat"].astype(data.mocap_quat.dtype))
+
+
 def _violation(task: Task, qpos, qvel, controls, cost, obstacle_distance):
     """(violation bit mask, finite) of one rollout; qpos (T+1, nq), qvel (T+1, nv), controls
     (T, nu) as sampled, cost (), obstacle_distance () over states 1..T."""
@@ -98,10 +107,9 @@ def _violation(task: Task, qpos, qvel, controls, cost, obstacle_distance):
 
 
 def make_single_rollout(task: Task):
-    """Roll out one control sequence: ``(T, nu) controls, qpos0 (nq,), qvel0 (nv,) -> Rollout``.
-
-    Fields of the returned ``Rollout`` have no leading batch axis.
-    """
+    """Roll out one control sequence: ``(T, nu) controls, qpos0 (nq,), qvel0 (nv,), params ->
+    Rollout`` (``params``: the task's run-time parameters, ``Task.params``). Fields of the
+    returned ``Rollout`` have no leading batch axis."""
     from mujoco import mjx
 
     model = task.mjx_model
@@ -109,35 +117,38 @@ def make_single_rollout(task: Task):
     template = mjx.make_data(model)
     geometry = make_geometry(task)
     # With Euler and implicit integrators mjx.step runs forward dynamics once, at the current
-    # state, before integrating: the body and geom poses it leaves in `data` describe the
-    # pre-step state, so they are reused and only the final state needs its own pass. RK4's
-    # last stage leaves them at an intermediate state, so there every state gets its own pass.
+    # state, before integrating: the body, site and geom poses (and sensors) it leaves in
+    # `data` describe the pre-step state, so they are reused and only the final state needs
+    # its own pass. RK4's last stage leaves them at an intermediate state, so there every
+    # state gets its own pass.
     pre_step_valid = task.mj_model.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4
+    # Sensors need the whole forward pass; positions and orientations only the kinematics.
+    refresh = mjx.forward if task.trace.sensors else mjx.kinematics
 
-    def fresh_geometry(data):
-        return geometry(mjx.kinematics(model, data))
+    def seen(data):
+        pos, distance = geometry(data)
+        return pos, distance, terms.observe(task.mj_model, task.trace, data)
 
     def step(data, u):
         data, applied = mjx_step(task, model, data, u)
-        pos, distance = geometry(data) if pre_step_valid else fresh_geometry(data)
-        return data, (data.qpos, data.qvel, applied, pos, distance)
+        return data, (data.qpos, data.qvel, applied, *(seen(data) if pre_step_valid else seen(refresh(model, data))))
 
-    def rollout(controls, qpos0, qvel0):
-        data = template.replace(qpos=qpos0.astype(dtype), qvel=qvel0.astype(dtype))
-        final, (qpos, qvel, applied, pos, dist) = jax.lax.scan(step, data, controls)
-        if pre_step_valid:
-            # pos[t], dist[t] describe state t (t = 0..T-1); the last state needs its own pass.
-            last_pos, last_dist = fresh_geometry(final)
-            pos = jnp.concatenate([pos, last_pos[None]])
-            dist = jnp.concatenate([dist[1:], last_dist[None]])
-        else:
-            # pos[t], dist[t] describe state t+1; the start needs its own pass.
-            pos = jnp.concatenate([fresh_geometry(data)[0][None], pos])
+    def rollout(controls, qpos0, qvel0, params):
+        data = with_params(task, template.replace(qpos=qpos0.astype(dtype), qvel=qvel0.astype(dtype)), params)
+        final, (qpos, qvel, applied, pos, dist, obs) = jax.lax.scan(step, data, controls)
+        # pos[t], dist[t], obs[t] describe state t (t = 0..T-1) with Euler, state t+1 with RK4;
+        # the missing end (the last state, or the start) gets its own pass.
+        end = seen(refresh(model, final if pre_step_valid else data))
+        join = (lambda seq, x: jnp.concatenate([seq, x[None]])) if pre_step_valid else \
+            (lambda seq, x: jnp.concatenate([x[None], seq]))
+        pos = join(pos, end[0])
+        obs = jax.tree.map(join, obs, end[2])
+        dist = jnp.concatenate([dist[1:], end[1][None]]) if pre_step_valid else dist
         qpos = jnp.concatenate([data.qpos[None], qpos])
         qvel = jnp.concatenate([data.qvel[None], qvel])
         # dist covers states 1..T: the start state is not a decision.
         obstacle_distance = jnp.min(dist) if task.obstacles is not None else jnp.asarray(jnp.inf, dtype)
-        cost = task.cost(Trajectory(qpos=qpos, qvel=qvel, controls=applied, body_pos=pos))
+        cost = task.cost(Trajectory(qpos, qvel, applied, pos, **obs), params)
         violation, finite = _violation(task, qpos, qvel, controls, cost, obstacle_distance)
         return Rollout(
             qpos=qpos,
@@ -156,22 +167,26 @@ def make_single_rollout(task: Task):
 def make_rollout(task: Task):
     """The batched, jitted rollout ``(N, T, nu) controls -> Rollout`` from the task's start.
 
-    Optional keyword arguments ``qpos0 (nq,)`` and ``qvel0 (nv,)`` start elsewhere (MPC)
-    without recompiling. ``rollout.batched`` is the unjitted ``vmap`` for use inside other
-    programs (the planner's update).
+    Optional keyword arguments ``qpos0 (nq,)``, ``qvel0 (nv,)`` and ``params`` (a dict of the
+    task's parameters, e.g. a moved target) change the start or the cost without recompiling.
+    ``rollout.batched`` is the unjitted ``vmap`` ``(controls, qpos0, qvel0, params)`` for use
+    inside other programs (the planner's update).
     """
     single = make_single_rollout(task)
-    batched = jax.vmap(single, in_axes=(0, None, None))
+    batched = jax.vmap(single, in_axes=(0, None, None, None))
     dtype = jnp.result_type(float)
     default_qpos0 = jnp.asarray(task.qpos0, dtype)
     default_qvel0 = jnp.asarray(task.qvel0, dtype)
+    default_params = terms.cast_params(task.params, dtype)
     compiled = jax.jit(batched)
 
-    def rollout(controls, qpos0=None, qvel0=None) -> Rollout:
+    def rollout(controls, qpos0=None, qvel0=None, params=None) -> Rollout:
+        changed = {} if params is None else terms.cast_params(task.check_params(params), dtype)
         return compiled(
             jnp.asarray(controls, dtype),
             default_qpos0 if qpos0 is None else jnp.asarray(qpos0, dtype),
             default_qvel0 if qvel0 is None else jnp.asarray(qvel0, dtype),
+            {**default_params, **changed},
         )
 
     rollout.batched = batched

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_mppi import free_energy as fe
+from mjx_mppi import terms
 from mjx_mppi.config import PlannerConfig
 from mjx_mppi.errors import HyperparameterError
 from mjx_mppi.task import Task
@@ -59,9 +60,10 @@ def curvature_estimate(weights, samples, sigma_sq):
 
 
 def cost_hessian(task: Task, rollout, mean=None) -> np.ndarray:
-    """Hessian (m, m) of the cost in the flattened controls at ``mean`` (T, nu), default zeros.
+    """Hessian (m, m) of the cost in the flattened controls at ``mean`` (T, nu), default zeros,
+    for the task's default parameters (a weight changed at run time leaves L_Sigma as it was).
 
-    Central second differences of the batched ``rollout`` ((N, T, nu), qpos0, qvel0 -> Rollout),
+    Central second differences of the batched ``rollout`` ((N, T, nu), qpos0, qvel0, params -> Rollout),
     ``Q_ij = [f(u+h_i e_i+h_j e_j) - f(u+h_i e_i-h_j e_j) - f(u-h_i e_i+h_j e_j) + f(u-h_i e_i-h_j e_j)] / (4 h_i h_j)``,
     exact (up to rounding) for a cost quadratic in u at any step h, a local average otherwise.
     One batched rollout of 4 m^2 sequences: far cheaper to compile than differentiating
@@ -76,7 +78,8 @@ def cost_hessian(task: Task, rollout, mean=None) -> np.ndarray:
     signs = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], np.float64)
     offsets = signs[:, 0, None, None, None] * eye[None, :, None, :] + signs[:, 1, None, None, None] * eye[None, None, :, :]
     batch = (mean + offsets).reshape(-1, task.horizon, task.nu)
-    f = np.asarray(rollout(batch, task.qpos0, task.qvel0).cost, np.float64).reshape(4, m, m)
+    params = terms.cast_params(task.params, jnp.result_type(float))
+    f = np.asarray(rollout(batch, task.qpos0, task.qvel0, params).cost, np.float64).reshape(4, m, m)
     hessian = (f[0] - f[1] - f[2] + f[3]) / (4.0 * h[:, None] * h[None, :])
     return 0.5 * (hessian + hessian.T)
 

@@ -71,7 +71,7 @@ def qp_gap(task, costs: dict[str, float]) -> dict:
     from mjx_mppi.baselines import lqr_qp, solve_qp
     from mjx_mppi.errors import TaskError
 
-    if task.obstacles is not None or task.custom_cost is not None:
+    if task.obstacles is not None or not task.is_quadratic:
         return {}
     try:
         _, f_star = solve_qp(lqr_qp(task))

@@ -10,7 +10,10 @@ raises ``TaskError`` naming the field and the fix before anything is compiled.
 Cost (the paper's section 5): with q_t, v_t the state after t steps and u_t the decision
 controls actually applied,
 ``sum_{t=1..T} |q_t - q*|^2_Wq + |v_t - v*|^2_Wv  +  |q_T - q*|^2_WqT + |v_T - v*|^2_WvT
-  + sum_{t=0..T-1} |u_t|^2_R``.
+  + sum_{t=0..T-1} |u_t|^2_R``, plus the named site, body and joint terms of
+``mjx_mppi.terms`` (``sites=``, ``bodies=``, ``joints=``; ``[[cost.site]]`` in a task file).
+Every target and weight is a run-time parameter (``Task.params``, kept in the planner state);
+a custom ``cost(traj, params)`` replaces the whole cost and may declare its own ``params``.
 """
 
 from __future__ import annotations
@@ -26,24 +29,14 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from mjx_mppi import task_checks as checks
+from mjx_mppi import terms as cost_terms
 from mjx_mppi import validate
 from mjx_mppi.config import check_defaults
 from mjx_mppi.errors import TaskError
+from mjx_mppi.task_checks import BOUND_VECTORS, COST_VECTORS
 
 CONTROL_BOUND_MODES = ("reject", "clip")
-COST_VECTORS = (
-    "qpos_target", "qvel_target", "qpos_weight", "qvel_weight",
-    "terminal_qpos_weight", "terminal_qvel_weight", "control_weight",
-)
-BOUND_VECTORS = ("qpos_lower", "qpos_upper", "qvel_lower", "qvel_upper")
-
-# The task-file name of each make_task argument, for error messages.
-FIELD_LABEL = {
-    "qpos0": "start.qpos", "qvel0": "start.qvel", "control_bounds": "bounds.controls",
-    "obstacle_geoms": "obstacles.geoms", "obstacle_prefixes": "obstacles.prefixes", "obstacle_margin": "obstacles.margin",
-    **{k: f"cost.{k}" for k in COST_VECTORS},
-    **{k: f"bounds.{k}" for k in BOUND_VECTORS},
-}
 
 
 class Trajectory(NamedTuple):
@@ -52,15 +45,24 @@ class Trajectory(NamedTuple):
     Shapes (T = horizon, nu = decision actuators): ``qpos (T+1, nq)``, ``qvel (T+1, nv)``,
     ``controls (T, nu)`` (as applied, i.e. after clipping under ``controls = "clip"``),
     ``body_pos (T+1, 3)`` world position of the task's body. Index 0 is the start state.
+    The traced objects (``Task.trace``: the sites, bodies and sensors the cost names), keyed
+    by name as in ``mjx.Data``: ``site_xpos[name] (T+1, 3)``, ``site_xmat[name] (T+1, 3, 3)``,
+    ``xpos[name] (T+1, 3)``, ``xquat[name] (T+1, 4)``, ``sensordata[name] (T+1, dim)``.
     """
 
     qpos: Any
     qvel: Any
     controls: Any
     body_pos: Any
+    site_xpos: Mapping[str, Any] = {}
+    site_xmat: Mapping[str, Any] = {}
+    xpos: Mapping[str, Any] = {}
+    xquat: Mapping[str, Any] = {}
+    sensordata: Mapping[str, Any] = {}
 
 
-CostFn = Callable[[Trajectory], Any]
+# ``cost(traj)`` or ``cost(traj, params)``: a JAX function of a Trajectory returning a scalar.
+CostFn = Callable[..., Any]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -97,6 +99,9 @@ class Task:
     body_id: int
     obstacles: Any  # mjx_mppi.collision.ObstacleSpec or None
     custom_cost: CostFn | None
+    terms: tuple  # mjx_mppi.terms.CostTerm, one per named term
+    trace: Any  # mjx_mppi.terms.Trace: what a rollout records for the cost
+    params: Mapping[str, np.ndarray]  # default run-time parameters (targets, weights, mocap poses, custom)
     planner_defaults: Mapping[str, Any]
     mpc_defaults: Mapping[str, Any]
     source: str
@@ -120,9 +125,45 @@ class Task:
 
     @functools.cached_property
     def cost(self) -> CostFn:
-        """The cost of a ``Trajectory``: the custom cost if one was given, else the quadratic
-        cost of the module docstring. Traceable; returns a scalar."""
-        return self.custom_cost or quadratic_cost(self)
+        """``cost(traj, params)``: the custom cost if one was given, else ``builtin_cost``.
+        Traceable; returns a scalar."""
+        custom = self.custom_cost
+        if custom is None:
+            return self.builtin_cost
+        return custom if validate.accepts(custom, 2) else (lambda traj, params: custom(traj))
+
+    @functools.cached_property
+    def builtin_cost(self) -> CostFn:
+        """``cost(traj, params)``: the quadratic cost plus the named terms (module docstring)."""
+        terms = self.terms
+
+        def cost(traj: Trajectory, params):
+            return quadratic_cost(traj, params) + cost_terms.terms_cost(terms, traj, params)
+
+        return cost
+
+    def check_params(self, values: Mapping[str, Any]) -> dict[str, np.ndarray]:
+        """``values`` (name -> array) checked against ``params``: known names, the same shapes,
+        finite; ``TaskError`` naming the parameter. Returns float64 arrays."""
+        if not isinstance(values, Mapping):
+            raise TaskError(f"params must map parameter names to arrays, got {values!r}")
+        out = {}
+        for name, value in values.items():
+            if name not in self.params:
+                raise TaskError(f"unknown task parameter {name!r}; the task's parameters are "
+                                f"{cost_terms.describe(self.params)}")
+            array = validate.real_array(value)
+            shape = np.shape(self.params[name])
+            if array is None or array.shape != shape or not np.isfinite(array).all():
+                got = "not numeric" if array is None else f"shape {array.shape}"
+                raise TaskError(f"task parameter {name!r} must be a finite array of shape {shape}, got {got}")
+            out[name] = array
+        return out
+
+    @property
+    def is_quadratic(self) -> bool:
+        """The cost is the quadratic qpos/qvel/control cost alone (no custom cost, no terms)."""
+        return self.custom_cost is None and not self.terms
 
     def full_controls(self, controls):
         """Decision controls ``(..., nu)`` -> the full ``ctrl`` vector ``(..., model.nu)``, the
@@ -150,21 +191,14 @@ class Task:
         )
 
 
-def quadratic_cost(task: Task) -> CostFn:
-    """The task's quadratic cost (module docstring) as a function of a ``Trajectory``."""
-    # numpy constants, not JAX arrays: the function is built once and traced many times.
-    dtype = np.dtype(jnp.result_type(float))
-    c = {k: np.asarray(getattr(task, k), dtype) for k in COST_VECTORS}
-
-    def cost(traj: Trajectory):
-        dq = traj.qpos[1:] - c["qpos_target"]
-        dv = traj.qvel[1:] - c["qvel_target"]
-        running = jnp.sum(dq**2 * c["qpos_weight"]) + jnp.sum(dv**2 * c["qvel_weight"])
-        terminal = jnp.sum(dq[-1] ** 2 * c["terminal_qpos_weight"]) + jnp.sum(dv[-1] ** 2 * c["terminal_qvel_weight"])
-        effort = jnp.sum(traj.controls**2 * c["control_weight"])
-        return running + terminal + effort
-
-    return cost
+def quadratic_cost(traj: Trajectory, params):
+    """The quadratic cost (module docstring) of a ``Trajectory``, its vectors read from ``params``."""
+    dq = traj.qpos[1:] - params["qpos_target"]
+    dv = traj.qvel[1:] - params["qvel_target"]
+    running = jnp.sum(dq**2 * params["qpos_weight"]) + jnp.sum(dv**2 * params["qvel_weight"])
+    terminal = (jnp.sum(dq[-1] ** 2 * params["terminal_qpos_weight"])
+                + jnp.sum(dv[-1] ** 2 * params["terminal_qvel_weight"]))
+    return running + terminal + jnp.sum(traj.controls**2 * params["control_weight"])
 
 
 def _load_model(model: str | Path | mujoco.MjModel, where: str) -> tuple[mujoco.MjModel, str]:
@@ -181,116 +215,20 @@ def _load_model(model: str | Path | mujoco.MjModel, where: str) -> tuple[mujoco.
         raise TaskError(f"{path}: MuJoCo rejected the MJCF: {message}") from None
 
 
-def _vector(
-    value: Any, length: int, field: str, where: str, *, default: float | None, allow_inf: bool = False
-) -> np.ndarray:
-    """A validated (length,) vector; a scalar is broadcast, None takes the default."""
-    label = FIELD_LABEL.get(field, field)
-    if value is None:
-        if default is None:
-            raise TaskError(f"{where}: {label} is required (a list of {length} numbers)")
-        return np.full(length, float(default))
-    array = validate.real_array(value)
-    if array is None:
-        raise TaskError(f"{where}: {label} must be a list of {length} numbers, got {value!r}")
-    if array.ndim == 0:
-        array = np.full(length, float(array))
-    if array.ndim != 1 or array.size != length:
-        raise TaskError(
-            f"{where}: {label} has length {array.size if array.ndim == 1 else array.shape}, "
-            f"expected {length} (one per coordinate); fix its length"
-        )
-    if np.isnan(array).any() or (not allow_inf and np.isinf(array).any()):
-        kind = "NaN or infinite" if not allow_inf else "NaN"
-        raise TaskError(f"{where}: {label} contains {kind} values {array.tolist()}; use finite numbers")
-    return array
 
 
-def _names(value: Any, field: str, where: str) -> list[str]:
-    """A validated list of geom names (empty for None)."""
-    label = FIELD_LABEL[field]
-    if value is None:
-        return []
-    if isinstance(value, str) or not isinstance(value, Sequence) or not all(isinstance(v, str) for v in value):
-        raise TaskError(f"{where}: {label} must be a list of strings, got {value!r}")
-    return list(value)
 
 
-def _controls(mj_model: mujoco.MjModel, fixed_controls, where: str) -> dict[str, Any]:
-    """Decision actuators, fixed controls and the decision ctrlrange (+-inf where unlimited)."""
-    limited = mj_model.actuator_ctrllimited.astype(bool)
-    lo, hi = mj_model.actuator_ctrlrange[:, 0].copy(), mj_model.actuator_ctrlrange[:, 1].copy()
-    lo[~limited], hi[~limited] = -np.inf, np.inf
-    ctrl_fixed = np.zeros(mj_model.nu)
-    fixed = np.zeros(mj_model.nu, bool)
-    if fixed_controls is not None and not isinstance(fixed_controls, Mapping):
-        raise TaskError(f"{where}: fixed_controls must map actuator names to values, got {fixed_controls!r}")
-    for actuator, value in (fixed_controls or {}).items():
-        index = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_ACTUATOR, actuator)
-        if index < 0:
-            names = [mj_model.actuator(i).name for i in range(mj_model.nu)]
-            raise TaskError(
-                f"{where}: fixed_controls.{actuator}: no actuator named {actuator!r}; actuators are {names}"
-            )
-        if not validate.is_number(value) or not math.isfinite(value):
-            raise TaskError(f"{where}: fixed_controls.{actuator} must be a finite number, got {value!r}")
-        if not lo[index] <= value <= hi[index]:
-            raise TaskError(
-                f"{where}: fixed_controls.{actuator} = {value} lies outside its ctrlrange "
-                f"[{lo[index]}, {hi[index]}]; pick a value inside or widen the ctrlrange"
-            )
-        fixed[index], ctrl_fixed[index] = True, float(value)
-    decision = np.flatnonzero(~fixed)
-    if decision.size == 0:
-        raise TaskError(
-            f"{where}: every actuator is listed in fixed_controls, so nothing is left to plan; "
-            "remove the actuators the planner should control from fixed_controls"
-        )
-    return dict(decision_actuators=decision, ctrl_fixed=ctrl_fixed, ctrl_lower=lo[decision], ctrl_upper=hi[decision])
 
 
-def _cost_vectors(values: Mapping[str, Any], nq: int, nv: int, nu: int, where: str) -> dict[str, np.ndarray]:
-    """Targets and weights (default 0), weights checked >= 0."""
-    vectors = {}
-    for field in COST_VECTORS:
-        size = nu if field == "control_weight" else nq if "qpos" in field else nv
-        vectors[field] = _vector(values.get(field), size, field, where, default=0.0)
-        if field.endswith("weight") and (vectors[field] < 0).any():
-            raise TaskError(
-                f"{where}: {FIELD_LABEL[field]} has negative entries {vectors[field].tolist()}; "
-                "cost weights must be >= 0"
-            )
-    return vectors
 
 
-def _bounds(values: Mapping[str, Any], qpos0: np.ndarray, qvel0: np.ndarray, where: str) -> dict[str, np.ndarray]:
-    """State bounds (default unbounded), checked ordered and containing the start state."""
-    bounds = {}
-    for kind, start in (("qpos", qpos0), ("qvel", qvel0)):
-        lower = _vector(values.get(f"{kind}_lower"), start.size, f"{kind}_lower", where, default=-math.inf, allow_inf=True)
-        upper = _vector(values.get(f"{kind}_upper"), start.size, f"{kind}_upper", where, default=math.inf, allow_inf=True)
-        bad = np.flatnonzero(lower > upper)
-        if bad.size:
-            i = int(bad[0])
-            raise TaskError(
-                f"{where}: bounds.{kind}_lower[{i}] = {lower[i]} is greater than "
-                f"bounds.{kind}_upper[{i}] = {upper[i]}; swap or fix them"
-            )
-        outside = np.flatnonzero((start < lower) | (start > upper))
-        if outside.size:
-            i = int(outside[0])
-            raise TaskError(
-                f"{where}: start.{kind}[{i}] = {start[i]} lies outside the state bounds "
-                f"[{lower[i]}, {upper[i]}]; move the start state inside or widen bounds.{kind}_*"
-            )
-        bounds[f"{kind}_lower"], bounds[f"{kind}_upper"] = lower, upper
-    return bounds
 
 
 def _obstacles(mj_model, body, geoms, prefixes, margin, where: str):
     """(the model to roll out, the ``ObstacleSpec`` or None) for the obstacle fields."""
-    geoms = _names(geoms, "obstacle_geoms", where)
-    prefixes = _names(prefixes, "obstacle_prefixes", where)
+    geoms = checks.names(geoms, "obstacle_geoms", where)
+    prefixes = checks.names(prefixes, "obstacle_prefixes", where)
     if not validate.is_number(margin) or not math.isfinite(margin) or margin < 0:
         raise TaskError(f"{where}: obstacles.margin must be a finite number >= 0, got {margin!r}")
     if not (geoms or prefixes):
@@ -304,18 +242,6 @@ def _obstacles(mj_model, body, geoms, prefixes, margin, where: str):
     return collision.prepare_collision_model(mj_model, spec), spec
 
 
-def _body_id(mj_model: mujoco.MjModel, body: str | None, where: str) -> int:
-    """The tracked body: the named one, else the first body that a joint moves."""
-    if body is not None:
-        if not isinstance(body, str):
-            raise TaskError(f"{where}: body must be a body name (string), got {body!r}")
-        body_id = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_BODY, body)
-        if body_id < 0:
-            names = [mj_model.body(i).name for i in range(mj_model.nbody)]
-            raise TaskError(f"{where}: body {body!r} does not exist in the model; bodies are {names}")
-        return int(body_id)
-    moving = np.flatnonzero(mj_model.body_jntnum > 0)
-    return int(moving[0]) if moving.size else 0
 
 
 def _check_arguments(mj_model, horizon, control_bounds, cost, vectors, where: str, where_model: str) -> None:
@@ -352,6 +278,11 @@ def make_task(
     obstacle_prefixes: Sequence[str] | None = None,
     obstacle_margin: float = 0.0,
     cost: CostFn | None = None,
+    sites: Sequence[Mapping[str, Any]] | None = None,
+    bodies: Sequence[Mapping[str, Any]] | None = None,
+    joints: Sequence[Mapping[str, Any]] | None = None,
+    trace: Mapping[str, Sequence[str]] | None = None,
+    params: Mapping[str, Any] | None = None,
     planner_defaults: Mapping[str, Any] | None = None,
     mpc_defaults: Mapping[str, Any] | None = None,
     name: str | None = None,
@@ -366,19 +297,26 @@ def make_task(
     (e.g. a constant forward speed); the other actuators are the decision variables. (MuJoCo
     rejects a zero-width ctrlrange, so a fixed actuator is declared here, not in the MJCF.)
     Defaults: start at the model's ``qpos0`` at rest, targets and weights zero, bounds
-    infinite, ``control_bounds="reject"``. ``cost`` replaces the quadratic cost with a JAX
-    function of a ``Trajectory`` returning a scalar. Raises ``TaskError`` naming the field.
+    infinite, ``control_bounds="reject"``. ``sites``/``bodies``/``joints`` are named cost terms,
+    lists of dicts as in a task file's ``[[cost.site]]`` (``mjx_mppi.terms``). ``cost`` replaces
+    the whole cost with a JAX function ``cost(traj)`` or ``cost(traj, params)`` of a
+    ``Trajectory`` returning a scalar; ``trace`` (``{"sites": [...], "bodies": [...],
+    "sensors": [...]}``) names what else it reads, ``params`` its own run-time arrays.
+    Raises ``TaskError`` naming the field.
     """
     mj_model, where_model = _load_model(model, source)
     where = source
     _check_arguments(mj_model, horizon, control_bounds, cost, vectors, where, where_model)
-    controls = _controls(mj_model, fixed_controls, where)
+    controls = checks.controls(mj_model, fixed_controls, where)
     nq, nv, nu = mj_model.nq, mj_model.nv, controls["decision_actuators"].size
-    start_qpos = mj_model.qpos0.copy() if qpos0 is None else _vector(qpos0, nq, "qpos0", where, default=None)
-    start_qvel = _vector(qvel0, nv, "qvel0", where, default=0.0)
-    costs = _cost_vectors(vectors, nq, nv, nu, where)
-    bounds = _bounds(vectors, start_qpos, start_qvel, where)
-    body_id = _body_id(mj_model, body, where)
+    start_qpos = mj_model.qpos0.copy() if qpos0 is None else checks.vector(qpos0, nq, "qpos0", where, default=None)
+    start_qvel = checks.vector(qvel0, nv, "qvel0", where, default=0.0)
+    costs = checks.cost_vectors(vectors, nq, nv, nu, where)
+    bounds = checks.bounds(vectors, start_qpos, start_qvel, where)
+    body_id = checks.body_id(mj_model, body, where)
+    terms, term_params = cost_terms.parse_terms(mj_model, {"site": sites, "body": bodies, "joint": joints}, where)
+    builtin = {**costs, **term_params, **cost_terms.mocap_params(mj_model)}
+    task_params = {**builtin, **cost_terms.check_user_params(params, builtin, where)}
     mj_model, obstacles = _obstacles(mj_model, body, obstacle_geoms, obstacle_prefixes, obstacle_margin, where)
     return Task(
         name=name or (Path(where_model).stem if isinstance(model, (str, Path)) else "task"),
@@ -393,6 +331,9 @@ def make_task(
         body_id=body_id,
         obstacles=obstacles,
         custom_cost=cost,
+        terms=terms,
+        trace=cost_terms.make_trace(mj_model, terms, trace, where),
+        params=task_params,
         planner_defaults=check_defaults(planner_defaults or {}, "planner", where),
         mpc_defaults=check_defaults(mpc_defaults or {}, "mpc", where),
         source=where,

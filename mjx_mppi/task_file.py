@@ -10,11 +10,17 @@ Schema (every key optional unless marked; unknown keys are errors)::
     [cost]      qpos_target, qvel_target, qpos_weight, qvel_weight,
                 terminal_qpos_weight, terminal_qvel_weight  # length nq / nv
                 control_weight                              # length = number of decision actuators
+    [[cost.site]]   name = "fingertip", target = [x, y, z] | target_site | target_body | mocap,
+                    weight = w or [wx, wy, wz], terminal_weight     # also [[cost.body]]; several
+    [[cost.joint]]  name = "hinge", target (the joint's qpos), weight (per dof), terminal_weight,
+                    velocity_target, velocity_weight                # any joint type
+    [trace]     sites = [...], bodies = [...], sensors = [...]  # more for a custom cost to read
     [bounds]    qpos_lower, qpos_upper, qvel_lower, qvel_upper  (inf allowed)
                 controls = "reject" | "clip"
     [obstacles] geoms = [names], prefixes = [name prefixes], margin = 0.0
     [planner]   defaults for the planner (see ``mjx_mppi.config.PlannerConfig``)
-    [mpc]       defaults for the receding-horizon loop (see ``mjx_mppi.config.MpcConfig``)
+    [mpc]       defaults for the receding-horizon loop (see ``mjx_mppi.config.MpcConfig``);
+                goal = { site = "fingertip", tolerance = 0.02 } (or body = ..., or qpos = [indices])
 
 Every field is validated by ``mjx_mppi.task.make_task``, whose ``TaskError`` names the file.
 """
@@ -31,9 +37,11 @@ from mjx_mppi.config import check_defaults
 from mjx_mppi.task import BOUND_VECTORS, COST_VECTORS, CostFn, Task, make_task
 
 SCHEMA: dict[str | None, set[str]] = {
-    None: {"model", "horizon", "body", "fixed_controls", "start", "cost", "bounds", "obstacles", "planner", "mpc"},
+    None: {"model", "horizon", "body", "fixed_controls", "start", "cost", "bounds", "obstacles", "planner", "mpc",
+           "trace"},
     "start": {"qpos", "qvel"},
-    "cost": set(COST_VECTORS),
+    "cost": {*COST_VECTORS, "site", "body", "joint"},
+    "trace": {"sites", "bodies", "sensors"},
     "bounds": {*BOUND_VECTORS, "controls"},
     "obstacles": {"geoms", "prefixes", "margin"},
 }
@@ -86,8 +94,8 @@ def resolve_task_path(name_or_path: str | Path) -> Path:
 def load_task(name_or_path: str | Path, *, cost: CostFn | None = None) -> Task:
     """Load a task from a TOML file, or a bundled task by name (e.g. ``"double_integrator"``).
 
-    ``cost`` optionally replaces the file's quadratic cost with a JAX function of a
-    ``Trajectory`` returning a scalar.
+    ``cost`` optionally replaces the file's whole cost with a JAX function ``cost(traj)`` or
+    ``cost(traj, params)`` of a ``Trajectory`` returning a scalar.
     """
     path = resolve_task_path(name_or_path)
     try:
@@ -109,12 +117,16 @@ def load_task(name_or_path: str | Path, *, cost: CostFn | None = None) -> Task:
     for section in ("start", "cost", "bounds", "obstacles"):
         for key, value in raw.get(section, {}).items():
             arguments[_ARGUMENT.get((section, key), key)] = value
+    for key, argument in (("site", "sites"), ("body", "bodies"), ("joint", "joints")):
+        if key in arguments:
+            arguments[argument] = arguments.pop(key)
     return make_task(
         path.parent / raw["model"],
         horizon=raw["horizon"],
         body=raw.get("body"),
         fixed_controls=raw.get("fixed_controls"),
         cost=cost,
+        trace=raw.get("trace"),
         planner_defaults=planner,
         mpc_defaults=mpc,
         name=path.stem,
@@ -128,7 +140,7 @@ def _check_keys(raw: Mapping[str, Any], where: str) -> None:
     for key in raw:
         if key not in SCHEMA[None]:
             raise TaskError(f"{where}: unknown key {key!r}; allowed top-level keys are {sorted(SCHEMA[None])}")
-    for section in ("start", "cost", "bounds", "obstacles", "planner", "mpc", "fixed_controls"):
+    for section in ("start", "cost", "bounds", "obstacles", "planner", "mpc", "fixed_controls", "trace"):
         if section in raw and not isinstance(raw[section], dict):
             raise TaskError(f"{where}: [{section}] must be a table, got {raw[section]!r}")
     for section, allowed in SCHEMA.items():

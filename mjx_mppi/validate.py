@@ -7,6 +7,7 @@ fix is in the message (diffrax/equinox style). Nothing here imports JAX.
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -80,3 +81,13 @@ def vector(name: str, value: Any, length: int, error: type[ConfigError] = Hyperp
         shape = "not numeric" if array is None else f"shape {array.shape}"
         raise error(f"{name} must be a finite vector of {length} numbers, got {shape}; pass one value per coordinate")
     return array
+
+
+def accepts(fn: Any, count: int) -> bool:
+    """``fn`` can be called with ``count`` positional arguments (False where no signature can
+    be read, e.g. some builtins)."""
+    try:
+        inspect.signature(fn).bind(*([None] * count))
+    except (TypeError, ValueError):
+        return False
+    return True

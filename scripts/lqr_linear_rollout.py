@@ -56,13 +56,13 @@ def free_response(qp: LqrQp, state_dim: int, *, tol: float = 1e-6) -> np.ndarray
 
 
 def make_linear_rollout(task: Task, qp: LqrQp):
-    """The batched rollout ``(controls (N, T, nu), qpos0 (nq,), qvel0 (nv,)) -> Rollout`` of a
+    """The batched rollout ``(controls (N, T, nu), qpos0 (nq,), qvel0 (nv,), params) -> Rollout`` of a
     linear task, a drop-in for ``Planner(..., rollout=...)``.
 
     ``body_pos`` is NaN: body positions are not part of the linear model, and neither the cost
     nor feasibility reads them (the figure logs no samples). ``obstacle_distance`` is inf.
     """
-    if task.control_bounds != "reject" or task.obstacles is not None or task.custom_cost is not None:
+    if task.control_bounds != "reject" or task.obstacles is not None or not task.is_quadratic:
         raise ValueError(
             f"make_linear_rollout models the paper's LQR setting only: control_bounds='reject', no obstacles, "
             f"the quadratic task cost; {task!r} differs, so use the MJX rollout"
@@ -74,16 +74,17 @@ def make_linear_rollout(task: Task, qp: LqrQp):
     lower, upper = jnp.asarray(task.ctrl_lower, dtype), jnp.asarray(task.ctrl_upper, dtype)
     state_lower = jnp.asarray(qp.state_lower.reshape(T, nq + nv), dtype)
     state_upper = jnp.asarray(qp.state_upper.reshape(T, nq + nv), dtype)
-    cost_fn = jax.vmap(quadratic_cost(task))
+    cost_fn = jax.vmap(quadratic_cost, in_axes=(0, None))
+    defaults = {k: jnp.asarray(v, dtype) for k, v in task.params.items()}
 
-    def rollout(controls, qpos0, qvel0) -> Rollout:
+    def rollout(controls, qpos0, qvel0, params=None) -> Rollout:
         num = controls.shape[0]
         start = jnp.concatenate([qpos0, qvel0]).astype(dtype)
         states = (controls.reshape(num, T * nu) @ M.T + F @ start).reshape(num, T, nq + nv)
         qpos = jnp.concatenate([jnp.broadcast_to(start[:nq], (num, 1, nq)), states[..., :nq]], axis=1)
         qvel = jnp.concatenate([jnp.broadcast_to(start[nq:], (num, 1, nv)), states[..., nq:]], axis=1)
         body_pos = jnp.full((num, T + 1, 3), jnp.nan, dtype)
-        cost = cost_fn(Trajectory(qpos=qpos, qvel=qvel, controls=controls, body_pos=body_pos))
+        cost = cost_fn(Trajectory(qpos=qpos, qvel=qvel, controls=controls, body_pos=body_pos), defaults if params is None else params)
         finite = jnp.isfinite(states).all(axis=(1, 2)) & jnp.isfinite(cost)
         out_of_bounds = ((states < state_lower) | (states > state_upper)).any(axis=(1, 2))
         control_violation = ((controls < lower) | (controls > upper)).any(axis=(1, 2))

@@ -74,12 +74,16 @@ def check_plan_source(planner, result):
     again = planner.rollout(np.stack([result.final_mean] * 2), planner.task.qpos0, planner.task.qvel0)
     mean_cost, mean_feasible = float(again.cost[0]), bool(again.feasible[0])
     assert mean_cost == pytest.approx(result.final_mean_cost, rel=1e-6) and mean_feasible == result.final_mean_feasible
-    best_sample_cost = float(result.state.best_cost)
+    best_sample_cost = result.best_sample_cost
     assert best_sample_cost == pytest.approx(np.min(result.diagnostics.best_sample_cost), rel=1e-6)
     use_mean = choice == "mean" or (mean_feasible and mean_cost <= best_sample_cost)
     assert result.source == ("mean" if use_mean else "best_sample"), choice
     assert result.cost == pytest.approx(mean_cost if use_mean else best_sample_cost, rel=1e-6)
-    np.testing.assert_array_equal(result.controls, result.final_mean if use_mean else np.asarray(result.state.best_controls))
+    if use_mean:
+        np.testing.assert_array_equal(result.controls, result.final_mean)
+    else:  # the best sample seen: its own rollout has the reported cost
+        replay = planner.rollout(np.stack([result.controls] * 2))
+        assert float(replay.cost[0]) == pytest.approx(best_sample_cost, rel=1e-6) and bool(replay.feasible[0])
     if choice == "best":
         assert result.cost <= np.min(result.diagnostics.best_sample_cost) + 1e-5
 

@@ -59,7 +59,7 @@ def test_vmapped_equals_looped(di_task, di_rollout, random_controls):
     batched = di_rollout(random_controls[:5])
     single = jax.jit(make_single_rollout(di_task))
     for j in range(5):
-        one = single(random_controls[j], di_task.qpos0.astype(np.float32), di_task.qvel0.astype(np.float32))
+        one = single(random_controls[j], di_task.qpos0.astype(np.float32), di_task.qvel0.astype(np.float32), di_task.params)
         for a, b in zip(one, batched):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b)[j], rtol=1e-6, atol=1e-6)
 

@@ -40,15 +40,16 @@ def sample_controls(task, n: int, seed: int = 0):
 def scored_rollout(batched, task):
     """jit of ``controls (N, T, nu) -> (cost (N,), feasible (N,))`` from the task's start.
 
-    ``batched(controls, qpos0 (nq,), qvel0 (nv,))`` returns a ``mjx_mppi.Rollout`` (the MJX
-    rollout) or the pair itself (the floor).
+    ``batched(controls, qpos0 (nq,), qvel0 (nv,), params)`` returns a ``mjx_mppi.Rollout`` (the
+    MJX rollout) or the pair itself (the floor); ``params`` are the task's defaults.
     """
     dtype = jnp.result_type(float)
     qpos0, qvel0 = jnp.asarray(task.qpos0, dtype), jnp.asarray(task.qvel0, dtype)
+    params = {k: jnp.asarray(v, dtype) for k, v in task.params.items()}
 
     def scored(controls):
         """controls (N, T, nu) -> (cost (N,), feasible (N,))."""
-        out = batched(controls, qpos0, qvel0)
+        out = batched(controls, qpos0, qvel0, params)
         return (out.cost, out.feasible) if hasattr(out, "cost") else out
 
     return jax.jit(scored)

@@ -134,8 +134,9 @@ def dubins_floor(task):
         _, (qpos, qvel) = jax.lax.scan(step, qpos0, w, unroll=True)
         return qpos, qvel
 
-    def rollout(controls, qpos0, qvel0):
-        """controls (N, T, 1), qpos0 (3,), qvel0 (3,) -> (cost (N,), feasible (N,))."""
+    def rollout(controls, qpos0, qvel0, params=None):
+        """controls (N, T, 1), qpos0 (3,), qvel0 (3,) -> (cost (N,), feasible (N,)); the
+        task's default parameters are compiled in (``params`` is accepted and ignored)."""
         controls = controls.astype(dtype)
         qpos, qvel = jax.vmap(single, in_axes=(0, None, None))(controls, qpos0, qvel0)
         clearance = planar_clearance(discs, qpos[..., :2]).min(axis=1) if discs is not None else jnp.full(controls.shape[0], jnp.inf, dtype)
@@ -156,8 +157,9 @@ def double_integrator_floor(task):
     lo, hi = float(task.ctrl_lower[0]), float(task.ctrl_upper[0])
     dtype = jnp.result_type(float)
 
-    def rollout(controls, qpos0, qvel0):
-        """controls (N, T, 1), qpos0 (1,), qvel0 (1,) -> (cost (N,), feasible (N,))."""
+    def rollout(controls, qpos0, qvel0, params=None):
+        """controls (N, T, 1), qpos0 (1,), qvel0 (1,) -> (cost (N,), feasible (N,)); the
+        task's default parameters are compiled in (``params`` is accepted and ignored)."""
         controls = controls.astype(dtype)
         n = controls.shape[0]
         acc = gain * jnp.clip(controls[..., 0], lo, hi)  # (N, T); MuJoCo clamps ctrl to ctrlrange

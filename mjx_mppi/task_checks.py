@@ -1,0 +1,151 @@
+"""Validation of a task's vector fields, controls and tracked body (``make_task``'s helpers).
+
+Each function checks one group of ``make_task`` arguments against the model and raises
+``TaskError`` naming the task-file field (``FIELD_LABEL``) and the fix.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from mjx_mppi import validate
+from mjx_mppi.errors import TaskError
+
+COST_VECTORS = (
+    "qpos_target", "qvel_target", "qpos_weight", "qvel_weight",
+    "terminal_qpos_weight", "terminal_qvel_weight", "control_weight",
+)
+BOUND_VECTORS = ("qpos_lower", "qpos_upper", "qvel_lower", "qvel_upper")
+
+# The task-file name of each make_task argument, for error messages.
+FIELD_LABEL = {
+    "qpos0": "start.qpos", "qvel0": "start.qvel", "control_bounds": "bounds.controls",
+    "obstacle_geoms": "obstacles.geoms", "obstacle_prefixes": "obstacles.prefixes", "obstacle_margin": "obstacles.margin",
+    **{k: f"cost.{k}" for k in COST_VECTORS},
+    **{k: f"bounds.{k}" for k in BOUND_VECTORS},
+}
+
+
+def vector(
+    value: Any, length: int, field: str, where: str, *, default: float | None, allow_inf: bool = False
+) -> np.ndarray:
+    """A validated (length,) vector; a scalar is broadcast, None takes the default."""
+    label = FIELD_LABEL.get(field, field)
+    if value is None:
+        if default is None:
+            raise TaskError(f"{where}: {label} is required (a list of {length} numbers)")
+        return np.full(length, float(default))
+    array = validate.real_array(value)
+    if array is None:
+        raise TaskError(f"{where}: {label} must be a list of {length} numbers, got {value!r}")
+    if array.ndim == 0:
+        array = np.full(length, float(array))
+    if array.ndim != 1 or array.size != length:
+        raise TaskError(
+            f"{where}: {label} has length {array.size if array.ndim == 1 else array.shape}, "
+            f"expected {length} (one per coordinate); fix its length"
+        )
+    if np.isnan(array).any() or (not allow_inf and np.isinf(array).any()):
+        kind = "NaN or infinite" if not allow_inf else "NaN"
+        raise TaskError(f"{where}: {label} contains {kind} values {array.tolist()}; use finite numbers")
+    return array
+
+
+def names(value: Any, field: str, where: str) -> list[str]:
+    """A validated list of geom names (empty for None)."""
+    label = FIELD_LABEL[field]
+    if value is None:
+        return []
+    if isinstance(value, str) or not isinstance(value, Sequence) or not all(isinstance(v, str) for v in value):
+        raise TaskError(f"{where}: {label} must be a list of strings, got {value!r}")
+    return list(value)
+
+
+def controls(mj_model: mujoco.MjModel, fixed_controls, where: str) -> dict[str, Any]:
+    """Decision actuators, fixed controls and the decision ctrlrange (+-inf where unlimited)."""
+    limited = mj_model.actuator_ctrllimited.astype(bool)
+    lo, hi = mj_model.actuator_ctrlrange[:, 0].copy(), mj_model.actuator_ctrlrange[:, 1].copy()
+    lo[~limited], hi[~limited] = -np.inf, np.inf
+    ctrl_fixed = np.zeros(mj_model.nu)
+    fixed = np.zeros(mj_model.nu, bool)
+    if fixed_controls is not None and not isinstance(fixed_controls, Mapping):
+        raise TaskError(f"{where}: fixed_controls must map actuator names to values, got {fixed_controls!r}")
+    for actuator, value in (fixed_controls or {}).items():
+        index = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_ACTUATOR, actuator)
+        if index < 0:
+            names = [mj_model.actuator(i).name for i in range(mj_model.nu)]
+            raise TaskError(
+                f"{where}: fixed_controls.{actuator}: no actuator named {actuator!r}; actuators are {names}"
+            )
+        if not validate.is_number(value) or not math.isfinite(value):
+            raise TaskError(f"{where}: fixed_controls.{actuator} must be a finite number, got {value!r}")
+        if not lo[index] <= value <= hi[index]:
+            raise TaskError(
+                f"{where}: fixed_controls.{actuator} = {value} lies outside its ctrlrange "
+                f"[{lo[index]}, {hi[index]}]; pick a value inside or widen the ctrlrange"
+            )
+        fixed[index], ctrl_fixed[index] = True, float(value)
+    decision = np.flatnonzero(~fixed)
+    if decision.size == 0:
+        raise TaskError(
+            f"{where}: every actuator is listed in fixed_controls, so nothing is left to plan; "
+            "remove the actuators the planner should control from fixed_controls"
+        )
+    return dict(decision_actuators=decision, ctrl_fixed=ctrl_fixed, ctrl_lower=lo[decision], ctrl_upper=hi[decision])
+
+
+def cost_vectors(values: Mapping[str, Any], nq: int, nv: int, nu: int, where: str) -> dict[str, np.ndarray]:
+    """Targets and weights (default 0), weights checked >= 0."""
+    vectors = {}
+    for field in COST_VECTORS:
+        size = nu if field == "control_weight" else nq if "qpos" in field else nv
+        vectors[field] = vector(values.get(field), size, field, where, default=0.0)
+        if field.endswith("weight") and (vectors[field] < 0).any():
+            raise TaskError(
+                f"{where}: {FIELD_LABEL[field]} has negative entries {vectors[field].tolist()}; "
+                "cost weights must be >= 0"
+            )
+    return vectors
+
+
+def bounds(values: Mapping[str, Any], qpos0: np.ndarray, qvel0: np.ndarray, where: str) -> dict[str, np.ndarray]:
+    """State bounds (default unbounded), checked ordered and containing the start state."""
+    bounds = {}
+    for kind, start in (("qpos", qpos0), ("qvel", qvel0)):
+        lower = vector(values.get(f"{kind}_lower"), start.size, f"{kind}_lower", where, default=-math.inf, allow_inf=True)
+        upper = vector(values.get(f"{kind}_upper"), start.size, f"{kind}_upper", where, default=math.inf, allow_inf=True)
+        bad = np.flatnonzero(lower > upper)
+        if bad.size:
+            i = int(bad[0])
+            raise TaskError(
+                f"{where}: bounds.{kind}_lower[{i}] = {lower[i]} is greater than "
+                f"bounds.{kind}_upper[{i}] = {upper[i]}; swap or fix them"
+            )
+        outside = np.flatnonzero((start < lower) | (start > upper))
+        if outside.size:
+            i = int(outside[0])
+            raise TaskError(
+                f"{where}: start.{kind}[{i}] = {start[i]} lies outside the state bounds "
+                f"[{lower[i]}, {upper[i]}]; move the start state inside or widen bounds.{kind}_*"
+            )
+        bounds[f"{kind}_lower"], bounds[f"{kind}_upper"] = lower, upper
+    return bounds
+
+
+def body_id(mj_model: mujoco.MjModel, body: str | None, where: str) -> int:
+    """The tracked body: the named one, else the first body that a joint moves."""
+    if body is not None:
+        if not isinstance(body, str):
+            raise TaskError(f"{where}: body must be a body name (string), got {body!r}")
+        body_id = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_BODY, body)
+        if body_id < 0:
+            names = [mj_model.body(i).name for i in range(mj_model.nbody)]
+            raise TaskError(f"{where}: body {body!r} does not exist in the model; bodies are {names}")
+        return int(body_id)
+    moving = np.flatnonzero(mj_model.body_jntnum > 0)
+    return int(moving[0]) if moving.size else 0
