@@ -2,13 +2,23 @@
 against which obstacle geoms, and the scene the rollout steps.
 
 A task names its obstacle geoms and its robot body; ``resolve_obstacles`` checks them once, on
-the host, and returns an ``ObstacleSpec``; ``prepare_collision_model`` returns a copy of the
-scene with contacts off, so ``mjx.step`` runs no collision pass at all (constraints are off
-too: no contact could act). The signed distances themselves are computed in closed form by
-``mjx_mppi.distance`` (``make_min_distance``, ``make_pair_distances``) for the geom-type pairs
-in ``EXACT_PAIRS``; ``host_clearance`` measures the same distances on the host with C MuJoCo's
-``mj_geomDistance``. ``mjx_mppi.distance`` is the lower layer: it imports no module of the
-package, and this module imports it only to check that ``EXACT_PAIRS`` is its ``PAIR_TYPES``.
+the host, and returns an ``ObstacleSpec``; ``prepare_collision_model`` returns the copy of the
+scene that the rollout, the MJX plant and the C MuJoCo plant all step (``Task.mj_model``).
+
+Contacts in that copy: every robot-obstacle pair is excluded (contype/conaffinity bits), every
+other contact is kept as the MJCF defines it, so floors, pushed objects, joint limits and
+equality constraints act as they do in the original scene, and so do contacts between an
+obstacle and a non-robot object (a pushed box stops at a post). The robot never feels an
+obstacle's contact force, on purpose: a robot-obstacle penetration makes the sample infeasible
+by the exact distance anyway (its weight is zero, eq. weight_sample), so such a force could only
+push an infeasible rollout back out and make it look feasible afterwards, or distort the states
+after the penetration that no weight uses. Where the MJCF disables constraints, no contact could
+act, and contacts are switched off as well (no collision pass at all).
+
+The signed distances themselves are computed in closed form by ``mjx_mppi.distance``
+(``make_min_distance``, ``make_pair_distances``) for the geom-type pairs in ``EXACT_PAIRS`` and
+``CONSERVATIVE_PAIRS``; ``host_clearance`` measures the same distances on the host with
+C MuJoCo's ``mj_geomDistance``. ``mjx_mppi.distance`` is the lower layer.
 """
 
 from __future__ import annotations
@@ -27,20 +37,23 @@ from mjx_mppi.errors import TaskError
 
 _G = mujoco.mjtGeom
 
-EXACT_PAIRS = frozenset(
-    frozenset(pair)
-    for pair in [
-        (_G.mjGEOM_SPHERE, _G.mjGEOM_SPHERE),
-        (_G.mjGEOM_SPHERE, _G.mjGEOM_CAPSULE),
-        (_G.mjGEOM_CAPSULE, _G.mjGEOM_CAPSULE),
-        (_G.mjGEOM_PLANE, _G.mjGEOM_SPHERE),
-        (_G.mjGEOM_PLANE, _G.mjGEOM_CAPSULE),
-        (_G.mjGEOM_PLANE, _G.mjGEOM_ELLIPSOID),
-    ]
-)
-"""Unordered geom-type pairs with a closed-form signed distance (``mjx_mppi.distance``), equal to
-C MuJoCo's ``mj_geomDistance`` at every separation and penetration (tests/test_collision.py)."""
-assert distance.PAIR_TYPES == EXACT_PAIRS
+CONSERVATIVE_PAIRS = distance.CONSERVATIVE_PAIR_TYPES
+"""Unordered geom-type pairs (capsule-cylinder, cylinder-box, cylinder-cylinder) whose
+closed-form distance is a lower bound of the true signed distance: never larger than
+``mj_geomDistance``, so a penetrating state is never called feasible; equal to it when the geoms
+are apart (within 1e-6 m; cylinder-cylinder 99.7 % of poses, 6e-5 m at worst), deeper in some
+penetrations (tests/test_collision_box.py)."""
+
+EXACT_PAIRS = distance.PAIR_TYPES - CONSERVATIVE_PAIRS
+"""Unordered geom-type pairs with an exact closed-form signed distance: sphere, capsule, box vs
+sphere, capsule, box, plane; cylinder vs sphere and plane; ellipsoid vs plane. Equal to
+C MuJoCo's ``mj_geomDistance`` at every separation and penetration, except capsule-box in
+penetration, where MuJoCo's capsule-box routine reports a shallower depth and this one the true
+depth (tests/test_collision_box.py)."""
+
+# contype and conaffinity bits that may be in use: each needs two spare ones (robot, obstacle),
+# and bit 31 (the sign of the int32 field) is left alone.
+_MAX_CONTACT_BITS = 10
 
 
 class ObstacleSpec(NamedTuple):
@@ -78,18 +91,18 @@ def resolve_obstacles(
     ``obstacles.prefixes``, ``obstacles.margin``, ``body``, ``model``) when there are neither
     names nor prefixes, when the margin is not a finite number >= 0, when a name, prefix or
     body matches nothing, when a prefix is empty, when the robot has no collidable geom or one
-    of its geoms is also selected as an obstacle, when the model has constraints enabled
-    (contact forces would hide infeasible states; the MJCF must disable them), when an
-    obstacle is rigidly attached to the robot, or when a robot/obstacle type pair is not in
-    ``EXACT_PAIRS``. Explicit ``<pair>`` elements are accepted: ``prepare_collision_model``
-    switches contacts off, so they change no distance.
+    of its geoms is also selected as an obstacle, when an obstacle is rigidly attached to the
+    robot, when a robot/obstacle type pair is in neither ``EXACT_PAIRS`` nor
+    ``CONSERVATIVE_PAIRS``, or when ``prepare_collision_model`` could not exclude the
+    robot-obstacle contacts: an explicit ``<pair>`` of a robot and an obstacle geom in a scene
+    with constraints on, or more than 10 contype/conaffinity bits in use.
     """
     _check_fields(names, prefixes, margin)
     geom_names = [mj_model.geom(i).name for i in range(mj_model.ngeom)]
     selected_by = _select_obstacles(mj_model, names, prefixes, geom_names)
     robot = _robot_geoms(mj_model, body, selected_by, geom_names)
-    _check_constraints_off(mj_model)
     _check_obstacles_against_robot(mj_model, robot, selected_by, geom_names)
+    _check_contacts_can_be_excluded(mj_model, robot, selected_by, geom_names)
 
     obstacle_geoms = tuple(sorted(selected_by))
     return ObstacleSpec(
@@ -143,23 +156,43 @@ def _select_obstacles(
     return selected_by
 
 
-def _check_constraints_off(mj_model: mujoco.MjModel) -> None:
-    """``TaskError`` unless the model disables constraints (so no contact force can act)."""
-    if not mj_model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT:
+def _check_contacts_can_be_excluded(
+    mj_model: mujoco.MjModel, robot: list[int], obstacles: dict[int, str], geom_names: list[str]
+) -> None:
+    """``TaskError`` where ``prepare_collision_model`` cannot exclude every robot-obstacle
+    contact: an explicit ``<pair>`` of a robot and an obstacle geom (it bypasses the contype
+    filter) while constraints are on, or more contact bits in use than it can split."""
+    constraints_on = not mj_model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+    robot_set = set(robot)
+    for i in range(mj_model.npair) if constraints_on else ():
+        g1, g2 = int(mj_model.pair_geom1[i]), int(mj_model.pair_geom2[i])
+        if {g1, g2} & robot_set and {g1, g2} & set(obstacles):
+            raise TaskError(
+                f"model: the <pair> of geoms {_geom_label(g1, geom_names)} and {_geom_label(g2, geom_names)} "
+                "makes a robot-obstacle contact, whose force would push the robot out of an obstacle that the "
+                "task treats as a hard constraint (a penetrating sample is infeasible by distance); remove "
+                "that <pair> from the MJCF's <contact>"
+            )
+    used = _used_contact_bits(mj_model)
+    if len(used) > _MAX_CONTACT_BITS:
         raise TaskError(
-            "model: obstacles need a scene with constraints disabled; with them on, contact forces "
-            "would push the robot out of obstacles and hide infeasible states, and turning them off "
-            "here would silently drop joint limits and equality constraints. Add "
-            '<option><flag constraint="disable"/></option> to the MJCF (use state bounds instead of '
-            "joint limits)"
+            f"model: the geoms use {len(used)} distinct contype/conaffinity bits ({used}); excluding the "
+            f"robot-obstacle contacts needs two spare bits for each bit in use, so at most {_MAX_CONTACT_BITS} "
+            "may be; give the geoms fewer distinct contype/conaffinity bits"
         )
+
+
+def _used_contact_bits(mj_model: mujoco.MjModel) -> list[int]:
+    """The contype/conaffinity bits set on any geom, ascending."""
+    bits = np.bitwise_or.reduce((mj_model.geom_contype | mj_model.geom_conaffinity).astype(np.int64))
+    return [bit for bit in range(32) if int(bits) >> bit & 1]
 
 
 def _check_obstacles_against_robot(
     mj_model: mujoco.MjModel, robot: list[int], selected_by: dict[int, str], geom_names: list[str]
 ) -> None:
     """``TaskError`` if an obstacle is welded to the robot, or a robot x obstacle geom-type pair
-    is not in ``EXACT_PAIRS``; obstacles in id order, each against every robot geom."""
+    has no closed-form distance; obstacles in id order, each against every robot geom."""
     robot_body_name = mj_model.body(int(mj_model.geom_bodyid[robot[0]])).name
     weld = mj_model.body_weldid[mj_model.geom_bodyid]
     robot_welds = {int(weld[geom]) for geom in robot}
@@ -172,30 +205,50 @@ def _check_obstacles_against_robot(
             )
         for robot_geom in robot:
             pair = frozenset((_G(mj_model.geom_type[robot_geom]), _G(mj_model.geom_type[geom])))
-            if pair not in EXACT_PAIRS:
+            if pair not in distance.PAIR_TYPES:
                 raise TaskError(
                     f"{field}: robot geom {_geom_label(robot_geom, geom_names)} "
                     f"({_type_name(mj_model.geom_type[robot_geom])}) vs obstacle geom "
                     f"{_geom_label(geom, geom_names)} ({_type_name(mj_model.geom_type[geom])}) is not a pair "
-                    f"with an exact distance here: {_why_inexact(pair)}. Supported pairs: sphere or capsule vs "
-                    "sphere, capsule or plane, and ellipsoid vs plane; model the robot with spheres and "
-                    "capsules and the obstacles with capsules (a vertical capsule per pillar, a row of "
-                    "capsules for a wall), spheres or planes"
+                    f"with a closed-form distance here: {_why_unsupported(pair)}. Supported pairs: sphere, capsule, "
+                    "box or cylinder vs sphere, capsule, box, cylinder or plane, and ellipsoid vs plane; model "
+                    "the robot and the obstacles with these primitives"
                 )
 
 
 def prepare_collision_model(mj_model: mujoco.MjModel, spec: ObstacleSpec) -> mujoco.MjModel:
-    """A copy of ``mj_model`` for rolling out a task with obstacles: contacts switched off.
+    """A copy of ``mj_model`` for rolling out a task with obstacles: every robot-obstacle contact
+    excluded, every other contact kept (module docstring: why the robot must not feel an
+    obstacle's force); with constraints disabled in the MJCF, contacts switched off altogether.
 
-    Geometry and dynamics are kept. Constraints are off (checked by ``resolve_obstacles``), so
-    a contact could never act; with contacts off too, ``mjx.step`` runs no collision detection
-    at all, and ``distance.make_min_distance`` computes the robot x obstacle distances in
-    closed form from the body poses instead (docs/BENCHMARKS.md, "Measurements behind design
-    choices"). C MuJoCo's ``mj_geomDistance`` ignores the flag, so host code can still measure
-    distances on this model.
+    Geometry and dynamics are kept. The exclusion is in the contype/conaffinity bits, which C
+    MuJoCo and MJX both filter by: each bit b in use gets two spare bits, b_robot and
+    b_obstacle; a robot geom's contype bit b moves to b_robot, an obstacle's to b_obstacle; a
+    geom of neither keeps its contype and accepts (conaffinity) b_robot and b_obstacle where it
+    accepted b; a robot geom accepts b and b_robot where it accepted b, an obstacle b and
+    b_obstacle. Every pair then collides exactly as before except robot-obstacle pairs, which
+    never do; so MJX builds no contact for them (and needs no collision function for their
+    types). ``resolve_obstacles`` has checked that no explicit ``<pair>`` bypasses this and that
+    the spare bits exist. ``distance.make_min_distance`` computes the robot x obstacle distances
+    in closed form from the body poses; C MuJoCo's ``mj_geomDistance`` ignores the filter, so
+    host code can still measure distances on this model.
     """
     model = copy.deepcopy(mj_model)
-    model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    contype, conaffinity = model.geom_contype.astype(np.int64), model.geom_conaffinity.astype(np.int64)
+    robot = np.isin(np.arange(model.ngeom), spec.robot_geoms)
+    obstacle = np.isin(np.arange(model.ngeom), spec.obstacle_geoms)
+    used = _used_contact_bits(model)
+    spare = iter(sorted(set(range(31)) - set(used)))
+    new_contype = np.where(robot | obstacle, 0, contype)
+    new_conaffinity = conaffinity.copy()
+    for bit in used:
+        robot_bit, obstacle_bit = 1 << next(spare), 1 << next(spare)
+        gives, accepts = (contype >> bit & 1).astype(bool), (conaffinity >> bit & 1).astype(bool)
+        new_contype |= np.where(gives & robot, robot_bit, 0) | np.where(gives & obstacle, obstacle_bit, 0)
+        new_conaffinity |= np.where(accepts & ~obstacle, robot_bit, 0) | np.where(accepts & ~robot, obstacle_bit, 0)
+    model.geom_contype[:], model.geom_conaffinity[:] = new_contype, new_conaffinity
+    if model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT:
+        model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
     return model
 
 
@@ -246,10 +299,12 @@ def _robot_geoms(
     return robot
 
 
-def _why_inexact(pair: frozenset) -> str:
-    """Why a geom-type pair outside ``EXACT_PAIRS`` is not supported, for the error message."""
-    if pair & {_G.mjGEOM_BOX, _G.mjGEOM_MESH, _G.mjGEOM_CYLINDER, _G.mjGEOM_ELLIPSOID}:
-        return "distances to boxes, cylinders, meshes and ellipsoids (except ellipsoid-plane) need an iterative convex search, which MJX gets wrong when the geoms are apart (errors of centimetres to 1 m) and which is slow"
+def _why_unsupported(pair: frozenset) -> str:
+    """Why a geom-type pair outside ``distance.PAIR_TYPES`` is not supported, for the error message."""
+    if pair & {_G.mjGEOM_MESH, _G.mjGEOM_HFIELD, _G.mjGEOM_SDF}:
+        return "meshes, height fields and SDF geoms need an iterative convex search, which MJX gets wrong when the geoms are apart (errors of centimetres to 1 m) and which is slow"
+    if _G.mjGEOM_ELLIPSOID in pair:
+        return "ellipsoids have a closed-form distance only to planes"
     return "it has no closed-form distance"
 
 

@@ -3,11 +3,16 @@
 ``make_min_distance(mj_model, spec)`` returns a traceable function that computes the smallest
 robot x obstacle signed distance from the body poses in an ``mjx.Data``, for an
 ``ObstacleSpec`` from ``collision.resolve_obstacles``: closed-form distances for the geom-type
-pairs in ``PAIR_TYPES`` (sphere, capsule, plane, ellipsoid-plane), the same numbers
-C MuJoCo's ``mj_geomDistance`` reports (tests/test_collision.py: within 5e-5 m in float32,
-penetrations and parallel capsules included). This module replaces MJX's own collision pass,
-which collides every candidate pair with full contact frames and poses every geom, where the
-rollout only needs one number per state (docs/BENCHMARKS.md, "Measurements behind design
+pairs in ``PAIR_TYPES``. Exact (the numbers C MuJoCo's ``mj_geomDistance`` reports, within
+5e-5 m in float32, penetrations and parallel capsules included): sphere, capsule and box
+against sphere, capsule, box and plane; cylinder against sphere and plane; ellipsoid against
+plane (capsule-box in penetration: the true depth, where MuJoCo's is shallower). Conservative,
+``CONSERVATIVE_PAIR_TYPES`` (never larger than the true signed distance, equal to it when the
+geoms are apart): capsule-cylinder, cylinder-box, cylinder-cylinder. Box and cylinder pairs are
+in ``mjx_mppi.distance_box``, with the bounds (tests/test_collision.py,
+tests/test_collision_box.py). This module replaces MJX's own collision pass for robot-obstacle
+pairs, which collides every candidate pair with full contact frames and poses every geom, where
+the rollout only needs one number per state (docs/BENCHMARKS.md, "Measurements behind design
 choices"). Geoms of static bodies (welded to the world, not mocap) are posed once on the host;
 only the moving geoms are posed per state, from their body's pose.
 
@@ -27,9 +32,8 @@ which is neither state: there every state needs its own pass.) In a rollout's sc
     last = min_distance(mjx.kinematics(model, final))
     dist = jnp.concatenate([dist[1:], last[None]])         # (T,): states 1..T
 
-This module is the lower layer: it imports no other module of the package and takes any
-``GeomPairs`` (``collision.ObstacleSpec`` is one); ``collision`` checks at import that its
-``EXACT_PAIRS`` are ``PAIR_TYPES``.
+This module is the lower layer: it imports only ``distance_box`` (a leaf of the package, pure
+geometry) and takes any ``GeomPairs`` (``collision.ObstacleSpec`` is one).
 """
 
 from __future__ import annotations
@@ -42,6 +46,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from mujoco import mjx
+
+from mjx_mppi import distance_box
 
 _G = mujoco.mjtGeom
 
@@ -69,8 +75,8 @@ def make_pair_distances(mj_model: mujoco.MjModel, spec: GeomPairs) -> Callable[[
     kinematics does. Geoms of static bodies (welded to the world, not mocap) are constants,
     posed once here on the host with C MuJoCo's kinematics; sizes come from ``mj_model``.
     Closed form for every pair in ``PAIR_TYPES``: the distance C MuJoCo's
-    ``mj_geomDistance`` reports (tests/test_collision.py). Traceable, no host sync; vmap it
-    for a batch.
+    ``mj_geomDistance`` reports, or a lower bound of it for ``CONSERVATIVE_PAIR_TYPES``
+    (module docstring). Traceable, no host sync; vmap it for a batch.
     """
     dtype = jnp.result_type(float)
 
@@ -146,7 +152,7 @@ def _pose(frame: tuple, d: mjx.Data) -> tuple[jax.Array, jax.Array]:
 # Each function takes two batches of geoms of fixed kinds (pos (k, 3), mat (k, 3, 3) row-major as
 # MJX stores geom_xmat, size (k, 3)) and returns (k,) signed distances. Sphere: radius size[0].
 # Capsule: radius size[0], half-length size[1] along the local z axis. Plane: infinite, normal
-# along local z. Ellipsoid: semi-axes size[0:3].
+# along local z. Ellipsoid: semi-axes size[0:3]. Box, cylinder: see distance_box.
 
 
 class _Geom(NamedTuple):
@@ -248,6 +254,18 @@ def _plane_ellipsoid(a: _Geom, b: _Geom):
     return _plane_height(a, b.pos) - _norm(local_normal * b.size)
 
 
+def _plane_box(a: _Geom, b: _Geom):
+    """(k,) signed distances between planes a and boxes b (the lowest corner's height)."""
+    local_normal = jnp.einsum("kji,kj->ki", b.mat, _axis(a))[:, None]
+    return _plane_height(a, b.pos) - distance_box.box_half_width(b.size, local_normal)[:, 0]
+
+
+def _plane_cylinder(a: _Geom, b: _Geom):
+    """(k,) signed distances between planes a and cylinders b (the lowest rim point's height)."""
+    local_normal = jnp.einsum("kji,kj->ki", b.mat, _axis(a))[:, None]
+    return _plane_height(a, b.pos) - distance_box.cylinder_half_width(b.size, local_normal)[:, 0]
+
+
 _DISTANCE = {
     (_G.mjGEOM_SPHERE, _G.mjGEOM_SPHERE): _sphere_sphere,
     (_G.mjGEOM_SPHERE, _G.mjGEOM_CAPSULE): _sphere_capsule,
@@ -255,11 +273,29 @@ _DISTANCE = {
     (_G.mjGEOM_PLANE, _G.mjGEOM_SPHERE): _plane_sphere,
     (_G.mjGEOM_PLANE, _G.mjGEOM_CAPSULE): _plane_capsule,
     (_G.mjGEOM_PLANE, _G.mjGEOM_ELLIPSOID): _plane_ellipsoid,
+    (_G.mjGEOM_PLANE, _G.mjGEOM_BOX): _plane_box,
+    (_G.mjGEOM_PLANE, _G.mjGEOM_CYLINDER): _plane_cylinder,
+    (_G.mjGEOM_SPHERE, _G.mjGEOM_BOX): distance_box.sphere_box,
+    (_G.mjGEOM_CAPSULE, _G.mjGEOM_BOX): distance_box.capsule_box,
+    (_G.mjGEOM_BOX, _G.mjGEOM_BOX): distance_box.box_box,
+    (_G.mjGEOM_SPHERE, _G.mjGEOM_CYLINDER): distance_box.sphere_cylinder,
+    (_G.mjGEOM_CAPSULE, _G.mjGEOM_CYLINDER): distance_box.capsule_cylinder,
+    (_G.mjGEOM_CYLINDER, _G.mjGEOM_BOX): distance_box.cylinder_box,
+    (_G.mjGEOM_CYLINDER, _G.mjGEOM_CYLINDER): distance_box.cylinder_cylinder,
 }
 
 PAIR_TYPES = frozenset(frozenset(kinds) for kinds in _DISTANCE)
-"""Unordered geom-type pairs with a closed-form signed distance here (``collision.EXACT_PAIRS``
-must equal it)."""
+"""Unordered geom-type pairs with a closed-form signed distance here."""
+
+CONSERVATIVE_PAIR_TYPES = frozenset(
+    frozenset(kinds)
+    for kinds in [
+        (_G.mjGEOM_CAPSULE, _G.mjGEOM_CYLINDER),
+        (_G.mjGEOM_CYLINDER, _G.mjGEOM_BOX),
+        (_G.mjGEOM_CYLINDER, _G.mjGEOM_CYLINDER),
+    ]
+)
+"""The pairs of ``PAIR_TYPES`` whose distance is a lower bound (``distance_box``), not exact."""
 
 
 def _grouped(spec: GeomPairs):

@@ -195,7 +195,8 @@ def test_arm_distances_match_c_mujoco_through_every_filter():
     assert (expected < 0).any() and (expected > 0.5).any()
 
 
-# Every pair type of EXACT_PAIRS, with geoms offset and rotated inside their bodies, obstacles
+# The sphere, capsule, plane and ellipsoid pairs of EXACT_PAIRS (boxes and cylinders:
+# tests/test_collision_box.py), with geoms offset and rotated inside their bodies, obstacles
 # on the world (static), on a moving body and on a mocap body, capsules at every relative angle
 # (parallel ones included) and penetrations as deep as the geoms.
 EVERY_PAIR = """
@@ -309,19 +310,43 @@ def test_body_without_collidable_geoms_is_rejected():
         collision.resolve_obstacles(m, "ghost", ["post"], [])
 
 
+MESH_ASSET = '<asset><mesh name="tetra" vertex="0 0 0 0.2 0 0 0 0.2 0 0 0 0.2"/></asset><worldbody>'
+
+
 @pytest.mark.parametrize(
-    "obstacle_type, pair", [("box", "capsule) vs obstacle geom 'crate' (box)"), ("cylinder", "(cylinder)")]
+    "obstacle_type, pair, why",
+    [("ellipsoid", "capsule) vs obstacle geom 'crate' (ellipsoid)", "only to planes"),
+     ("mesh", "capsule) vs obstacle geom 'crate' (mesh)", "iterative convex search")],
 )
-def test_inexact_pairs_are_rejected_with_the_pair_and_the_fix(obstacle_type, pair):
+def test_pairs_without_a_closed_form_are_rejected_with_the_pair_and_the_fix(obstacle_type, pair, why):
+    xml = ARM.format(world_extra="crate", world_extra_type=obstacle_type)
+    if obstacle_type == "mesh":
+        xml = xml.replace("<worldbody>", MESH_ASSET).replace('type="mesh" size="0.2 0.2 0.2"', 'type="mesh" mesh="tetra"')
     with pytest.raises(TaskError) as error:
-        collision.resolve_obstacles(arm_model(world_extra_type=obstacle_type), "arm", ["crate"], [])
+        collision.resolve_obstacles(mujoco.MjModel.from_xml_string(xml), "arm", ["crate"], [])
     message = str(error.value)
-    assert message.startswith("obstacles.geoms:") and pair in message and "capsules" in message
+    assert message.startswith("obstacles.geoms:") and pair in message and why in message
+    assert "box or cylinder vs sphere, capsule, box, cylinder or plane" in message and "\n" not in message
 
 
-def test_scenes_whose_contacts_would_act_are_rejected():
-    with pytest.raises(TaskError, match=r'^model: .*constraint="disable"'):
-        collision.resolve_obstacles(arm_model(flags=""), "arm", ["post_a"], [])
+def test_a_robot_obstacle_pair_element_is_rejected_where_constraints_act():
+    """An explicit <pair> bypasses the contype filter that excludes robot-obstacle contacts: with
+    constraints on its force would act, so it is refused with the fix; with constraints off it
+    is harmless (test_explicit_contact_pairs_change_no_distance)."""
+    xml = ARM.format(world_extra="crate", world_extra_type="sphere").replace("<contact>", '<contact><pair geom1="link" geom2="post_a"/>')
+    with pytest.raises(TaskError, match=r"^model: the <pair> of geoms 'post_a' and 'link' .*remove that <pair>") as error:
+        collision.resolve_obstacles(mujoco.MjModel.from_xml_string(xml.replace('<flag constraint="disable"/>', "")), "arm", ["post_a"], [])
+    assert "\n" not in str(error.value)
+    collision.resolve_obstacles(mujoco.MjModel.from_xml_string(xml), "arm", ["post_a"], [])
+
+
+def test_too_many_contact_bits_to_split_are_rejected():
+    m = arm_model(flags="")
+    m.geom_conaffinity[geom_id(m, "ground")] = (1 << 11) - 1
+    with pytest.raises(TaskError, match=r"^model: the geoms use 11 distinct contype/conaffinity bits"):
+        collision.resolve_obstacles(m, "arm", ["post_a"], [])
+    m.geom_conaffinity[geom_id(m, "ground")] = (1 << 10) - 1
+    collision.resolve_obstacles(m, "arm", ["post_a"], [])
 
 
 def test_explicit_contact_pairs_change_no_distance():
