@@ -41,8 +41,8 @@ CONSERVATIVE_PAIRS = distance.CONSERVATIVE_PAIR_TYPES
 """Unordered geom-type pairs (capsule-cylinder, cylinder-box, cylinder-cylinder) whose
 closed-form distance is a lower bound of the true signed distance: never larger than
 ``mj_geomDistance``, so a penetrating state is never called feasible; equal to it when the geoms
-are apart (within 1e-6 m; cylinder-cylinder 99.7 % of poses, 6e-5 m at worst), deeper in some
-penetrations (tests/test_collision_box.py)."""
+are apart (within 1.1e-5 m in float32, 99 % within 1e-5 m), deeper in some
+penetrations (docs/obstacles.md, tests/test_collision_box.py)."""
 
 EXACT_PAIRS = distance.PAIR_TYPES - CONSERVATIVE_PAIRS
 """Unordered geom-type pairs with an exact closed-form signed distance: sphere, capsule, box vs

@@ -13,17 +13,28 @@ distance is the minimum of a convex piecewise quadratic, solved piece by piece
 the complete axis set (face normals and edge cross products), which gives minus the
 penetration depth exactly.
 
-Conservative (a lower bound, never larger than the true signed distance): ``capsule_cylinder``
-and ``cylinder_box``. Both rest on one inequality: for any unit direction u, the gap between the
-two geoms' projections onto u, ``|u . (c_b - c_a)| - h_a(u) - h_b(u)`` with ``h`` the support
-half-width, is at most their signed distance (a separating axis when apart; an overlap along u is
-at least the penetration depth). The bound is the largest gap over candidate directions: the box
-faces, the cylinder axis, their cross products, and the cylinder's outward normal at the point of
-a segment (the capsule's core, or each box edge) deepest in it, found by bisection on the
-derivative of the cylinder's convex signed distance along the segment. When the geoms are apart
-this candidate set contains the true separating direction, so the bound is exact up to the
-bisection (2^-24 of the segment); in penetration it can be deeper than the true depth
-(tests/test_collision_box.py measures both against ``mj_geomDistance``).
+Conservative (a lower bound, never larger than the true signed distance, so never larger than
+``mj_geomDistance`` and never "feasible" when penetrating): ``capsule_cylinder``,
+``cylinder_box``, ``cylinder_cylinder``. They rest on one inequality: for any unit direction u,
+the gap between the two geoms' projections onto u, ``|u . (c_b - c_a)| - h_a(u) - h_b(u)`` with
+``h`` the support half-width, is at most their signed distance (a separating axis when apart;
+when they overlap, the overlap along u is at least the penetration depth). The bound is the
+largest gap over candidate directions, raised by a compass search on the unit sphere
+(``_largest_gap``); each direction tried is a valid bound, so the search cannot break it.
+Candidates: the box faces, the cylinder axes and cross products, the radial directions of the
+segments' end points, and the cylinder's outward normal at the point of a segment (the
+capsule's core, a box edge, the other cylinder's axis) deepest in it, found by bisection on the
+derivative of the cylinder's convex signed distance along the segment. For capsule-cylinder and
+cylinder-box the candidates contain the separating direction whenever the geoms are apart (a
+closest point lies on a box face, whose normal is a candidate, or on a segment), so there the
+bound is exact up to the bisection (2^-16 of the segment). Measured in float32 over 600 random
+poses against ``mj_geomDistance`` (tests/test_collision_box.py): apart, within 2e-6 m
+(capsule-cylinder), 1.1e-5 m (cylinder-box), 3.5e-6 m (cylinder-cylinder; asserted for all
+three: 99 % within 1e-5 m, every pose within 1e-3 m); in penetration the median depth is exact
+(< 1e-6 m) and the deepest overestimate seen is 9 mm. Cost on a 2-core CPU, per pair and state:
+sphere-box and sphere-cylinder 0.05 us, capsule-box 1.3 us, capsule-cylinder 6 us, box-box
+14 us, cylinder-cylinder 18 us, cylinder-box 42 us (an MJX Dubins step is about 1.6 us per
+sample).
 
 This module is the lowest geometric layer: it imports no module of the package.
 """
@@ -35,8 +46,8 @@ import jax.numpy as jnp
 import numpy as np
 
 _TINY = 1e-12
-_BISECTIONS = 24
-_SEARCH_STEPS = 24
+_BISECTIONS = 16
+_SEARCH_STEPS = 16
 
 # The 12 edges of the box [-1, 1]^3: start corner (12, 3) and direction (12, 3), scaled by the
 # half-sizes. Edge along axis i: that coordinate runs from -1 to 1, the other two take every sign.
@@ -96,6 +107,19 @@ def _cylinder_sdf(size, q):
     return out + jnp.minimum(jnp.max(w, axis=-1), 0.0), normal
 
 
+# An optimal sorting network for 6 values (12 compare-exchanges; sorts every 0/1 input, hence
+# every input): on a CPU far cheaper than a batched sort of many short rows.
+_SORT6 = ((0, 5), (1, 3), (2, 4), (1, 2), (3, 4), (0, 3), (2, 5), (0, 1), (2, 3), (4, 5), (1, 2), (3, 4))
+
+
+def _sorted6(x):
+    """(..., 6) -> the same values in ascending order along the last axis."""
+    v = [x[..., i] for i in range(6)]
+    for i, j in _SORT6:
+        v[i], v[j] = jnp.minimum(v[i], v[j]), jnp.maximum(v[i], v[j])
+    return jnp.stack(v, axis=-1)
+
+
 def _segment_box_gap(p0, d, half_sizes):
     """(k,) exact distances from segments p0 + t d, t in [0, 1] (box-local, (k, 3) each), to
     boxes |x_i| <= half_sizes_i (k, 3); 0 where they meet.
@@ -110,8 +134,8 @@ def _segment_box_gap(p0, d, half_sizes):
     safe_d = jnp.where(moving, d, 1.0)
     knots = jnp.where(jnp.concatenate([moving, moving], -1),
                       jnp.concatenate([(h - p0) / safe_d, (-h - p0) / safe_d], -1), 0.0)
-    ends = jnp.broadcast_to(jnp.array([0.0, 1.0], p0.dtype), p0.shape[:-1] + (2,))
-    knots = jnp.sort(jnp.clip(jnp.concatenate([ends, knots], -1), 0.0, 1.0), axis=-1)  # (k, 8)
+    zeros = jnp.zeros(p0.shape[:-1] + (1,), p0.dtype)
+    knots = jnp.concatenate([zeros, _sorted6(jnp.clip(knots, 0.0, 1.0)), zeros + 1.0], -1)  # (k, 8)
     lo, hi = knots[..., :-1], knots[..., 1:]
     x_mid = p0[..., None, :] + (0.5 * (lo + hi))[..., None] * d[..., None, :]  # (k, 7, 3)
     above, below = x_mid > h[..., None, :], x_mid < -h[..., None, :]
@@ -174,22 +198,30 @@ def _edges(g, frame):
 def _edges_to_box(edges_of, box):
     """(k,) smallest exact distance from the 12 edges of boxes ``edges_of`` to boxes ``box``."""
     p0, d = _edges(edges_of, box)
-    k = p0.shape[0]
-    h = jnp.repeat(box.size, 12, axis=0)
-    return jnp.min(_segment_box_gap(p0.reshape(-1, 3), d.reshape(-1, 3), h).reshape(k, 12), axis=-1)
+    return jnp.min(_segment_box_gap(p0, d, box.size[:, None]), axis=-1)
+
+
+def _corners_to_box(corners_of, box):
+    """(k,) smallest distance from the 8 corners of boxes ``corners_of`` to boxes ``box``."""
+    start, direction = _edges(corners_of, box)
+    corners = jnp.concatenate([start[:, :4], start[:, :4] + direction[:, :4]], axis=1)  # the x edges' ends
+    excess = jnp.maximum(jnp.abs(corners) - box.size[:, None], 0.0)
+    return jnp.min(jnp.sqrt(jnp.sum(excess * excess, -1)), axis=-1)
 
 
 def box_box(a, b):
-    """(k,) exact signed distances between boxes a and b: the smallest edge-box distance when
-    apart (a closest pair always lies on an edge of one box), minus the separating-axis overlap
-    over the 15 axes (3 + 3 face normals, 9 edge cross products) when they overlap."""
+    """(k,) exact signed distances between boxes a and b: when apart, the smaller of the
+    distances from b's 12 edges to a and from a's 8 corners to b (a closest pair always has a
+    point on an edge of b or a corner of a, or an equally close one that does); when they
+    overlap, minus the separating-axis overlap over the 15 axes (3 + 3 face normals, 9 edge
+    cross products), which is the penetration depth."""
     axes_b = _rotate_to_local(a, jnp.swapaxes(b.mat, 1, 2))  # (k, 3, 3), rows = b's axes in a's frame
     eye = jnp.broadcast_to(jnp.eye(3, dtype=axes_b.dtype), axes_b.shape)
     cross = jnp.cross(eye[:, :, None], axes_b[:, None, :]).reshape(-1, 9, 3)
     u, ok = _unit(jnp.concatenate([eye, axes_b, cross], axis=1))  # (k, 15, 3) in a's frame
     widths = box_half_width(a.size, u) + box_half_width(b.size, jnp.einsum("kni,kji->knj", u, axes_b))
     overlap = _best_gap(_to_local(a, b.pos), u, ok, widths)
-    gap = jnp.minimum(_edges_to_box(a, b), _edges_to_box(b, a))
+    gap = jnp.minimum(_edges_to_box(b, a), _corners_to_box(a, b))
     return jnp.where(overlap > 0, gap, overlap)
 
 
