@@ -11,9 +11,10 @@ equality constraints act as they do in the original scene, and so do contacts be
 obstacle and a non-robot object (a pushed box stops at a post). The robot never feels an
 obstacle's contact force, on purpose: a robot-obstacle penetration makes the sample infeasible
 by the exact distance anyway (its weight is zero, eq. weight_sample), so such a force could only
-push an infeasible rollout back out and make it look feasible afterwards, or distort the states
-after the penetration that no weight uses. Where the MJCF disables constraints, no contact could
-act, and contacts are switched off as well (no collision pass at all).
+change the states after it, in a sample no weight uses; with a geom margin in the MJCF it would
+even push feasible samples before they touch. Excluding it also spares MJX those contacts
+(slow for cylinders, missing for cylinder-box). Where the MJCF disables constraints, no contact
+could act, and contacts are switched off as well (no collision pass at all).
 
 The signed distances themselves are computed in closed form by ``mjx_mppi.distance``
 (``make_min_distance``, ``make_pair_distances``) for the geom-type pairs in ``EXACT_PAIRS`` and

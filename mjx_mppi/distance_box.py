@@ -121,8 +121,8 @@ def _sorted6(x):
 
 
 def _segment_box_gap(p0, d, half_sizes):
-    """(k,) exact distances from segments p0 + t d, t in [0, 1] (box-local, (k, 3) each), to
-    boxes |x_i| <= half_sizes_i (k, 3); 0 where they meet.
+    """(...,) exact distances from segments p0 + t d, t in [0, 1] (box-local, (..., 3) each), to
+    boxes |x_i| <= half_sizes_i (broadcast against them); 0 where they meet.
 
     The squared distance along the segment is a convex piecewise quadratic in t, with knots
     where a coordinate crosses a face (at most 6). On each of the 7 pieces the minimiser of its

@@ -141,7 +141,7 @@ def test_mjx_steps_the_scene_as_c_mujoco_does(scene, mjx_rollout):
     np.testing.assert_allclose(qpos, c_rollout(prepared), atol=1e-5, rtol=0)
 
 
-def test_a_task_on_the_scene_loads_with_contacts_on_and_steps_the_prepared_model(scene):
+def test_a_task_on_the_scene_loads_with_contacts_on_and_its_model_is_the_prepared_one(scene):
     """The rollout, the MJX plant and the C MuJoCo plant all step ``task.mj_model``."""
     m, _, prepared = scene
     task = make_task(m, horizon=5, body="robot", obstacle_geoms=OBSTACLES)
