@@ -274,7 +274,8 @@ def _largest_gap(gap, candidates):
         u, value, step, other = state
         t1 = _unit(jnp.cross(u, other))[0]
         t2 = jnp.cross(u, t1)
-        trial = _unit(u[:, None] + step[:, None, None] * jnp.stack([t1, -t1, t2, -t2, t1 + t2, t1 - t2, t2 - t1, -t1 - t2], axis=1))[0]
+        moves = jnp.stack([t1, -t1, t2, -t2, t1 + t2, t1 - t2, t2 - t1, -t1 - t2], axis=1)  # 8 compass points
+        trial = _unit(u[:, None] + step[:, None, None] * moves)[0]
         trial_gaps = gap(trial)
         better = jnp.max(trial_gaps, -1) > value
         moved = jnp.take_along_axis(trial, jnp.argmax(trial_gaps, -1)[:, None, None], axis=1)[:, 0]
@@ -313,7 +314,8 @@ def cylinder_box(a, b):
         return (jnp.abs(jnp.einsum("kni,ki->kn", u, centre)) - cylinder_half_width(a.size, u)
                 - box_half_width(b.size, jnp.einsum("kni,kji->knj", u, axes_b)))
 
-    return _largest_gap(gap, jnp.concatenate([_deepest_normal(a.size, p0, d), axes_b, _cylinder_candidates(p0, d)], axis=1))
+    candidates = [_deepest_normal(a.size, p0, d), axes_b, _cylinder_candidates(p0, d)]
+    return _largest_gap(gap, jnp.concatenate(candidates, axis=1))
 
 
 def cylinder_cylinder(a, b):

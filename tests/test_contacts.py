@@ -6,13 +6,11 @@ marks it infeasible instead), and MJX steps the scene as C MuJoCo does."""
 import itertools
 
 import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from mujoco import mjx
-
-from mjx_mppi import collision, distance
+from mjx_mppi import collision
+from mjx_mppi.rollout import COLLISION, make_rollout
 from mjx_mppi.task import make_task
 
 # Constraints on (the default). The robot, a box hull on slide joints 0.3 m up, is driven at
@@ -69,21 +67,12 @@ def scene():
 
 @pytest.fixture(scope="module")
 def mjx_rollout(scene):
-    """(qpos (STEPS, nq) of states 1..STEPS, min robot-obstacle distance (STEPS,) of states
-    0..STEPS-1) from MJX on the prepared model: one compiled program."""
-    _, spec, prepared = scene
-    model = mjx.put_model(prepared)
-    min_distance = distance.make_min_distance(prepared, spec)
-
-    def rollout(qvel0):
-        def step(data, _):
-            data = mjx.step(model, data.replace(ctrl=jnp.asarray(CTRL)))
-            return data, (data.qpos, min_distance(data))
-
-        return jax.lax.scan(step, mjx.make_data(model).replace(qvel=qvel0), None, length=STEPS)[1]
-
-    qpos, dist = jax.jit(rollout)(jnp.asarray(start_qvel(prepared), jnp.float32))
-    return np.asarray(qpos), np.asarray(dist)
+    """The planner's own rollout (rollout.make_rollout: MJX on ``task.mj_model``) of the driving
+    controls from the moving start: one sample, one compiled program."""
+    m, _, _ = scene
+    task = make_task(m, horizon=STEPS, body="robot", obstacle_geoms=OBSTACLES, qvel0=start_qvel(m))
+    result = make_rollout(task)(np.broadcast_to(np.asarray(CTRL), (1, STEPS, 2)))
+    return jax.tree.map(lambda x: np.asarray(x)[0], result)
 
 
 def collides(m, g1, g2):
@@ -104,41 +93,43 @@ def test_the_prepared_model_filters_out_exactly_the_robot_obstacle_pairs(scene):
 
 def test_the_ball_rests_on_the_floor(mjx_rollout):
     """It fell through the floor (z = -1.78 after 30 steps) when obstacles needed constraints off."""
-    qpos, _ = mjx_rollout
-    assert np.abs(qpos[:, BALL_Z] - 0.1).max() < 5e-3
+    assert np.abs(mjx_rollout.qpos[1:, BALL_Z] - 0.1).max() < 5e-3
 
 
 def test_the_robot_passes_through_the_obstacle_feeling_no_force_and_is_infeasible(scene, mjx_rollout):
     m, spec, prepared = scene
-    qpos, dist = mjx_rollout
+    qpos = mjx_rollout.qpos[1:]
     removed = mujoco.MjModel.from_xml_string(SCENE.replace('<geom name="post_box"', '<geom name="gone" contype="0" conaffinity="0"'))
     robot_without_post = c_rollout(removed)[:, :2]
     np.testing.assert_allclose(c_rollout(prepared)[:, :2], robot_without_post, atol=1e-9, rtol=0)
     np.testing.assert_allclose(qpos[:, :2], robot_without_post, atol=1e-5, rtol=0)
     assert qpos[-1, 0] > 0.5  # through the post, whose faces are at x = 0.4 and 0.6
     assert c_rollout(m)[-1, 0] < 0.33  # the force now excluded: in the unprepared model the post stops it at 0.32
-    # The exact distance marks the states inside the post: this sample is infeasible.
-    assert dist.min() < -0.02  # 2.6 cm deep in y, the shortest way out
+    # The exact distance marks the sample infeasible: 2.6 cm deep in y, the shortest way out.
+    assert not mjx_rollout.feasible and mjx_rollout.violation & COLLISION
     data = mujoco.MjData(m)
-    data.qpos[:] = qpos[np.argmin(dist) - 1]  # dist[t] describes the state before step t
-    mujoco.mj_kinematics(m, data)
-    assert collision.host_clearance(m, data, spec) == pytest.approx(dist.min(), abs=1e-5)
-    # No contact between the robot and an obstacle exists at that state, the floor's do.
+    clearance = []
+    for q in qpos:
+        data.qpos[:] = q
+        mujoco.mj_kinematics(m, data)
+        clearance.append(collision.host_clearance(m, data, spec))
+    assert mjx_rollout.obstacle_distance == pytest.approx(min(clearance), abs=1e-5) and min(clearance) < -0.02
+    # No contact between the robot and an obstacle exists at the deepest state; the floor's do.
+    data.qpos[:] = qpos[int(np.argmin(clearance))]
     mujoco.mj_forward(prepared, data)
     touching = {frozenset(c.geom) for c in data.contact[: data.ncon]}
     assert not touching & {frozenset(p) for p in collision.pairs(spec)} and data.ncon >= 2
 
 
 def test_joint_limits_and_obstacle_contacts_with_other_objects_still_act(mjx_rollout):
-    qpos, _ = mjx_rollout
+    qpos = mjx_rollout.qpos[1:]
     assert np.abs(qpos[STEPS // 2 :, 1] - 0.15).max() < 0.01  # commanded to 0.6 m, held at the limit
     assert qpos[:, PUCK_Y].max() < -0.18  # the post stops the puck (its face is at y = -0.1, radius 0.1)
 
 
 def test_mjx_steps_the_scene_as_c_mujoco_does(scene, mjx_rollout):
     _, _, prepared = scene
-    qpos, _ = mjx_rollout
-    np.testing.assert_allclose(qpos, c_rollout(prepared), atol=1e-5, rtol=0)
+    np.testing.assert_allclose(mjx_rollout.qpos[1:], c_rollout(prepared), atol=1e-5, rtol=0)
 
 
 def test_a_task_on_the_scene_loads_with_contacts_on_and_its_model_is_the_prepared_one(scene):
