@@ -52,9 +52,9 @@ C MuJoCo's ``mj_geomDistance`` at every separation and penetration, except capsu
 penetration, where MuJoCo's capsule-box routine reports a shallower depth and this one the true
 depth (tests/test_collision_box.py)."""
 
-# contype and conaffinity bits that may be in use: each needs two spare ones (robot, obstacle),
-# and bit 31 (the sign of the int32 field) is left alone.
-_MAX_CONTACT_BITS = 10
+# contype/conaffinity bits prepare_collision_model may use: bit 31, the sign of the int32
+# field, is left alone.
+_CONTACT_BITS = 31
 
 
 class ObstacleSpec(NamedTuple):
@@ -96,7 +96,7 @@ def resolve_obstacles(
     robot, when a robot/obstacle type pair is in neither ``EXACT_PAIRS`` nor
     ``CONSERVATIVE_PAIRS``, or when ``prepare_collision_model`` could not exclude the
     robot-obstacle contacts: an explicit ``<pair>`` of a robot and an obstacle geom in a scene
-    with constraints on, or more than 10 contype/conaffinity bits in use.
+    with constraints on, or too few spare contype/conaffinity bits.
     """
     _check_fields(names, prefixes, margin)
     geom_names = [mj_model.geom(i).name for i in range(mj_model.ngeom)]
@@ -174,12 +174,12 @@ def _check_contacts_can_be_excluded(
                 "task treats as a hard constraint (a penetrating sample is infeasible by distance); remove "
                 "that <pair> from the MJCF's <contact>"
             )
-    used = _used_contact_bits(mj_model)
-    if len(used) > _MAX_CONTACT_BITS:
+    used, shared = _used_contact_bits(mj_model), _shared_contact_bits(mj_model, robot, list(obstacles))
+    if len(used) + 2 * len(shared) > _CONTACT_BITS:
         raise TaskError(
-            f"model: the geoms use {len(used)} distinct contype/conaffinity bits ({used}); excluding the "
-            f"robot-obstacle contacts needs two spare bits for each bit in use, so at most {_MAX_CONTACT_BITS} "
-            "may be; give the geoms fewer distinct contype/conaffinity bits"
+            f"model: the geoms use {len(used)} distinct contype/conaffinity bits, {len(shared)} of them between "
+            f"robot and obstacle geoms; excluding those contacts needs two spare bits for each of these, "
+            f"more than the {_CONTACT_BITS} usable; give the geoms fewer distinct contype/conaffinity bits"
         )
 
 
@@ -187,6 +187,19 @@ def _used_contact_bits(mj_model: mujoco.MjModel) -> list[int]:
     """The contype/conaffinity bits set on any geom, ascending."""
     bits = np.bitwise_or.reduce((mj_model.geom_contype | mj_model.geom_conaffinity).astype(np.int64))
     return [bit for bit in range(32) if int(bits) >> bit & 1]
+
+
+def _shared_contact_bits(mj_model: mujoco.MjModel, robot: Sequence[int], obstacles: Sequence[int]) -> list[int]:
+    """The bits through which some robot geom and some obstacle geom pass MuJoCo's contact
+    filter (one's contype meets the other's conaffinity), ascending."""
+    contype, conaffinity = mj_model.geom_contype.astype(np.int64), mj_model.geom_conaffinity.astype(np.int64)
+
+    def any_bits(values, geoms):
+        return int(np.bitwise_or.reduce(values[list(geoms)])) if len(geoms) else 0
+
+    shared = (any_bits(contype, robot) & any_bits(conaffinity, obstacles)) | (
+        any_bits(contype, obstacles) & any_bits(conaffinity, robot))
+    return [bit for bit in range(32) if shared >> bit & 1]
 
 
 def _check_obstacles_against_robot(
@@ -223,28 +236,29 @@ def prepare_collision_model(mj_model: mujoco.MjModel, spec: ObstacleSpec) -> muj
     obstacle's force); with constraints disabled in the MJCF, contacts switched off altogether.
 
     Geometry and dynamics are kept. The exclusion is in the contype/conaffinity bits, which C
-    MuJoCo and MJX both filter by: each bit b in use gets two spare bits, b_robot and
-    b_obstacle; a robot geom's contype bit b moves to b_robot, an obstacle's to b_obstacle; a
-    geom of neither keeps its contype and accepts (conaffinity) b_robot and b_obstacle where it
-    accepted b; a robot geom accepts b and b_robot where it accepted b, an obstacle b and
-    b_obstacle. Every pair then collides exactly as before except robot-obstacle pairs, which
-    never do; so MJX builds no contact for them (and needs no collision function for their
-    types). ``resolve_obstacles`` has checked that no explicit ``<pair>`` bypasses this and that
-    the spare bits exist. ``distance.make_min_distance`` computes the robot x obstacle distances
-    in closed form from the body poses; C MuJoCo's ``mj_geomDistance`` ignores the filter, so
-    host code can still measure distances on this model.
+    MuJoCo and MJX both filter by: each bit b through which a robot and an obstacle geom pass
+    the filter gets two spare bits, b_robot and b_obstacle; a robot geom's contype bit b moves
+    to b_robot, an obstacle's to b_obstacle; a geom of neither keeps its contype and accepts
+    (conaffinity) b_robot and b_obstacle where it accepted b; a robot geom accepts b and
+    b_robot where it accepted b, an obstacle b and b_obstacle. Every pair then collides exactly
+    as before except robot-obstacle pairs, which never do; so MJX builds no contact for them
+    (and needs no collision function for their types). Preparing a prepared model changes
+    nothing (no bit is shared any more). ``resolve_obstacles`` has checked that no explicit
+    ``<pair>`` bypasses this and that the spare bits exist. ``distance.make_min_distance``
+    computes the robot x obstacle distances in closed form from the body poses; C MuJoCo's
+    ``mj_geomDistance`` ignores the filter, so host code can still measure distances on this
+    model.
     """
     model = copy.deepcopy(mj_model)
     contype, conaffinity = model.geom_contype.astype(np.int64), model.geom_conaffinity.astype(np.int64)
     robot = np.isin(np.arange(model.ngeom), spec.robot_geoms)
     obstacle = np.isin(np.arange(model.ngeom), spec.obstacle_geoms)
-    used = _used_contact_bits(model)
-    spare = iter(sorted(set(range(31)) - set(used)))
-    new_contype = np.where(robot | obstacle, 0, contype)
-    new_conaffinity = conaffinity.copy()
-    for bit in used:
+    spare = iter(sorted(set(range(_CONTACT_BITS)) - set(_used_contact_bits(model))))
+    new_contype, new_conaffinity = contype.copy(), conaffinity.copy()
+    for bit in _shared_contact_bits(model, spec.robot_geoms, spec.obstacle_geoms):
         robot_bit, obstacle_bit = 1 << next(spare), 1 << next(spare)
         gives, accepts = (contype >> bit & 1).astype(bool), (conaffinity >> bit & 1).astype(bool)
+        new_contype &= np.where(robot | obstacle, ~(1 << bit), -1)
         new_contype |= np.where(gives & robot, robot_bit, 0) | np.where(gives & obstacle, obstacle_bit, 0)
         new_conaffinity |= np.where(accepts & ~obstacle, robot_bit, 0) | np.where(accepts & ~robot, obstacle_bit, 0)
     model.geom_contype[:], model.geom_conaffinity[:] = new_contype, new_conaffinity

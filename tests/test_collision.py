@@ -341,12 +341,15 @@ def test_a_robot_obstacle_pair_element_is_rejected_where_constraints_act():
 
 
 def test_too_many_contact_bits_to_split_are_rejected():
+    """Each bit a robot and an obstacle geom collide through needs two spare ones, of 31."""
     m = arm_model(flags="")
-    m.geom_conaffinity[geom_id(m, "ground")] = (1 << 11) - 1
-    with pytest.raises(TaskError, match=r"^model: the geoms use 11 distinct contype/conaffinity bits"):
-        collision.resolve_obstacles(m, "arm", ["post_a"], [])
-    m.geom_conaffinity[geom_id(m, "ground")] = (1 << 10) - 1
+    m.geom_conaffinity[geom_id(m, "ground")] = (1 << 20) - 1  # used, but not between robot and obstacle
     collision.resolve_obstacles(m, "arm", ["post_a"], [])
+    m.geom_contype[geom_id(m, "post_a")] = m.geom_conaffinity[geom_id(m, "link")] = (1 << 6) - 1
+    with pytest.raises(TaskError, match=r"^model: the geoms use 20 distinct contype/conaffinity bits, 6 of them"):
+        collision.resolve_obstacles(m, "arm", ["post_a"], [])
+    m.geom_conaffinity[geom_id(m, "ground")] = (1 << 19) - 1
+    collision.resolve_obstacles(m, "arm", ["post_a"], [])  # 19 + 2 * 6 = 31
 
 
 def test_explicit_contact_pairs_change_no_distance():

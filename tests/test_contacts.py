@@ -88,6 +88,9 @@ def test_the_prepared_model_filters_out_exactly_the_robot_obstacle_pairs(scene):
         expected = collides(m, g1, g2) and frozenset((g1, g2)) not in robot_obstacle
         assert collides(prepared, g1, g2) == expected, (m.geom(g1).name, m.geom(g2).name)
     assert prepared.opt.disableflags == m.opt.disableflags == 0  # constraints and contacts stay on
+    again = collision.prepare_collision_model(prepared, collision.resolve_obstacles(prepared, "robot", OBSTACLES, []))
+    np.testing.assert_array_equal(again.geom_contype, prepared.geom_contype)  # a task built on task.mj_model
+    np.testing.assert_array_equal(again.geom_conaffinity, prepared.geom_conaffinity)
     assert mujoco.MjModel.from_xml_string(SCENE).geom_contype.tolist() == m.geom_contype.tolist()
 
 
