@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_mppi import devices
+from mjx_mppi import backend, devices
 from mjx_mppi.cli_parser import build_parser
 from mjx_mppi.config import MpcConfig, PlannerConfig
 from mjx_mppi.errors import ConfigError
@@ -68,12 +68,14 @@ def _setup(args: argparse.Namespace):
         k: getattr(args, k)
         for k in (
             "num_samples", "iterations", "temperature", "sigma", "step_size", "eta", "tolerance", "seed", "antithetic",
-            "plan_choice", "shard_samples",
+            "plan_choice", "shard_samples", "backend",
         )
     }
     config = PlannerConfig.for_task(task, **{**overrides, "shard_samples": bool(overrides["shard_samples"])})
-    if overrides["shard_samples"] is None and devices.shard_by_default(config.num_samples):
+    if overrides["shard_samples"] is None and config.backend == "jax" and devices.shard_by_default(config.num_samples):
         config = dataclasses.replace(config, shard_samples=True)
+    if config.backend == "warp":
+        backend.quiet_warp()
     mpc_config = None
     if args.command == "mpc":
         mpc_config = MpcConfig.for_task(

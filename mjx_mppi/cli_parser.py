@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from mjx_mppi.config import PLAN_CHOICES, STEP_SIZE_POLICIES, MpcConfig, PlannerConfig
+from mjx_mppi.config import BACKENDS, PLAN_CHOICES, STEP_SIZE_POLICIES, MpcConfig, PlannerConfig
 
 
 def _defaults(config_class) -> dict:
@@ -53,13 +53,19 @@ def _planner_options(parser: argparse.ArgumentParser) -> None:
         help="plain instead of antithetic (mu +- eps) sampling (default: antithetic)",
     )
     g.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        help="the MJX implementation the rollouts and the MJX plant step with: jax (MJX's JAX step) or warp "
+        f"(MuJoCo Warp; needs warp-lang, the mjx-mppi[warp] extra) {default('backend')}",
+    )
+    g.add_argument(
         "--shard-samples",
         dest="shard_samples",
         action=argparse.BooleanOptionalAction,
         default=None,
         help="split the samples across all visible devices (JAX NamedSharding); N must divide evenly "
         "(default: on when JAX runs on a CPU with several cores, where mjx-mppi makes one XLA device per "
-        "core (see MJX_MPPI_CPU_DEVICES) and N divides evenly; off elsewhere)",
+        "core (see MJX_MPPI_CPU_DEVICES) and N divides evenly, with --backend jax; off elsewhere)",
     )
 
 

@@ -20,6 +20,9 @@ from mjx_mppi.errors import HyperparameterError, TaskError
 STEP_SIZE_POLICIES = ("mppi", "fixed", "lipschitz", "diameter", "adaptive")
 PLAN_CHOICES = ("mean", "best")
 PLANTS = ("mujoco", "mjx")
+BACKENDS = ("jax", "warp")  # mjx_mppi.backend
+# warp.JaxCallableGraphMode by lower-case name; None leaves MJX's default (JAX on a CPU, WARP on a GPU).
+GRAPH_MODES = ("none", "jax", "warp", "warp_staged", "warp_staged_ex")
 
 
 def _merge(cls, defaults: Mapping[str, Any], overrides: Mapping[str, Any], kind: str):
@@ -57,6 +60,10 @@ class PlannerConfig:
     shard_samples: split the N samples across all visible devices (``jax.devices()``, every
     host's after ``jax.distributed.initialize``) with a ``NamedSharding`` along N; the
     reductions over samples become cross-device. N must be a multiple of the device count.
+    backend: the MJX implementation the rollouts (and the MJX plant) step with, one of
+    ``BACKENDS``: ``"jax"`` (default, MJX's JAX step) or ``"warp"`` (MuJoCo Warp; needs the
+    ``warp`` extra; not with ``shard_samples``). Same costs, feasibility and distances.
+    graph_mode: Warp's CUDA graph capture mode, one of ``GRAPH_MODES`` (None: MJX's default).
     """
 
     num_samples: int = 1024
@@ -74,6 +81,8 @@ class PlannerConfig:
     curvature_diagnostic: bool = False
     plan_choice: str = "mean"
     shard_samples: bool = False
+    backend: str = "jax"
+    graph_mode: str | None = None
 
     def __post_init__(self):
         """Validate every field (``HyperparameterError`` naming it)."""
@@ -102,6 +111,19 @@ class PlannerConfig:
             )
         validate.one_of("step_size", self.step_size, STEP_SIZE_POLICIES)
         validate.one_of("plan_choice", self.plan_choice, PLAN_CHOICES)
+        self._check_backend()
+
+    def _check_backend(self) -> None:
+        """``backend`` and ``graph_mode``, and what does not combine with Warp."""
+        validate.one_of("backend", self.backend, BACKENDS)
+        if self.graph_mode is not None:
+            validate.one_of("graph_mode", self.graph_mode, GRAPH_MODES)
+            if self.backend != "warp":
+                raise HyperparameterError(f"graph_mode ({self.graph_mode!r}) applies to backend='warp' only; "
+                                          "drop it or set backend='warp'")
+        if self.backend == "warp" and self.shard_samples:
+            raise HyperparameterError("shard_samples is not supported with backend='warp' (Warp steps every sample "
+                                      "on one device); use shard_samples=False or backend='jax'")
 
     def sigma_array(self, horizon: int, nu: int) -> np.ndarray:
         """``sigma`` as an array for a task of this horizon and nu: a scalar, (nu,), (T, 1) or

@@ -1,7 +1,7 @@
 """The MJX plant: a whole closed-loop episode as one compiled program.
 
-The plant is MJX on the task's model, stepped with the same helper as the rollouts
-(``rollout.mjx_step``); each MPC step is the planner's public ``Planner.step`` inside a
+The plant is MJX on the task's model with the planner's backend (``PlannerConfig.backend``),
+stepped with the same helper as the rollouts (``rollout.mjx_step``); each MPC step is the planner's public ``Planner.step`` inside a
 ``while_loop`` over steps, so an episode makes no host round trip. The compiled episode is
 owned by this module: ``_EPISODES`` maps a planner (weakly, so it dies with the planner) to
 its compiled episodes by MPC config, and another episode of the same planner and config
@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_mppi import backend as backends
 from mjx_mppi.config import MpcConfig
 from mjx_mppi.episode import (
     GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, STEP_LIMIT, MpcResult, episode_result, make_goal, stop_reason,
@@ -42,13 +43,18 @@ def _buffers(planner: Planner, max_steps: int) -> dict:
     )
 
 
+def _plant_model(planner: Planner):
+    """The plant's MJX model: the task's, for the planner's backend."""
+    return planner.task.mjx_model_for(planner.config.backend, planner.config.graph_mode)
+
+
 def make_episode(planner: Planner, config: MpcConfig):
     """``episode(state, plant) -> (steps run, stop code, buffers)``, traceable: MPC steps in a
     ``while_loop`` until the goal, the step limit, no feasible plan or a non-finite plant."""
     from mujoco import mjx
 
     task = planner.task
-    model = task.mjx_model
+    model = _plant_model(planner)
     goal = make_goal(task, config)
     geometry = make_geometry(task)
 
@@ -89,11 +95,11 @@ def run_mjx_episode(planner: Planner, config: MpcConfig, *, seed: int | None = N
     """One episode on the MJX plant (``run_mpc(..., MpcConfig(plant="mjx"))``)."""
     from mujoco import mjx
 
-    task = planner.task
-    dtype = jnp.result_type(float)
+    task, model = planner.task, _plant_model(planner)
     state = planner.init(seed=seed, params=params)
-    plant = mjx.make_data(task.mjx_model).replace(qpos=jnp.asarray(task.qpos0, dtype), qvel=jnp.asarray(task.qvel0, dtype))
-    plant = with_params(task, plant, state.params)
+    plant = backends.make_data(task.mj_model, model, planner.config.backend)
+    plant = with_params(task, plant.replace(qpos=jnp.asarray(task.qpos0, plant.qpos.dtype),
+                                            qvel=jnp.asarray(task.qvel0, plant.qvel.dtype)), state.params)
     t0 = time.perf_counter()
     compiled = _EPISODES.setdefault(planner, {})
     if config not in compiled:
@@ -105,7 +111,7 @@ def run_mjx_episode(planner: Planner, config: MpcConfig, *, seed: int | None = N
     wall_time = time.perf_counter() - t0
     steps, stop = int(steps), int(stop)
     b = {k: np.asarray(v)[:steps] for k, v in buffers.items()}
-    start_pos = np.asarray(make_geometry(task)(mjx.kinematics(task.mjx_model, plant))[0])
+    start_pos = np.asarray(make_geometry(task)(mjx.kinematics(model, plant))[0])
     columns = dict(b, qpos=[task.qpos0, *b["qpos"]], qvel=[task.qvel0, *b["qvel"]], body_pos=[start_pos, *b["body_pos"]],
                    step_time=np.full(steps, wall_time / max(steps, 1)))
     # The stop code is set at the step that ended the episode: a goal or a non-finite plant

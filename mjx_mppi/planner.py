@@ -79,7 +79,7 @@ class Planner:
             self._make_sharding()
         if rollout is not None and not validate.accepts(rollout, 4):  # written before run-time parameters
             rollout = (lambda f: lambda controls, qpos0, qvel0, params: f(controls, qpos0, qvel0))(rollout)
-        self._batched = make_rollout(task).batched if rollout is None else rollout
+        self._batched = make_rollout(task, config.backend, graph_mode=config.graph_mode).batched if rollout is None else rollout
         self._rollout = jax.jit(self._batched)
         self.make_state = jax.jit(self._make_state, out_shardings=self._replicated) if config.shard_samples else jax.jit(self._make_state)
         self.update = jax.jit(self._update)

@@ -4,7 +4,8 @@
 batch shape, with no host synchronisation inside. Feasibility is the paper's hard constraint
 set C (eq. weight_sample): a sample is infeasible if it leaves a control bound (under
 ``controls = "reject"``), a state bound at any step 1..T, produces a non-finite state, or
-penetrates an obstacle. Why a sample is infeasible is kept as a bit mask for diagnostics.
+penetrates an obstacle (or, with the Warp backend, overflowed Warp's contact or constraint
+buffers: ``mjx_mppi.backend``). Why a sample is infeasible is kept as a bit mask for diagnostics.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 
+from mjx_mppi import backend as backends
 from mjx_mppi import terms
 from mjx_mppi.task import Task, Trajectory
 
@@ -22,7 +24,9 @@ CONTROL_BOUND = 1
 STATE_BOUND = 2
 NON_FINITE = 4
 COLLISION = 8
-VIOLATION_NAMES = {CONTROL_BOUND: "control bound", STATE_BOUND: "state bound", NON_FINITE: "non-finite state", COLLISION: "collision"}
+OVERFLOW = 16  # the Warp backend only (mjx_mppi.backend.capacity_overflow)
+VIOLATION_NAMES = {CONTROL_BOUND: "control bound", STATE_BOUND: "state bound", NON_FINITE: "non-finite state",
+                   COLLISION: "collision", OVERFLOW: "Warp buffer overflow"}
 
 
 class Rollout(NamedTuple):
@@ -34,7 +38,7 @@ class Rollout(NamedTuple):
     obstacle_distance (N,): smallest robot-obstacle signed distance over steps 1..T (inf if the
     task has no obstacles).
     cost (N,): total cost; +inf where the rollout is not finite.
-    violation (N,) int32: bit mask of ``CONTROL_BOUND | STATE_BOUND | NON_FINITE | COLLISION``.
+    violation (N,) int32: bit mask of ``CONTROL_BOUND | STATE_BOUND | NON_FINITE | COLLISION | OVERFLOW``.
     feasible (N,) bool: ``violation == 0``.
     """
 
@@ -80,9 +84,9 @@ def with_params(task: Task, data, params):
                         mocap_quat=params["mocap_quat"].astype(data.mocap_quat.dtype))
 
 
-def _violation(task: Task, qpos, qvel, controls, cost, obstacle_distance):
+def _violation(task: Task, qpos, qvel, controls, cost, obstacle_distance, overflow):
     """(violation bit mask, finite) of one rollout; qpos (T+1, nq), qvel (T+1, nv), controls
-    (T, nu) as sampled, cost (), obstacle_distance () over states 1..T."""
+    (T, nu) as sampled, cost (), obstacle_distance () over states 1..T, overflow () bool."""
     dtype = jnp.result_type(float)
     q_lo, q_hi = jnp.asarray(task.qpos_lower, dtype), jnp.asarray(task.qpos_upper, dtype)
     v_lo, v_hi = jnp.asarray(task.qvel_lower, dtype), jnp.asarray(task.qvel_upper, dtype)
@@ -102,19 +106,21 @@ def _violation(task: Task, qpos, qvel, controls, cost, obstacle_distance):
         + out_of_bounds.astype(jnp.int32) * STATE_BOUND
         + (~finite).astype(jnp.int32) * NON_FINITE
         + (collided & finite).astype(jnp.int32) * COLLISION
+        + overflow.astype(jnp.int32) * OVERFLOW
     )
     return violation, finite
 
 
-def make_single_rollout(task: Task):
+def make_single_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = None, worlds: int = 1):
     """Roll out one control sequence: ``(T, nu) controls, qpos0 (nq,), qvel0 (nv,), params ->
     Rollout`` (``params``: the task's run-time parameters, ``Task.params``). Fields of the
-    returned ``Rollout`` have no leading batch axis."""
+    returned ``Rollout`` have no leading batch axis. ``backend`` (``mjx_mppi.backend``) steps
+    it; with Warp, ``worlds`` is the size of the batch it will be vmapped over."""
     from mujoco import mjx
 
-    model = task.mjx_model
+    model = task.mjx_model_for(backend, graph_mode)
+    template = backends.make_data(task.mj_model, model, backend, worlds)
     dtype = jnp.result_type(float)
-    template = mjx.make_data(model)
     geometry = make_geometry(task)
     # With Euler and implicit integrators mjx.step runs forward dynamics once, at the current
     # state, before integrating: the body, site and geom poses (and sensors) it leaves in
@@ -149,7 +155,8 @@ def make_single_rollout(task: Task):
         # dist covers states 1..T: the start state is not a decision.
         obstacle_distance = jnp.min(dist) if task.obstacles is not None else jnp.asarray(jnp.inf, dtype)
         cost = task.cost(Trajectory(qpos, qvel, applied, pos, **obs), params)
-        violation, finite = _violation(task, qpos, qvel, controls, cost, obstacle_distance)
+        violation, finite = _violation(task, qpos, qvel, controls, cost, obstacle_distance,
+                                       backends.capacity_overflow(final))
         return Rollout(
             qpos=qpos,
             qvel=qvel,
@@ -164,16 +171,29 @@ def make_single_rollout(task: Task):
     return rollout
 
 
-def make_rollout(task: Task):
-    """The batched, jitted rollout ``(N, T, nu) controls -> Rollout`` from the task's start.
+def make_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = None):
+    """The batched, jitted rollout ``(N, T, nu) controls -> Rollout`` from the task's start,
+    stepped by ``backend`` (``"jax"`` or ``"warp"``, ``mjx_mppi.backend``).
 
     Optional keyword arguments ``qpos0 (nq,)``, ``qvel0 (nv,)`` and ``params`` (a dict of the
     task's parameters, e.g. a moved target) change the start or the cost without recompiling.
     ``rollout.batched`` is the unjitted ``vmap`` ``(controls, qpos0, qvel0, params)`` for use
     inside other programs (the planner's update).
     """
-    single = make_single_rollout(task)
-    batched = jax.vmap(single, in_axes=(0, None, None, None))
+    vmapped = {}
+
+    def batched(controls, qpos0, qvel0, params):
+        # One single rollout per batch size N, read from the traced shape: Warp's data
+        # template holds the contact pool of all N worlds. Built eagerly (its template and
+        # constants are arrays, not tracers of the first program that asked), then reused.
+        worlds = controls.shape[0]
+        if worlds not in vmapped:
+            with jax.ensure_compile_time_eval():
+                single = make_single_rollout(task, backend, graph_mode=graph_mode, worlds=worlds)
+            vmapped[worlds] = jax.vmap(single, in_axes=(0, None, None, None))
+        return vmapped[worlds](controls, qpos0, qvel0, params)
+
+    task.mjx_model_for(backend, graph_mode)  # a backend that cannot step the model fails here, before tracing
     dtype = jnp.result_type(float)
     default_qpos0 = jnp.asarray(task.qpos0, dtype)
     default_qvel0 = jnp.asarray(task.qvel0, dtype)

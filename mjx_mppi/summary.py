@@ -59,10 +59,11 @@ def write_json(path: Path | None, summary: dict) -> None:
 
 
 def device_fields(planner) -> dict:
-    """The JAX backend, device count and sharding the planner ran with."""
+    """The JAX backend, device count, sharding and MJX backend (jax or warp) the planner ran with."""
     import jax
 
-    return {"backend": jax.default_backend(), "devices": jax.device_count(), "shard_samples": planner.config.shard_samples}
+    return {"backend": jax.default_backend(), "devices": jax.device_count(), "shard_samples": planner.config.shard_samples,
+            "mjx_backend": planner.config.backend}
 
 
 def qp_gap(task, costs: dict[str, float]) -> dict:

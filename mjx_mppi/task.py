@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from mjx_mppi import backend as backends
 from mjx_mppi import task_checks as checks
 from mjx_mppi import terms as cost_terms
 from mjx_mppi import validate
@@ -116,12 +117,25 @@ class Task:
         """m = T * nu, the dimension of the decision variable u."""
         return self.horizon * self.nu
 
-    @functools.cached_property
+    @property
     def mjx_model(self):
-        """The MJX model (built on first use, so constructing a task compiles nothing)."""
-        from mujoco import mjx
+        """The MJX model of the JAX backend (built on first use, so constructing a task
+        compiles nothing)."""
+        return self.mjx_model_for("jax")
 
-        return mjx.put_model(self.mj_model)
+    def mjx_model_for(self, backend: str = "jax", graph_mode: str | None = None):
+        """The MJX model for ``backend`` (``mjx_mppi.backend``: "jax" or "warp", Warp in
+        ``graph_mode``), built once per backend and mode; a backend that cannot step the
+        model is a one-line ``TaskError`` naming the other."""
+        key = (backend, graph_mode)
+        if key not in self._mjx_models:
+            self._mjx_models[key] = backends.put_model(self.mj_model, backend, graph_mode)
+        return self._mjx_models[key]
+
+    @functools.cached_property
+    def _mjx_models(self) -> dict:
+        """(backend, graph mode) -> MJX model, filled by ``mjx_model_for``."""
+        return {}
 
     @functools.cached_property
     def cost(self) -> CostFn:

@@ -83,6 +83,7 @@ TASK_CASES = [
     ("tolerance negative", DI, lambda s: sub(s, "tolerance = 0.0", "tolerance = -1.0"), "tolerance must be"),
     ("seed negative", DI, lambda s: sub(s, "seed = 0", "seed = -4"), "seed must be an integer >= 0"),
     ("antithetic string", DI, lambda s: sub(s, "antithetic = true", 'antithetic = "yes"'), "antithetic must be true or false"),
+    ("backend unknown", DI, lambda s: sub(s, "[planner]", '[planner]\nbackend = "cuda"'), "backend must be one of"),
     ("mpc max_steps zero", DUBINS, lambda s: sub(s, "max_steps = 50", "max_steps = 0"), "max_steps must be an integer >= 1"),
     ("mpc tolerance negative", DUBINS, lambda s: sub(s, "goal_tolerance = 2.0", "goal_tolerance = -2.0"), "goal_tolerance must be"),
 ]
@@ -114,9 +115,9 @@ def check_cli(argv, expected, capsys, output: Path):
 
 
 def test_corpus_has_the_listed_cases_each_distinct_and_each_malformed():
-    # 59 task-file edits, 5 MJCF files, 11 command lines, as listed above: a case lost (a
+    # 60 task-file edits, 5 MJCF files, 12 command lines, as listed above: a case lost (a
     # duplicated id, an edit list cut short) changes these counts.
-    assert (len(TASK_CASES), len(MJCF_CASES), len(CLI_CASES)) == (59, 5, 11)
+    assert (len(TASK_CASES), len(MJCF_CASES), len(CLI_CASES)) == (60, 5, 12)
     for cases in (TASK_CASES, MJCF_CASES, CLI_CASES):
         assert len({case[0] for case in cases}) == len(cases), "duplicate case names"
     # Every edit changes its base text (a no-op edit would test the valid file) and no two
@@ -165,6 +166,7 @@ CLI_CASES = [
     ("mpc max steps zero", ["mpc", "dubins_car", "--max-steps", "0"], "max_steps must be"),
     ("mpc tolerance negative", ["mpc", "dubins_car", "--goal-tolerance", "-1"], "goal_tolerance must be"),
     ("logged samples negative", ["mpc", "dubins_car", "--max-logged-samples", "-1"], "--max-logged-samples must be >= 0"),
+    ("warp with sharding", ["plan", "dubins_car", "--backend", "warp", "--shard-samples"], "not supported with backend='warp'"),
 ]
 
 

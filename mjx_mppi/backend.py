@@ -1,0 +1,106 @@
+"""The MJX implementation a rollout and the MJX plant step with: ``"jax"`` or ``"warp"``.
+
+``"jax"`` is MJX's generic JAX step (the default; every published result uses it). ``"warp"``
+is MuJoCo Warp as MJX 3.17 bundles it (``mjx.put_model(m, impl="warp")``, needs warp-lang):
+the same ``mjx.step``/``mjx.kinematics``/``mjx.forward`` calls, the same ``mjx.Data`` public
+fields (``qpos``, ``xpos``, ``xmat``, ``geom_xpos``, ``site_xpos``, ``sensordata``, ...), so
+costs, feasibility and the closed-form obstacle distances are computed from the same arrays.
+
+What differs is the data. Warp keeps one pool of contacts for every world of a batch
+(``naconmax`` for all of them) and ``njmax`` constraint rows per world, so a data template
+is made for a batch size (``make_data(..., worlds=N)``): MuJoCo Warp's own per-world default
+times N contacts (none where no geom pair can collide), its default ``njmax``. When a batch
+needs more, Warp drops the excess and sets a per-world ``overflow`` bit, which the rollout
+turns into an infeasible sample (``capacity_overflow``), never a silently wrong one.
+"""
+
+from __future__ import annotations
+
+import mujoco
+
+from mjx_mppi.errors import HyperparameterError, TaskError
+
+WARP_PIN = "warp-lang==1.18.0"  # what mujoco-mjx 3.17.0 pins (pyproject's `warp` extra)
+# MuJoCo Warp's OverflowType bits for buffers too small (contacts, constraint rows, CCD, ...);
+# ITERATIONS (1 << 9) and LS_ITERATIONS (1 << 10) only say the solver's iteration limit was
+# reached, which MJX's JAX solver also does silently, so they are not counted.
+CAPACITY_OVERFLOW_BITS = (1 << 9) - 1 | (1 << 11)
+
+
+def require_warp() -> None:
+    """``HyperparameterError`` unless MJX can use Warp (warp-lang importable)."""
+    from mujoco.mjx import warp as mjx_warp
+
+    if not mjx_warp.WARP_INSTALLED:
+        raise HyperparameterError(
+            f"backend 'warp' needs warp-lang, which is not installed: pip install '{WARP_PIN}' "
+            "(or the mjx-mppi[warp] extra), or use backend='jax'"
+        )
+
+
+def quiet_warp() -> None:
+    """Silence Warp's start-up banner and its line per kernel module loaded (on stdout), for
+    programs whose stdout is their result (the command line, the benchmarks). No-op without Warp."""
+    from mujoco.mjx import warp as mjx_warp
+
+    if mjx_warp.WARP_INSTALLED:
+        mjx_warp.warp.config.log_level = mjx_warp.warp.LOG_WARNING
+
+
+def put_model(mj_model: mujoco.MjModel, backend: str = "jax", graph_mode: str | None = None):
+    """The ``mjx.Model`` of ``mj_model`` for ``backend`` (Warp: in ``graph_mode``, a name of
+    ``config.GRAPH_MODES``). A model feature the backend lacks is a one-line ``TaskError`` naming the
+    other backend; a missing warp-lang a ``HyperparameterError``."""
+    from mujoco import mjx
+
+    if backend == "jax":
+        try:
+            return mjx.put_model(mj_model)
+        except NotImplementedError as exc:
+            raise TaskError(_unsupported(backend, exc)) from None
+    require_warp()
+    import jax
+    from mujoco.mjx import warp as mjx_warp
+
+    if jax.config.jax_enable_x64:
+        raise HyperparameterError("backend 'warp' steps in float32 and jax_enable_x64 is on; turn it off "
+                                  "or use backend='jax'")
+
+    mode = None if graph_mode is None else getattr(mjx_warp.types.GraphMode, graph_mode.upper())
+    try:
+        return mjx.put_model(mj_model, impl="warp", graph_mode=mode)
+    except NotImplementedError as exc:
+        raise TaskError(_unsupported(backend, exc)) from None
+
+
+def _unsupported(backend: str, exc: Exception) -> str:
+    """The one-line message for a model feature ``backend`` cannot step."""
+    reason = " ".join(str(exc).split()) or type(exc).__name__
+    return f"MJX backend {backend!r} cannot step this model ({reason}); try backend={'warp' if backend == 'jax' else 'jax'!r}"
+
+
+def make_data(mj_model: mujoco.MjModel, model, backend: str = "jax", worlds: int = 1):
+    """A zeroed ``mjx.Data`` template for ``model`` (from ``put_model``), sized for a batch of
+    ``worlds`` rollouts vmapped together (Warp's contact pool; ignored by JAX)."""
+    from mujoco import mjx
+
+    if backend == "jax":
+        return mjx.make_data(model)
+    from mujoco.mjx.third_party.mujoco_warp._src import io as warp_io
+
+    # MuJoCo Warp's own per-world defaults (what its make_data picks for one world).
+    # No room where no geom pair passes MuJoCo Warp's collision filter (e.g. the Dubins scene).
+    per_world = warp_io._default_nconmax(mj_model) if len(model._impl.nxn_geom_pair_filtered) else 0
+    return mjx.make_data(mj_model, impl="warp", naconmax=per_world * worlds,
+                         njmax=warp_io._default_njmax(mj_model))
+
+
+def capacity_overflow(data):
+    """True where Warp dropped contacts or constraint rows for lack of room (any step since
+    the template: the bits are sticky); a traced bool, False for the JAX backend."""
+    import jax.numpy as jnp
+
+    overflow = getattr(data._impl, "overflow", None)
+    if overflow is None:
+        return jnp.asarray(False)
+    return (overflow & CAPACITY_OVERFLOW_BITS) != 0
