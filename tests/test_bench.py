@@ -111,3 +111,23 @@ def test_lean_task_is_a_new_task_and_leaves_the_original_alone():
     assert lean.mj_model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_GRAVITY)
     assert lean.mj_model.opt.iterations == 1
     assert lean.horizon == task.horizon and lean.obstacles is task.obstacles
+
+
+def test_the_backend_benchmark_runs_without_rerun_or_cvxpy_and_records_what_fails(tmp_path):
+    """scripts/bench_backends.py at tiny sizes, rerun-sdk and cvxpy made unimportable: the JAX and
+    Warp rollouts and the floor are timed and agree, and Warp's CUDA graph capture, which a
+    CPU cannot do, is recorded as a failed row instead of ending the run."""
+    pytest.importorskip("warp", reason="warp-lang is not installed: pip install 'mjx-mppi[warp]'")
+    argv = ["bench_backends.py", "--quick", "--out", str(tmp_path), "--sections", "rollouts", "--tasks", "double_integrator",
+            "--variants", "jax,warp/warp,warp/none", "--sizes", "8", "--quiet"]
+    code = (f"import runpy, sys; sys.modules['rerun'] = sys.modules['cvxpy'] = None; sys.argv = {argv!r}; "
+            f"runpy.run_path({str(SCRIPTS / 'bench_backends.py')!r}, run_name='__main__')")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    data = json.loads((tmp_path / "rollouts.json").read_text())
+    rows = data["rollouts"]["double_integrator"]
+    assert all(rows[m][0]["median_s"] > 0 for m in ("jax", "warp/none", "floor"))
+    assert "not supported for JAX CPU FFI" in rows["warp/warp"][0]["error"]
+    assert rows["agreement"]["warp/none"]["feasibility_agreement"] == 1.0
+    assert rows["agreement"]["warp/none"]["max_relative_cost_difference"] < 1e-5
+    assert "| 8 | " in result.stdout and f"rollouts: {data['machine']['device']}" in result.stdout

@@ -1,5 +1,7 @@
-"""The two MJX backends (``mjx_mppi.backend``): MuJoCo Warp gives the rollouts, plans and MJX
-plant episodes that MJX's JAX step gives, on both bundled tasks and a scene with contacts.
+"""The two MJX backends (``mjx_mppi.backend``): MuJoCo Warp gives the rollouts and plans that
+MJX's JAX step gives, on both bundled tasks and a scene with contacts (the benchmark's push
+scene, scripts/benchmarks/contact_scene.py, with one ball), and its MJX plant runs the episode
+the C MuJoCo plant runs; where Warp cannot be used, the error is one line naming the other.
 
 Tolerances (float32 on both sides, measured on the 2-core CPU): states and obstacle distances
 within 2e-5 absolute (measured at most 3e-6 over 20 steps), costs within 2e-5 relative
@@ -8,6 +10,9 @@ same samples, weights within float32) within 1e-4 absolute in the controls. Size
 Warp on a CPU costs about 10 ms per step whatever N, and every program compiles once here.
 """
 
+import sys
+from pathlib import Path
+
 import jax
 import mujoco
 import numpy as np
@@ -15,43 +20,17 @@ import pytest
 
 pytest.importorskip("warp", reason="warp-lang is not installed: pip install 'mjx-mppi[warp]' (pins warp-lang==1.18.0)")
 
-from mjx_mppi import MpcConfig, Planner, PlannerConfig, load_task, make_task, run_mpc  # noqa: E402
+from mjx_mppi import MpcConfig, Planner, PlannerConfig, load_task, make_task, run_mpc, terms  # noqa: E402
 from mjx_mppi.errors import HyperparameterError, TaskError  # noqa: E402
-from mjx_mppi.rollout import COLLISION, CONTROL_BOUND, make_rollout  # noqa: E402
+from mjx_mppi.rollout import COLLISION, CONTROL_BOUND, OVERFLOW, make_rollout, make_single_rollout  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+from benchmarks.contact_scene import push_scene, push_task  # noqa: E402 - the benchmark's contact scene, one object
+
+PUSH_SCENE = push_scene(1)
 
 BACKENDS = ("jax", "warp")
 STATE_ATOL, COST_RTOL, PLAN_ATOL = 2e-5, 2e-5, 1e-4
-
-# Constraints and contacts on: a sphere pusher on slide joints (0.05 m above the floor) pushes a
-# free ball along the floor towards x = 1; the capsule post is an obstacle (its contact with the
-# pusher excluded, the closed-form distance marks a sample through it infeasible), and the ball
-# rolls on the floor and meets the post as the MJCF says.
-PUSH_SCENE = """
-<mujoco>
-  <option timestep="0.02"/>
-  <worldbody>
-    <geom name="floor" type="plane" size="3 3 0.1"/>
-    <geom name="post" type="capsule" size="0.05 0.2" pos="0.25 0.25 0.2"/>
-    <body name="pusher" pos="0 0 0.15">
-      <joint name="x" type="slide" axis="1 0 0"/>
-      <joint name="y" type="slide" axis="0 1 0"/>
-      <geom name="pusher" type="sphere" size="0.1" mass="1"/>
-    </body>
-    <body name="ball" pos="0.2 0 0.1"><freejoint/><geom name="ball" type="sphere" size="0.1" mass="0.2"/></body>
-  </worldbody>
-  <actuator>
-    <velocity name="vx" joint="x" kv="20" ctrlrange="-1 1"/>
-    <velocity name="vy" joint="y" kv="20" ctrlrange="-1 1"/>
-  </actuator>
-</mujoco>
-"""
-
-
-def push_task():
-    model = mujoco.MjModel.from_xml_string(PUSH_SCENE)
-    return make_task(model, horizon=15, body="pusher", obstacle_geoms=["post"], control_weight=0.01,
-                     bodies=[dict(name="ball", target=[1.0, 0.0, 0.1], weight=10.0)], name="push")
-
 
 # name -> (task, control scale of the random batch, plan sigma)
 SCENES = {
@@ -63,7 +42,7 @@ SCENES = {
 
 @pytest.fixture(scope="module", params=sorted(SCENES))
 def scene(request):
-    """(name, task, controls (8, T, nu), {backend: Rollout}, {backend: (mean (T, nu), IterationInfo (K, ...))}):
+    """(name, task, controls (8, T, nu), {backend: Rollout}, {backend: (mean (T, nu), IterationInfo (K, ...), calls Warp)}):
     8 rollouts of random controls, and K = 3 iterations of N = 16 samples from seed 1."""
     make, scale, sigma = SCENES[request.param]
     task = make()
@@ -75,8 +54,11 @@ def scene(request):
         rollouts[backend] = jax.tree.map(np.asarray, make_rollout(task, backend)(controls))
         planner = Planner(task, PlannerConfig(num_samples=16, iterations=3, sigma=sigma, seed=1, backend=backend))
         # The K-loop (Algorithm 1) without the plan choice's extra rollouts: one program less to compile.
-        state, diagnostics = planner.optimize(planner.init())
-        plans[backend] = jax.tree.map(np.asarray, (state.family.mean(state.theta), diagnostics))
+        start = planner.init()
+        state, diagnostics = planner.optimize(start)
+        # Which implementation the program steps with: Warp's FFI custom call, or none.
+        calls_warp = "stablehlo.custom_call @jax_callable" in planner.optimize.lower(start).as_text()
+        plans[backend] = (*jax.tree.map(np.asarray, (state.family.mean(state.theta), diagnostics)), calls_warp)
     return request.param, task, controls, rollouts, plans
 
 
@@ -89,27 +71,22 @@ def test_both_backends_roll_out_the_same_states_costs_and_feasibility(scene):
     np.testing.assert_allclose(warp_out.cost, jax_out.cost, rtol=COST_RTOL, atol=0)
     np.testing.assert_array_equal(warp_out.violation, jax_out.violation)
     np.testing.assert_array_equal(warp_out.feasible, jax_out.feasible)
-    # The batch exercises what it compares: feasible samples, and infeasible ones where the task can have them.
-    assert warp_out.feasible.any()
-    if name != "push":
-        assert not warp_out.feasible.all()
-
-
-def test_the_contact_scene_pushes_the_ball_and_flags_the_post(scene):
-    name, _, controls, rollouts, _ = scene
-    if name != "push":
-        pytest.skip("the contact scene's own checks")
-    out = rollouts["warp"]
-    assert (out.violation[:2] & COLLISION).all() and out.obstacle_distance[:2].max() < -0.05
-    assert np.abs(out.qpos[:, 1:, 4] - 0.1).max() < 5e-3  # the ball stays on the floor (z = radius)
-    assert out.feasible[2] and out.qpos[2, -1, 2] > 0.3  # pushed straight along x, clear of the post
-    assert np.abs(out.qpos[3:, -1, 2] - 0.2).max() < np.abs(out.qpos[2, -1, 2] - 0.2)
-    assert (out.violation & CONTROL_BOUND).any()
+    # The batch exercises what it compares: feasible and infeasible samples, and in the push
+    # scene contacts and the post.
+    assert warp_out.feasible.any() and not warp_out.feasible.all()
+    if name == "push":
+        out = warp_out
+        assert (out.violation[:2] & COLLISION).all() and out.obstacle_distance[:2].max() < -0.05
+        assert np.abs(out.qpos[:, 1:, 4] - 0.1).max() < 5e-3  # the ball stays on the floor (z = radius)
+        assert out.feasible[2] and out.qpos[2, -1, 2] > 0.3  # pushed straight along x, clear of the post
+        assert np.abs(out.qpos[3:, -1, 2] - 0.2).max() < np.abs(out.qpos[2, -1, 2] - 0.2)
+        assert (out.violation & CONTROL_BOUND).any()
 
 
 def test_both_backends_plan_the_same_from_the_same_seed(scene):
     name, _, _, _, plans = scene
-    (jax_mean, jax_info), (warp_mean, warp_info) = plans["jax"], plans["warp"]
+    (jax_mean, jax_info, jax_calls_warp), (warp_mean, warp_info, warp_calls_warp) = plans["jax"], plans["warp"]
+    assert warp_calls_warp and not jax_calls_warp
     np.testing.assert_allclose(warp_mean, jax_mean, atol=PLAN_ATOL, rtol=0, err_msg=name)
     for field in ("mean_cost", "best_sample_cost", "free_energy"):
         np.testing.assert_allclose(getattr(warp_info, field), getattr(jax_info, field), rtol=1e-4, err_msg=field)
@@ -130,6 +107,19 @@ def test_the_warp_mjx_plant_runs_the_episode_the_c_mujoco_plant_runs():
     np.testing.assert_allclose(mjx_run.qpos, c_run.qpos, atol=STATE_ATOL, rtol=0)
     np.testing.assert_allclose(mjx_run.controls, c_run.controls, atol=PLAN_ATOL, rtol=0)
     assert np.abs(np.diff(c_run.qpos[:, 0])).min() > 1e-3  # the plant moved
+
+
+def test_contacts_that_overflow_warps_pool_make_every_sample_infeasible():
+    """32 worlds with 2 contacts each (the ball on the floor, the pusher on the ball) in a pool
+    sized for one world (48): Warp drops contacts, and says so; no sample may count as feasible."""
+    task = push_task()
+    controls = np.zeros((32, task.horizon, task.nu))
+    controls[..., 0] = 0.8
+    start = (task.qpos0, task.qvel0, terms.cast_params(task.params, np.float32))
+    for worlds, overflowed in ((1, True), (32, False)):
+        single = make_single_rollout(task, "warp", worlds=worlds)
+        out = jax.jit(jax.vmap(single, in_axes=(0, None, None, None)))(controls, *start)
+        assert ((out.violation & OVERFLOW) != 0).all() == overflowed and (~out.feasible).all() == overflowed
 
 
 def test_a_missing_warp_is_one_line_naming_the_jax_backend(monkeypatch):
