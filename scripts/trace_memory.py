@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import sys
 from pathlib import Path
 
@@ -25,7 +24,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "scripts"))
 
+from benchmarks.machine import machine_info  # noqa: E402
 from test_terms import ARM  # noqa: E402
 
 from mjx_mppi import make_task  # noqa: E402
@@ -69,10 +70,11 @@ def main():
     data = mjx.make_data(mjx.put_model(model))
     whole = sum(np.asarray(x).nbytes for x in jax.tree.leaves(data)) * args.samples * (args.horizon + 1)
     rows = [{"trace": label, **measure(task, args.samples)} for label, task in tasks(model, args.horizon)]
-    report = {"machine": platform.processor() or platform.machine(), "backend": jax.default_backend(),
+    report = {"machine": machine_info(), "backend": jax.default_backend(),
               "samples": args.samples, "horizon": args.horizon, "whole_mjx_data_per_state_bytes": whole, "rows": rows}
     Path(args.out).write_text(json.dumps(report, indent=2) + "\n")
-    print(f"N = {args.samples}, T = {args.horizon}, {report['backend']} ({report['machine']})")
+    device = report["machine"]["device"] if report["backend"] != "cpu" else report["machine"]["cpu"]
+    print(f"N = {args.samples}, T = {args.horizon}, {report['backend']} ({device})")
     print(f"{'trace':<34}{'temp MiB':>10}{'output MiB':>12}")
     for r in rows:
         print(f"{r['trace']:<34}{r['temp_bytes'] / 2**20:>10.2f}{r['output_bytes'] / 2**20:>12.2f}")
