@@ -70,7 +70,8 @@ class IterationInfo(NamedTuple):
     whose rollout went non-finite (counted infeasible); status: see STATUS_NAMES;
     mean (T, nu): the mean before the update. The trace fields are empty arrays unless
     ``logged_samples > 0``: sample_positions (M, T+1, 3), sample_weights (M,),
-    sample_feasible (M,), weights (N,), mean_positions (T+1, 3).
+    sample_feasible (M,), weights (N,), mean_positions (T+1, 3), and the P traced sites' and
+    bodies' paths (``Rollout.traced_pos``): sample_traced (M, T+1, P, 3), mean_traced (T+1, P, 3).
     """
 
     free_energy: jax.Array
@@ -90,12 +91,14 @@ class IterationInfo(NamedTuple):
     sample_feasible: jax.Array
     weights: jax.Array
     mean_positions: jax.Array
+    sample_traced: jax.Array
+    mean_traced: jax.Array
 
 
 class PlanChoice(NamedTuple):
     """The plan picked from a state (device arrays): controls (T, nu), cost, feasible,
-    from_mean, body_pos (T+1, 3); the final mean (T, nu) with its cost and feasibility; and
-    best_cost, the cost of the best feasible sample evaluated in the run (inf if none), which
+    from_mean, body_pos (T+1, 3), qpos (T+1, nq) its states; the final mean (T, nu) with its
+    cost and feasibility; and best_cost, the cost of the best feasible sample evaluated in the run (inf if none), which
     ``plan_choice="best"`` may apply and every summary reports beside the mean's."""
 
     controls: jax.Array
@@ -103,6 +106,7 @@ class PlanChoice(NamedTuple):
     feasible: jax.Array
     from_mean: jax.Array
     body_pos: jax.Array
+    qpos: jax.Array
     mean: jax.Array
     mean_cost: jax.Array
     mean_feasible: jax.Array
@@ -128,8 +132,9 @@ class PlanResult(NamedTuple):
     only under ``plan_choice="best"``); best_sample_cost: that sample's cost (inf if none);
     iterations: updates run; converged: the stopping rule was met; final_mean (T, nu);
     final_mean_cost; final_mean_feasible; body_pos (T+1, 3): the body's path under the plan;
-    diagnostics: ``IterationInfo`` trimmed to ``iterations`` rows; state: the
-    ``PlannerState`` after the run (to continue, or warm-started after an MPC step).
+    qpos (T+1, nq): the plan's states (as rolled out); diagnostics: ``IterationInfo`` trimmed
+    to ``iterations`` rows; state: the ``PlannerState`` after the run (to continue, or
+    warm-started after an MPC step).
     """
 
     controls: np.ndarray
@@ -142,6 +147,7 @@ class PlanResult(NamedTuple):
     final_mean_cost: float
     final_mean_feasible: bool
     body_pos: np.ndarray
+    qpos: np.ndarray
     best_sample_cost: float
     diagnostics: IterationInfo
     state: Any
@@ -162,6 +168,7 @@ class PlanResult(NamedTuple):
             final_mean_cost=float(choice.mean_cost),
             final_mean_feasible=bool(choice.mean_feasible),
             body_pos=np.asarray(choice.body_pos),
+            qpos=np.asarray(choice.qpos),
             best_sample_cost=float(choice.best_cost),
             diagnostics=jax.tree.map(lambda x: np.asarray(x)[:iterations], info.diagnostics),
             state=state,
@@ -176,13 +183,19 @@ def _select_logged(key, weights, num_logged):
     return jnp.concatenate([order[:top], order[rest]])
 
 
-def logged_trace(num_logged: int, key, weights, sample_out, feasible, mean_positions) -> dict:
+def _traced(out, dtype):
+    """``out.traced_pos``, or no traced object (P = 0) from a rollout that provides none."""
+    return out.traced_pos if out.traced_pos is not None else jnp.zeros((*out.body_pos.shape[:-1], 0, 3), dtype)
+
+
+def logged_trace(num_logged: int, key, weights, sample_out, feasible, mean_out) -> dict:
     """The recording fields of ``IterationInfo`` for ``num_logged`` samples (empty arrays when
-    0): weights (N,), feasible (N,), the samples' ``Rollout`` and the mean's body path (T+1, 3)."""
+    0): weights (N,), feasible (N,), the samples' ``Rollout`` and the mean's."""
     if num_logged:
         idx = _select_logged(key, weights, num_logged)
         return dict(sample_positions=sample_out.body_pos[idx], sample_weights=weights[idx],
-                    sample_feasible=feasible[idx], weights=weights, mean_positions=mean_positions)
+                    sample_feasible=feasible[idx], weights=weights, mean_positions=mean_out.body_pos,
+                    sample_traced=_traced(sample_out, weights.dtype)[idx], mean_traced=_traced(mean_out, weights.dtype))
     empty = jnp.zeros((0,), weights.dtype)
     return dict(sample_positions=empty, sample_weights=empty, sample_feasible=jnp.zeros((0,), bool),
-                weights=empty, mean_positions=empty)
+                weights=empty, mean_positions=empty, sample_traced=empty, mean_traced=empty)

@@ -44,8 +44,9 @@ def run_mpc(
     ``params`` (name -> array) replaces some of the task's run-time parameters for the whole
     episode (a moved target or mocap body, another weight): nothing is recompiled for it.
     ``on_step(step, plan_result, info)`` is called on the host after each MPC step of the C
-    MuJoCo plant (progress bars, recordings); ``info`` holds the executed path so far and the
-    step's metrics. The MJX plant runs as one program and calls nothing.
+    MuJoCo plant (progress bars, recordings); ``info`` holds the executed path so far, the
+    plant's ``qpos`` after the step and the step's metrics. The MJX plant runs as one program
+    and calls nothing.
     """
     config = config if config is not None else MpcConfig.for_task(planner.task)
     if config.plant == "mjx":
@@ -126,7 +127,7 @@ class _CPlantEpisode:
         self._append(row)
         if self.on_step is not None:
             callback_start = time.perf_counter()
-            info_row = {"body_pos": np.array(self.rows["body_pos"]), "plan_cost": result.cost,
+            info_row = {"body_pos": np.array(self.rows["body_pos"]), "qpos": row["qpos"], "plan_cost": result.cost,
                         "acceptance": row["acceptance"], "solve_time": row["step_time"], "clearance": row["clearance"]}
             self.on_step(step, result, info_row)
             # Progress bars and recordings are the caller's time, not the controller's.

@@ -255,7 +255,7 @@ class Planner:
             non_finite_samples=jnp.sum((sample_out.violation & NON_FINITE) != 0).astype(jnp.int32),
             status=status.astype(jnp.int32),
             mean=mean,
-            **logged_trace(self.config.logged_samples, log_key, weights, sample_out, feasible, mean_out.body_pos),
+            **logged_trace(self.config.logged_samples, log_key, weights, sample_out, feasible, mean_out),
         )
         new_state = state._replace(
             theta=theta,
@@ -311,7 +311,7 @@ class Planner:
             cost=jnp.where(use_mean, mean_cost, state.best_cost),
             feasible=jnp.where(use_mean, mean_feasible, True),
             from_mean=use_mean,
-            body_pos=out.body_pos[jnp.where(use_mean, 0, 1)],
+            body_pos=out.body_pos[jnp.where(use_mean, 0, 1)], qpos=out.qpos[jnp.where(use_mean, 0, 1)],
             mean=mean,
             mean_cost=mean_cost,
             mean_feasible=mean_feasible,

@@ -36,6 +36,9 @@ class Rollout(NamedTuple):
     cost (N,): total cost; +inf where the rollout is not finite.
     violation (N,) int32: bit mask of ``CONTROL_BOUND | STATE_BOUND | NON_FINITE | COLLISION``.
     feasible (N,) bool: ``violation == 0``.
+    traced_pos (N, T+1, P, 3): world positions of the traced sites, then bodies (``Task.trace``
+    order, P of them; recordings draw their sample paths). ``None`` from a hand-written
+    rollout that does not provide them.
     """
 
     qpos: Any
@@ -46,6 +49,14 @@ class Rollout(NamedTuple):
     cost: Any
     violation: Any
     feasible: Any
+    traced_pos: Any = None
+
+
+def traced_positions(trace, observed, num_states: int, dtype):
+    """(T+1, P, 3) world positions of the traced sites, then bodies, from ``terms.observe``
+    output stacked over the T+1 states ((T+1, 3) per name)."""
+    paths = [observed["site_xpos"][n] for n in trace.sites] + [observed["xpos"][n] for n in trace.bodies]
+    return jnp.stack(paths, axis=1) if paths else jnp.zeros((num_states, 0, 3), dtype)
 
 
 def mjx_step(task: Task, model, data, controls):
@@ -159,6 +170,7 @@ def make_single_rollout(task: Task):
             cost=jnp.where(finite, cost, jnp.inf),
             violation=violation,
             feasible=violation == 0,
+            traced_pos=traced_positions(task.trace, obs, qpos.shape[0], dtype),
         )
 
     return rollout
