@@ -27,7 +27,8 @@ from mjx_mppi.cli_parser import build_parser
 from mjx_mppi.config import MpcConfig, PlannerConfig
 from mjx_mppi.errors import ConfigError
 from mjx_mppi.summary import (
-    CliError, check_output_path, device_fields, print_mpc_summary, print_plan_summary, qp_gap, write_json,
+    CliError, check_output_path, check_viewer_url, device_fields, print_mpc_summary, print_plan_summary, qp_gap,
+    write_json,
 )
 
 EXIT_BAD_INPUT = 2
@@ -60,9 +61,12 @@ def _setup(args: argparse.Namespace):
     from mjx_mppi.task_file import load_task
 
     record_path = check_output_path(args.record, "--record")
+    viewer_url = check_viewer_url(args.connect)
     json_path = check_output_path(args.json, "--json")
     if args.max_logged_samples < 0:
         raise CliError(f"--max-logged-samples must be >= 0, got {args.max_logged_samples}")
+    if args.record_every < 1:
+        raise CliError(f"--record-every must be >= 1, got {args.record_every}")
     task = load_task(args.task)
     overrides = {
         k: getattr(args, k)
@@ -79,24 +83,22 @@ def _setup(args: argparse.Namespace):
         mpc_config = MpcConfig.for_task(
             task, max_steps=args.max_steps, goal_tolerance=args.goal_tolerance, plant=args.plant
         )
-    if record_path is not None and not (mpc_config is not None and mpc_config.plant == "mjx"):
+    recording = record_path is not None or viewer_url is not None
+    if recording and not (mpc_config is not None and mpc_config.plant == "mjx"):
         config = dataclasses.replace(config, logged_samples=min(args.max_logged_samples, config.num_samples))
     planner = Planner(task, config)
     recorder = None
-    if record_path is not None:
-        import mujoco
-
+    if recording:
         from mjx_mppi.record import Recorder
 
-        data = mujoco.MjData(task.mj_model)
-        data.qpos[:], data.qvel[:] = task.qpos0, task.qvel0
-        recorder = Recorder(
-            record_path,
-            task.mj_model,
-            data,
-            max_logged_samples=config.logged_samples,
-            mpc_metrics=MPC_METRICS if mpc_config is not None else (),
-        )
+        try:
+            recorder = Recorder.for_task(
+                record_path, task, every=args.record_every, connect=viewer_url,
+                max_logged_samples=max(config.logged_samples, 1),
+                mpc_metrics=MPC_METRICS if mpc_config is not None else (),
+            )
+        except ConnectionError as exc:
+            raise CliError(f"--connect: {exc}") from None
     return task, planner, mpc_config, recorder, json_path
 
 
@@ -116,7 +118,8 @@ def run_mpc_command(args: argparse.Namespace) -> dict:
                     logged = result.diagnostics if planner.config.logged_samples else None
                     recorder.log_iterations(result.diagnostics, logged, mpc_step=step)
                     metrics = {k: info[k] for k in MPC_METRICS}
-                    recorder.log_mpc_step(step, info["body_pos"], result.body_pos, metrics)
+                    recorder.log_mpc_step(step, info["body_pos"], result.body_pos, metrics, qpos=info["qpos"],
+                                          plan_qpos=result.qpos, params=result.state.params)
                 bar.update(1)
                 bar.set_postfix(cost=f"{info['plan_cost']:.4g}", clearance=f"{info['clearance']:.3g}")
 
@@ -129,7 +132,8 @@ def run_mpc_command(args: argparse.Namespace) -> dict:
                         solve_time=episode.step_time[step],
                         clearance=episode.clearance[step],
                     )
-                    recorder.log_mpc_step(step, episode.body_pos[: step + 2], episode.plan_body_pos[step], metrics)
+                    recorder.log_mpc_step(step, episode.body_pos[: step + 2], episode.plan_body_pos[step], metrics,
+                                          qpos=episode.qpos[step + 1])
                 bar.update(episode.steps)
     finally:
         if recorder is not None:
@@ -139,10 +143,15 @@ def run_mpc_command(args: argparse.Namespace) -> dict:
     summary.update(device_fields(planner))
     summary.update(episode.metrics())
     summary["executed_qpos"] = episode.qpos.tolist()
-    if recorder is not None:
-        summary["recording"] = str(args.record)
+    summary.update(_recording_fields(args))
     write_json(json_path, summary)
     return summary
+
+
+def _recording_fields(args: argparse.Namespace) -> dict:
+    """Where the run was recorded: the file and/or the live viewer (none if not recorded)."""
+    fields = {} if args.record is None else {"recording": str(args.record)}
+    return fields | ({} if args.connect is None else {"viewer": check_viewer_url(args.connect)})
 
 
 def run_plan(args: argparse.Namespace) -> dict:
@@ -150,27 +159,15 @@ def run_plan(args: argparse.Namespace) -> dict:
     task, planner, _, recorder, json_path = _setup(args)
     config = planner.config
     t0 = time.perf_counter()
-    state = planner.init()
-    chunks = []
-    interrupted = False
     try:
-        with _progress(config.iterations, args.quiet) as bar:
-            for state, diagnostics in planner.run_chunks(state):
-                chunks.append(diagnostics)
-                if recorder is not None:
-                    recorder.log_iterations(diagnostics, diagnostics if config.logged_samples else None)
-                bar.update(len(diagnostics.free_energy))
-                bar.set_postfix(cost=f"{float(diagnostics.mean_cost[-1]):.4g}")
-    except KeyboardInterrupt:
-        # Ctrl-C: keep what ran; the recording is closed (footer written) below.
-        interrupted = True
+        state, chunks, interrupted = _plan_chunks(planner, recorder, args.quiet)
+        diagnostics = type(chunks[0])(*(np.concatenate(field) for field in zip(*chunks)))
+        result = planner.result(planner.summarize(state, diagnostics, len(diagnostics.free_energy)), state)
+        if recorder is not None:
+            recorder.log_plan(result.qpos, result.state.params)
     finally:
         if recorder is not None:
             recorder.close()
-    if not chunks:
-        raise KeyboardInterrupt
-    diagnostics = type(chunks[0])(*(np.concatenate(field) for field in zip(*chunks)))
-    result = planner.result(planner.summarize(state, diagnostics, len(diagnostics.free_energy)), state)
     elapsed = time.perf_counter() - t0
 
     summary = {
@@ -197,10 +194,29 @@ def run_plan(args: argparse.Namespace) -> dict:
     }
     summary.update(qp_gap(task, {"optimality_gap": result.cost, "mean_gap": result.final_mean_cost,
                                  "best_sample_gap": result.best_sample_cost}))
-    if recorder is not None:
-        summary["recording"] = str(args.record)
+    summary.update(_recording_fields(args))
     write_json(json_path, summary)
     return summary
+
+
+def _plan_chunks(planner, recorder, quiet: bool):
+    """Runs the plan in chunks, recording each; ``(state, chunks, interrupted)``. Ctrl-C keeps
+    what ran (``KeyboardInterrupt`` again if nothing did)."""
+    config, state, chunks = planner.config, planner.init(), []
+    try:
+        with _progress(config.iterations, quiet) as bar:
+            for state, diagnostics in planner.run_chunks(state):
+                chunks.append(diagnostics)
+                if recorder is not None:
+                    recorder.log_iterations(diagnostics, diagnostics if config.logged_samples else None)
+                bar.update(len(diagnostics.free_energy))
+                bar.set_postfix(cost=f"{float(diagnostics.mean_cost[-1]):.4g}")
+    except KeyboardInterrupt:
+        # Ctrl-C: keep what ran; the recording is closed (footer written) by the caller.
+        if not chunks:
+            raise
+        return state, chunks, True
+    return state, chunks, False
 
 
 def main(argv: list[str] | None = None) -> int:

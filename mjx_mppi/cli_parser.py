@@ -91,6 +91,23 @@ def _output_options(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("output")
     g.add_argument("--record", metavar="PATH", help="write a Rerun recording (.rrd) here as the run goes (default: none)")
     g.add_argument(
+        "--connect",
+        nargs="?",
+        const="rerun+http://127.0.0.1:9876/proxy",
+        metavar="URL",
+        help="stream the recording live to a running Rerun viewer (start one with `rerun`), alongside or instead of "
+        "the .rrd file; URL as `rerun --connect` takes it, or a port (default: no stream; without URL: "
+        "rerun+http://127.0.0.1:9876/proxy)",
+    )
+    g.add_argument(
+        "--record-every",
+        type=int,
+        default=1,
+        metavar="N",
+        help="record the paths, weights and poses of every N-th iteration and MPC step only; the diagnostics and "
+        "metrics of all (default: 1, everything)",
+    )
+    g.add_argument(
         "--max-logged-samples",
         type=int,
         default=64,

@@ -1,71 +1,27 @@
-"""What a `Recorder` draws: the MJCF scene, the sampled and planned paths, the weight charts.
+"""What a `Recorder` draws of the MJCF scene: the geoms in their bodies' frames, the bodies'
+poses as the run moves them, the traced sites and the goal points.
 
-Functions that turn a model or planner output into Rerun archetypes and log them on a given
-stream, at whatever timeline values the caller set. ``mjx_mppi.record`` owns the stream, the
-timelines and the input checks, and is the only module that imports this one (both import
-rerun; ``import mjx_mppi`` imports neither). Height fields and SDF geoms are not drawn.
-
-The entity paths of a recording (``<field>`` is a `Diagnostics` field name, ``<name>`` an MPC
-metric name). This module draws ``scene``, ``plan/samples``, ``plan/mean``, ``weights``,
-``mpc/executed`` and ``mpc/plan``; ``Recorder`` logs the others:
-
-============================ ================ ===================== ============================
-entity path                  archetype        timelines             content
-============================ ================ ===================== ============================
-``scene/<body>/<geom>``      Transform3D +    static                every visible geom (groups
-                             Boxes3D,                               0-2, alpha > 0) at the start
-                             Ellipsoids3D,                          state: type, size, pose,
-                             Capsules3D,                            colour (geom rgba, else its
-                             Cylinders3D or                         material's); planes as a
-                             Mesh3D                                 quad, meshes from the
-                                                                    model's vertices and faces
-``/``                        ViewCoordinates  static                world frame, right-handed,
-                                                                    z up (MuJoCo's)
-``plan/samples/feasible``    LineStrips3D +   iteration [mpc_step]  logged feasible samples' body
-                             AnyValues                              paths coloured by weight
-                             ``weight``                             (viridis, 0 to the largest
-                                                                    logged weight); ``weight``
-                                                                    holds each one's normalised
-                                                                    weight
-``plan/samples/infeasible``  LineStrips3D     iteration [mpc_step]  logged infeasible samples
-``plan/mean``                LineStrips3D     iteration [mpc_step]  body path of the mean
-``plan/controls/<j>``        BarChart         iteration [mpc_step]  mean control sequence of
-                                                                    planner actuator j, (T,)
-``weights/histogram``        BarChart         iteration [mpc_step]  histogram of log10(N wbar)
-                                                                    over all N normalised
-                                                                    weights, equal bins on
-                                                                    [-4, log10 N]: 0 is the
-                                                                    uniform weight; smaller
-                                                                    ones (infeasible included)
-                                                                    count in the first bin, so
-                                                                    the counts sum to N
-``weights/sorted``           BarChart         iteration [mpc_step]  all N normalised weights,
-                                                                    largest first
-``diagnostics/<field>``      Scalars          iteration [mpc_step]  free_energy, mean_cost,
-                                                                    best_sample_cost, grad_norm,
-                                                                    ess, acceptance, step_size,
-                                                                    status; non-finite values
-                                                                    are not logged
-``diagnostics/events``       TextLog          iteration [mpc_step]  one warning per iteration
-                                                                    whose status is not 0
-``mpc/executed``             LineStrips3D     mpc_step              executed body path so far
-``mpc/plan``                 LineStrips3D     mpc_step              body path of the chosen plan
-``mpc/metrics/<name>``       Scalars          mpc_step              per-step metrics (cost,
-                                                                    acceptance, solve time, ...)
-============================ ================ ===================== ============================
+Each body is an entity ``scene/<body>`` holding its world pose (``Transform3D``); its visible
+geoms are its children ``scene/<body>/<geom>``, static, each with its pose in the body's frame
+and its shape, so moving a body's transform moves its geoms (an arm's links, a pushed ball).
+Bodies that cannot move (the world and what is welded to it) get a static pose; the others
+get one pose per logged state (``send_states``). Traced sites (``Task.trace``: what the cost
+names, the end effector) are marked as ``scene/<body>/sites/<site>``, and each goal point as
+``goal/<kind>/<name>`` or ``goal/qpos_target`` (``mjx_mppi.record_state.goal_names``).
+``mjx_mppi.record`` owns the stream and the timelines; this module only turns a model and
+poses into Rerun archetypes. Height fields and SDF geoms are not drawn.
 """
 
 from __future__ import annotations
 
 import copy
-from typing import TYPE_CHECKING
+from collections.abc import Sequence
 
 import mujoco
 import numpy as np
 import rerun as rr
 
-if TYPE_CHECKING:
-    from mjx_mppi.datatypes import IterationInfo as Trace
+from mjx_mppi.record_state import StatePoses, moving_bodies
 
 # MuJoCo's compiled default rgba: a geom left at it shows its material's colour, any other
 # value takes precedence over the material (MJCF reference, geom/rgba).
@@ -73,60 +29,95 @@ _DEFAULT_GEOM_RGBA = np.array([0.5, 0.5, 0.5, 1.0], dtype=np.float32)
 # mjvOption's default geomgroup shows groups 0, 1 and 2; higher groups are conventionally
 # collision-only or hidden geometry.
 _NUM_VISIBLE_GEOM_GROUPS = 3
+# The colour of a geom the MJCF leaves at the default grey, by its role (record_state.ROLES):
+# robot, obstacles, objects and world told apart even in an uncoloured scene.
+ROLE_RGBA = {
+    "world": (0.45, 0.45, 0.5, 1.0),
+    "obstacle": (0.75, 0.35, 0.25, 1.0),
+    "robot": (0.25, 0.5, 0.9, 1.0),
+    "object": (0.95, 0.75, 0.2, 1.0),
+    "target": (0.25, 0.8, 0.4, 0.6),
+}
+_GOAL_RGBA = (40, 255, 120, 255)
+_SITE_RGBA = (255, 255, 255, 255)
+_MARKER_RADIUS = rr.components.Radius.ui_points(6.0)
+_SITE_RADIUS = rr.components.Radius.ui_points(4.0)
 
-# Lower edge of the weight histogram in log10(N wbar): a sample at 1e-4 of the uniform weight
-# already contributes nothing visible to the update, and a fixed range keeps the axis still
-# while scrubbing iterations.
-_LOG_RELATIVE_WEIGHT_FLOOR = -4.0
-# Viridis at 0, 0.25, 0.5, 0.75 and 1: weight -> colour without a matplotlib dependency.
-_VIRIDIS = np.array(
-    [[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]], dtype=np.float64
-)
-_INFEASIBLE_RGBA = (230, 60, 60, 110)
-_MEAN_RGBA = (255, 255, 255, 255)
-_EXECUTED_RGBA = (255, 160, 0, 255)
-_MPC_PLAN_RGBA = (0, 200, 255, 255)
-# In UI points (negative radii in Rerun), so lines read the same at any scene scale.
-_SAMPLE_RADIUS = rr.components.Radius.ui_points(1.0)
-_PATH_RADIUS = rr.components.Radius.ui_points(3.0)
+
+def body_path(model: mujoco.MjModel, body: int) -> str:
+    """``scene/<body name>`` (``scene/body<id>`` for an unnamed body)."""
+    return f"scene/{mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, body) or f'body{body}'}"
 
 
 def log_scene(
-    stream: rr.RecordingStream, model: mujoco.MjModel, data: mujoco.MjData | None
+    stream: rr.RecordingStream,
+    model: mujoco.MjModel,
+    data: mujoco.MjData | None,
+    roles: Sequence[str],
+    traced_sites: Sequence[str] = (),
 ) -> None:
-    """Logs every visible geom (groups 0-2, alpha > 0) as ``scene/<body>/<geom>``, static, at the
-    pose of ``data`` after a forward pass on a copy (``None``: ``qpos0``)."""
+    """Logs, static: every visible geom (groups 0-2, alpha > 0) as ``scene/<body>/<geom>`` in
+    its body's frame with its ``role`` (``roles[geom]``), the world pose of every body that
+    cannot move (from ``data``, ``None``: ``qpos0``, after a forward pass on a copy), and a
+    marker for each site named in ``traced_sites``."""
     # A copy, so that the caller's data is not changed by the forward pass.
     start = mujoco.MjData(model) if data is None else copy.copy(data)
     mujoco.mj_forward(model, start)
+    for body in np.flatnonzero(~moving_bodies(model)):
+        if body != 0:  # the world frame is the identity
+            stream.log(body_path(model, body), _pose(start.xpos[body], start.xquat[body]), static=True)
     for geom in range(model.ngeom):
-        rgba = _geom_rgba(model, geom)
+        rgba = _geom_rgba(model, geom, roles[geom])
         if model.geom_group[geom] >= _NUM_VISIBLE_GEOM_GROUPS or rgba[3] == 0:
             continue
         shape = _geom_shape(model, start, geom, (rgba * 255).round().astype(np.uint8))
         if shape is None:
             continue
-        quaternion_wxyz = np.empty(4)
-        mujoco.mju_mat2Quat(quaternion_wxyz, start.geom_xmat[geom])
-        body = model.geom_bodyid[geom]
-        entity_path = [
-            "scene",
-            mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, body) or f"body{body}",
-            mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, geom) or f"geom{geom}",
-        ]
-        pose = rr.Transform3D(
-            translation=start.geom_xpos[geom],
-            quaternion=rr.Quaternion(xyzw=np.roll(quaternion_wxyz, -1)),
-        )
-        stream.log(entity_path, pose, shape, static=True)
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, geom) or f"geom{geom}"
+        entity_path = f"{body_path(model, model.geom_bodyid[geom])}/{name}"
+        local = _pose(model.geom_pos[geom], model.geom_quat[geom])
+        stream.log(entity_path, local, shape, rr.AnyValues(role=roles[geom]), static=True)
+    for site_name in traced_sites:
+        site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, site_name)
+        marker = rr.Points3D([[0.0, 0.0, 0.0]], colors=_SITE_RGBA, radii=_SITE_RADIUS, labels=site_name)
+        entity_path = f"{body_path(model, model.site_bodyid[site])}/sites/{site_name}"
+        stream.log(entity_path, _pose(model.site_pos[site], model.site_quat[site]), marker, static=True)
 
 
-def _geom_rgba(model: mujoco.MjModel, geom: int) -> np.ndarray:
-    """(4,) float rgba in [0, 1] as MuJoCo's renderer picks it."""
+def send_states(
+    stream: rr.RecordingStream,
+    model: mujoco.MjModel,
+    poses: Sequence[StatePoses],
+    goal_names: Sequence[str],
+    indexes: list,
+) -> None:
+    """Logs S states at the S rows of ``indexes`` (``rr.TimeColumn``s): the world pose of every
+    body that can move (``scene/<body>``) and each goal point (``goal/<name>``), one call per
+    entity for all S rows."""
+    body_pos = np.stack([p.body_pos for p in poses])
+    body_quat = np.stack([p.body_quat for p in poses])
+    for body in np.flatnonzero(moving_bodies(model)):
+        columns = rr.Transform3D.columns(translation=body_pos[:, body], quaternion=np.roll(body_quat[:, body], -1, axis=1))
+        stream.send_columns(body_path(model, body), indexes=indexes, columns=columns)
+    goals = np.stack([p.goals for p in poses])
+    for g, name in enumerate(goal_names):
+        columns = rr.Points3D.columns(positions=goals[:, g], colors=np.tile(_GOAL_RGBA, (len(poses), 1)),
+                                      radii=np.full(len(poses), _MARKER_RADIUS))
+        stream.send_columns(f"goal/{name}", indexes=indexes, columns=columns)
+
+
+def _pose(translation: np.ndarray, quaternion_wxyz: np.ndarray) -> rr.Transform3D:
+    """A ``Transform3D`` from a position and a MuJoCo (w first) quaternion."""
+    return rr.Transform3D(translation=translation, quaternion=rr.Quaternion(xyzw=np.roll(quaternion_wxyz, -1)))
+
+
+def _geom_rgba(model: mujoco.MjModel, geom: int, role: str) -> np.ndarray:
+    """(4,) float rgba in [0, 1] as MuJoCo's renderer picks it, or the role's colour when the
+    MJCF leaves the geom at the default grey without a material."""
     material = model.geom_matid[geom]
     rgba = model.geom_rgba[geom]
-    if material >= 0 and np.array_equal(rgba, _DEFAULT_GEOM_RGBA):
-        return model.mat_rgba[material]
+    if np.array_equal(rgba, _DEFAULT_GEOM_RGBA):
+        return model.mat_rgba[material] if material >= 0 else np.asarray(ROLE_RGBA[role], dtype=np.float32)
     return rgba
 
 
@@ -206,68 +197,3 @@ def _mesh(model: mujoco.MjModel, mesh: int, colour: np.ndarray) -> rr.Mesh3D:
     )
 
 
-def log_samples(stream: rr.RecordingStream, trace: Trace, k: int, histogram_bins: int) -> None:
-    """Logs iteration k of ``trace``: ``plan/samples/*``, ``plan/mean`` and ``weights/*``.
-
-    Reads ``sample_positions[k]`` (M, T+1, 3), ``sample_weights[k]`` and
-    ``sample_feasible[k]`` (M,), ``weights[k]`` (N,) and ``mean_positions[k]`` (T+1, 3);
-    ``histogram_bins`` equal bins of log10(N wbar) on [-4, log10 N].
-    """
-    positions = np.asarray(trace.sample_positions[k], dtype=np.float32)
-    sample_weights = np.asarray(trace.sample_weights[k], dtype=np.float64)
-    feasible = np.asarray(trace.sample_feasible[k], dtype=bool)
-    weights = np.asarray(trace.weights[k], dtype=np.float64)
-
-    feasible_weights = sample_weights[feasible]
-    # Colour relative to the heaviest logged sample: absolute weights shrink as 1/N.
-    heaviest = feasible_weights.max(initial=0.0)
-    relative_weights = feasible_weights / heaviest if heaviest > 0 else feasible_weights
-    stream.log(
-        "plan/samples/feasible",
-        rr.LineStrips3D(
-            positions[feasible], colors=_viridis(relative_weights), radii=_SAMPLE_RADIUS
-        ),
-        rr.AnyValues(weight=feasible_weights),
-    )
-    stream.log(
-        "plan/samples/infeasible",
-        rr.LineStrips3D(positions[~feasible], colors=_INFEASIBLE_RGBA, radii=_SAMPLE_RADIUS),
-    )
-    stream.log(
-        "plan/mean",
-        rr.LineStrips3D(
-            [np.asarray(trace.mean_positions[k], dtype=np.float32)],
-            colors=_MEAN_RGBA,
-            radii=_PATH_RADIUS,
-        ),
-    )
-    # Clipping at the floor keeps zero weights (log10 0 = -inf) in the first bin.
-    floor, ceiling = _LOG_RELATIVE_WEIGHT_FLOOR, np.log10(weights.size)
-    relative = np.log10(np.maximum(weights * weights.size, 10.0**floor))
-    edges = np.linspace(floor, ceiling, histogram_bins + 1)
-    counts, _ = np.histogram(relative, bins=edges)
-    stream.log(
-        "weights/histogram",
-        rr.BarChart(counts, abscissa=0.5 * (edges[:-1] + edges[1:]), widths=np.diff(edges)),
-    )
-    stream.log("weights/sorted", rr.BarChart(np.sort(weights)[::-1]))
-
-
-def log_mpc_paths(stream: rr.RecordingStream, executed_positions: np.ndarray, plan_positions: np.ndarray) -> None:
-    """Logs ``mpc/executed`` from (S, 3) and ``mpc/plan`` from (T+1, 3) world positions."""
-    stream.log(
-        "mpc/executed",
-        rr.LineStrips3D([executed_positions], colors=_EXECUTED_RGBA, radii=_PATH_RADIUS),
-    )
-    stream.log(
-        "mpc/plan",
-        rr.LineStrips3D([plan_positions], colors=_MPC_PLAN_RGBA, radii=_PATH_RADIUS),
-    )
-
-
-def _viridis(fraction: np.ndarray) -> np.ndarray:
-    """(n,) values in [0, 1] -> (n, 3) uint8 colours."""
-    anchors = np.linspace(0.0, 1.0, len(_VIRIDIS))
-    fraction = np.clip(fraction, 0.0, 1.0)
-    channels = [np.interp(fraction, anchors, _VIRIDIS[:, c]) for c in range(3)]
-    return np.stack(channels, axis=-1).round().astype(np.uint8)

@@ -39,6 +39,19 @@ def check_output_path(path: str | None, option: str) -> Path | None:
     return out
 
 
+def check_viewer_url(value: str | None, option: str = "--connect") -> str | None:
+    """A Rerun viewer's gRPC URL from ``value``: a URL as ``rerun --connect`` takes it
+    (``rerun+http://HOST:PORT/proxy``, ``rerun+https://``, ``rerun://``) or a bare port of this
+    machine; ``CliError`` otherwise."""
+    if value is None:
+        return None
+    if value.isdigit() and 0 < int(value) < 65536:
+        return f"rerun+http://127.0.0.1:{int(value)}/proxy"
+    if value.startswith(("rerun://", "rerun+http://", "rerun+https://")) and value.rstrip("/").endswith("/proxy"):
+        return value
+    raise CliError(f"{option} {value}: expected a viewer URL such as rerun+http://127.0.0.1:9876/proxy, or a port")
+
+
 def _strict(value):
     """``value`` with every non-finite float (no feasible sample: inf; a diagnostic not computed:
     NaN) replaced by None, which strict JSON readers accept."""

@@ -27,9 +27,11 @@ LAYERS = {
     "episode": 9,
     "mjx_plant": 10,
     "mpc": 11,
-    "record_scene": 12, "cli_parser": 12, "summary": 12,
-    "record": 13,
-    "cli": 14,
+    "record_state": 12, "record_checks": 12, "record_read": 12, "record_blueprint": 12, "record_samples": 12,
+    "cli_parser": 12, "summary": 12,
+    "record_scene": 13,
+    "record": 14,
+    "cli": 15,
 }
 
 

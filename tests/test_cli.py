@@ -40,6 +40,8 @@ def test_plan_writes_summary_and_a_recording_read_back_by_rerun(tmp_path, capsys
         (["plan", "double_integrator", "--samples", "7"], "num_samples must be even"),
         (["plan", "double_integrator", "--sigma", "-1"], "sigma must be"),
         (["plan", "double_integrator", "--max-logged-samples", "-3"], "--max-logged-samples must be >= 0"),
+        (["plan", "double_integrator", "--record-every", "0"], "--record-every must be >= 1"),
+        (["plan", "double_integrator", "--connect", "http://localhost:9876"], "expected a viewer URL"),
     ],
 )
 def test_bad_input_exits_2_with_one_line_before_compiling(argv, message, capsys):
@@ -67,12 +69,12 @@ def test_help_lists_options_with_defaults(background):
     result, _ = background
     assert result.returncode == 0
     for option in ("--samples", "--iterations", "--temperature", "--sigma", "--step-size", "--tolerance", "--seed",
-                   "--plan-choice", "--record", "--max-logged-samples", "--quiet"):
+                   "--plan-choice", "--record", "--connect", "--record-every", "--max-logged-samples", "--quiet"):
         assert option in result.stdout
     assert "default: 64" in result.stdout
     # Every option but --help states its default.
     options = [line for line in result.stdout.splitlines() if line.strip().startswith("--") and "--help" not in line]
-    assert result.stdout.count("(default:") == len(options) == 15
+    assert result.stdout.count("(default:") == len(options) == 17
 
 
 def _build_the_wheel(out, run):

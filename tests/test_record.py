@@ -258,12 +258,13 @@ def test_scene_geoms_match_model(recording, model):
     # Colours: the material's when the geom keeps the default rgba; packed as 0xRRGGBBAA.
     assert rows(path, "scene/world/pillar", "Capsules3D:colors")[None] == [0xFF8000FF]
     assert rows(path, "scene/world/drum", "Cylinders3D:colors")[None] == [0x0000FFFF]
-    # The moving body is drawn at the start state passed in, not at qpos0.
-    np.testing.assert_allclose(
-        rows(path, "scene/car/chassis", "Transform3D:translation")[None],
-        [[0.5, -0.25, 0.1]],
-        atol=1e-6,
-    )
+    # A moving body's geoms sit in its frame; the body is posed at the start state passed in
+    # (not at qpos0), on the iteration timeline, not statically (a static pose would win over
+    # every later one).
+    np.testing.assert_allclose(rows(path, "scene/car/chassis", "Transform3D:translation")[None], [[0, 0, 0]])
+    car = rows(path, "scene/car", "Transform3D:translation")
+    assert list(car) == [0]
+    np.testing.assert_allclose(car[0], [[0.5, -0.25, 0.1]], atol=1e-6)
 
 
 def test_mpc_steps_carry_both_timelines(model, tmp_path):
@@ -290,7 +291,7 @@ def test_mpc_steps_carry_both_timelines(model, tmp_path):
 
     mpc_step_of_iteration = {}
     for chunk in RrdReader(path).stream():
-        if chunk.entity_path == "/plan/mean":
+        if chunk.entity_path == "/plan/mean" and chunk.timeline_names:  # not the static line style
             assert "mpc_step" in chunk.timeline_names
             batch = chunk.to_record_batch()
             mpc_step_of_iteration.update(
