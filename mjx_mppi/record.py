@@ -242,12 +242,7 @@ class Recorder:
         self._check_open()
         executed_positions = checks.as_path(executed_positions, "executed_positions", "(S, 3)")
         plan_positions = checks.as_path(plan_positions, "plan_positions", "(T+1, 3)")
-        undeclared = sorted(set(metrics) - set(self.mpc_metrics))
-        if undeclared:
-            raise ValueError(
-                f"metrics has keys {undeclared} not among mpc_metrics={list(self.mpc_metrics)}; "
-                "declare every per-step metric in Recorder(..., mpc_metrics=...)."
-            )
+        checks.check_metrics(metrics, self.mpc_metrics)
         nq = self.model.nq
         qpos = None if qpos is None else checks.as_states(qpos, nq, "qpos", 1)
         plan_qpos = None if plan_qpos is None else checks.as_states(plan_qpos, nq, "plan_qpos", 2)

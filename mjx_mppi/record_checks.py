@@ -88,6 +88,16 @@ def check_trace(trace: Trace, num_iterations: int, max_logged_samples: int, num_
     return has_traced
 
 
+def check_metrics(metrics: Sequence[str], declared: Sequence[str]) -> None:
+    """``ValueError`` naming the MPC metrics not declared in ``Recorder(mpc_metrics=...)``."""
+    undeclared = sorted(set(metrics) - set(declared))
+    if undeclared:
+        raise ValueError(
+            f"metrics has keys {undeclared} not among mpc_metrics={list(declared)}; "
+            "declare every per-step metric in Recorder(..., mpc_metrics=...)."
+        )
+
+
 def as_path(positions: np.ndarray, name: str, expected: str) -> np.ndarray:
     """``positions`` as a float32 (n, 3) array; ``ValueError`` naming ``expected`` otherwise."""
     positions = np.asarray(positions, dtype=np.float32)

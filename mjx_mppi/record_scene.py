@@ -40,7 +40,7 @@ ROLE_RGBA = {
 }
 _GOAL_RGBA = (40, 255, 120, 255)
 _SITE_RGBA = (255, 255, 255, 255)
-_MARKER_RADIUS = rr.components.Radius.ui_points(6.0)
+_MARKER_RADIUS = rr.components.Radius.ui_points(8.0)
 _SITE_RADIUS = rr.components.Radius.ui_points(4.0)
 
 

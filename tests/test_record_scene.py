@@ -206,6 +206,19 @@ def test_moved_target_moves_the_goal_and_the_mocap_body(tmp_path):
                                task.params["mocap_pos"], atol=1e-6)
 
 
+def test_record_every_thins_the_iterations_paths_not_their_diagnostics(tmp_path):
+    from test_record import synthetic_run  # the planner-shaped output of tests/test_record.py
+
+    path = tmp_path / "every.rrd"
+    with Recorder(path, mujoco.MjModel.from_xml_string(ARM), every=2) as recorder:
+        recorder.log_iterations(*synthetic_run(0, num_iterations=3, num_logged=4, num_samples=16, horizon=3))
+        recorder.log_iterations(*synthetic_run(1, num_iterations=2, num_logged=4, num_samples=16, horizon=3))
+    assert sorted(column(path, "diagnostics/free_energy", "Scalars:scalars", "iteration")) == [0, 1, 2, 3, 4]
+    for entity_path, component in (("plan/mean", "LineStrips3D:strips"), ("weights/sorted", "BarChart:values"),
+                                   ("plan/controls/0", "BarChart:values")):
+        assert sorted(column(path, entity_path, component, "iteration")) == [0, 2, 4], entity_path
+
+
 def c_mujoco_tip_path(model, qpos0, controls):
     """(T+1, 3) fingertip positions stepping ``controls`` (T, 2) in C MuJoCo from rest at ``qpos0``."""
     data = mujoco.MjData(model)
