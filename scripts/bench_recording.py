@@ -3,8 +3,9 @@
 A 10-iteration, 1024-sample plan of the bundled Dubins task, timed (median of repeats after
 warm-up, device synchronised) four ways: no recording (logged_samples = 0), the on-device
 trace only (logged_samples = M), the trace written to a new .rrd file per plan (file, scene
-and blueprint included), and the trace logged into a recording that is already open. Writes
-JSON and prints a table.
+and blueprint included), and the trace logged into a recording that is already open; and the
+logging alone (one plan's fetched output logged again into an open file). Writes JSON and
+prints a table.
 
     python scripts/bench_recording.py [--repeats 7] [--max-logged-samples 64] [--out docs]
 """
@@ -73,6 +74,11 @@ def main(argv=None) -> dict:
     # scene and blueprint are written once, so each plan pays only for its own iterations.
     with Recorder(workdir / "open.rrd", task.mj_model, data, max_logged_samples=args.max_logged_samples) as recorder:
         streamed = timed(lambda: recorder.log_iterations(*(2 * [jax.tree.map(np.asarray, run(traced))])), args.repeats)
+    # The host's share alone: one plan's output, fetched once, logged again and again (the
+    # plan's own run-to-run noise, as large as the overhead on a shared CPU, drops out).
+    fetched = jax.tree.map(np.asarray, run(traced))
+    with Recorder(workdir / "log_only.rrd", task.mj_model, data, max_logged_samples=args.max_logged_samples) as recorder:
+        log_only = timed(lambda: recorder.log_iterations(fetched, fetched), 5 * args.repeats)
     result = {
         "machine": machine_info(),
         "task": "dubins_car",
@@ -84,6 +90,7 @@ def main(argv=None) -> dict:
             "trace_on_device": trace_only,
             "trace_and_new_rrd_file": recorded,
             "trace_into_open_rrd_file": streamed,
+            "logging_only": log_only,
         },
         "overhead_percent": 100 * (recorded - no_record) / no_record,
         "overhead_percent_open_file": 100 * (streamed - no_record) / no_record,

@@ -16,7 +16,8 @@
 # wait for the start-up notifications to fade, save the screenshot.
 #
 # Environment: PYTHON (default: python3, with rerun-sdk 0.41 and mjx_mppi importable),
-# PORT (default 9877, the viewer's gRPC port), WINDOW_SIZE (default 1600x1000).
+# PORT (default 9877, the viewer's gRPC port), WINDOW_SIZE (default 1600x1000), MPC_STEP (the
+# MPC step to show, default the last; the last iteration for a recording without MPC steps).
 set -euo pipefail
 
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -156,6 +157,7 @@ viewer=$!
 trap 'kill "$viewer" 2>/dev/null || true' EXIT
 
 "$python" - "$(realpath "$recording")" "$out" "$port" <<'EOF'
+import os
 import sys
 import time
 
@@ -179,7 +181,8 @@ client.open(recording)
 while client.get_state().loading:
     time.sleep(0.5)
 if summary.mpc_steps:
-    client.set_time("mpc_step", sequence=summary.mpc_steps[-1], play_state="paused")
+    step = int(os.environ.get("MPC_STEP", summary.mpc_steps[-1]))
+    client.set_time("mpc_step", sequence=step, play_state="paused")
 else:
     client.set_time("iteration", sequence=summary.iterations[-1], play_state="paused")
 # The viewer's start-up notifications cover the top right corner for a few seconds.
