@@ -34,6 +34,11 @@
     <global offwidth="800" offheight="600"/>
   </visual>
 
+  <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.45 0.6 0.75" rgb2="0.05 0.05 0.1" width="256"
+             height="256"/>
+  </asset>
+
   <default>
     <joint type="hinge" axis="0 -1 0" limited="true" damping="0.5" armature="0.01"/>
     <geom contype="2" conaffinity="1" friction="0.5" rgba="0.2 0.45 0.85 1"/>

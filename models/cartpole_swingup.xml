@@ -27,6 +27,11 @@
     <global offwidth="800" offheight="600"/>
   </visual>
 
+  <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.45 0.6 0.75" rgb2="0.05 0.05 0.1" width="256"
+             height="256"/>
+  </asset>
+
   <worldbody>
     <light pos="0 -1 4" dir="0 0.2 -1" directional="true"/>
     <camera name="front" pos="0 -4.2 1.1" xyaxes="1 0 0 0 0 1"/>

@@ -41,6 +41,8 @@
   </visual>
 
   <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.45 0.6 0.75" rgb2="0.05 0.05 0.1" width="256"
+             height="256"/>
     <texture name="grid" type="2d" builtin="checker" width="256" height="256" rgb1="0.85 0.85 0.8"
              rgb2="0.75 0.75 0.7"/>
     <material name="grid" texture="grid" texrepeat="8 8"/>
@@ -53,8 +55,9 @@
           friction="0.5" contype="1" conaffinity="1"/>
     <geom name="post" type="capsule" fromto="-0.075 0.065 0  -0.075 0.065 0.15" size="0.025"
           contype="1" conaffinity="3" rgba="0.55 0.55 0.6 1"/>
-    <!-- The goal region: the ball's centre within 0.05 m of (0.35, 0) in the floor plane. -->
-    <site name="goal" type="cylinder" pos="0.35 0 0.001" size="0.05 0.001" rgba="0.2 0.7 0.3 0.5"/>
+    <!-- The goal region: the ball's centre within 0.05 m of (0.35, 0). The site's centre is at the
+         ball's centre height, so a 3-D site-to-body distance is the planar one to 1 mm. -->
+    <site name="goal" type="cylinder" pos="0.35 0 0.04" size="0.05 0.04" rgba="0.2 0.7 0.3 0.35"/>
 
     <body name="pusher" pos="-0.16 0.13 0.04">
       <joint name="pusher_x" type="slide" axis="1 0 0" damping="10"/>

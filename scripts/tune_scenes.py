@@ -188,6 +188,19 @@ def _step_timing(task, num_samples: int = NUM_SAMPLES, calls: int = 20) -> dict[
     return {"step_compile_s": compile_s, "ms_per_vmapped_step": 1000 * (time.perf_counter() - t0) / calls}
 
 
+# What `check` accepts (it exits non-zero beyond): float32 MJX against float64 C MuJoCo over
+# 20 steps, and the closed-form obstacle distances against mj_geomDistance (metres).
+CHECK_BOUNDS = {"random_controls.qpos_max_error": 1e-3, "contact_case.qpos_max_error": 1e-3,
+                "closed_form_vs_mj_geomDistance": 1e-5}
+
+
+def _nested(result: dict, key: str) -> float:
+    """``result["a"]["b"]`` for key ``"a.b"`` (0 where the scene has no such entry)."""
+    for part in key.split("."):
+        result = result.get(part, 0.0) if isinstance(result, dict) else 0.0
+    return float(result)
+
+
 def check(scene: Scene) -> dict[str, Any]:
     """Loads in C MuJoCo and ``mjx.put_model``; MJX vs C over 20 steps (random controls, and a
     contact case); ms per vmapped step at N = 256; the closed-form distances against C MuJoCo."""
@@ -324,13 +337,13 @@ def _save(section: str, scene: str, value) -> None:
 
 
 def _environment() -> dict[str, Any]:
-    """The machine the numbers come from."""
+    """The machine the numbers come from, when they are saved (after the runs)."""
     import platform
 
     import jax
 
     return {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-            "load_average_at_start": os.getloadavg()[0], "jax_devices": len(jax.devices()),
+            "load_average_at_save": os.getloadavg()[0], "jax_devices": len(jax.devices()),
             "date": time.strftime("%Y-%m-%d %H:%M")}
 
 
@@ -351,6 +364,9 @@ def main() -> None:
             result = check(scene)
             print(name, json.dumps(result))
             _save("check", name, {**result, "environment": _environment()})
+            failed = [key for key, bound in CHECK_BOUNDS.items() if _nested(result, key) > bound]
+            if failed:
+                raise SystemExit(f"{name}: {failed} above {[CHECK_BOUNDS[k] for k in failed]}")
         elif args.command == "grid":
             cells = [(s, h) for h in HORIZONS[name] for s in SIGMAS]
             rows = run_cells(scene, cells, GRID_SEEDS)
