@@ -23,8 +23,10 @@
      post and pusher; the pusher (contype 2, conaffinity 0) touches the ball and the post
      (conaffinity 3) but not the floor. Pairs: sphere-plane, sphere-sphere and sphere-capsule,
      MJX's cheap ones and all with an exact distance in mjx_mppi/distance.py (a cylinder
-     object cost about 2x per step on this CPU). The post is a capsule because today's obstacle distances
-     (mjx_mppi/collision.py) have no cylinder pair; it could become a cylinder once supported.
+     object cost about 2x per step on this CPU). The post is a capsule: when the scene was tuned the obstacle
+     distances had no cylinder pair. Sphere-cylinder is exact now (mjx_mppi/distance.py), so it
+     could become a cylinder; with the pusher and the ball as the robot its contacts are
+     excluded, so MJX would not pay for a cylinder collision either.
 
      Timestep 0.04 s (the control period) with implicitfast (the joints' damping is integrated
      implicitly). Newton with iterations=4, ls_iterations=8: MJX

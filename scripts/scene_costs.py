@@ -1,16 +1,16 @@
 """Costs, goal tests and obstacle distances of the scenes arm_reach, cartpole_swingup and pusher.
 
-Today's task-file schema (mjx_mppi/task_file.py) has quadratic qpos/qvel/control terms only,
+The task-file schema these scenes were tuned with had quadratic qpos/qvel/control terms only,
 so the fingertip-to-target term of the arm and the pusher's body-to-body terms are written
 here as Python costs of a ``Trajectory`` (qpos (T+1, nq), qvel (T+1, nv), controls (T, nu),
-body_pos (T+1, 3)). Each term is one the task file's named terms will express (issue 14):
-``TERMS`` lists them per scene in that form, for transcription.
+body_pos (T+1, 3)). Each term is one the task file's named terms now express (issue 14):
+docs/scenes/README.md gives them in that form, checked equal to these costs.
 
-Hard obstacles with contacts on: today ``mjx_mppi.collision`` refuses an obstacle scene unless
-constraints are disabled, which would drop the table, the joint limits and the pushing
-contacts. So these costs return +inf for a trajectory in which a robot geom penetrates an
-obstacle (the rollout then marks the sample infeasible: weight exactly 0, as the library's own
-obstacles do), with the signed distance computed here in closed form from qpos:
+Hard obstacles with contacts on: when these scenes were tuned ``mjx_mppi.collision`` refused an
+obstacle scene unless constraints were disabled, which would have dropped the table, the joint
+limits and the pushing contacts. So these costs return +inf for a trajectory in which a robot
+geom penetrates an obstacle (the rollout then marks the sample infeasible: weight exactly 0, as
+the library's own obstacles do), with the signed distance computed here in closed form from qpos:
 - arm: each link capsule (a segment in the x-z plane) against each rod (a disc in that plane;
   the rods lie along y and span the arm's plane), the exact capsule-capsule distance;
 - pusher: the pusher sphere and the ball against the post's circle in the floor plane (both

@@ -7,8 +7,8 @@
 Results go to docs/scenes/tuning.json (each command replaces its own entries). Closed loop on
 the C MuJoCo plant: each MPC step runs ``Planner.step`` (K inner iterations, the mean applied,
 warm start) from the plant's state and applies the first control with ``mj_step``. The loop is
-written out here rather than ``mjx_mppi.run_mpc`` because today's goal test takes qpos
-coordinates only, and the arm's goal is a fingertip distance; each scene's goal test is its
+written out here rather than ``mjx_mppi.run_mpc`` because, when it was written, the goal test
+took qpos coordinates only, and the arm's goal is a fingertip distance; each scene's goal test is its
 ``goal_error`` (scripts/scene_costs.py) against ``tolerance``. An episode ends ``hold_steps``
 after the goal is first reached (``held``: the error stayed within twice the tolerance that
 long), at ``max_steps``, or when no feasible plan exists. ``collisions`` counts executed states
