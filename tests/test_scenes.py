@@ -1,0 +1,57 @@
+"""The bundled contact scenes reach their goals in closed loop, checked in C MuJoCo.
+
+Each scene runs its own task file (its [planner] and [mpc] settings, the MPPI mean applied) on
+the C MuJoCo plant with seed 0, and the goal is checked again here from the executed final
+state with C MuJoCo's kinematics, not by trusting the loop's own goal test: the arm's
+fingertip at the target, the cartpole's pole upright, the pusher's ball in the goal region,
+and no executed state touching an obstacle (measured by ``mj_geomDistance``).
+"""
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_mppi import MpcConfig, Planner, load_task, run_mpc
+from mjx_mppi.collision import host_clearance
+
+
+def _final(task, result):
+    data = mujoco.MjData(task.mj_model)
+    data.qpos[:] = result.qpos[-1]
+    if task.mj_model.nmocap:
+        data.mocap_pos[:] = task.params["mocap_pos"]
+    mujoco.mj_forward(task.mj_model, data)
+    return data
+
+
+def _arm_at_target(task, data):
+    tip = data.site_xpos[mujoco.mj_name2id(task.mj_model, mujoco.mjtObj.mjOBJ_SITE, "fingertip")]
+    return np.linalg.norm(tip - task.params["mocap_pos"][0]) <= 0.02
+
+
+def _pole_upright(task, data):
+    return abs(data.qpos[1] - math.pi) <= 0.1
+
+
+def _ball_in_goal(task, data):
+    ball = data.xpos[mujoco.mj_name2id(task.mj_model, mujoco.mjtObj.mjOBJ_BODY, "object")]
+    return np.linalg.norm(ball[:2] - np.array([0.35, 0.0])) <= 0.05
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, at_goal", [("arm_reach", _arm_at_target), ("cartpole_swingup", _pole_upright),
+                                           ("pusher", _ball_in_goal)])
+def test_bundled_scene_reaches_its_goal_without_touching_an_obstacle(name, at_goal):
+    task = load_task(name)
+    result = run_mpc(Planner(task), MpcConfig.for_task(task), seed=0)
+    assert result.success, result.reason
+    assert at_goal(task, _final(task, result)), "the loop's goal test and C MuJoCo disagree"
+    assert result.collisions == 0
+    if task.obstacles is not None:  # every executed state, measured again on the host
+        data = mujoco.MjData(task.mj_model)
+        for qpos in result.qpos[1:]:
+            data.qpos[:] = qpos
+            mujoco.mj_forward(task.mj_model, data)
+            assert host_clearance(task.mj_model, data, task.obstacles) >= task.obstacles.margin
