@@ -5,7 +5,7 @@ The public names, each importable from here::
     from mjx_mppi import load_task, Planner, PlannerConfig, run_mpc, MpcConfig
 
 Layers (each module imports only those above it; tests/test_architecture.py checks it):
-errors -> validate -> config -> task (collision) -> task_file -> rollout -> families,
+errors -> validate -> config -> task (collision, model_check) -> task_file -> rollout -> families,
 free_energy, step_size -> planner -> episode -> mjx_plant -> mpc -> record, cli.
 The names are resolved on first use (PEP 562), so ``import mjx_mppi`` imports neither JAX
 nor Rerun: the command line sets XLA's flags before JAX starts.
@@ -25,7 +25,7 @@ _PUBLIC = {
     "Planner": "planner",
     "PlannerState": "datatypes", "IterationInfo": "datatypes", "PlanChoice": "datatypes", "StepInfo": "datatypes",
     "PlanResult": "datatypes", "STATUS_NAMES": "datatypes",
-    "MpcResult": "episode", "run_mpc": "mpc",
+    "MpcResult": "episode", "run_mpc": "mpc", "MjxFlagWarning": "model_check",
 }
 
 __all__ = sorted(_PUBLIC)

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mjx_mppi import validate
+from mjx_mppi import model_check, validate
 from mjx_mppi.config import check_defaults
 from mjx_mppi.errors import TaskError
 
@@ -114,9 +114,7 @@ class Task:
     @functools.cached_property
     def mjx_model(self):
         """The MJX model (built on first use, so constructing a task compiles nothing)."""
-        from mujoco import mjx
-
-        return mjx.put_model(self.mj_model)
+        return model_check.put_model(self.mj_model, self.source)
 
     @functools.cached_property
     def cost(self) -> CostFn:
@@ -165,20 +163,6 @@ def quadratic_cost(task: Task) -> CostFn:
         return running + terminal + effort
 
     return cost
-
-
-def _load_model(model: str | Path | mujoco.MjModel, where: str) -> tuple[mujoco.MjModel, str]:
-    """(the compiled model, where it came from); ``TaskError`` for a missing or rejected MJCF."""
-    if isinstance(model, mujoco.MjModel):
-        return model, where
-    path = Path(model)
-    if not path.is_file():
-        raise TaskError(f"{where}: MJCF file {str(path)!r} does not exist; fix the 'model' path")
-    try:
-        return mujoco.MjModel.from_xml_path(str(path)), str(path)
-    except ValueError as exc:
-        message = " ".join(str(exc).split())
-        raise TaskError(f"{path}: MuJoCo rejected the MJCF: {message}") from None
 
 
 def _vector(
@@ -369,7 +353,7 @@ def make_task(
     infinite, ``control_bounds="reject"``. ``cost`` replaces the quadratic cost with a JAX
     function of a ``Trajectory`` returning a scalar. Raises ``TaskError`` naming the field.
     """
-    mj_model, where_model = _load_model(model, source)
+    mj_model, where_model = model_check.load_model(model, source)
     where = source
     _check_arguments(mj_model, horizon, control_bounds, cost, vectors, where, where_model)
     controls = _controls(mj_model, fixed_controls, where)
@@ -380,6 +364,7 @@ def make_task(
     bounds = _bounds(vectors, start_qpos, start_qvel, where)
     body_id = _body_id(mj_model, body, where)
     mj_model, obstacles = _obstacles(mj_model, body, obstacle_geoms, obstacle_prefixes, obstacle_margin, where)
+    mj_model = model_check.check_mjx_support(mj_model, where_model)
     return Task(
         name=name or (Path(where_model).stem if isinstance(model, (str, Path)) else "task"),
         mj_model=mj_model,

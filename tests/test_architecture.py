@@ -17,7 +17,7 @@ LAYERS = {
     "errors": 0,
     "validate": 1, "datatypes": 1, "free_energy": 1, "devices": 1,
     "config": 2, "families": 2,
-    "distance": 3,
+    "distance": 3, "model_check": 3,
     "collision": 4,
     "task": 5,
     "task_file": 6, "rollout": 6,

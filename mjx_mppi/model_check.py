@@ -1,0 +1,209 @@
+"""The MJCF a task can use: one MuJoCo compiles (``load_model``) and MJX can simulate.
+
+``mjx.put_model`` (mujoco-mjx 3.17, the JAX implementation) raises a bare
+``NotImplementedError`` for a model it cannot simulate, and only when the first rollout is
+built. ``check_mjx_support`` finds the same features when the task is loaded and raises one
+``TaskError`` line naming each (where it is in the MJCF, by element name) and its fix. Flags
+that only compute diagnostics MJX cannot (``energy``, ``fwdinv``) change no trajectory, so they
+are cleared on a copy of the model (the task's own) with one ``MjxFlagWarning`` instead.
+
+The rules read MJX's own enums of what it supports (``mujoco.mjx.SolverType``, ...), and its
+geom-pair enumeration and collision table (``mujoco.mjx._src.collision_driver``, private to
+the exact version pinned in pyproject.toml), so they follow MJX rather than a copy of it.
+``put_model`` is the backstop: anything these rules miss still becomes a one-line
+``TaskError``. tests/test_model_check.py checks every rule against ``mjx.put_model``.
+"""
+
+from __future__ import annotations
+
+import copy
+import warnings
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from mjx_mppi.errors import TaskError
+
+# Enable flags that only compute diagnostics (mjData.energy, mjData.solver_fwdinv): harmless to clear.
+DIAGNOSTIC_FLAGS = (mujoco.mjtEnableBit.mjENBL_ENERGY, mujoco.mjtEnableBit.mjENBL_FWDINV)
+_LISTED = 3  # geom pairs named in a message before "and N more"
+
+
+class MjxFlagWarning(UserWarning):
+    """A flag MJX cannot take that changes no trajectory was cleared in the task's model."""
+
+
+def load_model(model: str | Path | mujoco.MjModel, where: str) -> tuple[mujoco.MjModel, str]:
+    """(the compiled model, where it came from); ``TaskError`` for a missing or rejected MJCF."""
+    if isinstance(model, mujoco.MjModel):
+        return model, where
+    path = Path(model)
+    if not path.is_file():
+        raise TaskError(f"{where}: MJCF file {str(path)!r} does not exist; fix the 'model' path")
+    try:
+        return mujoco.MjModel.from_xml_path(str(path)), str(path)
+    except ValueError as exc:
+        message = " ".join(str(exc).split())
+        raise TaskError(f"{path}: MuJoCo rejected the MJCF: {message}") from None
+
+
+def _name(m: mujoco.MjModel, obj: mujoco.mjtObj, index: int) -> str:
+    """``'name'`` of an MJCF element, or ``#index`` when it has none."""
+    name = mujoco.mj_id2name(m, obj, int(index))
+    return repr(name) if name else f"#{index}"
+
+
+def _flag(bit) -> str:
+    """The MJCF attribute of an enable flag: mjENBL_ENERGY -> ``energy``."""
+    return bit.name.removeprefix("mjENBL_").lower()
+
+
+def _enable_bits(flags: int) -> list[mujoco.mjtEnableBit]:
+    """The enable flags set in ``flags``."""
+    bits = (mujoco.mjtEnableBit(2**i) for i in range(int(mujoco.mjtEnableBit.mjNENABLE)))
+    return [bit for bit in bits if flags & int(bit)]
+
+
+def _option_problems(m: mujoco.MjModel, mjx) -> list[str]:
+    """Integrator, solver, enable flags and fluid drag in ``<option>``."""
+    o, problems = m.opt, []
+    if o.integrator not in set(mjx.IntegratorType):
+        problems.append(f'<option integrator="{mujoco.mjtIntegrator(o.integrator).name[6:].lower()}">: '
+                        'use integrator="implicitfast" (or "Euler", "RK4")')
+    if o.solver not in set(mjx.SolverType):
+        problems.append(f'<option solver="{mujoco.mjtSolver(o.solver).name[6:]}">: use solver="Newton" (or "CG")')
+    for bit in _enable_bits(o.enableflags):
+        if bit not in set(mjx.EnableBit) and bit not in DIAGNOSTIC_FLAGS:
+            problems.append(f'<flag {_flag(bit)}="enable"/>: remove it (MJX does not implement it)')
+    fluid = o.density > 0 or o.viscosity > 0 or np.any(o.wind)
+    if fluid and o.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST:
+        problems.append('fluid drag (<option density/viscosity/wind>) with integrator="implicitfast": '
+                        'use integrator="Euler" or "RK4", or remove density, viscosity and wind')
+    return problems
+
+
+# (model field, MJX enum name, MuJoCo enum, element kind, object type, attribute, fix)
+_ENUM_RULES = (
+    ("actuator_trntype", "TrnType", mujoco.mjtTrn, "actuator", mujoco.mjtObj.mjOBJ_ACTUATOR, "transmission",
+     "use a joint, tendon or site transmission (MJX has no adhesion, i.e. body, or slider-crank transmission)"),
+    ("actuator_dyntype", "DynType", mujoco.mjtDyn, "actuator", mujoco.mjtObj.mjOBJ_ACTUATOR, "dyntype",
+     'use dyntype "none", "integrator", "filter", "filterexact" or "muscle" (MJX calls no user callbacks)'),
+    ("actuator_gaintype", "GainType", mujoco.mjtGain, "actuator", mujoco.mjtObj.mjOBJ_ACTUATOR, "gaintype",
+     'use gaintype "fixed", "affine" or "muscle" (MJX calls no user callbacks)'),
+    ("actuator_biastype", "BiasType", mujoco.mjtBias, "actuator", mujoco.mjtObj.mjOBJ_ACTUATOR, "biastype",
+     'use biastype "none", "affine" or "muscle" (MJX calls no user callbacks)'),
+    ("eq_type", "EqType", mujoco.mjtEq, "equality", mujoco.mjtObj.mjOBJ_EQUALITY, "type",
+     "use a connect, weld, joint or tendon equality"),
+    ("sensor_type", "SensorType", mujoco.mjtSensor, "sensor", mujoco.mjtObj.mjOBJ_SENSOR, "type",
+     "remove the sensor (MJX cannot compute it)"),
+    ("wrap_type", "WrapType", mujoco.mjtWrap, "tendon wrap", None, "type", "use site, sphere or cylinder wrapping"),
+)
+
+
+def _element_problems(m: mujoco.MjModel, mjx) -> list[str]:
+    """Actuators, equalities, sensors and tendon wraps of a type MJX lacks; flex; plugins."""
+    problems = []
+    for field, mjx_enum, mj_enum, kind, obj, attribute, fix in _ENUM_RULES:
+        supported = set(getattr(mjx, mjx_enum))
+        for i, value in enumerate(getattr(m, field)):
+            if int(value) not in supported:
+                where = f"{kind} {_name(m, obj, i)}" if obj is not None else f"{kind} #{i}"
+                problems.append(f"{where} has {attribute} {mj_enum(value).name.split('_', 1)[1].lower()}: {fix}")
+    for i in range(m.nflex):
+        problems.append(f"flex {_name(m, mujoco.mjtObj.mjOBJ_FLEX, i)}: remove it (MJX has no deformable bodies)")
+    for i in range(m.nplugin):
+        problems.append(f"plugin instance {_name(m, mujoco.mjtObj.mjOBJ_PLUGIN, i)}: remove it (MJX runs no engine plugins)")
+    return problems
+
+
+def _contact_sensor_problems(m: mujoco.MjModel) -> list[str]:
+    """``<contact>`` sensors matching sites, bodies or subtrees, or reducing to a net force."""
+    problems = []
+    for i in np.flatnonzero(m.sensor_type == mujoco.mjtSensor.mjSENS_CONTACT):
+        objects = {int(m.sensor_objtype[i]), int(m.sensor_reftype[i])}
+        semantics = [kind for kind, obj in (("site", mujoco.mjtObj.mjOBJ_SITE), ("body", mujoco.mjtObj.mjOBJ_BODY),
+                                            ("subtree", mujoco.mjtObj.mjOBJ_XBODY)) if int(obj) in objects]
+        name = _name(m, mujoco.mjtObj.mjOBJ_SENSOR, i)
+        if semantics:
+            problems.append(f"contact sensor {name} matches a {semantics[0]}: match geoms instead (geom1=, geom2=)")
+        if m.sensor_intprm[i, 1] == 3:
+            problems.append(f'contact sensor {name} with reduce="netforce": use reduce="mindist" or "maxforce"')
+    return problems
+
+
+def _geom_label(m: mujoco.MjModel, g: int) -> str:
+    """``type geom 'name'`` for a message."""
+    return f"{mujoco.mjtGeom(m.geom_type[g]).name[7:].lower()} geom {_name(m, mujoco.mjtObj.mjOBJ_GEOM, g)}"
+
+
+def _collision_problems(m: mujoco.MjModel) -> list[str]:
+    """Colliding geom pairs MJX has no collision function for, mesh/hfield pairs with a margin,
+    and condim-1 contacts under the elliptic cone."""
+    from mujoco.mjx._src import collision_driver
+
+    unsupported, margins, elliptic = [], [], []
+    no_margin = {int(mujoco.mjtGeom.mjGEOM_MESH), int(mujoco.mjtGeom.mjGEOM_HFIELD)}
+    for g1, g2, ip in collision_driver.geom_pairs(m):
+        t1, t2 = int(m.geom_type[g1]), int(m.geom_type[g2])
+        pair = f"{_geom_label(m, g1)} and {_geom_label(m, g2)}"
+        if not collision_driver.has_collision_fn(t1, t2):
+            unsupported.append(pair)
+        margin = m.pair_margin[ip] if ip != -1 else m.geom_margin[g1] + m.geom_margin[g2]
+        if no_margin & {t1, t2} and np.any(margin):
+            margins.append(pair)
+        condim = m.pair_dim[ip] if ip != -1 else _contact_condim(m, g1, g2)
+        if m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC and condim == 1:
+            elliptic.append(pair)
+    problems = []
+    for pairs, what, fix in (
+        (unsupported, "contacts MJX cannot detect between",
+         'give one geom of each pair contype="0" conaffinity="0", add an <exclude>, or use another shape'),
+        (margins, "a margin on mesh or height-field contacts between", 'set margin="0" on those geoms (or the <pair>)'),
+        (elliptic, 'condim="1" contacts under cone="elliptic" between', 'use cone="pyramidal" or condim="3"'),
+    ):
+        if pairs:
+            more = f" and {len(pairs) - _LISTED} more pairs" if len(pairs) > _LISTED else ""
+            problems.append(f"{what} {', '.join(pairs[:_LISTED])}{more}: {fix}")
+    return problems
+
+
+def _contact_condim(m: mujoco.MjModel, g1: int, g2: int) -> int:
+    """condim of a g1-g2 contact as MuJoCo mixes it: the higher-priority geom's, else the larger."""
+    p1, p2 = m.geom_priority[g1], m.geom_priority[g2]
+    if p1 != p2:
+        return int(m.geom_condim[g1 if p1 > p2 else g2])
+    return int(max(m.geom_condim[g1], m.geom_condim[g2]))
+
+
+def check_mjx_support(mj_model: mujoco.MjModel, where: str) -> mujoco.MjModel:
+    """The model the task uses: ``mj_model`` itself, or a copy with ``DIAGNOSTIC_FLAGS`` cleared
+    (one ``MjxFlagWarning``). Raises one ``TaskError`` line naming every feature MJX cannot
+    simulate, where it is and its fix."""
+    from mujoco import mjx
+
+    problems = (_option_problems(mj_model, mjx) + _element_problems(mj_model, mjx)
+                + _contact_sensor_problems(mj_model) + _collision_problems(mj_model))
+    if problems:
+        raise TaskError(f"{where}: MJX cannot simulate this model: {'; '.join(problems)}")
+    cleared = [bit for bit in _enable_bits(mj_model.opt.enableflags) if bit in DIAGNOSTIC_FLAGS]
+    if not cleared:
+        return mj_model
+    model = copy.deepcopy(mj_model)
+    for bit in cleared:
+        model.opt.enableflags &= ~int(bit)
+    flags = ", ".join(f'<flag {_flag(bit)}="enable"/>' for bit in cleared)
+    warnings.warn(f"{where}: {flags} cleared: MJX cannot compute it and it changes no trajectory "
+                  "(remove it from the MJCF to silence this)", MjxFlagWarning, stacklevel=2)
+    return model
+
+
+def put_model(mj_model: mujoco.MjModel, where: str):
+    """``mjx.put_model(mj_model)``, with any ``NotImplementedError`` the rules above missed
+    turned into a one-line ``TaskError`` naming the model."""
+    from mujoco import mjx
+
+    try:
+        return mjx.put_model(mj_model)
+    except NotImplementedError as exc:
+        raise TaskError(f"{where}: MJX cannot simulate this model: {' '.join(str(exc).split())}") from None
