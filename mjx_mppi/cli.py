@@ -27,7 +27,8 @@ from mjx_mppi.cli_parser import build_parser
 from mjx_mppi.config import MpcConfig, PlannerConfig
 from mjx_mppi.errors import ConfigError
 from mjx_mppi.summary import (
-    CliError, check_output_path, device_fields, print_mpc_summary, print_plan_summary, qp_gap, write_json,
+    CliError, check_output_path, device_fields, print_mpc_summary, print_plan_summary, qp_gap, setting_fields,
+    write_json,
 )
 
 EXIT_BAD_INPUT = 2
@@ -52,23 +53,48 @@ def _progress(total: int, quiet: bool):
     return tqdm(total=total, unit="it", disable=quiet, file=sys.stderr, dynamic_ncols=True)
 
 
+def _load_task(args: argparse.Namespace):
+    """The task file with ``--horizon`` and ``--controls`` applied."""
+    from mjx_mppi import validate
+    from mjx_mppi.task_file import load_task
+
+    if args.horizon is not None:
+        validate.integer("--horizon", args.horizon, 1, CliError)
+    return load_task(args.task, horizon=args.horizon, control_bounds=args.control_bounds)
+
+
+def _initial_ctrl(args: argparse.Namespace, task) -> np.ndarray:
+    """The first mean (T, nu): ``--initial-ctrl`` held over the horizon, else the task's ``ctrl0``."""
+    from mjx_mppi import validate
+
+    if args.initial_ctrl is None:
+        return task.ctrl0
+    try:
+        values = [float(v) for v in args.initial_ctrl.split(",")]
+    except ValueError:
+        raise CliError(f"--initial-ctrl must be {task.nu} comma-separated number{'s' * (task.nu != 1)} (one per decision actuator), "
+                       f"got {args.initial_ctrl!r}") from None
+    return validate.control_sequence("--initial-ctrl", values, task.horizon, task.ctrl_lower, task.ctrl_upper,
+                                     reject=task.control_bounds == "reject", error=CliError)
+
+
 def _setup(args: argparse.Namespace):
     """Validate every input (paths, task, hyperparameters) and build the planner and recorder."""
     import dataclasses
 
     from mjx_mppi.planner import Planner
-    from mjx_mppi.task_file import load_task
 
     record_path = check_output_path(args.record, "--record")
     json_path = check_output_path(args.json, "--json")
     if args.max_logged_samples < 0:
         raise CliError(f"--max-logged-samples must be >= 0, got {args.max_logged_samples}")
-    task = load_task(args.task)
+    task = _load_task(args)
+    initial_mean = _initial_ctrl(args, task)
     overrides = {
         k: getattr(args, k)
         for k in (
             "num_samples", "iterations", "temperature", "sigma", "step_size", "eta", "tolerance", "seed", "antithetic",
-            "plan_choice", "shard_samples",
+            "plan_choice", "shard_samples", "family",
         )
     }
     config = PlannerConfig.for_task(task, **{**overrides, "shard_samples": bool(overrides["shard_samples"])})
@@ -77,7 +103,8 @@ def _setup(args: argparse.Namespace):
     mpc_config = None
     if args.command == "mpc":
         mpc_config = MpcConfig.for_task(
-            task, max_steps=args.max_steps, goal_tolerance=args.goal_tolerance, plant=args.plant
+            task, max_steps=args.max_steps, goal_tolerance=args.goal_tolerance, plant=args.plant,
+            initial_mean=initial_mean,
         )
     if record_path is not None and not (mpc_config is not None and mpc_config.plant == "mjx"):
         config = dataclasses.replace(config, logged_samples=min(args.max_logged_samples, config.num_samples))
@@ -97,7 +124,7 @@ def _setup(args: argparse.Namespace):
             max_logged_samples=config.logged_samples,
             mpc_metrics=MPC_METRICS if mpc_config is not None else (),
         )
-    return task, planner, mpc_config, recorder, json_path
+    return task, planner, mpc_config, recorder, json_path, initial_mean
 
 
 MPC_METRICS = ("plan_cost", "acceptance", "solve_time", "clearance")
@@ -107,7 +134,7 @@ def run_mpc_command(args: argparse.Namespace) -> dict:
     """Validate everything, then run one closed-loop episode; returns the summary dict."""
     from mjx_mppi.mpc import run_mpc
 
-    task, planner, mpc_config, recorder, json_path = _setup(args)
+    task, planner, mpc_config, recorder, json_path, initial_mean = _setup(args)
     try:
         with _progress(mpc_config.max_steps, args.quiet) as bar:
 
@@ -137,6 +164,7 @@ def run_mpc_command(args: argparse.Namespace) -> dict:
     summary = {"task": task.name, "plant": mpc_config.plant, "iterations_per_step": planner.config.iterations,
                "plan_choice": planner.config.plan_choice}
     summary.update(device_fields(planner))
+    summary.update(setting_fields(planner, initial_mean))
     summary.update(episode.metrics())
     summary["executed_qpos"] = episode.qpos.tolist()
     if recorder is not None:
@@ -147,10 +175,10 @@ def run_mpc_command(args: argparse.Namespace) -> dict:
 
 def run_plan(args: argparse.Namespace) -> dict:
     """Validate everything, then plan; returns the summary dict."""
-    task, planner, _, recorder, json_path = _setup(args)
+    task, planner, _, recorder, json_path, initial_mean = _setup(args)
     config = planner.config
     t0 = time.perf_counter()
-    state = planner.init()
+    state = planner.init(initial_mean)
     chunks = []
     interrupted = False
     try:
@@ -194,6 +222,7 @@ def run_plan(args: argparse.Namespace) -> dict:
         "interrupted": interrupted,
         "controls": result.controls.tolist(),
         **device_fields(planner),
+        **setting_fields(planner, initial_mean),
     }
     summary.update(qp_gap(task, {"optimality_gap": result.cost, "mean_gap": result.final_mean_cost,
                                  "best_sample_gap": result.best_sample_cost}))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from mjx_mppi.config import PLAN_CHOICES, STEP_SIZE_POLICIES, MpcConfig, PlannerConfig
+from mjx_mppi.config import FAMILIES, PLAN_CHOICES, STEP_SIZE_POLICIES, MpcConfig, PlannerConfig
 
 
 def _defaults(config_class) -> dict:
@@ -46,6 +46,12 @@ def _planner_options(parser: argparse.ArgumentParser) -> None:
         f"mean and the best feasible sample seen: an ablation beyond the paper) {default('plan_choice')}",
     )
     g.add_argument(
+        "--family",
+        choices=FAMILIES,
+        help="sampling family: gaussian (the paper's fixed covariance sigma^2 I) or log-mppi (Log-MPPI's normal "
+        f"log-normal noise of the same variance, heavier tails) {default('family')}",
+    )
+    g.add_argument(
         "--no-antithetic",
         dest="antithetic",
         action="store_const",
@@ -60,6 +66,26 @@ def _planner_options(parser: argparse.ArgumentParser) -> None:
         help="split the samples across all visible devices (JAX NamedSharding); N must divide evenly "
         "(default: on when JAX runs on a CPU with several cores, where mjx-mppi makes one XLA device per "
         "core (see MJX_MPPI_CPU_DEVICES) and N divides evenly; off elsewhere)",
+    )
+
+
+def _task_options(parser: argparse.ArgumentParser) -> None:
+    """Options that rebuild the task or set its nominal controls, for ``plan`` and ``mpc``."""
+    g = parser.add_argument_group("task")
+    g.add_argument("--horizon", type=int, metavar="T", help="horizon T in control steps (default: the task file's horizon)")
+    g.add_argument(
+        "--controls",
+        choices=("reject", "clip"),
+        dest="control_bounds",
+        help="a sample outside the actuators' ctrlrange: reject (infeasible, weight 0, as in the paper) or clip "
+        "(applied clipped) (default: the task file's [bounds] controls, else reject)",
+    )
+    g.add_argument(
+        "--initial-ctrl",
+        dest="initial_ctrl",
+        metavar="U1,U2,...",
+        help="nominal controls, one per decision actuator, held over the horizon: the first mean (warm starts "
+        "follow in mpc) (default: the task file's [start] ctrl, else zeros moved into the ctrlrange)",
     )
 
 
@@ -116,6 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     plan.add_argument("task", metavar="TASK", help="a task file (.toml) or a bundled task name (see `mjx-mppi tasks`)")
     _planner_options(plan)
+    _task_options(plan)
     _output_options(plan)
     mpc = sub.add_parser(
         "mpc",
@@ -125,6 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     mpc.add_argument("task", metavar="TASK", help="a task file (.toml) or a bundled task name (see `mjx-mppi tasks`)")
     _planner_options(mpc)
+    _task_options(mpc)
     _mpc_options(mpc)
     _output_options(mpc)
     sub.add_parser("tasks", help="list the bundled tasks")

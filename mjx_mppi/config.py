@@ -20,6 +20,7 @@ from mjx_mppi.errors import HyperparameterError, TaskError
 STEP_SIZE_POLICIES = ("mppi", "fixed", "lipschitz", "diameter", "adaptive")
 PLAN_CHOICES = ("mean", "best")
 PLANTS = ("mujoco", "mjx")
+FAMILIES = ("gaussian", "log-mppi")  # mjx_mppi.families.by_name builds each
 
 
 def _merge(cls, defaults: Mapping[str, Any], overrides: Mapping[str, Any], kind: str):
@@ -57,6 +58,10 @@ class PlannerConfig:
     shard_samples: split the N samples across all visible devices (``jax.devices()``, every
     host's after ``jax.distributed.initialize``) with a ``NamedSharding`` along N; the
     reductions over samples become cross-device. N must be a multiple of the device count.
+    family: the sampling family, one of ``FAMILIES``: ``"gaussian"`` (the paper's fixed
+    covariance, default) or ``"log-mppi"`` (Log-MPPI's normal log-normal noise of the same
+    variance, ``families.LogNormalMixtureFamily.with_variance``). ``Planner(family=...)``
+    overrides it with any family object.
     """
 
     num_samples: int = 1024
@@ -74,6 +79,7 @@ class PlannerConfig:
     curvature_diagnostic: bool = False
     plan_choice: str = "mean"
     shard_samples: bool = False
+    family: str = "gaussian"
 
     def __post_init__(self):
         """Validate every field (``HyperparameterError`` naming it)."""
@@ -102,6 +108,7 @@ class PlannerConfig:
             )
         validate.one_of("step_size", self.step_size, STEP_SIZE_POLICIES)
         validate.one_of("plan_choice", self.plan_choice, PLAN_CHOICES)
+        validate.one_of("family", self.family, FAMILIES)
 
     def sigma_array(self, horizon: int, nu: int) -> np.ndarray:
         """``sigma`` as an array for a task of this horizon and nu: a scalar, (nu,), (T, 1) or
@@ -128,15 +135,20 @@ class MpcConfig:
     goal_tolerance: success when ``||q[goal_coordinates] - q*[goal_coordinates]|| <= tol``.
     goal_coordinates: qpos indices of the goal test (default: every qpos with a cost weight).
     plant: ``"mujoco"`` (C MuJoCo, default) or ``"mjx"`` (one compiled episode).
+    initial_mean: the first mean of the episode, (nu,) held over the horizon or (T, nu)
+    (default: the task's nominal ``ctrl0``, its file's ``[start] ctrl``); warm starts follow.
+    Its shape and control box are checked against the task when the episode starts.
     """
 
     max_steps: int = 100
     goal_tolerance: float = 0.25
     goal_coordinates: Sequence[int] | None = None
     plant: str = "mujoco"
+    initial_mean: Any = None
 
     def __post_init__(self):
-        """Validate every field; ``goal_coordinates`` becomes a tuple (hashable)."""
+        """Validate every field; ``goal_coordinates`` and ``initial_mean`` become tuples, so the
+        config is hashable (compiled episodes are cached by it)."""
         validate.integer("max_steps", self.max_steps, 1)
         validate.finite("goal_tolerance", self.goal_tolerance, positive=True, allow_zero=True)
         validate.one_of("plant", self.plant, PLANTS)
@@ -149,8 +161,14 @@ class MpcConfig:
                 or not all(isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in coords)
             ):
                 raise HyperparameterError(f"goal_coordinates must be a non-empty list of qpos indices, got {coords!r}")
-            # A tuple, so the config is hashable (compiled episodes are cached by it).
             object.__setattr__(self, "goal_coordinates", tuple(coords))
+        if self.initial_mean is not None:
+            mean = validate.real_array(self.initial_mean)
+            if mean is None or mean.ndim not in (1, 2) or not mean.size or not np.isfinite(mean).all():
+                raise HyperparameterError(
+                    f"initial_mean must be a finite (nu,) vector or (T, nu) array of controls, got {self.initial_mean!r}"
+                )
+            object.__setattr__(self, "initial_mean", tuple(map(tuple, mean.tolist())) if mean.ndim == 2 else tuple(mean.tolist()))
 
     @classmethod
     def for_task(cls, task, **overrides) -> "MpcConfig":

@@ -15,6 +15,7 @@ import numpy as np
 
 from mjx_mppi.config import MpcConfig
 from mjx_mppi.errors import HyperparameterError
+from mjx_mppi import validate
 from mjx_mppi.task import Task, Trajectory
 
 # Why an episode stopped, written once for both plants (``stop_reason``).
@@ -144,3 +145,13 @@ def goal_coordinates(task: Task, config: MpcConfig) -> np.ndarray:
             "set [mpc] goal_coordinates or give the task a qpos cost weight"
         )
     return coords
+
+
+def first_mean(task: Task, config: MpcConfig) -> np.ndarray:
+    """The episode's first mean (T, nu): ``config.initial_mean`` ((nu,) held over the horizon, or
+    (T, nu)), checked against the task's shape and, under ``controls = "reject"``, its control
+    box (``HyperparameterError``); else the task's nominal ``ctrl0``."""
+    if config.initial_mean is None:
+        return task.ctrl0
+    return validate.control_sequence("MpcConfig.initial_mean", config.initial_mean, task.horizon, task.ctrl_lower,
+                                     task.ctrl_upper, reject=task.control_bounds == "reject")

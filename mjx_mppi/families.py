@@ -14,7 +14,8 @@ control flow (``antithetic``) are static. The planner only uses this interface:
 - ``shift(theta)``                    warm start for the next MPC step
 
 A new family is a new class with these methods; the planner does not change.
-``LogNormalMixtureFamily`` (Log-MPPI's normal log-normal noise) is one such.
+``LogNormalMixtureFamily`` (Log-MPPI's normal log-normal noise) is one such; ``by_name`` builds
+the families that ``PlannerConfig.family`` names.
 """
 
 from __future__ import annotations
@@ -193,3 +194,20 @@ class LogNormalMixtureFamily:
     def shift(self, theta):
         """The receding-horizon warm start of the mean, (T, nu) -> (T, nu)."""
         return shift_sequence(theta)
+
+
+# Log-MPPI's log-normal spread sigma_ln: the one that the authors' code (log-MPPI_ros) derives
+# from its default noise (std_n = 0.046: sigma_ln = sqrt(e^v (e^v - 1)), v = 0.046); with the
+# variance matched to sigma^2 its tails are heavier than the Gaussian's (kurtosis 3.65, not 3).
+LOG_MPPI_SIGMA_LN = 0.222
+
+
+def by_name(name: str, sigma, horizon: int, nu: int, antithetic: bool = True):
+    """The family ``PlannerConfig.family`` names: ``"gaussian"`` (``GaussianFamily(sigma)``) or
+    ``"log-mppi"`` (``LogNormalMixtureFamily.with_variance(sigma, LOG_MPPI_SIGMA_LN)``: the
+    same variance sigma^2 per element, heavier tails)."""
+    if name == "gaussian":
+        return GaussianFamily.make(sigma, horizon, nu, antithetic)
+    if name == "log-mppi":
+        return LogNormalMixtureFamily.with_variance(sigma, LOG_MPPI_SIGMA_LN, horizon, nu, antithetic)
+    raise HyperparameterError(f"family must be 'gaussian' or 'log-mppi', got {name!r}")

@@ -5,11 +5,13 @@ The plant is MJX on the task's model, stepped with the same helper as the rollou
 ``while_loop`` over steps, so an episode makes no host round trip. The compiled episode is
 owned by this module: ``_EPISODES`` maps a planner (weakly, so it dies with the planner) to
 its compiled episodes by MPC config, and another episode of the same planner and config
-(seeds, repeats) compiles nothing; only the seed changes between them, and it is an input.
+(seeds, repeats, another ``initial_mean``) compiles nothing: the seed and the first mean are
+inputs.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import weakref
 
@@ -19,8 +21,8 @@ import numpy as np
 
 from mjx_mppi.config import MpcConfig
 from mjx_mppi.episode import (
-    GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, STEP_LIMIT, MpcResult, episode_result, goal_coordinates,
-    stop_reason,
+    GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, STEP_LIMIT, MpcResult, episode_result, first_mean,
+    goal_coordinates, stop_reason,
 )
 from mjx_mppi.planner import Planner
 from mjx_mppi.rollout import make_geometry, mjx_step
@@ -92,15 +94,16 @@ def run_mjx_episode(planner: Planner, config: MpcConfig, *, seed: int | None = N
 
     task = planner.task
     dtype = jnp.result_type(float)
-    state = planner.init(seed=seed)
+    state = planner.init(first_mean(task, config), seed=seed)
     plant = mjx.make_data(task.mjx_model).replace(qpos=jnp.asarray(task.qpos0, dtype), qvel=jnp.asarray(task.qvel0, dtype))
     t0 = time.perf_counter()
     compiled = _EPISODES.setdefault(planner, {})
-    if config not in compiled:
-        compiled[config] = jax.jit(make_episode(planner, config)).lower(state, plant).compile()
+    key = dataclasses.replace(config, initial_mean=None)  # the first mean is an input of the program
+    if key not in compiled:
+        compiled[key] = jax.jit(make_episode(planner, config)).lower(state, plant).compile()
     compile_time = time.perf_counter() - t0
     t0 = time.perf_counter()
-    steps, stop, buffers = compiled[config](state, plant)
+    steps, stop, buffers = compiled[key](state, plant)
     jax.block_until_ready(buffers)
     wall_time = time.perf_counter() - t0
     steps, stop = int(steps), int(stop)

@@ -25,7 +25,7 @@ import numpy as np
 from mjx_mppi.collision import host_clearance
 from mjx_mppi.config import MpcConfig
 from mjx_mppi.episode import (
-    GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, STEP_COLUMNS, STEP_LIMIT, MpcResult, episode_result,
+    GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, STEP_COLUMNS, STEP_LIMIT, MpcResult, episode_result, first_mean,
     goal_coordinates, stop_reason,
 )
 from mjx_mppi.mjx_plant import run_mjx_episode
@@ -62,7 +62,7 @@ class _CPlantEpisode:
         self.data.qpos[:], self.data.qvel[:] = task.qpos0, task.qvel0
         mujoco.mj_forward(task.mj_model, self.data)
         t0 = time.perf_counter()
-        self.state = planner.init(seed=seed)
+        self.state = planner.init(first_mean(task, config), seed=seed)
         # Compile the step (K-loop, plan choice, warm start: one program) outside the timed
         # episode, with host arrays as in the loop (device arrays of another placement would
         # compile again there). A planner that ran an episode before compiles nothing here.

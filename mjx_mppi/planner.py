@@ -22,12 +22,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_mppi import families
 from mjx_mppi import free_energy as fe
 from mjx_mppi import step_size as steps
 from mjx_mppi import validate
 from mjx_mppi.config import PlannerConfig
 from mjx_mppi.errors import HyperparameterError, TaskError
-from mjx_mppi.families import GaussianFamily
 from mjx_mppi.datatypes import (
     NO_FEASIBLE_SAMPLE, NON_FINITE_UPDATE, OK, Hyperparams, IterationInfo, PlanChoice, PlannerState, PlanResult, StepInfo,
 )
@@ -54,8 +54,8 @@ class Planner:
     functions ``update``, ``optimize``, ``choose``, ``warm_start`` and ``step`` are jitted
     once per planner and own their compiled programs.
 
-    ``family`` replaces the default ``GaussianFamily`` (see ``mjx_mppi.families``); it is the
-    family ``init`` puts into a new state, after which the state's family is the one used.
+    ``family`` replaces the family ``config.family`` names (see ``mjx_mppi.families``); it is
+    the family ``init`` puts into a new state, after which the state's family is the one used.
     ``rollout`` replaces the MJX rollout with another batched, unjitted function
     ``(controls (N, T, nu), qpos0, qvel0) -> Rollout`` of the same dynamics (for example a
     hand-written JAX model of a linear scene, as the paper's figure script uses for speed).
@@ -75,7 +75,7 @@ class Planner:
         sigma = config.sigma_array(task.horizon, task.nu)
         steps.check_policy(config, task)
         self.task, self.config = task, config
-        self._family = family or GaussianFamily.make(sigma, task.horizon, task.nu, config.antithetic)
+        self._family = family or families.by_name(config.family, sigma, task.horizon, task.nu, config.antithetic)
         if getattr(self._family, "antithetic", False) and config.num_samples % 2:
             raise HyperparameterError(
                 f"num_samples must be even with an antithetic family (pairs mu +- eps), got {config.num_samples}"
@@ -157,15 +157,14 @@ class Planner:
         )
 
     def init(self, mean=None, *, seed: int | None = None, qpos0=None, qvel0=None) -> PlannerState:
-        """The planner state at iteration 0 around ``mean`` (T, nu) (default zeros), its rollouts
-        starting at ``qpos0`` (nq,) / ``qvel0`` (nv,) (default the task's start), the PRNG
-        seeded with ``seed`` (default the config's). Validated on the host."""
+        """The planner state at iteration 0 around ``mean`` ((T, nu), or (nu,) held over the
+        horizon; default the task's nominal ``ctrl0``, zeros unless its file's ``[start] ctrl``
+        says otherwise), its rollouts starting at ``qpos0`` (nq,) / ``qvel0`` (nv,) (default the
+        task's start), the PRNG seeded with ``seed`` (default the config's). Validated on the
+        host; a mean outside the control box is allowed here (experiments start outside C)."""
         task = self.task
-        mean = np.zeros((task.horizon, task.nu)) if mean is None else np.asarray(mean, dtype=np.float64)
-        if mean.shape != (task.horizon, task.nu) or not np.isfinite(mean).all():
-            raise HyperparameterError(
-                f"initial mean must be a finite array of shape ({task.horizon}, {task.nu}), got shape {mean.shape}"
-            )
+        mean = task.ctrl0 if mean is None else validate.control_sequence(
+            "initial mean", mean, task.horizon, task.ctrl_lower, task.ctrl_upper, reject=False)
         qpos0 = task.qpos0 if qpos0 is None else validate.vector("qpos0", qpos0, task.mj_model.nq)
         qvel0 = task.qvel0 if qvel0 is None else validate.vector("qvel0", qvel0, task.mj_model.nv)
         key = jax.random.key(self.config.seed if seed is None else seed)

@@ -10,6 +10,8 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
+
 from mjx_mppi.errors import ConfigError
 
 
@@ -63,6 +65,13 @@ def device_fields(planner) -> dict:
     import jax
 
     return {"backend": jax.default_backend(), "devices": jax.device_count(), "shard_samples": planner.config.shard_samples}
+
+
+def setting_fields(planner, initial_mean) -> dict:
+    """The task and planner settings a run used that the command line can change: horizon,
+    control mode, sampling family and the first mean (T, nu)."""
+    return {"horizon": planner.task.horizon, "control_bounds": planner.task.control_bounds,
+            "family": planner.config.family, "initial_mean": np.asarray(initial_mean).tolist()}
 
 
 def qp_gap(task, costs: dict[str, float]) -> dict:

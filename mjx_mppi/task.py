@@ -39,7 +39,7 @@ BOUND_VECTORS = ("qpos_lower", "qpos_upper", "qvel_lower", "qvel_upper")
 
 # The task-file name of each make_task argument, for error messages.
 FIELD_LABEL = {
-    "qpos0": "start.qpos", "qvel0": "start.qvel", "control_bounds": "bounds.controls",
+    "qpos0": "start.qpos", "qvel0": "start.qvel", "ctrl0": "start.ctrl", "control_bounds": "bounds.controls",
     "obstacle_geoms": "obstacles.geoms", "obstacle_prefixes": "obstacles.prefixes", "obstacle_margin": "obstacles.margin",
     **{k: f"cost.{k}" for k in COST_VECTORS},
     **{k: f"bounds.{k}" for k in BOUND_VECTORS},
@@ -70,7 +70,8 @@ class Task:
     Arrays are float64 numpy on the host; the rollout casts them to the JAX default dtype.
     ``decision_actuators`` are the actuators the planner controls (nu of them); all others
     are held at ``ctrl_fixed``. ``ctrl_lower``/``ctrl_upper`` (nu,) are the decision
-    actuators' ctrlrange (+-inf where unlimited).
+    actuators' ctrlrange (+-inf where unlimited). ``ctrl0`` (T, nu) is the nominal control
+    sequence, the planner's first mean.
     """
 
     name: str
@@ -78,6 +79,7 @@ class Task:
     horizon: int
     qpos0: np.ndarray
     qvel0: np.ndarray
+    ctrl0: np.ndarray
     decision_actuators: np.ndarray
     ctrl_fixed: np.ndarray
     ctrl_lower: np.ndarray
@@ -331,6 +333,7 @@ def make_task(
     fixed_controls: Mapping[str, float] | None = None,
     qpos0: Sequence[float] | None = None,
     qvel0: Sequence[float] | None = None,
+    ctrl0: Sequence[float] | None = None,
     control_bounds: str = "reject",
     obstacle_geoms: Sequence[str] | None = None,
     obstacle_prefixes: Sequence[str] | None = None,
@@ -349,7 +352,9 @@ def make_task(
     scalars (broadcast). ``fixed_controls`` maps actuator names to values they are held at
     (e.g. a constant forward speed); the other actuators are the decision variables. (MuJoCo
     rejects a zero-width ctrlrange, so a fixed actuator is declared here, not in the MJCF.)
-    Defaults: start at the model's ``qpos0`` at rest, targets and weights zero, bounds
+    ``ctrl0`` is the nominal control sequence ((nu,) held over the horizon, or (T, nu); inside
+    the ctrlrange under ``"reject"``). Defaults: start at the model's ``qpos0`` at rest, nominal
+    controls zero (moved into the ctrlrange), targets and weights zero, bounds
     infinite, ``control_bounds="reject"``. ``cost`` replaces the quadratic cost with a JAX
     function of a ``Trajectory`` returning a scalar. Raises ``TaskError`` naming the field.
     """
@@ -371,6 +376,8 @@ def make_task(
         horizon=int(horizon),
         qpos0=start_qpos,
         qvel0=start_qvel,
+        ctrl0=validate.control_sequence(f"{where}: start.ctrl", ctrl0, int(horizon), controls["ctrl_lower"],
+                                        controls["ctrl_upper"], reject=control_bounds == "reject", error=TaskError),
         control_bounds=control_bounds,
         **controls,
         **costs,

@@ -7,6 +7,7 @@ Schema (every key optional unless marked; unknown keys are errors)::
     body = "car"                 # body whose path is drawn and whose geoms meet obstacles
     [fixed_controls]  forward = 4.0      # actuators held at a value: not decision variables
     [start]     qpos = [...], qvel = [...]                  # default: the model's qpos0, zeros
+                ctrl = [...]     # nominal controls, the first mean: (nu,) held, or (T, nu) rows
     [cost]      qpos_target, qvel_target, qpos_weight, qvel_weight,
                 terminal_qpos_weight, terminal_qvel_weight  # length nq / nv
                 control_weight                              # length = number of decision actuators
@@ -32,7 +33,7 @@ from mjx_mppi.task import BOUND_VECTORS, COST_VECTORS, CostFn, Task, make_task
 
 SCHEMA: dict[str | None, set[str]] = {
     None: {"model", "horizon", "body", "fixed_controls", "start", "cost", "bounds", "obstacles", "planner", "mpc"},
-    "start": {"qpos", "qvel"},
+    "start": {"qpos", "qvel", "ctrl"},
     "cost": set(COST_VECTORS),
     "bounds": {*BOUND_VECTORS, "controls"},
     "obstacles": {"geoms", "prefixes", "margin"},
@@ -42,11 +43,16 @@ SCHEMA: dict[str | None, set[str]] = {
 _ARGUMENT = {
     ("start", "qpos"): "qpos0",
     ("start", "qvel"): "qvel0",
+    ("start", "ctrl"): "ctrl0",
     ("bounds", "controls"): "control_bounds",
     ("obstacles", "geoms"): "obstacle_geoms",
     ("obstacles", "prefixes"): "obstacle_prefixes",
     ("obstacles", "margin"): "obstacle_margin",
 }
+
+
+# make_task arguments that load_task's callers may set instead of the file.
+_OVERRIDABLE = ("horizon", "control_bounds")
 
 
 def models_dir() -> Path:
@@ -83,12 +89,17 @@ def resolve_task_path(name_or_path: str | Path) -> Path:
     return bundled
 
 
-def load_task(name_or_path: str | Path, *, cost: CostFn | None = None) -> Task:
+def load_task(name_or_path: str | Path, *, cost: CostFn | None = None, **overrides: Any) -> Task:
     """Load a task from a TOML file, or a bundled task by name (e.g. ``"double_integrator"``).
 
     ``cost`` optionally replaces the file's quadratic cost with a JAX function of a
-    ``Trajectory`` returning a scalar.
+    ``Trajectory`` returning a scalar. ``overrides`` replace the file's values of these
+    ``make_task`` arguments: ``horizon`` and ``control_bounds`` (the CLI's ``--horizon`` and
+    ``--controls``); None keeps the file's.
     """
+    unknown = sorted(set(overrides) - set(_OVERRIDABLE))
+    if unknown:
+        raise TaskError(f"load_task: cannot override {unknown[0]!r}; overridable are {list(_OVERRIDABLE)}")
     path = resolve_task_path(name_or_path)
     try:
         with open(path, "rb") as f:
@@ -109,9 +120,10 @@ def load_task(name_or_path: str | Path, *, cost: CostFn | None = None) -> Task:
     for section in ("start", "cost", "bounds", "obstacles"):
         for key, value in raw.get(section, {}).items():
             arguments[_ARGUMENT.get((section, key), key)] = value
+    arguments.update({k: v for k, v in overrides.items() if v is not None})
     return make_task(
         path.parent / raw["model"],
-        horizon=raw["horizon"],
+        horizon=arguments.pop("horizon", raw["horizon"]),
         body=raw.get("body"),
         fixed_controls=raw.get("fixed_controls"),
         cost=cost,

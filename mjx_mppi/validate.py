@@ -80,3 +80,30 @@ def vector(name: str, value: Any, length: int, error: type[ConfigError] = Hyperp
         shape = "not numeric" if array is None else f"shape {array.shape}"
         raise error(f"{name} must be a finite vector of {length} numbers, got {shape}; pass one value per coordinate")
     return array
+
+
+def control_sequence(
+    name: str, value: Any, horizon: int, lower: np.ndarray, upper: np.ndarray, *, reject: bool,
+    error: type[ConfigError] = HyperparameterError,
+) -> np.ndarray:
+    """A nominal control sequence as a finite (horizon, nu) float64 array: ``value`` is (nu,)
+    (held over the horizon) or (horizon, nu). ``lower``/``upper`` (nu,) are the control box;
+    under ``reject`` every entry must lie in it (a mean outside makes the samples around it
+    infeasible), and None gives zeros moved into the box."""
+    nu = len(lower)
+    if value is None:
+        return np.broadcast_to(np.clip(0.0, lower, upper), (horizon, nu)).copy()
+    array = real_array(value)
+    if array is not None and array.shape == (nu,):
+        array = np.broadcast_to(array, (horizon, nu)).copy()
+    if array is None or array.shape != (horizon, nu) or not np.isfinite(array).all():
+        got = "not numeric" if array is None else f"shape {array.shape}" if array.shape != (horizon, nu) else "non-finite values"
+        raise error(f"{name} must be {nu} finite number{'s' * (nu != 1)} (one per decision actuator, held over the horizon) or a "
+                    f"({horizon}, {nu}) array (one row per step of the horizon {horizon}), got {got}")
+    outside = np.argwhere((array < lower) | (array > upper))
+    if reject and outside.size:
+        t, j = (int(i) for i in outside[0])
+        raise error(f"{name}[{t}][{j}] = {array[t, j]:g} lies outside the control box [{lower[j]:g}, {upper[j]:g}] of "
+                    f"decision actuator {j}, so the samples around it are infeasible under controls = \"reject\"; "
+                    "move it inside the ctrlrange or use controls = \"clip\"")
+    return array

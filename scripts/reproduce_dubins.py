@@ -84,14 +84,12 @@ from tqdm import tqdm
 
 import draw_dubins_scene as scene
 from benchmarks.machine import machine_info
-from mjx_mppi.families import GaussianFamily, LogNormalMixtureFamily
+from mjx_mppi.families import LOG_MPPI_SIGMA_LN, GaussianFamily, LogNormalMixtureFamily
 from mjx_mppi import MpcConfig, MpcResult, run_mpc
 from mjx_mppi import Planner, PlannerConfig
 from mjx_mppi import load_task
 
 REPO = Path(__file__).resolve().parents[1]
-# Log-MPPI's log-normal spread (see the module docstring): the authors' default, variance-matched.
-LOG_MPPI_SIGMA_LN = 0.222
 QUICK = dict(seeds=2, tuning_seeds=2, max_steps=3, num_samples=64)
 GRID_SIGMAS = (0.5, 1.0, 1.5, 2.0, 3.0)
 GRID_TAUS = (1.0, 10.0, 100.0)

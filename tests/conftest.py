@@ -166,3 +166,48 @@ def compile_counter():
     jax.monitoring.register_event_duration_secs_listener(listener)
     yield events
     jax.monitoring.unregister_event_duration_listener(listener)
+
+
+POINT_MASS_XML = """<mujoco model="point_mass">
+  <option timestep="0.05"/>
+  <worldbody>
+    <body name="mass">
+      <joint name="x" type="slide" axis="1 0 0"/>
+      <joint name="y" type="slide" axis="0 1 0"/>
+      <geom type="sphere" size="0.05" mass="1" contype="0" conaffinity="0"/>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor name="ux" joint="x" ctrlrange="-1 1"/>
+    <motor name="uy" joint="y" ctrlrange="-1 1"/>
+  </actuator>
+</mujoco>"""
+
+# The issue's reproduction, small: actuators with ctrlrange -1..1, the default sigma = 1 and
+# controls = "reject": with T nu = 40 decisions a sample lies inside the box with probability
+# P(|z| < 1)^40 = 0.683^40 = 2.4e-7, so every sample is rejected.
+POINT_MASS_TOML = """model = "point_mass.xml"
+horizon = 20
+body = "mass"
+[start]
+qpos = [0.5, 0.5]
+[cost]
+qpos_weight = [1.0, 1.0]
+control_weight = [0.01, 0.01]
+[planner]
+num_samples = 16
+iterations = 2
+[mpc]
+max_steps = 3
+goal_tolerance = 0.01
+"""
+
+
+@pytest.fixture(scope="session")
+def point_mass_file(tmp_path_factory):
+    """A task file of a 2-D point mass (two slide joints, two motors with ctrlrange -1..1)."""
+    folder = tmp_path_factory.mktemp("point_mass")
+    (folder / "point_mass.xml").write_text(POINT_MASS_XML)
+    path = folder / "point_mass.toml"
+    path.write_text(POINT_MASS_TOML)
+    return path

@@ -28,7 +28,9 @@ def sub(text, old, new):
 TASK_CASES = [
     ("unknown top-level key", DI, lambda s: "speed = 3\n" + s, "unknown key 'speed'"),
     ("unknown key in cost", DI, lambda s: sub(s, "[cost]", "[cost]\nweight = 1"), "unknown key 'weight' in [cost]"),
-    ("unknown key in start", DI, lambda s: sub(s, "[start]", "[start]\nctrl = [0]"), "unknown key 'ctrl' in [start]"),
+    ("unknown key in start", DI, lambda s: sub(s, "[start]", "[start]\nact = [0]"), "unknown key 'act' in [start]"),
+    ("start ctrl wrong length", DI, lambda s: sub(s, "[start]", "[start]\nctrl = [0.0, 0.0]"), "start.ctrl must be 1 finite number (one per decision actuator"),
+    ("start ctrl outside the box", DI, lambda s: sub(s, "[start]", "[start]\nctrl = [1.5]"), "start.ctrl[0][0] = 1.5 lies outside the control box [-1, 1]"),
     ("unknown key in bounds", DI, lambda s: sub(s, "[bounds]", "[bounds]\nctrl_lower = [0]"), "in [bounds]"),
     ("unknown key in obstacles", DI, lambda s: sub(s, "[obstacles]", "[obstacles]\nnames = []"), "in [obstacles]"),
     ("unknown key in planner", DI, lambda s: sub(s, "[planner]", "[planner]\nlearning_rate = 1"), "in [planner]"),
@@ -114,9 +116,9 @@ def check_cli(argv, expected, capsys, output: Path):
 
 
 def test_corpus_has_the_listed_cases_each_distinct_and_each_malformed():
-    # 59 task-file edits, 5 MJCF files, 11 command lines, as listed above: a case lost (a
+    # 61 task-file edits, 5 MJCF files, 15 command lines, as listed above: a case lost (a
     # duplicated id, an edit list cut short) changes these counts.
-    assert (len(TASK_CASES), len(MJCF_CASES), len(CLI_CASES)) == (59, 5, 11)
+    assert (len(TASK_CASES), len(MJCF_CASES), len(CLI_CASES)) == (61, 5, 15)
     for cases in (TASK_CASES, MJCF_CASES, CLI_CASES):
         assert len({case[0] for case in cases}) == len(cases), "duplicate case names"
     # Every edit changes its base text (a no-op edit would test the valid file) and no two
@@ -165,6 +167,10 @@ CLI_CASES = [
     ("mpc max steps zero", ["mpc", "dubins_car", "--max-steps", "0"], "max_steps must be"),
     ("mpc tolerance negative", ["mpc", "dubins_car", "--goal-tolerance", "-1"], "goal_tolerance must be"),
     ("logged samples negative", ["mpc", "dubins_car", "--max-logged-samples", "-1"], "--max-logged-samples must be >= 0"),
+    ("horizon zero", ["plan", "double_integrator", "--horizon", "0"], "--horizon must be an integer >= 1"),
+    ("initial ctrl not numbers", ["plan", "double_integrator", "--initial-ctrl", "up"], "--initial-ctrl must be 1 comma-separated number (one per"),
+    ("initial ctrl wrong count", ["mpc", "dubins_car", "--initial-ctrl", "0,0"], "--initial-ctrl must be 1 finite number (one per"),
+    ("initial ctrl outside the box", ["plan", "double_integrator", "--initial-ctrl", "-2"], "use controls = \"clip\""),
 ]
 
 

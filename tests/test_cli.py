@@ -67,12 +67,13 @@ def test_help_lists_options_with_defaults(background):
     result, _ = background
     assert result.returncode == 0
     for option in ("--samples", "--iterations", "--temperature", "--sigma", "--step-size", "--tolerance", "--seed",
-                   "--plan-choice", "--record", "--max-logged-samples", "--quiet"):
+                   "--plan-choice", "--record", "--max-logged-samples", "--quiet", "--family {gaussian,log-mppi}",
+                   "--horizon T", "--controls {reject,clip}", "--initial-ctrl U1,U2,..."):
         assert option in result.stdout
     assert "default: 64" in result.stdout
     # Every option but --help states its default.
     options = [line for line in result.stdout.splitlines() if line.strip().startswith("--") and "--help" not in line]
-    assert result.stdout.count("(default:") == len(options) == 15
+    assert result.stdout.count("(default:") == len(options) == 19
 
 
 def _build_the_wheel(out, run):
@@ -151,3 +152,28 @@ def test_json_summaries_are_strict_json(tmp_path):
         raise ValueError(f"non-strict JSON constant {constant}")
 
     assert json.loads(path.read_text(), parse_constant=refuse) == {"best_sample_cost": None, "lipschitz_local": None, "costs": [1.5, None]}
+
+
+@pytest.mark.slow
+def test_horizon_and_family_options_rebuild_the_task_and_the_family(tmp_path, di_task):
+    """--horizon 4 plans 4 steps; --family log-mppi plans exactly what Python's Log-MPPI planner
+    of the same settings plans (the family ``PlannerConfig(family="log-mppi")`` names)."""
+    import numpy as np
+
+    from mjx_mppi import LogNormalMixtureFamily, Planner, PlannerConfig, load_task
+    from mjx_mppi.families import LOG_MPPI_SIGMA_LN
+
+    out = tmp_path / "plan.json"
+    argv = ["plan", "double_integrator", "--samples", "16", "--iterations", "3", "--sigma", "0.3", "--step-size", "mppi",
+            "--quiet", "--json", str(out)]
+    assert main(argv + ["--horizon", "4", "--family", "log-mppi"]) == 0
+    summary = json.loads(out.read_text())
+    assert summary["horizon"] == 4 and len(summary["controls"]) == 4 and summary["family"] == "log-mppi"
+    task = load_task("double_integrator", horizon=4)
+    config = PlannerConfig.for_task(task, num_samples=16, iterations=3, sigma=0.3, step_size="mppi")
+    family = LogNormalMixtureFamily.with_variance(0.3, LOG_MPPI_SIGMA_LN, 4, 1)
+    expected = Planner(task, config, family=family).plan()
+    np.testing.assert_allclose(summary["controls"], expected.controls, rtol=1e-5, atol=1e-7)
+    gaussian = Planner(task, config).plan()
+    assert not np.allclose(gaussian.controls, expected.controls)
+

@@ -114,3 +114,17 @@ def test_the_family_plugs_into_the_planner_and_its_parameters_are_array_leaves(n
     _, info = nln_planner.update(state._replace(family=wider))
     assert nln_planner.update._cache_size() == compiled
     assert len(jax.tree.leaves(wider)) == 3 and np.isfinite(float(info.free_energy))
+
+
+def test_the_config_names_the_family_and_log_mppi_matches_the_gaussian_variance(di_task):
+    from mjx_mppi.errors import HyperparameterError
+    from mjx_mppi.families import LOG_MPPI_SIGMA_LN
+
+    planner = Planner(di_task, PlannerConfig(num_samples=16, sigma=0.3, family="log-mppi"))
+    family = planner.init().family
+    assert isinstance(family, LogNormalMixtureFamily)
+    np.testing.assert_allclose(np.asarray(family.sigma_ln), LOG_MPPI_SIGMA_LN)
+    np.testing.assert_allclose(np.asarray(family.covariance(None)), 0.09, rtol=1e-5)
+    assert isinstance(Planner(di_task, PlannerConfig(num_samples=16, sigma=0.3)).init().family, GaussianFamily)
+    with pytest.raises(HyperparameterError, match=r"family must be one of \['gaussian', 'log-mppi'\]"):
+        PlannerConfig(family="cem")
