@@ -27,8 +27,8 @@ from mjx_mppi.cli_parser import build_parser
 from mjx_mppi.config import MpcConfig, PlannerConfig
 from mjx_mppi.errors import ConfigError
 from mjx_mppi.summary import (
-    CliError, check_output_path, device_fields, print_mpc_summary, print_plan_summary, qp_gap, setting_fields,
-    write_json,
+    CliError, acceptance_hint, check_output_path, device_fields, print_mpc_summary, print_plan_summary, qp_gap,
+    setting_fields, write_json,
 )
 
 EXIT_BAD_INPUT = 2
@@ -54,13 +54,25 @@ def _progress(total: int, quiet: bool):
 
 
 def _load_task(args: argparse.Namespace):
-    """The task file with ``--horizon`` and ``--controls`` applied."""
+    """The task file with ``--horizon`` and ``--controls`` applied; a flag cleared in its model
+    (``model_check.MjxFlagWarning``) is printed as one line on stderr."""
+    import warnings
+
     from mjx_mppi import validate
+    from mjx_mppi.model_check import MjxFlagWarning
     from mjx_mppi.task_file import load_task
 
     if args.horizon is not None:
         validate.integer("--horizon", args.horizon, 1, CliError)
-    return load_task(args.task, horizon=args.horizon, control_bounds=args.control_bounds)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", MjxFlagWarning)
+        task = load_task(args.task, horizon=args.horizon, control_bounds=args.control_bounds)
+    for warning in caught:
+        if issubclass(warning.category, MjxFlagWarning):
+            print(f"mjx-mppi: warning: {' '.join(str(warning.message).split())}", file=sys.stderr)
+        else:
+            warnings.warn_explicit(warning.message, warning.category, warning.filename, warning.lineno)
+    return task
 
 
 def _initial_ctrl(args: argparse.Namespace, task) -> np.ndarray:
@@ -166,6 +178,8 @@ def run_mpc_command(args: argparse.Namespace) -> dict:
     summary.update(device_fields(planner))
     summary.update(setting_fields(planner, initial_mean))
     summary.update(episode.metrics())
+    summary["acceptance_hint"] = acceptance_hint(summary["mean_acceptance"], summary["infeasible_by_cause"], task,
+                                                 planner.config)
     summary["executed_qpos"] = episode.qpos.tolist()
     if recorder is not None:
         summary["recording"] = str(args.record)
@@ -175,6 +189,8 @@ def run_mpc_command(args: argparse.Namespace) -> dict:
 
 def run_plan(args: argparse.Namespace) -> dict:
     """Validate everything, then plan; returns the summary dict."""
+    from mjx_mppi.episode import infeasible_by_cause
+
     task, planner, _, recorder, json_path, initial_mean = _setup(args)
     config = planner.config
     t0 = time.perf_counter()
@@ -213,6 +229,7 @@ def run_plan(args: argparse.Namespace) -> dict:
         "iterations": result.iterations,
         "converged": result.converged,
         "mean_acceptance": float(np.mean(result.diagnostics.acceptance)),
+        "infeasible_by_cause": infeasible_by_cause(result.diagnostics.infeasible_samples / config.num_samples),
         "final_grad_norm": float(result.diagnostics.grad_norm[-1]),
         "step_size_policy": config.step_size,
         "step_size": float(result.diagnostics.step_size[-1]),
@@ -224,6 +241,7 @@ def run_plan(args: argparse.Namespace) -> dict:
         **device_fields(planner),
         **setting_fields(planner, initial_mean),
     }
+    summary["acceptance_hint"] = acceptance_hint(summary["mean_acceptance"], summary["infeasible_by_cause"], task, config)
     summary.update(qp_gap(task, {"optimality_gap": result.cost, "mean_gap": result.final_mean_cost,
                                  "best_sample_gap": result.best_sample_cost}))
     if recorder is not None:
@@ -252,6 +270,8 @@ def main(argv: list[str] | None = None) -> int:
             summary = run_plan(args)
             print_plan_summary(summary)
             interrupted = summary["interrupted"]
+        if summary["acceptance_hint"]:
+            print(f"mjx-mppi: warning: {summary['acceptance_hint']}", file=sys.stderr)
         return EXIT_INTERRUPTED if interrupted else 0
     except ConfigError as exc:
         print(f"mjx-mppi: error: {' '.join(str(exc).split())}", file=sys.stderr)

@@ -138,7 +138,8 @@ def build_parser() -> argparse.ArgumentParser:
     plan = sub.add_parser(
         "plan",
         help="optimise one open-loop control sequence",
-        description="Optimise an open-loop control sequence for TASK and print a summary.",
+        description="Optimise an open-loop control sequence for TASK and print a summary (with one warning line "
+        "naming the cause and the option to change when under 1% of the samples are feasible).",
     )
     plan.add_argument("task", metavar="TASK", help="a task file (.toml) or a bundled task name (see `mjx-mppi tasks`)")
     _planner_options(plan)
@@ -148,7 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
         "mpc",
         help="run a receding-horizon closed-loop episode",
         description="Plan with K inner iterations, apply the first control to the plant, warm-start, repeat "
-        "until the goal is reached, a step limit, or no feasible plan.",
+        "until the goal is reached, a step limit, or no feasible plan. Under 1% of the samples feasible: one "
+        "warning line names the cause and the option to change.",
     )
     mpc.add_argument("task", metavar="TASK", help="a task file (.toml) or a bundled task name (see `mjx-mppi tasks`)")
     _planner_options(mpc)

@@ -61,8 +61,9 @@ class IterationInfo(NamedTuple):
     mean_feasible; best_sample_cost: best feasible sample cost this iteration (inf if none);
     grad_norm: ||grad F_hat||_P; ess; acceptance; step_size: eta used; lipschitz_estimate:
     L_hat from the tilted covariance (NaN unless the adaptive policy or
-    ``curvature_diagnostic`` asks for it); non_finite_samples: samples
-    whose rollout went non-finite (counted infeasible); status: see STATUS_NAMES;
+    ``curvature_diagnostic`` asks for it); infeasible_samples (4,): samples infeasible for each
+    cause, in the order of ``rollout.VIOLATION_NAMES`` (control bound, state bound, non-finite
+    state, collision; a sample may count under several); status: see STATUS_NAMES;
     mean (T, nu): the mean before the update. The trace fields are empty arrays unless
     ``logged_samples > 0``: sample_positions (M, T+1, 3), sample_weights (M,),
     sample_feasible (M,), weights (N,), mean_positions (T+1, 3).
@@ -77,7 +78,7 @@ class IterationInfo(NamedTuple):
     acceptance: jax.Array
     step_size: jax.Array
     lipschitz_estimate: jax.Array
-    non_finite_samples: jax.Array
+    infeasible_samples: jax.Array
     status: jax.Array
     mean: jax.Array
     sample_positions: jax.Array

@@ -16,6 +16,7 @@ import numpy as np
 from mjx_mppi.config import MpcConfig
 from mjx_mppi.errors import HyperparameterError
 from mjx_mppi import validate
+from mjx_mppi.rollout import VIOLATION_NAMES
 from mjx_mppi.task import Task, Trajectory
 
 # Why an episode stopped, written once for both plants (``stop_reason``).
@@ -42,7 +43,9 @@ class MpcResult(NamedTuple):
     whichever was applied; plan_from_mean (S,): the plan
     applied was the family's mean (False: the best sample, only under plan_choice="best");
     plan_body_pos (S, T+1, 3);
-    acceptance (S,): mean sample acceptance over the step's iterations; iterations (S,);
+    acceptance (S,): mean sample acceptance over the step's iterations; infeasible (S, 4): the
+    fraction of samples infeasible for each cause (``rollout.VIOLATION_NAMES``), mean over the
+    step's iterations; iterations (S,);
     clearance (S,): robot-obstacle distance of each executed state 1..S (inf without
     obstacles); collisions: executed states with clearance below the margin; success: goal
     reached; reason: why the loop stopped; executed_cost: the task cost summed along the
@@ -63,6 +66,7 @@ class MpcResult(NamedTuple):
     plan_from_mean: np.ndarray
     plan_body_pos: np.ndarray
     acceptance: np.ndarray
+    infeasible: np.ndarray
     iterations: np.ndarray
     clearance: np.ndarray
     collisions: int
@@ -88,6 +92,7 @@ class MpcResult(NamedTuple):
             "compile_time_s": self.compile_time,
             "time_per_step_s": self.wall_time / max(self.steps, 1),
             "mean_acceptance": float(np.mean(self.acceptance)) if self.steps else 0.0,
+            "infeasible_by_cause": infeasible_by_cause(self.infeasible),
             "average_plan_cost": float(np.mean(self.plan_cost)) if self.steps else math.nan,
             "average_mean_cost": _finite_mean(self.mean_cost),
             "average_best_sample_cost": _finite_mean(self.best_sample_cost),
@@ -96,6 +101,13 @@ class MpcResult(NamedTuple):
             "collisions": self.collisions,
             "min_clearance": float(np.min(self.clearance)) if self.steps else math.inf,
         }
+
+
+def infeasible_by_cause(fractions: np.ndarray) -> dict[str, float]:
+    """``{cause: mean fraction of samples}`` over the rows of (rows, 4) per-cause fractions
+    (``rollout.VIOLATION_NAMES`` order; zeros when there are no rows)."""
+    mean = np.mean(fractions, axis=0) if len(fractions) else np.zeros(len(VIOLATION_NAMES))
+    return {name: float(value) for name, value in zip(VIOLATION_NAMES.values(), mean)}
 
 
 def _finite_mean(values: np.ndarray) -> float:
@@ -107,7 +119,7 @@ def _finite_mean(values: np.ndarray) -> float:
 # Per-step columns of an episode (the rows of MpcResult with a leading S or S+1).
 STEP_COLUMNS = ("qpos", "qvel", "controls", "body_pos", "plan_cost", "plan_feasible", "mean_cost", "best_sample_cost",
                 "plan_from_mean", "plan_body_pos",
-                "acceptance", "iterations", "clearance", "step_time")
+                "acceptance", "infeasible", "iterations", "clearance", "step_time")
 
 
 def episode_result(task: Task, columns: dict[str, Any], *, success: bool, reason: str,
@@ -129,7 +141,8 @@ def episode_result(task: Task, columns: dict[str, Any], *, success: bool, reason
         mean_cost=c["mean_cost"].astype(np.float64), best_sample_cost=c["best_sample_cost"].astype(np.float64),
         plan_from_mean=c["plan_from_mean"].astype(bool),
         plan_body_pos=c["plan_body_pos"].reshape(-1, task.horizon + 1, 3),
-        acceptance=c["acceptance"].astype(np.float64), iterations=c["iterations"].astype(np.int64),
+        acceptance=c["acceptance"].astype(np.float64),
+        infeasible=c["infeasible"].reshape(-1, len(VIOLATION_NAMES)).astype(np.float64), iterations=c["iterations"].astype(np.int64),
         clearance=clearance, collisions=int(np.sum(clearance < margin)), success=success, reason=reason,
         executed_cost=executed, step_time=c["step_time"].astype(np.float64), wall_time=wall_time,
         compile_time=compile_time,

@@ -25,7 +25,7 @@ from mjx_mppi.episode import (
     goal_coordinates, stop_reason,
 )
 from mjx_mppi.planner import Planner
-from mjx_mppi.rollout import make_geometry, mjx_step
+from mjx_mppi.rollout import VIOLATION_NAMES, make_geometry, mjx_step
 
 _EPISODES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
@@ -41,6 +41,7 @@ def _buffers(planner: Planner, max_steps: int) -> dict:
         mean_cost=jnp.zeros((max_steps,), dtype), best_sample_cost=jnp.zeros((max_steps,), dtype),
         plan_from_mean=jnp.zeros((max_steps,), bool),
         plan_body_pos=jnp.zeros((max_steps, T + 1, 3), dtype), acceptance=jnp.zeros((max_steps,), dtype),
+        infeasible=jnp.zeros((max_steps, len(VIOLATION_NAMES)), dtype),
         iterations=jnp.zeros((max_steps,), jnp.int32), clearance=jnp.zeros((max_steps,), dtype),
     )
 
@@ -64,6 +65,7 @@ def make_episode(planner: Planner, config: MpcConfig):
         stepped, applied = mjx_step(task, model, plant, controls[0])
         plant = jax.tree.map(lambda new, old: jnp.where(infeasible, old, new), stepped, plant)
         rows = jnp.arange(info.diagnostics.acceptance.shape[0]) < ran
+        per_row = jnp.maximum(ran, 1) * planner.config.num_samples
         pos, clearance = geometry(mjx.kinematics(model, plant))
         values = dict(
             qpos=plant.qpos, qvel=plant.qvel, controls=applied, body_pos=pos,
@@ -71,6 +73,7 @@ def make_episode(planner: Planner, config: MpcConfig):
             mean_cost=choice.mean_cost, best_sample_cost=choice.best_cost,
             plan_body_pos=choice.body_pos,
             acceptance=jnp.sum(jnp.where(rows, info.diagnostics.acceptance, 0.0)) / jnp.maximum(ran, 1),
+            infeasible=jnp.sum(jnp.where(rows[:, None], info.diagnostics.infeasible_samples, 0), axis=0) / per_row,
             iterations=ran.astype(jnp.int32), clearance=clearance,
         )
         buffers = {k: buffers[k].at[step].set(values[k]) for k in buffers}
@@ -96,6 +99,12 @@ def run_mjx_episode(planner: Planner, config: MpcConfig, *, seed: int | None = N
     dtype = jnp.result_type(float)
     state = planner.init(first_mean(task, config), seed=seed)
     plant = mjx.make_data(task.mjx_model).replace(qpos=jnp.asarray(task.qpos0, dtype), qvel=jnp.asarray(task.qvel0, dtype))
+    start_pos = np.asarray(make_geometry(task)(mjx.kinematics(task.mjx_model, plant))[0])
+    # The plant is placed as the planner's state is (replicated over the devices the samples
+    # are split across, under shard_samples; else on the default device): one program cannot
+    # take arguments committed to different devices, and the episode runs the planner's own
+    # sharded step, so the samples stay split inside it.
+    plant = jax.device_put(plant, state.qpos0.sharding)
     t0 = time.perf_counter()
     compiled = _EPISODES.setdefault(planner, {})
     key = dataclasses.replace(config, initial_mean=None)  # the first mean is an input of the program
@@ -108,7 +117,6 @@ def run_mjx_episode(planner: Planner, config: MpcConfig, *, seed: int | None = N
     wall_time = time.perf_counter() - t0
     steps, stop = int(steps), int(stop)
     b = {k: np.asarray(v)[:steps] for k, v in buffers.items()}
-    start_pos = np.asarray(make_geometry(task)(mjx.kinematics(task.mjx_model, plant))[0])
     columns = dict(b, qpos=[task.qpos0, *b["qpos"]], qvel=[task.qvel0, *b["qvel"]], body_pos=[start_pos, *b["body_pos"]],
                    step_time=np.full(steps, wall_time / max(steps, 1)))
     # The stop code is set at the step that ended the episode: a goal or a non-finite plant

@@ -112,6 +112,7 @@ class _CPlantEpisode:
             mean_cost=result.final_mean_cost, best_sample_cost=result.best_sample_cost,
             plan_from_mean=result.source == "mean",
             plan_body_pos=result.body_pos, acceptance=float(np.mean(result.diagnostics.acceptance)),
+            infeasible=np.mean(result.diagnostics.infeasible_samples, axis=0) / planner.config.num_samples,
             iterations=result.iterations, clearance=host_clearance(model, data, task.obstacles),
             step_time=time.perf_counter() - step_start,
         )

@@ -31,7 +31,7 @@ from mjx_mppi.errors import HyperparameterError, TaskError
 from mjx_mppi.datatypes import (
     NO_FEASIBLE_SAMPLE, NON_FINITE_UPDATE, OK, Hyperparams, IterationInfo, PlanChoice, PlannerState, PlanResult, StepInfo,
 )
-from mjx_mppi.rollout import NON_FINITE, make_rollout
+from mjx_mppi.rollout import make_rollout, violation_counts
 from mjx_mppi.task import Task
 
 # Above this many decision variables the (m, m) tilted covariance is not formed for the
@@ -244,7 +244,7 @@ class Planner:
             acceptance=fe.acceptance_rate(feasible),
             step_size=step_size,
             lipschitz_estimate=lipschitz_estimate,
-            non_finite_samples=jnp.sum((sample_out.violation & NON_FINITE) != 0).astype(jnp.int32),
+            infeasible_samples=violation_counts(sample_out.violation),
             status=status.astype(jnp.int32),
             mean=mean,
             **self._trace(log_key, weights, sample_out, mean_out, feasible, cost.dtype),

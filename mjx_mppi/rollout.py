@@ -24,6 +24,12 @@ COLLISION = 8
 VIOLATION_NAMES = {CONTROL_BOUND: "control bound", STATE_BOUND: "state bound", NON_FINITE: "non-finite state", COLLISION: "collision"}
 
 
+def violation_counts(violation):
+    """Samples with each cause of infeasibility, (len(VIOLATION_NAMES),) int32 in its order,
+    from the bit masks (N,) of a batch; a sample with several causes counts under each."""
+    return jnp.stack([jnp.sum((violation & bit) != 0) for bit in VIOLATION_NAMES]).astype(jnp.int32)
+
+
 class Rollout(NamedTuple):
     """Result of rolling out a batch of N control sequences over horizon T.
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 from pathlib import Path
 
 import numpy as np
@@ -74,6 +75,58 @@ def setting_fields(planner, initial_mean) -> dict:
             "family": planner.config.family, "initial_mean": np.asarray(initial_mean).tolist()}
 
 
+# Below this mean acceptance the command line says, in one line, why the samples are infeasible.
+LOW_ACCEPTANCE = 0.01
+
+
+def _share(fraction: float) -> str:
+    """``every sample`` or ``37% of the samples``."""
+    return "every sample" if fraction >= 0.9995 else f"{100 * fraction:.0f}% of the samples"
+
+
+def _sigma_for_box(task) -> str:
+    """``, e.g. --sigma S,`` with S the sigma at which half the samples around the centre of the
+    control box stay inside (each of the m = T nu elements inside with probability 0.5^(1/m));
+    empty for an unbounded box."""
+    half = (task.ctrl_upper - task.ctrl_lower) / 2
+    if not np.isfinite(half).all():
+        return ""
+    inside = 0.5 ** (1.0 / task.num_decisions)
+    sigma = float(np.min(half)) / statistics.NormalDist().inv_cdf((1 + inside) / 2)
+    return f" (about {sigma:.3g} keeps half the samples around the box centre inside)"
+
+
+def acceptance_hint(acceptance: float, infeasible: dict[str, float], task, config) -> str | None:
+    """One line naming the dominant cause of infeasibility (the largest fraction of samples in
+    ``infeasible``, ``{cause: fraction}``) and the option to change, when the mean acceptance is
+    below ``LOW_ACCEPTANCE``; None otherwise."""
+    if acceptance >= LOW_ACCEPTANCE or not any(infeasible.values()):
+        return None
+    cause, fraction = max(infeasible.items(), key=lambda item: item[1])
+    sigma = float(np.max(config.sigma))
+    head = f"acceptance {100 * acceptance:.1f}% (below {100 * LOW_ACCEPTANCE:g}%): {_share(fraction)}"
+    if cause == "control bound":
+        box = ", ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(task.ctrl_lower, task.ctrl_upper))
+        return (f"{head} left the control box {box} (controls = reject): sigma = {sigma:g} is large against it; "
+                f"lower --sigma{_sigma_for_box(task)} or use --controls clip")
+    if cause == "state bound":
+        return (f"{head} left the state bounds ([bounds] qpos_*/qvel_* of the task file): widen them, lower --sigma "
+                f"(now {sigma:g}), or give a nominal that stays inside with --initial-ctrl")
+    if cause == "collision":
+        margin = task.obstacles.margin if task.obstacles is not None else 0.0
+        return (f"{head} hit an obstacle (margin {margin:g}): lower --sigma (now {sigma:g}), raise --samples, or give "
+                "a collision-free nominal with --initial-ctrl")
+    return (f"{head} had a non-finite rollout (the simulation diverged): lower --sigma (now {sigma:g}) or the "
+            "MJCF timestep")
+
+
+def _acceptance_line(label: str, summary: dict) -> str:
+    """``acceptance  x% <label> (infeasible: cause y%, ...)`` with every cause that occurred."""
+    causes = ", ".join(f"{name} {100 * fraction:.1f}%" for name, fraction in summary["infeasible_by_cause"].items()
+                       if fraction > 0)
+    return f"acceptance      {100 * summary['mean_acceptance']:.1f}% {label}" + (f" (infeasible: {causes})" if causes else "")
+
+
 def qp_gap(task, costs: dict[str, float]) -> dict:
     """``{name: cost - f*}`` for each cost, and ``qp_optimum = f*``, where the task is a
     linear-quadratic one (the exact QP optimum by CVXPY); empty otherwise."""
@@ -114,7 +167,7 @@ def print_plan_summary(summary: dict) -> None:
     lines += [
         f"iterations      {summary['iterations']}{'  (converged)' if summary['converged'] else ''}"
         + ("  (interrupted)" if summary["interrupted"] else ""),
-        f"acceptance      {100 * summary['mean_acceptance']:.1f}% mean over iterations",
+        _acceptance_line("mean over iterations", summary),
         f"step size       {summary['step_size']:.4g} ({summary['step_size_policy']}"
         + (f", L = {lipschitz:.4g} unconstrained" if lipschitz is not None else "") + ")",
         f"local L_hat     {summary['lipschitz_local']:.4g} at the final iterate (feasible samples' tilted covariance)",
@@ -132,7 +185,7 @@ def print_mpc_summary(summary: dict) -> None:
         f"outcome         {'success' if summary['success'] else 'FAILED'}: {summary['reason']}",
         f"steps           {summary['steps']}",
         f"collisions      {summary['collisions']} (min clearance {summary['min_clearance']:.3g})",
-        f"acceptance      {100 * summary['mean_acceptance']:.1f}% mean",
+        _acceptance_line("mean", summary),
         f"plan applied    plan_choice = {summary['plan_choice']}: the mean at "
         f"{summary['steps'] - summary['best_sample_steps']} of {summary['steps']} steps, the best sample at "
         f"{summary['best_sample_steps']}",

@@ -177,3 +177,36 @@ def test_horizon_and_family_options_rebuild_the_task_and_the_family(tmp_path, di
     gaussian = Planner(task, config).plan()
     assert not np.allclose(gaussian.controls, expected.controls)
 
+
+def _mjx_plant_on_two_cpu_devices(out, run):
+    """``mpc --plant mjx`` with the command line's defaults on 2 XLA CPU devices (the samples
+    sharded across them), and the same episode unsharded."""
+    from conftest import POINT_MASS_TOML, POINT_MASS_XML
+
+    (out / "point_mass.xml").write_text(POINT_MASS_XML)
+    (out / "task.toml").write_text(POINT_MASS_TOML)
+    results = []
+    for extra in ([], ["--no-shard-samples"]):
+        json_path = out / f"mpc{len(results)}.json"
+        result = run([sys.executable, "-m", "mjx_mppi.cli", "mpc", str(out / "task.toml"), "--plant", "mjx", "--quiet",
+                      "--controls", "clip", "--sigma", "0.3", "--json", str(json_path), *extra],
+                     drop_env=("XLA_FLAGS",), env_changes={"JAX_PLATFORMS": "cpu", "MJX_MPPI_CPU_DEVICES": "2"},
+                     text=True, timeout=600)
+        results.append((result, json.loads(json_path.read_text()) if json_path.exists() else None))
+    return results
+
+
+@pytest.mark.slow
+@pytest.mark.background.with_args(_mjx_plant_on_two_cpu_devices)
+def test_the_mjx_plant_runs_with_samples_sharded_over_cpu_devices(background):
+    """The compiled episode used to mix devices (the planner's state replicated over the sample
+    mesh, the plant on device 0) and crash; now the plant is placed as the state is, and the
+    sharded episode executes exactly the unsharded one's path."""
+    import numpy as np
+
+    ((sharded, a), (single, b)), _ = background
+    assert sharded.returncode == 0, sharded.stderr[-3000:]
+    assert single.returncode == 0, single.stderr[-3000:]
+    assert a["devices"] == b["devices"] == 2 and a["shard_samples"] is True and b["shard_samples"] is False
+    assert a["plant"] == "mjx" and a["steps"] == b["steps"] == 3
+    np.testing.assert_allclose(a["executed_qpos"], b["executed_qpos"], atol=1e-6)

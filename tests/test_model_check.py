@@ -8,6 +8,7 @@ line exits 2 with that line alone on stderr. The diagnostic flags (energy, fwdin
 cleared with one warning instead; the bundled scenes pass untouched.
 """
 
+import json
 import warnings
 
 import jax
@@ -181,3 +182,14 @@ def test_put_model_turns_what_the_rules_miss_into_one_task_error_line():
     with pytest.raises(TaskError, match=r"^scene.xml: MJX cannot simulate this model: mjtSolver.mjSOL_PGS$"):
         model_check.put_model(model, "scene.xml")
 
+
+@pytest.mark.slow
+def test_the_command_line_prints_the_cleared_flag_once_and_plans(tmp_path, capsys):
+    path = _task_file(tmp_path, scene(option='<option timestep="0.1"><flag energy="enable" contact="disable"/></option>'))
+    out = tmp_path / "plan.json"
+    assert main(["plan", str(path), "--samples", "8", "--iterations", "1", "--horizon", "3", "--step-size", "mppi", "--quiet", "--json", str(out)]) == 0
+    err = capsys.readouterr().err.splitlines()
+    warnings_printed = [line for line in err if "mjx-mppi: warning:" in line]
+    assert warnings_printed == [f"mjx-mppi: warning: {path.parent / 'scene.xml'}: <flag energy=\"enable\"/> cleared: MJX "
+                                "cannot compute it and it changes no trajectory (remove it from the MJCF to silence this)"]
+    assert json.loads(out.read_text())["iterations"] == 1

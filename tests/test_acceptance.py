@@ -1,0 +1,101 @@
+"""Zero acceptance is never silent: infeasible samples counted by cause, and one line saying why.
+
+The reproduction from the issue: a point mass with ``ctrlrange="-1 1"``, sigma = 1 and
+``controls = "reject"`` (tests/conftest.py) rejects every sample. The planner's diagnostics
+count the rejected samples per cause, the summaries and JSON report the fractions, and the
+command line prints one warning naming the control box, sigma and the options to change.
+"""
+
+import json
+import statistics
+from types import SimpleNamespace
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_mppi import Planner, PlannerConfig, load_task
+from mjx_mppi.cli import main
+from mjx_mppi.rollout import COLLISION, CONTROL_BOUND, NON_FINITE, STATE_BOUND, VIOLATION_NAMES, violation_counts
+from mjx_mppi.summary import LOW_ACCEPTANCE, acceptance_hint
+
+
+def test_violation_counts_count_each_cause_once_per_sample():
+    masks = jnp.array([0, CONTROL_BOUND, CONTROL_BOUND | STATE_BOUND, COLLISION, NON_FINITE | COLLISION, STATE_BOUND])
+    assert list(VIOLATION_NAMES.values()) == ["control bound", "state bound", "non-finite state", "collision"]
+    np.testing.assert_array_equal(violation_counts(masks), [2, 2, 1, 2])
+
+
+@pytest.mark.parametrize("controls", ["reject", "clip"])
+def test_the_planner_counts_every_rejected_sample_under_its_cause(point_mass_file, controls):
+    """The point mass has no state bounds and no obstacles, so under ``reject`` the control box
+    is the only cause: its count is exactly the samples not accepted; under ``clip`` none."""
+    task = load_task(point_mass_file, control_bounds=controls)
+    planner = Planner(task, PlannerConfig.for_task(task, num_samples=64, iterations=3, sigma=0.45))
+    d = planner.plan().diagnostics
+    control, state, non_finite, collision = np.asarray(d.infeasible_samples).T
+    np.testing.assert_allclose(control, 64 * (1 - np.asarray(d.acceptance)), atol=1e-4)
+    assert not (state.any() or non_finite.any() or collision.any())
+    if controls == "reject":
+        assert 0 < control.min() and control.max() < 64  # P(inside) = 0.974^40 = 0.34 per sample
+    else:
+        assert not control.any() and np.all(np.asarray(d.acceptance) == 1)
+
+
+def _task(lower, upper, horizon=20, margin=None):
+    lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+    obstacles = None if margin is None else SimpleNamespace(margin=margin)
+    return SimpleNamespace(ctrl_lower=lower, ctrl_upper=upper, num_decisions=horizon * lower.size, obstacles=obstacles)
+
+
+def test_the_hint_names_the_dominant_cause_and_the_option_to_change():
+    config = SimpleNamespace(sigma=1.0)
+    causes = dict.fromkeys(VIOLATION_NAMES.values(), 0.0)
+    box = acceptance_hint(0.0, {**causes, "control bound": 1.0, "state bound": 0.2}, _task([-1, -1], [1, 1]), config)
+    assert box.startswith("acceptance 0.0% (below 1%): every sample left the control box [-1, 1], [-1, 1]")
+    assert "sigma = 1 is large against it" in box and "lower --sigma" in box and "--controls clip" in box
+    state = acceptance_hint(0.005, {**causes, "control bound": 0.1, "state bound": 0.9}, _task([-1], [1]), config)
+    assert "90% of the samples left the state bounds" in state and "widen them" in state and "--initial-ctrl" in state
+    hit = acceptance_hint(0.0, {**causes, "collision": 1.0}, _task([-1], [1], margin=0.05), config)
+    assert "hit an obstacle (margin 0.05)" in hit and "--samples" in hit
+    diverged = acceptance_hint(0.0, {**causes, "non-finite state": 1.0}, _task([-1], [1]), config)
+    assert "non-finite rollout" in diverged and "timestep" in diverged
+    # At or above the threshold nothing is said; an unbounded box suggests no sigma.
+    assert acceptance_hint(LOW_ACCEPTANCE, {**causes, "control bound": 0.99}, _task([-1], [1]), config) is None
+    unbounded = acceptance_hint(0.0, {**causes, "control bound": 1.0}, _task([-np.inf], [1]), config)
+    assert "about" not in unbounded and "lower --sigma or use --controls clip" in unbounded
+
+
+@pytest.mark.parametrize("half_width, horizon, nu", [(1.0, 20, 2), (0.5, 10, 1), (3.0, 1, 1)])
+def test_the_suggested_sigma_keeps_half_the_samples_inside_the_box(half_width, horizon, nu):
+    task = _task([-half_width] * nu, [half_width] * nu, horizon=horizon)
+    hint = acceptance_hint(0.0, {"control bound": 1.0}, task, SimpleNamespace(sigma=10.0))
+    sigma = float(hint.split("(about ")[1].split(" ")[0])
+    if horizon * nu == 1:  # P(|z| < h / sigma) = 1/2: sigma = h / z_0.75
+        assert sigma == pytest.approx(half_width / statistics.NormalDist().inv_cdf(0.75), rel=0.005)
+    samples = np.random.default_rng(0).normal(0.0, sigma, (20000, horizon * nu))
+    assert np.mean(np.all(np.abs(samples) <= half_width, axis=1)) == pytest.approx(0.5, abs=0.03)
+
+
+@pytest.mark.slow
+def test_zero_acceptance_is_reported_in_one_line_and_the_suggested_options_fix_it(point_mass_file, tmp_path, capsys):
+    """The issue's reproduction (sigma = 1 against a [-1, 1] box under reject): exit 0, 0 %
+    acceptance in the summary with its cause, one warning line on stderr naming the box, sigma
+    and the options; ``--controls clip`` accepts every sample and says nothing."""
+    out = tmp_path / "mpc.json"
+    assert main(["mpc", str(point_mass_file), "--quiet", "--json", str(out)]) == 0
+    captured = capsys.readouterr()
+    summary = json.loads(out.read_text())
+    assert summary["mean_acceptance"] == 0.0 and summary["infeasible_by_cause"]["control bound"] == 1.0
+    assert summary["control_bounds"] == "reject" and summary["horizon"] == 20
+    assert "acceptance      0.0% mean (infeasible: control bound 100.0%)" in captured.out
+    warning = [line for line in captured.err.splitlines() if line.startswith("mjx-mppi: warning:")]
+    assert warning == [f"mjx-mppi: warning: {summary['acceptance_hint']}"]
+    assert "every sample left the control box [-1, 1], [-1, 1]" in warning[0] and "--controls clip" in warning[0]
+
+    assert main(["mpc", str(point_mass_file), "--quiet", "--json", str(out), "--controls", "clip"]) == 0
+    captured = capsys.readouterr()
+    summary = json.loads(out.read_text())
+    assert summary["control_bounds"] == "clip" and summary["mean_acceptance"] == 1.0
+    assert summary["acceptance_hint"] is None and "warning" not in captured.err
+    assert set(summary["infeasible_by_cause"].values()) == {0.0}
