@@ -190,7 +190,6 @@ def run_mpc_command(args: argparse.Namespace) -> dict:
 def run_plan(args: argparse.Namespace) -> dict:
     """Validate everything, then plan; returns the summary dict."""
     from mjx_mppi.episode import infeasible_by_cause
-
     task, planner, _, recorder, json_path, initial_mean = _setup(args)
     config = planner.config
     t0 = time.perf_counter()
@@ -216,7 +215,6 @@ def run_plan(args: argparse.Namespace) -> dict:
     diagnostics = type(chunks[0])(*(np.concatenate(field) for field in zip(*chunks)))
     result = planner.result(planner.summarize(state, diagnostics, len(diagnostics.free_energy)), state)
     elapsed = time.perf_counter() - t0
-
     summary = {
         "task": task.name,
         "plan_choice": config.plan_choice,

@@ -7,6 +7,7 @@ fix is in the message (diffrax/equinox style). Nothing here imports JAX.
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -107,3 +108,11 @@ def control_sequence(
                     f"decision actuator {j}, so the samples around it are infeasible under controls = \"reject\"; "
                     "move it inside the ctrlrange or use controls = \"clip\"")
     return array
+def accepts(fn: Any, count: int) -> bool:
+    """``fn`` can be called with ``count`` positional arguments (False where no signature can
+    be read, e.g. some builtins)."""
+    try:
+        inspect.signature(fn).bind(*([None] * count))
+    except (TypeError, ValueError):
+        return False
+    return True
