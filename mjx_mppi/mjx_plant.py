@@ -5,11 +5,13 @@ The plant is MJX on the task's model, stepped with the same helper as the rollou
 ``while_loop`` over steps, so an episode makes no host round trip. The compiled episode is
 owned by this module: ``_EPISODES`` maps a planner (weakly, so it dies with the planner) to
 its compiled episodes by MPC config, and another episode of the same planner and config
-(seeds, repeats) compiles nothing; only the seed changes between them, and it is an input.
+(seeds, repeats, another ``initial_mean``) compiles nothing: the seed and the first mean are
+inputs.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import weakref
 
@@ -19,10 +21,11 @@ import numpy as np
 
 from mjx_mppi.config import MpcConfig
 from mjx_mppi.episode import (
-    GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, STEP_LIMIT, MpcResult, episode_result, make_goal, stop_reason,
+    GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, STEP_LIMIT, MpcResult, episode_result, first_mean, make_goal,
+    stop_reason,
 )
 from mjx_mppi.planner import Planner
-from mjx_mppi.rollout import make_geometry, mjx_step, with_params
+from mjx_mppi.rollout import VIOLATION_NAMES, make_geometry, mjx_step, with_params
 
 _EPISODES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
@@ -38,6 +41,7 @@ def _buffers(planner: Planner, max_steps: int) -> dict:
         mean_cost=jnp.zeros((max_steps,), dtype), best_sample_cost=jnp.zeros((max_steps,), dtype),
         plan_from_mean=jnp.zeros((max_steps,), bool),
         plan_body_pos=jnp.zeros((max_steps, T + 1, 3), dtype), acceptance=jnp.zeros((max_steps,), dtype),
+        infeasible=jnp.zeros((max_steps, len(VIOLATION_NAMES)), dtype),
         iterations=jnp.zeros((max_steps,), jnp.int32), clearance=jnp.zeros((max_steps,), dtype),
     )
 
@@ -60,6 +64,7 @@ def make_episode(planner: Planner, config: MpcConfig):
         stepped, applied = mjx_step(task, model, plant, controls[0])
         plant = jax.tree.map(lambda new, old: jnp.where(infeasible, old, new), stepped, plant)
         rows = jnp.arange(info.diagnostics.acceptance.shape[0]) < ran
+        per_row = jnp.maximum(ran, 1) * planner.config.num_samples
         kinematics = mjx.kinematics(model, plant)
         pos, clearance = geometry(kinematics)
         values = dict(
@@ -68,6 +73,7 @@ def make_episode(planner: Planner, config: MpcConfig):
             mean_cost=choice.mean_cost, best_sample_cost=choice.best_cost,
             plan_body_pos=choice.body_pos,
             acceptance=jnp.sum(jnp.where(rows, info.diagnostics.acceptance, 0.0)) / jnp.maximum(ran, 1),
+            infeasible=jnp.sum(jnp.where(rows[:, None], info.diagnostics.infeasible_samples, 0), axis=0) / per_row,
             iterations=ran.astype(jnp.int32), clearance=clearance,
         )
         buffers = {k: buffers[k].at[step].set(values[k]) for k in buffers}
@@ -91,21 +97,27 @@ def run_mjx_episode(planner: Planner, config: MpcConfig, *, seed: int | None = N
 
     task = planner.task
     dtype = jnp.result_type(float)
-    state = planner.init(seed=seed, params=params)
+    state = planner.init(first_mean(task, config), seed=seed, params=params)
     plant = mjx.make_data(task.mjx_model).replace(qpos=jnp.asarray(task.qpos0, dtype), qvel=jnp.asarray(task.qvel0, dtype))
-    plant = with_params(task, plant, state.params)
+    plant = with_params(task, plant, jax.device_get(state.params))
+    start_pos = np.asarray(make_geometry(task)(mjx.kinematics(task.mjx_model, plant))[0])
+    # The plant is placed as the planner's state is (replicated over the devices the samples
+    # are split across, under shard_samples; else on the default device): one program cannot
+    # take arguments committed to different devices, and the episode runs the planner's own
+    # sharded step, so the samples stay split inside it.
+    plant = jax.device_put(plant, state.qpos0.sharding)
     t0 = time.perf_counter()
     compiled = _EPISODES.setdefault(planner, {})
-    if config not in compiled:
-        compiled[config] = jax.jit(make_episode(planner, config)).lower(state, plant).compile()
+    key = dataclasses.replace(config, initial_mean=None)  # the first mean is an input of the program
+    if key not in compiled:
+        compiled[key] = jax.jit(make_episode(planner, config)).lower(state, plant).compile()
     compile_time = time.perf_counter() - t0
     t0 = time.perf_counter()
-    steps, stop, buffers = compiled[config](state, plant)
+    steps, stop, buffers = compiled[key](state, plant)
     jax.block_until_ready(buffers)
     wall_time = time.perf_counter() - t0
     steps, stop = int(steps), int(stop)
     b = {k: np.asarray(v)[:steps] for k, v in buffers.items()}
-    start_pos = np.asarray(make_geometry(task)(mjx.kinematics(task.mjx_model, plant))[0])
     columns = dict(b, qpos=[task.qpos0, *b["qpos"]], qvel=[task.qvel0, *b["qvel"]], body_pos=[start_pos, *b["body_pos"]],
                    step_time=np.full(steps, wall_time / max(steps, 1)))
     # The stop code is set at the step that ended the episode: a goal or a non-finite plant

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from mjx_mppi import model_check
 from mjx_mppi import task_checks as checks
 from mjx_mppi import terms as cost_terms
 from mjx_mppi import validate
@@ -72,7 +73,8 @@ class Task:
     Arrays are float64 numpy on the host; the rollout casts them to the JAX default dtype.
     ``decision_actuators`` are the actuators the planner controls (nu of them); all others
     are held at ``ctrl_fixed``. ``ctrl_lower``/``ctrl_upper`` (nu,) are the decision
-    actuators' ctrlrange (+-inf where unlimited).
+    actuators' ctrlrange (+-inf where unlimited). ``ctrl0`` (T, nu) is the nominal control
+    sequence, the planner's first mean.
     """
 
     name: str
@@ -80,6 +82,7 @@ class Task:
     horizon: int
     qpos0: np.ndarray
     qvel0: np.ndarray
+    ctrl0: np.ndarray
     decision_actuators: np.ndarray
     ctrl_fixed: np.ndarray
     ctrl_lower: np.ndarray
@@ -119,9 +122,7 @@ class Task:
     @functools.cached_property
     def mjx_model(self):
         """The MJX model (built on first use, so constructing a task compiles nothing)."""
-        from mujoco import mjx
-
-        return mjx.put_model(self.mj_model)
+        return model_check.put_model(self.mj_model, self.source)
 
     @functools.cached_property
     def cost(self) -> CostFn:
@@ -201,30 +202,6 @@ def quadratic_cost(traj: Trajectory, params):
     return running + terminal + jnp.sum(traj.controls**2 * params["control_weight"])
 
 
-def _load_model(model: str | Path | mujoco.MjModel, where: str) -> tuple[mujoco.MjModel, str]:
-    """(the compiled model, where it came from); ``TaskError`` for a missing or rejected MJCF."""
-    if isinstance(model, mujoco.MjModel):
-        return model, where
-    path = Path(model)
-    if not path.is_file():
-        raise TaskError(f"{where}: MJCF file {str(path)!r} does not exist; fix the 'model' path")
-    try:
-        return mujoco.MjModel.from_xml_path(str(path)), str(path)
-    except ValueError as exc:
-        message = " ".join(str(exc).split())
-        raise TaskError(f"{path}: MuJoCo rejected the MJCF: {message}") from None
-
-
-
-
-
-
-
-
-
-
-
-
 def _obstacles(mj_model, body, geoms, prefixes, margin, where: str):
     """(the model to roll out, the ``ObstacleSpec`` or None) for the obstacle fields."""
     geoms = checks.names(geoms, "obstacle_geoms", where)
@@ -273,6 +250,7 @@ def make_task(
     fixed_controls: Mapping[str, float] | None = None,
     qpos0: Sequence[float] | None = None,
     qvel0: Sequence[float] | None = None,
+    ctrl0: Sequence[float] | None = None,
     control_bounds: str = "reject",
     obstacle_geoms: Sequence[str] | None = None,
     obstacle_prefixes: Sequence[str] | None = None,
@@ -296,7 +274,9 @@ def make_task(
     scalars (broadcast). ``fixed_controls`` maps actuator names to values they are held at
     (e.g. a constant forward speed); the other actuators are the decision variables. (MuJoCo
     rejects a zero-width ctrlrange, so a fixed actuator is declared here, not in the MJCF.)
-    Defaults: start at the model's ``qpos0`` at rest, targets and weights zero, bounds
+    ``ctrl0`` is the nominal control sequence ((nu,) held over the horizon, or (T, nu); inside
+    the ctrlrange under ``"reject"``). Defaults: start at the model's ``qpos0`` at rest, nominal
+    controls zero (moved into the ctrlrange), targets and weights zero, bounds
     infinite, ``control_bounds="reject"``. ``sites``/``bodies``/``joints`` are named cost terms,
     lists of dicts as in a task file's ``[[cost.site]]`` (``mjx_mppi.terms``). ``cost`` replaces
     the whole cost with a JAX function ``cost(traj)`` or ``cost(traj, params)`` of a
@@ -304,7 +284,7 @@ def make_task(
     "sensors": [...]}``) names what else it reads, ``params`` its own run-time arrays.
     Raises ``TaskError`` naming the field.
     """
-    mj_model, where_model = _load_model(model, source)
+    mj_model, where_model = model_check.load_model(model, source)
     where = source
     _check_arguments(mj_model, horizon, control_bounds, cost, vectors, where, where_model)
     controls = checks.controls(mj_model, fixed_controls, where)
@@ -318,12 +298,15 @@ def make_task(
     builtin = {**costs, **term_params, **cost_terms.mocap_params(mj_model)}
     task_params = {**builtin, **cost_terms.check_user_params(params, builtin, where)}
     mj_model, obstacles = _obstacles(mj_model, body, obstacle_geoms, obstacle_prefixes, obstacle_margin, where)
+    mj_model = model_check.check_mjx_support(mj_model, where_model)
     return Task(
         name=name or (Path(where_model).stem if isinstance(model, (str, Path)) else "task"),
         mj_model=mj_model,
         horizon=int(horizon),
         qpos0=start_qpos,
         qvel0=start_qvel,
+        ctrl0=validate.control_sequence(f"{where}: start.ctrl", ctrl0, int(horizon), controls["ctrl_lower"],
+                                        controls["ctrl_upper"], reject=control_bounds == "reject", error=TaskError),
         control_bounds=control_bounds,
         **controls,
         **costs,
