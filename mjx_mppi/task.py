@@ -242,30 +242,24 @@ def _check_arguments(mj_model, horizon, control_bounds, cost, vectors, where: st
         )
 
 
+def _cost_terms(mj_model, costs, sites, bodies, joints, params, where: str):
+    """(the named terms, every run-time parameter): the ``[cost]`` vectors, the terms' targets
+    and weights, the mocap poses and a custom cost's own ``params``."""
+    terms, term_params = cost_terms.parse_terms(mj_model, {"site": sites, "body": bodies, "joint": joints}, where)
+    builtin = {**costs, **term_params, **cost_terms.mocap_params(mj_model)}
+    return terms, {**builtin, **cost_terms.check_user_params(params, builtin, where)}
+
+
 def make_task(
-    model: str | Path | mujoco.MjModel,
-    *,
-    horizon: int,
-    body: str | None = None,
-    fixed_controls: Mapping[str, float] | None = None,
-    qpos0: Sequence[float] | None = None,
-    qvel0: Sequence[float] | None = None,
-    ctrl0: Sequence[float] | None = None,
-    control_bounds: str = "reject",
-    obstacle_geoms: Sequence[str] | None = None,
-    obstacle_prefixes: Sequence[str] | None = None,
-    obstacle_margin: float = 0.0,
-    cost: CostFn | None = None,
-    sites: Sequence[Mapping[str, Any]] | None = None,
-    bodies: Sequence[Mapping[str, Any]] | None = None,
-    joints: Sequence[Mapping[str, Any]] | None = None,
-    trace: Mapping[str, Sequence[str]] | None = None,
-    params: Mapping[str, Any] | None = None,
-    planner_defaults: Mapping[str, Any] | None = None,
-    mpc_defaults: Mapping[str, Any] | None = None,
-    name: str | None = None,
-    source: str = "make_task",
-    **vectors: Sequence[float] | float | None,
+    model: str | Path | mujoco.MjModel, *, horizon: int, body: str | None = None,
+    fixed_controls: Mapping[str, float] | None = None, qpos0: Sequence[float] | None = None,
+    qvel0: Sequence[float] | None = None, ctrl0: Sequence[float] | None = None, control_bounds: str = "reject",
+    obstacle_geoms: Sequence[str] | None = None, obstacle_prefixes: Sequence[str] | None = None,
+    obstacle_margin: float = 0.0, cost: CostFn | None = None, sites: Sequence[Mapping[str, Any]] | None = None,
+    bodies: Sequence[Mapping[str, Any]] | None = None, joints: Sequence[Mapping[str, Any]] | None = None,
+    trace: Mapping[str, Sequence[str]] | None = None, params: Mapping[str, Any] | None = None,
+    planner_defaults: Mapping[str, Any] | None = None, mpc_defaults: Mapping[str, Any] | None = None,
+    name: str | None = None, source: str = "make_task", **vectors: Sequence[float] | float | None,
 ) -> Task:
     """Build a task from an MJCF path (or a compiled ``mujoco.MjModel``) and Python values.
 
@@ -294,30 +288,16 @@ def make_task(
     costs = checks.cost_vectors(vectors, nq, nv, nu, where)
     bounds = checks.bounds(vectors, start_qpos, start_qvel, where)
     body_id = checks.body_id(mj_model, body, where)
-    terms, term_params = cost_terms.parse_terms(mj_model, {"site": sites, "body": bodies, "joint": joints}, where)
-    builtin = {**costs, **term_params, **cost_terms.mocap_params(mj_model)}
-    task_params = {**builtin, **cost_terms.check_user_params(params, builtin, where)}
+    terms, task_params = _cost_terms(mj_model, costs, sites, bodies, joints, params, where)
     mj_model, obstacles = _obstacles(mj_model, body, obstacle_geoms, obstacle_prefixes, obstacle_margin, where)
     mj_model = model_check.check_mjx_support(mj_model, where_model)
     return Task(
-        name=name or (Path(where_model).stem if isinstance(model, (str, Path)) else "task"),
-        mj_model=mj_model,
-        horizon=int(horizon),
-        qpos0=start_qpos,
-        qvel0=start_qvel,
+        name=name or (Path(where_model).stem if isinstance(model, (str, Path)) else "task"), mj_model=mj_model,
+        horizon=int(horizon), qpos0=start_qpos, qvel0=start_qvel, control_bounds=control_bounds,
         ctrl0=validate.control_sequence(f"{where}: start.ctrl", ctrl0, int(horizon), controls["ctrl_lower"],
                                         controls["ctrl_upper"], reject=control_bounds == "reject", error=TaskError),
-        control_bounds=control_bounds,
-        **controls,
-        **costs,
-        **bounds,
-        body_id=body_id,
-        obstacles=obstacles,
-        custom_cost=cost,
-        terms=terms,
-        trace=cost_terms.make_trace(mj_model, terms, trace, where),
-        params=task_params,
+        **controls, **costs, **bounds, body_id=body_id, obstacles=obstacles, custom_cost=cost, terms=terms,
+        trace=cost_terms.make_trace(mj_model, terms, trace, where), params=task_params,
         planner_defaults=check_defaults(planner_defaults or {}, "planner", where),
-        mpc_defaults=check_defaults(mpc_defaults or {}, "mpc", where),
-        source=where,
+        mpc_defaults=check_defaults(mpc_defaults or {}, "mpc", where), source=where,
     )
