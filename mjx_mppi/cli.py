@@ -27,8 +27,8 @@ from mjx_mppi.cli_parser import build_parser
 from mjx_mppi.config import MpcConfig, PlannerConfig
 from mjx_mppi.errors import ConfigError
 from mjx_mppi.summary import (
-    CliError, check_output_path, check_viewer_url, device_fields, print_mpc_summary, print_plan_summary, qp_gap,
-    write_json,
+    CliError, acceptance_hint, check_output_path, check_viewer_url, device_fields, print_mpc_summary,
+    print_plan_summary, qp_gap, setting_fields, write_json,
 )
 
 EXIT_BAD_INPUT = 2
@@ -53,12 +53,48 @@ def _progress(total: int, quiet: bool):
     return tqdm(total=total, unit="it", disable=quiet, file=sys.stderr, dynamic_ncols=True)
 
 
+def _load_task(args: argparse.Namespace):
+    """The task file with ``--horizon`` and ``--controls`` applied; a flag cleared in its model
+    (``model_check.MjxFlagWarning``) is printed as one line on stderr."""
+    import warnings
+
+    from mjx_mppi import validate
+    from mjx_mppi.model_check import MjxFlagWarning
+    from mjx_mppi.task_file import load_task
+
+    if args.horizon is not None:
+        validate.integer("--horizon", args.horizon, 1, CliError)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", MjxFlagWarning)
+        task = load_task(args.task, horizon=args.horizon, control_bounds=args.control_bounds)
+    for warning in caught:
+        if issubclass(warning.category, MjxFlagWarning):
+            print(f"mjx-mppi: warning: {' '.join(str(warning.message).split())}", file=sys.stderr)
+        else:
+            warnings.warn_explicit(warning.message, warning.category, warning.filename, warning.lineno)
+    return task
+
+
+def _initial_ctrl(args: argparse.Namespace, task) -> np.ndarray:
+    """The first mean (T, nu): ``--initial-ctrl`` held over the horizon, else the task's ``ctrl0``."""
+    from mjx_mppi import validate
+
+    if args.initial_ctrl is None:
+        return task.ctrl0
+    try:
+        values = [float(v) for v in args.initial_ctrl.split(",")]
+    except ValueError:
+        raise CliError(f"--initial-ctrl must be {task.nu} comma-separated number{'s' * (task.nu != 1)} (one per decision actuator), "
+                       f"got {args.initial_ctrl!r}") from None
+    return validate.control_sequence("--initial-ctrl", values, task.horizon, task.ctrl_lower, task.ctrl_upper,
+                                     reject=task.control_bounds == "reject", error=CliError)
+
+
 def _setup(args: argparse.Namespace):
     """Validate every input (paths, task, hyperparameters) and build the planner and recorder."""
     import dataclasses
 
     from mjx_mppi.planner import Planner
-    from mjx_mppi.task_file import load_task
 
     record_path = check_output_path(args.record, "--record")
     viewer_url = check_viewer_url(args.connect)
@@ -67,12 +103,13 @@ def _setup(args: argparse.Namespace):
         raise CliError(f"--max-logged-samples must be >= 0, got {args.max_logged_samples}")
     if args.record_every < 1:
         raise CliError(f"--record-every must be >= 1, got {args.record_every}")
-    task = load_task(args.task)
+    task = _load_task(args)
+    initial_mean = _initial_ctrl(args, task)
     overrides = {
         k: getattr(args, k)
         for k in (
             "num_samples", "iterations", "temperature", "sigma", "step_size", "eta", "tolerance", "seed", "antithetic",
-            "plan_choice", "shard_samples",
+            "plan_choice", "shard_samples", "family",
         )
     }
     config = PlannerConfig.for_task(task, **{**overrides, "shard_samples": bool(overrides["shard_samples"])})
@@ -81,7 +118,8 @@ def _setup(args: argparse.Namespace):
     mpc_config = None
     if args.command == "mpc":
         mpc_config = MpcConfig.for_task(
-            task, max_steps=args.max_steps, goal_tolerance=args.goal_tolerance, plant=args.plant
+            task, max_steps=args.max_steps, goal_tolerance=args.goal_tolerance, plant=args.plant,
+            initial_mean=initial_mean,
         )
     recording = record_path is not None or viewer_url is not None
     if recording and not (mpc_config is not None and mpc_config.plant == "mjx"):
@@ -99,7 +137,7 @@ def _setup(args: argparse.Namespace):
             )
         except ConnectionError as exc:
             raise CliError(f"--connect: {exc}") from None
-    return task, planner, mpc_config, recorder, json_path
+    return task, planner, mpc_config, recorder, json_path, initial_mean
 
 
 MPC_METRICS = ("plan_cost", "acceptance", "solve_time", "clearance")
@@ -109,7 +147,7 @@ def run_mpc_command(args: argparse.Namespace) -> dict:
     """Validate everything, then run one closed-loop episode; returns the summary dict."""
     from mjx_mppi.mpc import run_mpc
 
-    task, planner, mpc_config, recorder, json_path = _setup(args)
+    task, planner, mpc_config, recorder, json_path, initial_mean = _setup(args)
     try:
         with _progress(mpc_config.max_steps, args.quiet) as bar:
 
@@ -141,7 +179,10 @@ def run_mpc_command(args: argparse.Namespace) -> dict:
     summary = {"task": task.name, "plant": mpc_config.plant, "iterations_per_step": planner.config.iterations,
                "plan_choice": planner.config.plan_choice}
     summary.update(device_fields(planner))
+    summary.update(setting_fields(planner, initial_mean))
     summary.update(episode.metrics())
+    summary["acceptance_hint"] = acceptance_hint(summary["mean_acceptance"], summary["infeasible_by_cause"], task,
+                                                 planner.config)
     summary["executed_qpos"] = episode.qpos.tolist()
     summary.update(_recording_fields(args))
     write_json(json_path, summary)
@@ -156,11 +197,12 @@ def _recording_fields(args: argparse.Namespace) -> dict:
 
 def run_plan(args: argparse.Namespace) -> dict:
     """Validate everything, then plan; returns the summary dict."""
-    task, planner, _, recorder, json_path = _setup(args)
+    from mjx_mppi.episode import infeasible_by_cause
+    task, planner, _, recorder, json_path, initial_mean = _setup(args)
     config = planner.config
     t0 = time.perf_counter()
     try:
-        state, chunks, interrupted = _plan_chunks(planner, recorder, args.quiet)
+        state, chunks, interrupted = _plan_chunks(planner, planner.init(initial_mean), recorder, args.quiet)
         diagnostics = type(chunks[0])(*(np.concatenate(field) for field in zip(*chunks)))
         result = planner.result(planner.summarize(state, diagnostics, len(diagnostics.free_energy)), state)
         if recorder is not None:
@@ -169,7 +211,6 @@ def run_plan(args: argparse.Namespace) -> dict:
         if recorder is not None:
             recorder.close()
     elapsed = time.perf_counter() - t0
-
     summary = {
         "task": task.name,
         "plan_choice": config.plan_choice,
@@ -182,6 +223,7 @@ def run_plan(args: argparse.Namespace) -> dict:
         "iterations": result.iterations,
         "converged": result.converged,
         "mean_acceptance": float(np.mean(result.diagnostics.acceptance)),
+        "infeasible_by_cause": infeasible_by_cause(result.diagnostics.infeasible_samples / config.num_samples),
         "final_grad_norm": float(result.diagnostics.grad_norm[-1]),
         "step_size_policy": config.step_size,
         "step_size": float(result.diagnostics.step_size[-1]),
@@ -191,7 +233,9 @@ def run_plan(args: argparse.Namespace) -> dict:
         "interrupted": interrupted,
         "controls": result.controls.tolist(),
         **device_fields(planner),
+        **setting_fields(planner, initial_mean),
     }
+    summary["acceptance_hint"] = acceptance_hint(summary["mean_acceptance"], summary["infeasible_by_cause"], task, config)
     summary.update(qp_gap(task, {"optimality_gap": result.cost, "mean_gap": result.final_mean_cost,
                                  "best_sample_gap": result.best_sample_cost}))
     summary.update(_recording_fields(args))
@@ -199,10 +243,10 @@ def run_plan(args: argparse.Namespace) -> dict:
     return summary
 
 
-def _plan_chunks(planner, recorder, quiet: bool):
-    """Runs the plan in chunks, recording each; ``(state, chunks, interrupted)``. Ctrl-C keeps
-    what ran (``KeyboardInterrupt`` again if nothing did)."""
-    config, state, chunks = planner.config, planner.init(), []
+def _plan_chunks(planner, state, recorder, quiet: bool):
+    """Runs the plan from ``state`` in chunks, recording each; ``(state, chunks, interrupted)``.
+    Ctrl-C keeps what ran (``KeyboardInterrupt`` again if nothing did)."""
+    config, chunks = planner.config, []
     try:
         with _progress(config.iterations, quiet) as bar:
             for state, diagnostics in planner.run_chunks(state):
@@ -239,6 +283,8 @@ def main(argv: list[str] | None = None) -> int:
             summary = run_plan(args)
             print_plan_summary(summary)
             interrupted = summary["interrupted"]
+        if summary["acceptance_hint"]:
+            print(f"mjx-mppi: warning: {summary['acceptance_hint']}", file=sys.stderr)
         return EXIT_INTERRUPTED if interrupted else 0
     except ConfigError as exc:
         print(f"mjx-mppi: error: {' '.join(str(exc).split())}", file=sys.stderr)
