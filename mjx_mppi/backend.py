@@ -47,40 +47,30 @@ def quiet_warp() -> None:
         mjx_warp.warp.config.log_level = mjx_warp.warp.LOG_WARNING
 
 
-def put_model(mj_model: mujoco.MjModel, backend: str = "jax", graph_mode: str | None = None):
-    """The ``mjx.Model`` of ``mj_model`` for ``backend`` (Warp: in ``graph_mode``, a name of
-    ``config.GRAPH_MODES``). A model feature the backend lacks is a one-line ``TaskError`` naming the
-    other backend; a missing warp-lang a ``HyperparameterError``."""
+def put_warp_model(mj_model: mujoco.MjModel, graph_mode: str | None = None, where: str = "model"):
+    """The Warp ``mjx.Model`` of ``mj_model`` in ``graph_mode`` (a name of
+    ``config.GRAPH_MODES``; None: MJX's default). One-line errors naming the JAX backend: a
+    ``HyperparameterError`` for a missing warp-lang or float64 JAX, a ``TaskError`` (prefixed
+    with ``where``) for a model feature MuJoCo Warp lacks."""
+    import jax
     from mujoco import mjx
 
-    if backend == "jax":
-        try:
-            return mjx.put_model(mj_model)
-        except NotImplementedError as exc:
-            raise TaskError(_unsupported(backend, exc)) from None
     require_warp()
-    import jax
     from mujoco.mjx import warp as mjx_warp
 
     if jax.config.jax_enable_x64:
         raise HyperparameterError("backend 'warp' steps in float32 and jax_enable_x64 is on; turn it off "
                                   "or use backend='jax'")
-
     mode = None if graph_mode is None else getattr(mjx_warp.types.GraphMode, graph_mode.upper())
     try:
         return mjx.put_model(mj_model, impl="warp", graph_mode=mode)
     except NotImplementedError as exc:
-        raise TaskError(_unsupported(backend, exc)) from None
-
-
-def _unsupported(backend: str, exc: Exception) -> str:
-    """The one-line message for a model feature ``backend`` cannot step."""
-    reason = " ".join(str(exc).split()) or type(exc).__name__
-    return f"MJX backend {backend!r} cannot step this model ({reason}); try backend={'warp' if backend == 'jax' else 'jax'!r}"
+        reason = " ".join(str(exc).split()) or type(exc).__name__
+        raise TaskError(f"{where}: MJX backend 'warp' cannot step this model ({reason}); try backend='jax'") from None
 
 
 def make_data(mj_model: mujoco.MjModel, model, backend: str = "jax", worlds: int = 1):
-    """A zeroed ``mjx.Data`` template for ``model`` (from ``put_model``), sized for a batch of
+    """A zeroed ``mjx.Data`` template for ``model`` (``Task.mjx_model_for``), sized for a batch of
     ``worlds`` rollouts vmapped together (Warp's contact pool; ignored by JAX)."""
     from mujoco import mjx
 

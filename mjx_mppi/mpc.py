@@ -25,8 +25,8 @@ import numpy as np
 from mjx_mppi.collision import host_clearance
 from mjx_mppi.config import MpcConfig
 from mjx_mppi.episode import (
-    GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, STEP_COLUMNS, STEP_LIMIT, MpcResult, episode_result, make_goal,
-    stop_reason,
+    GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, STEP_COLUMNS, STEP_LIMIT, MpcResult, episode_result, first_mean,
+    make_goal, stop_reason,
 )
 from mjx_mppi.mjx_plant import run_mjx_episode
 from mjx_mppi.planner import Planner
@@ -44,8 +44,9 @@ def run_mpc(
     ``params`` (name -> array) replaces some of the task's run-time parameters for the whole
     episode (a moved target or mocap body, another weight): nothing is recompiled for it.
     ``on_step(step, plan_result, info)`` is called on the host after each MPC step of the C
-    MuJoCo plant (progress bars, recordings); ``info`` holds the executed path so far and the
-    step's metrics. The MJX plant runs as one program and calls nothing.
+    MuJoCo plant (progress bars, recordings); ``info`` holds the executed path so far, the
+    plant's ``qpos`` after the step and the step's metrics. The MJX plant runs as one program
+    and calls nothing.
     """
     config = config if config is not None else MpcConfig.for_task(planner.task)
     if config.plant == "mjx":
@@ -64,7 +65,7 @@ class _CPlantEpisode:
         self.data = mujoco.MjData(task.mj_model)
         self.data.qpos[:], self.data.qvel[:] = task.qpos0, task.qvel0
         t0 = time.perf_counter()
-        self.state = planner.init(seed=seed, params=params)
+        self.state = planner.init(first_mean(task, config), seed=seed, params=params)
         # The plant's mocap bodies (moved targets, obstacles) follow the planner's parameters.
         self.params = {k: np.asarray(v) for k, v in jax.device_get(self.state.params).items()}
         if task.mj_model.nmocap:
@@ -120,13 +121,14 @@ class _CPlantEpisode:
             mean_cost=result.final_mean_cost, best_sample_cost=result.best_sample_cost,
             plan_from_mean=result.source == "mean",
             plan_body_pos=result.body_pos, acceptance=float(np.mean(result.diagnostics.acceptance)),
+            infeasible=np.mean(result.diagnostics.infeasible_samples, axis=0) / planner.config.num_samples,
             iterations=result.iterations, clearance=host_clearance(model, data, task.obstacles),
             step_time=time.perf_counter() - step_start,
         )
         self._append(row)
         if self.on_step is not None:
             callback_start = time.perf_counter()
-            info_row = {"body_pos": np.array(self.rows["body_pos"]), "plan_cost": result.cost,
+            info_row = {"body_pos": np.array(self.rows["body_pos"]), "qpos": row["qpos"], "plan_cost": result.cost,
                         "acceptance": row["acceptance"], "solve_time": row["step_time"], "clearance": row["clearance"]}
             self.on_step(step, result, info_row)
             # Progress bars and recordings are the caller's time, not the controller's.

@@ -29,6 +29,12 @@ VIOLATION_NAMES = {CONTROL_BOUND: "control bound", STATE_BOUND: "state bound", N
                    COLLISION: "collision", OVERFLOW: "Warp buffer overflow"}
 
 
+def violation_counts(violation):
+    """Samples with each cause of infeasibility, (len(VIOLATION_NAMES),) int32 in its order,
+    from the bit masks (N,) of a batch; a sample with several causes counts under each."""
+    return jnp.stack([jnp.sum((violation & bit) != 0) for bit in VIOLATION_NAMES]).astype(jnp.int32)
+
+
 class Rollout(NamedTuple):
     """Result of rolling out a batch of N control sequences over horizon T.
 
@@ -40,6 +46,9 @@ class Rollout(NamedTuple):
     cost (N,): total cost; +inf where the rollout is not finite.
     violation (N,) int32: bit mask of ``CONTROL_BOUND | STATE_BOUND | NON_FINITE | COLLISION | OVERFLOW``.
     feasible (N,) bool: ``violation == 0``.
+    traced_pos (N, T+1, P, 3): world positions of the traced sites, then bodies (``Task.trace``
+    order, P of them; recordings draw their sample paths). ``None`` from a hand-written
+    rollout that does not provide them.
     """
 
     qpos: Any
@@ -50,6 +59,14 @@ class Rollout(NamedTuple):
     cost: Any
     violation: Any
     feasible: Any
+    traced_pos: Any = None
+
+
+def traced_positions(trace, observed, num_states: int, dtype):
+    """(T+1, P, 3) world positions of the traced sites, then bodies, from ``terms.observe``
+    output stacked over the T+1 states ((T+1, 3) per name)."""
+    paths = [observed["site_xpos"][n] for n in trace.sites] + [observed["xpos"][n] for n in trace.bodies]
+    return jnp.stack(paths, axis=1) if paths else jnp.zeros((num_states, 0, 3), dtype)
 
 
 def mjx_step(task: Task, model, data, controls):
@@ -166,6 +183,7 @@ def make_single_rollout(task: Task, backend: str = "jax", *, graph_mode: str | N
             cost=jnp.where(finite, cost, jnp.inf),
             violation=violation,
             feasible=violation == 0,
+            traced_pos=traced_positions(task.trace, obs, qpos.shape[0], dtype),
         )
 
     return rollout

@@ -30,6 +30,7 @@ import mujoco
 import numpy as np
 
 from mjx_mppi import backend as backends
+from mjx_mppi import model_check
 from mjx_mppi import task_checks as checks
 from mjx_mppi import terms as cost_terms
 from mjx_mppi import validate
@@ -73,7 +74,8 @@ class Task:
     Arrays are float64 numpy on the host; the rollout casts them to the JAX default dtype.
     ``decision_actuators`` are the actuators the planner controls (nu of them); all others
     are held at ``ctrl_fixed``. ``ctrl_lower``/``ctrl_upper`` (nu,) are the decision
-    actuators' ctrlrange (+-inf where unlimited).
+    actuators' ctrlrange (+-inf where unlimited). ``ctrl0`` (T, nu) is the nominal control
+    sequence, the planner's first mean.
     """
 
     name: str
@@ -81,6 +83,7 @@ class Task:
     horizon: int
     qpos0: np.ndarray
     qvel0: np.ndarray
+    ctrl0: np.ndarray
     decision_actuators: np.ndarray
     ctrl_fixed: np.ndarray
     ctrl_lower: np.ndarray
@@ -124,12 +127,13 @@ class Task:
         return self.mjx_model_for("jax")
 
     def mjx_model_for(self, backend: str = "jax", graph_mode: str | None = None):
-        """The MJX model for ``backend`` (``mjx_mppi.backend``: "jax" or "warp", Warp in
-        ``graph_mode``), built once per backend and mode; a backend that cannot step the
-        model is a one-line ``TaskError`` naming the other."""
+        """The MJX model for ``backend`` ("jax" or "warp", ``mjx_mppi.backend``; Warp in
+        ``graph_mode``), built once per backend and mode; a model the backend cannot step is a
+        one-line ``TaskError`` (``model_check`` checked the JAX backend's rules at load)."""
         key = (backend, graph_mode)
         if key not in self._mjx_models:
-            self._mjx_models[key] = backends.put_model(self.mj_model, backend, graph_mode)
+            self._mjx_models[key] = (model_check.put_model(self.mj_model, self.source) if backend == "jax"
+                                     else backends.put_warp_model(self.mj_model, graph_mode, self.source))
         return self._mjx_models[key]
 
     @functools.cached_property
@@ -215,30 +219,6 @@ def quadratic_cost(traj: Trajectory, params):
     return running + terminal + jnp.sum(traj.controls**2 * params["control_weight"])
 
 
-def _load_model(model: str | Path | mujoco.MjModel, where: str) -> tuple[mujoco.MjModel, str]:
-    """(the compiled model, where it came from); ``TaskError`` for a missing or rejected MJCF."""
-    if isinstance(model, mujoco.MjModel):
-        return model, where
-    path = Path(model)
-    if not path.is_file():
-        raise TaskError(f"{where}: MJCF file {str(path)!r} does not exist; fix the 'model' path")
-    try:
-        return mujoco.MjModel.from_xml_path(str(path)), str(path)
-    except ValueError as exc:
-        message = " ".join(str(exc).split())
-        raise TaskError(f"{path}: MuJoCo rejected the MJCF: {message}") from None
-
-
-
-
-
-
-
-
-
-
-
-
 def _obstacles(mj_model, body, geoms, prefixes, margin, where: str):
     """(the model to roll out, the ``ObstacleSpec`` or None) for the obstacle fields."""
     geoms = checks.names(geoms, "obstacle_geoms", where)
@@ -279,29 +259,24 @@ def _check_arguments(mj_model, horizon, control_bounds, cost, vectors, where: st
         )
 
 
+def _cost_terms(mj_model, costs, sites, bodies, joints, params, where: str):
+    """(the named terms, every run-time parameter): the ``[cost]`` vectors, the terms' targets
+    and weights, the mocap poses and a custom cost's own ``params``."""
+    terms, term_params = cost_terms.parse_terms(mj_model, {"site": sites, "body": bodies, "joint": joints}, where)
+    builtin = {**costs, **term_params, **cost_terms.mocap_params(mj_model)}
+    return terms, {**builtin, **cost_terms.check_user_params(params, builtin, where)}
+
+
 def make_task(
-    model: str | Path | mujoco.MjModel,
-    *,
-    horizon: int,
-    body: str | None = None,
-    fixed_controls: Mapping[str, float] | None = None,
-    qpos0: Sequence[float] | None = None,
-    qvel0: Sequence[float] | None = None,
-    control_bounds: str = "reject",
-    obstacle_geoms: Sequence[str] | None = None,
-    obstacle_prefixes: Sequence[str] | None = None,
-    obstacle_margin: float = 0.0,
-    cost: CostFn | None = None,
-    sites: Sequence[Mapping[str, Any]] | None = None,
-    bodies: Sequence[Mapping[str, Any]] | None = None,
-    joints: Sequence[Mapping[str, Any]] | None = None,
-    trace: Mapping[str, Sequence[str]] | None = None,
-    params: Mapping[str, Any] | None = None,
-    planner_defaults: Mapping[str, Any] | None = None,
-    mpc_defaults: Mapping[str, Any] | None = None,
-    name: str | None = None,
-    source: str = "make_task",
-    **vectors: Sequence[float] | float | None,
+    model: str | Path | mujoco.MjModel, *, horizon: int, body: str | None = None,
+    fixed_controls: Mapping[str, float] | None = None, qpos0: Sequence[float] | None = None,
+    qvel0: Sequence[float] | None = None, ctrl0: Sequence[float] | None = None, control_bounds: str = "reject",
+    obstacle_geoms: Sequence[str] | None = None, obstacle_prefixes: Sequence[str] | None = None,
+    obstacle_margin: float = 0.0, cost: CostFn | None = None, sites: Sequence[Mapping[str, Any]] | None = None,
+    bodies: Sequence[Mapping[str, Any]] | None = None, joints: Sequence[Mapping[str, Any]] | None = None,
+    trace: Mapping[str, Sequence[str]] | None = None, params: Mapping[str, Any] | None = None,
+    planner_defaults: Mapping[str, Any] | None = None, mpc_defaults: Mapping[str, Any] | None = None,
+    name: str | None = None, source: str = "make_task", **vectors: Sequence[float] | float | None,
 ) -> Task:
     """Build a task from an MJCF path (or a compiled ``mujoco.MjModel``) and Python values.
 
@@ -310,7 +285,9 @@ def make_task(
     scalars (broadcast). ``fixed_controls`` maps actuator names to values they are held at
     (e.g. a constant forward speed); the other actuators are the decision variables. (MuJoCo
     rejects a zero-width ctrlrange, so a fixed actuator is declared here, not in the MJCF.)
-    Defaults: start at the model's ``qpos0`` at rest, targets and weights zero, bounds
+    ``ctrl0`` is the nominal control sequence ((nu,) held over the horizon, or (T, nu); inside
+    the ctrlrange under ``"reject"``). Defaults: start at the model's ``qpos0`` at rest, nominal
+    controls zero (moved into the ctrlrange), targets and weights zero, bounds
     infinite, ``control_bounds="reject"``. ``sites``/``bodies``/``joints`` are named cost terms,
     lists of dicts as in a task file's ``[[cost.site]]`` (``mjx_mppi.terms``). ``cost`` replaces
     the whole cost with a JAX function ``cost(traj)`` or ``cost(traj, params)`` of a
@@ -318,7 +295,7 @@ def make_task(
     "sensors": [...]}``) names what else it reads, ``params`` its own run-time arrays.
     Raises ``TaskError`` naming the field.
     """
-    mj_model, where_model = _load_model(model, source)
+    mj_model, where_model = model_check.load_model(model, source)
     where = source
     _check_arguments(mj_model, horizon, control_bounds, cost, vectors, where, where_model)
     controls = checks.controls(mj_model, fixed_controls, where)
@@ -328,27 +305,16 @@ def make_task(
     costs = checks.cost_vectors(vectors, nq, nv, nu, where)
     bounds = checks.bounds(vectors, start_qpos, start_qvel, where)
     body_id = checks.body_id(mj_model, body, where)
-    terms, term_params = cost_terms.parse_terms(mj_model, {"site": sites, "body": bodies, "joint": joints}, where)
-    builtin = {**costs, **term_params, **cost_terms.mocap_params(mj_model)}
-    task_params = {**builtin, **cost_terms.check_user_params(params, builtin, where)}
+    terms, task_params = _cost_terms(mj_model, costs, sites, bodies, joints, params, where)
     mj_model, obstacles = _obstacles(mj_model, body, obstacle_geoms, obstacle_prefixes, obstacle_margin, where)
+    mj_model = model_check.check_mjx_support(mj_model, where_model)
     return Task(
-        name=name or (Path(where_model).stem if isinstance(model, (str, Path)) else "task"),
-        mj_model=mj_model,
-        horizon=int(horizon),
-        qpos0=start_qpos,
-        qvel0=start_qvel,
-        control_bounds=control_bounds,
-        **controls,
-        **costs,
-        **bounds,
-        body_id=body_id,
-        obstacles=obstacles,
-        custom_cost=cost,
-        terms=terms,
-        trace=cost_terms.make_trace(mj_model, terms, trace, where),
-        params=task_params,
+        name=name or (Path(where_model).stem if isinstance(model, (str, Path)) else "task"), mj_model=mj_model,
+        horizon=int(horizon), qpos0=start_qpos, qvel0=start_qvel, control_bounds=control_bounds,
+        ctrl0=validate.control_sequence(f"{where}: start.ctrl", ctrl0, int(horizon), controls["ctrl_lower"],
+                                        controls["ctrl_upper"], reject=control_bounds == "reject", error=TaskError),
+        **controls, **costs, **bounds, body_id=body_id, obstacles=obstacles, custom_cost=cost, terms=terms,
+        trace=cost_terms.make_trace(mj_model, terms, trace, where), params=task_params,
         planner_defaults=check_defaults(planner_defaults or {}, "planner", where),
-        mpc_defaults=check_defaults(mpc_defaults or {}, "mpc", where),
-        source=where,
+        mpc_defaults=check_defaults(mpc_defaults or {}, "mpc", where), source=where,
     )

@@ -18,7 +18,7 @@ LAYERS = {
     "validate": 1, "datatypes": 1, "free_energy": 1, "devices": 1,
     "config": 2, "families": 2,
     "distance_box": 2,
-    "distance": 3, "terms": 3, "task_checks": 3,
+    "distance": 3, "terms": 3, "task_checks": 3, "model_check": 3,
     "collision": 4, "backend": 4,
     "task": 5,
     "task_file": 6, "rollout": 6,
@@ -27,9 +27,11 @@ LAYERS = {
     "episode": 9,
     "mjx_plant": 10,
     "mpc": 11,
-    "record_scene": 12, "cli_parser": 12, "summary": 12,
-    "record": 13,
-    "cli": 14,
+    "record_state": 12, "record_checks": 12, "record_read": 12, "record_blueprint": 12, "record_samples": 12,
+    "cli_parser": 12, "summary": 12,
+    "record_scene": 13,
+    "record": 14,
+    "cli": 15,
 }
 
 

@@ -40,6 +40,8 @@ def test_plan_writes_summary_and_a_recording_read_back_by_rerun(tmp_path, capsys
         (["plan", "double_integrator", "--samples", "7"], "num_samples must be even"),
         (["plan", "double_integrator", "--sigma", "-1"], "sigma must be"),
         (["plan", "double_integrator", "--max-logged-samples", "-3"], "--max-logged-samples must be >= 0"),
+        (["plan", "double_integrator", "--record-every", "0"], "--record-every must be >= 1"),
+        (["plan", "double_integrator", "--connect", "http://localhost:9876"], "expected a viewer URL"),
     ],
 )
 def test_bad_input_exits_2_with_one_line_before_compiling(argv, message, capsys):
@@ -67,12 +69,13 @@ def test_help_lists_options_with_defaults(background):
     result, _ = background
     assert result.returncode == 0
     for option in ("--samples", "--iterations", "--temperature", "--sigma", "--step-size", "--tolerance", "--seed",
-                   "--plan-choice", "--record", "--max-logged-samples", "--quiet"):
+                   "--plan-choice", "--record", "--connect", "--record-every", "--max-logged-samples", "--quiet",
+                   "--family {gaussian,log-mppi}", "--horizon T", "--controls {reject,clip}", "--initial-ctrl U1,U2,..."):
         assert option in result.stdout
     assert "default: 64" in result.stdout
     # Every option but --help states its default.
     options = [line for line in result.stdout.splitlines() if line.strip().startswith("--") and "--help" not in line]
-    assert result.stdout.count("(default:") == len(options) == 15
+    assert result.stdout.count("(default:") == len(options) == 21
 
 
 def _build_the_wheel(out, run):
@@ -151,3 +154,60 @@ def test_json_summaries_are_strict_json(tmp_path):
         raise ValueError(f"non-strict JSON constant {constant}")
 
     assert json.loads(path.read_text(), parse_constant=refuse) == {"best_sample_cost": None, "lipschitz_local": None, "costs": [1.5, None]}
+
+
+@pytest.mark.slow
+def test_horizon_and_family_options_rebuild_the_task_and_the_family(tmp_path, di_task):
+    """--horizon 4 plans 4 steps; --family log-mppi plans exactly what Python's Log-MPPI planner
+    of the same settings plans (the family ``PlannerConfig(family="log-mppi")`` names; a
+    Gaussian's samples differ, so a family ignored would fail)."""
+    import numpy as np
+
+    from mjx_mppi import LogNormalMixtureFamily, Planner, PlannerConfig, load_task
+    from mjx_mppi.families import LOG_MPPI_SIGMA_LN
+
+    out = tmp_path / "plan.json"
+    argv = ["plan", "double_integrator", "--samples", "16", "--iterations", "3", "--sigma", "0.3", "--step-size", "mppi",
+            "--quiet", "--json", str(out)]
+    assert main(argv + ["--horizon", "4", "--family", "log-mppi"]) == 0
+    summary = json.loads(out.read_text())
+    assert summary["horizon"] == 4 and len(summary["controls"]) == 4 and summary["family"] == "log-mppi"
+    task = load_task("double_integrator", horizon=4)
+    config = PlannerConfig.for_task(task, num_samples=16, iterations=3, sigma=0.3, step_size="mppi")
+    family = LogNormalMixtureFamily.with_variance(0.3, LOG_MPPI_SIGMA_LN, 4, 1)
+    expected = Planner(task, config, family=family).plan()
+    np.testing.assert_allclose(summary["controls"], expected.controls, rtol=1e-5, atol=1e-7)
+
+
+def _mjx_plant_on_two_cpu_devices(out, run):
+    """``mpc --plant mjx`` with the command line's defaults on 2 XLA CPU devices (the samples
+    sharded across them), and the same episode unsharded."""
+    from conftest import POINT_MASS_TOML, POINT_MASS_XML
+
+    (out / "point_mass.xml").write_text(POINT_MASS_XML)
+    (out / "task.toml").write_text(POINT_MASS_TOML)
+    results = []
+    for extra in ([], ["--no-shard-samples"]):
+        json_path = out / f"mpc{len(results)}.json"
+        result = run([sys.executable, "-m", "mjx_mppi.cli", "mpc", str(out / "task.toml"), "--plant", "mjx", "--quiet",
+                      "--controls", "clip", "--sigma", "0.3", "--json", str(json_path), *extra],
+                     drop_env=("XLA_FLAGS",), env_changes={"JAX_PLATFORMS": "cpu", "MJX_MPPI_CPU_DEVICES": "2"},
+                     text=True, timeout=600)
+        results.append((result, json.loads(json_path.read_text()) if json_path.exists() else None))
+    return results
+
+
+@pytest.mark.slow
+@pytest.mark.background.with_args(_mjx_plant_on_two_cpu_devices)
+def test_the_mjx_plant_runs_with_samples_sharded_over_cpu_devices(background):
+    """The compiled episode used to mix devices (the planner's state replicated over the sample
+    mesh, the plant on device 0) and crash; now the plant is placed as the state is, and the
+    sharded episode executes exactly the unsharded one's path."""
+    import numpy as np
+
+    ((sharded, a), (single, b)), _ = background
+    assert sharded.returncode == 0, sharded.stderr[-3000:]
+    assert single.returncode == 0, single.stderr[-3000:]
+    assert a["devices"] == b["devices"] == 2 and a["shard_samples"] is True and b["shard_samples"] is False
+    assert a["plant"] == "mjx" and a["steps"] == b["steps"] == 3
+    np.testing.assert_allclose(a["executed_qpos"], b["executed_qpos"], atol=1e-6)

@@ -132,16 +132,25 @@ def test_a_missing_warp_is_one_line_naming_the_jax_backend(monkeypatch):
     assert "\n" not in str(error.value)
 
 
-def test_a_model_feature_one_backend_lacks_names_the_other():
-    pgs = make_task(mujoco.MjModel.from_xml_string(PUSH_SCENE.replace('timestep="0.02"', 'timestep="0.02" solver="PGS"')),
-                    horizon=2)
-    with pytest.raises(TaskError, match=r"'warp' cannot step this model \(.*PGS.*\); try backend='jax'"):
-        make_rollout(pgs, "warp")
-    cylinder_box = PUSH_SCENE.replace('type="capsule" size="0.05 0.2"', 'type="box" size="0.05 0.05 0.2"').replace(
-        'name="pusher" type="sphere" size="0.1"', 'name="pusher" type="cylinder" size="0.1 0.05"')
-    task = make_task(mujoco.MjModel.from_xml_string(cylinder_box), horizon=2)  # no obstacles: the pair stays
-    with pytest.raises(TaskError, match=r"'jax' cannot step this model \(.*\); try backend='warp'"):
-        make_rollout(task, "jax")
+def test_a_model_feature_warp_lacks_is_one_line_naming_the_jax_backend(monkeypatch):
+    """MuJoCo Warp's own refusal (``NotImplementedError`` from ``put_model``) becomes a TaskError
+    line naming the task and the fix. Warp's answer is stood in for: its supported enums
+    contain MJX's JAX step's, and no scene tried that passes model_check made it refuse."""
+    from mujoco import mjx
+
+    put_model = mjx.put_model
+
+    def refuse_warp(m, *args, impl=None, **kwargs):
+        if impl == "warp":
+            raise NotImplementedError("['SOME_FEATURE'] not\nsupported.")
+        return put_model(m, *args, impl=impl, **kwargs)
+
+    monkeypatch.setattr(mjx, "put_model", refuse_warp)
+    task = make_task(mujoco.MjModel.from_xml_string(PUSH_SCENE), horizon=2, name="scene")
+    with pytest.raises(TaskError, match=r"^make_task: MJX backend 'warp' cannot step this model "
+                                        r"\(\['SOME_FEATURE'\] not supported\.\); try backend='jax'$"):
+        make_rollout(task, "warp")
+    make_rollout(task, "jax")  # the JAX backend still takes it
 
 
 def test_bad_backend_options_fail_before_anything_compiles():
