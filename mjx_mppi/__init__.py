@@ -25,7 +25,7 @@ _PUBLIC = {
     "Planner": "planner",
     "PlannerState": "datatypes", "IterationInfo": "datatypes", "PlanChoice": "datatypes", "StepInfo": "datatypes",
     "PlanResult": "datatypes", "STATUS_NAMES": "datatypes",
-    "MpcResult": "episode", "run_mpc": "mpc", "MjxFlagWarning": "model_check",
+    "MpcResult": "episode", "run_mpc": "mpc", "MjxFlagWarning": "model_check", "ModelWarning": "model_check",
 }
 
 __all__ = sorted(_PUBLIC)

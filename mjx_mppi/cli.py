@@ -27,11 +27,12 @@ from mjx_mppi.cli_parser import build_parser
 from mjx_mppi.config import MpcConfig, PlannerConfig
 from mjx_mppi.errors import ConfigError
 from mjx_mppi.summary import (
-    CliError, acceptance_hint, check_output_path, check_viewer_url, device_fields, print_mpc_summary,
-    print_plan_summary, qp_gap, setting_fields, write_json,
+    CliError, acceptance_hint, check_output_path, check_viewer_url, device_fields, no_result, print_mpc_summary,
+    print_plan_summary, qp_gap, setting_fields, update_fields, write_json,
 )
 
 EXIT_BAD_INPUT = 2
+EXIT_NO_RESULT = 3  # the run finished but left nothing to use (summary.no_result: every update skipped, ...)
 EXIT_INTERRUPTED = 130  # the shell's convention for SIGINT; the summary is still printed
 
 
@@ -55,20 +56,20 @@ def _progress(total: int, quiet: bool):
 
 def _load_task(args: argparse.Namespace):
     """The task file with ``--horizon`` and ``--controls`` applied; a flag cleared in its model
-    (``model_check.MjxFlagWarning``) is printed as one line on stderr."""
+    (``model_check.ModelWarning``: a cleared flag, a compiler warning) is printed as one line on stderr."""
     import warnings
 
     from mjx_mppi import validate
-    from mjx_mppi.model_check import MjxFlagWarning
+    from mjx_mppi.model_check import ModelWarning
     from mjx_mppi.task_file import load_task
 
     if args.horizon is not None:
         validate.integer("--horizon", args.horizon, 1, CliError)
     with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", MjxFlagWarning)
+        warnings.simplefilter("always", ModelWarning)
         task = load_task(args.task, horizon=args.horizon, control_bounds=args.control_bounds)
     for warning in caught:
-        if issubclass(warning.category, MjxFlagWarning):
+        if issubclass(warning.category, ModelWarning):
             print(f"mjx-mppi: warning: {' '.join(str(warning.message).split())}", file=sys.stderr)
         else:
             warnings.warn_explicit(warning.message, warning.category, warning.filename, warning.lineno)
@@ -127,6 +128,10 @@ def _setup(args: argparse.Namespace):
     if recording and not (mpc_config is not None and mpc_config.plant == "mjx"):
         config = dataclasses.replace(config, logged_samples=min(args.max_logged_samples, config.num_samples))
     planner = Planner(task, config)
+    if mpc_config is not None:  # the episode's memory, before any output file is opened
+        from mjx_mppi.sizes import check_episode
+
+        check_episode(task, planner.config, mpc_config)
     recorder = None
     if recording:
         from mjx_mppi.record import Recorder
@@ -186,6 +191,7 @@ def run_mpc_command(args: argparse.Namespace) -> dict:
     summary["acceptance_hint"] = acceptance_hint(summary["mean_acceptance"], summary["infeasible_by_cause"], task,
                                                  planner.config)
     summary["executed_qpos"] = episode.qpos.tolist()
+    summary["no_result"] = no_result(summary)
     summary.update(_recording_fields(args))
     write_json(json_path, summary)
     return summary
@@ -233,6 +239,7 @@ def run_plan(args: argparse.Namespace) -> dict:
         "lipschitz_local": float(planner.local_lipschitz(state)),
         "wall_time_s": elapsed,
         "interrupted": interrupted,
+        **update_fields(result.diagnostics.status),
         "controls": result.controls.tolist(),
         **device_fields(planner),
         **setting_fields(planner, initial_mean),
@@ -240,6 +247,7 @@ def run_plan(args: argparse.Namespace) -> dict:
     summary["acceptance_hint"] = acceptance_hint(summary["mean_acceptance"], summary["infeasible_by_cause"], task, config)
     summary.update(qp_gap(task, {"optimality_gap": result.cost, "mean_gap": result.final_mean_cost,
                                  "best_sample_gap": result.best_sample_cost}))
+    summary["no_result"] = no_result(summary)
     summary.update(_recording_fields(args))
     write_json(json_path, summary)
     return summary
@@ -285,9 +293,14 @@ def main(argv: list[str] | None = None) -> int:
             summary = run_plan(args)
             print_plan_summary(summary)
             interrupted = summary["interrupted"]
+        if interrupted:
+            return EXIT_INTERRUPTED
+        if summary["no_result"]:  # the hint is part of it
+            print(f"mjx-mppi: error: {summary['no_result']}", file=sys.stderr)
+            return EXIT_NO_RESULT
         if summary["acceptance_hint"]:
             print(f"mjx-mppi: warning: {summary['acceptance_hint']}", file=sys.stderr)
-        return EXIT_INTERRUPTED if interrupted else 0
+        return 0
     except ConfigError as exc:
         print(f"mjx-mppi: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -342,9 +342,12 @@ def _did_you_mean(name: str, candidates: list[str]) -> str:
 def host_clearance(model: mujoco.MjModel, data: mujoco.MjData, spec: ObstacleSpec | None) -> float:
     """Smallest robot-obstacle signed distance in C MuJoCo (``mj_geomDistance``), for the
     kinematics in ``data``; inf without obstacles."""
-    if spec is None:
-        return math.inf
+    return math.inf if spec is None else closest_pair(model, data, spec)[0]
+
+
+def closest_pair(model: mujoco.MjModel, data: mujoco.MjData, spec: ObstacleSpec) -> tuple[float, int, int]:
+    """(smallest signed distance, robot geom, obstacle geom) of the closest pair in C MuJoCo
+    (``mj_geomDistance``, capped at 1e3), for the kinematics in ``data``."""
     fromto = np.zeros(6)
-    return min(
-        mujoco.mj_geomDistance(model, data, g1, g2, 1e3, fromto) for g1 in spec.robot_geoms for g2 in spec.obstacle_geoms
-    )
+    return min((mujoco.mj_geomDistance(model, data, g1, g2, 1e3, fromto), g1, g2)
+               for g1 in spec.robot_geoms for g2 in spec.obstacle_geoms)

@@ -24,6 +24,12 @@ BACKENDS = ("jax", "warp")  # mjx_mppi.backend
 # warp.JaxCallableGraphMode by lower-case name; None leaves MJX's default (JAX on a CPU, WARP on a GPU).
 GRAPH_MODES = ("none", "jax", "warp", "warp_staged", "warp_staged_ex")
 FAMILIES = ("gaussian", "log-mppi")  # mjx_mppi.families.by_name builds each
+SEED_MAX = 2**32 - 1  # jax.random.key(seed) keeps 32 bits (without jax_enable_x64): larger seeds collide
+
+
+def check_seed(seed: Any, name: str = "seed") -> int:
+    """A PRNG seed as an int in [0, SEED_MAX] (``HyperparameterError`` otherwise)."""
+    return validate.integer(name, seed, 0, maximum=SEED_MAX, why="jax.random.key keeps 32 bits of the seed")
 
 
 def _merge(cls, defaults: Mapping[str, Any], overrides: Mapping[str, Any], kind: str):
@@ -49,7 +55,7 @@ class PlannerConfig:
     eta: the step for ``step_size="fixed"``.
     tolerance: stop when ``||grad F_hat||_P <= tolerance`` (0 never stops early).
     antithetic: sample ``mu +- eps`` pairs.
-    seed: PRNG seed.
+    seed: PRNG seed, 0 to ``SEED_MAX`` (2^32 - 1).
     adaptive_min_step, adaptive_max_step: bounds on the adaptive step.
     logged_samples: M samples per iteration kept in the trace for recordings (0: no trace).
     curvature_diagnostic: report ``L_hat`` every iteration even when the step policy does not
@@ -92,8 +98,9 @@ class PlannerConfig:
 
     def __post_init__(self):
         """Validate every field (``HyperparameterError`` naming it)."""
-        for name, minimum in (("num_samples", 2), ("iterations", 1), ("seed", 0), ("logged_samples", 0)):
+        for name, minimum in (("num_samples", 2), ("iterations", 1), ("logged_samples", 0)):
             validate.integer(name, getattr(self, name), minimum)
+        check_seed(self.seed)
         for name in ("antithetic", "shard_samples", "curvature_diagnostic"):
             validate.flag(name, getattr(self, name))
         if self.antithetic and self.num_samples % 2:
@@ -131,6 +138,16 @@ class PlannerConfig:
         if self.backend == "warp" and self.shard_samples:
             raise HyperparameterError("shard_samples is not supported with backend='warp' (Warp steps every sample "
                                       "on one device); use shard_samples=False or backend='jax'")
+
+    def check_dtype(self, dtype) -> None:
+        """Refuse a continuous hyperparameter that over- or underflows in ``dtype``, the float
+        dtype the planner computes in (float32 unless jax_enable_x64): temperature, eta, the
+        adaptive bounds and a non-zero tolerance as they are, sigma through sigma^2 (the
+        variance; the score divides by it). ``HyperparameterError`` naming the field and the range."""
+        for name in ("temperature", "eta", "adaptive_min_step", "adaptive_max_step", "tolerance"):
+            validate.representable(name, getattr(self, name), dtype, zero=name == "tolerance")
+        for value in np.unique(np.asarray(self.sigma, np.float64)):
+            validate.representable("sigma", value, dtype, power=2)
 
     def sigma_array(self, horizon: int, nu: int) -> np.ndarray:
         """``sigma`` as an array for a task of this horizon and nu: a scalar, (nu,), (T, 1) or

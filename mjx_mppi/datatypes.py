@@ -153,6 +153,12 @@ class PlanResult(NamedTuple):
     diagnostics: IterationInfo
     state: Any
 
+    @property
+    def updates_applied(self) -> int:
+        """The iterations whose update was applied (status ok); the other ``iterations`` were
+        skipped (no feasible sample, or a non-finite step), leaving the family as it was."""
+        return int(np.sum(np.asarray(self.diagnostics.status) == OK))
+
     @classmethod
     def from_step(cls, info: StepInfo, state) -> "PlanResult":
         """The host form of ``info`` (one device transfer); ``state`` is kept as it is."""

@@ -22,16 +22,19 @@ from mjx_mppi.rollout import VIOLATION_NAMES
 from mjx_mppi.task import Task, Trajectory
 
 # Why an episode stopped, written once for both plants (``stop_reason``).
-STEP_LIMIT, GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT = 0, 1, 2, 3
+STEP_LIMIT, GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, PLANT_DIVERGED = 0, 1, 2, 3, 4
 
 
-def stop_reason(code: int, step: int, config: MpcConfig) -> str:
-    """The sentence for stop ``code`` at MPC step ``step`` (0-based)."""
+def stop_reason(code: int, step: int, config: MpcConfig, detail: str = "") -> str:
+    """The sentence for stop ``code`` at MPC step ``step`` (0-based); ``detail`` says how the
+    C MuJoCo plant diverged (``model_check.DIVERGENCE``)."""
     return {
         STEP_LIMIT: f"step limit ({config.max_steps}) reached",
         GOAL_REACHED: f"goal reached within {config.goal_tolerance} at MPC step {step}",
         NO_FEASIBLE_PLAN: f"no feasible plan at MPC step {step}: stopped instead of applying an infeasible control",
         NON_FINITE_PLANT: f"the plant state became non-finite at MPC step {step}",
+        PLANT_DIVERGED: f"the C MuJoCo plant diverged at MPC step {step}: {detail}; the episode ends at the state "
+                        "before that step (lower the control range or sigma, or the MJCF timestep)",
     }[code]
 
 
@@ -51,7 +54,10 @@ class MpcResult(NamedTuple):
     clearance (S,): robot-obstacle distance of each executed state 1..S (inf without
     obstacles); collisions: executed states with clearance below the margin; success: goal
     reached; reason: why the loop stopped; executed_cost: the task cost summed along the
-    executed path; step_time (S,): wall time per step; wall_time: the episode without
+    executed path; step_time (S,): wall time per step; updates_applied, updates_run: the
+    K-loop updates applied (status ok) and run over every planning call of the episode, the
+    last one (which may have found no feasible plan) included; diverged: the C MuJoCo plant
+    gave up on its state (``PLANT_DIVERGED``, ``model_check.DIVERGENCE``); wall_time: the episode without
     compilation and without the time spent in ``on_step``; compile_time: compilation plus
     one warm-up run of the K-loop (a planner that ran an episode before keeps its compiled
     step or episode and reports only that run, or nothing).
@@ -78,6 +84,9 @@ class MpcResult(NamedTuple):
     step_time: np.ndarray
     wall_time: float
     compile_time: float
+    updates_applied: int = 0
+    updates_run: int = 0
+    diverged: bool = False
 
     @property
     def steps(self) -> int:
@@ -102,6 +111,9 @@ class MpcResult(NamedTuple):
             "executed_cost": self.executed_cost,
             "collisions": self.collisions,
             "min_clearance": float(np.min(self.clearance)) if self.steps else math.inf,
+            "updates_applied": self.updates_applied,
+            "updates_run": self.updates_run,
+            "plant_diverged": self.diverged,
         }
 
 
@@ -144,10 +156,10 @@ def executed_trajectory(task: Task, qpos, qvel, controls, body_pos, params) -> T
 
 
 def episode_result(task: Task, columns: dict[str, Any], *, success: bool, reason: str,
-                   wall_time: float, compile_time: float, params=None) -> MpcResult:
+                   wall_time: float, compile_time: float, params=None, updates=(0, 0), diverged=False) -> MpcResult:
     """An ``MpcResult`` from its ``STEP_COLUMNS`` (states with the start first, S + 1 rows;
-    the rest S rows), with the executed cost (under ``params``, default the task's) and the
-    collision count computed here."""
+    the rest S rows) and ``updates`` (applied, run), with the executed cost (under ``params``,
+    default the task's) and the collision count computed here."""
     params = task.params if params is None else {k: np.asarray(v) for k, v in params.items()}
     c = {k: np.asarray(columns[k]) for k in STEP_COLUMNS}
     controls = c["controls"].reshape(-1, task.nu)
@@ -167,7 +179,8 @@ def episode_result(task: Task, columns: dict[str, Any], *, success: bool, reason
         infeasible=c["infeasible"].reshape(-1, len(VIOLATION_NAMES)).astype(np.float64), iterations=c["iterations"].astype(np.int64),
         clearance=clearance, collisions=int(np.sum(clearance < margin)), success=success, reason=reason,
         executed_cost=executed, step_time=c["step_time"].astype(np.float64), wall_time=wall_time,
-        compile_time=compile_time,
+        compile_time=compile_time, updates_applied=int(updates[0]), updates_run=int(updates[1]),
+        diverged=bool(diverged),
     )
 
 

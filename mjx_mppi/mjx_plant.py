@@ -21,6 +21,7 @@ import numpy as np
 
 from mjx_mppi import backend as backends
 from mjx_mppi.config import MpcConfig
+from mjx_mppi.datatypes import OK
 from mjx_mppi.episode import (
     GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, STEP_LIMIT, MpcResult, episode_result, first_mean, make_goal,
     stop_reason,
@@ -53,8 +54,9 @@ def _plant_model(planner: Planner):
 
 
 def make_episode(planner: Planner, config: MpcConfig):
-    """``episode(state, plant) -> (steps run, stop code, buffers)``, traceable: MPC steps in a
-    ``while_loop`` until the goal, the step limit, no feasible plan or a non-finite plant."""
+    """``episode(state, plant) -> (steps run, stop code, buffers, (updates applied, run))``,
+    traceable: MPC steps in a ``while_loop`` until the goal, the step limit, no feasible plan
+    or a non-finite plant."""
     from mujoco import mjx
 
     task = planner.task
@@ -63,13 +65,14 @@ def make_episode(planner: Planner, config: MpcConfig):
     geometry = make_geometry(task)
 
     def body(carry):
-        step, _, stop, state, plant, buffers = carry
+        step, _, stop, state, plant, buffers, updates = carry
         controls, next_state, info = planner.step(state, plant.qpos, plant.qvel)
         choice, ran = info.choice, info.iterations
         infeasible = ~choice.feasible
         stepped, applied = mjx_step(task, model, plant, controls[0])
         plant = jax.tree.map(lambda new, old: jnp.where(infeasible, old, new), stepped, plant)
         rows = jnp.arange(info.diagnostics.acceptance.shape[0]) < ran
+        updates = updates + jnp.stack([jnp.sum(rows & (info.diagnostics.status == OK)), ran]).astype(jnp.int32)
         per_row = jnp.maximum(ran, 1) * planner.config.num_samples
         kinematics = mjx.kinematics(model, plant)
         pos, clearance = geometry(kinematics)
@@ -87,12 +90,13 @@ def make_episode(planner: Planner, config: MpcConfig):
         non_finite = ~jnp.isfinite(plant.qpos).all()
         stop = jnp.where(infeasible, NO_FEASIBLE_PLAN,
                          jnp.where(non_finite, NON_FINITE_PLANT, jnp.where(reached, GOAL_REACHED, STEP_LIMIT)))
-        return step + jnp.where(infeasible, 0, 1), stop != STEP_LIMIT, stop, next_state, plant, buffers
+        return step + jnp.where(infeasible, 0, 1), stop != STEP_LIMIT, stop, next_state, plant, buffers, updates
 
     def episode(state, plant):
-        init = (jnp.asarray(0), jnp.asarray(False), jnp.asarray(STEP_LIMIT), state, plant, _buffers(planner, config.max_steps))
-        steps, _, stop, _, _, buffers = jax.lax.while_loop(lambda c: (c[0] < config.max_steps) & ~c[1], body, init)
-        return steps, stop, buffers
+        init = (jnp.asarray(0), jnp.asarray(False), jnp.asarray(STEP_LIMIT), state, plant, _buffers(planner, config.max_steps),
+                jnp.zeros(2, jnp.int32))
+        steps, _, stop, _, _, buffers, updates = jax.lax.while_loop(lambda c: (c[0] < config.max_steps) & ~c[1], body, init)
+        return steps, stop, buffers, updates
 
     return episode
 
@@ -119,7 +123,7 @@ def run_mjx_episode(planner: Planner, config: MpcConfig, *, seed: int | None = N
         compiled[key] = jax.jit(make_episode(planner, config)).lower(state, plant).compile()
     compile_time = time.perf_counter() - t0
     t0 = time.perf_counter()
-    steps, stop, buffers = compiled[key](state, plant)
+    steps, stop, buffers, updates = compiled[key](state, plant)
     jax.block_until_ready(buffers)
     wall_time = time.perf_counter() - t0
     steps, stop = int(steps), int(stop)
@@ -130,4 +134,5 @@ def run_mjx_episode(planner: Planner, config: MpcConfig, *, seed: int | None = N
     # after applying step `steps - 1`, no feasible plan before applying step `steps`.
     at = steps if stop == NO_FEASIBLE_PLAN else steps - 1
     return episode_result(task, columns, success=stop == GOAL_REACHED, reason=stop_reason(stop, at, config),
-                          wall_time=wall_time, compile_time=compile_time, params=jax.device_get(state.params))
+                          wall_time=wall_time, compile_time=compile_time, params=jax.device_get(state.params),
+                          updates=np.asarray(updates))

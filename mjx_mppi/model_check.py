@@ -16,6 +16,7 @@ the exact version pinned in pyproject.toml), so they follow MJX rather than a co
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import warnings
 from pathlib import Path
@@ -30,7 +31,12 @@ DIAGNOSTIC_FLAGS = (mujoco.mjtEnableBit.mjENBL_ENERGY, mujoco.mjtEnableBit.mjENB
 _LISTED = 3  # geom pairs named in a message before "and N more"
 
 
-class MjxFlagWarning(UserWarning):
+class ModelWarning(UserWarning):
+    """Something about the task's model a user should know, in one line (the command line
+    prints it as ``mjx-mppi: warning: ...``): a compiler warning of MuJoCo, a cleared flag."""
+
+
+class MjxFlagWarning(ModelWarning):
     """A flag MJX cannot take that changes no trajectory was cleared in the task's model."""
 
 
@@ -42,10 +48,62 @@ def load_model(model: str | Path | mujoco.MjModel, where: str) -> tuple[mujoco.M
     if not path.is_file():
         raise TaskError(f"{where}: MJCF file {str(path)!r} does not exist; fix the 'model' path")
     try:
-        return mujoco.MjModel.from_xml_path(str(path)), str(path)
+        with quiet_mujoco_warnings() as messages:
+            compiled = mujoco.MjModel.from_xml_path(str(path))
     except ValueError as exc:
         message = " ".join(str(exc).split())
         raise TaskError(f"{path}: MuJoCo rejected the MJCF: {message}") from None
+    for message in messages:
+        # MuJoCo's compiler drops a NaN attribute (a mass, say) for its default: never silently.
+        if "NaN" in message:
+            raise TaskError(f"{path}: the MJCF contains a NaN, which MuJoCo's compiler replaces by a default "
+                            f"({' '.join(message.split())}); give every attribute a number")
+        warnings.warn(f"{path}: MuJoCo warned while compiling: {' '.join(message.split())}", ModelWarning, stacklevel=2)
+    return compiled, str(path)
+
+
+# The MjModel field prefixes whose rows are named MJCF elements (for NaN messages).
+_FIELD_OBJECTS = {
+    "body": ("body", mujoco.mjtObj.mjOBJ_BODY), "jnt": ("joint", mujoco.mjtObj.mjOBJ_JOINT),
+    "geom": ("geom", mujoco.mjtObj.mjOBJ_GEOM), "site": ("site", mujoco.mjtObj.mjOBJ_SITE),
+    "actuator": ("actuator", mujoco.mjtObj.mjOBJ_ACTUATOR), "tendon": ("tendon", mujoco.mjtObj.mjOBJ_TENDON),
+    "sensor": ("sensor", mujoco.mjtObj.mjOBJ_SENSOR), "eq": ("equality", mujoco.mjtObj.mjOBJ_EQUALITY),
+}
+
+
+def _float_fields(obj) -> dict[str, np.ndarray]:
+    """The float arrays and numbers of an ``MjModel`` or ``MjOption``, by attribute name."""
+    fields = {}
+    for name in dir(obj):
+        value = None if name.startswith("_") else getattr(obj, name, None)
+        if isinstance(value, np.ndarray) and value.dtype.kind == "f":
+            fields[name] = value
+        elif isinstance(value, float):
+            fields[name] = np.asarray(value)
+    return fields
+
+
+def check_numbers(m: mujoco.MjModel, where: str) -> None:
+    """Refuse a compiled model that cannot be stepped meaningfully, which MuJoCo's compiler
+    accepts: a timestep that is not a positive finite number (0 reports a converged plan that
+    never moves, a negative one runs backwards), or a NaN anywhere in the model (a mass, a gain,
+    the gravity), named by field and element. ``TaskError``, one line."""
+    if not (np.isfinite(m.opt.timestep) and m.opt.timestep > 0):
+        raise TaskError(f'{where}: <option timestep="{m.opt.timestep:g}">: the timestep must be a positive number of '
+                        'seconds; set e.g. <option timestep="0.01"/>')
+    found = []
+    for prefix, obj in (("opt.", m.opt), ("", m)):
+        for name, value in _float_fields(obj).items():
+            rows = np.flatnonzero(np.isnan(value.reshape(len(value), -1)).any(axis=1)) if value.ndim and value.size else []
+            if value.ndim == 0 and np.isnan(value):
+                found.append(f"{prefix}{name}")
+            elif len(rows):
+                label, kind = _FIELD_OBJECTS.get(name.split("_")[0], (None, None)) if not prefix else (None, None)
+                found.append(f"{prefix}{name}[{rows[0]}]" + (f" ({label} {_name(m, kind, rows[0])})" if kind is not None else ""))
+    if found:
+        more = f" and {len(found) - _LISTED} more fields" if len(found) > _LISTED else ""
+        raise TaskError(f"{where}: the compiled model has NaN in {', '.join(found[:_LISTED])}{more}; give the MJCF "
+                        "attribute behind it a number")
 
 
 def _name(m: mujoco.MjModel, obj: mujoco.mjtObj, index: int) -> str:
@@ -76,6 +134,9 @@ def _option_problems(m: mujoco.MjModel, mjx) -> list[str]:
     for bit in _enable_bits(o.enableflags):
         if bit not in set(mjx.EnableBit) and bit not in DIAGNOSTIC_FLAGS:
             problems.append(f'<flag {_flag(bit)}="enable"/>: remove it (MJX does not implement it)')
+    if o.noslip_iterations > 0:
+        problems.append(f'<option noslip_iterations="{o.noslip_iterations}">: remove it (MJX has no noslip solver, '
+                        "so its rollouts would not match C MuJoCo's)")
     fluid = o.density > 0 or o.viscosity > 0 or np.any(o.wind)
     if fluid and o.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST:
         problems.append('fluid drag (<option density/viscosity/wind>) with integrator="implicitfast": '
@@ -196,6 +257,61 @@ def check_mjx_support(mj_model: mujoco.MjModel, where: str) -> mujoco.MjModel:
     warnings.warn(f"{where}: {flags} cleared: MJX cannot compute it and it changes no trajectory "
                   "(remove it from the MJCF to silence this)", MjxFlagWarning, stacklevel=2)
     return model
+
+
+# C MuJoCo's warnings that it has given up on the state: it zeroes a huge control (BADCTRL) or
+# resets the whole state to the model's qpos0 (BADQPOS, BADQVEL, BADQACC) and carries on.
+DIVERGENCE = {
+    mujoco.mjtWarning.mjWARN_BADCTRL: "a control was NaN or above 1e10 and C MuJoCo zeroed it (mjWARN_BADCTRL)",
+    mujoco.mjtWarning.mjWARN_BADQPOS: "a position became NaN or huge and C MuJoCo reset the state to qpos0 (mjWARN_BADQPOS)",
+    mujoco.mjtWarning.mjWARN_BADQVEL: "a velocity became NaN or huge and C MuJoCo reset the state to qpos0 (mjWARN_BADQVEL)",
+    mujoco.mjtWarning.mjWARN_BADQACC: ("the acceleration became NaN or huge (the simulation is unstable) and C MuJoCo "
+                                       "reset the state to qpos0 (mjWARN_BADQACC)"),
+}
+
+
+@contextlib.contextmanager
+def quiet_mujoco_warnings():
+    """Within the block C MuJoCo's warnings are collected in the yielded list instead of being
+    printed on stderr and appended to MUJOCO_LOG.TXT in the working directory (its default);
+    the divergence they report is read from the data's counters (``step_or_divergence``)."""
+    previous = mujoco.get_mju_user_warning()
+    messages: list[str] = []
+    mujoco.set_mju_user_warning(messages.append)
+    try:
+        yield messages
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
+def step_or_divergence(m: mujoco.MjModel, data: mujoco.MjData) -> str | None:
+    """``mj_step`` once; what went wrong if C MuJoCo gave up on the state in that step
+    (``DIVERGENCE``; a non-finite state too), else None. Call inside ``quiet_mujoco_warnings``."""
+    for warning in DIVERGENCE:
+        data.warning[int(warning)].number = 0
+    mujoco.mj_step(m, data)
+    for warning, what in DIVERGENCE.items():
+        if data.warning[int(warning)].number:
+            return what
+    if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
+        return "the state became non-finite"
+    return None
+
+
+def check_nominal(m: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray, where: str, fix: str) -> None:
+    """Step C MuJoCo from (qpos (nq,), qvel (nv,)) under the full controls ``ctrl`` (S, nu), one
+    row a step, and refuse (``TaskError`` ending in ``fix``) a model that diverges there: a
+    model no rollout around the nominal can simulate (a fixed control too large, a timestep
+    too long for its gains)."""
+    data = mujoco.MjData(m)
+    data.qpos[:], data.qvel[:] = qpos, qvel
+    with quiet_mujoco_warnings():
+        for step, row in enumerate(ctrl):
+            data.ctrl[:] = row
+            problem = step_or_divergence(m, data)
+            if problem is not None:
+                raise TaskError(f"{where}: the model diverges from the start under the nominal controls at step "
+                                f"{step + 1}: {problem}; {fix}")
 
 
 def put_model(mj_model: mujoco.MjModel, where: str):

@@ -24,9 +24,11 @@ import numpy as np
 
 from mjx_mppi.collision import host_clearance
 from mjx_mppi.config import MpcConfig
+from mjx_mppi import model_check, sizes
+from mjx_mppi.datatypes import OK
 from mjx_mppi.episode import (
-    GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, STEP_COLUMNS, STEP_LIMIT, MpcResult, episode_result, first_mean,
-    make_goal, stop_reason,
+    GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, PLANT_DIVERGED, STEP_COLUMNS, STEP_LIMIT, MpcResult, episode_result,
+    first_mean, make_goal, stop_reason,
 )
 from mjx_mppi.mjx_plant import run_mjx_episode
 from mjx_mppi.planner import Planner
@@ -49,6 +51,7 @@ def run_mpc(
     and calls nothing.
     """
     config = config if config is not None else MpcConfig.for_task(planner.task)
+    sizes.check_episode(planner.task, planner.config, config)
     if config.plant == "mjx":
         return run_mjx_episode(planner, config, seed=seed, params=params)
     return _CPlantEpisode(planner, config, seed, params, on_step).run()
@@ -81,16 +84,19 @@ class _CPlantEpisode:
         for k, v in (("qpos", data.qpos), ("qvel", data.qvel), ("body_pos", data.xpos[task.body_id])):
             self.rows[k].append(v.copy())
         self.callback_time = 0.0
+        self.updates = [0, 0]  # applied, run: over every planning call
+        self.divergence = ""  # how the plant diverged (model_check.DIVERGENCE), if it did
 
     def run(self) -> MpcResult:
         """Step until a stop code or the step limit (Ctrl-C ends it cleanly); the episode."""
         code, step, reason = STEP_LIMIT, 0, None
         start = time.perf_counter()
         try:
-            for step in range(self.config.max_steps):
-                code = self._step(step)
-                if code != STEP_LIMIT:
-                    break
+            with model_check.quiet_mujoco_warnings():
+                for step in range(self.config.max_steps):
+                    code = self._step(step)
+                    if code != STEP_LIMIT:
+                        break
         except KeyboardInterrupt:
             # Ctrl-C ends the episode cleanly: the steps done so far are returned (and recorded).
             reason = f"interrupted after {len(self.rows['controls'])} MPC steps"
@@ -99,8 +105,9 @@ class _CPlantEpisode:
         columns = {k: v[: steps_done + (k in ("qpos", "qvel", "body_pos"))] for k, v in self.rows.items()}
         return episode_result(
             self.task, columns, success=code == GOAL_REACHED and reason is None,
-            reason=reason or stop_reason(code, step, self.config), wall_time=wall_time, compile_time=self.compile_time,
-            params=self.params,
+            reason=reason or stop_reason(code, step, self.config, self.divergence), wall_time=wall_time,
+            compile_time=self.compile_time, params=self.params, updates=self.updates,
+            diverged=code == PLANT_DIVERGED,
         )
 
     def _step(self, step: int) -> int:
@@ -110,10 +117,14 @@ class _CPlantEpisode:
         dtype = np.dtype(self.state.qpos0.dtype)
         _, next_state, info = planner.step(self.state, data.qpos.astype(dtype), data.qvel.astype(dtype))
         result = planner.result(info, next_state)
+        self.updates[0] += int(np.sum(result.diagnostics.status == OK))
+        self.updates[1] += result.iterations
         if not result.feasible:
             return NO_FEASIBLE_PLAN
         data.ctrl[:] = np.asarray(task.full_controls(result.controls[0]))
-        mujoco.mj_step(model, data)
+        self.divergence = model_check.step_or_divergence(model, data) or ""
+        if self.divergence:  # MuJoCo reset the state: the step is not part of the executed path
+            return PLANT_DIVERGED
         mujoco.mj_forward(model, data)  # kinematics of the new state, for its position and clearance
         row = dict(
             qpos=data.qpos.copy(), qvel=data.qvel.copy(), controls=result.controls[0].copy(),

@@ -24,16 +24,16 @@ import numpy as np
 
 from mjx_mppi import families
 from mjx_mppi import free_energy as fe
-from mjx_mppi import terms
+from mjx_mppi import sizes, terms
 from mjx_mppi import step_size as steps
 from mjx_mppi import validate
-from mjx_mppi.config import PlannerConfig
+from mjx_mppi.config import PlannerConfig, check_seed
 from mjx_mppi.errors import HyperparameterError, TaskError
 from mjx_mppi.datatypes import (
     NO_FEASIBLE_SAMPLE, NON_FINITE_UPDATE, OK, Hyperparams, IterationInfo, PlanChoice, PlannerState, PlanResult, StepInfo,
     logged_trace,
 )
-from mjx_mppi.rollout import make_rollout, violation_counts
+from mjx_mppi.rollout import checked_inputs, make_rollout, violation_counts
 from mjx_mppi.task import Task
 
 # Above this many decision variables the (m, m) tilted covariance is not formed for the
@@ -63,11 +63,11 @@ class Planner:
         if not isinstance(config, PlannerConfig):
             raise HyperparameterError(f"config must be a PlannerConfig, got {type(config).__name__}")
         if config.logged_samples > config.num_samples:
-            raise HyperparameterError(
-                f"logged_samples ({config.logged_samples}) cannot exceed num_samples ({config.num_samples})"
-            )
+            raise HyperparameterError(f"logged_samples ({config.logged_samples}) cannot exceed num_samples ({config.num_samples})")
         sigma = config.sigma_array(task.horizon, task.nu)
+        config.check_dtype(jnp.result_type(float))
         steps.check_policy(config, task)
+        sizes.check_planner(task, config)  # the rollouts' (and lipschitz's Hessian's) memory, before any array
         self.task, self.config = task, config
         self._family = family or families.by_name(config.family, sigma, task.horizon, task.nu, config.antithetic)
         if getattr(self._family, "antithetic", False) and config.num_samples % 2:
@@ -122,9 +122,7 @@ class Planner:
     def rollout(self, controls, qpos0=None, qvel0=None, params=None):
         """The planner's rollout of ``controls`` (N, T, nu) from ``qpos0``/``qvel0`` (default the
         task's start) with the task's parameters, ``params`` replacing some: a ``Rollout``."""
-        task, dtype = self.task, jnp.result_type(float)
-        return self._rollout(jnp.asarray(controls, dtype), jnp.asarray(task.qpos0 if qpos0 is None else qpos0, dtype),
-                             jnp.asarray(task.qvel0 if qvel0 is None else qvel0, dtype), self._params(params))
+        return self._rollout(*checked_inputs(self.task, controls, qpos0, qvel0), self._params(params))
 
     def _params(self, params=None) -> dict:
         """The task's parameters with ``params`` (name -> array, validated) replacing some."""
@@ -177,7 +175,7 @@ class Planner:
             "initial mean", mean, task.horizon, task.ctrl_lower, task.ctrl_upper, reject=False)
         qpos0 = task.qpos0 if qpos0 is None else validate.vector("qpos0", qpos0, task.mj_model.nq)
         qvel0 = task.qvel0 if qvel0 is None else validate.vector("qvel0", qvel0, task.mj_model.nv)
-        key = jax.random.key(self.config.seed if seed is None else seed)
+        key = jax.random.key(self.config.seed if seed is None else check_seed(seed))
         return self.make_state(mean, key, self._constant_step()[0], qpos0, qvel0, self._params(params))
 
     def with_params(self, state: PlannerState, params) -> PlannerState:
@@ -377,6 +375,7 @@ class Planner:
         """
         total = self.config.iterations if iterations is None else iterations
         chunk = max(1, min(chunk, total))
+        sizes.check_iterations(self.task, self.config, chunk)
         done = 0
         while done < total:
             start = int(state.iteration)
@@ -392,6 +391,7 @@ class Planner:
         a given ``state``: one call of ``step`` (the program an MPC episode on the C plant runs,
         so a plan and an episode compile once between them). The result's ``state`` is warm-started for the
         next receding-horizon step; to keep iterating on the same problem, use ``optimize``."""
+        sizes.check_iterations(self.task, self.config, self.config.iterations)
         if state is None:
             state = self.init(mean, seed=seed)
         _, next_state, info = self.step(state, np.asarray(state.qpos0), np.asarray(state.qvel0))

@@ -15,9 +15,11 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 
 from mjx_mppi import backend as backends
-from mjx_mppi import terms
+from mjx_mppi import terms, validate
+from mjx_mppi.errors import HyperparameterError
 from mjx_mppi.task import Task, Trajectory
 
 CONTROL_BOUND = 1
@@ -189,6 +191,25 @@ def make_single_rollout(task: Task, backend: str = "jax", *, graph_mode: str | N
     return rollout
 
 
+def checked_inputs(task: Task, controls, qpos0=None, qvel0=None) -> tuple:
+    """(controls (N, T, nu), qpos0 (nq,), qvel0 (nv,)) as arrays of the planner's float, checked
+    on the host (``HyperparameterError`` naming the argument and the shape expected); None
+    takes the task's start."""
+    dtype = jnp.result_type(float)
+    qpos0 = task.qpos0 if qpos0 is None else validate.vector("qpos0", qpos0, task.mj_model.nq)
+    qvel0 = task.qvel0 if qvel0 is None else validate.vector("qvel0", qvel0, task.mj_model.nv)
+    if not hasattr(controls, "dtype"):  # a list: its numbers (strings and booleans refused)
+        controls = validate.real_array(controls)
+        controls = np.zeros(0) if controls is None else controls
+    shape, dtype_in = (task.horizon, task.nu), np.dtype(controls.dtype)
+    real = np.issubdtype(dtype_in, np.floating) or np.issubdtype(dtype_in, np.integer)
+    if np.ndim(controls) != 3 or np.shape(controls)[1:] != shape or not real:
+        raise HyperparameterError(f"controls must be a real (N, {shape[0]}, {shape[1]}) array (N sequences of the "
+                                  f"horizon's {shape[0]} steps by {shape[1]} decision actuators), got shape "
+                                  f"{np.shape(controls)}")
+    return jnp.asarray(controls, dtype), jnp.asarray(qpos0, dtype), jnp.asarray(qvel0, dtype)
+
+
 def make_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = None):
     """The batched, jitted rollout ``(N, T, nu) controls -> Rollout`` from the task's start,
     stepped by ``backend`` (``"jax"`` or ``"warp"``, ``mjx_mppi.backend``).
@@ -213,19 +234,12 @@ def make_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = N
 
     task.mjx_model_for(backend, graph_mode)  # a backend that cannot step the model fails here, before tracing
     dtype = jnp.result_type(float)
-    default_qpos0 = jnp.asarray(task.qpos0, dtype)
-    default_qvel0 = jnp.asarray(task.qvel0, dtype)
     default_params = terms.cast_params(task.params, dtype)
     compiled = jax.jit(batched)
 
     def rollout(controls, qpos0=None, qvel0=None, params=None) -> Rollout:
         changed = {} if params is None else terms.cast_params(task.check_params(params), dtype)
-        return compiled(
-            jnp.asarray(controls, dtype),
-            default_qpos0 if qpos0 is None else jnp.asarray(qpos0, dtype),
-            default_qvel0 if qvel0 is None else jnp.asarray(qvel0, dtype),
-            {**default_params, **changed},
-        )
+        return compiled(*checked_inputs(task, controls, qpos0, qvel0), {**default_params, **changed})
 
     rollout.batched = batched
     return rollout

@@ -137,6 +137,37 @@ def acceptance_hint(acceptance: float, infeasible: dict[str, float], task, confi
             "MJCF timestep")
 
 
+def update_fields(status) -> dict:
+    """``updates_applied`` and ``updates_skipped`` ({why: count}) from a run's per-iteration
+    status codes (``datatypes.STATUS_NAMES``)."""
+    from mjx_mppi.datatypes import OK, STATUS_NAMES
+
+    status = np.asarray(status)
+    return {"updates_applied": int(np.sum(status == OK)),
+            "updates_skipped": {name: int(np.sum(status == code)) for code, name in STATUS_NAMES.items() if code != OK}}
+
+
+def no_result(summary: dict) -> str | None:
+    """Why a finished run left nothing to use (the command line then exits with status 3), in one
+    sentence with the fix, or None: every update was skipped (the plan is the initial mean), no
+    MPC step was executed, or the C MuJoCo plant diverged. Stored as the summary's ``no_result``."""
+    hint = summary.get("acceptance_hint")
+    if "plant" in summary:
+        if summary["plant_diverged"]:
+            return summary["reason"]
+        if summary["steps"] == 0:
+            return f"no MPC step was executed: {summary['reason']}" + (f"; {hint}" if hint else "")
+        if summary["updates_applied"] == 0:
+            return (f"every one of the {summary['updates_run']} updates of the episode was skipped, so each plan was the "
+                    "warm-started initial mean" + (f"; {hint}" if hint else "; raise --temperature or lower --sigma"))
+        return None
+    if summary["updates_applied"]:
+        return None
+    causes = ", ".join(f"{name} {count}" for name, count in summary["updates_skipped"].items() if count)
+    return (f"every one of the {summary['iterations']} updates was skipped ({causes}), so the plan is the initial mean"
+            + (f"; {hint}" if hint else "; raise --temperature or lower --sigma or --eta"))
+
+
 def _acceptance_line(label: str, summary: dict) -> str:
     """``acceptance  x% <label> (infeasible: cause y%, ...)`` with every cause that occurred."""
     causes = ", ".join(f"{name} {100 * fraction:.1f}%" for name, fraction in summary["infeasible_by_cause"].items()
@@ -190,8 +221,19 @@ def print_plan_summary(summary: dict) -> None:
         f"local L_hat     {summary['lipschitz_local']:.4g} at the final iterate (feasible samples' tilted covariance)",
         f"wall time       {summary['wall_time_s']:.2f} s (compilation included)",
     ]
+    if any(summary["updates_skipped"].values()):
+        skipped = ", ".join(f"{name} {count}" for name, count in summary["updates_skipped"].items() if count)
+        after = next(i for i, line in enumerate(lines) if line.startswith("iterations")) + 1
+        lines.insert(after, f"updates         {summary['updates_applied']} of {summary['iterations']} applied (skipped: {skipped})")
+    _result_lines(summary, lines)
+
+
+def _result_lines(summary: dict, lines: list[str]) -> None:
+    """Print ``lines``, then the recording and the reason the run has no result, if any."""
     if "recording" in summary:
         lines.append(f"recording       {summary['recording']}")
+    if summary.get("no_result"):
+        lines.append(f"result          NONE: {summary['no_result']}")
     print("\n".join(lines))
 
 
@@ -200,7 +242,9 @@ def print_mpc_summary(summary: dict) -> None:
     lines = [
         f"task            {summary['task']} (plant: {summary['plant']}, K = {summary['iterations_per_step']})",
         f"outcome         {'success' if summary['success'] else 'FAILED'}: {summary['reason']}",
-        f"steps           {summary['steps']}",
+        f"steps           {summary['steps']}"
+        + (f" ({summary['updates_applied']} of {summary['updates_run']} updates applied)"
+           if summary["updates_applied"] < summary["updates_run"] else ""),
         f"collisions      {summary['collisions']} (min clearance {summary['min_clearance']:.3g})",
         _acceptance_line("mean", summary),
         f"plan applied    plan_choice = {summary['plan_choice']}: the mean at "
@@ -212,6 +256,4 @@ def print_mpc_summary(summary: dict) -> None:
         f"wall time       {summary['wall_time_s']:.2f} s ({1e3 * summary['time_per_step_s']:.1f} ms per step; "
         f"compilation {summary['compile_time_s']:.1f} s excluded)",
     ]
-    if "recording" in summary:
-        lines.append(f"recording       {summary['recording']}")
-    print("\n".join(lines))
+    _result_lines(summary, lines)

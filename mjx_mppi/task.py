@@ -30,7 +30,7 @@ import mujoco
 import numpy as np
 
 from mjx_mppi import backend as backends
-from mjx_mppi import model_check
+from mjx_mppi import memory, model_check
 from mjx_mppi import task_checks as checks
 from mjx_mppi import terms as cost_terms
 from mjx_mppi import validate
@@ -219,8 +219,10 @@ def quadratic_cost(traj: Trajectory, params):
     return running + terminal + jnp.sum(traj.controls**2 * params["control_weight"])
 
 
-def _obstacles(mj_model, body, geoms, prefixes, margin, where: str):
-    """(the model to roll out, the ``ObstacleSpec`` or None) for the obstacle fields."""
+def _obstacles(mj_model, body, geoms, prefixes, margin, start_qpos, where: str):
+    """(the model to roll out, the ``ObstacleSpec`` or None) for the obstacle fields; a start
+    state (qpos (nq,)) closer to an obstacle than the margin is refused: it is infeasible, as
+    every later state would be."""
     geoms = checks.names(geoms, "obstacle_geoms", where)
     prefixes = checks.names(prefixes, "obstacle_prefixes", where)
     if not validate.is_number(margin) or not math.isfinite(margin) or margin < 0:
@@ -233,7 +235,17 @@ def _obstacles(mj_model, body, geoms, prefixes, margin, where: str):
         spec = collision.resolve_obstacles(mj_model, body, geoms, prefixes, margin=float(margin))
     except TaskError as exc:
         raise TaskError(f"{where}: {exc}") from None
-    return collision.prepare_collision_model(mj_model, spec), spec
+    model = collision.prepare_collision_model(mj_model, spec)
+    data = mujoco.MjData(model)
+    data.qpos[:] = start_qpos
+    mujoco.mj_kinematics(model, data)
+    distance, robot, obstacle = collision.closest_pair(model, data, spec)
+    if distance < spec.margin:
+        geom = lambda g: mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or f"#{g}"
+        raise TaskError(f"{where}: the start state is infeasible: robot geom {geom(robot)!r} is {distance:.3g} from "
+                        f"obstacle {geom(obstacle)!r} ({'inside it' if distance < 0 else 'within the margin'}; "
+                        f"obstacles.margin = {spec.margin:g}); move start.qpos clear of the obstacles")
+    return model, spec
 
 
 
@@ -246,6 +258,11 @@ def _check_arguments(mj_model, horizon, control_bounds, cost, vectors, where: st
                         f"{list(COST_VECTORS + BOUND_VECTORS)}")
     if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
         raise TaskError(f"{where}: horizon must be a positive integer number of steps, got {horizon!r}")
+    if horizon > validate.INT32_MAX:
+        raise TaskError(f"{where}: horizon = {horizon} is too large: at most {validate.INT32_MAX} steps (the planner "
+                        "counts in int32); use a shorter horizon")
+    memory.require(f"{where}: horizon = {horizon}: one trajectory ({horizon + 1} states and {horizon} controls)",
+                   (horizon + 1) * (mj_model.nq + mj_model.nv + mj_model.nu) * 8, "lower the horizon", error=TaskError)
     if control_bounds not in CONTROL_BOUND_MODES:
         raise TaskError(
             f"{where}: bounds.controls must be one of {list(CONTROL_BOUND_MODES)}, got {control_bounds!r}"
@@ -296,19 +313,21 @@ def make_task(
     Raises ``TaskError`` naming the field.
     """
     mj_model, where_model = model_check.load_model(model, source)
+    model_check.check_numbers(mj_model, where_model)
     where = source
     _check_arguments(mj_model, horizon, control_bounds, cost, vectors, where, where_model)
     controls = checks.controls(mj_model, fixed_controls, where)
     nq, nv, nu = mj_model.nq, mj_model.nv, controls["decision_actuators"].size
-    start_qpos = mj_model.qpos0.copy() if qpos0 is None else checks.vector(qpos0, nq, "qpos0", where, default=None)
+    start_qpos = mj_model.qpos0.copy() if qpos0 is None else checks.start_quaternions(
+        mj_model, checks.vector(qpos0, nq, "qpos0", where, default=None), f"{where}: start.qpos")
     start_qvel = checks.vector(qvel0, nv, "qvel0", where, default=0.0)
     costs = checks.cost_vectors(vectors, nq, nv, nu, where)
     bounds = checks.bounds(vectors, start_qpos, start_qvel, where)
     body_id = checks.body_id(mj_model, body, where)
     terms, task_params = _cost_terms(mj_model, costs, sites, bodies, joints, params, where)
-    mj_model, obstacles = _obstacles(mj_model, body, obstacle_geoms, obstacle_prefixes, obstacle_margin, where)
+    mj_model, obstacles = _obstacles(mj_model, body, obstacle_geoms, obstacle_prefixes, obstacle_margin, start_qpos, where)
     mj_model = model_check.check_mjx_support(mj_model, where_model)
-    return Task(
+    return _checked(Task(
         name=name or (Path(where_model).stem if isinstance(model, (str, Path)) else "task"), mj_model=mj_model,
         horizon=int(horizon), qpos0=start_qpos, qvel0=start_qvel, control_bounds=control_bounds,
         ctrl0=validate.control_sequence(f"{where}: start.ctrl", ctrl0, int(horizon), controls["ctrl_lower"],
@@ -317,4 +336,54 @@ def make_task(
         trace=cost_terms.make_trace(mj_model, terms, trace, where), params=task_params,
         planner_defaults=check_defaults(planner_defaults or {}, "planner", where),
         mpc_defaults=check_defaults(mpc_defaults or {}, "mpc", where), source=where,
-    )
+    ))
+
+
+# The nominal rollout that make_task steps in C MuJoCo is at most this long (a divergence shows early).
+NOMINAL_CHECK_STEPS = 1000
+
+
+def _checked(task: Task) -> Task:
+    """``task`` once the nominal controls simulate (``model_check.check_nominal``) and a custom
+    cost returns a real scalar per sample (``check_cost``)."""
+    ctrl = np.tile(task.ctrl_fixed, (min(task.horizon, NOMINAL_CHECK_STEPS), 1))
+    nominal = task.ctrl0[: len(ctrl)]
+    ctrl[:, task.decision_actuators] = np.clip(nominal, task.ctrl_lower, task.ctrl_upper) if task.control_bounds == "clip" \
+        else nominal
+    fixed = [task.mj_model.actuator(int(i)).name for i in np.flatnonzero(~np.isin(np.arange(task.mj_model.nu),
+                                                                                  task.decision_actuators))]
+    held = ", ".join(f"{n} = {task.ctrl_fixed[task.mj_model.actuator(n).id]:g}" for n in fixed)
+    fix = (f"lower fixed_controls ({held}), the timestep or the actuator gains" if fixed
+           else "lower the timestep or the actuator gains, or change start.ctrl or the start state")
+    model_check.check_nominal(task.mj_model, task.qpos0, task.qvel0, ctrl, task.source, fix)
+    check_cost(task)
+    return task
+
+
+def check_cost(task: Task) -> None:
+    """Trace ``task.cost`` once on abstract arrays of a rollout's shapes (``jax.eval_shape``:
+    nothing runs or compiles) and refuse, in one line, a cost that fails to trace or does not
+    return a real scalar per sample (``TaskError``). The built-in cost is not checked."""
+    if task.custom_cost is None:
+        return
+    import jax
+
+    dtype, states = jnp.result_type(float), task.horizon + 1
+    data = mujoco.MjData(task.mj_model)
+    mujoco.mj_forward(task.mj_model, data)
+    observed = cost_terms.observe(task.mj_model, task.trace, data)
+    spec = lambda *shape: jax.ShapeDtypeStruct(shape, dtype)
+    traj = Trajectory(spec(states, task.mj_model.nq), spec(states, task.mj_model.nv), spec(task.horizon, task.nu),
+                      spec(states, 3), **{k: {n: spec(states, *np.shape(v)) for n, v in d.items()} for k, d in observed.items()})
+    params = {k: spec(*np.shape(v)) for k, v in task.params.items()}
+    try:
+        out = jax.eval_shape(task.cost, traj, params)
+    except Exception as exc:  # the user's function: any error it raises becomes one line naming it
+        message = " ".join(str(exc).split())[:300]
+        raise TaskError(f"{task.source}: the cost failed when traced on a Trajectory of the rollout's shapes "
+                        f"({type(exc).__name__}: {message}); fix the cost function (traced names go in trace=)") from None
+    kind = np.dtype(out.dtype) if isinstance(out, jax.ShapeDtypeStruct) else None
+    if kind is None or out.shape != () or not (np.issubdtype(kind, np.floating) or np.issubdtype(kind, np.integer)):
+        got = f"shape {out.shape} {kind}" if kind is not None else f"a {type(out).__name__}"
+        raise TaskError(f"{task.source}: the cost must return a real scalar per sample (one Trajectory in, a float of "
+                        f"shape () out), got {got}; reduce it over the horizon (e.g. jnp.sum) and return a real number")

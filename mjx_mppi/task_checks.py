@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 
 from mjx_mppi import validate
-from mjx_mppi.errors import TaskError
+from mjx_mppi.errors import ConfigError, TaskError
 
 COST_VECTORS = (
     "qpos_target", "qvel_target", "qpos_weight", "qvel_weight",
@@ -84,6 +84,9 @@ def controls(mj_model: mujoco.MjModel, fixed_controls, where: str) -> dict[str, 
             )
         if not validate.is_number(value) or not math.isfinite(value):
             raise TaskError(f"{where}: fixed_controls.{actuator} must be a finite number, got {value!r}")
+        if abs(value) > mujoco.mjMAXVAL:
+            raise TaskError(f"{where}: fixed_controls.{actuator} = {value:g} is above C MuJoCo's limit {mujoco.mjMAXVAL:g} "
+                            "on any control (it zeroes such a control); pick a smaller value")
         if not lo[index] <= value <= hi[index]:
             raise TaskError(
                 f"{where}: fixed_controls.{actuator} = {value} lies outside its ctrlrange "
@@ -149,3 +152,25 @@ def body_id(mj_model: mujoco.MjModel, body: str | None, where: str) -> int:
         return int(body_id)
     moving = np.flatnonzero(mj_model.body_jntnum > 0)
     return int(moving[0]) if moving.size else 0
+
+
+def start_quaternions(mj_model: mujoco.MjModel, qpos: np.ndarray, label: str, error: type[ConfigError] = TaskError) -> np.ndarray:
+    """``qpos`` (nq,) with the orientation quaternion (w, x, y, z) of each free and ball joint
+    scaled to unit length, as C MuJoCo and MJX normalise it when they step; a quaternion of
+    norm below ``mjMINVAL`` (1e-15), which MuJoCo would silently replace with no rotation, is
+    refused (``error`` naming ``label``, the slice and the joint)."""
+    out = np.array(qpos, np.float64)
+    for joint in range(mj_model.njnt):
+        kind = int(mj_model.jnt_type[joint])
+        if kind not in (mujoco.mjtJoint.mjJNT_FREE, mujoco.mjtJoint.mjJNT_BALL):
+            continue
+        start = int(mj_model.jnt_qposadr[joint]) + (3 if kind == mujoco.mjtJoint.mjJNT_FREE else 0)
+        quaternion = out[start:start + 4]
+        norm = float(np.linalg.norm(quaternion))
+        if norm < mujoco.mjMINVAL:
+            name = mujoco.mj_id2name(mj_model, mujoco.mjtObj.mjOBJ_JOINT, joint) or f"#{joint}"
+            raise error(f"{label}[{start}:{start + 4}] = {quaternion.tolist()} is the orientation quaternion (w, x, y, z) "
+                        f"of {'free' if kind == mujoco.mjtJoint.mjJNT_FREE else 'ball'} joint {name!r} and has norm "
+                        f"{norm:g}, so it is no rotation; give a unit quaternion, e.g. [1, 0, 0, 0]")
+        out[start:start + 4] = quaternion / norm
+    return out

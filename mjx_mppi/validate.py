@@ -22,11 +22,40 @@ def is_number(value: Any) -> bool:
     return not isinstance(value, bool) and isinstance(value, (int, float, np.integer, np.floating))
 
 
-def integer(name: str, value: Any, minimum: int, error: type[ConfigError] = HyperparameterError) -> int:
-    """``value`` as an int ``>= minimum``; bools, floats and strings are refused."""
+# The largest count (samples, iterations, steps, logged samples, horizon) a planner takes: its
+# counters and array indices are int32 inside the compiled programs.
+INT32_MAX = 2**31 - 1
+
+
+def integer(
+    name: str, value: Any, minimum: int, error: type[ConfigError] = HyperparameterError, *, maximum: int = INT32_MAX,
+    why: str = "the planner counts in int32",
+) -> int:
+    """``value`` as an int in ``[minimum, maximum]`` (``why`` says where the maximum comes from);
+    bools, floats and strings are refused."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
         raise error(f"{name} must be an integer >= {minimum}, got {value!r}")
+    if value > maximum:
+        raise error(f"{name} = {value} is too large: at most {maximum} ({why}); use a smaller value")
     return int(value)
+
+
+def representable(name: str, value: Any, dtype: Any, error: type[ConfigError] = HyperparameterError, *,
+                  power: int = 1, zero: bool = False) -> None:
+    """Refuse a finite ``value`` whose ``power``-th power (the planner's use: sigma enters as the
+    variance sigma^2 and its inverse) over- or underflows in ``dtype`` (a numpy float dtype, the
+    one the planner computes in): it must lie in ``[tiny^(1/power), max^(1/power)]`` (its normal
+    range), or be 0 where ``zero`` allows it."""
+    info = np.finfo(dtype)
+    low, high = float(info.tiny) ** (1 / power), float(info.max) ** (1 / power)
+    magnitude = abs(float(value))
+    if (zero and magnitude == 0) or low <= magnitude <= high:
+        return
+    fault = "overflows to inf" if magnitude > high else "underflows to 0"
+    head = f"{name} = {float(value):g} {fault}" if power == 1 else f"{name} = {float(value):g}: {name}^{power} {fault}"
+    raise error(f"{head} in {info.dtype}, the dtype the planner computes in; use a value "
+                f"in [{low:.3g}, {high:.3g}]" + (" (or 0)" if zero else "")
+                + (" or turn on float64 (jax_enable_x64)" if info.dtype == np.float32 else ""))
 
 
 def finite(

@@ -15,14 +15,14 @@ PACKAGE = Path(__file__).resolve().parent.parent / "mjx_mppi"
 # Lower numbers are lower layers (README "Architecture").
 LAYERS = {
     "errors": 0,
-    "validate": 1, "datatypes": 1, "free_energy": 1, "devices": 1,
+    "validate": 1, "datatypes": 1, "free_energy": 1, "devices": 1, "memory": 1,
     "config": 2, "families": 2,
     "distance_box": 2,
     "distance": 3, "terms": 3, "task_checks": 3, "model_check": 3,
     "collision": 4, "backend": 4,
     "task": 5,
     "task_file": 6, "rollout": 6,
-    "step_size": 7,
+    "step_size": 7, "sizes": 7,
     "planner": 8, "baselines": 8,
     "episode": 9,
     "mjx_plant": 10,

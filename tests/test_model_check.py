@@ -193,3 +193,102 @@ def test_the_command_line_prints_the_cleared_flag_once_and_plans(tmp_path, capsy
     assert warnings_printed == [f"mjx-mppi: warning: {path.parent / 'scene.xml'}: <flag energy=\"enable\"/> cleared: MJX "
                                 "cannot compute it and it changes no trajectory (remove it from the MJCF to silence this)"]
     assert json.loads(out.read_text())["iterations"] == 1
+
+
+# Models MuJoCo's compiler accepts but no planner can use: refused at load with the fix.
+# (name, MJCF, fragments of the one-line message: the field and the fix)
+DEGENERATE_CASES = [
+    ("timestep zero", scene(option='<option timestep="0"/>'), ['<option timestep="0">', 'timestep="0.01"']),
+    ("timestep negative", scene(option='<option timestep="-0.01"/>'), ['<option timestep="-0.01">', "positive number"]),
+    ("NaN gravity", scene(option='<option gravity="0 0 nan"/>'), ["the MJCF contains a NaN", "give every attribute a number"]),
+    ("NaN mass, dropped by the compiler", scene(geom='type="sphere" size="0.1" mass="nan"'), ["the MJCF contains a NaN"]),
+    ("noslip", scene(option='<option noslip_iterations="10"/>'), ['noslip_iterations="10"', "remove it"]),
+    ("nominal diverges", scene(actuator='<motor name="u" joint="x" gear="1e12" ctrlrange="-1 1"/>', option='<option timestep="0.1"/>')
+     .replace("<actuator>", '<actuator><motor name="push" joint="x" gear="1e12"/>'),
+     ["diverges from the start under the nominal controls at step 1", "mjWARN_BADQACC", "lower fixed_controls (push = 1)"]),
+]
+
+
+def _fixed_push(text: str) -> str:
+    return text + "\n[fixed_controls]\npush = 1.0\n"
+
+
+@pytest.mark.parametrize("name, xml, fragments", DEGENERATE_CASES, ids=[c[0] for c in DEGENERATE_CASES])
+def test_a_degenerate_model_is_one_task_error_line_at_load_time(name, xml, fragments, tmp_path, capfd, compile_counter):
+    path = _task_file(tmp_path, xml)
+    if 'name="push"' in xml:
+        path.write_text(_fixed_push(path.read_text()))
+    (tmp_path / "keep.txt").write_text("a file of the user's")
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    with pytest.raises(TaskError) as info:
+        load_task(path)
+    message = str(info.value)
+    assert "\n" not in message and message.startswith(str(tmp_path)), message
+    for fragment in fragments:
+        assert fragment in message, (fragment, message)
+    out = tmp_path / "out.json"
+    assert main(["plan", str(path), "--quiet", "--json", str(out)]) == 2
+    err = capfd.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("mjx-mppi: error:") and fragments[0] in err[0], err
+    # Nothing printed by MuJoCo itself, no MUJOCO_LOG.TXT, no file written or changed.
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before and len(compile_counter) == 0
+
+
+def test_nan_in_a_compiled_model_is_named_by_field_and_element():
+    """A model built in Python (no XML, so no compiler warning) with a NaN gear."""
+    model = mujoco.MjModel.from_xml_string(scene())
+    model.actuator_gear[0, 0] = np.nan
+    with pytest.raises(TaskError, match=r"^m.xml: the compiled model has NaN in actuator_gear\[0\] \(actuator 'u'\); give"):
+        model_check.check_numbers(model, "m.xml")
+    model.actuator_gear[0, 0] = 1.0
+    model.opt.timestep = 0.0
+    with pytest.raises(TaskError, match='timestep="0"'):
+        make_task(model, horizon=2)
+
+
+def test_mjx_ignores_noslip_so_the_rollouts_would_not_match_c_mujoco():
+    """A box pushed below its friction limit creeps on soft contacts; noslip stops the creep in
+    C MuJoCo, and MJX steps as if it were absent: hence the rule."""
+    from mujoco import mjx
+
+    xml = """<mujoco><option timestep="0.01" noslip_iterations="{n}"/><worldbody><geom type="plane" size="5 5 .1"/>
+      <body pos="0 0 0.1"><joint name="x" type="slide" axis="1 0 0"/><joint type="slide" axis="0 0 1"/>
+      <geom type="box" size=".1 .1 .1" mass="1"/></body></worldbody>
+      <actuator><motor joint="x" ctrlrange="-1 1"/></actuator></mujoco>"""
+    velocity = {}
+    for n in (0, 10):
+        model = mujoco.MjModel.from_xml_string(xml.format(n=n))
+        data = mujoco.MjData(model)
+        data.ctrl[0] = 1.0
+        for _ in range(20):
+            mujoco.mj_step(model, data)
+        velocity[n] = data.qvel[0]
+    mjx_model = mjx.put_model(mujoco.MjModel.from_xml_string(xml.format(n=10)))
+    mjx_data = mjx.make_data(mjx_model).replace(ctrl=np.ones(1, np.float32))
+    step = jax.jit(mjx.step)
+    for _ in range(20):
+        mjx_data = step(mjx_model, mjx_data)
+    assert abs(velocity[10]) < 1e-12 < 1e-4 < velocity[0]
+    assert float(mjx_data.qvel[0]) == pytest.approx(velocity[0], rel=1e-3)
+    with pytest.raises(TaskError, match='noslip_iterations="10"'):
+        model_check.check_mjx_support(mujoco.MjModel.from_xml_string(xml.format(n=10)), "box.xml")
+
+
+def test_step_or_divergence_reports_what_c_mujoco_does_to_a_diverged_state(tmp_path, capfd, monkeypatch):
+    """The claim of DIVERGENCE, checked on C MuJoCo itself: a force of 1e12 N on 1 kg gives a
+    "huge" acceleration (> mjMAXVAL = 1e10), and MuJoCo resets the state to qpos0 (here 0, from
+    qpos = 2) and carries on; a control above 1e10 is zeroed. Quietly: no stderr, no log file."""
+    monkeypatch.chdir(tmp_path)
+    model = mujoco.MjModel.from_xml_string(scene(actuator='<motor name="u" joint="x" gear="1e12"/>'))
+    data = mujoco.MjData(model)
+    with model_check.quiet_mujoco_warnings() as messages:
+        data.qpos[0] = 2.0
+        assert model_check.step_or_divergence(model, data) is None  # ctrl 0: a normal step
+        data.ctrl[0] = 1.0
+        problem = model_check.step_or_divergence(model, data)
+        assert "mjWARN_BADQACC" in problem and "reset the state to qpos0" in problem
+        assert abs(data.qpos[0]) < 1e-3  # reset to qpos0 = 0 (and one step of gravity-free motion from rest)
+        data.ctrl[0] = 1e11
+        assert "mjWARN_BADCTRL" in model_check.step_or_divergence(model, data)
+    assert len(messages) == 2 and "QACC" in messages[0] and "CTRL" in messages[1]
+    assert capfd.readouterr().err == "" and list(tmp_path.iterdir()) == []

@@ -1,0 +1,133 @@
+"""The memory a planner's and an episode's arrays take, estimated from N, T and the model.
+
+Checked (``mjx_mppi.memory.require``) when a planner is built or a run starts, before anything
+is compiled, so a run too large for the device is one line naming the estimate, the free
+memory and the option to lower, not an out-of-memory traceback from inside XLA. The estimates
+count the arrays that dominate:
+
+- one rollout sample: the ``mjx.Data`` it carries through the scan (its fields' bytes, read
+  with ``jax.eval_shape``: nothing is allocated or compiled), the T+1 states kept for the cost
+  (qpos, qvel, the applied controls, the body position and obstacle distance, the traced
+  sites, bodies and sensors) and two copies of its T nu controls. Against XLA's own memory
+  analysis of the compiled update this is 1.45 to 1.55 times the temporary memory per sample
+  for the bundled tasks (double integrator at T = 10 and 100, Dubins at T = 20; N = 256 and
+  2048), so it bounds it from above without refusing runs that fit;
+- the planner: N + 1 samples (the mean rides along), and the K-loop's diagnostics, one
+  ``IterationInfo`` row per iteration (the mean, and the logged samples' paths), twice (the
+  loop's carry in and out);
+- ``step_size="lipschitz"``: ``step_size.cost_hessian`` forms two (4, m, m, m) float64 host
+  arrays (the offsets and the batch) and rolls out 4 m^2 sequences, m = T nu;
+- an MPC episode: every step's states, control and plan path, kept for the result.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from mjx_mppi import memory
+from mjx_mppi.config import MpcConfig, PlannerConfig
+from mjx_mppi.task import Task
+
+# Per MPC step on the host: a dozen numpy arrays (~112 bytes of object each) besides their data.
+_HOST_ROW_OVERHEAD = 15 * 112
+_SCALARS_PER_ITERATION = 15  # IterationInfo's scalars and the per-cause counts
+
+
+def _itemsize() -> int:
+    """Bytes of the float the planner computes in (float32 unless jax_enable_x64)."""
+    import jax.numpy as jnp
+
+    return np.dtype(jnp.result_type(float)).itemsize
+
+
+def data_bytes(task: Task) -> int:
+    """Bytes of one ``mjx.Data`` of the task's model (from its shapes alone)."""
+    import jax
+    from mujoco import mjx
+
+    shapes = jax.eval_shape(lambda: mjx.make_data(task.mj_model))
+    return int(sum(np.prod(x.shape) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(shapes)))
+
+
+def _traced(task: Task) -> tuple[int, int]:
+    """(floats per state of the traced sites, bodies and sensors, P traced positions)."""
+    model, trace = task.mj_model, task.trace
+    sensors = sum(int(model.sensor_dim[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, n)]) for n in trace.sensors)
+    # A site: position, orientation matrix and its path; a body: position, quaternion and path.
+    return 15 * len(trace.sites) + 10 * len(trace.bodies) + sensors, len(trace.sites) + len(trace.bodies)
+
+
+def sample_bytes(task: Task) -> int:
+    """The estimate of one rollout sample (module docstring)."""
+    model = task.mj_model
+    floats_per_state = model.nq + model.nv + task.nu + 3 + 1 + _traced(task)[0]
+    return data_bytes(task) + ((task.horizon + 1) * floats_per_state + 2 * task.num_decisions) * _itemsize()
+
+
+def row_bytes(task: Task, config: PlannerConfig) -> int:
+    """One row of the K-loop's diagnostics (``IterationInfo``), with the logged samples' paths."""
+    states, logged, paths = task.horizon + 1, config.logged_samples, 1 + _traced(task)[1]
+    floats = _SCALARS_PER_ITERATION + task.num_decisions
+    if logged:
+        floats += logged * states * 3 * paths + 2 * logged + config.num_samples + states * 3 * paths
+    return floats * _itemsize()
+
+
+def _devices(config: PlannerConfig) -> tuple[object, int]:
+    """(the first device the samples run on, how many ways the samples are split in its memory:
+    XLA's CPU devices share the host's)."""
+    import jax
+
+    devices = jax.devices() if config.shard_samples else jax.devices()[:1]
+    return devices[0], 1 if devices[0].platform == "cpu" else len(devices)
+
+
+def _rollouts_bytes(task: Task, config: PlannerConfig) -> int:
+    """N + 1 rollout samples, on one device."""
+    _, split = _devices(config)
+    return (-(-config.num_samples // split) + 1) * sample_bytes(task)
+
+
+def check_planner(task: Task, config: PlannerConfig) -> None:
+    """The planner's rollouts and, under ``lipschitz``, the Hessian's (``HyperparameterError``)."""
+    device, _ = _devices(config)
+    memory.require(f"num_samples = {config.num_samples} rollouts of {task.horizon} steps", _rollouts_bytes(task, config),
+                   "lower num_samples or the horizon", device)
+    if config.step_size == "lipschitz":
+        m = task.num_decisions
+        what = (f"step_size='lipschitz' (the cost Hessian by 4 m^2 = {4 * m * m} rollouts of the m = T nu = {m} "
+                "decisions)")
+        fix = "use step_size 'adaptive', 'fixed' or 'mppi', or a shorter horizon"
+        host, device_part = 64 * m**3, 4 * m * m * sample_bytes(task)
+        if device.platform == "cpu":
+            memory.require(what, host + device_part, fix)
+        else:
+            memory.require(what, host, fix)
+            memory.require(what, device_part, fix, device)
+
+
+def _loop_bytes(task: Task, config: PlannerConfig, rows: int) -> int:
+    """The rollouts and ``rows`` rows of diagnostics (carried in and out of the loop)."""
+    return _rollouts_bytes(task, config) + 2 * rows * row_bytes(task, config)
+
+
+def check_iterations(task: Task, config: PlannerConfig, rows: int) -> None:
+    """``rows`` iterations of the K-loop in one compiled program (``HyperparameterError``)."""
+    fix = "lower iterations" + (" or the logged samples" if config.logged_samples else "")
+    memory.require(f"{rows} iterations in one program (iterations = {config.iterations}, N = {config.num_samples})",
+                   _loop_bytes(task, config, rows), fix, _devices(config)[0])
+
+
+def check_episode(task: Task, config: PlannerConfig, mpc: MpcConfig) -> None:
+    """An MPC episode of ``mpc.max_steps`` steps: its K-loop and its per-step columns, on the
+    device for the MJX plant (buffers allocated up front), on the host for C MuJoCo."""
+    model = task.mj_model
+    floats = model.nq + model.nv + task.nu + 3 + 3 * (task.horizon + 1) + 16
+    what = f"an episode of max_steps = {mpc.max_steps} MPC steps (each keeps its state, control and plan path)"
+    if mpc.plant == "mjx":
+        needed = _loop_bytes(task, config, config.iterations) + mpc.max_steps * floats * _itemsize()
+        memory.require(what, needed, "lower max_steps or iterations", _devices(config)[0])
+    else:
+        check_iterations(task, config, config.iterations)
+        memory.require(what, mpc.max_steps * (floats * 8 + _HOST_ROW_OVERHEAD), "lower max_steps")
