@@ -127,11 +127,11 @@ def _setup(args: argparse.Namespace):
     recording = record_path is not None or viewer_url is not None
     if recording and not (mpc_config is not None and mpc_config.plant == "mjx"):
         config = dataclasses.replace(config, logged_samples=min(args.max_logged_samples, config.num_samples))
-    planner = Planner(task, config)
-    if mpc_config is not None:  # the episode's memory, before any output file is opened
+    if mpc_config is not None:  # the episode's memory, before anything compiles or any output file is opened
         from mjx_mppi.sizes import check_episode
 
-        check_episode(task, planner.config, mpc_config)
+        check_episode(task, config, mpc_config)
+    planner = Planner(task, config)
     recorder = None
     if recording:
         from mjx_mppi.record import Recorder

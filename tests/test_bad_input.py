@@ -9,6 +9,7 @@ import re
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from mjx_mppi.cli import main
@@ -17,6 +18,14 @@ from mjx_mppi import load_task, models_dir
 
 DI = (models_dir() / "double_integrator.toml").read_text()
 DUBINS = (models_dir() / "dubins_car.toml").read_text()
+
+
+@pytest.fixture(autouse=True)
+def eight_gib_free(monkeypatch):
+    """Every size case is refused against the same free memory on any machine: 8 GiB."""
+    from mjx_mppi import memory
+
+    monkeypatch.setattr(memory, "host_free_bytes", lambda: 8 * 2**30)
 
 
 def sub(text, old, new):
@@ -88,6 +97,16 @@ TASK_CASES = [
     ("backend unknown", DI, lambda s: sub(s, "[planner]", '[planner]\nbackend = "cuda"'), "backend must be one of"),
     ("mpc max_steps zero", DUBINS, lambda s: sub(s, "max_steps = 50", "max_steps = 0"), "max_steps must be an integer >= 1"),
     ("mpc tolerance negative", DUBINS, lambda s: sub(s, "goal_tolerance = 2.0", "goal_tolerance = -2.0"), "goal_tolerance must be"),
+    # Round two (issue 19): read as numbers before; sizes past what the planner can hold.
+    ("qpos a string", DI, lambda s: sub(s, "qpos = [2.5]", 'qpos = ["2.5"]'), "start.qpos must be a list of 1 numbers"),
+    ("qpos a boolean", DI, lambda s: sub(s, "qpos = [2.5]", "qpos = [true]"), "start.qpos must be a list of 1 numbers"),
+    ("seed above 32 bits", DI, lambda s: sub(s, "seed = 0", "seed = 4294967296"), "seed = 4294967296 is too large: at most 4294967295"),
+    ("iterations above int32", DI, lambda s: sub(s, "iterations = 2000", "iterations = 4294967296"), "iterations = 4294967296 is too large"),
+    ("horizon above int32", DI, lambda s: sub(s, "horizon = 10", "horizon = 4294967296"), "horizon = 4294967296 is too large"),
+    ("horizon beyond memory", DI, lambda s: sub(s, "horizon = 10", "horizon = 2147483647"), "one trajectory (2147483648 states"),
+    ("mpc max_steps above int32", DUBINS, lambda s: sub(s, "max_steps = 50", "max_steps = 4294967296"), "max_steps = 4294967296 is too large"),
+    ("start inside a pillar", DUBINS, lambda s: sub(s, "qpos = [0.0, 0.0, 1.5707963267948966]", "qpos = [0.9, 2.5, 0.0]"),
+     "the start state is infeasible: robot geom 'car_geom' is -0.6 from obstacle 'pillar_spine_0' (inside it"),
 ]
 
 MJCF_CASES = [
@@ -117,9 +136,9 @@ def check_cli(argv, expected, capsys, output: Path):
 
 
 def test_corpus_has_the_listed_cases_each_distinct_and_each_malformed():
-    # 62 task-file edits, 5 MJCF files, 16 command lines, as listed above: a case lost (a
+    # 70 task-file edits, 5 MJCF files, 16 command lines, as listed above: a case lost (a
     # duplicated id, an edit list cut short) changes these counts.
-    assert (len(TASK_CASES), len(MJCF_CASES), len(CLI_CASES)) == (62, 5, 16)
+    assert (len(TASK_CASES), len(MJCF_CASES), len(CLI_CASES)) == (70, 5, 16)
     for cases in (TASK_CASES, MJCF_CASES, CLI_CASES):
         assert len({case[0] for case in cases}) == len(cases), "duplicate case names"
     # Every edit changes its base text (a no-op edit would test the valid file) and no two
@@ -196,3 +215,120 @@ def test_cli_exit_status_in_a_real_process(background):
     out = tmp_path / "x.json"
     assert result.returncode == 2 and not out.exists()
     assert re.fullmatch(r"mjx-mppi: error: sigma must be [^\n]+\n", result.stderr.split("warp\n")[-1])
+
+
+# Round two (issue 19): values that passed validation and then underflowed, overflowed or
+# exhausted memory inside JAX. (name, argv, fragments of the one line: the field, the fix)
+ROUND_TWO_CLI_CASES = [
+    ("seed 2^70", ["plan", "double_integrator", "--seed", str(2**70)], ["seed = 1180591620717411303424 is too large", "at most 4294967295"]),
+    ("temperature underflows", ["plan", "double_integrator", "--temperature", "1e-50"],
+     ["temperature = 1e-50 underflows to 0 in float32", "use a value in [1.18e-38, 3.4e+38]"]),
+    ("temperature overflows", ["plan", "double_integrator", "--temperature", "1e300"], ["temperature = 1e+300 overflows to inf in float32"]),
+    ("sigma underflows", ["plan", "double_integrator", "--sigma", "1e-50"], ["sigma = 1e-50: sigma^2 underflows", "[1.08e-19, 1.84e+19]"]),
+    ("sigma overflows", ["plan", "double_integrator", "--sigma", "1e20"], ["sigma = 1e+20: sigma^2 overflows"]),
+    ("eta underflows", ["plan", "double_integrator", "--step-size", "fixed", "--eta", "1e-50"], ["eta = 1e-50 underflows"]),
+    ("tolerance underflows", ["plan", "double_integrator", "--tolerance", "1e-50"], ["tolerance = 1e-50 underflows", "(or 0)"]),
+    ("samples above int32", ["plan", "double_integrator", "--samples", str(2**32)], ["num_samples = 4294967296 is too large"]),
+    ("samples beyond memory", ["plan", "double_integrator", "--samples", "100000000"],
+     ["num_samples = 100000000 rollouts of 10 steps needs about", "8 GiB is available on the host", "lower num_samples"]),
+    ("horizon 2^40", ["plan", "double_integrator", "--horizon", str(2**40)], ["--horizon = 1099511627776 is too large"]),
+    ("lipschitz Hessian beyond memory", ["plan", "double_integrator", "--horizon", "1000"],
+     ["step_size='lipschitz' (the cost Hessian by 4 m^2 = 4000000 rollouts", "use step_size 'adaptive'"]),
+    ("mpc iterations beyond memory", ["mpc", "dubins_car", "--iterations", "100000000"],
+     ["100000000 iterations in one program", "lower iterations"]),
+    ("mpc max steps beyond memory", ["mpc", "dubins_car", "--max-steps", "100000000"],
+     ["an episode of max_steps = 100000000 MPC steps", "lower max_steps"]),
+    ("mjx plant max steps beyond memory", ["mpc", "dubins_car", "--plant", "mjx", "--max-steps", "100000000"],
+     ["an episode of max_steps = 100000000 MPC steps", "lower max_steps"]),
+]
+
+
+def _files(folder: Path) -> dict[str, str]:
+    import hashlib
+
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest() for p in folder.rglob("*") if p.is_file()}
+
+
+@pytest.mark.parametrize("name, argv, fragments", ROUND_TWO_CLI_CASES, ids=[c[0] for c in ROUND_TWO_CLI_CASES])
+def test_round_two_command_line(name, argv, fragments, tmp_path, capfd, monkeypatch, compile_counter):
+    """Exit 2, one line on stderr naming the field and the fix, no traceback, no compilation,
+    and every file in the working directory as it was (checksums), with --json and --record
+    pointing at files that existed before."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "notes.txt").write_text("the user's notes")
+    (tmp_path / "old.json").write_text('{"an": "earlier summary"}')
+    before = _files(tmp_path)
+    assert main(argv + ["--json", "old.json", "--record", "new.rrd", "--quiet"]) == 2
+    out, err = capfd.readouterr()
+    lines = err.strip().splitlines()
+    assert out == "" and len(lines) == 1 and lines[0].startswith("mjx-mppi: error:") and "Traceback" not in err, err
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+    assert _files(tmp_path) == before and len(compile_counter) == 0
+
+
+# The same faults through the Python API: (name, call, fragments); each raises one ConfigError
+# line before anything compiles. A call takes the bundled tasks and three planners built
+# beforehand (`p`: "di", "dubins" with N = 8, K = 1, and "dubins_K" with K = 10^8).
+def _planner(task, **config):
+    from mjx_mppi import Planner, PlannerConfig
+
+    return Planner(task, PlannerConfig(**{"num_samples": 8, "iterations": 1, "step_size": "mppi", **config}))
+
+
+FREE_JOINT_XML = """<mujoco><worldbody><body name="box"><freejoint name="root"/><geom size=".1" mass="1"/></body>
+  <body name="cart" pos="1 0 0"><joint name="x" type="slide"/><geom size=".1" mass="1"/></body></worldbody>
+  <actuator><motor joint="x" ctrlrange="-1 1"/></actuator></mujoco>"""
+
+
+def _make(cost=None, horizon=3):
+    from mjx_mppi import make_task
+
+    return make_task(models_dir() / "double_integrator.xml", horizon=horizon, cost=cost)
+
+
+ROUND_TWO_API_CASES = [
+    ("seed above 32 bits", lambda di, dub, p: _planner(di, seed=2**40), ["seed = 1099511627776 is too large"]),
+    ("init seed above 32 bits", lambda di, dub, p: p["di"].init(seed=2**70), ["seed = 1180591620717411303424"]),
+    ("temperature underflows", lambda di, dub, p: _planner(di, temperature=1e-50), ["temperature = 1e-50 underflows to 0 in float32"]),
+    ("one sigma underflows", lambda di, dub, p: _planner(di, sigma=[[0.1]] * 9 + [[1e-30]]), ["sigma = 1e-30: sigma^2 underflows"]),
+    ("adaptive bound overflows", lambda di, dub, p: _planner(di, step_size="adaptive", adaptive_max_step=1e39), ["adaptive_max_step = 1e+39"]),
+    ("samples beyond memory", lambda di, dub, p: _planner(di, num_samples=10**8), ["num_samples = 100000000 rollouts"]),
+    ("lipschitz Hessian beyond memory", lambda di, dub, p: _planner(load_task("double_integrator", horizon=1000), step_size="lipschitz"),
+     ["step_size='lipschitz'", "4000000 rollouts"]),
+    ("plan of K beyond memory", lambda di, dub, p: p["dubins_K"].plan(), ["100000000 iterations"]),
+    ("mpc of max_steps beyond memory", lambda di, dub, p: __import__("mjx_mppi").run_mpc(
+        p["dubins"], __import__("mjx_mppi").MpcConfig(max_steps=10**8)), ["max_steps = 100000000"]),
+    ("rollout from a qpos0 of the wrong length", lambda di, dub, p: p["di"].rollout(np.zeros((2, 10, 1)), qpos0=[0.0, 1.0]),
+     ["qpos0 must be a finite vector of 1 numbers, got shape (2,)"]),
+    ("rollout of (T, nu) controls", lambda di, dub, p: p["di"].rollout(np.zeros((10, 1))), ["controls must be a real (N, 10, 1) array"]),
+    ("init from a qpos0 of the wrong length", lambda di, dub, p: p["dubins"].init(qpos0=[0.0]), ["qpos0 must be a finite vector of 3"]),
+    ("cost of the wrong shape", lambda di, dub, p: _make(lambda t: t.qpos[:, 0]),
+     ["the cost must return a real scalar per sample", "got shape (4,) float32", "jnp.sum"]),
+    ("complex cost", lambda di, dub, p: _make(lambda t: t.qpos.sum() * 1j), ["the cost must return a real scalar per sample", "complex64"]),
+    ("boolean cost", lambda di, dub, p: _make(lambda t, params: t.qpos.sum() > 0), ["got shape () bool"]),
+    ("cost returning a tuple", lambda di, dub, p: _make(lambda t: (t.qpos.sum(), 0.0)), ["got a tuple"]),
+    ("cost reading an untraced site", lambda di, dub, p: _make(lambda t: t.site_xpos["tip"].sum()),
+     ["the cost failed when traced", "KeyError: 'tip'", "trace="]),
+    ("zero start quaternion", lambda di, dub, p: __import__("mjx_mppi").make_task(
+        __import__("mujoco").MjModel.from_xml_string(FREE_JOINT_XML), horizon=3, qpos0=[0, 0, 1, 0, 0, 0, 0, 0]),
+     ["start.qpos[3:7] = [0.0, 0.0, 0.0, 0.0] is the orientation quaternion", "free joint 'root'", "[1, 0, 0, 0]"]),
+    ("start inside a pillar", lambda di, dub, p: __import__("mjx_mppi").make_task(
+        models_dir() / "dubins_car.xml", horizon=3, body="car", qpos0=[0.9, 2.5, 0.0], obstacle_prefixes=["pillar_"],
+        fixed_controls={"forward": 4.0, "lateral": 0.0}), ["the start state is infeasible", "pillar_spine_0"]),
+    ("horizon beyond memory", lambda di, dub, p: _make(horizon=2**31 - 1), ["horizon = 2147483647: one trajectory"]),
+]
+
+
+@pytest.mark.parametrize("name, call, fragments", ROUND_TWO_API_CASES, ids=[c[0] for c in ROUND_TWO_API_CASES])
+def test_round_two_python_api(name, call, fragments, di_task, compile_counter):
+    dubins = load_task("dubins_car")
+    planners = {"di": _planner(di_task), "dubins": _planner(dubins), "dubins_K": _planner(dubins, iterations=10**8)}
+    before = len(compile_counter)
+    with pytest.raises(ConfigError) as info:
+        call(di_task, dubins, planners)
+    message = str(info.value)
+    assert "\n" not in message, message
+    for fragment in fragments:
+        assert fragment in message, (fragment, message)
+    assert len(compile_counter) == before, "refused only after compiling"

@@ -207,3 +207,112 @@ def test_interrupted_or_killed_run_leaves_a_verifiable_recording(sig, background
     else:
         assert done["returncode"] == -signal.SIGKILL
         assert result.returncode == 0, result.stderr
+
+
+# Round two (issue 19): runs that used to end as if nothing had happened.
+
+# A 1 kg mass on a slide joint driven through a gear of 1e12 with no control range: a control
+# of 0.1 gives a force of 1e11 N, an acceleration above C MuJoCo's 1e10 limit (mjWARN_BADQACC),
+# where MuJoCo resets its state to qpos0 = 0. MJX (float32) steps on: the planner's rollouts
+# stay finite and feasible (x ~ 1e9), so the plan moves the mean and the C plant diverges.
+HUGE_GEAR_XML = """<mujoco><option timestep="0.1"/>
+  <worldbody><body name="mass"><joint name="x" type="slide" axis="1 0 0"/>
+    <geom size=".1" mass="1" contype="0" conaffinity="0"/></body></worldbody>
+  <actuator><motor name="u" joint="x" gear="1e12"/></actuator>
+</mujoco>"""
+HUGE_GEAR_TOML = """model = "huge_gear.xml"
+horizon = 3
+body = "mass"
+[start]
+qpos = [1.0]
+[cost]
+qpos_weight = [1.0]
+[planner]
+num_samples = 8
+iterations = 1
+sigma = 0.5
+antithetic = false
+step_size = "mppi"
+[mpc]
+max_steps = 3
+goal_tolerance = 0.0
+"""
+
+
+def test_a_diverged_c_plant_ends_the_episode_with_its_own_outcome(tmp_path, capfd, monkeypatch):
+    from mjx_mppi import load_task
+    from mjx_mppi.cli import main
+
+    monkeypatch.chdir(tmp_path)  # MuJoCo's default warning handler would write MUJOCO_LOG.TXT here
+    (tmp_path / "huge_gear.xml").write_text(HUGE_GEAR_XML)
+    (tmp_path / "task.toml").write_text(HUGE_GEAR_TOML)
+    assert main(["mpc", "task.toml", "--quiet", "--json", "out.json"]) == 3
+    out, err = capfd.readouterr()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mjx-mppi: error: the C MuJoCo plant diverged at MPC step 0: "), err
+    assert "mjWARN_BADQACC" in lines[0] and "lower the control range or sigma" in lines[0]
+    assert "result          NONE: the C MuJoCo plant diverged" in out and "FAILED: the C MuJoCo plant diverged" in out
+    summary = json.loads((tmp_path / "out.json").read_text())
+    assert summary["plant_diverged"] and summary["steps"] == 0 and summary["no_result"].startswith("the C MuJoCo plant")
+    # The executed path ends at the start, not at MuJoCo's reset state (qpos0 = 0 of the model).
+    assert summary["executed_qpos"] == [[1.0]] and summary["success"] is False
+    # The same through the Python API, on the same compiled program (the persistent cache).
+    planner = Planner(load_task(tmp_path / "task.toml"))
+    episode = run_mpc(planner)
+    assert episode.diverged and episode.steps == 0 and "mjWARN_BADQACC" in episode.reason
+    assert episode.updates_applied == episode.updates_run == 1
+    np.testing.assert_array_equal(episode.qpos, [[1.0]])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["huge_gear.xml", "out.json", "task.toml"]
+    assert capfd.readouterr().err == ""
+
+
+def test_a_run_whose_every_update_was_skipped_says_so_and_exits_3(tmp_path, capfd):
+    """sigma = 100 against the control box [-1, 1] under controls = "reject": a sample of the 10
+    steps lies inside with probability 0.008^10, so every update finds no feasible sample and
+    the plan is the initial mean (zeros, itself feasible)."""
+    from mjx_mppi.cli import main
+
+    argv = ["plan", "double_integrator", "--samples", "16", "--iterations", "3", "--sigma", "100", "--step-size", "mppi", "--quiet"]
+    assert main(argv + ["--json", str(tmp_path / "out.json")]) == 3
+    out, err = capfd.readouterr()
+    lines = err.strip().splitlines()
+    assert lines == [lines[0]] and lines[0].startswith(
+        "mjx-mppi: error: every one of the 3 updates was skipped (no feasible sample 3), so the plan is the initial mean; "
+        "acceptance 0.0%"), err
+    assert "lower --sigma" in lines[0] and "updates         0 of 3 applied (skipped: no feasible sample 3)" in out
+    summary = json.loads((tmp_path / "out.json").read_text())
+    assert summary["updates_applied"] == 0 and summary["updates_skipped"] == {"no feasible sample": 3, "non-finite update": 0}
+    assert summary["controls"] == [[0.0]] * 10 and summary["no_result"] == lines[0].removeprefix("mjx-mppi: error: ")
+    # The Python API: the result counts the updates, and an episode of such plans too.
+    from mjx_mppi import load_task
+
+    planner = Planner(load_task("double_integrator"), PlannerConfig(num_samples=16, iterations=3, sigma=100.0, step_size="mppi"))
+    result = planner.plan()
+    assert result.updates_applied == 0 and result.iterations == 3 and result.feasible
+    episode = run_mpc(planner, MpcConfig(max_steps=2, goal_tolerance=0.0))
+    assert (episode.updates_applied, episode.updates_run, episode.steps) == (0, 6, 2)
+
+
+def _recordings_that_used_to_crash(out, run):
+    """``mpc --plant mjx --record`` and ``plan --max-logged-samples 0 --record``: each recording
+    and its ``rerun rrd verify``."""
+    from conftest import POINT_MASS_TOML, POINT_MASS_XML
+
+    (out / "point_mass.xml").write_text(POINT_MASS_XML)
+    (out / "task.toml").write_text(POINT_MASS_TOML)
+    done = []
+    for name, argv in (("mjx_plant", ["mpc", str(out / "task.toml"), "--plant", "mjx", "--controls", "clip", "--sigma", "0.3"]),
+                       ("no_samples", ["plan", "double_integrator", "--samples", "16", "--iterations", "3", "--sigma", "0.3",
+                                       "--max-logged-samples", "0"])):
+        rrd = out / f"{name}.rrd"
+        result = run([sys.executable, "-m", "mjx_mppi.cli", *argv, "--record", str(rrd), "--quiet"], text=True, timeout=600)
+        done.append((name, result, rrd, _verify(rrd)))
+    return done
+
+
+@pytest.mark.slow
+@pytest.mark.background.with_args(_recordings_that_used_to_crash)
+def test_recordings_of_the_mjx_plant_and_of_no_logged_samples_are_written(background):
+    for name, result, rrd, verified in background[0]:
+        assert result.returncode == 0, (name, result.stderr[-3000:])
+        assert rrd.stat().st_size > 1000 and verified.returncode == 0, (name, verified.stderr)
