@@ -12,6 +12,14 @@ geom-pair enumeration and collision table (``mujoco.mjx._src.collision_driver``,
 the exact version pinned in pyproject.toml), so they follow MJX rather than a copy of it.
 ``put_model`` is the backstop: anything these rules miss still becomes a one-line
 ``TaskError``. tests/test_model_check.py checks every rule against ``mjx.put_model``.
+
+Models MuJoCo compiles but no planner can use are refused too: ``check_numbers`` (a timestep
+that is not positive, a NaN anywhere; a NaN the compiler dropped is caught in ``load_model``),
+``noslip_iterations`` (MJX ignores it), and ``check_nominal``: the nominal controls diverge
+in C MuJoCo from the start. C MuJoCo gives up on a diverged state by resetting it (or zeroing
+a huge control) with a warning; ``step_or_divergence`` reads that from the data's warning
+counters, inside ``quiet_mujoco_warnings`` (no stderr, no MUJOCO_LOG.TXT), for this check and
+for the C plant of an MPC episode.
 """
 
 from __future__ import annotations

@@ -8,10 +8,11 @@ count the arrays that dominate:
 - one rollout sample: the ``mjx.Data`` it carries through the scan (its fields' bytes, read
   with ``jax.eval_shape``: nothing is allocated or compiled), the T+1 states kept for the cost
   (qpos, qvel, the applied controls, the body position and obstacle distance, the traced
-  sites, bodies and sensors) and two copies of its T nu controls. Against XLA's own memory
-  analysis of the compiled update this is 1.45 to 1.55 times the temporary memory per sample
-  for the bundled tasks (double integrator at T = 10 and 100, Dubins at T = 20; N = 256 and
-  2048), so it bounds it from above without refusing runs that fit;
+  sites, bodies and sensors) and two copies of its T nu controls. Against XLA's memory
+  analysis of the compiled update (CPU), per sample from N = 256 to 2048: 1.45 times its
+  temporary memory for the double integrator at T = 10, 1.51 at T = 100, 1.53 for Dubins;
+  tests/test_sizes.py checks the whole estimate lies between 1 and 2 times it at N = 256. An
+  upper bound, then, that does not refuse runs which fit;
 - the planner: N + 1 samples (the mean rides along), and the K-loop's diagnostics, one
   ``IterationInfo`` row per iteration (the mean, and the logged samples' paths), twice (the
   loop's carry in and out);

@@ -309,8 +309,11 @@ def make_task(
     lists of dicts as in a task file's ``[[cost.site]]`` (``mjx_mppi.terms``). ``cost`` replaces
     the whole cost with a JAX function ``cost(traj)`` or ``cost(traj, params)`` of a
     ``Trajectory`` returning a scalar; ``trace`` (``{"sites": [...], "bodies": [...],
-    "sensors": [...]}``) names what else it reads, ``params`` its own run-time arrays.
-    Raises ``TaskError`` naming the field.
+    "sensors": [...]}``) names what else it reads, ``params`` its own run-time arrays; it is
+    traced once here (``check_cost``). A free or ball joint's quaternion in ``qpos0`` is scaled
+    to unit length (as MuJoCo does when it steps); one of norm 0 is refused, and so are a
+    start inside an obstacle and a model whose nominal controls diverge in C MuJoCo
+    (``model_check``). Raises ``TaskError`` naming the field.
     """
     mj_model, where_model = model_check.load_model(model, source)
     model_check.check_numbers(mj_model, where_model)
