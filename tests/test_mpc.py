@@ -73,7 +73,10 @@ def test_goal_reached_stops_the_loop(small_planner):
 
 @pytest.mark.slow
 def test_no_feasible_plan_stops_without_applying_a_control():
-    # Start inside a pillar: every sample collides, so the loop must stop at once.
+    # Start 0.05 m from a pillar (the car's sphere of radius 0.2 at y = 1.85 below the capsule of
+    # radius 0.4 at (0.9, 2.5)), heading into it: the first step moves 0.4 m along the start's
+    # heading whatever the control, so every sample collides and the loop must stop at once.
+    # (A start inside the pillar is refused when the task is made.)
     task = load_task(models_dir() / "dubins_car.toml")
     from mjx_mppi import make_task
 
@@ -82,7 +85,7 @@ def test_no_feasible_plan_stops_without_applying_a_control():
         horizon=task.horizon,
         body="car",
         fixed_controls={"forward": 4.0, "lateral": 0.0},
-        qpos0=[0.9, 2.5, 1.57],
+        qpos0=[0.9, 1.85, 1.5707963267948966],
         qpos_target=task.qpos_target,
         qpos_weight=task.qpos_weight,
         control_weight=task.control_weight,

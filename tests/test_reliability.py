@@ -316,3 +316,20 @@ def test_recordings_of_the_mjx_plant_and_of_no_logged_samples_are_written(backgr
     for name, result, rrd, verified in background[0]:
         assert result.returncode == 0, (name, result.stderr[-3000:])
         assert rrd.stat().st_size > 1000 and verified.returncode == 0, (name, verified.stderr)
+
+
+def test_no_result_is_none_for_a_run_with_an_applied_update_and_names_why_otherwise():
+    from mjx_mppi.summary import no_result, update_fields
+
+    plan = {"iterations": 4, "acceptance_hint": None, **update_fields([0, 1, 2, 1])}
+    assert plan["updates_skipped"] == {"no feasible sample": 2, "non-finite update": 1} and no_result(plan) is None
+    plan.update(update_fields([2, 2, 2, 2]))
+    assert no_result(plan) == ("every one of the 4 updates was skipped (non-finite update 4), so the plan is the initial "
+                               "mean; raise --temperature or lower --sigma or --eta")
+    episode = {"plant": "mujoco", "plant_diverged": False, "steps": 5, "reason": "step limit (5) reached",
+               "updates_applied": 1, "updates_run": 5, "acceptance_hint": "acceptance 0.2% (below 1%): ..."}
+    assert no_result(episode) is None
+    assert no_result({**episode, "updates_applied": 0}).endswith("warm-started initial mean; acceptance 0.2% (below 1%): ...")
+    assert no_result({**episode, "steps": 0, "reason": "no feasible plan at MPC step 0"}).startswith(
+        "no MPC step was executed: no feasible plan at MPC step 0")
+    assert no_result({**episode, "plant_diverged": True, "reason": "the C MuJoCo plant diverged"}) == "the C MuJoCo plant diverged"
