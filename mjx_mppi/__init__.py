@@ -6,7 +6,7 @@ The public names, each importable from here::
 
 Layers (each module imports only those above it; tests/test_architecture.py checks it):
 errors -> validate -> config -> task (collision, model_check) -> task_file -> rollout -> families,
-free_energy, step_size -> planner -> episode -> mjx_plant -> mpc -> record, cli.
+adaptive, update_rules, free_energy, step_size -> planner -> episode -> mjx_plant -> mpc -> record, cli.
 The names are resolved on first use (PEP 562), so ``import mjx_mppi`` imports neither JAX
 nor Rerun: the command line sets XLA's flags before JAX starts.
 """
@@ -17,11 +17,11 @@ import importlib
 
 _PUBLIC = {
     "ConfigError": "errors", "TaskError": "errors", "HyperparameterError": "errors",
-    "PlannerConfig": "config", "MpcConfig": "config", "STEP_SIZE_POLICIES": "config",
+    "PlannerConfig": "config", "MpcConfig": "config", "STEP_SIZE_POLICIES": "config", "ALGORITHMS": "config",
     "Task": "task", "Trajectory": "task", "make_task": "task",
     "load_task": "task_file", "bundled_tasks": "task_file", "models_dir": "task_file",
     "Rollout": "rollout", "make_rollout": "rollout",
-    "GaussianFamily": "families", "LogNormalMixtureFamily": "families",
+    "GaussianFamily": "families", "LogNormalMixtureFamily": "families", "AdaptiveGaussianFamily": "adaptive",
     "Planner": "planner",
     "PlannerState": "datatypes", "IterationInfo": "datatypes", "PlanChoice": "datatypes", "StepInfo": "datatypes",
     "PlanResult": "datatypes", "STATUS_NAMES": "datatypes",

@@ -24,6 +24,11 @@ BACKENDS = ("jax", "warp")  # mjx_mppi.backend
 # warp.JaxCallableGraphMode by lower-case name; None leaves MJX's default (JAX on a CPU, WARP on a GPU).
 GRAPH_MODES = ("none", "jax", "warp", "warp_staged", "warp_staged_ex")
 FAMILIES = ("gaussian", "log-mppi")  # mjx_mppi.families.by_name builds each
+ALGORITHMS = ("mppi", "cov-adapt", "cem", "predictive")  # mjx_mppi.update_rules
+# The step-size policies each algorithm accepts: L_Sigma's closed forms hold for a fixed Sigma,
+# and CEM's step is its smoothing, predictive sampling's the unit jump to the best candidate.
+ALGORITHM_STEP_SIZES = {"mppi": STEP_SIZE_POLICIES, "cov-adapt": ("mppi", "fixed", "adaptive"),
+                        "cem": ("mppi",), "predictive": ("mppi",)}
 
 
 def _merge(cls, defaults: Mapping[str, Any], overrides: Mapping[str, Any], kind: str):
@@ -69,6 +74,18 @@ class PlannerConfig:
     covariance, default) or ``"log-mppi"`` (Log-MPPI's normal log-normal noise of the same
     variance, ``families.LogNormalMixtureFamily.with_variance``). ``Planner(family=...)``
     overrides it with any family object.
+    algorithm: the update rule, one of ``ALGORITHMS`` (``mjx_mppi.update_rules``, docs/algorithms.md):
+    ``"mppi"`` (the paper's preconditioned step on ``family``, default), ``"cov-adapt"`` (the same
+    step on the Gaussian with learned diagonal sigma, theta = (mu, log sigma), natural-gradient
+    preconditioner), ``"cem"`` (cross-entropy method: refit mean and variance to the elites) or
+    ``"predictive"`` (predictive sampling: the mean jumps to the cheapest feasible candidate).
+    ``cov-adapt`` and ``cem`` use their own family (``family`` must stay ``"gaussian"``), start at
+    ``sigma`` and keep sigma in [sigma_min, sigma_max]; ``cem`` and ``predictive`` take
+    ``step_size="mppi"`` only (CEM's step is ``smoothing``).
+    elite_fraction: CEM's elites, this fraction of N (rounded, at least 1), in (0, 1].
+    smoothing: CEM's ``theta <- (1 - a) theta + a refit`` (mean and variance), a in (0, 1].
+    sigma_min, sigma_max: the range of the learned sigma (scalars or one per step and actuator;
+    None: 0.1 and 10 times ``sigma``); ``cov-adapt`` and ``cem`` only.
     """
 
     num_samples: int = 1024
@@ -89,6 +106,11 @@ class PlannerConfig:
     backend: str = "jax"
     graph_mode: str | None = None
     family: str = "gaussian"
+    algorithm: str = "mppi"
+    elite_fraction: float = 0.1
+    smoothing: float = 0.9
+    sigma_min: Any = None
+    sigma_max: Any = None
 
     def __post_init__(self):
         """Validate every field (``HyperparameterError`` naming it)."""
@@ -119,6 +141,32 @@ class PlannerConfig:
         validate.one_of("plan_choice", self.plan_choice, PLAN_CHOICES)
         validate.one_of("family", self.family, FAMILIES)
         self._check_backend()
+        self._check_algorithm()
+
+    def _check_algorithm(self) -> None:
+        """``algorithm`` and its own options, and the step sizes and family it takes."""
+        validate.one_of("algorithm", self.algorithm, ALGORITHMS)
+        for name in ("elite_fraction", "smoothing"):
+            if validate.finite(name, getattr(self, name), positive=True) > 1:
+                raise HyperparameterError(f"{name} must be in (0, 1], got {getattr(self, name)!r}")
+        allowed = ALGORITHM_STEP_SIZES[self.algorithm]
+        if self.step_size not in allowed:
+            raise HyperparameterError(f"step_size={self.step_size!r} does not apply to algorithm={self.algorithm!r}; "
+                                      f"use one of {list(allowed)}")
+        learned = self.algorithm in ("cov-adapt", "cem")
+        if learned and self.family != "gaussian":
+            raise HyperparameterError(f"algorithm={self.algorithm!r} samples its own Gaussian with learned sigma; "
+                                      f"drop family={self.family!r} (use 'gaussian')")
+        for name in ("sigma_min", "sigma_max"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if not learned:
+                raise HyperparameterError(f"{name} applies to algorithm 'cov-adapt' or 'cem' only; drop it or set "
+                                          "the algorithm")
+            array = validate.real_array(value)
+            if array is None or not np.isfinite(array).all() or (array <= 0).any():
+                raise HyperparameterError(f"{name} must be a finite number > 0 (or an array of them), got {value!r}")
 
     def _check_backend(self) -> None:
         """``backend`` and ``graph_mode``, and what does not combine with Warp."""

@@ -14,6 +14,7 @@ Each update is "gradient estimate, then preconditioned step" (eq. pgd_sampled):
 ``theta <- theta - eta P grad_F_hat`` with ``grad_F_hat = -tau sum_j wbar_j score(u_j)``.
 For the Gaussian family with ``P = Sigma/tau`` this is ``mu <- (1-eta) mu + eta sum_j wbar_j u_j``
 (eq. relaxed_mppi_exact); ``eta = 1`` is classical MPPI. Step sizes: ``mjx_mppi.step_size``.
+CEM, predictive sampling and learned sigma (``PlannerConfig.algorithm``): ``mjx_mppi.update_rules``.
 """
 
 from __future__ import annotations
@@ -22,10 +23,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_mppi import families
 from mjx_mppi import free_energy as fe
 from mjx_mppi import terms
 from mjx_mppi import step_size as steps
+from mjx_mppi import update_rules as rules
 from mjx_mppi import validate
 from mjx_mppi.config import PlannerConfig
 from mjx_mppi.errors import HyperparameterError, TaskError
@@ -69,7 +70,8 @@ class Planner:
         sigma = config.sigma_array(task.horizon, task.nu)
         steps.check_policy(config, task)
         self.task, self.config = task, config
-        self._family = family or families.by_name(config.family, sigma, task.horizon, task.nu, config.antithetic)
+        self._family = family or rules.family_for(config, sigma, task.horizon, task.nu)
+        rules.check_family(config, self._family)
         if getattr(self._family, "antithetic", False) and config.num_samples % 2:
             raise HyperparameterError(
                 f"num_samples must be even with an antithetic family (pairs mu +- eps), got {config.num_samples}"
@@ -89,6 +91,7 @@ class Planner:
         self.step = jax.jit(self._step)
         self.local_lipschitz = jax.jit(self._local_lipschitz)
         self._step_rule: tuple[float, float | None] | None = None
+        self._num_elites = rules.num_elites(config)
 
     def _make_sharding(self) -> None:
         """The sample-axis and replicated ``NamedSharding`` over all visible devices."""
@@ -224,14 +227,12 @@ class Planner:
         cost, feasible = sample_out.cost, sample_out.feasible
 
         log_w = fe.log_weights(cost, feasible, tau)
-        weights = fe.normalized_weights(log_w)
+        gibbs = fe.normalized_weights(log_w)
         any_feasible = jnp.any(feasible)
-        grad = fe.gradient(weights, family.score(state.theta, samples), tau)
-        direction = family.precondition(state.theta, grad, tau)  # P grad
-        grad_norm = fe.preconditioned_norm(grad, direction)
-        step_size, lipschitz_estimate = self._step_size(state, weights, samples, cost.dtype)
-
-        stepped = jax.tree.map(lambda t, d: t - step_size * d, state.theta, direction)  # eq. (pgd_sampled)
+        step_size, lipschitz_estimate = self._step_size(state, gibbs, samples, cost.dtype)
+        weights = rules.rule_weights(self.config.algorithm, gibbs, cost, feasible, self._num_elites)
+        keep_mean = mean_out.feasible & (mean_out.cost <= jnp.min(jnp.where(feasible, cost, jnp.inf)))
+        stepped, grad_norm = rules.step(self.config.algorithm, family, state.theta, samples, weights, tau, step_size, keep_mean)
         finite_step = jnp.all(jnp.array([jnp.isfinite(x).all() for x in jax.tree.leaves(stepped)]))
         accept = any_feasible & finite_step
         theta = jax.tree.map(lambda new, old: jnp.where(accept, new, old), stepped, state.theta)

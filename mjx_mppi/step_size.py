@@ -15,6 +15,8 @@ policies of ``PlannerConfig.step_size`` are computed here once per planner, on t
 ``adaptive`` (beyond the paper) is per iteration inside the update: eta = 1 / L_hat with
 ``L_hat = curvature_estimate(...)`` from the weighted samples, clipped to
 ``[adaptive_min_step, adaptive_max_step]``.
+
+``algorithm="cem"`` (``mjx_mppi.update_rules``) steps by its smoothing instead: eta = ``PlannerConfig.smoothing``.
 """
 
 from __future__ import annotations
@@ -103,6 +105,8 @@ def constant_step_size(config: PlannerConfig, task: Task, sigma_sq, rollout, mea
     L_Sigma (not ``config.sigma``, which a custom family need not use).
     """
     sigma_sq = np.asarray(sigma_sq, np.float64).reshape(-1)
+    if config.algorithm == "cem":
+        return float(config.smoothing), None
     if config.step_size == "fixed":
         return float(config.eta), None
     if config.step_size == "lipschitz":
