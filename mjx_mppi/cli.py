@@ -109,7 +109,8 @@ def _setup(args: argparse.Namespace):
         k: getattr(args, k)
         for k in (
             "num_samples", "iterations", "temperature", "sigma", "step_size", "eta", "tolerance", "seed", "antithetic",
-            "plan_choice", "shard_samples", "family", "backend",
+            "plan_choice", "shard_samples", "family", "backend", "algorithm", "elite_fraction", "smoothing",
+            "sigma_min", "sigma_max",
         )
     }
     config = PlannerConfig.for_task(task, **{**overrides, "shard_samples": bool(overrides["shard_samples"])})
@@ -231,6 +232,7 @@ def run_plan(args: argparse.Namespace) -> dict:
         "step_size": float(result.diagnostics.step_size[-1]),
         "lipschitz": planner.lipschitz,
         "lipschitz_local": float(planner.local_lipschitz(state)),
+        "final_sigma": float(np.sqrt(np.mean(np.asarray(state.family.covariance(state.theta))))),
         "wall_time_s": elapsed,
         "interrupted": interrupted,
         "controls": result.controls.tolist(),

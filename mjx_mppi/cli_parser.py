@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from mjx_mppi.config import BACKENDS, FAMILIES, PLAN_CHOICES, STEP_SIZE_POLICIES, MpcConfig, PlannerConfig
+from mjx_mppi.config import ALGORITHMS, BACKENDS, FAMILIES, PLAN_CHOICES, STEP_SIZE_POLICIES, MpcConfig, PlannerConfig
 
 
 def _defaults(config_class) -> dict:
@@ -73,6 +73,31 @@ def _planner_options(parser: argparse.ArgumentParser) -> None:
         "(default: on when JAX runs on a CPU with several cores, where mjx-mppi makes one XLA device per "
         "core (see MJX_MPPI_CPU_DEVICES) and N divides evenly, with --backend jax; off elsewhere)",
     )
+
+
+def _algorithm_options(parser: argparse.ArgumentParser) -> None:
+    """The update rule and its own options, for ``plan`` and ``mpc`` (docs/algorithms.md)."""
+    d = _defaults(PlannerConfig)
+
+    def default(name: str) -> str:
+        return f"(default: the task file's [planner] {name}, else {d[name]})"
+
+    g = parser.add_argument_group("update rule")
+    g.add_argument(
+        "--algorithm",
+        choices=ALGORITHMS,
+        help="mppi (the paper's preconditioned step, fixed sigma), cov-adapt (sigma learned too: natural-gradient step "
+        "on (mu, log sigma)), cem (refit mean and variance to the elites) or predictive (the mean jumps to the "
+        f"cheapest feasible candidate) {default('algorithm')}",
+    )
+    g.add_argument("--elite-fraction", type=float, dest="elite_fraction", metavar="F",
+                   help=f"cem: fraction of the samples refit to, in (0, 1] {default('elite_fraction')}")
+    g.add_argument("--smoothing", type=float, metavar="A",
+                   help=f"cem: theta <- (1 - A) theta + A refit, A in (0, 1] {default('smoothing')}")
+    g.add_argument("--sigma-min", type=float, dest="sigma_min",
+                   help="cov-adapt, cem: smallest sigma (default: the task file's, else 0.1 x --sigma)")
+    g.add_argument("--sigma-max", type=float, dest="sigma_max",
+                   help="cov-adapt, cem: largest sigma (default: the task file's, else 10 x --sigma)")
 
 
 def _task_options(parser: argparse.ArgumentParser) -> None:
@@ -166,6 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     plan.add_argument("task", metavar="TASK", help="a task file (.toml) or a bundled task name (see `mjx-mppi tasks`)")
     _planner_options(plan)
+    _algorithm_options(plan)
     _task_options(plan)
     _output_options(plan)
     mpc = sub.add_parser(
@@ -177,6 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     mpc.add_argument("task", metavar="TASK", help="a task file (.toml) or a bundled task name (see `mjx-mppi tasks`)")
     _planner_options(mpc)
+    _algorithm_options(mpc)
     _task_options(mpc)
     _mpc_options(mpc)
     _output_options(mpc)

@@ -84,9 +84,10 @@ def device_fields(planner) -> dict:
 
 def setting_fields(planner, initial_mean) -> dict:
     """The task and planner settings a run used that the command line can change: horizon,
-    control mode, sampling family and the first mean (T, nu)."""
+    control mode, sampling family, update rule and the first mean (T, nu)."""
     return {"horizon": planner.task.horizon, "control_bounds": planner.task.control_bounds,
-            "family": planner.config.family, "initial_mean": np.asarray(initial_mean).tolist()}
+            "family": planner.config.family, "algorithm": planner.config.algorithm,
+            "initial_mean": np.asarray(initial_mean).tolist()}
 
 
 # Below this mean acceptance the command line says, in one line, why the samples are infeasible.
@@ -184,6 +185,8 @@ def print_plan_summary(summary: dict) -> None:
     lines += [
         f"iterations      {summary['iterations']}{'  (converged)' if summary['converged'] else ''}"
         + ("  (interrupted)" if summary["interrupted"] else ""),
+        f"update rule     {summary['algorithm']} (family {summary['family']}); final sigma {summary['final_sigma']:.4g} "
+        "(root mean square)",
         _acceptance_line("mean over iterations", summary),
         f"step size       {summary['step_size']:.4g} ({summary['step_size_policy']}"
         + (f", L = {lipschitz:.4g} unconstrained" if lipschitz is not None else "") + ")",
@@ -198,7 +201,8 @@ def print_plan_summary(summary: dict) -> None:
 def print_mpc_summary(summary: dict) -> None:
     """Print the ``mjx-mppi mpc`` summary (one fact a line)."""
     lines = [
-        f"task            {summary['task']} (plant: {summary['plant']}, K = {summary['iterations_per_step']})",
+        f"task            {summary['task']} (plant: {summary['plant']}, K = {summary['iterations_per_step']}, "
+        f"update rule {summary['algorithm']})",
         f"outcome         {'success' if summary['success'] else 'FAILED'}: {summary['reason']}",
         f"steps           {summary['steps']}",
         f"collisions      {summary['collisions']} (min clearance {summary['min_clearance']:.3g})",

@@ -42,6 +42,11 @@ def test_plan_writes_summary_and_a_recording_read_back_by_rerun(tmp_path, capsys
         (["plan", "double_integrator", "--max-logged-samples", "-3"], "--max-logged-samples must be >= 0"),
         (["plan", "double_integrator", "--record-every", "0"], "--record-every must be >= 1"),
         (["plan", "double_integrator", "--connect", "http://localhost:9876"], "expected a viewer URL"),
+        # The task file's step_size is "lipschitz", which CEM does not take.
+        (["plan", "double_integrator", "--algorithm", "cem"], "does not apply to algorithm='cem'"),
+        (["plan", "double_integrator", "--algorithm", "cov-adapt", "--step-size", "mppi", "--sigma", "0.3",
+          "--sigma-min", "0.5"], "sigma_min <= sigma <= sigma_max"),
+        (["plan", "double_integrator", "--sigma-max", "2"], "sigma_max applies to algorithm"),
     ],
 )
 def test_bad_input_exits_2_with_one_line_before_compiling(argv, message, capsys):
@@ -70,12 +75,15 @@ def test_help_lists_options_with_defaults(background):
     assert result.returncode == 0
     for option in ("--samples", "--iterations", "--temperature", "--sigma", "--step-size", "--tolerance", "--seed",
                    "--plan-choice", "--record", "--connect", "--record-every", "--max-logged-samples", "--quiet",
-                   "--family {gaussian,log-mppi}", "--horizon T", "--controls {reject,clip}", "--initial-ctrl U1,U2,..."):
+                   "--family {gaussian,log-mppi}", "--horizon T", "--controls {reject,clip}", "--initial-ctrl U1,U2,...",
+                   "--algorithm {mppi,cov-adapt,cem,predictive}", "--elite-fraction F", "--smoothing A", "--sigma-min",
+                   "--sigma-max"):
         assert option in result.stdout
     assert "default: 64" in result.stdout
     # Every option but --help states its default.
-    options = [line for line in result.stdout.splitlines() if line.strip().startswith("--") and "--help" not in line]
-    assert result.stdout.count("(default:") == len(options) == 21
+    # An option starts its line at two spaces (a wrapped help line that begins with "--" does not).
+    options = [line for line in result.stdout.splitlines() if line.startswith("  --") and "--help" not in line]
+    assert result.stdout.count("(default:") == len(options) == 27
 
 
 def _build_the_wheel(out, run):
@@ -177,6 +185,36 @@ def test_horizon_and_family_options_rebuild_the_task_and_the_family(tmp_path, di
     family = LogNormalMixtureFamily.with_variance(0.3, LOG_MPPI_SIGMA_LN, 4, 1)
     expected = Planner(task, config, family=family).plan()
     np.testing.assert_allclose(summary["controls"], expected.controls, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.slow
+def test_algorithm_option_plans_what_the_python_planner_of_that_rule_plans(tmp_path):
+    """--algorithm cov-adapt --sigma-min/--sigma-max reach the planner: the command's plan equals
+    Python's cov-adapt planner of the same settings (a Gaussian with fixed sigma moves differently
+    after the first update, so an option ignored would fail), the JSON names the rule and the
+    recording holds every iteration's diagnostics and weights."""
+    import numpy as np
+
+    from mjx_mppi import Planner, PlannerConfig, load_task
+    from mjx_mppi.record import read_summary
+
+    out, rrd = tmp_path / "plan.json", tmp_path / "plan.rrd"
+    argv = ["plan", "double_integrator", "--samples", "16", "--iterations", "3", "--sigma", "0.3", "--step-size", "mppi",
+            "--algorithm", "cov-adapt", "--sigma-min", "0.05", "--sigma-max", "0.6", "--quiet", "--json", str(out),
+            "--record", str(rrd), "--max-logged-samples", "4"]
+    assert main(argv) == 0
+    recording = read_summary(rrd)
+    assert recording.iterations == (0, 1, 2)
+    assert {"weights/histogram", "diagnostics/free_energy", "diagnostics/ess"} <= recording.entity_paths
+    summary = json.loads(out.read_text())
+    assert summary["algorithm"] == "cov-adapt" and summary["final_sigma"] != pytest.approx(0.3)
+    task = load_task("double_integrator")
+    config = PlannerConfig.for_task(task, num_samples=16, iterations=3, sigma=0.3, step_size="mppi", algorithm="cov-adapt",
+                                    sigma_min=0.05, sigma_max=0.6)
+    expected = Planner(task, config).plan()
+    np.testing.assert_allclose(summary["controls"], expected.controls, rtol=1e-5, atol=1e-7)
+    fixed = Planner(task, PlannerConfig.for_task(task, num_samples=16, iterations=3, sigma=0.3, step_size="mppi")).plan()
+    assert np.abs(fixed.controls - expected.controls).max() > 1e-3
 
 
 def _mjx_plant_on_two_cpu_devices(out, run):
