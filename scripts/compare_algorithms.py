@@ -210,6 +210,8 @@ def run_closed_loop(scene: str, args, record: dict, write) -> None:
 def paired_winner(per_seed: dict[str, list[float]], lower_is_better: bool = True) -> str:
     """'X wins' when X's 95 % paired t-interval against every other method excludes 0 in its
     favour, else 'X best; ties with ...' naming those it does not beat."""
+    if len(per_seed) == 1:
+        return f"only {next(iter(per_seed))} has run"
     sign = 1.0 if lower_is_better else -1.0
     means = {k: float(np.mean(v)) for k, v in per_seed.items()}
     best = min(means, key=lambda k: sign * means[k])
@@ -224,10 +226,17 @@ def paired_winner(per_seed: dict[str, list[float]], lower_is_better: bool = True
 
 
 def success_winner(summaries: dict[str, dict]) -> str:
-    """The highest success rate; a win when its Wilson interval lies above every other's."""
-    best = max(summaries, key=lambda k: summaries[k]["success"]["rate"])
-    ties = [k for k in summaries if k != best and summaries[k]["success"]["hi"] >= summaries[best]["success"]["lo"]]
-    return f"{best} wins" if not ties else f"{best} best; ties with {', '.join(ties)}"
+    """The highest success rate; a win when one method has it and its Wilson interval lies above
+    every other's; otherwise the methods sharing it and those whose interval reaches theirs."""
+    if len(summaries) == 1:
+        return f"only {next(iter(summaries))} has run"
+    top = max(s["success"]["rate"] for s in summaries.values())
+    best = [k for k, s in summaries.items() if s["success"]["rate"] == top]
+    low = min(summaries[k]["success"]["lo"] for k in best)
+    ties = [k for k in summaries if k not in best and summaries[k]["success"]["hi"] >= low]
+    if len(best) == 1 and not ties:
+        return f"{best[0]} wins"
+    return f"highest rate {', '.join(best)}" + (f"; within their intervals: {', '.join(ties)}" if ties else "")
 
 
 def ci(entry: dict | None, fmt: str = ".3g") -> str:
@@ -237,6 +246,11 @@ def ci(entry: dict | None, fmt: str = ".3g") -> str:
     if entry.get("lo") is None:
         return f"{entry['mean']:{fmt}}"
     return f"{entry['mean']:{fmt}} [{entry['lo']:{fmt}}, {entry['hi']:{fmt}}]"
+
+
+def percent(entry: dict, scale: float = 100.0) -> dict:
+    """A t_interval with its mean and bounds times ``scale`` (fractions as percent, s as ms)."""
+    return {k: (scale * v if isinstance(v, float) and k in ("mean", "lo", "hi") else v) for k, v in entry.items()}
 
 
 def rate(entry: dict) -> str:
@@ -255,13 +269,13 @@ def lqr_markdown(part: dict) -> list[str]:
     lines = [f"## LQR (open loop, budget {part['budget']} sample rollouts per control step, {steps} control steps, "
              f"{part['seeds']} seeds; f* = {part['f_star']:.6g}, target gap <= {part['target']:.4g})", "",
              "| method | N x K | " + " | ".join(f"gap after {p} steps" for p in checkpoints)
-             + " | reached target | control steps to target (reached) | iterations to target | final mean feasible | ESS"
-             " | final sigma | s |", "|---" * (9 + len(checkpoints)) + "|"]
+             + " | reached target | control steps to target (reached) | iterations to target | final mean feasible"
+             " | acceptance % | ESS | final sigma | s |", "|---" * (10 + len(checkpoints)) + "|"]
     for key, m in part["methods"].items():
         gaps = " | ".join(ci(m["gap_at"][str(p)]) for p in checkpoints)
         lines.append(f"| {m['label']} | {m['num_samples']} x {m['iterations']} | {gaps} | {rate(m['reached'])} | "
                      f"{ci(m['steps_to_target_reached'], '.1f')} | {iterations_text(m)} | {m['final_feasible']}/{part['seeds']} | "
-                     f"{ci(m['ess'], '.1f')} | {ci(m['final_sigma'])} | {m['seconds']:.0f} |")
+                     f"{ci(percent(m['acceptance']), '.1f')} | {ci(m['ess'], '.1f')} | {ci(m['final_sigma'])} | {m['seconds']:.0f} |")
     final = {m["label"]: m["per_seed_final_gap"] for m in part["methods"].values()}
     censored = {m["label"]: [r if r is not None else steps + 1 for r in m["steps_to_target"]] for m in part["methods"].values()}
     lines += ["", f"- Final gap (after {steps} control steps, paired over seeds): {paired_winner(final)}.",
@@ -276,11 +290,10 @@ def closed_loop_markdown(scene: str, part: dict) -> list[str]:
              "MPC steps | ms per step |", "|---" * 10 + "|"]
     for key, m in part["methods"].items():
         s = m["summary"]
-        acc = {k: (100 * v if isinstance(v, float) else v) for k, v in s["mean_acceptance"].items()}
         lines.append(f"| {m['label']} | {m['num_samples']} x {m['iterations']} | {rate(s['success'])} | "
-                     f"{rate(s['collision'])} | {ci(s['executed_cost'], '.1f')} | {ci(acc, '.1f')} | "
+                     f"{rate(s['collision'])} | {ci(s['executed_cost'], '.1f')} | {ci(percent(s['mean_acceptance']), '.1f')} | "
                      f"{ci(s['mean_ess'], '.1f')} | {ci(s['mean_sigma'])} | {ci(s['steps'], '.1f')} | "
-                     f"{ci({k: (1000 * v if isinstance(v, float) else v) for k, v in s['time_per_step_s'].items()}, '.0f')} |")
+                     f"{ci(percent(s['time_per_step_s'], 1000), '.0f')} |")
     cost = {m["label"]: [e["executed_cost"] for e in m["episodes"]] for m in part["methods"].values()}
     lines += ["", f"- Success: {success_winner({m['label']: m['summary'] for m in part['methods'].values()})}.",
               f"- Executed cost (paired over seeds): {paired_winner(cost)}."]
