@@ -33,6 +33,9 @@ Rules, fixed before any run (also at the top of the generated docs/algorithms_re
    over seeds; rates k/n with the 95 % Wilson interval; a method "wins" a metric when the 95 %
    paired t-interval of its difference to every other method excludes 0 in its favour
    (success: the Wilson intervals do not overlap), else it ties with those it does not beat.
+   Added after the runs, on seeing episodes stop at MPC step 0 with cost 0: executed costs are
+   compared over the seeds every method solved (a failed episode's cost covers however many
+   steps it ran), and the table gives the cost over the successful episodes beside the raw one.
 
 Outputs (``--out``, default docs/): algorithms_<part>.json per part (rewritten after every
 method) and algorithms_results.md from all parts found. ``--part lqr|dubins|scenes`` runs one
@@ -263,6 +266,12 @@ def iterations_text(method: dict) -> str:
     return "-" if reached is None else f"{reached['mean'] * method['iterations']:.0f}"
 
 
+def successful_cost(method: dict) -> dict | None:
+    """The t_interval of the executed cost over the successful episodes (None if none)."""
+    costs = [e["executed_cost"] for e in method["episodes"] if e["success"]]
+    return t_interval(costs) if costs else None
+
+
 def lqr_markdown(part: dict) -> list[str]:
     steps = part["control_steps"]
     checkpoints = sorted(int(p) for p in next(iter(part["methods"].values()))["gap_at"])
@@ -286,17 +295,25 @@ def lqr_markdown(part: dict) -> list[str]:
 def closed_loop_markdown(scene: str, part: dict) -> list[str]:
     lines = [f"## {scene} (closed loop, C MuJoCo plant, budget {part['budget']} sample rollouts per MPC step, "
              f"sigma = {part['sigma']}, tau = {part['temperature']}, {part['seeds']} seeds)", "",
-             "| method | N x K | success | collision episodes | executed cost | acceptance % | ESS | mean sigma | "
-             "MPC steps | ms per step |", "|---" * 10 + "|"]
+             "| method | N x K | success | collision episodes | executed cost | executed cost (successful) | "
+             "acceptance % | ESS | mean sigma | MPC steps | ms per step |", "|---" * 11 + "|"]
     for key, m in part["methods"].items():
         s = m["summary"]
         lines.append(f"| {m['label']} | {m['num_samples']} x {m['iterations']} | {rate(s['success'])} | "
-                     f"{rate(s['collision'])} | {ci(s['executed_cost'], '.1f')} | {ci(percent(s['mean_acceptance']), '.1f')} | "
+                     f"{rate(s['collision'])} | {ci(s['executed_cost'], '.1f')} | {ci(successful_cost(m), '.1f')} | "
+                     f"{ci(percent(s['mean_acceptance']), '.1f')} | "
                      f"{ci(s['mean_ess'], '.1f')} | {ci(s['mean_sigma'])} | {ci(s['steps'], '.1f')} | "
                      f"{ci(percent(s['time_per_step_s'], 1000), '.0f')} |")
-    cost = {m["label"]: [e["executed_cost"] for e in m["episodes"]] for m in part["methods"].values()}
-    lines += ["", f"- Success: {success_winner({m['label']: m['summary'] for m in part['methods'].values()})}.",
-              f"- Executed cost (paired over seeds): {paired_winner(cost)}."]
+    methods = part["methods"].values()
+    common = [i for i in range(part["seeds"]) if all(m["episodes"][i]["success"] for m in methods)]
+    cost = {m["label"]: [m["episodes"][i]["executed_cost"] for i in common] for m in methods}
+    lines += ["", f"- Success: {success_winner({m['label']: m['summary'] for m in methods})}.",
+              f"- Executed cost, paired over the {len(common)} seeds every method solved (a failed episode's cost "
+              f"covers however many steps it ran, so it is not compared): "
+              + (paired_winner(cost) if len(common) > 1 else "too few seeds") + "."]
+    missing = [m.label for m in METHODS if m.key not in part["methods"]]
+    if missing:
+        lines.append(f"- Not run (the part stopped before them): {', '.join(missing)}.")
     return lines
 
 
@@ -307,7 +324,9 @@ def markdown(record: dict, machine_lines: list[str]) -> str:
              f"- Hyperparameters: {HYPERPARAMETER_RULE}",
              "- Statistics: mean [95 % t-interval] over seeds; rates k/n (% [95 % Wilson]); a method wins a metric when "
              "its 95 % paired t-interval against every other method excludes 0 in its favour (success: Wilson "
-             "intervals that do not overlap), else it is best and ties with those it does not beat.", ""]
+             "intervals that do not overlap), else it is best and ties with those it does not beat.",
+             "- Added after the runs (episodes stopped at MPC step 0 with cost 0): executed costs are compared over the "
+             "seeds every method solved; the tables give the cost over successful episodes beside the raw one.", ""]
     if "lqr" in record:
         lines += lqr_markdown(record["lqr"]) + [""]
     for scene, part in record.items():
