@@ -54,7 +54,7 @@ def _progress(total: int, quiet: bool):
 
 
 def _load_task(args: argparse.Namespace):
-    """The task file with ``--horizon`` and ``--controls`` applied; a flag cleared in its model
+    """The task file with ``--horizon``, ``--controls`` and ``--control-period`` applied; a flag cleared in its model
     (``model_check.MjxFlagWarning``) is printed as one line on stderr."""
     import warnings
 
@@ -62,11 +62,13 @@ def _load_task(args: argparse.Namespace):
     from mjx_mppi.model_check import MjxFlagWarning
     from mjx_mppi.task_file import load_task
 
-    if args.horizon is not None:
-        validate.integer("--horizon", args.horizon, 1, CliError)
+    for flag, value in (("--horizon", args.horizon), ("--control-period", args.control_period)):
+        if value is not None:
+            validate.integer(flag, value, 1, CliError)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", MjxFlagWarning)
-        task = load_task(args.task, horizon=args.horizon, control_bounds=args.control_bounds)
+        task = load_task(args.task, horizon=args.horizon, control_bounds=args.control_bounds,
+                         control_period=args.control_period)
     for warning in caught:
         if issubclass(warning.category, MjxFlagWarning):
             print(f"mjx-mppi: warning: {' '.join(str(warning.message).split())}", file=sys.stderr)
@@ -109,7 +111,7 @@ def _setup(args: argparse.Namespace):
         k: getattr(args, k)
         for k in (
             "num_samples", "iterations", "temperature", "sigma", "step_size", "eta", "tolerance", "seed", "antithetic",
-            "plan_choice", "shard_samples", "family", "backend",
+            "plan_choice", "shard_samples", "family", "backend", "knots", "spline",
         )
     }
     config = PlannerConfig.for_task(task, **{**overrides, "shard_samples": bool(overrides["shard_samples"])})

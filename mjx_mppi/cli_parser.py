@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from mjx_mppi.config import BACKENDS, FAMILIES, PLAN_CHOICES, STEP_SIZE_POLICIES, MpcConfig, PlannerConfig
+from mjx_mppi.config import BACKENDS, FAMILIES, PLAN_CHOICES, SPLINES, STEP_SIZE_POLICIES, MpcConfig, PlannerConfig
 
 
 def _defaults(config_class) -> dict:
@@ -79,6 +79,7 @@ def _task_options(parser: argparse.ArgumentParser) -> None:
     """Options that rebuild the task or set its nominal controls, for ``plan`` and ``mpc``."""
     g = parser.add_argument_group("task")
     g.add_argument("--horizon", type=int, metavar="T", help="horizon T in control steps (default: the task file's horizon)")
+
     g.add_argument(
         "--controls",
         choices=("reject", "clip"),
@@ -93,6 +94,18 @@ def _task_options(parser: argparse.ArgumentParser) -> None:
         help="nominal controls, one per decision actuator, held over the horizon: the first mean (warm starts "
         "follow in mpc) (default: the task file's [start] ctrl, else zeros moved into the ctrlrange)",
     )
+
+
+def _control_options(parser: argparse.ArgumentParser) -> None:
+    """The decision parametrisation (``mjx_mppi.controls``) and the control period."""
+    g = parser.add_argument_group("controls")
+    g.add_argument("--knots", type=int, metavar="K", help="spline knots: the decision steps, the controls u = B k "
+                   "interpolated from them (default: the task file's [controls] knots, else one per control step)")
+    g.add_argument("--spline", choices=SPLINES, help="the knots' interpolant: zero (zero-order hold), linear or cubic "
+                   "(Catmull-Rom; overshoots between knots) (default: the task file's [controls] spline, else "
+                   f"{_defaults(PlannerConfig)['spline']})")
+    g.add_argument("--control-period", type=int, dest="control_period", metavar="P",
+                   help="simulation steps each control is held for (default: the task file's [controls] period, else 1)")
 
 
 def _mpc_options(parser: argparse.ArgumentParser) -> None:
@@ -166,6 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     plan.add_argument("task", metavar="TASK", help="a task file (.toml) or a bundled task name (see `mjx-mppi tasks`)")
     _planner_options(plan)
+    _control_options(plan)
     _task_options(plan)
     _output_options(plan)
     mpc = sub.add_parser(
@@ -177,6 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     mpc.add_argument("task", metavar="TASK", help="a task file (.toml) or a bundled task name (see `mjx-mppi tasks`)")
     _planner_options(mpc)
+    _control_options(mpc)
     _task_options(mpc)
     _mpc_options(mpc)
     _output_options(mpc)

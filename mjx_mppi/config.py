@@ -24,6 +24,7 @@ BACKENDS = ("jax", "warp")  # mjx_mppi.backend
 # warp.JaxCallableGraphMode by lower-case name; None leaves MJX's default (JAX on a CPU, WARP on a GPU).
 GRAPH_MODES = ("none", "jax", "warp", "warp_staged", "warp_staged_ex")
 FAMILIES = ("gaussian", "log-mppi")  # mjx_mppi.families.by_name builds each
+SPLINES = ("zero", "linear", "cubic")  # mjx_mppi.controls: zero-order hold, linear, Catmull-Rom
 
 
 def _merge(cls, defaults: Mapping[str, Any], overrides: Mapping[str, Any], kind: str):
@@ -69,6 +70,11 @@ class PlannerConfig:
     covariance, default) or ``"log-mppi"`` (Log-MPPI's normal log-normal noise of the same
     variance, ``families.LogNormalMixtureFamily.with_variance``). ``Planner(family=...)``
     overrides it with any family object.
+    knots: K spline knots, the decision steps (``mjx_mppi.controls``; the family lives on the
+    knots (K, nu), the rollout receives ``u = B k``); None (default): one decision per control
+    step, the paper's. At most the horizon T (checked by the planner).
+    spline: the interpolant of the knots, one of ``SPLINES``: ``"zero"`` (zero-order hold,
+    default), ``"linear"`` or ``"cubic"`` (Catmull-Rom); the last two need knots >= 2.
     """
 
     num_samples: int = 1024
@@ -89,6 +95,8 @@ class PlannerConfig:
     backend: str = "jax"
     graph_mode: str | None = None
     family: str = "gaussian"
+    knots: int | None = None
+    spline: str = "zero"
 
     def __post_init__(self):
         """Validate every field (``HyperparameterError`` naming it)."""
@@ -119,6 +127,18 @@ class PlannerConfig:
         validate.one_of("plan_choice", self.plan_choice, PLAN_CHOICES)
         validate.one_of("family", self.family, FAMILIES)
         self._check_backend()
+        self._check_spline()
+
+    def _check_spline(self) -> None:
+        """``spline`` and ``knots``: a name of ``SPLINES``; an integer >= 1, >= 2 when interpolating."""
+        validate.one_of("spline", self.spline, SPLINES)
+        if self.knots is None:
+            if self.spline != "zero":
+                raise HyperparameterError(f"spline={self.spline!r} needs knots (2 to the horizon T); leave spline "
+                                          "'zero' for one decision per control step")
+            return
+        validate.integer("knots" if self.spline == "zero" else f"knots (spline={self.spline!r})", self.knots,
+                         1 if self.spline == "zero" else 2)
 
     def _check_backend(self) -> None:
         """``backend`` and ``graph_mode``, and what does not combine with Warp."""
@@ -133,13 +153,13 @@ class PlannerConfig:
                                       "on one device); use shard_samples=False or backend='jax'")
 
     def sigma_array(self, horizon: int, nu: int) -> np.ndarray:
-        """``sigma`` as an array for a task of this horizon and nu: a scalar, (nu,), (T, 1) or
-        (T, nu), else ``HyperparameterError``."""
+        """``sigma`` as an array for ``horizon`` decision steps (T, or K knots) and nu: a scalar,
+        (nu,), (T, 1) or (T, nu), else ``HyperparameterError``."""
         sigma = np.asarray(self.sigma, dtype=np.float64)
         if sigma.ndim and sigma.shape not in ((horizon, nu), (nu,), (horizon, 1)):
             raise HyperparameterError(
                 f"sigma has shape {sigma.shape}; expected a scalar, ({nu},) or "
-                f"({horizon}, {nu}) for horizon {horizon} and {nu} decision actuators"
+                f"({horizon}, {nu}) for {horizon} decision steps (the horizon, or the knots) and {nu} decision actuators"
             )
         return sigma
 

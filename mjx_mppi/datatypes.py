@@ -34,14 +34,16 @@ class Hyperparams(NamedTuple):
 class PlannerState(NamedTuple):
     """Everything one planner update reads and writes.
 
-    theta: family parameters (for the Gaussian family, the mean (T, nu)).
+    theta: family parameters (for the Gaussian family, the mean (T, nu); with spline knots,
+    ``PlannerConfig.knots``, the mean of the knots (K, nu), the controls being ``B k``).
     family: the sampling family with its own hyperparameters (e.g. sigma).
     key: PRNG key, split once per update.
     qpos0 (nq,), qvel0 (nv,): the start state the rollouts begin at.
     params: the task's run-time parameters (``Task.params``: name -> array), read by the cost
     and the rollout (mocap poses); replace them (``Planner.with_params``) between MPC steps
     to move a goal or change a weight without recompiling.
-    best_controls (T, nu), best_cost (): the best feasible control sequence evaluated so far.
+    best_controls (T, nu) (knots (K, nu) with a spline), best_cost (): the best feasible
+    decision evaluated so far.
     iteration (): updates done.
     converged (): the last update met the stopping rule.
     """

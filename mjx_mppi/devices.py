@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 import sys
 
-from mjx_mppi.errors import ConfigError
+from mjx_mppi.errors import ConfigError, HyperparameterError
 
 CPU_DEVICES_FLAG = "--xla_force_host_platform_device_count"
 
@@ -51,3 +51,22 @@ def shard_by_default(num_samples: int) -> bool:
 
     count = jax.device_count()
     return jax.default_backend() == "cpu" and count > 1 and num_samples % count == 0
+
+
+def sample_shardings(num_samples: int):
+    """(sample-axis, replicated) ``NamedSharding`` over all visible devices, for splitting N
+    samples across them; ``HyperparameterError`` unless N is a multiple of the device count."""
+    import jax
+    import numpy as np
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    devices = jax.devices()
+    if num_samples % len(devices):
+        raise HyperparameterError(
+            f"num_samples ({num_samples}) must be a multiple of the {len(devices)} devices "
+            "to shard samples across them; change num_samples or drop shard_samples"
+        )
+    mesh = Mesh(np.array(devices), ("samples",))
+    # The state is replicated over the mesh from the start, as every update returns it:
+    # a state on one device would make the second call of every program compile again.
+    return NamedSharding(mesh, PartitionSpec("samples")), NamedSharding(mesh, PartitionSpec())

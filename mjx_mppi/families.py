@@ -11,7 +11,8 @@ control flow (``antithetic``) are static. The planner only uses this interface:
 - ``precondition(theta, grad, temperature)``  ``P grad`` for the family's default P
 - ``covariance(theta) -> (T, nu)``    diagonal of the sampling covariance Sigma, the metric in
   which the smoothness constant ``L_Sigma`` (eq. L_sigma_def) is measured
-- ``shift(theta)``                    warm start for the next MPC step
+- ``shift(theta, along)``             warm start for the next MPC step, ``along`` moving a
+  sequence one control step on (``controls.ControlMap.shift``; default ``shift_sequence``)
 
 A new family is a new class with these methods; the planner does not change.
 ``LogNormalMixtureFamily`` (Log-MPPI's normal log-normal noise) is one such; ``by_name`` builds
@@ -86,9 +87,11 @@ class GaussianFamily:
         """The diagonal of Sigma, (T, nu)."""
         return self.sigma**2
 
-    def shift(self, theta):
-        """The receding-horizon warm start of the mean, (T, nu) -> (T, nu)."""
-        return shift_sequence(theta)
+    def shift(self, theta, along=shift_sequence):
+        """The receding-horizon warm start of the mean, (T, nu) -> (T, nu): ``along`` moves a
+        sequence one control step on (default: drop the first step, repeat the last; a spline's
+        knots: ``controls.ControlMap.shift``)."""
+        return along(theta)
 
 
 @jax.tree_util.register_dataclass
@@ -191,9 +194,11 @@ class LogNormalMixtureFamily:
         """``Var(n l)`` per element, (T, nu)."""
         return self.sigma_n**2 * jnp.exp(2.0 * self.mu_ln + 2.0 * self.sigma_ln**2)
 
-    def shift(self, theta):
-        """The receding-horizon warm start of the mean, (T, nu) -> (T, nu)."""
-        return shift_sequence(theta)
+    def shift(self, theta, along=shift_sequence):
+        """The receding-horizon warm start of the mean, (T, nu) -> (T, nu): ``along`` moves a
+        sequence one control step on (default: drop the first step, repeat the last; a spline's
+        knots: ``controls.ControlMap.shift``)."""
+        return along(theta)
 
 
 # Log-MPPI's log-normal spread sigma_ln: the one that the authors' code (log-MPPI_ros) derives

@@ -1,8 +1,9 @@
 """The MJX plant: a whole closed-loop episode as one compiled program.
 
 The plant is MJX on the task's model with the planner's backend (``PlannerConfig.backend``),
-stepped with the same helper as the rollouts (``rollout.mjx_step``); each MPC step is the planner's public ``Planner.step`` inside a
-``while_loop`` over steps, so an episode makes no host round trip. The compiled episode is
+stepped with ``rollout.mjx_control_step`` (the rollouts' ``mjx_step``, the first control held for
+``Task.control_period`` simulation steps); each MPC step is the planner's public ``Planner.step``
+inside a ``while_loop`` over steps, so an episode makes no host round trip. The compiled episode is
 owned by this module: ``_EPISODES`` maps a planner (weakly, so it dies with the planner) to
 its compiled episodes by MPC config, and another episode of the same planner and config
 (seeds, repeats, another ``initial_mean``) compiles nothing: the seed and the first mean are
@@ -26,7 +27,7 @@ from mjx_mppi.episode import (
     stop_reason,
 )
 from mjx_mppi.planner import Planner
-from mjx_mppi.rollout import VIOLATION_NAMES, make_geometry, mjx_step, with_params
+from mjx_mppi.rollout import VIOLATION_NAMES, make_geometry, mjx_control_step, with_params
 
 _EPISODES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
@@ -67,7 +68,7 @@ def make_episode(planner: Planner, config: MpcConfig):
         controls, next_state, info = planner.step(state, plant.qpos, plant.qvel)
         choice, ran = info.choice, info.iterations
         infeasible = ~choice.feasible
-        stepped, applied = mjx_step(task, model, plant, controls[0])
+        stepped, applied = mjx_control_step(task, model, plant, controls[0])
         plant = jax.tree.map(lambda new, old: jnp.where(infeasible, old, new), stepped, plant)
         rows = jnp.arange(info.diagnostics.acceptance.shape[0]) < ran
         per_row = jnp.maximum(ran, 1) * planner.config.num_samples

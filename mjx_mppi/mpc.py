@@ -113,7 +113,7 @@ class _CPlantEpisode:
         if not result.feasible:
             return NO_FEASIBLE_PLAN
         data.ctrl[:] = np.asarray(task.full_controls(result.controls[0]))
-        mujoco.mj_step(model, data)
+        mujoco.mj_step(model, data, nstep=task.control_period)  # the control held for one control period
         mujoco.mj_forward(model, data)  # kinematics of the new state, for its position and clearance
         row = dict(
             qpos=data.qpos.copy(), qvel=data.qvel.copy(), controls=result.controls[0].copy(),

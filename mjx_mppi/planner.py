@@ -14,6 +14,8 @@ Each update is "gradient estimate, then preconditioned step" (eq. pgd_sampled):
 ``theta <- theta - eta P grad_F_hat`` with ``grad_F_hat = -tau sum_j wbar_j score(u_j)``.
 For the Gaussian family with ``P = Sigma/tau`` this is ``mu <- (1-eta) mu + eta sum_j wbar_j u_j``
 (eq. relaxed_mppi_exact); ``eta = 1`` is classical MPPI. Step sizes: ``mjx_mppi.step_size``.
+With spline knots (``PlannerConfig.knots``) theta lives on the knots and every rollout, plan and
+reported mean is the controls ``u = B k`` (``mjx_mppi.controls``); per-step (default) B = I.
 """
 
 from __future__ import annotations
@@ -22,12 +24,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_mppi import families
+from mjx_mppi import devices, families
 from mjx_mppi import free_energy as fe
 from mjx_mppi import terms
 from mjx_mppi import step_size as steps
 from mjx_mppi import validate
 from mjx_mppi.config import PlannerConfig
+from mjx_mppi.controls import ControlMap, make_control_map
 from mjx_mppi.errors import HyperparameterError, TaskError
 from mjx_mppi.datatypes import (
     NO_FEASIBLE_SAMPLE, NON_FINITE_UPDATE, OK, Hyperparams, IterationInfo, PlanChoice, PlannerState, PlanResult, StepInfo,
@@ -66,17 +69,19 @@ class Planner:
             raise HyperparameterError(
                 f"logged_samples ({config.logged_samples}) cannot exceed num_samples ({config.num_samples})"
             )
-        sigma = config.sigma_array(task.horizon, task.nu)
+        self._controls = make_control_map(config.spline, config.knots, task.horizon)
+        decision_steps = self._controls.num_knots
+        sigma = config.sigma_array(decision_steps, task.nu)
         steps.check_policy(config, task)
         self.task, self.config = task, config
-        self._family = family or families.by_name(config.family, sigma, task.horizon, task.nu, config.antithetic)
+        self._family = family or families.by_name(config.family, sigma, decision_steps, task.nu, config.antithetic)
         if getattr(self._family, "antithetic", False) and config.num_samples % 2:
             raise HyperparameterError(
                 f"num_samples must be even with an antithetic family (pairs mu +- eps), got {config.num_samples}"
             )
         self._sample_sharding = self._replicated = None
         if config.shard_samples:
-            self._make_sharding()
+            self._sample_sharding, self._replicated = devices.sample_shardings(config.num_samples)
         if rollout is not None and not validate.accepts(rollout, 4):  # written before run-time parameters
             rollout = (lambda f: lambda controls, qpos0, qvel0, params: f(controls, qpos0, qvel0))(rollout)
         self._batched = make_rollout(task, config.backend, graph_mode=config.graph_mode).batched if rollout is None else rollout
@@ -90,21 +95,10 @@ class Planner:
         self.local_lipschitz = jax.jit(self._local_lipschitz)
         self._step_rule: tuple[float, float | None] | None = None
 
-    def _make_sharding(self) -> None:
-        """The sample-axis and replicated ``NamedSharding`` over all visible devices."""
-        devices = jax.devices()
-        if self.config.num_samples % len(devices):
-            raise HyperparameterError(
-                f"num_samples ({self.config.num_samples}) must be a multiple of the {len(devices)} devices "
-                "to shard samples across them; change num_samples or drop shard_samples"
-            )
-        from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-        mesh = Mesh(np.array(devices), ("samples",))
-        self._sample_sharding = NamedSharding(mesh, PartitionSpec("samples"))
-        # The state is replicated over the mesh from the start, as every update returns it:
-        # a state on one device would make the second call of every program compile again.
-        self._replicated = NamedSharding(mesh, PartitionSpec())
+    @property
+    def control_map(self) -> ControlMap:
+        """``u = B k``: the knots (the decision steps of theta) to the controls (T, nu)."""
+        return self._controls
 
     @property
     def sample_sharding(self):
@@ -115,8 +109,8 @@ class Planner:
         """(eta, L_Sigma or None) of the constant policy, computed once (``mjx_mppi.step_size``)."""
         if self._step_rule is None:
             task = self.task
-            sigma_sq = self._family.covariance(self._family.init(jnp.zeros((task.horizon, task.nu))))
-            self._step_rule = steps.constant_step_size(self.config, task, sigma_sq, self._rollout)
+            sigma_sq = self._family.covariance(self._family.init(jnp.zeros((self._controls.num_knots, task.nu))))
+            self._step_rule = steps.constant_step_size(self.config, task, sigma_sq, self._rollout, self._controls)
         return self._step_rule
 
     def rollout(self, controls, qpos0=None, qvel0=None, params=None):
@@ -150,7 +144,7 @@ class Planner:
             adaptive_min_step=jnp.asarray(config.adaptive_min_step, dtype),
             adaptive_max_step=jnp.asarray(config.adaptive_max_step, dtype),
         )
-        mean = jnp.asarray(mean, dtype)
+        mean = self._controls.fit(jnp.asarray(mean, dtype))  # the knots: the mean at the knot times
         return PlannerState(
             theta=self._family.init(mean),
             family=self._family,
@@ -188,7 +182,8 @@ class Planner:
         return state._replace(params={**state.params, **changed})
 
     def _rollout_samples(self, state: PlannerState, samples, mean):
-        """Rollouts of the samples (N, T, nu) and of the mean (T, nu): (sample Rollout, mean Rollout)."""
+        """Rollouts of the samples (N, K, nu) and the mean (K, nu), as controls ``B k``: (sample Rollout, mean Rollout)."""
+        samples, mean = self._controls.to_controls(samples), self._controls.to_controls(mean)
         if self._sample_sharding is None:
             # The mean rides along as one extra rollout: its cost is a diagnostic and a candidate plan.
             out = self._batched(jnp.concatenate([samples, mean[None]]), state.qpos0, state.qvel0, state.params)
@@ -253,7 +248,7 @@ class Planner:
             lipschitz_estimate=lipschitz_estimate,
             infeasible_samples=violation_counts(sample_out.violation),
             status=status.astype(jnp.int32),
-            mean=mean,
+            mean=self._controls.to_controls(mean),
             **logged_trace(self.config.logged_samples, log_key, weights, sample_out, feasible, mean_out),
         )
         new_state = state._replace(
@@ -298,20 +293,20 @@ class Planner:
         """Pick the plan (traceable). ``plan_choice="mean"``: the final mean, flagged
         infeasible when it is (Algorithm 1). ``"best"``: the final mean if feasible and no worse
         than the best feasible sample seen, else that sample; the mean if neither is feasible."""
-        mean = state.family.mean(state.theta)
-        out = self._batched(jnp.stack([mean, state.best_controls]), state.qpos0, state.qvel0, state.params)
+        plans = self._controls.to_controls(jnp.stack([state.family.mean(state.theta), state.best_controls]))
+        out = self._batched(plans, state.qpos0, state.qvel0, state.params)
         mean_cost, mean_feasible = out.cost[0], out.feasible[0]
         if self.config.plan_choice == "mean":
             use_mean = jnp.asarray(True)
         else:
             use_mean = (mean_feasible & (mean_cost <= state.best_cost)) | ~jnp.isfinite(state.best_cost)
         return PlanChoice(
-            controls=jnp.where(use_mean, mean, state.best_controls),
+            controls=jnp.where(use_mean, plans[0], plans[1]),
             cost=jnp.where(use_mean, mean_cost, state.best_cost),
             feasible=jnp.where(use_mean, mean_feasible, True),
             from_mean=use_mean,
             body_pos=out.body_pos[jnp.where(use_mean, 0, 1)], qpos=out.qpos[jnp.where(use_mean, 0, 1)],
-            mean=mean,
+            mean=plans[0],
             mean_cost=mean_cost,
             mean_feasible=mean_feasible,
             best_cost=state.best_cost,
@@ -322,7 +317,7 @@ class Planner:
         fresh batch of N samples weighted with the feasibility mask (the constrained tilt the
         closed-form L_Sigma ignores); a scalar, NaN above 512 decisions or with no feasible
         sample. The state is not changed (the batch uses the key the next update would)."""
-        if self.task.num_decisions > _MAX_CURVATURE_DIAGNOSTIC_DIM:  # decided before any rollout
+        if self._controls.num_knots * self.task.nu > _MAX_CURVATURE_DIAGNOSTIC_DIM:  # decided before any rollout
             return jnp.asarray(jnp.nan, jnp.result_type(float))
         family, tau = state.family, state.hyper.temperature
         samples = family.sample(state.theta, jax.random.split(state.key, 3)[1], self.config.num_samples)
@@ -332,9 +327,11 @@ class Planner:
         return jnp.where(jnp.any(sample_out.feasible), estimate, jnp.nan)
 
     def _warm_start(self, state: PlannerState) -> PlannerState:
-        """The next MPC problem's state: the family shifted one step (``family.shift``: the new
-        last step repeats the old last), the old problem's best plan forgotten."""
-        theta = state.family.shift(state.theta)
+        """The next MPC problem's state: the family shifted one control step (``family.shift``:
+        the new last step repeats the old last; with knots along ``ControlMap.shift``, the
+        spline evaluated at the shifted knot times), the old problem's best plan forgotten."""
+        controls = self._controls
+        theta = state.family.shift(state.theta) if controls.per_step else state.family.shift(state.theta, controls.shift)
         return state._replace(
             theta=theta,
             best_controls=state.family.mean(theta),

@@ -6,6 +6,9 @@ set C (eq. weight_sample): a sample is infeasible if it leaves a control bound (
 ``controls = "reject"``), a state bound at any step 1..T, produces a non-finite state, or
 penetrates an obstacle (or, with the Warp backend, overflowed Warp's contact or constraint
 buffers: ``mjx_mppi.backend``). Why a sample is infeasible is kept as a bit mask for diagnostics.
+With ``Task.control_period`` p > 1 each control is held for p simulation steps: the state
+bounds, finiteness and obstacles are checked at every simulation state, the cost sees the states
+at the control steps.
 """
 
 from __future__ import annotations
@@ -81,6 +84,15 @@ def mjx_step(task: Task, model, data, controls):
     return mjx.step(model, data.replace(ctrl=task.full_controls(applied))), applied
 
 
+def mjx_control_step(task: Task, model, data, controls):
+    """One control step of an MJX plant: ``mjx_step`` ``Task.control_period`` times under the
+    held decision controls (nu,); ``(next data, applied controls)``."""
+    data, applied = mjx_step(task, model, data, controls)
+    if task.control_period > 1:
+        data = jax.lax.fori_loop(1, task.control_period, lambda _, d: mjx_step(task, model, d, controls)[0], data)
+    return data, applied
+
+
 def make_geometry(task: Task):
     """``geometry(data) -> (body position (3,), obstacle distance ())`` for the kinematics in
     ``data`` (distance inf without obstacles)."""
@@ -128,6 +140,37 @@ def _violation(task: Task, qpos, qvel, controls, cost, obstacle_distance, overfl
     return violation, finite
 
 
+def _held(substep, period: int, first: bool):
+    """One control step from ``substep`` ((data, u) -> (data, (qpos, qvel, applied, pos, dist,
+    obs))): ``substep`` itself for period 1, else ``period`` substeps under the same u giving
+    every substep's qpos, qvel and dist and the kinematics (pos, obs) of the first substep
+    (``first``: they describe the pre-step state, the control step's own) or the last."""
+    if period == 1:
+        return substep
+
+    def step(data, u):
+        data, (qpos, qvel, applied, pos, dist, obs) = jax.lax.scan(lambda d, _: substep(d, u), data, None, length=period)
+        at = 0 if first else -1
+        return data, (qpos, qvel, applied[0], pos[at], dist, jax.tree.map(lambda x: x[at], obs))
+
+    return step
+
+
+def _states(start, period: int, qpos, qvel, dist):
+    """The scanned states with the ``start`` data's first: (qpos (T+1, nq), qvel (T+1, nv) at
+    the control steps, the same at every simulation state (T p + 1, ...), and dist (T p,) per
+    simulation state). Constraints hold at every simulation state; the cost reads the states at
+    the control steps."""
+    if period == 1:
+        sim_qpos, sim_qvel = qpos, qvel
+    else:
+        sim_qpos, sim_qvel = (x.reshape(-1, x.shape[-1]) for x in (qpos, qvel))
+        qpos, qvel, dist = qpos[:, -1], qvel[:, -1], dist.reshape(-1)
+    states = [jnp.concatenate([x0[None], x]) for x0, x in ((start.qpos, qpos), (start.qvel, qvel),
+                                                            (start.qpos, sim_qpos), (start.qvel, sim_qvel))]
+    return (*states, dist)
+
+
 def make_single_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = None, worlds: int = 1):
     """Roll out one control sequence: ``(T, nu) controls, qpos0 (nq,), qvel0 (nv,), params ->
     Rollout`` (``params``: the task's run-time parameters, ``Task.params``). Fields of the
@@ -152,27 +195,27 @@ def make_single_rollout(task: Task, backend: str = "jax", *, graph_mode: str | N
         pos, distance = geometry(data)
         return pos, distance, terms.observe(task.mj_model, task.trace, data)
 
-    def step(data, u):
+    def substep(data, u):
         data, applied = mjx_step(task, model, data, u)
         return data, (data.qpos, data.qvel, applied, *(seen(data) if pre_step_valid else seen(refresh(model, data))))
 
     def rollout(controls, qpos0, qvel0, params):
         data = with_params(task, template.replace(qpos=qpos0.astype(dtype), qvel=qvel0.astype(dtype)), params)
+        step = _held(substep, task.control_period, pre_step_valid)  # one control step
         final, (qpos, qvel, applied, pos, dist, obs) = jax.lax.scan(step, data, controls)
-        # pos[t], dist[t], obs[t] describe state t (t = 0..T-1) with Euler, state t+1 with RK4;
-        # the missing end (the last state, or the start) gets its own pass.
+        qpos, qvel, sim_qpos, sim_qvel, dist = _states(data, task.control_period, qpos, qvel, dist)
+        # pos[t], obs[t] describe state t (t = 0..T-1) with Euler, state t+1 with RK4 (dist[j]:
+        # simulation state j); the missing end (the last state, or the start) gets its own pass.
         end = seen(refresh(model, final if pre_step_valid else data))
         join = (lambda seq, x: jnp.concatenate([seq, x[None]])) if pre_step_valid else \
             (lambda seq, x: jnp.concatenate([x[None], seq]))
         pos = join(pos, end[0])
         obs = jax.tree.map(join, obs, end[2])
         dist = jnp.concatenate([dist[1:], end[1][None]]) if pre_step_valid else dist
-        qpos = jnp.concatenate([data.qpos[None], qpos])
-        qvel = jnp.concatenate([data.qvel[None], qvel])
-        # dist covers states 1..T: the start state is not a decision.
+        # dist covers simulation states 1..T period: the start state is not a decision.
         obstacle_distance = jnp.min(dist) if task.obstacles is not None else jnp.asarray(jnp.inf, dtype)
         cost = task.cost(Trajectory(qpos, qvel, applied, pos, **obs), params)
-        violation, finite = _violation(task, qpos, qvel, controls, cost, obstacle_distance,
+        violation, finite = _violation(task, sim_qpos, sim_qvel, controls, cost, obstacle_distance,
                                        backends.capacity_overflow(final))
         return Rollout(
             qpos=qpos,

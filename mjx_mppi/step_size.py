@@ -12,6 +12,11 @@ policies of ``PlannerConfig.step_size`` are computed here once per planner, on t
 - ``diameter``: eta = 1 / max(1, D^2/4 - 1), Theorem 2's bound with D the Sigma^-1 diameter of
   the control box (which contains C).
 
+With spline knots (``mjx_mppi.controls``, u = B k) both are measured on the knots, the decision
+variable: ``Q_k = B~^T Q B~`` (``B~ = B kron I_nu``, exact for a quadratic cost, since
+``f0(B k)`` is quadratic in k with that Hessian) and D the diameter of the knot box that
+contains ``C_k = {k : B k in C}`` (the control box at every knot).
+
 ``adaptive`` (beyond the paper) is per iteration inside the update: eta = 1 / L_hat with
 ``L_hat = curvature_estimate(...)`` from the weighted samples, clipped to
 ``[adaptive_min_step, adaptive_max_step]``.
@@ -25,6 +30,7 @@ import numpy as np
 from mjx_mppi import free_energy as fe
 from mjx_mppi import terms
 from mjx_mppi.config import PlannerConfig
+from mjx_mppi.controls import ControlMap, make_control_map
 from mjx_mppi.errors import HyperparameterError
 from mjx_mppi.task import Task
 
@@ -95,18 +101,22 @@ def check_policy(config: PlannerConfig, task: Task) -> None:
             )
 
 
-def constant_step_size(config: PlannerConfig, task: Task, sigma_sq, rollout, mean=None) -> tuple[float, float | None]:
+def constant_step_size(config: PlannerConfig, task: Task, sigma_sq, rollout, control_map: ControlMap | None = None,
+                       mean=None) -> tuple[float, float | None]:
     """``(eta, L_Sigma or None)`` for the constant policies (``mppi``, ``fixed``, ``lipschitz``,
     ``diameter``; ``adaptive`` gets 1 here, its step is per iteration).
 
-    sigma_sq (T, nu): the diagonal of the family's own sampling covariance, the metric of
-    L_Sigma (not ``config.sigma``, which a custom family need not use).
+    sigma_sq (K, nu): the diagonal of the family's own sampling covariance on the decision steps
+    (K knots of ``control_map``, default per-step K = T), the metric of L_Sigma (not
+    ``config.sigma``, which a custom family need not use). ``mean`` (T, nu): the controls at
+    which the Hessian is taken (default zeros).
     """
+    control_map = control_map or make_control_map("zero", None, task.horizon)
     sigma_sq = np.asarray(sigma_sq, np.float64).reshape(-1)
     if config.step_size == "fixed":
         return float(config.eta), None
     if config.step_size == "lipschitz":
-        hessian = cost_hessian(task, rollout, mean)
+        hessian = control_map.knot_hessian(cost_hessian(task, rollout, mean), task.nu)  # Q_k = B~^T Q B~
         if not np.isfinite(hessian).all() or np.linalg.eigvalsh(hessian)[-1] <= 0:
             raise HyperparameterError(
                 "step_size='lipschitz' needs a cost with finite, positive curvature in u at the initial "
@@ -115,8 +125,6 @@ def constant_step_size(config: PlannerConfig, task: Task, sigma_sq, rollout, mea
         lipschitz = float(lipschitz_constant(hessian, sigma_sq, config.temperature))
         return 1.0 / lipschitz, lipschitz
     if config.step_size == "diameter":
-        lower = np.tile(task.ctrl_lower, task.horizon)
-        upper = np.tile(task.ctrl_upper, task.horizon)
-        lipschitz = diameter_lipschitz_bound(lower, upper, sigma_sq)
+        lipschitz = diameter_lipschitz_bound(*control_map.knot_box(task.ctrl_lower, task.ctrl_upper), sigma_sq)
         return 1.0 / lipschitz, lipschitz
     return 1.0, None

@@ -84,9 +84,12 @@ def device_fields(planner) -> dict:
 
 def setting_fields(planner, initial_mean) -> dict:
     """The task and planner settings a run used that the command line can change: horizon,
-    control mode, sampling family and the first mean (T, nu)."""
-    return {"horizon": planner.task.horizon, "control_bounds": planner.task.control_bounds,
-            "family": planner.config.family, "initial_mean": np.asarray(initial_mean).tolist()}
+    control period, control mode, sampling family, knots (None: one per control step) and
+    spline, and the first mean (T, nu)."""
+    return {"horizon": planner.task.horizon, "control_period": planner.task.control_period,
+            "control_bounds": planner.task.control_bounds, "family": planner.config.family,
+            "knots": planner.config.knots, "spline": planner.config.spline,
+            "initial_mean": np.asarray(initial_mean).tolist()}
 
 
 # Below this mean acceptance the command line says, in one line, why the samples are infeasible.

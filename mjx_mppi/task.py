@@ -46,7 +46,8 @@ class Trajectory(NamedTuple):
 
     Shapes (T = horizon, nu = decision actuators): ``qpos (T+1, nq)``, ``qvel (T+1, nv)``,
     ``controls (T, nu)`` (as applied, i.e. after clipping under ``controls = "clip"``),
-    ``body_pos (T+1, 3)`` world position of the task's body. Index 0 is the start state.
+    ``body_pos (T+1, 3)`` world position of the task's body. Index 0 is the start state;
+    state t is the one after t control steps (t * ``Task.control_period`` simulation steps).
     The traced objects (``Task.trace``: the sites, bodies and sensors the cost names), keyed
     by name as in ``mjx.Data``: ``site_xpos[name] (T+1, 3)``, ``site_xmat[name] (T+1, 3, 3)``,
     ``xpos[name] (T+1, 3)``, ``xquat[name] (T+1, 4)``, ``sensordata[name] (T+1, dim)``.
@@ -75,7 +76,9 @@ class Task:
     ``decision_actuators`` are the actuators the planner controls (nu of them); all others
     are held at ``ctrl_fixed``. ``ctrl_lower``/``ctrl_upper`` (nu,) are the decision
     actuators' ctrlrange (+-inf where unlimited). ``ctrl0`` (T, nu) is the nominal control
-    sequence, the planner's first mean.
+    sequence, the planner's first mean. ``horizon`` counts control steps, each held for
+    ``control_period`` MJCF timesteps: the rollouts look ``horizon * control_period`` simulation
+    steps ahead, and their states (and so the cost) are those at the control steps.
     """
 
     name: str
@@ -109,6 +112,7 @@ class Task:
     planner_defaults: Mapping[str, Any]
     mpc_defaults: Mapping[str, Any]
     source: str
+    control_period: int = 1  # simulation steps each control is held for (rollouts and plants)
 
     @property
     def nu(self) -> int:
@@ -238,14 +242,12 @@ def _obstacles(mj_model, body, geoms, prefixes, margin, where: str):
 
 
 
-def _check_arguments(mj_model, horizon, control_bounds, cost, vectors, where: str, where_model: str) -> None:
+def _check_arguments(mj_model, control_bounds, cost, vectors, where: str, where_model: str) -> None:
     """The scalar arguments of ``make_task`` and the model's actuators."""
     unknown = sorted(set(vectors) - set(COST_VECTORS) - set(BOUND_VECTORS))
     if unknown:
         raise TaskError(f"{where}: unknown argument {unknown[0]!r}; cost and bound vectors are "
                         f"{list(COST_VECTORS + BOUND_VECTORS)}")
-    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
-        raise TaskError(f"{where}: horizon must be a positive integer number of steps, got {horizon!r}")
     if control_bounds not in CONTROL_BOUND_MODES:
         raise TaskError(
             f"{where}: bounds.controls must be one of {list(CONTROL_BOUND_MODES)}, got {control_bounds!r}"
@@ -268,7 +270,8 @@ def _cost_terms(mj_model, costs, sites, bodies, joints, params, where: str):
 
 
 def make_task(
-    model: str | Path | mujoco.MjModel, *, horizon: int, body: str | None = None,
+    model: str | Path | mujoco.MjModel, *, horizon: int | None = None, horizon_seconds: float | None = None,
+    control_period: int = 1, body: str | None = None,
     fixed_controls: Mapping[str, float] | None = None, qpos0: Sequence[float] | None = None,
     qvel0: Sequence[float] | None = None, ctrl0: Sequence[float] | None = None, control_bounds: str = "reject",
     obstacle_geoms: Sequence[str] | None = None, obstacle_prefixes: Sequence[str] | None = None,
@@ -293,11 +296,14 @@ def make_task(
     the whole cost with a JAX function ``cost(traj)`` or ``cost(traj, params)`` of a
     ``Trajectory`` returning a scalar; ``trace`` (``{"sites": [...], "bodies": [...],
     "sensors": [...]}``) names what else it reads, ``params`` its own run-time arrays.
+    ``horizon`` is T in control steps, or ``horizon_seconds`` a whole number of control periods;
+    ``control_period`` (>= 1) the simulation steps each control is held for.
     Raises ``TaskError`` naming the field.
     """
     mj_model, where_model = model_check.load_model(model, source)
     where = source
-    _check_arguments(mj_model, horizon, control_bounds, cost, vectors, where, where_model)
+    _check_arguments(mj_model, control_bounds, cost, vectors, where, where_model)
+    horizon = checks.horizon(mj_model, horizon, horizon_seconds, control_period, where)
     controls = checks.controls(mj_model, fixed_controls, where)
     nq, nv, nu = mj_model.nq, mj_model.nv, controls["decision_actuators"].size
     start_qpos = mj_model.qpos0.copy() if qpos0 is None else checks.vector(qpos0, nq, "qpos0", where, default=None)
@@ -310,8 +316,8 @@ def make_task(
     mj_model = model_check.check_mjx_support(mj_model, where_model)
     return Task(
         name=name or (Path(where_model).stem if isinstance(model, (str, Path)) else "task"), mj_model=mj_model,
-        horizon=int(horizon), qpos0=start_qpos, qvel0=start_qvel, control_bounds=control_bounds,
-        ctrl0=validate.control_sequence(f"{where}: start.ctrl", ctrl0, int(horizon), controls["ctrl_lower"],
+        horizon=horizon, control_period=int(control_period), qpos0=start_qpos, qvel0=start_qvel, control_bounds=control_bounds,
+        ctrl0=validate.control_sequence(f"{where}: start.ctrl", ctrl0, horizon, controls["ctrl_lower"],
                                         controls["ctrl_upper"], reject=control_bounds == "reject", error=TaskError),
         **controls, **costs, **bounds, body_id=body_id, obstacles=obstacles, custom_cost=cost, terms=terms,
         trace=cost_terms.make_trace(mj_model, terms, trace, where), params=task_params,

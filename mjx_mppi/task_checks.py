@@ -149,3 +149,25 @@ def body_id(mj_model: mujoco.MjModel, body: str | None, where: str) -> int:
         return int(body_id)
     moving = np.flatnonzero(mj_model.body_jntnum > 0)
     return int(moving[0]) if moving.size else 0
+
+
+def horizon(mj_model: mujoco.MjModel, steps: Any, seconds: Any, period: Any, where: str) -> int:
+    """T, the control steps of the horizon, from ``horizon`` (steps) or ``horizon_seconds``
+    (a whole number of control periods of ``period`` x the MJCF timestep), exactly one given;
+    ``period`` (``controls.period``) checked an integer >= 1."""
+    if isinstance(period, bool) or not isinstance(period, (int, np.integer)) or period < 1:
+        raise TaskError(f"{where}: controls.period must be an integer >= 1 (simulation steps per control), got {period!r}")
+    if (steps is None) == (seconds is None):
+        raise TaskError(f"{where}: give the horizon once, as horizon (control steps) or controls.horizon_seconds; "
+                        f"got {'both' if steps is not None else 'neither'}")
+    if seconds is None:
+        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+            raise TaskError(f"{where}: horizon must be a positive integer number of steps, got {steps!r}")
+        return int(steps)
+    control_dt = float(mj_model.opt.timestep) * int(period)
+    count = seconds / control_dt if validate.is_number(seconds) and math.isfinite(seconds) and seconds > 0 else None
+    if count is None or round(count) < 1 or abs(count - round(count)) > 1e-6 * max(1.0, count):
+        raise TaskError(f"{where}: controls.horizon_seconds must be a positive multiple of the control period "
+                        f"{control_dt:g} s (controls.period {period} x timestep {mj_model.opt.timestep:g} s), "
+                        f"got {seconds!r}; use a multiple of it or give horizon in steps")
+    return int(round(count))

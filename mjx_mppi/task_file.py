@@ -3,7 +3,7 @@
 Schema (every key optional unless marked; unknown keys are errors)::
 
     model = "scene.xml"          # required: MJCF path, relative to the task file
-    horizon = 10                 # required: T, number of control steps
+    horizon = 10                 # required (or [controls] horizon_seconds): T, number of control steps
     body = "car"                 # body whose path is drawn and whose geoms meet obstacles
     [fixed_controls]  forward = 4.0      # actuators held at a value: not decision variables
     [start]     qpos = [...], qvel = [...]                  # default: the model's qpos0, zeros
@@ -19,6 +19,10 @@ Schema (every key optional unless marked; unknown keys are errors)::
     [bounds]    qpos_lower, qpos_upper, qvel_lower, qvel_upper  (inf allowed)
                 controls = "reject" | "clip"
     [obstacles] geoms = [names], prefixes = [name prefixes], margin = 0.0
+    [controls]  period = 1       # simulation steps (MJCF timesteps) each control is held for
+                horizon_seconds = 1.0  # instead of horizon: a whole number of control periods
+                spline = "zero" | "linear" | "cubic", knots = 8   # the planner's decision knots
+                                 # (PlannerConfig.spline / knots; knots unset: one per control step)
     [planner]   defaults for the planner (see ``mjx_mppi.config.PlannerConfig``)
     [mpc]       defaults for the receding-horizon loop (see ``mjx_mppi.config.MpcConfig``);
                 goal = { site = "fingertip", tolerance = 0.02 } (or body = ..., or qpos = [indices])
@@ -33,13 +37,14 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from mjx_mppi.errors import TaskError
-from mjx_mppi.config import check_defaults
+from mjx_mppi.errors import HyperparameterError, TaskError
+from mjx_mppi.config import PlannerConfig, check_defaults
 from mjx_mppi.task import BOUND_VECTORS, COST_VECTORS, CostFn, Task, make_task
 
 SCHEMA: dict[str | None, set[str]] = {
     None: {"model", "horizon", "body", "fixed_controls", "start", "cost", "bounds", "obstacles", "planner", "mpc",
-           "trace"},
+           "trace", "controls"},
+    "controls": {"period", "horizon_seconds", "spline", "knots"},
     "start": {"qpos", "qvel", "ctrl"},
     "cost": {*COST_VECTORS, "site", "body", "joint"},
     "trace": {"sites", "bodies", "sensors"},
@@ -60,7 +65,7 @@ _ARGUMENT = {
 
 
 # make_task arguments that load_task's callers may set instead of the file.
-_OVERRIDABLE = ("horizon", "control_bounds")
+_OVERRIDABLE = ("horizon", "control_bounds", "control_period")
 
 
 def models_dir() -> Path:
@@ -102,8 +107,9 @@ def load_task(name_or_path: str | Path, *, cost: CostFn | None = None, **overrid
 
     ``cost`` optionally replaces the file's whole cost with a JAX function ``cost(traj)`` or
     ``cost(traj, params)`` of a ``Trajectory`` returning a scalar. ``overrides`` replace the
-    file's values of these ``make_task`` arguments: ``horizon`` and ``control_bounds`` (the
-    CLI's ``--horizon`` and ``--controls``); None keeps the file's.
+    file's values of these ``make_task`` arguments: ``horizon``, ``control_bounds`` and
+    ``control_period`` (the CLI's ``--horizon``, ``--controls`` and ``--control-period``; a
+    horizon in steps replaces the file's ``horizon_seconds``); None keeps the file's.
     """
     unknown = sorted(set(overrides) - set(_OVERRIDABLE))
     if unknown:
@@ -120,9 +126,11 @@ def load_task(name_or_path: str | Path, *, cost: CostFn | None = None, **overrid
         raise TaskError(f"{where}: missing required key 'model' (the MJCF file, relative to the task file)")
     if not isinstance(raw["model"], str):
         raise TaskError(f"{where}: 'model' must be a string path to an MJCF file, got {raw['model']!r}")
-    if "horizon" not in raw:
-        raise TaskError(f"{where}: missing required key 'horizon' (number of control steps T)")
-    planner = check_defaults(raw.get("planner", {}), "planner", where)
+    controls = raw.get("controls", {})
+    if "horizon" not in raw and "horizon_seconds" not in controls:
+        raise TaskError(f"{where}: missing required key 'horizon' (number of control steps T; or [controls] "
+                        "horizon_seconds)")
+    planner = check_defaults({**raw.get("planner", {}), **_spline_defaults(raw, where)}, "planner", where)
     mpc = check_defaults(raw.get("mpc", {}), "mpc", where)
     arguments: dict[str, Any] = {}
     for section in ("start", "cost", "bounds", "obstacles"):
@@ -132,9 +140,12 @@ def load_task(name_or_path: str | Path, *, cost: CostFn | None = None, **overrid
         if key in arguments:
             arguments[argument] = arguments.pop(key)
     arguments.update({k: v for k, v in overrides.items() if v is not None})
+    horizon = arguments.pop("horizon", raw.get("horizon"))
     return make_task(
         path.parent / raw["model"],
-        horizon=arguments.pop("horizon", raw["horizon"]),
+        horizon=horizon,
+        horizon_seconds=None if overrides.get("horizon") is not None else controls.get("horizon_seconds"),
+        control_period=arguments.pop("control_period", controls.get("period", 1)),
         body=raw.get("body"),
         fixed_controls=raw.get("fixed_controls"),
         cost=cost,
@@ -147,12 +158,25 @@ def load_task(name_or_path: str | Path, *, cost: CostFn | None = None, **overrid
     )
 
 
+def _spline_defaults(raw: Mapping[str, Any], where: str) -> dict[str, Any]:
+    """``[controls] spline`` and ``knots``: planner defaults (``PlannerConfig``), checked here."""
+    given = {k: v for k, v in raw.get("controls", {}).items() if k in ("spline", "knots")}
+    twice = sorted(set(given) & set(raw.get("planner", {})))
+    if twice:
+        raise TaskError(f"{where}: {twice[0]} is given in [controls] and in [planner]; keep it in [controls] only")
+    try:
+        PlannerConfig(**given)
+    except HyperparameterError as exc:
+        raise TaskError(f"{where}: [controls] {exc}") from None
+    return given
+
+
 def _check_keys(raw: Mapping[str, Any], where: str) -> None:
     """Unknown keys and non-table sections, named with the allowed keys."""
     for key in raw:
         if key not in SCHEMA[None]:
             raise TaskError(f"{where}: unknown key {key!r}; allowed top-level keys are {sorted(SCHEMA[None])}")
-    for section in ("start", "cost", "bounds", "obstacles", "planner", "mpc", "fixed_controls", "trace"):
+    for section in ("start", "cost", "bounds", "obstacles", "planner", "mpc", "fixed_controls", "trace", "controls"):
         if section in raw and not isinstance(raw[section], dict):
             raise TaskError(f"{where}: [{section}] must be a table, got {raw[section]!r}")
     for section, allowed in SCHEMA.items():

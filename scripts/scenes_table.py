@@ -82,10 +82,10 @@ def main():
     parser.add_argument("--plant", default="mujoco", choices=["mujoco", "mjx"])
     parser.add_argument("--out", default=str(ROOT / "docs" / "scenes.json"))
     args = parser.parse_args()
-    from benchmarks.machine import machine_info
+    from benchmarks.machine import device_label, machine_info
 
     machine = machine_info()
-    device = machine["device"] if machine["backend"] != "cpu" else f"CPU {machine['cpu']} ({machine['cpu_cores']} cores)"
+    device = device_label(machine)
     rows = [run_scene(name, args.seeds, args.plant) for name in args.scenes]
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps({"machine": machine, "rows": rows}, indent=2) + "\n")

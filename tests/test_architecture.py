@@ -18,7 +18,7 @@ LAYERS = {
     "validate": 1, "datatypes": 1, "free_energy": 1, "devices": 1,
     "config": 2, "families": 2,
     "distance_box": 2,
-    "distance": 3, "terms": 3, "task_checks": 3, "model_check": 3,
+    "distance": 3, "terms": 3, "task_checks": 3, "model_check": 3, "controls": 3,
     "collision": 4, "backend": 4,
     "task": 5,
     "task_file": 6, "rollout": 6,

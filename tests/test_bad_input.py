@@ -86,6 +86,13 @@ TASK_CASES = [
     ("seed negative", DI, lambda s: sub(s, "seed = 0", "seed = -4"), "seed must be an integer >= 0"),
     ("antithetic string", DI, lambda s: sub(s, "antithetic = true", 'antithetic = "yes"'), "antithetic must be true or false"),
     ("backend unknown", DI, lambda s: sub(s, "[planner]", '[planner]\nbackend = "cuda"'), "backend must be one of"),
+    ("control period zero", DI, lambda s: s + "\n[controls]\nperiod = 0\n", "controls.period must be an integer >= 1"),
+    ("unknown key in controls", DI, lambda s: s + "\n[controls]\nrate = 2\n", "unknown key 'rate' in [controls]"),
+    ("spline unknown", DI, lambda s: s + '\n[controls]\nspline = "quintic"\nknots = 4\n', "spline must be one of"),
+    ("linear spline one knot", DI, lambda s: s + '\n[controls]\nspline = "linear"\nknots = 1\n', "knots (spline='linear') must be an integer >= 2"),
+    ("knots twice", DI, lambda s: sub(s, "[planner]", "[planner]\nknots = 4") + "\n[controls]\nknots = 4\n", "knots is given in [controls] and in [planner]"),
+    ("horizon seconds not a multiple", DI, lambda s: sub(s, "horizon = 10\n", "") + "\n[controls]\nperiod = 2\nhorizon_seconds = 5.0\n", "controls.horizon_seconds must be a positive multiple of the control period 2 s"),
+    ("horizon twice", DI, lambda s: s + "\n[controls]\nhorizon_seconds = 10.0\n", "give the horizon once"),
     ("mpc max_steps zero", DUBINS, lambda s: sub(s, "max_steps = 50", "max_steps = 0"), "max_steps must be an integer >= 1"),
     ("mpc tolerance negative", DUBINS, lambda s: sub(s, "goal_tolerance = 2.0", "goal_tolerance = -2.0"), "goal_tolerance must be"),
 ]
@@ -117,9 +124,9 @@ def check_cli(argv, expected, capsys, output: Path):
 
 
 def test_corpus_has_the_listed_cases_each_distinct_and_each_malformed():
-    # 62 task-file edits, 5 MJCF files, 16 command lines, as listed above: a case lost (a
+    # 69 task-file edits, 5 MJCF files, 20 command lines, as listed above: a case lost (a
     # duplicated id, an edit list cut short) changes these counts.
-    assert (len(TASK_CASES), len(MJCF_CASES), len(CLI_CASES)) == (62, 5, 16)
+    assert (len(TASK_CASES), len(MJCF_CASES), len(CLI_CASES)) == (69, 5, 20)
     for cases in (TASK_CASES, MJCF_CASES, CLI_CASES):
         assert len({case[0] for case in cases}) == len(cases), "duplicate case names"
     # Every edit changes its base text (a no-op edit would test the valid file) and no two
@@ -172,6 +179,10 @@ CLI_CASES = [
     ("initial ctrl not numbers", ["plan", "double_integrator", "--initial-ctrl", "up"], "--initial-ctrl must be 1 comma-separated number (one per"),
     ("initial ctrl wrong count", ["mpc", "dubins_car", "--initial-ctrl", "0,0"], "--initial-ctrl must be 1 finite number (one per"),
     ("initial ctrl outside the box", ["plan", "double_integrator", "--initial-ctrl", "-2"], "use controls = \"clip\""),
+    ("knots beyond the horizon", ["plan", "double_integrator", "--knots", "11"], "knots (11) cannot exceed the horizon T = 10"),
+    ("knots zero", ["plan", "double_integrator", "--knots", "0"], "knots must be an integer >= 1"),
+    ("spline without knots", ["plan", "double_integrator", "--spline", "cubic"], "spline='cubic' needs knots"),
+    ("control period zero", ["mpc", "dubins_car", "--control-period", "0"], "--control-period must be an integer >= 1"),
     ("warp with sharding", ["plan", "dubins_car", "--backend", "warp", "--shard-samples"], "not supported with backend='warp'"),
 ]
 

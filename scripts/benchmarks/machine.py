@@ -56,3 +56,8 @@ def machine_info() -> dict:
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "versions": versions(),
     }
+
+
+def device_label(machine: dict) -> str:
+    """The device a ``machine_info()`` record ran on, in words: the GPU's kind, or the CPU's model and cores."""
+    return machine["device"] if machine["backend"] != "cpu" else f"CPU {machine['cpu']} ({machine['cpu_cores']} cores)"

@@ -1,0 +1,116 @@
+"""Per-step controls against spline knots in closed loop: success, cost, time per step, compile.
+
+Tasks: ``cartpole_swingup`` and ``dubins_car``, each with its own task file's settings (N, K,
+sigma, tau, horizon, [mpc] goal and step limit; the C MuJoCo plant; the plan applied is the
+MPPI mean). Variants, fixed before the run: per-step (one decision per control step, the
+paper's and the default) and K = 4, 8, 16 knots with one interpolant for every K (default
+``cubic``, Catmull-Rom; ``--spline``), the task's sigma used on the knots unchanged. Per task and
+variant: one planner, one episode per seed 0..S-1; success with its 95 % Wilson interval, the
+executed cost and the MPC steps of the successful episodes, the mean acceptance, ms per MPC
+step (mean over all episodes, compilation excluded) and the compile time (the first episode's:
+compilation plus one warm-up step). The JSON (``--out``) is rewritten after every variant, so an
+interrupted run keeps what finished; the markdown table goes to ``--markdown`` and stdout.
+
+    python scripts/spline_table.py [--tasks cartpole_swingup dubins_car] [--knots 4 8 16] [--seeds 10]
+    python scripts/spline_table.py --quick     # smoke test: 1 seed, 3 MPC steps, K = 4
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "scripts"))
+
+TASKS = ("cartpole_swingup", "dubins_car")
+
+
+def run_variant(name: str, knots: int | None, spline: str, seeds: int, max_steps: int | None) -> dict:
+    """Every seed's episode of one task with one parametrisation, summarised."""
+    from mjx_mppi import MpcConfig, Planner, PlannerConfig, load_task, run_mpc
+    from scenes_table import wilson
+
+    task = load_task(name)
+    config = PlannerConfig.for_task(task, knots=knots, spline=spline if knots is not None else "zero")
+    planner = Planner(task, config)
+    mpc = MpcConfig.for_task(task, max_steps=max_steps)
+    load_before, episodes = os.getloadavg()[0], []
+    for seed in range(seeds):
+        result = run_mpc(planner, mpc, seed=seed)
+        episodes.append({"seed": seed, **result.metrics()})
+        print(f"  {name} knots={knots} seed {seed}: success={result.success} steps={result.steps} "
+              f"cost={result.executed_cost:.1f} {1e3 * result.wall_time / max(result.steps, 1):.1f} ms/step", flush=True)
+    wins = [e for e in episodes if e["success"]]
+    low, high = wilson(len(wins), seeds)
+
+    def mean(values):
+        return float(np.mean(values)) if len(values) else math.nan
+
+    return {
+        "task": name, "knots": knots, "spline": config.spline if knots is not None else "per-step",
+        "decisions": planner.control_map.num_knots * task.nu, "horizon": task.horizon,
+        "overshoot": planner.control_map.overshoot, "num_samples": config.num_samples, "iterations": config.iterations,
+        "sigma": config.sigma, "seeds": seeds, "successes": len(wins), "success_ci95": [low, high],
+        "executed_cost_successful": mean([e["executed_cost"] for e in wins]),
+        "steps_successful": mean([e["steps"] for e in wins]),
+        "acceptance": mean([e["mean_acceptance"] for e in episodes]),
+        "ms_per_step": 1e3 * mean([e["time_per_step_s"] for e in episodes]),
+        "compile_s": float(episodes[0]["compile_time_s"]),
+        "load_average": [load_before, os.getloadavg()[0]], "episodes": episodes,
+    }
+
+
+def table(rows: list[dict], device: str) -> str:
+    """The markdown table of ``rows``."""
+    lines = [f"Device: {device}. C MuJoCo plant, the MPPI mean applied, each task file's N, K and sigma. Success: "
+             "goal reached, 95 % Wilson interval; cost and steps over the successful episodes.", "",
+             "| task | controls | decisions | success | 95 % CI | executed cost | MPC steps | acceptance | ms / MPC step | "
+             "compile s | load avg |",
+             "| --- | --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for r in rows:
+        low, high = r["success_ci95"]
+        controls = "per-step" if r["knots"] is None else f"{r['knots']} knots, {r['spline']}"
+        lines.append(f"| {r['task']} | {controls} | {r['decisions']} | {r['successes']}/{r['seeds']} | "
+                     f"[{low:.2f}, {high:.2f}] | {r['executed_cost_successful']:.1f} | {r['steps_successful']:.1f} | "
+                     f"{100 * r['acceptance']:.1f}% | {r['ms_per_step']:.1f} | {r['compile_s']:.1f} | "
+                     f"{r['load_average'][0]:.1f}-{r['load_average'][1]:.1f} |")
+    return "\n".join(lines)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", nargs="+", default=list(TASKS))
+    parser.add_argument("--knots", nargs="+", type=int, default=[4, 8, 16], help="knot counts beside per-step")
+    parser.add_argument("--spline", default="cubic", choices=["zero", "linear", "cubic"])
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--quick", action="store_true", help="smoke test: 1 seed, 3 MPC steps, 4 knots")
+    parser.add_argument("--out", default=str(ROOT / "docs" / "spline_table.json"))
+    parser.add_argument("--markdown", default=str(ROOT / "docs" / "spline_table.md"))
+    args = parser.parse_args()
+    from benchmarks.machine import device_label, machine_info
+
+    seeds, max_steps, knot_counts = (1, 3, [4]) if args.quick else (args.seeds, None, args.knots)
+    machine = machine_info()
+    device = device_label(machine)
+    rows, start = [], time.perf_counter()
+    for name in args.tasks:
+        for knots in [None, *knot_counts]:
+            rows.append(run_variant(name, knots, args.spline, seeds, max_steps))
+            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.out).write_text(json.dumps({"machine": machine, "spline_rule": args.spline, "rows": rows,
+                                                  "wall_s": time.perf_counter() - start}, indent=2) + "\n")
+    text = table(rows, device)
+    Path(args.markdown).write_text(text + "\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
