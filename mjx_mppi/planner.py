@@ -51,7 +51,8 @@ class Planner:
     functions ``update``, ``optimize``, ``choose``, ``warm_start`` and ``step`` are jitted
     once per planner and own their compiled programs.
 
-    ``family`` replaces the family ``config.family`` names (see ``mjx_mppi.families``); it is
+    ``family`` replaces the family ``config.family`` names (see ``mjx_mppi.families``; over
+    ``config.knots`` decision steps when set, else T); it is
     the family ``init`` puts into a new state, after which the state's family is the one used.
     ``rollout`` replaces the MJX rollout with another batched, unjitted function
     ``(controls (N, T, nu), qpos0, qvel0, params) -> Rollout`` (``params`` may be left out) of the same dynamics (for example a
@@ -164,7 +165,8 @@ class Planner:
         horizon; default the task's nominal ``ctrl0``, zeros unless its file's ``[start] ctrl``
         says otherwise), its rollouts starting at ``qpos0`` (nq,) / ``qvel0`` (nv,) (default the
         task's start), the PRNG seeded with ``seed`` (default the config's), the task's
-        parameters with ``params`` (name -> array) replacing some. Validated on the host; a
+        parameters with ``params`` (name -> array) replacing some. With knots, theta starts at
+        the mean's values at the knot times. Validated on the host; a
         mean outside the control box is allowed here (experiments start outside C)."""
         task = self.task
         mean = task.ctrl0 if mean is None else validate.control_sequence(

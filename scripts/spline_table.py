@@ -7,8 +7,9 @@ paper's and the default) and K = 4, 8, 16 knots with one interpolant for every K
 ``cubic``, Catmull-Rom; ``--spline``), the task's sigma used on the knots unchanged. Per task and
 variant: one planner, one episode per seed 0..S-1; success with its 95 % Wilson interval, the
 executed cost and the MPC steps of the successful episodes, the mean acceptance, ms per MPC
-step (mean over all episodes, compilation excluded) and the compile time (the first episode's:
-compilation plus one warm-up step). The JSON (``--out``) is rewritten after every variant, so an
+step (mean over all episodes, compilation excluded), the median ms of one ``Planner.step``
+with the task's variants called in turn (``--rounds``; on a shared machine the paired number
+to compare) and the compile time (the first episode's: compilation plus one warm-up step). The JSON (``--out``) is rewritten after every variant, so an
 interrupted run keeps what finished; the markdown table goes to ``--markdown`` and stdout.
 
     python scripts/spline_table.py [--tasks cartpole_swingup dubins_car] [--knots 4 8 16] [--seeds 10]
@@ -33,8 +34,8 @@ sys.path.insert(0, str(ROOT / "scripts"))
 TASKS = ("cartpole_swingup", "dubins_car")
 
 
-def run_variant(name: str, knots: int | None, spline: str, seeds: int, max_steps: int | None) -> dict:
-    """Every seed's episode of one task with one parametrisation, summarised."""
+def run_variant(name: str, knots: int | None, spline: str, seeds: int, max_steps: int | None):
+    """Every seed's episode of one task with one parametrisation, summarised; (row, planner)."""
     from mjx_mppi import MpcConfig, Planner, PlannerConfig, load_task, run_mpc
     from scenes_table import wilson
 
@@ -65,7 +66,22 @@ def run_variant(name: str, knots: int | None, spline: str, seeds: int, max_steps
         "ms_per_step": 1e3 * mean([e["time_per_step_s"] for e in episodes]),
         "compile_s": float(episodes[0]["compile_time_s"]),
         "load_average": [load_before, os.getloadavg()[0]], "episodes": episodes,
-    }
+    }, planner
+
+
+def interleaved_step_ms(planners: list, rounds: int) -> list[float]:
+    """Median ms of one compiled ``Planner.step`` from the task's start, per planner, calling the
+    planners in turn in every round, so that a load change on a shared machine hits them alike."""
+    import jax
+
+    states = [planner.init() for planner in planners]
+    times = [[] for _ in planners]
+    for _ in range(rounds):
+        for planner, state, out in zip(planners, states, times):
+            start = time.perf_counter()
+            jax.block_until_ready(planner.step(state, np.asarray(state.qpos0), np.asarray(state.qvel0)))
+            out.append(time.perf_counter() - start)
+    return [1e3 * float(np.median(t)) for t in times]
 
 
 def table(rows: list[dict], device: str) -> str:
@@ -73,16 +89,24 @@ def table(rows: list[dict], device: str) -> str:
     lines = [f"Device: {device}. C MuJoCo plant, the MPPI mean applied, each task file's N, K and sigma. Success: "
              "goal reached, 95 % Wilson interval; cost and steps over the successful episodes.", "",
              "| task | controls | decisions | success | 95 % CI | executed cost | MPC steps | acceptance | ms / MPC step | "
-             "compile s | load avg |",
-             "| --- | --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+             "ms / step, interleaved | compile s | load avg |",
+             "| --- | --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for r in rows:
         low, high = r["success_ci95"]
         controls = "per-step" if r["knots"] is None else f"{r['knots']} knots, {r['spline']}"
         lines.append(f"| {r['task']} | {controls} | {r['decisions']} | {r['successes']}/{r['seeds']} | "
                      f"[{low:.2f}, {high:.2f}] | {r['executed_cost_successful']:.1f} | {r['steps_successful']:.1f} | "
-                     f"{100 * r['acceptance']:.1f}% | {r['ms_per_step']:.1f} | {r['compile_s']:.1f} | "
+                     f"{100 * r['acceptance']:.1f}% | {r['ms_per_step']:.1f} | {r['step_ms_interleaved']:.1f} | "
+                     f"{r['compile_s']:.1f} | "
                      f"{r['load_average'][0]:.1f}-{r['load_average'][1]:.1f} |")
     return "\n".join(lines)
+
+
+def write(path: str, machine: dict, spline: str, rows: list[dict], wall_s: float) -> None:
+    """The JSON record so far (rewritten after every variant: an interrupted run keeps what finished)."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps({"machine": machine, "spline_rule": spline, "rows": rows, "wall_s": wall_s},
+                                     indent=2) + "\n")
 
 
 def main():
@@ -91,22 +115,27 @@ def main():
     parser.add_argument("--knots", nargs="+", type=int, default=[4, 8, 16], help="knot counts beside per-step")
     parser.add_argument("--spline", default="cubic", choices=["zero", "linear", "cubic"])
     parser.add_argument("--seeds", type=int, default=10)
-    parser.add_argument("--quick", action="store_true", help="smoke test: 1 seed, 3 MPC steps, 4 knots")
+    parser.add_argument("--rounds", type=int, default=30, help="rounds of the interleaved planner-step timing")
+    parser.add_argument("--quick", action="store_true", help="smoke test: 1 seed, 3 MPC steps, 4 knots, 2 rounds")
     parser.add_argument("--out", default=str(ROOT / "docs" / "spline_table.json"))
     parser.add_argument("--markdown", default=str(ROOT / "docs" / "spline_table.md"))
     args = parser.parse_args()
     from benchmarks.machine import device_label, machine_info
 
-    seeds, max_steps, knot_counts = (1, 3, [4]) if args.quick else (args.seeds, None, args.knots)
+    seeds, max_steps, knot_counts, rounds = (1, 3, [4], 2) if args.quick else (args.seeds, None, args.knots, args.rounds)
     machine = machine_info()
     device = device_label(machine)
     rows, start = [], time.perf_counter()
     for name in args.tasks:
+        planners = []
         for knots in [None, *knot_counts]:
-            rows.append(run_variant(name, knots, args.spline, seeds, max_steps))
-            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.out).write_text(json.dumps({"machine": machine, "spline_rule": args.spline, "rows": rows,
-                                                  "wall_s": time.perf_counter() - start}, indent=2) + "\n")
+            row, planner = run_variant(name, knots, args.spline, seeds, max_steps)
+            rows.append({**row, "step_ms_interleaved": math.nan})
+            planners.append(planner)
+            write(args.out, machine, args.spline, rows, time.perf_counter() - start)
+        for row, ms in zip(rows[-len(planners):], interleaved_step_ms(planners, rounds)):
+            row["step_ms_interleaved"] = ms
+        write(args.out, machine, args.spline, rows, time.perf_counter() - start)
     text = table(rows, device)
     Path(args.markdown).write_text(text + "\n")
     print(text)
