@@ -12,8 +12,9 @@ with the task's variants called in turn (``--rounds``; on a shared machine the p
 to compare) and the compile time (the first episode's: compilation plus one warm-up step). The JSON (``--out``) is rewritten after every variant, so an
 interrupted run keeps what finished; the markdown table goes to ``--markdown`` and stdout.
 
-    python scripts/spline_table.py [--tasks cartpole_swingup dubins_car] [--knots 4 8 16] [--seeds 10]
+    python scripts/spline_table.py [--tasks cartpole_swingup dubins_car] [--knots 4 8 16] [--seeds 20]
     python scripts/spline_table.py --quick     # smoke test: 1 seed, 3 MPC steps, K = 4
+    python scripts/spline_table.py --render docs/spline_table.json   # the markdown of a finished run
 """
 
 from __future__ import annotations
@@ -102,6 +103,37 @@ def table(rows: list[dict], device: str) -> str:
     return "\n".join(lines)
 
 
+def paired(rows: list[dict]) -> list[dict]:
+    """Each knot row against its task's per-step row, seed by seed over the seeds where both
+    reached the goal: the mean difference (knots - per-step) of the executed cost and of the
+    MPC steps, with 95 % t-intervals."""
+    from reproduce_dubins import t_interval
+
+    base = {r["task"]: r for r in rows if r["knots"] is None}
+    out = []
+    for r in rows:
+        if r["knots"] is None or r["task"] not in base:
+            continue
+        pairs = [(e, b) for e, b in zip(r["episodes"], base[r["task"]]["episodes"]) if e["success"] and b["success"]]
+        out.append({"task": r["task"], "knots": r["knots"], "spline": r["spline"], "seeds": len(pairs),
+                    "cost": t_interval([e["executed_cost"] - b["executed_cost"] for e, b in pairs]),
+                    "steps": t_interval([e["steps"] - b["steps"] for e, b in pairs])})
+    return out
+
+
+def paired_table(pairs: list[dict]) -> str:
+    """The markdown table of ``paired``."""
+    def cell(t):
+        return f"{t['mean']:+.1f} [{t['lo']:+.1f}, {t['hi']:+.1f}]" if t["lo"] is not None else f"{t['mean']:+.1f}"
+
+    lines = ["Paired by seed against per-step, over the seeds where both reached the goal (knots - per-step, "
+             "mean [95 % t-interval]):", "",
+             "| task | controls | seeds | executed cost | MPC steps |", "| --- | --- | ---: | ---: | ---: |"]
+    lines += [f"| {p['task']} | {p['knots']} knots, {p['spline']} | {p['seeds']} | {cell(p['cost'])} | {cell(p['steps'])} |"
+              for p in pairs]
+    return "\n".join(lines)
+
+
 def write(path: str, machine: dict, spline: str, rows: list[dict], wall_s: float) -> None:
     """The JSON record so far (rewritten after every variant: an interrupted run keeps what finished)."""
     Path(path).parent.mkdir(parents=True, exist_ok=True)
@@ -113,18 +145,21 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
     parser.add_argument("--knots", nargs="+", type=int, default=[4, 8, 16], help="knot counts beside per-step")
-    parser.add_argument("--spline", default="cubic", choices=["zero", "linear", "cubic"])
-    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--spline", default="cubic", choices=["zero", "linear", "cubic"], help="the one interpolant")
+    parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--rounds", type=int, default=30, help="rounds of the interleaved planner-step timing")
     parser.add_argument("--quick", action="store_true", help="smoke test: 1 seed, 3 MPC steps, 4 knots, 2 rounds")
     parser.add_argument("--out", default=str(ROOT / "docs" / "spline_table.json"))
     parser.add_argument("--markdown", default=str(ROOT / "docs" / "spline_table.md"))
+    parser.add_argument("--render", metavar="JSON", help="write the markdown of an earlier run's JSON; run nothing")
     args = parser.parse_args()
-    from benchmarks.machine import device_label, machine_info
+    if args.render:
+        record = json.loads(Path(args.render).read_text())
+        return publish(record["rows"], record["machine"], args.markdown)
+    from benchmarks.machine import machine_info
 
     seeds, max_steps, knot_counts, rounds = (1, 3, [4], 2) if args.quick else (args.seeds, None, args.knots, args.rounds)
     machine = machine_info()
-    device = device_label(machine)
     rows, start = [], time.perf_counter()
     for name in args.tasks:
         planners = []
@@ -136,8 +171,15 @@ def main():
         for row, ms in zip(rows[-len(planners):], interleaved_step_ms(planners, rounds)):
             row["step_ms_interleaved"] = ms
         write(args.out, machine, args.spline, rows, time.perf_counter() - start)
-    text = table(rows, device)
-    Path(args.markdown).write_text(text + "\n")
+    publish(rows, machine, args.markdown)
+
+
+def publish(rows: list[dict], machine: dict, markdown: str) -> None:
+    """The markdown tables of ``rows`` to ``markdown`` and stdout."""
+    from benchmarks.machine import device_label
+
+    text = table(rows, device_label(machine)) + "\n\n" + paired_table(paired(rows))
+    Path(markdown).write_text(text + "\n")
     print(text)
 
 

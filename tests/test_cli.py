@@ -70,12 +70,14 @@ def test_help_lists_options_with_defaults(background):
     assert result.returncode == 0
     for option in ("--samples", "--iterations", "--temperature", "--sigma", "--step-size", "--tolerance", "--seed",
                    "--plan-choice", "--record", "--connect", "--record-every", "--max-logged-samples", "--quiet",
-                   "--family {gaussian,log-mppi}", "--horizon T", "--controls {reject,clip}", "--initial-ctrl U1,U2,..."):
+                   "--family {gaussian,log-mppi}", "--horizon T", "--controls {reject,clip}", "--initial-ctrl U1,U2,...",
+                   "--knots K", "--spline {zero,linear,cubic}", "--control-period P"):
         assert option in result.stdout
     assert "default: 64" in result.stdout
     # Every option but --help states its default.
-    options = [line for line in result.stdout.splitlines() if line.strip().startswith("--") and "--help" not in line]
-    assert result.stdout.count("(default:") == len(options) == 21
+    # Option lines are indented by two spaces; wrapped help text deeper (it may start with "--").
+    options = [line for line in result.stdout.splitlines() if line.startswith("  --") and "--help" not in line]
+    assert result.stdout.count("(default:") == len(options) == 25
 
 
 def _build_the_wheel(out, run):
