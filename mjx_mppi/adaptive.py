@@ -137,7 +137,8 @@ class AdaptiveGaussianFamily:
         """The diagonal of Sigma, sigma^2 (T, nu)."""
         return jnp.exp(2.0 * theta.log_sigma)
 
-    def shift(self, theta):
-        """The receding-horizon warm start of the mean and of log sigma, (T, nu) each."""
-        return GaussianParams(mean=families.shift_sequence(theta.mean),
-                              log_sigma=families.shift_sequence(theta.log_sigma))
+    def shift(self, theta, along=families.shift_sequence):
+        """The warm start of mean and log sigma, each (T, nu) -> (T, nu): ``along`` moves a
+        sequence one control step on (default: drop the first step, repeat the last; a spline's
+        knots: ``controls.ControlMap.shift``, a linear map, applied to log sigma too)."""
+        return GaussianParams(mean=along(theta.mean), log_sigma=along(theta.log_sigma))

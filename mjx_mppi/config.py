@@ -29,6 +29,7 @@ ALGORITHMS = ("mppi", "cov-adapt", "cem", "predictive")  # mjx_mppi.update_rules
 # and CEM's step is its smoothing, predictive sampling's the unit jump to the best candidate.
 ALGORITHM_STEP_SIZES = {"mppi": STEP_SIZE_POLICIES, "cov-adapt": ("mppi", "fixed", "adaptive"),
                         "cem": ("mppi",), "predictive": ("mppi",)}
+SPLINES = ("zero", "linear", "cubic")  # mjx_mppi.controls: zero-order hold, linear, Catmull-Rom
 
 
 def _merge(cls, defaults: Mapping[str, Any], overrides: Mapping[str, Any], kind: str):
@@ -86,6 +87,11 @@ class PlannerConfig:
     smoothing: CEM's ``theta <- (1 - a) theta + a refit`` (mean and variance), a in (0, 1].
     sigma_min, sigma_max: the range of the learned sigma (scalars or one per step and actuator;
     None: 0.1 and 10 times ``sigma``); ``cov-adapt`` and ``cem`` only.
+    knots: K spline knots, the decision steps (``mjx_mppi.controls``; the family lives on the
+    knots (K, nu), the rollout receives ``u = B k``); None (default): one decision per control
+    step, the paper's. At most the horizon T (checked by the planner).
+    spline: the interpolant of the knots, one of ``SPLINES``: ``"zero"`` (zero-order hold,
+    default), ``"linear"`` or ``"cubic"`` (Catmull-Rom); the last two need knots >= 2.
     """
 
     num_samples: int = 1024
@@ -111,6 +117,8 @@ class PlannerConfig:
     smoothing: float = 0.9
     sigma_min: Any = None
     sigma_max: Any = None
+    knots: int | None = None
+    spline: str = "zero"
 
     def __post_init__(self):
         """Validate every field (``HyperparameterError`` naming it)."""
@@ -142,6 +150,7 @@ class PlannerConfig:
         validate.one_of("family", self.family, FAMILIES)
         self._check_backend()
         self._check_algorithm()
+        self._check_spline()
 
     def _check_algorithm(self) -> None:
         """``algorithm`` and its own options, and the step sizes and family it takes."""
@@ -168,6 +177,17 @@ class PlannerConfig:
             if array is None or not np.isfinite(array).all() or (array <= 0).any():
                 raise HyperparameterError(f"{name} must be a finite number > 0 (or an array of them), got {value!r}")
 
+    def _check_spline(self) -> None:
+        """``spline`` and ``knots``: a name of ``SPLINES``; an integer >= 1, >= 2 when interpolating."""
+        validate.one_of("spline", self.spline, SPLINES)
+        if self.knots is None:
+            if self.spline != "zero":
+                raise HyperparameterError(f"spline={self.spline!r} needs knots (2 to the horizon T); leave spline "
+                                          "'zero' for one decision per control step")
+            return
+        validate.integer("knots" if self.spline == "zero" else f"knots (spline={self.spline!r})", self.knots,
+                         1 if self.spline == "zero" else 2)
+
     def _check_backend(self) -> None:
         """``backend`` and ``graph_mode``, and what does not combine with Warp."""
         validate.one_of("backend", self.backend, BACKENDS)
@@ -181,13 +201,13 @@ class PlannerConfig:
                                       "on one device); use shard_samples=False or backend='jax'")
 
     def sigma_array(self, horizon: int, nu: int) -> np.ndarray:
-        """``sigma`` as an array for a task of this horizon and nu: a scalar, (nu,), (T, 1) or
-        (T, nu), else ``HyperparameterError``."""
+        """``sigma`` as an array for ``horizon`` decision steps (T, or K knots) and nu: a scalar,
+        (nu,), (T, 1) or (T, nu), else ``HyperparameterError``."""
         sigma = np.asarray(self.sigma, dtype=np.float64)
         if sigma.ndim and sigma.shape not in ((horizon, nu), (nu,), (horizon, 1)):
             raise HyperparameterError(
                 f"sigma has shape {sigma.shape}; expected a scalar, ({nu},) or "
-                f"({horizon}, {nu}) for horizon {horizon} and {nu} decision actuators"
+                f"({horizon}, {nu}) for {horizon} decision steps (the horizon, or the knots) and {nu} decision actuators"
             )
         return sigma
 

@@ -84,9 +84,11 @@ def device_fields(planner) -> dict:
 
 def setting_fields(planner, initial_mean) -> dict:
     """The task and planner settings a run used that the command line can change: horizon,
-    control mode, sampling family, update rule and the first mean (T, nu)."""
-    return {"horizon": planner.task.horizon, "control_bounds": planner.task.control_bounds,
-            "family": planner.config.family, "algorithm": planner.config.algorithm,
+    control period, control mode, sampling family, update rule, knots (None: one per control
+    step) and spline, and the first mean (T, nu)."""
+    return {"horizon": planner.task.horizon, "control_period": planner.task.control_period,
+            "control_bounds": planner.task.control_bounds, "family": planner.config.family,
+            "algorithm": planner.config.algorithm, "knots": planner.config.knots, "spline": planner.config.spline,
             "initial_mean": np.asarray(initial_mean).tolist()}
 
 

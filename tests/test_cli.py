@@ -77,13 +77,13 @@ def test_help_lists_options_with_defaults(background):
                    "--plan-choice", "--record", "--connect", "--record-every", "--max-logged-samples", "--quiet",
                    "--family {gaussian,log-mppi}", "--horizon T", "--controls {reject,clip}", "--initial-ctrl U1,U2,...",
                    "--algorithm {mppi,cov-adapt,cem,predictive}", "--elite-fraction F", "--smoothing A", "--sigma-min",
-                   "--sigma-max"):
+                   "--sigma-max", "--knots K", "--spline {zero,linear,cubic}", "--control-period P"):
         assert option in result.stdout
     assert "default: 64" in result.stdout
     # Every option but --help states its default.
     # An option starts its line at two spaces (a wrapped help line that begins with "--" does not).
     options = [line for line in result.stdout.splitlines() if line.startswith("  --") and "--help" not in line]
-    assert result.stdout.count("(default:") == len(options) == 27
+    assert result.stdout.count("(default:") == len(options) == 30
 
 
 def _build_the_wheel(out, run):
