@@ -62,8 +62,8 @@ class GeomPairs(Protocol):
     obstacle_types: tuple[int, ...]
 
 
-def make_pair_distances(mj_model: mujoco.MjModel, spec: GeomPairs) -> Callable[[mjx.Data], jax.Array]:
-    """``distances(data) -> (len(robot_geoms) * len(obstacle_geoms),)``: the signed distance
+def make_pair_distances(mj_model: mujoco.MjModel, spec: GeomPairs) -> Callable[..., jax.Array]:
+    """``distances(data, variant=None) -> (len(robot_geoms) * len(obstacle_geoms),)``: the signed distance
     of every robot x obstacle geom pair (metres, negative when penetrating), in robot-major
     order (each robot geom against every obstacle geom, as ``collision.pairs`` lists them), for
     the geom poses in ``data``.
@@ -76,7 +76,10 @@ def make_pair_distances(mj_model: mujoco.MjModel, spec: GeomPairs) -> Callable[[
     posed once here on the host with C MuJoCo's kinematics; sizes come from ``mj_model``.
     Closed form for every pair in ``PAIR_TYPES``: the distance C MuJoCo's
     ``mj_geomDistance`` reports, or a lower bound of it for ``CONSERVATIVE_PAIR_TYPES``
-    (module docstring). Traceable, no host sync; vmap it for a batch.
+    (module docstring). Traceable, no host sync; vmap it for a batch. ``variant`` (a
+    ``randomize.GeomVariant``: ``size (ngeom, 3)``, ``shift (ngeom, 3)``) replaces the model's
+    geom sizes and moves each static geom by its world-frame shift (a model variant of
+    ``mjx_mppi.randomize``, whose MJX geometry moves alike).
     """
     dtype = jnp.result_type(float)
 
@@ -89,11 +92,15 @@ def make_pair_distances(mj_model: mujoco.MjModel, spec: GeomPairs) -> Callable[[
     inverse = np.argsort(np.asarray(order))
     frames = _geom_frames(mj_model, spec, dtype)
 
-    def distances(d: mjx.Data) -> jax.Array:
+    def distances(d: mjx.Data, variant=None) -> jax.Array:
         """(P,) signed distances of the P robot x obstacle pairs for the body poses in ``d``."""
         posed = {g: _pose(frames[g], d) for g in frames}  # each geom once, whatever groups it is in
+        if variant is not None:
+            posed = {g: (pos + variant.shift[g] if frames[g][0] == "static" else pos, mat) for g, (pos, mat) in posed.items()}
         out = []
         for kinds, geoms, sizes in groups:
+            if variant is not None:
+                sizes = tuple(variant.size[np.asarray(g)] for g in geoms)
             a, b = (
                 _Geom(kind, jnp.stack([posed[x][0] for x in g]), jnp.stack([posed[x][1] for x in g]), size)
                 for kind, g, size in zip(kinds, geoms, sizes)
@@ -105,11 +112,11 @@ def make_pair_distances(mj_model: mujoco.MjModel, spec: GeomPairs) -> Callable[[
     return distances
 
 
-def make_min_distance(mj_model: mujoco.MjModel, spec: GeomPairs) -> Callable[[mjx.Data], jax.Array]:
-    """``min_distance(data) -> ()``: the smallest robot-obstacle signed distance, the minimum
-    of ``make_pair_distances``' (P,) output (see there)."""
+def make_min_distance(mj_model: mujoco.MjModel, spec: GeomPairs) -> Callable[..., jax.Array]:
+    """``min_distance(data, variant=None) -> ()``: the smallest robot-obstacle signed distance,
+    the minimum of ``make_pair_distances``' (P,) output (see there)."""
     distances = make_pair_distances(mj_model, spec)
-    return lambda d: jnp.min(distances(d))
+    return lambda d, variant=None: jnp.min(distances(d, variant))
 
 
 def _geom_frames(mj_model: mujoco.MjModel, spec: GeomPairs, dtype) -> dict[int, tuple]:

@@ -6,6 +6,11 @@ set C (eq. weight_sample): a sample is infeasible if it leaves a control bound (
 ``controls = "reject"``), a state bound at any step 1..T, produces a non-finite state, or
 penetrates an obstacle (or, with the Warp backend, overflowed Warp's contact or constraint
 buffers: ``mjx_mppi.backend``). Why a sample is infeasible is kept as a bit mask for diagnostics.
+
+A task with a ``[randomize]`` section (``mjx_mppi.randomize``) rolls every sample out in each of
+its R model variants, in the same program (the variants' fields vmapped with ``in_axes`` on
+the model): the sample's cost is the risk measure of its R costs, and it is feasible only if it
+is feasible in every variant (``combine_variants``).
 """
 
 from __future__ import annotations
@@ -17,7 +22,9 @@ import jax.numpy as jnp
 import mujoco
 
 from mjx_mppi import backend as backends
+from mjx_mppi import randomize
 from mjx_mppi import terms
+from mjx_mppi.errors import HyperparameterError
 from mjx_mppi.task import Task, Trajectory
 
 CONTROL_BOUND = 1
@@ -49,6 +56,10 @@ class Rollout(NamedTuple):
     traced_pos (N, T+1, P, 3): world positions of the traced sites, then bodies (``Task.trace``
     order, P of them; recordings draw their sample paths). ``None`` from a hand-written
     rollout that does not provide them.
+    variant_cost (N, R), variant_feasible (N, R): each variant's cost and feasibility, for a
+    task with R model variants (``mjx_mppi.randomize``), else None. There ``cost`` is their
+    risk measure, ``feasible`` their AND, ``violation`` the OR of their masks,
+    ``obstacle_distance`` their minimum, and the states and positions are the first variant's.
     """
 
     qpos: Any
@@ -60,6 +71,8 @@ class Rollout(NamedTuple):
     violation: Any
     feasible: Any
     traced_pos: Any = None
+    variant_cost: Any = None
+    variant_feasible: Any = None
 
 
 def traced_positions(trace, observed, num_states: int, dtype):
@@ -82,15 +95,16 @@ def mjx_step(task: Task, model, data, controls):
 
 
 def make_geometry(task: Task):
-    """``geometry(data) -> (body position (3,), obstacle distance ())`` for the kinematics in
-    ``data`` (distance inf without obstacles)."""
+    """``geometry(data, variant=None) -> (body position (3,), obstacle distance ())`` for the
+    kinematics in ``data`` (distance inf without obstacles), in the geometry of ``variant`` (a
+    ``randomize.GeomVariant``) where given."""
     dtype = jnp.result_type(float)
     if task.obstacles is None:
-        return lambda data: (data.xpos[task.body_id], jnp.asarray(jnp.inf, dtype))
+        return lambda data, variant=None: (data.xpos[task.body_id], jnp.asarray(jnp.inf, dtype))
     from mjx_mppi.distance import make_min_distance
 
     min_distance = make_min_distance(task.mj_model, task.obstacles)
-    return lambda data: (data.xpos[task.body_id], min_distance(data))
+    return lambda data, variant=None: (data.xpos[task.body_id], min_distance(data, variant))
 
 
 def with_params(task: Task, data, params):
@@ -129,10 +143,12 @@ def _violation(task: Task, qpos, qvel, controls, cost, obstacle_distance, overfl
 
 
 def make_single_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = None, worlds: int = 1):
-    """Roll out one control sequence: ``(T, nu) controls, qpos0 (nq,), qvel0 (nv,), params ->
-    Rollout`` (``params``: the task's run-time parameters, ``Task.params``). Fields of the
-    returned ``Rollout`` have no leading batch axis. ``backend`` (``mjx_mppi.backend``) steps
-    it; with Warp, ``worlds`` is the size of the batch it will be vmapped over."""
+    """Roll out one control sequence: ``(T, nu) controls, qpos0 (nq,), qvel0 (nv,), params,
+    variant=None -> Rollout`` (``params``: the task's run-time parameters, ``Task.params``).
+    Fields of the returned ``Rollout`` have no leading batch axis. ``backend``
+    (``mjx_mppi.backend``) steps it; with Warp, ``worlds`` is the size of the batch it will be
+    vmapped over. ``variant`` (an ``(mjx.Model, randomize.GeomVariant)`` pair, one model
+    variant of ``mjx_mppi.randomize``) replaces the task's MJX model and obstacle geometry."""
     from mujoco import mjx
 
     model = task.mjx_model_for(backend, graph_mode)
@@ -148,20 +164,22 @@ def make_single_rollout(task: Task, backend: str = "jax", *, graph_mode: str | N
     # Sensors need the whole forward pass; positions and orientations only the kinematics.
     refresh = mjx.forward if task.trace.sensors else mjx.kinematics
 
-    def seen(data):
-        pos, distance = geometry(data)
-        return pos, distance, terms.observe(task.mj_model, task.trace, data)
+    def rollout(controls, qpos0, qvel0, params, variant=None):
+        m, geom = (model, None) if variant is None else variant
 
-    def step(data, u):
-        data, applied = mjx_step(task, model, data, u)
-        return data, (data.qpos, data.qvel, applied, *(seen(data) if pre_step_valid else seen(refresh(model, data))))
+        def seen(data):
+            pos, distance = geometry(data, geom)
+            return pos, distance, terms.observe(task.mj_model, task.trace, data)
 
-    def rollout(controls, qpos0, qvel0, params):
+        def step(data, u):
+            data, applied = mjx_step(task, m, data, u)
+            return data, (data.qpos, data.qvel, applied, *(seen(data) if pre_step_valid else seen(refresh(m, data))))
+
         data = with_params(task, template.replace(qpos=qpos0.astype(dtype), qvel=qvel0.astype(dtype)), params)
         final, (qpos, qvel, applied, pos, dist, obs) = jax.lax.scan(step, data, controls)
         # pos[t], dist[t], obs[t] describe state t (t = 0..T-1) with Euler, state t+1 with RK4;
         # the missing end (the last state, or the start) gets its own pass.
-        end = seen(refresh(model, final if pre_step_valid else data))
+        end = seen(refresh(m, final if pre_step_valid else data))
         join = (lambda seq, x: jnp.concatenate([seq, x[None]])) if pre_step_valid else \
             (lambda seq, x: jnp.concatenate([x[None], seq]))
         pos = join(pos, end[0])
@@ -199,6 +217,12 @@ def make_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = N
     inside other programs (the planner's update).
     """
     vmapped = {}
+    spec = task.randomization
+    if spec is not None and backend != "jax":
+        raise HyperparameterError(f"{task.source}: [randomize] needs backend = \"jax\" (the model variants are "
+                                  f"vmapped fields of one MJX model), got backend = {backend!r}; use the JAX backend")
+    task.mjx_model_for(backend, graph_mode)  # a backend that cannot step the model fails here, before tracing
+    variants = None if spec is None else variant_batch(task)
 
     def batched(controls, qpos0, qvel0, params):
         # One single rollout per batch size N, read from the traced shape: Warp's data
@@ -208,10 +232,11 @@ def make_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = N
         if worlds not in vmapped:
             with jax.ensure_compile_time_eval():
                 single = make_single_rollout(task, backend, graph_mode=graph_mode, worlds=worlds)
+            if variants is not None:  # every sample in every variant: (N, R) rollouts, then one per sample
+                single = robust_rollout(single, variants, spec)
             vmapped[worlds] = jax.vmap(single, in_axes=(0, None, None, None))
         return vmapped[worlds](controls, qpos0, qvel0, params)
 
-    task.mjx_model_for(backend, graph_mode)  # a backend that cannot step the model fails here, before tracing
     dtype = jnp.result_type(float)
     default_qpos0 = jnp.asarray(task.qpos0, dtype)
     default_qvel0 = jnp.asarray(task.qvel0, dtype)
@@ -229,3 +254,34 @@ def make_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = N
 
     rollout.batched = batched
     return rollout
+
+
+def variant_batch(task: Task, *, seed: int | None = None, variants: int | None = None):
+    """(the task's R model variants as one ``(mjx.Model, randomize.GeomVariant)`` pair with a
+    leading R axis on the randomised fields, its ``in_axes`` tree), drawn from the task's
+    ``[randomize]`` seed and count (or ``seed``/``variants``): what the rollout vmaps over."""
+    spec = task.randomization
+    host = randomize.variant_models(task.mj_model, spec, seed=seed, variants=variants)
+    model, axes = randomize.batch_model(task.mjx_model, host, spec)
+    return (model, randomize.geometry(host, jnp.result_type(float))), (axes, 0)
+
+
+def robust_rollout(single, variants, spec):
+    """``(controls (T, nu), qpos0, qvel0, params) -> Rollout`` of one sample over the model
+    variants: ``single`` (``make_single_rollout``'s) vmapped over ``variants`` (``variant_batch``'s
+    pair of arrays and axes), the R rollouts combined by ``combine_variants``."""
+    arrays, axes = variants
+    over_variants = jax.vmap(single, in_axes=(None, None, None, None, axes))
+    return lambda controls, qpos0, qvel0, params: combine_variants(over_variants(controls, qpos0, qvel0, params, arrays), spec)
+
+
+def combine_variants(out: Rollout, spec) -> Rollout:
+    """One sample's ``Rollout`` from its R per-variant rollouts (fields with a leading R axis):
+    the cost is ``randomize.risk`` of the R costs, the sample is feasible only if it is in every
+    variant (the violation masks OR-ed), the obstacle distance is the smallest; states and
+    positions are the first variant's; ``variant_cost``/``variant_feasible`` (R,) keep each."""
+    violation = jax.lax.reduce(out.violation, jnp.int32(0), jax.lax.bitwise_or, (0,))
+    first = jax.tree.map(lambda x: x[0], out)
+    return first._replace(cost=randomize.risk(out.cost, spec), violation=violation, feasible=violation == 0,
+                          obstacle_distance=jnp.min(out.obstacle_distance), variant_cost=out.cost,
+                          variant_feasible=out.feasible)

@@ -36,6 +36,7 @@ from mjx_mppi import terms as cost_terms
 from mjx_mppi import validate
 from mjx_mppi.config import check_defaults
 from mjx_mppi.errors import TaskError
+from mjx_mppi.randomize import parse as parse_randomization
 from mjx_mppi.task_checks import BOUND_VECTORS, COST_VECTORS
 
 CONTROL_BOUND_MODES = ("reject", "clip")
@@ -75,7 +76,8 @@ class Task:
     ``decision_actuators`` are the actuators the planner controls (nu of them); all others
     are held at ``ctrl_fixed``. ``ctrl_lower``/``ctrl_upper`` (nu,) are the decision
     actuators' ctrlrange (+-inf where unlimited). ``ctrl0`` (T, nu) is the nominal control
-    sequence, the planner's first mean.
+    sequence, the planner's first mean. ``randomization`` (a ``randomize.Randomization``, or
+    None) makes the rollout plan over R model variants (``mjx_mppi.randomize``).
     """
 
     name: str
@@ -109,6 +111,7 @@ class Task:
     planner_defaults: Mapping[str, Any]
     mpc_defaults: Mapping[str, Any]
     source: str
+    randomization: Any = None
 
     @property
     def nu(self) -> int:
@@ -276,7 +279,8 @@ def make_task(
     bodies: Sequence[Mapping[str, Any]] | None = None, joints: Sequence[Mapping[str, Any]] | None = None,
     trace: Mapping[str, Sequence[str]] | None = None, params: Mapping[str, Any] | None = None,
     planner_defaults: Mapping[str, Any] | None = None, mpc_defaults: Mapping[str, Any] | None = None,
-    name: str | None = None, source: str = "make_task", **vectors: Sequence[float] | float | None,
+    name: str | None = None, source: str = "make_task", randomize: Mapping[str, Any] | None = None,
+    **vectors: Sequence[float] | float | None,
 ) -> Task:
     """Build a task from an MJCF path (or a compiled ``mujoco.MjModel``) and Python values.
 
@@ -293,7 +297,8 @@ def make_task(
     the whole cost with a JAX function ``cost(traj)`` or ``cost(traj, params)`` of a
     ``Trajectory`` returning a scalar; ``trace`` (``{"sites": [...], "bodies": [...],
     "sensors": [...]}``) names what else it reads, ``params`` its own run-time arrays.
-    Raises ``TaskError`` naming the field.
+    ``randomize`` is a task file's ``[randomize]`` section as a dict (``mjx_mppi.randomize``):
+    plan over R model variants. Raises ``TaskError`` naming the field.
     """
     mj_model, where_model = model_check.load_model(model, source)
     where = source
@@ -317,4 +322,5 @@ def make_task(
         trace=cost_terms.make_trace(mj_model, terms, trace, where), params=task_params,
         planner_defaults=check_defaults(planner_defaults or {}, "planner", where),
         mpc_defaults=check_defaults(mpc_defaults or {}, "mpc", where), source=where,
+        randomization=parse_randomization(mj_model, randomize, where),
     )

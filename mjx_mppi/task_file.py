@@ -22,6 +22,13 @@ Schema (every key optional unless marked; unknown keys are errors)::
     [planner]   defaults for the planner (see ``mjx_mppi.config.PlannerConfig``)
     [mpc]       defaults for the receding-horizon loop (see ``mjx_mppi.config.MpcConfig``);
                 goal = { site = "fingertip", tolerance = 0.02 } (or body = ..., or qpos = [indices])
+    [randomize] variants = 8, seed = 0, risk = "mean" | "worst" | "cvar" | "entropic",
+                alpha (cvar, in (0, 1]), beta (entropic, > 0)   # plan over R model variants
+    [[randomize.mass]]      body = "ball" (or prefix = "..."), lower = 0.5, upper = 2.0   # scale
+    [[randomize.friction]]  geom = "ball", lower = 0.3, upper = 1.0        # sliding coefficient
+    [[randomize.size]]      geom = "post", lower = 0.9, upper = 1.1        # scale
+    [[randomize.position]]  prefix = "pillar_", lower = [-0.1, -0.1, 0], upper = [0.1, 0.1, 0]
+                (``mjx_mppi.randomize``: a world-frame shift of static geoms, in metres)
 
 Every field is validated by ``mjx_mppi.task.make_task``, whose ``TaskError`` names the file.
 """
@@ -39,7 +46,7 @@ from mjx_mppi.task import BOUND_VECTORS, COST_VECTORS, CostFn, Task, make_task
 
 SCHEMA: dict[str | None, set[str]] = {
     None: {"model", "horizon", "body", "fixed_controls", "start", "cost", "bounds", "obstacles", "planner", "mpc",
-           "trace"},
+           "trace", "randomize"},
     "start": {"qpos", "qvel", "ctrl"},
     "cost": {*COST_VECTORS, "site", "body", "joint"},
     "trace": {"sites", "bodies", "sensors"},
@@ -139,6 +146,7 @@ def load_task(name_or_path: str | Path, *, cost: CostFn | None = None, **overrid
         fixed_controls=raw.get("fixed_controls"),
         cost=cost,
         trace=raw.get("trace"),
+        randomize=raw.get("randomize"),
         planner_defaults=planner,
         mpc_defaults=mpc,
         name=path.stem,

@@ -19,7 +19,7 @@ LAYERS = {
     "config": 2, "families": 2,
     "distance_box": 2,
     "distance": 3, "terms": 3, "task_checks": 3, "model_check": 3,
-    "collision": 4, "backend": 4,
+    "collision": 4, "backend": 4, "randomize": 4,
     "task": 5,
     "task_file": 6, "rollout": 6,
     "step_size": 7,
