@@ -24,6 +24,7 @@ import numpy as np
 
 from mjx_mppi.collision import host_clearance
 from mjx_mppi.config import MpcConfig
+from mjx_mppi.errors import HyperparameterError
 from mjx_mppi.episode import (
     GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, STEP_COLUMNS, STEP_LIMIT, MpcResult, episode_result, first_mean,
     make_goal, stop_reason,
@@ -38,6 +39,7 @@ def run_mpc(
     seed: int | None = None,
     params=None,
     on_step: Callable[[int, Any, dict], None] | None = None,
+    plant_model: mujoco.MjModel | None = None,
 ) -> MpcResult:
     """Run one closed-loop episode of ``planner`` on its task's plant.
 
@@ -46,23 +48,39 @@ def run_mpc(
     ``on_step(step, plan_result, info)`` is called on the host after each MPC step of the C
     MuJoCo plant (progress bars, recordings); ``info`` holds the executed path so far, the
     plant's ``qpos`` after the step and the step's metrics. The MJX plant runs as one program
-    and calls nothing.
+    and calls nothing. ``plant_model`` replaces the task's model as the C MuJoCo plant (a model
+    variant the planner has not seen, e.g. ``randomize.variant_models``' with another seed: the
+    robust planner's held-out test); its clearances are measured in its own geometry.
     """
     config = config if config is not None else MpcConfig.for_task(planner.task)
+    if plant_model is not None:
+        _check_plant_model(planner.task, config, plant_model)
     if config.plant == "mjx":
         return run_mjx_episode(planner, config, seed=seed, params=params)
-    return _CPlantEpisode(planner, config, seed, params, on_step).run()
+    return _CPlantEpisode(planner, config, seed, params, on_step, plant_model).run()
+
+
+def _check_plant_model(task, config: MpcConfig, plant_model) -> None:
+    """``HyperparameterError`` unless ``plant_model`` is a C MuJoCo model of the task's shape."""
+    if not isinstance(plant_model, mujoco.MjModel) or config.plant == "mjx":
+        raise HyperparameterError(f"plant_model must be a mujoco.MjModel for the C MuJoCo plant (plant = \"mujoco\"), "
+                                  f"got {type(plant_model).__name__} with plant = {config.plant!r}")
+    sizes = ("nq", "nv", "nu", "nbody", "ngeom", "nmocap")
+    if any(getattr(plant_model, n) != getattr(task.mj_model, n) for n in sizes):
+        raise HyperparameterError(f"plant_model must have the task model's {', '.join(sizes)} (a variant of it: "
+                                  "randomize.variant_models), got a model of another shape")
 
 
 class _CPlantEpisode:
     """One C MuJoCo episode: the plant on the host, one ``Planner.step`` call per MPC step."""
 
-    def __init__(self, planner: Planner, config: MpcConfig, seed: int | None, params, on_step):
+    def __init__(self, planner: Planner, config: MpcConfig, seed: int | None, params, on_step, plant_model=None):
         """The plant at the task's start, the planner's state and its compiled step warmed up."""
         self.planner, self.config, self.on_step = planner, config, on_step
         self.task = task = planner.task
+        self.model = task.mj_model if plant_model is None else plant_model
         self.goal = make_goal(task, config)
-        self.data = mujoco.MjData(task.mj_model)
+        self.data = mujoco.MjData(self.model)
         self.data.qpos[:], self.data.qvel[:] = task.qpos0, task.qvel0
         t0 = time.perf_counter()
         self.state = planner.init(first_mean(task, config), seed=seed, params=params)
@@ -70,7 +88,7 @@ class _CPlantEpisode:
         self.params = {k: np.asarray(v) for k, v in jax.device_get(self.state.params).items()}
         if task.mj_model.nmocap:
             self.data.mocap_pos[:], self.data.mocap_quat[:] = self.params["mocap_pos"], self.params["mocap_quat"]
-        mujoco.mj_forward(task.mj_model, self.data)
+        mujoco.mj_forward(self.model, self.data)
         # Compile the step (K-loop, plan choice, warm start: one program) outside the timed
         # episode, with host arrays as in the loop (device arrays of another placement would
         # compile again there). A planner that ran an episode before compiles nothing here.
@@ -105,7 +123,7 @@ class _CPlantEpisode:
 
     def _step(self, step: int) -> int:
         """Plan, apply the first control, record; returns the stop code (STEP_LIMIT: go on)."""
-        planner, task, data, model = self.planner, self.task, self.data, self.task.mj_model
+        planner, task, data, model = self.planner, self.task, self.data, self.model
         step_start = time.perf_counter()
         dtype = np.dtype(self.state.qpos0.dtype)
         _, next_state, info = planner.step(self.state, data.qpos.astype(dtype), data.qvel.astype(dtype))

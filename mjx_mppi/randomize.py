@@ -40,10 +40,12 @@ KINDS = {
     "position": ("geom", "a world-frame shift [x, y, z] of a static geom, in metres"),
 }
 # The mjx.Model fields each kind changes: its own, and those C MuJoCo derives from them
-# (``mj_setConst`` after a mass change; the bounding sphere and box of a resized geom).
+# (``mj_setConst`` after a mass change, down to the cameras' and lights' offsets from the
+# subtree centre of mass; the bounding sphere and box of a resized geom). Checked field by
+# field against ``mjx.put_model`` of the host variant (tests/test_randomize.py).
 FIELDS = {
     "mass": ("body_mass", "body_inertia", "body_subtreemass", "body_invweight0", "dof_invweight0",
-             "tendon_invweight0", "actuator_acc0"),
+             "tendon_invweight0", "actuator_acc0", "dof_M0", "cam_poscom0", "light_poscom0"),
     "friction": ("geom_friction",),
     "size": ("geom_size", "geom_rbound", "geom_aabb"),
     "position": ("geom_pos",),
