@@ -52,14 +52,14 @@ ARMS = ("nominal", "nominal+margin", "robust-mean", "robust-worst")
 HELD_OUT_SEED = 1000
 
 
-def arm_task(arm: str, nominal):
-    """The task each arm plans with."""
+def arm_task(arm: str, nominal, variants: int):
+    """The task each arm plans with (the robust arms with R = ``variants``)."""
     if arm == "nominal":
         return nominal
     if arm == "nominal+margin":
         spec = nominal.obstacles
         return dataclasses.replace(nominal, obstacles=spec._replace(margin=SHIFT))
-    spec = randomize.parse(nominal.mj_model, {**RANDOMIZE, "risk": arm.split("-")[1]}, "compare_robust")
+    spec = randomize.parse(nominal.mj_model, {**RANDOMIZE, "risk": arm.split("-")[1], "variants": variants}, "compare_robust")
     return dataclasses.replace(nominal, randomization=spec)
 
 
@@ -89,11 +89,12 @@ def summarise(episodes: list[dict]) -> dict:
 def run(args) -> None:
     nominal = load_task("dubins_car")
     spec = randomize.parse(nominal.mj_model, RANDOMIZE, "compare_robust")
-    record = {"machine": machine_info(), "randomize": RANDOMIZE, "shift_m": SHIFT, "held_out_seed": HELD_OUT_SEED,
+    record = {"machine": machine_info(), "randomize": {**RANDOMIZE, "variants": args.variants}, "shift_m": SHIFT,
+              "held_out_seed": HELD_OUT_SEED,
               "arms": {}, "started": time.strftime("%Y-%m-%d %H:%M:%S")}
     out = Path(args.out)
     for arm in args.arms:
-        task = arm_task(arm, nominal)
+        task = arm_task(arm, nominal, args.variants)
         config = PlannerConfig.for_task(task, **({"num_samples": args.num_samples} if args.num_samples else {}))
         planner = Planner(task, config)
         episodes = []
@@ -127,6 +128,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--arms", nargs="+", default=list(ARMS), choices=ARMS)
     parser.add_argument("--num-samples", type=int, default=None, help="override N (smoke tests only)")
+    parser.add_argument("--variants", type=int, default=RANDOMIZE["variants"], help="R of the robust arms")
     parser.add_argument("--out", default="docs/robust_compare.json")
     parser.add_argument("--table", default=None, help="print the markdown table of this JSON file and exit")
     args = parser.parse_args(argv)

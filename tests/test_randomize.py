@@ -176,6 +176,11 @@ def test_variants_are_drawn_from_the_seed_and_every_mjx_field_matches_put_model(
         assert model.geom_size[post, 0] == pytest.approx(task.mj_model.geom_size[post, 0] * scales[r, 0])
         np.testing.assert_allclose(model.geom_pos[post], task.mj_model.geom_pos[post] + shifts[r, 0])
         np.testing.assert_allclose(host.geom_shift[r, post], shifts[r, 0])
+    xml = (models_dir() / "pusher.xml").read_text()
+    for r, model in enumerate(host.models):  # the derived constants: as if the MJCF said that mass
+        recompiled = mujoco.MjModel.from_xml_string(xml.replace('mass="0.2"', f'mass="{float(0.2 * masses[r, 0])!r}"'))
+        for name in randomize.FIELDS["mass"]:
+            np.testing.assert_allclose(getattr(model, name), getattr(recompiled, name), rtol=1e-9, atol=1e-12, err_msg=name)
     batched, axes = randomize.batch_model(task.mjx_model, host, spec)
     fields = set(randomize.batched_fields(spec))
     assert jax.tree.leaves(axes) == [0] * len(fields)  # in_axes: 0 on the drawn fields, None (no leaf) elsewhere
@@ -286,3 +291,23 @@ def test_one_variant_of_zero_width_plans_bit_for_bit_as_the_nominal_task(name, r
     for x, y in zip(jax.tree.leaves(a.diagnostics), jax.tree.leaves(b.diagnostics)):
         np.testing.assert_array_equal(x, y)
     assert a.cost == b.cost and math.isfinite(a.cost)
+
+
+def test_a_held_out_plant_model_is_the_plant(di_task):
+    """run_mpc(plant_model=) steps the given variant: the double integrator with twice the mass
+    moves by B u / 2 under the first control the planner applied."""
+    spec = randomize.parse(di_task.mj_model, {"variants": 1, "mass": [dict(body="mass", lower=2.0, upper=2.0)]}, "t")
+    heavy = randomize.variant_models(di_task.mj_model, spec).models[0]
+    assert heavy.body_mass[1] == 2.0 * di_task.mj_model.body_mass[1]
+    planner = Planner(di_task, PlannerConfig.for_task(di_task, num_samples=16, iterations=1, step_size="mppi"))
+    from mjx_mppi import MpcConfig, run_mpc
+
+    config = MpcConfig(max_steps=2, goal_tolerance=1e-9)
+    with pytest.raises(HyperparameterError, match="plant_model must have the task model's"):
+        run_mpc(planner, config, plant_model=load_task("dubins_car").mj_model)
+    with pytest.raises(HyperparameterError, match="plant_model must be a mujoco.MjModel"):
+        run_mpc(planner, dataclasses.replace(config, plant="mjx"), plant_model=heavy)
+    result = run_mpc(planner, config, seed=0, plant_model=heavy)
+    u0 = result.controls[0, 0]
+    np.testing.assert_allclose(result.qpos[1], [2.5 + 0.5 * u0 / 2.0], atol=1e-6)
+    np.testing.assert_allclose(result.qvel[1], [u0 / 2.0], atol=1e-6)
