@@ -60,7 +60,7 @@ def test_vmapped_equals_looped(di_task, di_rollout, random_controls):
     single = jax.jit(make_single_rollout(di_task))
     for j in range(5):
         one = single(random_controls[j], di_task.qpos0.astype(np.float32), di_task.qvel0.astype(np.float32), di_task.params)
-        for a, b in zip(one, batched):
+        for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(batched), strict=True):  # None fields have no leaves
             np.testing.assert_allclose(np.asarray(a), np.asarray(b)[j], rtol=1e-6, atol=1e-6)
 
 
