@@ -36,6 +36,7 @@ from mjx_mppi import terms as cost_terms
 from mjx_mppi import validate
 from mjx_mppi.config import check_defaults
 from mjx_mppi.errors import TaskError
+from mjx_mppi.randomize import parse as parse_randomization
 from mjx_mppi.task_checks import BOUND_VECTORS, COST_VECTORS
 
 CONTROL_BOUND_MODES = ("reject", "clip")
@@ -79,6 +80,8 @@ class Task:
     sequence, the planner's first mean. ``horizon`` counts control steps, each held for
     ``control_period`` MJCF timesteps: the rollouts look ``horizon * control_period`` simulation
     steps ahead, and their states (and so the cost) are those at the control steps.
+    sequence, the planner's first mean. ``randomization`` (a ``randomize.Randomization``, or
+    None) makes the rollout plan over R model variants (``mjx_mppi.randomize``).
     """
 
     name: str
@@ -113,6 +116,7 @@ class Task:
     mpc_defaults: Mapping[str, Any]
     source: str
     control_period: int = 1  # simulation steps each control is held for (rollouts and plants)
+    randomization: Any = None
 
     @property
     def nu(self) -> int:
@@ -279,7 +283,8 @@ def make_task(
     bodies: Sequence[Mapping[str, Any]] | None = None, joints: Sequence[Mapping[str, Any]] | None = None,
     trace: Mapping[str, Sequence[str]] | None = None, params: Mapping[str, Any] | None = None,
     planner_defaults: Mapping[str, Any] | None = None, mpc_defaults: Mapping[str, Any] | None = None,
-    name: str | None = None, source: str = "make_task", **vectors: Sequence[float] | float | None,
+    name: str | None = None, source: str = "make_task", randomize: Mapping[str, Any] | None = None,
+    **vectors: Sequence[float] | float | None,
 ) -> Task:
     """Build a task from an MJCF path (or a compiled ``mujoco.MjModel``) and Python values.
 
@@ -297,8 +302,9 @@ def make_task(
     ``Trajectory`` returning a scalar; ``trace`` (``{"sites": [...], "bodies": [...],
     "sensors": [...]}``) names what else it reads, ``params`` its own run-time arrays.
     ``horizon`` is T in control steps, or ``horizon_seconds`` a whole number of control periods;
-    ``control_period`` (>= 1) the simulation steps each control is held for.
-    Raises ``TaskError`` naming the field.
+    ``control_period`` (>= 1) the simulation steps each control is held for. ``randomize`` is a
+    task file's ``[randomize]`` section as a dict (``mjx_mppi.randomize``): plan over R model
+    variants. Raises ``TaskError`` naming the field.
     """
     mj_model, where_model = model_check.load_model(model, source)
     where = source
@@ -323,4 +329,5 @@ def make_task(
         trace=cost_terms.make_trace(mj_model, terms, trace, where), params=task_params,
         planner_defaults=check_defaults(planner_defaults or {}, "planner", where),
         mpc_defaults=check_defaults(mpc_defaults or {}, "mpc", where), source=where,
+        randomization=parse_randomization(mj_model, randomize, where),
     )
