@@ -55,19 +55,22 @@ def _progress(total: int, quiet: bool):
 
 
 def _load_task(args: argparse.Namespace):
-    """The task file with ``--horizon`` and ``--controls`` applied; a flag cleared in its model
-    (``model_check.ModelWarning``: a cleared flag, a compiler warning) is printed as one line on stderr."""
+    """The task file with ``--horizon``, ``--controls`` and ``--control-period`` applied; a line
+    about its model (``model_check.ModelWarning``: a cleared flag, a compiler warning) is printed
+    as one line on stderr."""
     import warnings
 
     from mjx_mppi import validate
     from mjx_mppi.model_check import ModelWarning
     from mjx_mppi.task_file import load_task
 
-    if args.horizon is not None:
-        validate.integer("--horizon", args.horizon, 1, CliError)
+    for flag, value in (("--horizon", args.horizon), ("--control-period", args.control_period)):
+        if value is not None:
+            validate.integer(flag, value, 1, CliError)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ModelWarning)
-        task = load_task(args.task, horizon=args.horizon, control_bounds=args.control_bounds)
+        task = load_task(args.task, horizon=args.horizon, control_bounds=args.control_bounds,
+                         control_period=args.control_period)
     for warning in caught:
         if issubclass(warning.category, ModelWarning):
             print(f"mjx-mppi: warning: {' '.join(str(warning.message).split())}", file=sys.stderr)
@@ -110,7 +113,8 @@ def _setup(args: argparse.Namespace):
         k: getattr(args, k)
         for k in (
             "num_samples", "iterations", "temperature", "sigma", "step_size", "eta", "tolerance", "seed", "antithetic",
-            "plan_choice", "shard_samples", "family", "backend",
+            "plan_choice", "shard_samples", "family", "backend", "algorithm", "elite_fraction", "smoothing",
+            "sigma_min", "sigma_max", "knots", "spline",
         )
     }
     config = PlannerConfig.for_task(task, **{**overrides, "shard_samples": bool(overrides["shard_samples"])})
@@ -237,6 +241,7 @@ def run_plan(args: argparse.Namespace) -> dict:
         "step_size": float(result.diagnostics.step_size[-1]),
         "lipschitz": planner.lipschitz,
         "lipschitz_local": float(planner.local_lipschitz(state)),
+        "final_sigma": float(np.sqrt(np.mean(np.asarray(state.family.covariance(state.theta))))),
         "wall_time_s": elapsed,
         "interrupted": interrupted,
         **update_fields(result.diagnostics.status),

@@ -49,8 +49,10 @@ class MjxFlagWarning(ModelWarning):
 
 
 def load_model(model: str | Path | mujoco.MjModel, where: str) -> tuple[mujoco.MjModel, str]:
-    """(the compiled model, where it came from); ``TaskError`` for a missing or rejected MJCF."""
+    """(the compiled model, where it came from); ``TaskError`` for a missing or rejected MJCF, or
+    a model ``check_numbers`` refuses."""
     if isinstance(model, mujoco.MjModel):
+        check_numbers(model, where)
         return model, where
     path = Path(model)
     if not path.is_file():
@@ -67,6 +69,7 @@ def load_model(model: str | Path | mujoco.MjModel, where: str) -> tuple[mujoco.M
             raise TaskError(f"{path}: the MJCF contains a NaN, which MuJoCo's compiler replaces by a default "
                             f"({' '.join(message.split())}); give every attribute a number")
         warnings.warn(f"{path}: MuJoCo warned while compiling: {' '.join(message.split())}", ModelWarning, stacklevel=2)
+    check_numbers(compiled, str(path))
     return compiled, str(path)
 
 
@@ -292,12 +295,13 @@ def quiet_mujoco_warnings():
         mujoco.set_mju_user_warning(previous)
 
 
-def step_or_divergence(m: mujoco.MjModel, data: mujoco.MjData) -> str | None:
-    """``mj_step`` once; what went wrong if C MuJoCo gave up on the state in that step
-    (``DIVERGENCE``; a non-finite state too), else None. Call inside ``quiet_mujoco_warnings``."""
+def step_or_divergence(m: mujoco.MjModel, data: mujoco.MjData, nstep: int = 1) -> str | None:
+    """``mj_step`` ``nstep`` times; what went wrong if C MuJoCo gave up on the state in them
+    (``DIVERGENCE``: a reset clears the counters and counts itself, so one is seen whenever it
+    happened; a non-finite state too), else None. Call inside ``quiet_mujoco_warnings``."""
     for warning in DIVERGENCE:
         data.warning[int(warning)].number = 0
-    mujoco.mj_step(m, data)
+    mujoco.mj_step(m, data, nstep=nstep)
     for warning, what in DIVERGENCE.items():
         if data.warning[int(warning)].number:
             return what

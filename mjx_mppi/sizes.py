@@ -5,7 +5,7 @@ is compiled, so a run too large for the device is one line naming the estimate, 
 memory and the option to lower, not an out-of-memory traceback from inside XLA. The estimates
 count the arrays that dominate:
 
-- one rollout sample: the ``mjx.Data`` it carries through the scan (its fields' bytes, read
+- one rollout sample (in each of the R model variants of a ``[randomize]`` task): the ``mjx.Data`` it carries through the scan (its fields' bytes, read
   with ``jax.eval_shape``: nothing is allocated or compiled), the T+1 states kept for the cost
   (qpos, qvel, the applied controls, the body position and obstacle distance, the traced
   sites, bodies and sensors) and two copies of its T nu controls. Against XLA's memory
@@ -60,10 +60,12 @@ def _traced(task: Task) -> tuple[int, int]:
 
 
 def sample_bytes(task: Task) -> int:
-    """The estimate of one rollout sample (module docstring)."""
+    """The estimate of one rollout sample (module docstring); a task with ``[randomize]`` rolls
+    each sample out in each of its R model variants."""
     model = task.mj_model
     floats_per_state = model.nq + model.nv + task.nu + 3 + 1 + _traced(task)[0]
-    return data_bytes(task) + ((task.horizon + 1) * floats_per_state + 2 * task.num_decisions) * _itemsize()
+    variants = task.randomization.variants if task.randomization is not None else 1
+    return variants * (data_bytes(task) + ((task.horizon + 1) * floats_per_state + 2 * task.num_decisions) * _itemsize())
 
 
 def row_bytes(task: Task, config: PlannerConfig) -> int:

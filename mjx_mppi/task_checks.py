@@ -13,7 +13,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from mjx_mppi import validate
+from mjx_mppi import memory, validate
 from mjx_mppi.errors import ConfigError, TaskError
 
 COST_VECTORS = (
@@ -174,3 +174,38 @@ def start_quaternions(mj_model: mujoco.MjModel, qpos: np.ndarray, label: str, er
                         f"{norm:g}, so it is no rotation; give a unit quaternion, e.g. [1, 0, 0, 0]")
         out[start:start + 4] = quaternion / norm
     return out
+
+
+def horizon(mj_model: mujoco.MjModel, steps: Any, seconds: Any, period: Any, where: str) -> int:
+    """T, the control steps of the horizon, from ``horizon`` (steps) or ``horizon_seconds``
+    (a whole number of control periods of ``period`` x the MJCF timestep), exactly one given;
+    ``period`` (``controls.period``) checked an integer >= 1. T and T x period are held below
+    2^31 (the planner's int32 counts), and one trajectory of T + 1 states must fit in memory."""
+    if isinstance(period, bool) or not isinstance(period, (int, np.integer)) or period < 1:
+        raise TaskError(f"{where}: controls.period must be an integer >= 1 (simulation steps per control), got {period!r}")
+    if (steps is None) == (seconds is None):
+        raise TaskError(f"{where}: give the horizon once, as horizon (control steps) or controls.horizon_seconds; "
+                        f"got {'both' if steps is not None else 'neither'}")
+    if seconds is None:
+        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+            raise TaskError(f"{where}: horizon must be a positive integer number of steps, got {steps!r}")
+        return _bounded(mj_model, int(steps), int(period), where)
+    control_dt = float(mj_model.opt.timestep) * int(period)
+    count = seconds / control_dt if validate.is_number(seconds) and math.isfinite(seconds) and seconds > 0 else None
+    if count is None or round(count) < 1 or abs(count - round(count)) > 1e-6 * max(1.0, count):
+        raise TaskError(f"{where}: controls.horizon_seconds must be a positive multiple of the control period "
+                        f"{control_dt:g} s (controls.period {period} x timestep {mj_model.opt.timestep:g} s), "
+                        f"got {seconds!r}; use a multiple of it or give horizon in steps")
+    return _bounded(mj_model, int(round(count)), int(period), where)
+
+
+def _bounded(mj_model: mujoco.MjModel, steps: int, period: int, where: str) -> int:
+    """``steps`` once it and the simulation steps ``steps x period`` are below 2^31 and one
+    trajectory's states and controls (float64 on the host) fit in the free memory."""
+    if steps * period > validate.INT32_MAX:
+        raise TaskError(f"{where}: horizon = {steps} control steps" + (f" x controls.period {period}" if period > 1 else "")
+                        + f" is too large: at most {validate.INT32_MAX} simulation steps (the planner counts in int32); "
+                        "use a shorter horizon")
+    memory.require(f"{where}: horizon = {steps}: one trajectory ({steps + 1} states and {steps} controls)",
+                   (steps + 1) * (mj_model.nq + mj_model.nv + mj_model.nu) * 8, "lower the horizon", error=TaskError)
+    return steps

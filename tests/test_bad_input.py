@@ -95,6 +95,13 @@ TASK_CASES = [
     ("seed negative", DI, lambda s: sub(s, "seed = 0", "seed = -4"), "seed must be an integer >= 0"),
     ("antithetic string", DI, lambda s: sub(s, "antithetic = true", 'antithetic = "yes"'), "antithetic must be true or false"),
     ("backend unknown", DI, lambda s: sub(s, "[planner]", '[planner]\nbackend = "cuda"'), "backend must be one of"),
+    ("control period zero", DI, lambda s: s + "\n[controls]\nperiod = 0\n", "controls.period must be an integer >= 1"),
+    ("unknown key in controls", DI, lambda s: s + "\n[controls]\nrate = 2\n", "unknown key 'rate' in [controls]"),
+    ("spline unknown", DI, lambda s: s + '\n[controls]\nspline = "quintic"\nknots = 4\n', "spline must be one of"),
+    ("linear spline one knot", DI, lambda s: s + '\n[controls]\nspline = "linear"\nknots = 1\n', "knots (spline='linear') must be an integer >= 2"),
+    ("knots twice", DI, lambda s: sub(s, "[planner]", "[planner]\nknots = 4") + "\n[controls]\nknots = 4\n", "knots is given in [controls] and in [planner]"),
+    ("horizon seconds not a multiple", DI, lambda s: sub(s, "horizon = 10\n", "") + "\n[controls]\nperiod = 2\nhorizon_seconds = 5.0\n", "controls.horizon_seconds must be a positive multiple of the control period 2 s"),
+    ("horizon twice", DI, lambda s: s + "\n[controls]\nhorizon_seconds = 10.0\n", "give the horizon once"),
     ("mpc max_steps zero", DUBINS, lambda s: sub(s, "max_steps = 50", "max_steps = 0"), "max_steps must be an integer >= 1"),
     ("mpc tolerance negative", DUBINS, lambda s: sub(s, "goal_tolerance = 2.0", "goal_tolerance = -2.0"), "goal_tolerance must be"),
     # Round two (issue 19): read as numbers before; sizes past what the planner can hold.
@@ -102,7 +109,7 @@ TASK_CASES = [
     ("qpos a boolean", DI, lambda s: sub(s, "qpos = [2.5]", "qpos = [true]"), "start.qpos must be a list of 1 numbers"),
     ("seed above 32 bits", DI, lambda s: sub(s, "seed = 0", "seed = 4294967296"), "seed = 4294967296 is too large: at most 4294967295"),
     ("iterations above int32", DI, lambda s: sub(s, "iterations = 2000", "iterations = 4294967296"), "iterations = 4294967296 is too large"),
-    ("horizon above int32", DI, lambda s: sub(s, "horizon = 10", "horizon = 4294967296"), "horizon = 4294967296 is too large"),
+    ("horizon above int32", DI, lambda s: sub(s, "horizon = 10", "horizon = 4294967296"), "horizon = 4294967296 control steps is too large"),
     ("horizon beyond memory", DI, lambda s: sub(s, "horizon = 10", "horizon = 2147483647"), "one trajectory (2147483648 states"),
     ("mpc max_steps above int32", DUBINS, lambda s: sub(s, "max_steps = 50", "max_steps = 4294967296"), "max_steps = 4294967296 is too large"),
     ("start inside a pillar", DUBINS, lambda s: sub(s, "qpos = [0.0, 0.0, 1.5707963267948966]", "qpos = [0.9, 2.5, 0.0]"),
@@ -136,9 +143,9 @@ def check_cli(argv, expected, capsys, output: Path):
 
 
 def test_corpus_has_the_listed_cases_each_distinct_and_each_malformed():
-    # 70 task-file edits, 5 MJCF files, 16 command lines, as listed above: a case lost (a
+    # 77 task-file edits, 5 MJCF files, 20 command lines, as listed above: a case lost (a
     # duplicated id, an edit list cut short) changes these counts.
-    assert (len(TASK_CASES), len(MJCF_CASES), len(CLI_CASES)) == (70, 5, 16)
+    assert (len(TASK_CASES), len(MJCF_CASES), len(CLI_CASES)) == (77, 5, 20)
     for cases in (TASK_CASES, MJCF_CASES, CLI_CASES):
         assert len({case[0] for case in cases}) == len(cases), "duplicate case names"
     # Every edit changes its base text (a no-op edit would test the valid file) and no two
@@ -191,6 +198,10 @@ CLI_CASES = [
     ("initial ctrl not numbers", ["plan", "double_integrator", "--initial-ctrl", "up"], "--initial-ctrl must be 1 comma-separated number (one per"),
     ("initial ctrl wrong count", ["mpc", "dubins_car", "--initial-ctrl", "0,0"], "--initial-ctrl must be 1 finite number (one per"),
     ("initial ctrl outside the box", ["plan", "double_integrator", "--initial-ctrl", "-2"], "use controls = \"clip\""),
+    ("knots beyond the horizon", ["plan", "double_integrator", "--knots", "11"], "knots (11) cannot exceed the horizon T = 10"),
+    ("knots zero", ["plan", "double_integrator", "--knots", "0"], "knots must be an integer >= 1"),
+    ("spline without knots", ["plan", "double_integrator", "--spline", "cubic"], "spline='cubic' needs knots"),
+    ("control period zero", ["mpc", "dubins_car", "--control-period", "0"], "--control-period must be an integer >= 1"),
     ("warp with sharding", ["plan", "dubins_car", "--backend", "warp", "--shard-samples"], "not supported with backend='warp'"),
 ]
 
