@@ -22,9 +22,9 @@ import jax
 import mujoco
 import numpy as np
 
+from mjx_mppi import model_check, sizes
 from mjx_mppi.collision import host_clearance
 from mjx_mppi.config import MpcConfig
-from mjx_mppi import model_check, sizes
 from mjx_mppi.datatypes import OK
 from mjx_mppi.errors import HyperparameterError
 from mjx_mppi.episode import (
