@@ -187,7 +187,7 @@ def print_plan_summary(summary: dict) -> None:
     lines += [
         f"iterations      {summary['iterations']}{'  (converged)' if summary['converged'] else ''}"
         + ("  (interrupted)" if summary["interrupted"] else ""),
-        f"update rule     {summary['algorithm']} (family {summary['family']}); final sigma {summary['final_sigma']:.4g} "
+        f"update rule     {summary['algorithm']} (family {summary['family']}{_knots(summary)}); final sigma {summary['final_sigma']:.4g} "
         "(root mean square)",
         _acceptance_line("mean over iterations", summary),
         f"step size       {summary['step_size']:.4g} ({summary['step_size_policy']}"
@@ -200,11 +200,16 @@ def print_plan_summary(summary: dict) -> None:
     print("\n".join(lines))
 
 
+def _knots(summary: dict) -> str:
+    """", 8 cubic knots" where the plan lives on spline knots; "" for one decision per step."""
+    return f", {summary['knots']} {summary['spline']} knots" if summary.get("knots") is not None else ""
+
+
 def print_mpc_summary(summary: dict) -> None:
     """Print the ``mjx-mppi mpc`` summary (one fact a line)."""
     lines = [
         f"task            {summary['task']} (plant: {summary['plant']}, K = {summary['iterations_per_step']}, "
-        f"update rule {summary['algorithm']})",
+        f"update rule {summary['algorithm']}{_knots(summary)})",
         f"outcome         {'success' if summary['success'] else 'FAILED'}: {summary['reason']}",
         f"steps           {summary['steps']}",
         f"collisions      {summary['collisions']} (min clearance {summary['min_clearance']:.3g})",
