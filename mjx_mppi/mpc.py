@@ -24,10 +24,12 @@ import numpy as np
 
 from mjx_mppi.collision import host_clearance
 from mjx_mppi.config import MpcConfig
+from mjx_mppi import model_check, sizes
+from mjx_mppi.datatypes import OK
 from mjx_mppi.errors import HyperparameterError
 from mjx_mppi.episode import (
-    GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, STEP_COLUMNS, STEP_LIMIT, MpcResult, episode_result, first_mean,
-    make_goal, stop_reason,
+    GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, PLANT_DIVERGED, STEP_COLUMNS, STEP_LIMIT, MpcResult, episode_result,
+    first_mean, make_goal, stop_reason,
 )
 from mjx_mppi.mjx_plant import run_mjx_episode
 from mjx_mppi.planner import Planner
@@ -53,6 +55,7 @@ def run_mpc(
     robust planner's held-out test); its clearances are measured in its own geometry.
     """
     config = config if config is not None else MpcConfig.for_task(planner.task)
+    sizes.check_episode(planner.task, planner.config, config)
     if plant_model is not None:
         _check_plant_model(planner.task, config, plant_model)
     if config.plant == "mjx":
@@ -65,9 +68,9 @@ def _check_plant_model(task, config: MpcConfig, plant_model) -> None:
     if not isinstance(plant_model, mujoco.MjModel) or config.plant == "mjx":
         raise HyperparameterError(f"plant_model must be a mujoco.MjModel for the C MuJoCo plant (plant = \"mujoco\"), "
                                   f"got {type(plant_model).__name__} with plant = {config.plant!r}")
-    sizes = ("nq", "nv", "nu", "nbody", "ngeom", "nmocap")
-    if any(getattr(plant_model, n) != getattr(task.mj_model, n) for n in sizes):
-        raise HyperparameterError(f"plant_model must have the task model's {', '.join(sizes)} (a variant of it: "
+    dims = ("nq", "nv", "nu", "nbody", "ngeom", "nmocap")
+    if any(getattr(plant_model, n) != getattr(task.mj_model, n) for n in dims):
+        raise HyperparameterError(f"plant_model must have the task model's {', '.join(dims)} (a variant of it: "
                                   "randomize.variant_models), got a model of another shape")
 
 
@@ -99,16 +102,19 @@ class _CPlantEpisode:
         for k, v in (("qpos", data.qpos), ("qvel", data.qvel), ("body_pos", data.xpos[task.body_id])):
             self.rows[k].append(v.copy())
         self.callback_time = 0.0
+        self.updates = [0, 0]  # applied, run: over every planning call
+        self.divergence = ""  # how the plant diverged (model_check.DIVERGENCE), if it did
 
     def run(self) -> MpcResult:
         """Step until a stop code or the step limit (Ctrl-C ends it cleanly); the episode."""
         code, step, reason = STEP_LIMIT, 0, None
         start = time.perf_counter()
         try:
-            for step in range(self.config.max_steps):
-                code = self._step(step)
-                if code != STEP_LIMIT:
-                    break
+            with model_check.quiet_mujoco_warnings():
+                for step in range(self.config.max_steps):
+                    code = self._step(step)
+                    if code != STEP_LIMIT:
+                        break
         except KeyboardInterrupt:
             # Ctrl-C ends the episode cleanly: the steps done so far are returned (and recorded).
             reason = f"interrupted after {len(self.rows['controls'])} MPC steps"
@@ -117,8 +123,9 @@ class _CPlantEpisode:
         columns = {k: v[: steps_done + (k in ("qpos", "qvel", "body_pos"))] for k, v in self.rows.items()}
         return episode_result(
             self.task, columns, success=code == GOAL_REACHED and reason is None,
-            reason=reason or stop_reason(code, step, self.config), wall_time=wall_time, compile_time=self.compile_time,
-            params=self.params,
+            reason=reason or stop_reason(code, step, self.config, self.divergence), wall_time=wall_time,
+            compile_time=self.compile_time, params=self.params, updates=self.updates,
+            diverged=code == PLANT_DIVERGED,
         )
 
     def _step(self, step: int) -> int:
@@ -128,10 +135,16 @@ class _CPlantEpisode:
         dtype = np.dtype(self.state.qpos0.dtype)
         _, next_state, info = planner.step(self.state, data.qpos.astype(dtype), data.qvel.astype(dtype))
         result = planner.result(info, next_state)
+        self.updates[0] += int(np.sum(result.diagnostics.status == OK))
+        self.updates[1] += result.iterations
         if not result.feasible:
             return NO_FEASIBLE_PLAN
         data.ctrl[:] = np.asarray(task.full_controls(result.controls[0]))
-        mujoco.mj_step(model, data, nstep=task.control_period)  # the control held for one control period
+        # The control held for one control period; a state C MuJoCo gave up on (and reset) ends the
+        # episode, the step left out of the executed path.
+        self.divergence = model_check.step_or_divergence(model, data, nstep=task.control_period) or ""
+        if self.divergence:
+            return PLANT_DIVERGED
         mujoco.mj_forward(model, data)  # kinematics of the new state, for its position and clearance
         row = dict(
             qpos=data.qpos.copy(), qvel=data.qvel.copy(), controls=result.controls[0].copy(),
