@@ -83,19 +83,22 @@ def test_the_suggested_sigma_keeps_half_the_samples_inside_the_box(half_width, h
 
 @pytest.mark.slow
 def test_zero_acceptance_is_reported_in_one_line_and_the_suggested_options_fix_it(point_mass_file, tmp_path, capsys):
-    """The issue's reproduction (sigma = 1 against a [-1, 1] box under reject): exit 0, 0 %
-    acceptance in the summary with its cause, one warning line on stderr naming the box, sigma
-    and the options; ``--controls clip`` accepts every sample and says nothing."""
+    """The issue's reproduction (sigma = 1 against a [-1, 1] box under reject): every update of
+    the episode is skipped, so the run left nothing to use: exit 3, 0 % acceptance in the summary
+    with its cause, one error line on stderr naming the box, sigma and the options (the
+    acceptance hint inside it, no separate warning); ``--controls clip`` accepts every sample,
+    exits 0 and says nothing."""
     out = tmp_path / "mpc.json"
-    assert main(["mpc", str(point_mass_file), "--quiet", "--json", str(out)]) == 0
+    assert main(["mpc", str(point_mass_file), "--quiet", "--json", str(out)]) == 3
     captured = capsys.readouterr()
     summary = json.loads(out.read_text())
     assert summary["mean_acceptance"] == 0.0 and summary["infeasible_by_cause"]["control bound"] == 1.0
     assert summary["control_bounds"] == "reject" and summary["horizon"] == 20
+    assert summary["updates_applied"] == 0 and summary["acceptance_hint"] in summary["no_result"]
     assert "acceptance      0.0% mean (infeasible: control bound 100.0%)" in captured.out
-    warning = [line for line in captured.err.splitlines() if line.startswith("mjx-mppi: warning:")]
-    assert warning == [f"mjx-mppi: warning: {summary['acceptance_hint']}"]
-    assert "every sample left the control box [-1, 1], [-1, 1]" in warning[0] and "--controls clip" in warning[0]
+    lines = [line for line in captured.err.splitlines() if line.startswith("mjx-mppi:")]
+    assert lines == [f"mjx-mppi: error: {summary['no_result']}"]
+    assert "every sample left the control box [-1, 1], [-1, 1]" in lines[0] and "--controls clip" in lines[0]
 
     assert main(["mpc", str(point_mass_file), "--quiet", "--json", str(out), "--controls", "clip"]) == 0
     captured = capsys.readouterr()
