@@ -94,11 +94,12 @@ def test_another_initial_mean_on_the_mjx_plant_compiles_nothing(point_mass_file,
 @pytest.mark.slow
 def test_initial_ctrl_on_the_command_line_is_the_first_mean(tmp_path, capsys):
     """With a tiny fixed step the mean barely moves from --initial-ctrl: the plan applied (the
-    mean) is the nominal to 1e-5."""
+    mean) is the nominal to 1e-5, after both updates were applied (a nominal whose samples all
+    leave the state bounds would skip every update and exit 3: -0.02 keeps them inside)."""
     out = tmp_path / "plan.json"
     argv = ["plan", "double_integrator", "--samples", "16", "--iterations", "2", "--step-size", "fixed", "--eta", "1e-6",
-            "--initial-ctrl", "-0.4", "--quiet", "--json", str(out)]
+            "--initial-ctrl", "-0.02", "--quiet", "--json", str(out)]
     assert main(argv) == 0
     summary = json.loads(out.read_text())
-    assert summary["initial_mean"] == [[-0.4]] * 10
-    np.testing.assert_allclose(summary["controls"], [[-0.4]] * 10, atol=1e-5)
+    assert summary["initial_mean"] == [[-0.02]] * 10 and summary["updates_applied"] == 2
+    np.testing.assert_allclose(summary["controls"], [[-0.02]] * 10, atol=1e-5)
