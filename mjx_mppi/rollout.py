@@ -251,13 +251,24 @@ def make_single_rollout(task: Task, backend: str = "jax", *, graph_mode: str | N
     return rollout
 
 
+def _start_vector(name: str, value, length: int):
+    """A start vector checked on the host; under ``jax.vmap``/``jit`` (a tracer) only its shape and
+    dtype can be checked, so a traced value passes through after that check."""
+    if isinstance(value, jax.core.Tracer):
+        if value.shape != (length,) or not jnp.issubdtype(value.dtype, jnp.floating):
+            raise HyperparameterError(f"{name} must be a real vector of {length} numbers, got a traced "
+                                      f"{value.dtype} array of shape {value.shape}; pass one value per coordinate")
+        return value
+    return validate.vector(name, value, length)
+
+
 def checked_inputs(task: Task, controls, qpos0=None, qvel0=None) -> tuple:
     """(controls (N, T, nu), qpos0 (nq,), qvel0 (nv,)) as arrays of the planner's float, checked
     on the host (``HyperparameterError`` naming the argument and the shape expected); None
     takes the task's start."""
     dtype = jnp.result_type(float)
-    qpos0 = task.qpos0 if qpos0 is None else validate.vector("qpos0", qpos0, task.mj_model.nq)
-    qvel0 = task.qvel0 if qvel0 is None else validate.vector("qvel0", qvel0, task.mj_model.nv)
+    qpos0 = task.qpos0 if qpos0 is None else _start_vector("qpos0", qpos0, task.mj_model.nq)
+    qvel0 = task.qvel0 if qvel0 is None else _start_vector("qvel0", qvel0, task.mj_model.nv)
     if not hasattr(controls, "dtype"):  # a list: its numbers (strings and booleans refused)
         controls = validate.real_array(controls)
         controls = np.zeros(0) if controls is None else controls
