@@ -17,42 +17,68 @@ from mjx_mppi import load_task
 
 @pytest.fixture(scope="session", autouse=True)
 def compilation_cache(tmp_path_factory):
-    """A per-session JAX compilation cache for the command line (``MJX_MPPI_COMPILATION_CACHE``,
-    read by ``mjx_mppi.cli``): subprocesses that compile the same program compile it once, and
-    nothing is read from or written to the user's own cache (~/.cache/mjx_mppi)."""
+    """One JAX persistent compilation cache for the session, in a fresh temporary folder: this
+    process (every program, however fast it compiled) and the command line's subprocesses
+    (``MJX_MPPI_COMPILATION_CACHE``, read by ``mjx_mppi.cli``) compile an identical program once,
+    whichever test or process asks for it first. Planners built by different tests are new
+    ``jax.jit`` objects, so JAX's in-memory cache never shares their programs; this one does
+    (they are still traced and lowered per planner). Nothing is read from or written to the
+    user's own cache (~/.cache/mjx_mppi), and the settings are restored at the end."""
+    from jax.experimental.compilation_cache import compilation_cache as jax_cache
+
     location = tmp_path_factory.mktemp("jax_compilation_cache")
-    old = os.environ.get("MJX_MPPI_COMPILATION_CACHE")
+    old_env = os.environ.get("MJX_MPPI_COMPILATION_CACHE")
+    settings = {"jax_compilation_cache_dir": str(location), "jax_persistent_cache_min_compile_time_secs": 0.0,
+                "jax_persistent_cache_min_entry_size_bytes": 0}
+    old_settings = {name: getattr(jax.config, name) for name in settings}
     os.environ["MJX_MPPI_COMPILATION_CACHE"] = str(location)
+    for name, value in settings.items():
+        jax.config.update(name, value)
+    jax_cache.reset_cache()  # JAX decides once per process whether the cache is used
     yield location
-    if old is None:
+    for name, value in old_settings.items():
+        jax.config.update(name, value)
+    jax_cache.reset_cache()
+    if old_env is None:
         os.environ.pop("MJX_MPPI_COMPILATION_CACHE", None)
     else:
-        os.environ["MJX_MPPI_COMPILATION_CACHE"] = old
+        os.environ["MJX_MPPI_COMPILATION_CACHE"] = old_env
 
 
 class BackgroundRuns:
-    """Jobs of subprocess tests, run one after another in a worker thread from the start of the
-    session, so that they overlap with the in-process tests: XLA compiles on one core, the
-    machine has two. A test marked ``@pytest.mark.background.with_args(job)`` (``with_args``:
-    a lone callable would be taken for the decorated test) has ``job(out, run)`` called there,
-    once for all the tests marked with the same job (``out``: a fresh directory;
-    ``run``: ``BackgroundRuns.run``, whose process the session kills when it ends), and reads
-    ``(return value, out)`` from the ``background`` fixture (a job's exception is re-raised).
-    The assertions stay in the tests, on the returned values."""
+    """Jobs of subprocess tests, run in worker threads from the start of the session, so that
+    they overlap with the in-process tests: XLA compiles on one core, the machine has two.
+    One worker runs the jobs in order while the in-process tests run; once those are done (the
+    first test that waits for a job), a second worker takes the jobs not started yet, so both
+    cores work through the rest. A test marked ``@pytest.mark.background.with_args(job)``
+    (``with_args``: a lone callable would be taken for the decorated test) has
+    ``job(out, run)`` called there, once for all the tests marked with the same job (``out``: a
+    fresh directory; ``run``: ``BackgroundRuns.run``, whose processes the session kills when it
+    ends), and reads ``(return value, out)`` from the ``background`` fixture (a job's exception
+    is re-raised). The assertions stay in the tests, on the returned values."""
 
     def __init__(self):
-        self._jobs, self._current, self._stopped = {}, None, False
-        self._thread = threading.Thread(target=self._work, daemon=True)
+        self._jobs, self._pending, self._current, self._stopped = {}, [], set(), False
+        self._lock = threading.Lock()
+        self._workers = []
 
     def add(self, job, out):
         """Queue ``job`` (once, however many tests share it)."""
         if job not in self._jobs:
             self._jobs[job] = dict(job=job, out=out, done=threading.Event(), value=None, error=None)
+            self._pending.append(self._jobs[job])
 
     def start(self):
         self._env = dict(os.environ)
-        if self._jobs:
-            self._thread.start()
+        self._add_worker()
+
+    def _add_worker(self):
+        with self._lock:
+            if not self._pending or len(self._workers) >= 2:
+                return
+            worker = threading.Thread(target=self._work, daemon=True)
+            self._workers.append(worker)
+        worker.start()
 
     def run(self, command, *, env_changes=None, drop_env=(), timeout=600, **kwargs):
         """``subprocess.run(command, capture_output=True)`` in the environment of the session's
@@ -65,18 +91,20 @@ class BackgroundRuns:
         kwargs.setdefault("stdout", subprocess.PIPE)
         kwargs.setdefault("stderr", subprocess.PIPE)
         with subprocess.Popen(command, **kwargs) as process:
-            self._current = process
+            self._current.add(process)
             try:
                 stdout, stderr = process.communicate(timeout=timeout)
             finally:
                 process.kill()
-                self._current = None
+                self._current.discard(process)
         return subprocess.CompletedProcess(command, process.returncode, stdout, stderr)
 
     def _work(self):
-        for entry in self._jobs.values():
-            if self._stopped:
-                break
+        while not self._stopped:
+            with self._lock:
+                if not self._pending:
+                    return
+                entry = self._pending.pop(0)
             try:
                 entry["value"] = entry["job"](entry["out"], self.run)
             except BaseException as error:  # handed to the test
@@ -84,6 +112,7 @@ class BackgroundRuns:
             entry["done"].set()
 
     def result(self, job):
+        self._add_worker()  # the in-process tests are done: a second core for the jobs left
         entry = self._jobs[job]
         entry["done"].wait()
         if entry["error"] is not None:
@@ -92,8 +121,8 @@ class BackgroundRuns:
 
     def stop(self):
         self._stopped = True
-        if self._current is not None:
-            self._current.kill()
+        for process in list(self._current):
+            process.kill()
 
 
 def pytest_collection_modifyitems(config, items):
@@ -107,7 +136,8 @@ def pytest_collection_modifyitems(config, items):
 @pytest.fixture(scope="session", autouse=True)
 def background_runs(request, tmp_path_factory, compilation_cache):
     runs = BackgroundRuns()
-    for item in request.session.items:
+    # The jobs of slow tests first, so that the last one to finish is a short one.
+    for item in sorted(request.session.items, key=lambda item: item.get_closest_marker("slow") is None):
         marker = item.get_closest_marker("background")
         if marker is not None:
             runs.add(marker.args[0], tmp_path_factory.mktemp(marker.args[0].__name__.strip("_")[:40]))
