@@ -31,15 +31,19 @@ def test_violation_counts_count_each_cause_once_per_sample():
 @pytest.mark.parametrize("controls", ["reject", "clip"])
 def test_the_planner_counts_every_rejected_sample_under_its_cause(point_mass_file, controls):
     """The point mass has no state bounds and no obstacles, so under ``reject`` the control box
-    is the only cause: its count is exactly the samples not accepted; under ``clip`` none."""
+    is the only cause: its count is exactly the samples not accepted; under ``clip`` none. The
+    task file's N = 16, K = 2: the program of the command line's episode below (and of
+    tests/test_nominal_controls.py), which the session's compilation cache shares."""
     task = load_task(point_mass_file, control_bounds=controls)
-    planner = Planner(task, PlannerConfig.for_task(task, num_samples=64, iterations=3, sigma=0.45))
+    planner = Planner(task, PlannerConfig.for_task(task, sigma=0.45))
+    n = planner.config.num_samples
     d = planner.plan().diagnostics
+    assert n == 16 and len(d.acceptance) == 2
     control, state, non_finite, collision, overflow = np.asarray(d.infeasible_samples).T
-    np.testing.assert_allclose(control, 64 * (1 - np.asarray(d.acceptance)), atol=1e-4)
+    np.testing.assert_allclose(control, n * (1 - np.asarray(d.acceptance)), atol=1e-4)
     assert not (state.any() or non_finite.any() or collision.any() or overflow.any())
     if controls == "reject":
-        assert 0 < control.min() and control.max() < 64  # P(inside) = 0.974^40 = 0.34 per sample
+        assert 0 < control.min() and control.max() < n  # P(inside) = 0.974^40 = 0.34 per sample
     else:
         assert not control.any() and np.all(np.asarray(d.acceptance) == 1)
 

@@ -5,6 +5,7 @@ every baseline computes the same function as the MJX rollout, since a benchmark 
 different function would mean nothing.
 """
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -113,16 +114,24 @@ def test_lean_task_is_a_new_task_and_leaves_the_original_alone():
     assert lean.horizon == task.horizon and lean.obstacles is task.obstacles
 
 
-def test_the_backend_benchmark_runs_without_rerun_or_cvxpy_and_records_what_fails(tmp_path):
-    """scripts/bench_backends.py at tiny sizes, rerun-sdk and cvxpy made unimportable: the JAX and
-    Warp rollouts and the floor are timed and agree, and Warp's CUDA graph capture, which a
-    CPU cannot do, is recorded as a failed row instead of ending the run."""
-    pytest.importorskip("warp", reason="warp-lang is not installed: pip install 'mjx-mppi[warp]'")
-    argv = ["bench_backends.py", "--quick", "--out", str(tmp_path), "--sections", "rollouts", "--tasks", "double_integrator",
+def _backend_benchmark(out, run):
+    if importlib.util.find_spec("warp") is None:  # the test skips
+        return None
+    argv = ["bench_backends.py", "--quick", "--out", str(out), "--sections", "rollouts", "--tasks", "double_integrator",
             "--variants", "jax,warp/warp,warp/none", "--sizes", "8", "--quiet"]
     code = (f"import runpy, sys; sys.modules['rerun'] = sys.modules['cvxpy'] = None; sys.argv = {argv!r}; "
             f"runpy.run_path({str(SCRIPTS / 'bench_backends.py')!r}, run_name='__main__')")
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    return run([sys.executable, "-c", code], text=True, timeout=600)
+
+
+@pytest.mark.background.with_args(_backend_benchmark)
+def test_the_backend_benchmark_runs_without_rerun_or_cvxpy_and_records_what_fails(background):
+    """scripts/bench_backends.py at tiny sizes, rerun-sdk and cvxpy made unimportable: the JAX and
+    Warp rollouts and the floor are timed and agree, and Warp's CUDA graph capture, which a
+    CPU cannot do, is recorded as a failed row instead of ending the run. (A subprocess, run
+    as a background job: tests/conftest.py.)"""
+    pytest.importorskip("warp", reason="warp-lang is not installed: pip install 'mjx-mppi[warp]'")
+    result, tmp_path = background
     assert result.returncode == 0, result.stderr[-2000:]
     data = json.loads((tmp_path / "rollouts.json").read_text())
     rows = data["rollouts"]["double_integrator"]

@@ -175,7 +175,12 @@ def test_horizon_and_family_options_rebuild_the_task_and_the_family(tmp_path, di
     task = load_task("double_integrator", horizon=4)
     config = PlannerConfig.for_task(task, num_samples=16, iterations=3, sigma=0.3, step_size="mppi")
     family = LogNormalMixtureFamily.with_variance(0.3, LOG_MPPI_SIGMA_LN, 4, 1)
-    expected = Planner(task, config, family=family).plan()
+    planner = Planner(task, config, family=family)
+    # The command line's own sequence (K = 3 iterations in one chunk, then the plan choice):
+    # the same programs, which the session's compilation cache holds from the run above.
+    ((state, diagnostics),) = planner.run_chunks(planner.init())
+    expected = planner.result(planner.summarize(state, diagnostics, len(diagnostics.free_energy)), state)
+    assert expected.iterations == 3 and expected.source == "mean"
     np.testing.assert_allclose(summary["controls"], expected.controls, rtol=1e-5, atol=1e-7)
 
 

@@ -9,10 +9,19 @@ from mjx_mppi import Planner, PlannerConfig
 from mjx_mppi import load_task, models_dir
 
 
+def _dubins_planner(task):
+    """N = 64, K = 2 on a Dubins task: every planner of this file compiles the same programs
+    (shared through the session's compilation cache, tests/conftest.py)."""
+    return Planner(task, PlannerConfig.for_task(task, num_samples=64, iterations=2, seed=1))
+
+
+# The episode every test of the Dubins planner runs (one compiled MJX episode, config as key).
+EPISODE = dict(max_steps=6, goal_tolerance=0.1)
+
+
 @pytest.fixture(scope="module")
 def dubins_planner():
-    task = load_task("dubins_car")
-    return Planner(task, PlannerConfig.for_task(task, num_samples=64, iterations=2, seed=1))
+    return _dubins_planner(load_task("dubins_car"))
 
 
 def test_warm_start_shifts_the_mean_and_forgets_the_best_plan(small_planner):
@@ -29,7 +38,7 @@ def test_warm_start_shifts_the_mean_and_forgets_the_best_plan(small_planner):
 @pytest.fixture(scope="module")
 def first_episodes(dubins_planner):
     """The first episode on each plant of a planner that has compiled nothing yet."""
-    return {plant: run_mpc(dubins_planner, MpcConfig(max_steps=6, goal_tolerance=0.1, plant=plant)) for plant in ("mujoco", "mjx")}
+    return {plant: run_mpc(dubins_planner, MpcConfig(**EPISODE, plant=plant)) for plant in ("mujoco", "mjx")}
 
 
 @pytest.mark.slow
@@ -50,7 +59,7 @@ def test_c_mujoco_and_mjx_plants_run_the_same_episode(first_episodes):
 
 @pytest.mark.parametrize("plant", ["mujoco", "mjx"])
 def test_a_second_episode_of_a_planner_compiles_nothing_and_repeats_the_first(first_episodes, dubins_planner, plant, compile_counter):
-    config = MpcConfig(max_steps=3, goal_tolerance=0.1, plant=plant)
+    config = MpcConfig(**EPISODE, plant=plant)  # compiled by the first episodes: this test compiles nothing new
     first = run_mpc(dubins_planner, config, seed=4)
     before = len(compile_counter)
     second = run_mpc(dubins_planner, config, seed=4)
@@ -71,26 +80,19 @@ def test_goal_reached_stops_the_loop(small_planner):
     assert abs(episode.qpos[-1, 0]) <= 1.5 < abs(episode.qpos[-2, 0])
 
 
-@pytest.mark.slow
-def test_no_feasible_plan_stops_without_applying_a_control():
-    # Start inside a pillar: every sample collides, so the loop must stop at once.
-    task = load_task(models_dir() / "dubins_car.toml")
-    from mjx_mppi import make_task
-
-    inside = make_task(
-        task.mj_model,
-        horizon=task.horizon,
-        body="car",
-        fixed_controls={"forward": 4.0, "lateral": 0.0},
-        qpos0=[0.9, 2.5, 1.57],
-        qpos_target=task.qpos_target,
-        qpos_weight=task.qpos_weight,
-        control_weight=task.control_weight,
-        obstacle_prefixes=["pillar_"],
-    )
-    planner = Planner(inside, PlannerConfig(num_samples=32, iterations=1, sigma=1.5))
+def test_no_feasible_plan_stops_without_applying_a_control(tmp_path):
+    """The bundled task file started inside a pillar: every sample collides, so the loop must
+    stop at once. The planner and the episode are those of the tests above (the start state is
+    an input of their programs), so nothing new is compiled when they ran first."""
+    text = (models_dir() / "dubins_car.toml").read_text()
+    text = text.replace('model = "dubins_car.xml"', f'model = "{models_dir() / "dubins_car.xml"}"')
+    text = text.replace("qpos = [0.0, 0.0, 1.5707963267948966]", "qpos = [0.9, 2.5, 1.57]")
+    (tmp_path / "inside.toml").write_text(text)
+    inside = load_task(tmp_path / "inside.toml")
+    assert inside.obstacles is not None and np.array_equal(inside.qpos0, [0.9, 2.5, 1.57])
+    planner = _dubins_planner(inside)
     for plant in ("mujoco", "mjx"):
-        episode = run_mpc(planner, MpcConfig(max_steps=5, goal_coordinates=[0, 1], plant=plant))
+        episode = run_mpc(planner, MpcConfig(**EPISODE, plant=plant))
         assert not episode.success and episode.steps == 0
         assert episode.reason.startswith("no feasible plan at MPC step 0")
         np.testing.assert_array_equal(episode.qpos, [inside.qpos0])

@@ -7,6 +7,7 @@ import sys
 import textwrap
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy.special import softmax
@@ -59,10 +60,13 @@ def test_diagnostics_are_consistent(small_planner):
     assert np.all(np.isnan(d.lipschitz_estimate))  # opt-in diagnostic (PlannerConfig.curvature_diagnostic)
     assert result.feasible
     check_plan_source(small_planner, result)
-    if hasattr(small_planner.config, "plan_choice"):  # and the other policy, on the same samples
-        other = "best" if small_planner.config.plan_choice == "mean" else "mean"
-        planner = Planner(small_planner.task, dataclasses.replace(small_planner.config, plan_choice=other))
-        check_plan_source(planner, planner.plan())
+    # And the other policy, on the same samples. plan_choice is read after the K-loop, so the
+    # other planner's ``optimize`` is small_planner's program (the session's compilation cache
+    # has it); its own choice runs in ``summarize``, as in the command line's plan.
+    other = "best" if small_planner.config.plan_choice == "mean" else "mean"
+    planner = Planner(small_planner.task, dataclasses.replace(small_planner.config, plan_choice=other))
+    state, diagnostics = planner.optimize(planner.init())
+    check_plan_source(planner, planner.result(planner.summarize(state, diagnostics, planner.config.iterations), state))
 
 
 def check_plan_source(planner, result):
@@ -115,10 +119,15 @@ def test_many_infeasible_iterations_keep_the_last_usable_plan(small_planner):
     assert not any(np.isnan(np.asarray(x)).any() for x in info._replace(lipschitz_estimate=0.0))
 
 
-def test_early_stop_on_the_preconditioned_gradient_norm(di_task):
-    config = PlannerConfig(num_samples=64, iterations=50, sigma=0.3, tolerance=1e6, seed=3)
-    result = Planner(di_task, config).plan()
+def test_early_stop_on_the_preconditioned_gradient_norm(small_planner):
+    """A tolerance above any ||grad F_hat||_P stops the K = 5 loop after its first iteration;
+    at tolerance 0 all five run. The tolerance is a state array: one compiled step for both."""
+    state = small_planner.init()
+    loose = state._replace(hyper=state.hyper._replace(tolerance=jnp.asarray(1e6, state.hyper.tolerance.dtype)))
+    result = small_planner.plan(state=loose)
     assert result.converged and result.iterations == 1
+    result = small_planner.plan(state=state)
+    assert float(state.hyper.tolerance) == 0.0 and not result.converged and result.iterations == 5
 
 
 def gaussian_tilt(qp, mean, sigma_sq, tau):
@@ -129,10 +138,12 @@ def gaussian_tilt(qp, mean, sigma_sq, tau):
 
 @pytest.mark.slow
 def test_sampled_update_converges_to_the_closed_form_gaussian_tilt(di_task, di_qp):
-    """One MPPI update from mu = 0 against E_rho[u], for N = 100 and N = 10000 in one test
-    (no state shared between tests). Error in units of sigma, mean over 4 seeds.
+    """One MPPI update from mu = 0 against E_rho[u], for N = 64 and N = 10000 in one test
+    (no state shared between tests). Error in units of sigma, mean over 4 seeds. N = 64 is the
+    session's small planner's sample count (tests/conftest.py): sigma and tau live in the
+    state, so its compiled update is this one too (the session's compilation cache).
 
-    Measured (seeds 0..3): N = 100: 0.62, N = 10000: 0.069 (Monte Carlo error ~ 1/sqrt(N)).
+    Measured (seeds 0..3): N = 64: 0.796, N = 10000: 0.069 (Monte Carlo error ~ 1/sqrt(N)).
     A frozen mean (an update that never moves mu = 0) scores ||E_rho[u]|| / sigma = 1.371 at
     every N, so it fails both thresholds (1.0 and 0.15) and the ratio test (1.371 / 1.371 = 1 > 1/3).
     """
@@ -142,7 +153,7 @@ def test_sampled_update_converges_to_the_closed_form_gaussian_tilt(di_task, di_q
     frozen = np.linalg.norm(exact) / sigma
     assert frozen == pytest.approx(1.371, abs=1e-3)
     error = {}
-    for num_samples in (100, 10000):
+    for num_samples in (64, 10000):
         config = PlannerConfig(num_samples=num_samples, iterations=1, sigma=sigma, temperature=tau, step_size="mppi")
         planner = Planner(di_task, config)
         errors = []
@@ -151,9 +162,9 @@ def test_sampled_update_converges_to_the_closed_form_gaussian_tilt(di_task, di_q
             assert float(info.acceptance) == 1.0
             errors.append(np.linalg.norm(np.asarray(state.theta).reshape(-1) - exact) / sigma)
         error[num_samples] = float(np.mean(errors))
-    assert error[100] < 1.0 < frozen, error
+    assert error[64] < 1.0 < frozen, error
     assert error[10000] < 0.15, error
-    assert error[10000] < error[100] / 3, error
+    assert error[10000] < error[64] / 3, error
 
 
 def exact_free_energy(qp, mean, sigma_sq, tau):

@@ -9,7 +9,7 @@ from mjx_mppi import make_task, models_dir
 
 
 def test_qp_objective_equals_rollout_cost(di_qp, di_rollout):
-    controls = np.random.default_rng(1).uniform(-1, 1, (8, 10, 1))
+    controls = np.random.default_rng(1).uniform(-1, 1, (16, 10, 1))  # N of tests/test_rollout.py: one compiled rollout
     costs = np.asarray(di_rollout(controls).cost)
     for u, cost in zip(controls, costs):
         assert di_qp.objective(u) == pytest.approx(float(cost), rel=1e-5)
@@ -52,7 +52,7 @@ def test_qp_refuses_nonlinear_dynamics(tmp_path):
     ).replace('<option timestep="1"', '<option timestep="0.5"')
     (tmp_path / "spring.xml").write_text(xml)
     # A linear spring is still linear: build a pendulum-like nonlinearity instead.
-    pendulum = """<mujoco><option timestep="0.05" integrator="RK4"/><worldbody><body>
+    pendulum = """<mujoco><option timestep="0.05"/><worldbody><body>
       <joint name="h" type="hinge" axis="0 1 0"/><geom type="capsule" fromto="0 0 0 0 0 -1" size=".05" mass="1"/>
       </body></worldbody><actuator><motor joint="h" ctrlrange="-1 1" ctrllimited="true"/></actuator></mujoco>"""
     (tmp_path / "pendulum.xml").write_text(pendulum)

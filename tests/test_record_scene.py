@@ -298,22 +298,31 @@ goal = { site = "fingertip", tolerance = 0.01 }
 """
 
 
-@pytest.fixture(scope="module")
-def arm_episode(tmp_path_factory):
-    """``mjx-mppi mpc`` on the arm, recorded: (recording, JSON summary, model)."""
-    from mjx_mppi.cli import main
-
-    out = tmp_path_factory.mktemp("arm")
+def _arm_command(out, command, *args):
+    """``mjx-mppi COMMAND arm.toml ARGS`` on one XLA device as in this process (the task
+    written to ``out``), for a background job (tests/conftest.py)."""
     (out / "arm.xml").write_text(ARM)
     (out / "arm.toml").write_text(ARM_TASK)
+    return [sys.executable, "-m", "mjx_mppi.cli", command, str(out / "arm.toml"), *args]
+
+
+def _arm_mpc(out, run):
     rrd, summary = out / "arm.rrd", out / "arm.json"
-    argv = ["mpc", str(out / "arm.toml"), "--record", str(rrd), "--max-logged-samples", "4", "--json", str(summary),
-            "--quiet", "--no-shard-samples"]
-    assert main(argv) == 0
-    return rrd, json.loads(summary.read_text()), mujoco.MjModel.from_xml_string(ARM)
+    command = _arm_command(out, "mpc", "--record", str(rrd), "--max-logged-samples", "4", "--json", str(summary), "--quiet",
+                           "--no-shard-samples")
+    return run(command, env_changes={"MJX_MPPI_CPU_DEVICES": "1"}, text=True)
+
+
+@pytest.fixture
+def arm_episode(background):
+    """``mjx-mppi mpc`` on the arm, recorded: (recording, JSON summary, model)."""
+    result, out = background
+    assert result.returncode == 0, result.stderr[-3000:]
+    return out / "arm.rrd", json.loads((out / "arm.json").read_text()), mujoco.MjModel.from_xml_string(ARM)
 
 
 @pytest.mark.slow
+@pytest.mark.background.with_args(_arm_mpc)
 def test_arm_end_effector_pose_equals_site_xpos_at_each_mpc_step(arm_episode):
     rrd, summary, model = arm_episode
     assert verify(rrd).returncode == 0, verify(rrd).stderr
@@ -334,6 +343,7 @@ def test_arm_end_effector_pose_equals_site_xpos_at_each_mpc_step(arm_episode):
 
 
 @pytest.mark.slow
+@pytest.mark.background.with_args(_arm_mpc)
 def test_arm_traced_mean_path_equals_c_mujoco_under_the_logged_controls(arm_episode):
     rrd, summary, model = arm_episode
     executed = np.array(summary["executed_qpos"])
@@ -364,22 +374,25 @@ def test_arm_traced_mean_path_equals_c_mujoco_under_the_logged_controls(arm_epis
             "plan/site/fingertip/infeasible", "scene/target"} <= summary_paths
 
 
+def _arm_plan_streamed(out, run):
+    server = ViewerServer(out / "received.rrd")
+    try:
+        command = _arm_command(out, "plan", "--iterations", "4", "--connect", server.url, "--record-every", "2",
+                               "--max-logged-samples", "4", "--json", str(out / "plan.json"), "--quiet")
+        result = run(command, env_changes={"MJX_MPPI_CPU_DEVICES": "1"}, text=True)
+    finally:
+        server.stop()
+    return result, server
+
+
 @pytest.mark.slow
-def test_arm_plan_streamed_live_every_second_iteration_moves_along_the_plan(tmp_path):
+@pytest.mark.background.with_args(_arm_plan_streamed)
+def test_arm_plan_streamed_live_every_second_iteration_moves_along_the_plan(background):
     """``mjx-mppi plan --connect URL --record-every 2``, no file: the viewer receives every
     iteration's diagnostics, every second one's paths, and the arm posed along the chosen plan
     where C MuJoCo puts it under the plan's controls."""
-    from mjx_mppi.cli import main
-
-    (tmp_path / "arm.xml").write_text(ARM)
-    (tmp_path / "arm.toml").write_text(ARM_TASK)
-    server = ViewerServer(tmp_path / "received.rrd")
-    try:
-        argv = ["plan", str(tmp_path / "arm.toml"), "--iterations", "4", "--connect", server.url, "--record-every", "2",
-                "--max-logged-samples", "4", "--json", str(tmp_path / "plan.json"), "--quiet"]
-        assert main(argv) == 0
-    finally:
-        server.stop()
+    (result, server), tmp_path = background
+    assert result.returncode == 0, result.stderr[-3000:]
     rrd, summary = server.received, json.loads((tmp_path / "plan.json").read_text())
     assert summary["viewer"] == server.url and "recording" not in summary
     assert read_summary(rrd).iterations == (0, 1, 2, 3)

@@ -19,9 +19,21 @@ def recursion(x0, controls):
     return np.array(xs)
 
 
+# Every batch of this file has N rows, so the session's rollout (di_rollout) compiles once.
+N = 16
+
+
+def padded(*rows):
+    """(N, 10, 1) controls: ``rows`` (10, 1) first, zeros after."""
+    batch = np.zeros((N, 10, 1))
+    for j, row in enumerate(rows):
+        batch[j] = row
+    return batch
+
+
 @pytest.fixture(scope="module")
 def random_controls():
-    return np.random.default_rng(0).uniform(-1.0, 1.0, (16, 10, 1))
+    return np.random.default_rng(0).uniform(-1.0, 1.0, (N, 10, 1))
 
 
 def test_mjx_rollout_equals_the_papers_linear_recursion(di_rollout, random_controls):
@@ -48,7 +60,7 @@ def test_mjx_rollout_agrees_with_c_mujoco(di_task, di_rollout, random_controls):
 
 
 def test_cost_is_the_papers_lqr_cost(di_rollout, random_controls):
-    out = di_rollout(random_controls[:3])
+    out = di_rollout(random_controls)
     for j in range(3):
         x = recursion([2.5, 0.0], random_controls[j, :, 0])
         expected = np.sum(x[1:] ** 2) + np.sum(random_controls[j] ** 2)
@@ -56,7 +68,7 @@ def test_cost_is_the_papers_lqr_cost(di_rollout, random_controls):
 
 
 def test_vmapped_equals_looped(di_task, di_rollout, random_controls):
-    batched = di_rollout(random_controls[:5])
+    batched = di_rollout(random_controls)
     single = jax.jit(make_single_rollout(di_task))
     for j in range(5):
         one = single(random_controls[j], di_task.qpos0.astype(np.float32), di_task.qvel0.astype(np.float32), di_task.params)
@@ -71,7 +83,7 @@ def test_state_bound_violated_at_one_step_is_infeasible_touching_is_feasible(di_
     touch[0], touch[1] = -1.0, 1.0
     violate = np.zeros((10, 1))
     violate[0], violate[1], violate[2] = -1.0, -0.1, 1.0
-    out = di_rollout(np.stack([touch, violate]))
+    out = di_rollout(padded(touch, violate))
     assert out.qvel[0].min() == -1.0 and bool(out.feasible[0])
     assert out.qvel[1].min() < -1.0
     assert not bool(out.feasible[1]) and int(out.violation[1]) == STATE_BOUND
@@ -81,7 +93,7 @@ def test_state_bound_violated_at_one_step_is_infeasible_touching_is_feasible(di_
 def test_control_outside_ctrlrange_rejected_or_clipped(di_rollout):
     controls = np.zeros((1, 10, 1))
     controls[0, 3] = 1.5
-    out = di_rollout(controls)
+    out = di_rollout(padded(controls[0]))
     assert int(out.violation[0]) & CONTROL_BOUND and not bool(out.feasible[0])
     clip = make_task(models_dir() / "double_integrator.xml", horizon=10, qpos0=[2.5], control_bounds="clip")
     from mjx_mppi import make_rollout
@@ -91,7 +103,7 @@ def test_control_outside_ctrlrange_rejected_or_clipped(di_rollout):
 
 
 def test_non_finite_state_makes_the_sample_infeasible_not_nan(di_rollout):
-    controls = np.zeros((2, 10, 1))
+    controls = padded()
     controls[1, 4] = np.inf
     out = di_rollout(controls)
     assert bool(out.feasible[0])
@@ -100,5 +112,5 @@ def test_non_finite_state_makes_the_sample_infeasible_not_nan(di_rollout):
 
 
 def test_rollout_from_another_start_state_does_not_need_a_new_task(di_rollout):
-    out = di_rollout(np.zeros((1, 10, 1)), qpos0=[-1.0], qvel0=[0.5])
+    out = di_rollout(padded(), qpos0=[-1.0], qvel0=[0.5])
     np.testing.assert_allclose(out.qpos[0, :, 0], recursion([-1.0, 0.5], np.zeros(10))[:, 0], atol=1e-5)

@@ -104,10 +104,10 @@ def test_a_custom_cost_reads_traced_sensors_and_its_own_params(arm_model):
     by_sensor = make_task(arm_model, horizon=T, cost=cost, trace={"sensors": ["tip_pos"]}, params={"goal": [0.3, 0.6, 0.0]})
     by_site = make_task(arm_model, horizon=T, sites=[dict(name="fingertip", target=[0.3, 0.6, 0.0])])
     controls = np.random.default_rng(2).normal(0.0, 2.0, (3, T, 2))
-    np.testing.assert_allclose(np.asarray(make_rollout(by_sensor)(controls).cost),
-                               np.asarray(make_rollout(by_site)(controls).cost), rtol=1e-5)
-    moved = np.asarray(make_rollout(by_sensor)(controls, params={"goal": [0.0, 1.0, 0.0]}).cost)
-    assert not np.allclose(moved, np.asarray(make_rollout(by_site)(controls).cost), rtol=1e-3)
+    sensor_rollout, site_cost = make_rollout(by_sensor), np.asarray(make_rollout(by_site)(controls).cost)
+    np.testing.assert_allclose(np.asarray(sensor_rollout(controls).cost), site_cost, rtol=1e-5)
+    moved = np.asarray(sensor_rollout(controls, params={"goal": [0.0, 1.0, 0.0]}).cost)
+    assert not np.allclose(moved, site_cost, rtol=1e-3)
 
 
 @pytest.mark.parametrize("entry, words", [
