@@ -74,8 +74,10 @@ def test_help_lists_options_with_defaults(background):
         assert option in result.stdout
     assert "default: 64" in result.stdout
     # Every option but --help states its default.
-    options = [line for line in result.stdout.splitlines() if line.strip().startswith("--") and "--help" not in line]
-    assert result.stdout.count("(default:") == len(options) == 21
+    # An option's line starts at column 2; wrapped help text is indented further (and may
+    # start with "--", as in "--backend jax" of --shard-samples' help).
+    options = [line for line in result.stdout.splitlines() if line.startswith("  --") and "--help" not in line]
+    assert result.stdout.count("(default:") == len(options) == 22
 
 
 def _build_the_wheel(out, run):

@@ -33,12 +33,13 @@ def test_samples_with_non_finite_states_are_infeasible_and_controls_stay_finite(
     result = planner.plan()
     d = result.diagnostics
     assert result.iterations == 4
-    # Counted per cause (columns: control bound, state bound, non-finite state, collision): the
-    # only cause here is the non-finite state, so it alone accounts for the rejected samples.
-    control, state, non_finite, collision = d.infeasible_samples.T
+    # Counted per cause (columns: control bound, state bound, non-finite state, collision, Warp
+    # buffer overflow): the only cause here is the non-finite state, so it alone accounts for
+    # the rejected samples.
+    control, state, non_finite, collision, overflow = d.infeasible_samples.T
     assert np.all(non_finite > 0) and np.all(d.acceptance < 1) and np.all(d.acceptance > 0)
     assert np.isclose(d.acceptance, 1 - non_finite / 64).all()
-    assert not (control.any() or state.any() or collision.any())
+    assert not (control.any() or state.any() or collision.any() or overflow.any())
     assert np.isfinite(result.controls).all() and result.feasible
     assert not any(np.isnan(np.asarray(x)).any() for x in d._replace(lipschitz_estimate=0.0))  # L_hat: not computed
 

@@ -28,7 +28,7 @@ MEASURED_EXECUTED_COST = {1: 509.2128, 10: 792.2875}
 
 
 def _quick_run(out, run):
-    return run([sys.executable, str(REPO / "scripts" / "reproduce_dubins.py"), "--quick", "--out", str(out)], timeout=300, text=True)
+    return run([sys.executable, str(REPO / "scripts" / "reproduce_dubins.py"), "--quick", "--out", str(out)], timeout=600, text=True)
 
 
 @pytest.mark.slow

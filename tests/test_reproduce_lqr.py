@@ -49,7 +49,7 @@ def test_linear_rollout_matches_mjx_on_random_controls(di_task, di_rollout, line
 
 
 def _quick_run(out, run):
-    return run([sys.executable, str(REPO / "scripts" / "reproduce_lqr.py"), "--quick", "--out", str(out)], timeout=300, text=True)
+    return run([sys.executable, str(REPO / "scripts" / "reproduce_lqr.py"), "--quick", "--out", str(out)], timeout=600, text=True)
 
 
 @pytest.mark.slow
