@@ -1,11 +1,15 @@
 """Rerun recordings of planner runs, written on the host as the run goes.
 
 A `Recorder` streams to an ``.rrd`` file, a running Rerun viewer (``connect``), or both: the
-scene once, then what the planner returns after each ``plan`` call or MPC step, flushed before
-the call returns, so a run killed midway leaves a readable file of every flushed iteration
-(without RRD footer: ``rerun rrd verify --check-footers false`` accepts it). Nothing here runs
-in jitted code, and only the CLI imports the ``record*`` modules (when it records), so
-``import mjx_mppi`` does not import rerun.
+scene once, then what the planner returns after each ``plan`` call or MPC step. What is logged
+is flushed every ``flush_interval`` seconds (one chunk per entity: a file sink keeps metadata
+per chunk in memory until it writes the footer, so flushing every call made the process grow
+with the recording) and by `flush` and `close`; a run killed midway leaves a readable file of
+every flushed iteration (without RRD footer: ``rerun rrd verify --check-footers false``
+accepts it). The file is written through ``mjx_mppi.record_file``: a full disk raises
+`RecordingWriteError` from the next flush instead of hanging, and the file stays readable.
+Nothing here runs in jitted code, and only the CLI imports the ``record*`` modules (when it
+records), so ``import mjx_mppi`` does not import rerun.
 
 Timelines: ``iteration`` is a global planner-iteration counter that successive calls continue
 (chunks of one long plan, or successive MPC steps); ``mpc_step`` counts receding-horizon steps;
@@ -39,8 +43,10 @@ entity path                         archetype    timelines                conten
 ``weights/sorted``                                                        N); all N weights sorted
 ``diagnostics/<field>``             Scalars      iteration [mpc_step]     free_energy, ..., status
 ``diagnostics/events``              TextLog      iteration [mpc_step]     a status that is not ok
-``mpc/executed[/<kind>/<name>]``,   LineStrips3D mpc_step                 executed path so far; the
-``mpc/plan[/<kind>/<name>]``                                              chosen plan's path
+``mpc/executed[/<kind>/<name>]/``   LineStrips3D mpc_step                 executed path so far, in
+``part/<k>``, ``mpc/plan[/<kind>/``                                       parts of 256 states (the
+``<name>]``                                                               step's part only); the
+                                                                          chosen plan's path
 ``mpc/metrics/<name>``              Scalars      mpc_step                 per-step metrics
 =================================== ============ ======================== ========================
 
@@ -52,8 +58,10 @@ the scalars (diagnostics, MPC metrics) and events of all.
 
 from __future__ import annotations
 
+import time
 import warnings
 from collections.abc import Mapping, Sequence
+from datetime import timedelta
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -64,6 +72,8 @@ import rerun as rr
 from mjx_mppi import record_checks as checks
 from mjx_mppi import record_samples, record_scene
 from mjx_mppi.record_blueprint import SCALAR_FIELDS, default_blueprint
+from mjx_mppi.record_columns import ColumnBuffer
+from mjx_mppi.record_file import FileRelay, RecordingWriteError
 from mjx_mppi.record_read import RecordingSummary, read_summary  # noqa: F401  (the recording API: here)
 from mjx_mppi.record_state import SceneKinematics, geom_roles, goal_names, traced_names
 
@@ -95,8 +105,11 @@ class Recorder:
         a plot in the default blueprint, and the time panel starts on ``mpc_step``. Leave
         empty for trajectory optimisation.
       application_id: Rerun application id; the viewer keeps one layout per id.
+      flush_interval: the most seconds between flushes (module docstring); default 1 s to a
+        file, 0.2 s when streaming to a viewer.
 
-    Raises ``ConnectionError`` when no viewer answers at ``connect``.
+    Raises ``ConnectionError`` when no viewer answers at ``connect``; the logging methods raise
+    `RecordingWriteError` once the file could not be written (the disk is full).
     """
 
     def __init__(
@@ -112,6 +125,7 @@ class Recorder:
         histogram_bins: int = 32,
         mpc_metrics: Sequence[str] = (),
         application_id: str = "mjx_mppi",
+        flush_interval: float | None = None,
     ) -> None:
         """Opens the sinks, sends the blueprint and draws the scene (arguments: see the class)."""
         checks.check_arguments(path, connect, every, max_logged_samples, histogram_bins)
@@ -131,10 +145,16 @@ class Recorder:
         if model.nmocap:
             self._params.update(mocap_pos=start.mocap_pos.copy(), mocap_quat=start.mocap_quat.copy())
         start_pose = self._kinematics.poses(start.qpos, self._params)
-        self._executed_traced = [start_pose.traced]
+        self._executed, self._executed_traced = record_samples.PathParts(), record_samples.PathParts()
+        self._executed_traced.extend([start_pose.traced])
 
-        self._stream = rr.RecordingStream(application_id)
-        self._stream.set_sinks(*_sinks(path, connect))
+        self.flush_interval = (1.0 if connect is None else 0.2) if flush_interval is None else float(flush_interval)
+        batching = rr.ChunkBatcherConfig(flush_tick=timedelta(seconds=self.flush_interval), flush_num_bytes=_FLUSH_BYTES)
+        self._stream = rr.RecordingStream(application_id, batcher_config=batching)
+        self._relay = None if path is None else FileRelay(path)
+        self._stream.set_sinks(*_sinks(self._relay, connect))
+        self._columns = ColumnBuffer(self._stream)
+        self._last_flush, self._write_error_raised = -float("inf"), False
         self._stream.set_log_tick_enabled(False)
         self._stream.set_log_time_enabled(False)
         # make_active: a layout the user changed for this application id must not hide the
@@ -145,6 +165,8 @@ class Recorder:
         record_scene.log_scene(self._stream, model, data, geom_roles(model, task), traced_sites)
         record_samples.log_path_styles(self._stream, self._traced)
         self._send_states([start_pose], [rr.TimeColumn("iteration", sequence=[0])])
+        self._columns.send()
+        self._last_flush = time.monotonic()
         try:
             self._stream.flush()
         except RuntimeError as error:
@@ -197,20 +219,20 @@ class Recorder:
         self._next_iteration += num_iterations
         self._mpc_step_with_iterations = mpc_step
 
-        _send_scalars(self._stream, diagnostics, iterations, mpc_step)
-        record_samples.send_events(self._stream, np.asarray(diagnostics.status), iterations, mpc_step)
+        record_samples.send_scalars(self._columns, diagnostics, SCALAR_FIELDS, iterations, mpc_step)
+        record_samples.send_events(self._columns, np.asarray(diagnostics.status), iterations, mpc_step)
         rows = np.flatnonzero(iterations % self.every == 0)
         if rows.size:
             indexes = record_samples.index_columns(iterations[rows], mpc_step)
-            record_samples.send_controls(self._stream, np.asarray(diagnostics.mean)[rows], indexes)
+            record_samples.send_controls(self._columns, np.asarray(diagnostics.mean)[rows], indexes)
             if trace is not None:
                 weights = np.asarray(trace.weights, dtype=np.float64)[rows]
                 if weights.shape[1] != self._histogram_size:
-                    record_samples.log_histogram_axis(self._stream, weights.shape[1], self.histogram_bins)
+                    record_samples.log_histogram_axis(self._columns, weights.shape[1], self.histogram_bins)
                     self._histogram_size = weights.shape[1]
-                record_samples.send_weights(self._stream, weights, indexes, self.histogram_bins)
+                record_samples.send_weights(self._columns, weights, indexes, self.histogram_bins)
                 traced = self._traced if has_traced else ()
-                record_samples.send_samples(self._stream, trace, rows, indexes, traced)
+                record_samples.send_samples(self._columns, trace, rows, indexes, traced)
         self._flush()
         return range(first, first + num_iterations)
 
@@ -250,16 +272,17 @@ class Recorder:
             self._params.update({k: np.asarray(v) for k, v in params.items()})
         pose = None if qpos is None else self._kinematics.poses(qpos, self._params)
         if pose is not None:
-            self._executed_traced.append(pose.traced)
+            self._executed_traced.extend([pose.traced])
+        self._executed.extend(executed_positions[self._executed.count:])
         self._set_time(mpc_step=step)
         for name, value in metrics.items():
             if np.isfinite(value):
                 self._stream.log(["mpc", "metrics", name], rr.Scalars(float(value)))
         if step % self.every == 0:
             plan_traced = None if plan_qpos is None else self._kinematics.traced_path(plan_qpos, self._params)
-            executed_traced = None if pose is None else np.stack(self._executed_traced)
+            executed_traced = None if pose is None else self._executed_traced
             record_samples.log_mpc_paths(
-                self._stream, executed_positions, plan_positions, self._traced, executed_traced, plan_traced
+                self._stream, self._executed, plan_positions, self._traced, executed_traced, plan_traced
             )
             if pose is not None:
                 # Also on the iteration timeline, at the first iteration planned from this state.
@@ -286,13 +309,23 @@ class Recorder:
             self._stream.log(entity_path, record_samples.chosen_path(path))
         self._flush()
 
+    def flush(self) -> None:
+        """Sends and flushes everything logged so far: a process killed after this keeps it."""
+        self._check_open()
+        self._flush(force=True)
+
     def close(self) -> None:
-        """Flushes everything and finalises the file (writes the RRD footer). Idempotent."""
+        """Flushes everything and finalises the file (writes the RRD footer). Idempotent;
+        `RecordingWriteError` if the file could not be written (it is closed all the same)."""
         if self._closed:
             return
-        self._flush()
-        self._stream.disconnect()
         self._closed = True
+        try:
+            self._flush(force=True, closing=True)
+        finally:
+            self._stream.disconnect()
+            if self._relay is not None:
+                self._relay.close()
 
     def __enter__(self) -> Recorder:
         """Returns this recorder; leaving the ``with`` block calls `close`."""
@@ -304,10 +337,18 @@ class Recorder:
 
     def _send_states(self, poses, indexes: list) -> None:
         """Every moving body's pose and the goal points of ``poses`` at the rows of ``indexes``."""
-        record_scene.send_states(self._stream, self.model, poses, self._goals, indexes)
+        record_scene.send_states(self._columns, self.model, poses, self._goals, indexes)
 
-    def _flush(self) -> None:
-        """Flushes every sink; a live viewer that went away is warned about once, not fatal."""
+    def _flush(self, force: bool = False, closing: bool = False) -> None:
+        """Sends the held columns and flushes every sink when ``force``d, ``flush_interval`` s
+        after the last flush, or with ``_FLUSH_BYTES`` held. A live viewer that went away is
+        warned about once, not fatal; a file that could not be written raises (on closing,
+        only if not raised before)."""
+        now = time.monotonic()
+        if not force and now - self._last_flush < self.flush_interval and self._columns.held_bytes < _FLUSH_BYTES:
+            return
+        self._last_flush = now
+        self._columns.send()
         try:
             self._stream.flush()
         except RuntimeError as error:
@@ -315,6 +356,14 @@ class Recorder:
                 raise
             warnings.warn(f"the Rerun viewer at {self.connect} stopped answering ({error}); "
                           "the file (if any) is still written", RuntimeWarning, stacklevel=3)
+        if self._relay is not None:
+            self._relay.drain()
+            if self._relay.error is not None and not (closing and self._write_error_raised):
+                self._write_error_raised = True
+                raise RecordingWriteError(
+                    f"{self._relay.path}: the recording could not be written ({self._relay.error.strerror}) after "
+                    f"{self._relay.written} bytes; the file holds what was written before (`rerun rrd verify "
+                    "--check-footers false` accepts it)")
 
     def _check_open(self) -> None:
         """``RuntimeError`` once `close` has run."""
@@ -332,24 +381,12 @@ class Recorder:
             self._stream.set_time("plan_step", sequence=plan_step)
 
 
-def _sinks(path, connect) -> list:
-    """The Rerun sinks: the file, the live viewer, or both."""
-    sinks = [] if path is None else [rr.FileSink(str(path))]
+# Held columns above this many bytes are sent without waiting for the flush interval.
+_FLUSH_BYTES = 8 * 2**20
+
+
+def _sinks(relay: FileRelay | None, connect: str | None) -> list:
+    """The Rerun sinks: the file (through its relay), the live viewer, or both."""
+    sinks = [] if relay is None else [rr.FileSink(relay.sink_path)]
     return sinks + ([] if connect is None else [rr.GrpcSink(connect)])
 
-
-def _send_scalars(
-    stream: rr.RecordingStream,
-    diagnostics: Diagnostics,
-    iterations: np.ndarray,
-    mpc_step: int | None,
-) -> None:
-    """Logs ``diagnostics/<field>`` for all K iterations, (K,) each: one column per field, one
-    call each instead of K; non-finite values are skipped."""
-    for name in SCALAR_FIELDS:
-        values = np.asarray(getattr(diagnostics, name), dtype=np.float64)
-        finite = np.isfinite(values)
-        if not finite.any():
-            continue
-        indexes = record_samples.index_columns(iterations[finite], mpc_step)
-        stream.send_columns(f"diagnostics/{name}", indexes=indexes, columns=rr.Scalars.columns(scalars=values[finite]))

@@ -7,9 +7,11 @@ iterations of one planner call (docs/BENCHMARKS.md, "Recording": smaller and fas
 logged iteration. Paths: ``plan/samples/feasible`` (coloured by weight) and ``.../infeasible``
 for the task's body, ``plan/mean``; the same three under ``plan/<kind>/<name>/`` for every
 traced site and body (``Task.trace``: what the cost names, the end effector among them);
-``weights/histogram``, ``weights/sorted``, ``plan/controls/<j>``, ``diagnostics/events``.
-MPC steps (``log_mpc_paths``, one row each): ``mpc/executed`` and ``mpc/plan`` for the body,
-``mpc/executed/<kind>/<name>`` and ``mpc/plan/<kind>/<name>`` for each traced object.
+``weights/histogram``, ``weights/sorted``, ``plan/controls/<j>``, ``diagnostics/events``,
+``diagnostics/<field>``.
+MPC steps (``log_mpc_paths``, one row each): ``mpc/executed/part/<k>`` (the executed path, in
+parts of ``PART_STATES`` states) and ``mpc/plan`` for the body, ``mpc/executed/<kind>/<name>/
+part/<k>`` and ``mpc/plan/<kind>/<name>`` for each traced object.
 """
 
 from __future__ import annotations
@@ -78,6 +80,18 @@ def index_columns(iterations: np.ndarray, mpc_step: int | None) -> list[rr.TimeC
     if mpc_step is not None:
         indexes.append(rr.TimeColumn("mpc_step", sequence=np.full(len(iterations), mpc_step)))
     return indexes
+
+
+def send_scalars(stream: rr.RecordingStream, diagnostics, fields: Sequence[str], iterations: np.ndarray,
+                 mpc_step: int | None) -> None:
+    """``diagnostics/<field>`` for each of ``fields`` of ``diagnostics`` at ``iterations`` (R,),
+    (R,) each: one column per field; non-finite values are skipped."""
+    for name in fields:
+        values = np.asarray(getattr(diagnostics, name), dtype=np.float64)
+        finite = np.isfinite(values)
+        if finite.any():
+            columns = rr.Scalars.columns(scalars=values[finite])
+            stream.send_columns(f"diagnostics/{name}", indexes=index_columns(iterations[finite], mpc_step), columns=columns)
 
 
 def send_events(stream: rr.RecordingStream, status: np.ndarray, iterations: np.ndarray, mpc_step: int | None) -> None:
@@ -160,22 +174,63 @@ def send_weights(stream: rr.RecordingStream, weights: np.ndarray, indexes: list,
     stream.send_columns("weights/sorted", indexes=indexes, columns=_bar_charts(-np.sort(-weights, axis=1)))
 
 
+PART_STATES = 256
+"""Executed states per part of ``mpc/executed``: each MPC step logs its part only, O(1) data a
+step (the whole path at every step made the recording quadratic in the steps, and the
+process grow with it)."""
+
+
+class PathParts:
+    """An executed path, logged in parts of ``PART_STATES`` + 1 points: part k holds states
+    k B .. (k+1) B (the next part starts at its last point, so the line is unbroken). Keeps the
+    points of the parts not yet logged whole."""
+
+    def __init__(self) -> None:
+        """An empty path."""
+        self.count = 0
+        self._first_part = 0  # the first part not yet logged whole
+        self._kept: list[np.ndarray] = []  # the points from that part's first state on
+
+    def extend(self, points) -> None:
+        """Appends points, each (3,) or (P, 3), copied (a view would keep the caller's whole
+        array, the path so far, alive)."""
+        self._kept.extend(np.array(p, dtype=np.float32) for p in points)
+        self.count += len(points)
+
+    def parts(self) -> list[tuple[int, np.ndarray]]:
+        """``(k, points)`` of each part not yet logged whole (points (n, 3) or (n, P, 3)), up
+        to the newest point; the parts now logged whole are forgotten."""
+        if not self.count:
+            return []
+        last = max(0, (self.count - 2) // PART_STATES)  # the newest part with a segment
+        offset = self._first_part * PART_STATES
+        points = np.stack(self._kept)
+        out = [(k, points[k * PART_STATES - offset:(k + 1) * PART_STATES + 1 - offset])
+               for k in range(self._first_part, last + 1)]
+        self._kept = self._kept[(last - self._first_part) * PART_STATES:]
+        self._first_part = last
+        return out
+
+
 def log_mpc_paths(
     stream: rr.RecordingStream,
-    executed: np.ndarray,
+    executed: PathParts,
     plan: np.ndarray,
     traced: Sequence[tuple[str, str]] = (),
-    executed_traced: np.ndarray | None = None,
+    executed_traced: PathParts | None = None,
     plan_traced: np.ndarray | None = None,
 ) -> None:
-    """``mpc/executed`` from (S, 3) and ``mpc/plan`` from (T+1, 3) world positions of the body;
-    for each traced object p, ``mpc/executed/<kind>/<name>`` from ``executed_traced`` (S, P, 3)
-    and ``mpc/plan/<kind>/<name>`` from ``plan_traced`` (T+1, P, 3) where given."""
-    paths = {"mpc/executed": (executed, _EXECUTED_RGBA), "mpc/plan": (plan, _MPC_PLAN_RGBA)}
+    """``mpc/executed/part/<k>`` from the parts of the body's executed path (`PathParts` of
+    (3,) world positions) and ``mpc/plan`` from (T+1, 3) world positions of the body; for each
+    traced object p, ``mpc/executed/<kind>/<name>/part/<k>`` from ``executed_traced`` (points
+    (P, 3)) and ``mpc/plan/<kind>/<name>`` from ``plan_traced`` (T+1, P, 3) where given."""
+    paths = {"mpc/plan": (plan, _MPC_PLAN_RGBA)}
+    paths.update({f"mpc/executed/part/{k}": (points, _EXECUTED_RGBA) for k, points in executed.parts()})
+    traced_parts = [] if executed_traced is None else executed_traced.parts()
     for p, (kind, name) in enumerate(traced):
-        for which, path, colour in (("executed", executed_traced, _EXECUTED_RGBA), ("plan", plan_traced, _MPC_PLAN_RGBA)):
-            if path is not None:
-                paths[f"mpc/{which}/{kind}/{name}"] = (path[:, p], colour)
+        paths.update({f"mpc/executed/{kind}/{name}/part/{k}": (points[:, p], _EXECUTED_RGBA) for k, points in traced_parts})
+        if plan_traced is not None:
+            paths[f"mpc/plan/{kind}/{name}"] = (plan_traced[:, p], _MPC_PLAN_RGBA)
     for entity_path, (path, colour) in paths.items():
         strips = rr.LineStrips3D([np.asarray(path, dtype=np.float32)], colors=colour, radii=_PATH_RADIUS)
         stream.log(entity_path, strips)

@@ -15,7 +15,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "mjx_mppi"
 # Lower numbers are lower layers (README "Architecture").
 LAYERS = {
     "errors": 0,
-    "validate": 1, "datatypes": 1, "free_energy": 1, "devices": 1,
+    "validate": 1, "datatypes": 1, "free_energy": 1, "devices": 1, "outputs": 1,
     "config": 2, "families": 2,
     "distance_box": 2,
     "distance": 3, "terms": 3, "task_checks": 3, "model_check": 3,
@@ -28,6 +28,7 @@ LAYERS = {
     "mjx_plant": 10,
     "mpc": 11,
     "record_state": 12, "record_checks": 12, "record_read": 12, "record_blueprint": 12, "record_samples": 12,
+    "record_columns": 12, "record_file": 12,
     "cli_parser": 12, "summary": 12,
     "record_scene": 13,
     "record": 14,

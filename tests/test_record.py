@@ -19,6 +19,7 @@ rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
 from mjx_mppi.record import SCALAR_FIELDS, Recorder, read_summary  # noqa: E402
+from mjx_mppi.record_read import executed_path  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -286,7 +287,7 @@ def test_mpc_steps_carry_both_timelines(model, tmp_path):
     summary = read_summary(path)
     assert summary.iterations == tuple(range(6))
     assert summary.mpc_steps == (0, 1, 2)
-    mpc_entities = {"mpc/executed", "mpc/plan", "mpc/metrics/cost", "mpc/metrics/solve_time"}
+    mpc_entities = {"mpc/executed/part/0", "mpc/plan", "mpc/metrics/cost", "mpc/metrics/solve_time"}
     assert mpc_entities <= summary.entity_paths
 
     mpc_step_of_iteration = {}
@@ -299,18 +300,35 @@ def test_mpc_steps_carry_both_timelines(model, tmp_path):
             )
     assert mpc_step_of_iteration == {k: k // 2 for k in range(6)}
 
-    executed = {}
     solve_times = set()
     for chunk in RrdReader(path).stream():
         batch = chunk.to_record_batch()
-        if chunk.entity_path == "/mpc/executed":
+        if chunk.entity_path.startswith("/mpc/executed"):
             assert "iteration" not in chunk.timeline_names
-            steps = batch.column("mpc_step").to_pylist()
-            executed.update(zip(steps, batch.column("LineStrips3D:strips").to_pylist()))
         if chunk.entity_path == "/mpc/metrics/solve_time":
             solve_times.update(batch.column("mpc_step").to_pylist())
-    assert {step: len(strips[0]) for step, strips in executed.items()} == {0: 1, 1: 2, 2: 3}
+    assert [len(executed_path(path, step)) for step in range(3)] == [1, 2, 3]
     assert solve_times == {0, 2}
+
+
+def test_a_long_executed_path_is_logged_in_parts_of_constant_size(model, tmp_path):
+    """600 MPC steps: each logs only its part of the path (at most PART_STATES + 1 points), and
+    the parts joined are the whole path at every step, as the viewer shows it."""
+    from mjx_mppi.record_samples import PART_STATES
+
+    path, steps = tmp_path / "long.rrd", 600
+    executed = np.cumsum(np.random.default_rng(0).normal(size=(steps + 1, 3)), axis=0).astype(np.float32)
+    with Recorder(path, model, mpc_metrics=("cost",)) as recorder:
+        for step in range(steps):
+            recorder.log_mpc_step(step, executed[: step + 2], np.ones((4, 3)), {"cost": 0.0})
+    longest = 0
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path.startswith("/mpc/executed/part/"):
+            strips = chunk.to_record_batch().column("LineStrips3D:strips").to_pylist()
+            longest = max(longest, *(len(row[0]) for row in strips))
+    assert longest == PART_STATES + 1 and steps + 1 > 2 * PART_STATES
+    for step in (0, PART_STATES - 2, PART_STATES - 1, PART_STATES, 2 * PART_STATES + 7, steps - 1):
+        np.testing.assert_allclose(executed_path(path, step), executed[: step + 2], atol=1e-6)
 
 
 def test_rejects_bad_input(model, tmp_path):
@@ -355,6 +373,7 @@ recorder = Recorder(sys.argv[1], mujoco.MjModel.from_xml_string(SCENE))
 for call in range(1000):
     run = synthetic_run(call, num_iterations=2, num_logged=8, num_samples=64, horizon=10)
     iterations = recorder.log_iterations(*run)
+    recorder.flush()
     print(iterations[-1], flush=True)
     time.sleep(0.01)
 """

@@ -26,6 +26,7 @@ from rerun.chunk import RrdReader  # noqa: E402
 
 from mjx_mppi import make_task  # noqa: E402
 from mjx_mppi.record import Recorder, read_summary  # noqa: E402
+from mjx_mppi.record_read import executed_path  # noqa: E402
 from mjx_mppi.record_state import geom_roles  # noqa: E402
 
 # A two-link arm reaching for a mocap target, a free ball, a pillar and a floor, all left at
@@ -179,7 +180,7 @@ def test_pushed_ball_pose_matches_the_plant(tmp_path):
     # The ball was pushed, so a pose frozen at the start would fail the loop above.
     assert np.linalg.norm(poses[len(states) - 2][0] - poses[0][0]) > 0.05
     # The traced body's executed path and its goal point.
-    executed = np.asarray(column(path, "mpc/executed/body/ball", "LineStrips3D:strips", "mpc_step")[len(states) - 2][0])
+    executed = np.asarray(executed_path(path, len(states) - 2, "mpc/executed/body/ball"))
     np.testing.assert_allclose(executed[-1], poses[len(states) - 2][0], atol=1e-6)
     assert len(executed) == len(states)
     np.testing.assert_allclose(column(path, "goal/body/ball", "Points3D:positions", "mpc_step")[3], [[1.5, 0, 0.1]])
@@ -360,7 +361,7 @@ def test_arm_traced_mean_path_equals_c_mujoco_under_the_logged_controls(arm_epis
             path = c_mujoco_tip_path(model, executed[0], np.clip(mean, -2, 2))
             np.testing.assert_allclose(np.asarray(strips[0]), path, atol=1e-4)
     summary_paths = read_summary(rrd).entity_paths
-    assert {"goal/site/fingertip", "mpc/executed/site/fingertip", "mpc/plan/site/fingertip",
+    assert {"goal/site/fingertip", "mpc/executed/site/fingertip/part/0", "mpc/plan/site/fingertip",
             "plan/site/fingertip/infeasible", "scene/target"} <= summary_paths
 
 
