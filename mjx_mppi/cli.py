@@ -8,8 +8,12 @@ Compiled programs are kept in JAX's persistent compilation cache (``~/.cache/mjx
 or ``$MJX_MPPI_COMPILATION_CACHE``; set it to ``off`` to disable), so a second run of the same
 plan skips most compilation (docs/BENCHMARKS.md). It is switched on in ``main``, never at import.
 
-Everything the user passes is validated (task, hyperparameters, output paths) before anything
-is compiled; a bad input exits with status 2 and a one-line message on stderr.
+Everything the user passes is validated (task, hyperparameters, output paths:
+``mjx_mppi.outputs``) before any output file is created or anything compiled; a bad input exits
+with status 2 and a one-line message on stderr. The summary is printed before the files are
+written; a file that cannot be written (a full disk) is one line and status 2 too. SIGINT and
+SIGTERM end a run within a second or two with status 130 or 143 (``mjx_mppi.interrupts``): the
+summary of what ran, its JSON and a closed recording when anything ran, one line on stderr.
 """
 
 from __future__ import annotations
@@ -22,17 +26,17 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_mppi import backend, devices
+from mjx_mppi import devices
 from mjx_mppi.cli_parser import build_parser
-from mjx_mppi.config import MpcConfig, PlannerConfig
+from mjx_mppi.cli_setup import MPC_METRICS, Run, setup
 from mjx_mppi.errors import ConfigError
+from mjx_mppi.interrupts import Interrupts
 from mjx_mppi.summary import (
-    CliError, acceptance_hint, check_output_path, check_viewer_url, device_fields, print_mpc_summary,
-    print_plan_summary, qp_gap, setting_fields, write_json,
+    acceptance_hint, check_viewer_url, device_fields, print_mpc_summary, print_plan_summary, qp_gap, qp_optimum,
+    setting_fields, write_json,
 )
 
-EXIT_BAD_INPUT = 2
-EXIT_INTERRUPTED = 130  # the shell's convention for SIGINT; the summary is still printed
+EXIT_BAD_INPUT = 2  # also an output that could not be written; 130 / 143 when interrupted (interrupts.py)
 
 
 def _enable_compilation_cache() -> None:
@@ -53,142 +57,64 @@ def _progress(total: int, quiet: bool):
     return tqdm(total=total, unit="it", disable=quiet, file=sys.stderr, dynamic_ncols=True)
 
 
-def _load_task(args: argparse.Namespace):
-    """The task file with ``--horizon`` and ``--controls`` applied; a flag cleared in its model
-    (``model_check.MjxFlagWarning``) is printed as one line on stderr."""
-    import warnings
-
-    from mjx_mppi import validate
-    from mjx_mppi.model_check import MjxFlagWarning
-    from mjx_mppi.task_file import load_task
-
-    if args.horizon is not None:
-        validate.integer("--horizon", args.horizon, 1, CliError)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", MjxFlagWarning)
-        task = load_task(args.task, horizon=args.horizon, control_bounds=args.control_bounds)
-    for warning in caught:
-        if issubclass(warning.category, MjxFlagWarning):
-            print(f"mjx-mppi: warning: {' '.join(str(warning.message).split())}", file=sys.stderr)
-        else:
-            warnings.warn_explicit(warning.message, warning.category, warning.filename, warning.lineno)
-    return task
-
-
-def _initial_ctrl(args: argparse.Namespace, task) -> np.ndarray:
-    """The first mean (T, nu): ``--initial-ctrl`` held over the horizon, else the task's ``ctrl0``."""
-    from mjx_mppi import validate
-
-    if args.initial_ctrl is None:
-        return task.ctrl0
-    try:
-        values = [float(v) for v in args.initial_ctrl.split(",")]
-    except ValueError:
-        raise CliError(f"--initial-ctrl must be {task.nu} comma-separated number{'s' * (task.nu != 1)} (one per decision actuator), "
-                       f"got {args.initial_ctrl!r}") from None
-    return validate.control_sequence("--initial-ctrl", values, task.horizon, task.ctrl_lower, task.ctrl_upper,
-                                     reject=task.control_bounds == "reject", error=CliError)
-
-
-def _setup(args: argparse.Namespace):
-    """Validate every input (paths, task, hyperparameters) and build the planner and recorder."""
-    import dataclasses
-
-    from mjx_mppi.planner import Planner
-
-    record_path = check_output_path(args.record, "--record")
-    viewer_url = check_viewer_url(args.connect)
-    json_path = check_output_path(args.json, "--json")
-    if args.max_logged_samples < 0:
-        raise CliError(f"--max-logged-samples must be >= 0, got {args.max_logged_samples}")
-    if args.record_every < 1:
-        raise CliError(f"--record-every must be >= 1, got {args.record_every}")
-    task = _load_task(args)
-    initial_mean = _initial_ctrl(args, task)
-    overrides = {
-        k: getattr(args, k)
-        for k in (
-            "num_samples", "iterations", "temperature", "sigma", "step_size", "eta", "tolerance", "seed", "antithetic",
-            "plan_choice", "shard_samples", "family", "backend",
-        )
-    }
-    config = PlannerConfig.for_task(task, **{**overrides, "shard_samples": bool(overrides["shard_samples"])})
-    if overrides["shard_samples"] is None and config.backend == "jax" and devices.shard_by_default(config.num_samples):
-        config = dataclasses.replace(config, shard_samples=True)
-    if config.backend == "warp":
-        backend.quiet_warp()
-    mpc_config = None
-    if args.command == "mpc":
-        mpc_config = MpcConfig.for_task(
-            task, max_steps=args.max_steps, goal_tolerance=args.goal_tolerance, plant=args.plant,
-            initial_mean=initial_mean,
-        )
-    recording = record_path is not None or viewer_url is not None
-    if recording and not (mpc_config is not None and mpc_config.plant == "mjx"):
-        config = dataclasses.replace(config, logged_samples=min(args.max_logged_samples, config.num_samples))
-    planner = Planner(task, config)
-    recorder = None
-    if recording:
-        from mjx_mppi.record import Recorder
-
-        try:
-            recorder = Recorder.for_task(
-                record_path, task, every=args.record_every, connect=viewer_url,
-                max_logged_samples=max(config.logged_samples, 1),
-                mpc_metrics=MPC_METRICS if mpc_config is not None else (),
-            )
-        except ConnectionError as exc:
-            raise CliError(f"--connect: {exc}") from None
-    return task, planner, mpc_config, recorder, json_path, initial_mean
-
-
-MPC_METRICS = ("plan_cost", "acceptance", "solve_time", "clearance")
-
-
-def run_mpc_command(args: argparse.Namespace) -> dict:
-    """Validate everything, then run one closed-loop episode; returns the summary dict."""
+def run_mpc_command(args: argparse.Namespace, run: Run, interrupts: Interrupts) -> dict:
+    """One closed-loop episode of the validated ``run``; returns the summary dict."""
     from mjx_mppi.mpc import run_mpc
+    from mjx_mppi.record_file import RecordingWriteError
 
-    task, planner, mpc_config, recorder, json_path, initial_mean = _setup(args)
-    try:
-        with _progress(mpc_config.max_steps, args.quiet) as bar:
+    planner, mpc_config, recorder = run.planner, run.mpc_config, run.recorder
+    interrupts.set_phase("compiling", on_stuck=run.close_recording)
+    with _progress(mpc_config.max_steps, args.quiet) as bar:
 
-            def on_step(step, result, info):
-                if recorder is not None:
-                    logged = result.diagnostics if planner.config.logged_samples else None
+        def on_step(step, result, info):
+            """After each MPC step: record it, advance the bar, stop here if a signal arrived."""
+            interrupts.set_phase("running MPC", on_stuck=run.close_recording)
+            if recorder is not None and run.failure is None:
+                logged = result.diagnostics if planner.config.logged_samples else None
+                try:
                     recorder.log_iterations(result.diagnostics, logged, mpc_step=step)
-                    metrics = {k: info[k] for k in MPC_METRICS}
-                    recorder.log_mpc_step(step, info["body_pos"], result.body_pos, metrics, qpos=info["qpos"],
-                                          plan_qpos=result.qpos, params=result.state.params)
-                bar.update(1)
-                bar.set_postfix(cost=f"{info['plan_cost']:.4g}", clearance=f"{info['clearance']:.3g}")
+                    recorder.log_mpc_step(step, info["body_pos"], result.body_pos, {k: info[k] for k in MPC_METRICS},
+                                          qpos=info["qpos"], plan_qpos=result.qpos, params=result.state.params)
+                except RecordingWriteError as exc:
+                    run.failure = exc
+                    raise KeyboardInterrupt from None  # ends the episode as Ctrl-C does, keeping the steps done
+            bar.update(1)
+            bar.set_postfix(cost=f"{info['plan_cost']:.4g}", clearance=f"{info['clearance']:.3g}")
+            interrupts.check()
 
-            episode = run_mpc(planner, mpc_config, on_step=on_step)
-            if recorder is not None and mpc_config.plant == "mjx":
-                for step in range(episode.steps):
-                    metrics = dict(
-                        plan_cost=episode.plan_cost[step],
-                        acceptance=episode.acceptance[step],
-                        solve_time=episode.step_time[step],
-                        clearance=episode.clearance[step],
-                    )
-                    recorder.log_mpc_step(step, episode.body_pos[: step + 2], episode.plan_body_pos[step], metrics,
-                                          qpos=episode.qpos[step + 1])
-                bar.update(episode.steps)
-    finally:
-        if recorder is not None:
-            recorder.close()
-    summary = {"task": task.name, "plant": mpc_config.plant, "iterations_per_step": planner.config.iterations,
+        episode = run_mpc(planner, mpc_config, on_step=on_step)
+        if episode.reason.startswith("interrupted"):
+            interrupts.taken()
+        if recorder is not None and mpc_config.plant == "mjx":
+            _record_mjx_episode(run, episode)
+            bar.update(episode.steps)
+    summary = {"task": run.task.name, "plant": mpc_config.plant, "iterations_per_step": planner.config.iterations,
                "plan_choice": planner.config.plan_choice}
     summary.update(device_fields(planner))
-    summary.update(setting_fields(planner, initial_mean))
+    summary.update(setting_fields(planner, run.initial_mean))
     summary.update(episode.metrics())
-    summary["acceptance_hint"] = acceptance_hint(summary["mean_acceptance"], summary["infeasible_by_cause"], task,
+    if run.failure is not None:
+        summary.update(success=False, reason=f"stopped after {episode.steps} MPC steps: the recording could not be written",
+                       recording_error=str(run.failure))
+    summary["acceptance_hint"] = acceptance_hint(summary["mean_acceptance"], summary["infeasible_by_cause"], run.task,
                                                  planner.config)
     summary["executed_qpos"] = episode.qpos.tolist()
     summary.update(_recording_fields(args))
-    write_json(json_path, summary)
     return summary
+
+
+def _record_mjx_episode(run: Run, episode) -> None:
+    """Logs the MJX plant's episode, one program run, step by step after it ran."""
+    from mjx_mppi.record_file import RecordingWriteError
+
+    try:
+        for step in range(episode.steps):
+            metrics = dict(plan_cost=episode.plan_cost[step], acceptance=episode.acceptance[step],
+                           solve_time=episode.step_time[step], clearance=episode.clearance[step])
+            run.recorder.log_mpc_step(step, episode.body_pos[: step + 2], episode.plan_body_pos[step], metrics,
+                                      qpos=episode.qpos[step + 1])
+    except RecordingWriteError as exc:
+        run.failure = exc
 
 
 def _recording_fields(args: argparse.Namespace) -> dict:
@@ -197,24 +123,29 @@ def _recording_fields(args: argparse.Namespace) -> dict:
     return fields | ({} if args.connect is None else {"viewer": check_viewer_url(args.connect)})
 
 
-def run_plan(args: argparse.Namespace) -> dict:
-    """Validate everything, then plan; returns the summary dict."""
+def run_plan(args: argparse.Namespace, run: Run, interrupts: Interrupts) -> dict:
+    """Plans the validated ``run``; returns the summary dict."""
     from mjx_mppi.episode import infeasible_by_cause
-    task, planner, _, recorder, json_path, initial_mean = _setup(args)
-    config = planner.config
+
+    planner, config = run.planner, run.planner.config
     t0 = time.perf_counter()
-    try:
-        state, chunks, interrupted = _plan_chunks(planner, planner.init(initial_mean), recorder, args.quiet)
-        diagnostics = type(chunks[0])(*(np.concatenate(field) for field in zip(*chunks)))
-        result = planner.result(planner.summarize(state, diagnostics, len(diagnostics.free_energy)), state)
-        if recorder is not None:
-            recorder.log_plan(result.qpos, result.state.params)
-    finally:
-        if recorder is not None:
-            recorder.close()
-    elapsed = time.perf_counter() - t0
+    interrupts.set_phase("compiling", on_stuck=run.close_recording)
+    state = planner.init(run.initial_mean)
+    # Compiled (and CVXPY imported) now, not after the last iteration, so that an interrupted
+    # plan is summarised at once.
+    for prepare in (planner.choose, planner.local_lipschitz):
+        interrupts.check()
+        prepare(state)
+    interrupts.check()
+    f_star = qp_optimum(run.task)
+    state, chunks, interrupted = _plan_chunks(run, state, interrupts, args.quiet)
+    diagnostics = type(chunks[0])(*(np.concatenate(field) for field in zip(*chunks)))
+    result = planner.result(planner.summarize(state, diagnostics, len(diagnostics.free_energy)), state)
+    if run.recorder is not None and run.failure is None:
+        _log_plan(run, result)
+    stopped = {} if run.failure is None else {"recording_error": str(run.failure)}
     summary = {
-        "task": task.name,
+        "task": run.task.name,
         "plan_choice": config.plan_choice,
         "applied": result.source,
         "final_cost": result.cost,
@@ -231,71 +162,123 @@ def run_plan(args: argparse.Namespace) -> dict:
         "step_size": float(result.diagnostics.step_size[-1]),
         "lipschitz": planner.lipschitz,
         "lipschitz_local": float(planner.local_lipschitz(state)),
-        "wall_time_s": elapsed,
+        "wall_time_s": time.perf_counter() - t0,
         "interrupted": interrupted,
         "controls": result.controls.tolist(),
         **device_fields(planner),
-        **setting_fields(planner, initial_mean),
+        **setting_fields(planner, run.initial_mean),
+        **stopped,
     }
-    summary["acceptance_hint"] = acceptance_hint(summary["mean_acceptance"], summary["infeasible_by_cause"], task, config)
-    summary.update(qp_gap(task, {"optimality_gap": result.cost, "mean_gap": result.final_mean_cost,
-                                 "best_sample_gap": result.best_sample_cost}))
+    summary["acceptance_hint"] = acceptance_hint(summary["mean_acceptance"], summary["infeasible_by_cause"], run.task,
+                                                 config)
+    summary.update(qp_gap(f_star, {"optimality_gap": result.cost, "mean_gap": result.final_mean_cost,
+                                   "best_sample_gap": result.best_sample_cost}))
     summary.update(_recording_fields(args))
-    write_json(json_path, summary)
     return summary
 
 
-def _plan_chunks(planner, state, recorder, quiet: bool):
-    """Runs the plan from ``state`` in chunks, recording each; ``(state, chunks, interrupted)``.
-    Ctrl-C keeps what ran (``KeyboardInterrupt`` again if nothing did)."""
-    config, chunks = planner.config, []
+def _log_plan(run: Run, result) -> None:
+    """Logs the chosen plan; a write error becomes the run's `failure`."""
+    from mjx_mppi.record_file import RecordingWriteError
+
     try:
-        with _progress(config.iterations, quiet) as bar:
+        run.recorder.log_plan(result.qpos, result.state.params)
+    except RecordingWriteError as exc:
+        run.failure = exc
+
+
+def _plan_chunks(run: Run, state, interrupts: Interrupts, quiet: bool):
+    """Runs the plan from ``state`` in chunks, recording each; ``(state, chunks, interrupted)``.
+    A signal or a recording that cannot be written keeps what ran (``Interrupted`` again if
+    nothing did)."""
+    from mjx_mppi.record_file import RecordingWriteError
+
+    planner, recorder, chunks = run.planner, run.recorder, []
+    try:
+        with _progress(planner.config.iterations, quiet) as bar:
             for state, diagnostics in planner.run_chunks(state):
+                interrupts.set_phase("planning", on_stuck=run.close_recording)
                 chunks.append(diagnostics)
                 if recorder is not None:
-                    recorder.log_iterations(diagnostics, diagnostics if config.logged_samples else None)
+                    recorder.log_iterations(diagnostics, diagnostics if planner.config.logged_samples else None)
                 bar.update(len(diagnostics.free_energy))
                 bar.set_postfix(cost=f"{float(diagnostics.mean_cost[-1]):.4g}")
+                interrupts.check()
+    except RecordingWriteError as exc:
+        run.failure = exc
+        return state, chunks, False
     except KeyboardInterrupt:
-        # Ctrl-C: keep what ran; the recording is closed (footer written) by the caller.
         if not chunks:
             raise
+        interrupts.taken()
         return state, chunks, True
     return state, chunks, False
 
 
+def _finish(args: argparse.Namespace, run: Run, summary: dict, interrupts: Interrupts) -> int:
+    """Prints the summary, then writes the JSON and closes the recording (a signal now waits
+    for them); the exit status."""
+    interrupts.set_phase("writing")
+    (print_mpc_summary if args.command == "mpc" else print_plan_summary)(summary)
+    sys.stdout.flush()
+    if summary["acceptance_hint"]:
+        print(f"mjx-mppi: warning: {summary['acceptance_hint']}", file=sys.stderr)
+    try:
+        write_json(run.json_path, summary)
+    except ConfigError as exc:
+        run.failure = run.failure or exc
+    run.close_recording()
+    if run.failure is not None:
+        print(f"mjx-mppi: error: {' '.join(str(run.failure).split())}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    interrupted = summary["interrupted"] if args.command == "plan" else summary["reason"].startswith("interrupted")
+    if interrupts.signum is not None or interrupted:
+        print(f"mjx-mppi: {interrupts.describe()}: the summary above covers what ran"
+              + ("" if run.json_path is None else f", written to {run.json_path}"), file=sys.stderr)
+        return interrupts.exit_status or 130
+    return 0
+
+
+def _run(args: argparse.Namespace, interrupts: Interrupts) -> int:
+    """Validates, runs and reports one ``plan`` or ``mpc`` command; the exit status."""
+    interrupts.set_phase("loading the task")
+    run = setup(args)
+    try:
+        interrupts.check()
+        summary = (run_mpc_command if args.command == "mpc" else run_plan)(args, run, interrupts)
+    except BaseException:
+        run.close_recording()
+        raise
+    return _finish(args, run, summary, interrupts)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run ``mjx-mppi`` with ``argv``; the exit status (2 for bad input, 130 when interrupted)."""
+    """Run ``mjx-mppi`` with ``argv``; the exit status (2 for bad input or an output that could
+    not be written, 130 / 143 when interrupted by SIGINT / SIGTERM)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
-    if args.command in ("plan", "mpc"):
-        _enable_compilation_cache()
-    try:
-        if args.command == "tasks":
-            from mjx_mppi.task_file import bundled_tasks
+    if args.command == "tasks":
+        from mjx_mppi.task_file import bundled_tasks
 
-            print("\n".join(bundled_tasks()))
-            return 0
-        if args.command == "mpc":
-            summary = run_mpc_command(args)
-            print_mpc_summary(summary)
-            interrupted = summary["reason"].startswith("interrupted")
-        else:
-            summary = run_plan(args)
-            print_plan_summary(summary)
-            interrupted = summary["interrupted"]
-        if summary["acceptance_hint"]:
-            print(f"mjx-mppi: warning: {summary['acceptance_hint']}", file=sys.stderr)
-        return EXIT_INTERRUPTED if interrupted else 0
-    except ConfigError as exc:
-        print(f"mjx-mppi: error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        print("\n".join(bundled_tasks()))
+        return 0
+    _enable_compilation_cache()
+    with Interrupts() as interrupts:
+        try:
+            return _run(args, interrupts)
+        except ConfigError as exc:
+            print(f"mjx-mppi: error: {' '.join(str(exc).split())}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        except KeyboardInterrupt:
+            interrupts.taken()
+            print(f"mjx-mppi: {interrupts.describe()}: nothing ran to summarise"
+                  + ("" if args.record is None else "; the recording is closed"), file=sys.stderr)
+            return interrupts.exit_status or 130
 
 
 def console_main() -> int:
     """The ``mjx-mppi`` console script: ``main`` with every CPU core in use for ``plan`` and
-    ``mpc`` (``devices.use_every_cpu_core``)."""
+    ``mpc`` (``devices.use_every_cpu_core``), then ``os._exit`` with its status."""
     argv = sys.argv[1:]
     if argv[:1] in (["plan"], ["mpc"]):
         try:
@@ -303,7 +286,13 @@ def console_main() -> int:
         except ConfigError as exc:
             print(f"mjx-mppi: error: {exc}", file=sys.stderr)
             return EXIT_BAD_INPUT
-    return main(argv)
+    status = main(argv)
+    # Everything is written and closed: end now. The interpreter's own shutdown (MuJoCo Warp's
+    # native libraries unloading) takes seconds, and a signal then met Python's defaults again
+    # (death by SIGTERM, a KeyboardInterrupt traceback from an atexit callback).
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
 
 
 if __name__ == "__main__":

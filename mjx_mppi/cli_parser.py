@@ -147,6 +147,12 @@ def _output_options(parser: argparse.ArgumentParser) -> None:
         help="sampled trajectories logged per iteration: the top-weighted half plus a random subset (default: 64)",
     )
     g.add_argument("--json", metavar="PATH", help="write the summary as JSON here (default: none)")
+    g.add_argument(
+        "--force",
+        action="store_true",
+        help="let --record and --json replace an existing file that is not a recording or a summary of mjx-mppi "
+        "(never an input of the run, each other, a directory, a FIFO or a device) (default: refuse)",
+    )
     g.add_argument("--quiet", action="store_true", help="no progress bar (default: show it)")
 
 

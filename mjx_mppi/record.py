@@ -149,14 +149,9 @@ class Recorder:
         self._executed_traced.extend([start_pose.traced])
 
         self.flush_interval = (1.0 if connect is None else 0.2) if flush_interval is None else float(flush_interval)
-        batching = rr.ChunkBatcherConfig(flush_tick=timedelta(seconds=self.flush_interval), flush_num_bytes=_FLUSH_BYTES)
-        self._stream = rr.RecordingStream(application_id, batcher_config=batching)
-        self._relay = None if path is None else FileRelay(path)
-        self._stream.set_sinks(*_sinks(self._relay, connect))
+        self._stream, self._relay = _open_stream(application_id, path, connect, self.flush_interval)
         self._columns = ColumnBuffer(self._stream)
-        self._last_flush, self._write_error_raised = -float("inf"), False
-        self._stream.set_log_tick_enabled(False)
-        self._stream.set_log_time_enabled(False)
+        self._write_error_raised = False
         # make_active: a layout the user changed for this application id must not hide the
         # views this recording is meant to be read with.
         self._stream.send_blueprint(default_blueprint(self.mpc_metrics), make_active=True)
@@ -385,8 +380,16 @@ class Recorder:
 _FLUSH_BYTES = 8 * 2**20
 
 
-def _sinks(relay: FileRelay | None, connect: str | None) -> list:
-    """The Rerun sinks: the file (through its relay), the live viewer, or both."""
+def _open_stream(application_id: str, path, connect: str | None, flush_interval: float):
+    """(the recording stream, the file's relay or None): the sinks (the file through its
+    relay, the live viewer, or both) set, Rerun's batcher ticking every ``flush_interval`` s, and
+    its automatic ``log_time`` and ``log_tick`` timelines off."""
+    batching = rr.ChunkBatcherConfig(flush_tick=timedelta(seconds=flush_interval), flush_num_bytes=_FLUSH_BYTES)
+    stream = rr.RecordingStream(application_id, batcher_config=batching)
+    relay = None if path is None else FileRelay(path)
     sinks = [] if relay is None else [rr.FileSink(relay.sink_path)]
-    return sinks + ([] if connect is None else [rr.GrpcSink(connect)])
+    stream.set_sinks(*sinks, *([] if connect is None else [rr.GrpcSink(connect)]))
+    stream.set_log_tick_enabled(False)
+    stream.set_log_time_enabled(False)
+    return stream, relay
 

@@ -1,7 +1,7 @@
-"""What the command line prints and writes: summaries, JSON files, output-path checks.
+"""What the command line prints and writes: summaries and JSON files.
 
 The library returns results; this module turns them into the lines a user reads and the
-files a user keeps, and checks output paths before any work starts.
+files a user keeps (output paths are checked by ``mjx_mppi.outputs``).
 """
 
 from __future__ import annotations
@@ -14,32 +14,11 @@ from pathlib import Path
 import numpy as np
 
 from mjx_mppi.errors import ConfigError
+from mjx_mppi.outputs import SCHEMA, write_atomic
 
 
 class CliError(ConfigError):
     """A bad command-line input (e.g. an unwritable output path)."""
-
-
-def check_output_path(path: str | None, option: str) -> Path | None:
-    """Fail now, not after compiling, if ``path`` cannot be written."""
-    if path is None:
-        return None
-    out = Path(path)
-    if out.is_dir():
-        raise CliError(f"{option} {path}: is a directory; give a file path such as {out / 'run.rrd'}")
-    parent = out.parent if str(out.parent) else Path(".")
-    if not parent.is_dir():
-        raise CliError(f"{option} {path}: directory {str(parent)!r} does not exist; create it first")
-    existed = out.exists()
-    try:
-        # A real write probe: permission bits say nothing for root or read-only mounts.
-        with open(out, "a"):
-            pass
-    except OSError as exc:
-        raise CliError(f"{option} {path}: not writable ({exc.strerror}); choose a path in a writable directory") from None
-    if not existed:
-        out.unlink()
-    return out
 
 
 def check_viewer_url(value: str | None, option: str = "--connect") -> str | None:
@@ -67,11 +46,13 @@ def _strict(value):
     return value
 
 
-def write_json(path: Path | None, summary: dict) -> None:
-    """Write ``summary`` as indented, strict JSON to ``path`` (nothing if None); non-finite
-    numbers are written as null."""
+def write_json(path: Path | None, summary: dict, option: str = "--json") -> None:
+    """Write ``summary`` as indented, strict JSON to ``path`` (nothing if None), atomically
+    (``outputs.write_atomic``), with ``schema`` first (``outputs.SCHEMA``: how a later run
+    knows the file is ours to replace); non-finite numbers are written as null."""
     if path is not None:
-        path.write_text(json.dumps(_strict(summary), indent=2, allow_nan=False))
+        text = json.dumps(_strict({"schema": SCHEMA, **summary}), indent=2, allow_nan=False)
+        write_atomic(option, path, text)
 
 
 def device_fields(planner) -> dict:
@@ -144,17 +125,24 @@ def _acceptance_line(label: str, summary: dict) -> str:
     return f"acceptance      {100 * summary['mean_acceptance']:.1f}% {label}" + (f" (infeasible: {causes})" if causes else "")
 
 
-def qp_gap(task, costs: dict[str, float]) -> dict:
-    """``{name: cost - f*}`` for each cost, and ``qp_optimum = f*``, where the task is a
-    linear-quadratic one (the exact QP optimum by CVXPY); empty otherwise."""
+def qp_optimum(task) -> float | None:
+    """The exact QP optimum f* (CVXPY) of a linear-quadratic task; None for any other. Slow
+    to import and, for the linearity check, to compile: the command computes it before planning."""
     from mjx_mppi.baselines import lqr_qp, solve_qp
     from mjx_mppi.errors import TaskError
 
     if task.obstacles is not None or not task.is_quadratic:
-        return {}
+        return None
     try:
-        _, f_star = solve_qp(lqr_qp(task))
+        return solve_qp(lqr_qp(task))[1]
     except TaskError:
+        return None
+
+
+def qp_gap(f_star: float | None, costs: dict[str, float]) -> dict:
+    """``{name: cost - f*}`` for each cost, and ``qp_optimum = f*`` (`qp_optimum`); empty when
+    ``f_star`` is None."""
+    if f_star is None:
         return {}
     return {"qp_optimum": f_star, **{name: cost - f_star for name, cost in costs.items()}}
 
@@ -183,7 +171,8 @@ def print_plan_summary(summary: dict) -> None:
     lipschitz = summary["lipschitz"]
     lines += [
         f"iterations      {summary['iterations']}{'  (converged)' if summary['converged'] else ''}"
-        + ("  (interrupted)" if summary["interrupted"] else ""),
+        + ("  (interrupted)" if summary["interrupted"] else "")
+        + ("  (stopped: the recording could not be written)" if "recording_error" in summary else ""),
         _acceptance_line("mean over iterations", summary),
         f"step size       {summary['step_size']:.4g} ({summary['step_size_policy']}"
         + (f", L = {lipschitz:.4g} unconstrained" if lipschitz is not None else "") + ")",

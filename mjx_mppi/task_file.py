@@ -97,6 +97,14 @@ def resolve_task_path(name_or_path: str | Path) -> Path:
     return bundled
 
 
+def task_files(name_or_path: str | Path) -> tuple[Path, Path]:
+    """(the task file, its MJCF file) of a task that `load_task` accepted: the files a run
+    reads, which no output may overwrite."""
+    path = resolve_task_path(name_or_path)
+    with open(path, "rb") as f:
+        return path, path.parent / tomllib.load(f)["model"]
+
+
 def load_task(name_or_path: str | Path, *, cost: CostFn | None = None, **overrides: Any) -> Task:
     """Load a task from a TOML file, or a bundled task by name (e.g. ``"double_integrator"``).
 

@@ -15,7 +15,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "mjx_mppi"
 # Lower numbers are lower layers (README "Architecture").
 LAYERS = {
     "errors": 0,
-    "validate": 1, "datatypes": 1, "free_energy": 1, "devices": 1, "outputs": 1,
+    "validate": 1, "datatypes": 1, "free_energy": 1, "devices": 1, "outputs": 1, "interrupts": 1,
     "config": 2, "families": 2,
     "distance_box": 2,
     "distance": 3, "terms": 3, "task_checks": 3, "model_check": 3,
@@ -32,7 +32,8 @@ LAYERS = {
     "cli_parser": 12, "summary": 12,
     "record_scene": 13,
     "record": 14,
-    "cli": 15,
+    "cli_setup": 15,
+    "cli": 16,
 }
 
 

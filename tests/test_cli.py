@@ -74,8 +74,9 @@ def test_help_lists_options_with_defaults(background):
         assert option in result.stdout
     assert "default: 64" in result.stdout
     # Every option but --help states its default.
-    options = [line for line in result.stdout.splitlines() if line.strip().startswith("--") and "--help" not in line]
-    assert result.stdout.count("(default:") == len(options) == 21
+    # (An option's line is indented by two spaces; a wrapped help line starting with "--" is not one.)
+    options = [line for line in result.stdout.splitlines() if line.startswith("  --") and "--help" not in line]
+    assert result.stdout.count("(default:") == len(options) == 23
 
 
 def _build_the_wheel(out, run):
@@ -153,7 +154,7 @@ def test_json_summaries_are_strict_json(tmp_path):
     def refuse(constant):
         raise ValueError(f"non-strict JSON constant {constant}")
 
-    assert json.loads(path.read_text(), parse_constant=refuse) == {"best_sample_cost": None, "lipschitz_local": None, "costs": [1.5, None]}
+    assert json.loads(path.read_text(), parse_constant=refuse) == {"schema": "mjx_mppi.summary/1", "best_sample_cost": None, "lipschitz_local": None, "costs": [1.5, None]}
 
 
 @pytest.mark.slow

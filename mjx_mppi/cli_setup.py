@@ -1,0 +1,154 @@
+"""From a command line to a validated run: the task, the planner, the outputs.
+
+Everything the user passes is checked here, in this order, before any output file is created
+or anything compiled: the output paths (``mjx_mppi.outputs``: type, not an input of the run,
+ours to replace, not the same file twice), the viewer URL, the task, the hyperparameters,
+then a write probe beside each output; the recording's file is created last.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from mjx_mppi import backend, devices
+from mjx_mppi.config import MpcConfig, PlannerConfig
+from mjx_mppi.outputs import check_targets, mjcf_files, probe_directory
+from mjx_mppi.summary import CliError, check_viewer_url
+
+MPC_METRICS = ("plan_cost", "acceptance", "solve_time", "clearance")
+"""The per-step metrics an MPC recording plots."""
+
+
+def _load_task(args: argparse.Namespace):
+    """The task file with ``--horizon`` and ``--controls`` applied; a flag cleared in its model
+    (``model_check.MjxFlagWarning``) is printed as one line on stderr."""
+    import warnings
+
+    from mjx_mppi import validate
+    from mjx_mppi.model_check import MjxFlagWarning
+    from mjx_mppi.task_file import load_task
+
+    if args.horizon is not None:
+        validate.integer("--horizon", args.horizon, 1, CliError)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", MjxFlagWarning)
+        task = load_task(args.task, horizon=args.horizon, control_bounds=args.control_bounds)
+    for warning in caught:
+        if issubclass(warning.category, MjxFlagWarning):
+            print(f"mjx-mppi: warning: {' '.join(str(warning.message).split())}", file=sys.stderr)
+        else:
+            warnings.warn_explicit(warning.message, warning.category, warning.filename, warning.lineno)
+    return task
+
+
+def _initial_ctrl(args: argparse.Namespace, task) -> np.ndarray:
+    """The first mean (T, nu): ``--initial-ctrl`` held over the horizon, else the task's ``ctrl0``."""
+    from mjx_mppi import validate
+
+    if args.initial_ctrl is None:
+        return task.ctrl0
+    try:
+        values = [float(v) for v in args.initial_ctrl.split(",")]
+    except ValueError:
+        raise CliError(f"--initial-ctrl must be {task.nu} comma-separated number{'s' * (task.nu != 1)} (one per decision actuator), "
+                       f"got {args.initial_ctrl!r}") from None
+    return validate.control_sequence("--initial-ctrl", values, task.horizon, task.ctrl_lower, task.ctrl_upper,
+                                     reject=task.control_bounds == "reject", error=CliError)
+
+
+@dataclasses.dataclass
+class Run:
+    """A validated run: the task, the planner, the outputs, and what went wrong writing them."""
+
+    task: object
+    planner: object
+    mpc_config: MpcConfig | None
+    recorder: object | None
+    json_path: Path | None
+    initial_mean: np.ndarray
+    failure: Exception | None = None
+
+    def close_recording(self) -> None:
+        """Closes the recording (footer written); a write error becomes the run's `failure`."""
+        from mjx_mppi.record_file import RecordingWriteError
+
+        try:
+            if self.recorder is not None:
+                self.recorder.close()
+        except RecordingWriteError as exc:
+            self.failure = self.failure or exc
+
+
+def _input_files(task: str) -> list[Path]:
+    """The files a run reads: the task file, its MJCF and what the MJCF includes or loads;
+    none when the task file cannot be read (loading it says why)."""
+    from mjx_mppi.errors import TaskError
+    from mjx_mppi.task_file import task_files
+
+    try:
+        task_file, model = task_files(task)
+    except (TaskError, OSError, ValueError, KeyError, TypeError):
+        return []
+    return [task_file, *mjcf_files(model)]
+
+
+def setup(args: argparse.Namespace) -> Run:
+    """Validate every input (paths, task, hyperparameters), then build the planner and the
+    recorder: the first output file is created here, after every check."""
+    from mjx_mppi.planner import Planner
+
+    targets = check_targets({"--record": args.record, "--json": args.json}, _input_files(args.task), force=args.force)
+    viewer_url = check_viewer_url(args.connect)
+    if args.max_logged_samples < 0:
+        raise CliError(f"--max-logged-samples must be >= 0, got {args.max_logged_samples}")
+    if args.record_every < 1:
+        raise CliError(f"--record-every must be >= 1, got {args.record_every}")
+    task = _load_task(args)
+    initial_mean = _initial_ctrl(args, task)
+    overrides = {
+        k: getattr(args, k)
+        for k in (
+            "num_samples", "iterations", "temperature", "sigma", "step_size", "eta", "tolerance", "seed", "antithetic",
+            "plan_choice", "shard_samples", "family", "backend",
+        )
+    }
+    config = PlannerConfig.for_task(task, **{**overrides, "shard_samples": bool(overrides["shard_samples"])})
+    if overrides["shard_samples"] is None and config.backend == "jax" and devices.shard_by_default(config.num_samples):
+        config = dataclasses.replace(config, shard_samples=True)
+    if config.backend == "warp":
+        backend.quiet_warp()
+    mpc_config = None
+    if args.command == "mpc":
+        mpc_config = MpcConfig.for_task(
+            task, max_steps=args.max_steps, goal_tolerance=args.goal_tolerance, plant=args.plant,
+            initial_mean=initial_mean,
+        )
+    for option, path in targets.items():
+        if path is not None:
+            probe_directory(option, path)
+    recording = targets["--record"] is not None or viewer_url is not None
+    if recording and not (mpc_config is not None and mpc_config.plant == "mjx"):
+        config = dataclasses.replace(config, logged_samples=min(args.max_logged_samples, config.num_samples))
+    planner = Planner(task, config)
+    return Run(task, planner, mpc_config, _recorder(args, targets["--record"], viewer_url, task, config, mpc_config),
+                targets["--json"], initial_mean)
+
+
+def _recorder(args, path: Path | None, viewer_url: str | None, task, config, mpc_config):
+    """The `Recorder` of the run (None when nothing is recorded); creates the ``.rrd`` file."""
+    if path is None and viewer_url is None:
+        return None
+    from mjx_mppi.record import Recorder
+
+    try:
+        return Recorder.for_task(
+            path, task, every=args.record_every, connect=viewer_url, max_logged_samples=max(config.logged_samples, 1),
+            mpc_metrics=MPC_METRICS if mpc_config is not None else (),
+        )
+    except ConnectionError as exc:
+        raise CliError(f"--connect: {exc}") from None
