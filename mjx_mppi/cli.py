@@ -32,11 +32,12 @@ from mjx_mppi.cli_setup import MPC_METRICS, Run, setup
 from mjx_mppi.errors import ConfigError
 from mjx_mppi.interrupts import Interrupts
 from mjx_mppi.summary import (
-    acceptance_hint, check_viewer_url, device_fields, print_mpc_summary, print_plan_summary, qp_gap, qp_optimum,
-    setting_fields, write_json,
+    acceptance_hint, check_viewer_url, device_fields, no_result, print_mpc_summary, print_plan_summary, qp_gap,
+    qp_optimum, setting_fields, update_fields, write_json,
 )
 
 EXIT_BAD_INPUT = 2  # also an output that could not be written; 130 / 143 when interrupted (interrupts.py)
+EXIT_NO_RESULT = 3  # the run finished but left nothing to use (summary.no_result: every update skipped, ...)
 
 
 def _enable_compilation_cache() -> None:
@@ -99,6 +100,7 @@ def run_mpc_command(args: argparse.Namespace, run: Run, interrupts: Interrupts) 
     summary["acceptance_hint"] = acceptance_hint(summary["mean_acceptance"], summary["infeasible_by_cause"], run.task,
                                                  planner.config)
     summary["executed_qpos"] = episode.qpos.tolist()
+    summary["no_result"] = no_result(summary)
     summary.update(_recording_fields(args))
     return summary
 
@@ -162,8 +164,10 @@ def run_plan(args: argparse.Namespace, run: Run, interrupts: Interrupts) -> dict
         "step_size": float(result.diagnostics.step_size[-1]),
         "lipschitz": planner.lipschitz,
         "lipschitz_local": float(planner.local_lipschitz(state)),
+        "final_sigma": float(np.sqrt(np.mean(np.asarray(state.family.covariance(state.theta))))),
         "wall_time_s": time.perf_counter() - t0,
         "interrupted": interrupted,
+        **update_fields(result.diagnostics.status),
         "controls": result.controls.tolist(),
         **device_fields(planner),
         **setting_fields(planner, run.initial_mean),
@@ -173,6 +177,7 @@ def run_plan(args: argparse.Namespace, run: Run, interrupts: Interrupts) -> dict
                                                  config)
     summary.update(qp_gap(f_star, {"optimality_gap": result.cost, "mean_gap": result.final_mean_cost,
                                    "best_sample_gap": result.best_sample_cost}))
+    summary["no_result"] = no_result(summary)
     summary.update(_recording_fields(args))
     return summary
 
@@ -217,11 +222,13 @@ def _plan_chunks(run: Run, state, interrupts: Interrupts, quiet: bool):
 
 def _finish(args: argparse.Namespace, run: Run, summary: dict, interrupts: Interrupts) -> int:
     """Prints the summary, then writes the JSON and closes the recording (a signal now waits
-    for them); the exit status."""
+    for them); the exit status, with one line on stderr for anything but success."""
     interrupts.set_phase("writing")
     (print_mpc_summary if args.command == "mpc" else print_plan_summary)(summary)
     sys.stdout.flush()
-    if summary["acceptance_hint"]:
+    interrupted = summary["interrupted"] if args.command == "plan" else summary["reason"].startswith("interrupted")
+    interrupted = interrupted or interrupts.signum is not None
+    if summary["acceptance_hint"] and not interrupted and not summary["no_result"]:  # no_result says it too
         print(f"mjx-mppi: warning: {summary['acceptance_hint']}", file=sys.stderr)
     try:
         write_json(run.json_path, summary)
@@ -231,11 +238,13 @@ def _finish(args: argparse.Namespace, run: Run, summary: dict, interrupts: Inter
     if run.failure is not None:
         print(f"mjx-mppi: error: {' '.join(str(run.failure).split())}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    interrupted = summary["interrupted"] if args.command == "plan" else summary["reason"].startswith("interrupted")
-    if interrupts.signum is not None or interrupted:
+    if interrupted:
         print(f"mjx-mppi: {interrupts.describe()}: the summary above covers what ran"
               + ("" if run.json_path is None else f", written to {run.json_path}"), file=sys.stderr)
         return interrupts.exit_status or 130
+    if summary["no_result"]:
+        print(f"mjx-mppi: error: {summary['no_result']}", file=sys.stderr)
+        return EXIT_NO_RESULT
     return 0
 
 
@@ -254,7 +263,8 @@ def _run(args: argparse.Namespace, interrupts: Interrupts) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Run ``mjx-mppi`` with ``argv``; the exit status (2 for bad input or an output that could
-    not be written, 130 / 143 when interrupted by SIGINT / SIGTERM)."""
+    not be written, 3 for a run that left nothing to use, 130 / 143 when interrupted by SIGINT /
+    SIGTERM)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
     if args.command == "tasks":

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from mjx_mppi.config import BACKENDS, FAMILIES, PLAN_CHOICES, STEP_SIZE_POLICIES, MpcConfig, PlannerConfig
+from mjx_mppi.config import (ALGORITHMS, BACKENDS, FAMILIES, PLAN_CHOICES, SPLINES, STEP_SIZE_POLICIES, MpcConfig,
+                              PlannerConfig)
 
 
 def _defaults(config_class) -> dict:
@@ -75,10 +76,36 @@ def _planner_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _algorithm_options(parser: argparse.ArgumentParser) -> None:
+    """The update rule and its own options, for ``plan`` and ``mpc`` (docs/algorithms.md)."""
+    d = _defaults(PlannerConfig)
+
+    def default(name: str) -> str:
+        return f"(default: the task file's [planner] {name}, else {d[name]})"
+
+    g = parser.add_argument_group("update rule")
+    g.add_argument(
+        "--algorithm",
+        choices=ALGORITHMS,
+        help="mppi (the paper's preconditioned step, fixed sigma), cov-adapt (sigma learned too: natural-gradient step "
+        "on (mu, log sigma)), cem (refit mean and variance to the elites) or predictive (the mean jumps to the "
+        f"cheapest feasible candidate) {default('algorithm')}",
+    )
+    g.add_argument("--elite-fraction", type=float, dest="elite_fraction", metavar="F",
+                   help=f"cem: fraction of the samples refit to, in (0, 1] {default('elite_fraction')}")
+    g.add_argument("--smoothing", type=float, metavar="A",
+                   help=f"cem: theta <- (1 - A) theta + A refit, A in (0, 1] {default('smoothing')}")
+    g.add_argument("--sigma-min", type=float, dest="sigma_min",
+                   help="cov-adapt, cem: smallest sigma (default: the task file's, else 0.1 x --sigma)")
+    g.add_argument("--sigma-max", type=float, dest="sigma_max",
+                   help="cov-adapt, cem: largest sigma (default: the task file's, else 10 x --sigma)")
+
+
 def _task_options(parser: argparse.ArgumentParser) -> None:
     """Options that rebuild the task or set its nominal controls, for ``plan`` and ``mpc``."""
     g = parser.add_argument_group("task")
     g.add_argument("--horizon", type=int, metavar="T", help="horizon T in control steps (default: the task file's horizon)")
+
     g.add_argument(
         "--controls",
         choices=("reject", "clip"),
@@ -93,6 +120,18 @@ def _task_options(parser: argparse.ArgumentParser) -> None:
         help="nominal controls, one per decision actuator, held over the horizon: the first mean (warm starts "
         "follow in mpc) (default: the task file's [start] ctrl, else zeros moved into the ctrlrange)",
     )
+
+
+def _control_options(parser: argparse.ArgumentParser) -> None:
+    """The decision parametrisation (``mjx_mppi.controls``) and the control period."""
+    g = parser.add_argument_group("controls")
+    g.add_argument("--knots", type=int, metavar="K", help="spline knots: the decision steps, the controls u = B k "
+                   "interpolated from them (default: the task file's [controls] knots, else one per control step)")
+    g.add_argument("--spline", choices=SPLINES, help="the knots' interpolant: zero (zero-order hold), linear or cubic "
+                   "(Catmull-Rom; overshoots between knots) (default: the task file's [controls] spline, else "
+                   f"{_defaults(PlannerConfig)['spline']})")
+    g.add_argument("--control-period", type=int, dest="control_period", metavar="P",
+                   help="simulation steps each control is held for (default: the task file's [controls] period, else 1)")
 
 
 def _mpc_options(parser: argparse.ArgumentParser) -> None:
@@ -172,6 +211,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     plan.add_argument("task", metavar="TASK", help="a task file (.toml) or a bundled task name (see `mjx-mppi tasks`)")
     _planner_options(plan)
+    _algorithm_options(plan)
+    _control_options(plan)
     _task_options(plan)
     _output_options(plan)
     mpc = sub.add_parser(
@@ -183,6 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     mpc.add_argument("task", metavar="TASK", help="a task file (.toml) or a bundled task name (see `mjx-mppi tasks`)")
     _planner_options(mpc)
+    _algorithm_options(mpc)
+    _control_options(mpc)
     _task_options(mpc)
     _mpc_options(mpc)
     _output_options(mpc)

@@ -25,21 +25,24 @@ MPC_METRICS = ("plan_cost", "acceptance", "solve_time", "clearance")
 
 
 def _load_task(args: argparse.Namespace):
-    """The task file with ``--horizon`` and ``--controls`` applied; a flag cleared in its model
-    (``model_check.MjxFlagWarning``) is printed as one line on stderr."""
+    """The task file with ``--horizon``, ``--controls`` and ``--control-period`` applied; a line
+    about its model (``model_check.ModelWarning``: a cleared flag, a compiler warning) is printed
+    as one line on stderr."""
     import warnings
 
     from mjx_mppi import validate
-    from mjx_mppi.model_check import MjxFlagWarning
+    from mjx_mppi.model_check import ModelWarning
     from mjx_mppi.task_file import load_task
 
-    if args.horizon is not None:
-        validate.integer("--horizon", args.horizon, 1, CliError)
+    for flag, value in (("--horizon", args.horizon), ("--control-period", args.control_period)):
+        if value is not None:
+            validate.integer(flag, value, 1, CliError)
     with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", MjxFlagWarning)
-        task = load_task(args.task, horizon=args.horizon, control_bounds=args.control_bounds)
+        warnings.simplefilter("always", ModelWarning)
+        task = load_task(args.task, horizon=args.horizon, control_bounds=args.control_bounds,
+                         control_period=args.control_period)
     for warning in caught:
-        if issubclass(warning.category, MjxFlagWarning):
+        if issubclass(warning.category, ModelWarning):
             print(f"mjx-mppi: warning: {' '.join(str(warning.message).split())}", file=sys.stderr)
         else:
             warnings.warn_explicit(warning.message, warning.category, warning.filename, warning.lineno)
@@ -114,7 +117,8 @@ def setup(args: argparse.Namespace) -> Run:
         k: getattr(args, k)
         for k in (
             "num_samples", "iterations", "temperature", "sigma", "step_size", "eta", "tolerance", "seed", "antithetic",
-            "plan_choice", "shard_samples", "family", "backend",
+            "plan_choice", "shard_samples", "family", "backend", "algorithm", "elite_fraction", "smoothing",
+            "sigma_min", "sigma_max", "knots", "spline",
         )
     }
     config = PlannerConfig.for_task(task, **{**overrides, "shard_samples": bool(overrides["shard_samples"])})
@@ -128,12 +132,16 @@ def setup(args: argparse.Namespace) -> Run:
             task, max_steps=args.max_steps, goal_tolerance=args.goal_tolerance, plant=args.plant,
             initial_mean=initial_mean,
         )
-    for option, path in targets.items():
-        if path is not None:
-            probe_directory(option, path)
     recording = targets["--record"] is not None or viewer_url is not None
     if recording and not (mpc_config is not None and mpc_config.plant == "mjx"):
         config = dataclasses.replace(config, logged_samples=min(args.max_logged_samples, config.num_samples))
+    if mpc_config is not None:  # the episode's memory, before anything compiles or any output file is opened
+        from mjx_mppi.sizes import check_episode
+
+        check_episode(task, config, mpc_config)
+    for option, path in targets.items():
+        if path is not None:
+            probe_directory(option, path)
     planner = Planner(task, config)
     return Run(task, planner, mpc_config, _recorder(args, targets["--record"], viewer_url, task, config, mpc_config),
                 targets["--json"], initial_mean)

@@ -24,6 +24,18 @@ BACKENDS = ("jax", "warp")  # mjx_mppi.backend
 # warp.JaxCallableGraphMode by lower-case name; None leaves MJX's default (JAX on a CPU, WARP on a GPU).
 GRAPH_MODES = ("none", "jax", "warp", "warp_staged", "warp_staged_ex")
 FAMILIES = ("gaussian", "log-mppi")  # mjx_mppi.families.by_name builds each
+ALGORITHMS = ("mppi", "cov-adapt", "cem", "predictive")  # mjx_mppi.update_rules
+# The step-size policies each algorithm accepts: L_Sigma's closed forms hold for a fixed Sigma,
+# and CEM's step is its smoothing, predictive sampling's the unit jump to the best candidate.
+ALGORITHM_STEP_SIZES = {"mppi": STEP_SIZE_POLICIES, "cov-adapt": ("mppi", "fixed", "adaptive"),
+                        "cem": ("mppi",), "predictive": ("mppi",)}
+SPLINES = ("zero", "linear", "cubic")  # mjx_mppi.controls: zero-order hold, linear, Catmull-Rom
+SEED_MAX = 2**32 - 1  # jax.random.key(seed) keeps 32 bits (without jax_enable_x64): larger seeds collide
+
+
+def check_seed(seed: Any, name: str = "seed") -> int:
+    """A PRNG seed as an int in [0, SEED_MAX] (``HyperparameterError`` otherwise)."""
+    return validate.integer(name, seed, 0, maximum=SEED_MAX, why="jax.random.key keeps 32 bits of the seed")
 
 
 def _merge(cls, defaults: Mapping[str, Any], overrides: Mapping[str, Any], kind: str):
@@ -49,7 +61,7 @@ class PlannerConfig:
     eta: the step for ``step_size="fixed"``.
     tolerance: stop when ``||grad F_hat||_P <= tolerance`` (0 never stops early).
     antithetic: sample ``mu +- eps`` pairs.
-    seed: PRNG seed.
+    seed: PRNG seed, 0 to ``SEED_MAX`` (2^32 - 1).
     adaptive_min_step, adaptive_max_step: bounds on the adaptive step.
     logged_samples: M samples per iteration kept in the trace for recordings (0: no trace).
     curvature_diagnostic: report ``L_hat`` every iteration even when the step policy does not
@@ -69,6 +81,23 @@ class PlannerConfig:
     covariance, default) or ``"log-mppi"`` (Log-MPPI's normal log-normal noise of the same
     variance, ``families.LogNormalMixtureFamily.with_variance``). ``Planner(family=...)``
     overrides it with any family object.
+    algorithm: the update rule, one of ``ALGORITHMS`` (``mjx_mppi.update_rules``, docs/algorithms.md):
+    ``"mppi"`` (the paper's preconditioned step on ``family``, default), ``"cov-adapt"`` (the same
+    step on the Gaussian with learned diagonal sigma, theta = (mu, log sigma), natural-gradient
+    preconditioner), ``"cem"`` (cross-entropy method: refit mean and variance to the elites) or
+    ``"predictive"`` (predictive sampling: the mean jumps to the cheapest feasible candidate).
+    ``cov-adapt`` and ``cem`` use their own family (``family`` must stay ``"gaussian"``), start at
+    ``sigma`` and keep sigma in [sigma_min, sigma_max]; ``cem`` and ``predictive`` take
+    ``step_size="mppi"`` only (CEM's step is ``smoothing``).
+    elite_fraction: CEM's elites, this fraction of N (rounded, at least 1), in (0, 1].
+    smoothing: CEM's ``theta <- (1 - a) theta + a refit`` (mean and variance), a in (0, 1].
+    sigma_min, sigma_max: the range of the learned sigma (scalars or one per step and actuator;
+    None: 0.1 and 10 times ``sigma``); ``cov-adapt`` and ``cem`` only.
+    knots: K spline knots, the decision steps (``mjx_mppi.controls``; the family lives on the
+    knots (K, nu), the rollout receives ``u = B k``); None (default): one decision per control
+    step, the paper's. At most the horizon T (checked by the planner).
+    spline: the interpolant of the knots, one of ``SPLINES``: ``"zero"`` (zero-order hold,
+    default), ``"linear"`` or ``"cubic"`` (Catmull-Rom); the last two need knots >= 2.
     """
 
     num_samples: int = 1024
@@ -89,11 +118,19 @@ class PlannerConfig:
     backend: str = "jax"
     graph_mode: str | None = None
     family: str = "gaussian"
+    algorithm: str = "mppi"
+    elite_fraction: float = 0.1
+    smoothing: float = 0.9
+    sigma_min: Any = None
+    sigma_max: Any = None
+    knots: int | None = None
+    spline: str = "zero"
 
     def __post_init__(self):
         """Validate every field (``HyperparameterError`` naming it)."""
-        for name, minimum in (("num_samples", 2), ("iterations", 1), ("seed", 0), ("logged_samples", 0)):
+        for name, minimum in (("num_samples", 2), ("iterations", 1), ("logged_samples", 0)):
             validate.integer(name, getattr(self, name), minimum)
+        check_seed(self.seed)
         for name in ("antithetic", "shard_samples", "curvature_diagnostic"):
             validate.flag(name, getattr(self, name))
         if self.antithetic and self.num_samples % 2:
@@ -119,6 +156,44 @@ class PlannerConfig:
         validate.one_of("plan_choice", self.plan_choice, PLAN_CHOICES)
         validate.one_of("family", self.family, FAMILIES)
         self._check_backend()
+        self._check_algorithm()
+        self._check_spline()
+
+    def _check_algorithm(self) -> None:
+        """``algorithm`` and its own options, and the step sizes and family it takes."""
+        validate.one_of("algorithm", self.algorithm, ALGORITHMS)
+        for name in ("elite_fraction", "smoothing"):
+            if validate.finite(name, getattr(self, name), positive=True) > 1:
+                raise HyperparameterError(f"{name} must be in (0, 1], got {getattr(self, name)!r}")
+        allowed = ALGORITHM_STEP_SIZES[self.algorithm]
+        if self.step_size not in allowed:
+            raise HyperparameterError(f"step_size={self.step_size!r} does not apply to algorithm={self.algorithm!r}; "
+                                      f"use one of {list(allowed)}")
+        learned = self.algorithm in ("cov-adapt", "cem")
+        if learned and self.family != "gaussian":
+            raise HyperparameterError(f"algorithm={self.algorithm!r} samples its own Gaussian with learned sigma; "
+                                      f"drop family={self.family!r} (use 'gaussian')")
+        for name in ("sigma_min", "sigma_max"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if not learned:
+                raise HyperparameterError(f"{name} applies to algorithm 'cov-adapt' or 'cem' only; drop it or set "
+                                          "the algorithm")
+            array = validate.real_array(value)
+            if array is None or not np.isfinite(array).all() or (array <= 0).any():
+                raise HyperparameterError(f"{name} must be a finite number > 0 (or an array of them), got {value!r}")
+
+    def _check_spline(self) -> None:
+        """``spline`` and ``knots``: a name of ``SPLINES``; an integer >= 1, >= 2 when interpolating."""
+        validate.one_of("spline", self.spline, SPLINES)
+        if self.knots is None:
+            if self.spline != "zero":
+                raise HyperparameterError(f"spline={self.spline!r} needs knots (2 to the horizon T); leave spline "
+                                          "'zero' for one decision per control step")
+            return
+        validate.integer("knots" if self.spline == "zero" else f"knots (spline={self.spline!r})", self.knots,
+                         1 if self.spline == "zero" else 2)
 
     def _check_backend(self) -> None:
         """``backend`` and ``graph_mode``, and what does not combine with Warp."""
@@ -132,14 +207,25 @@ class PlannerConfig:
             raise HyperparameterError("shard_samples is not supported with backend='warp' (Warp steps every sample "
                                       "on one device); use shard_samples=False or backend='jax'")
 
+    def check_dtype(self, dtype) -> None:
+        """Refuse a continuous hyperparameter that over- or underflows in ``dtype``, the float
+        dtype the planner computes in (float32 unless jax_enable_x64): temperature, eta, the
+        adaptive bounds, smoothing and a non-zero tolerance as they are, sigma (and its learned
+        bounds) through sigma^2 (the variance; the score divides by it). ``HyperparameterError`` naming the field and the range."""
+        for name in ("temperature", "eta", "adaptive_min_step", "adaptive_max_step", "tolerance", "smoothing"):
+            validate.representable(name, getattr(self, name), dtype, zero=name == "tolerance")
+        for name in ("sigma", "sigma_min", "sigma_max"):
+            for value in np.unique(np.asarray(getattr(self, name) if getattr(self, name) is not None else [], np.float64)):
+                validate.representable(name, value, dtype, power=2)
+
     def sigma_array(self, horizon: int, nu: int) -> np.ndarray:
-        """``sigma`` as an array for a task of this horizon and nu: a scalar, (nu,), (T, 1) or
-        (T, nu), else ``HyperparameterError``."""
+        """``sigma`` as an array for ``horizon`` decision steps (T, or K knots) and nu: a scalar,
+        (nu,), (T, 1) or (T, nu), else ``HyperparameterError``."""
         sigma = np.asarray(self.sigma, dtype=np.float64)
         if sigma.ndim and sigma.shape not in ((horizon, nu), (nu,), (horizon, 1)):
             raise HyperparameterError(
                 f"sigma has shape {sigma.shape}; expected a scalar, ({nu},) or "
-                f"({horizon}, {nu}) for horizon {horizon} and {nu} decision actuators"
+                f"({horizon}, {nu}) for {horizon} decision steps (the horizon, or the knots) and {nu} decision actuators"
             )
         return sigma
 

@@ -6,6 +6,14 @@ set C (eq. weight_sample): a sample is infeasible if it leaves a control bound (
 ``controls = "reject"``), a state bound at any step 1..T, produces a non-finite state, or
 penetrates an obstacle (or, with the Warp backend, overflowed Warp's contact or constraint
 buffers: ``mjx_mppi.backend``). Why a sample is infeasible is kept as a bit mask for diagnostics.
+With ``Task.control_period`` p > 1 each control is held for p simulation steps: the state
+bounds, finiteness and obstacles are checked at every simulation state, the cost sees the states
+at the control steps.
+
+A task with a ``[randomize]`` section (``mjx_mppi.randomize``) rolls every sample out in each of
+its R model variants, in the same program (the variants' fields vmapped with ``in_axes`` on
+the model): the sample's cost is the risk measure of its R costs, and it is feasible only if it
+is feasible in every variant (``combine_variants``).
 """
 
 from __future__ import annotations
@@ -15,9 +23,12 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 
 from mjx_mppi import backend as backends
-from mjx_mppi import terms
+from mjx_mppi import randomize
+from mjx_mppi import terms, validate
+from mjx_mppi.errors import HyperparameterError
 from mjx_mppi.task import Task, Trajectory
 
 CONTROL_BOUND = 1
@@ -49,6 +60,10 @@ class Rollout(NamedTuple):
     traced_pos (N, T+1, P, 3): world positions of the traced sites, then bodies (``Task.trace``
     order, P of them; recordings draw their sample paths). ``None`` from a hand-written
     rollout that does not provide them.
+    variant_cost (N, R), variant_feasible (N, R): each variant's cost and feasibility, for a
+    task with R model variants (``mjx_mppi.randomize``), else None. There ``cost`` is their
+    risk measure, ``feasible`` their AND, ``violation`` the OR of their masks,
+    ``obstacle_distance`` their minimum, and the states and positions are the first variant's.
     """
 
     qpos: Any
@@ -60,6 +75,8 @@ class Rollout(NamedTuple):
     violation: Any
     feasible: Any
     traced_pos: Any = None
+    variant_cost: Any = None
+    variant_feasible: Any = None
 
 
 def traced_positions(trace, observed, num_states: int, dtype):
@@ -81,16 +98,26 @@ def mjx_step(task: Task, model, data, controls):
     return mjx.step(model, data.replace(ctrl=task.full_controls(applied))), applied
 
 
+def mjx_control_step(task: Task, model, data, controls):
+    """One control step of an MJX plant: ``mjx_step`` ``Task.control_period`` times under the
+    held decision controls (nu,); ``(next data, applied controls)``."""
+    data, applied = mjx_step(task, model, data, controls)
+    if task.control_period > 1:
+        data = jax.lax.fori_loop(1, task.control_period, lambda _, d: mjx_step(task, model, d, controls)[0], data)
+    return data, applied
+
+
 def make_geometry(task: Task):
-    """``geometry(data) -> (body position (3,), obstacle distance ())`` for the kinematics in
-    ``data`` (distance inf without obstacles)."""
+    """``geometry(data, variant=None) -> (body position (3,), obstacle distance ())`` for the
+    kinematics in ``data`` (distance inf without obstacles), in the geometry of ``variant`` (a
+    ``randomize.GeomVariant``) where given."""
     dtype = jnp.result_type(float)
     if task.obstacles is None:
-        return lambda data: (data.xpos[task.body_id], jnp.asarray(jnp.inf, dtype))
+        return lambda data, variant=None: (data.xpos[task.body_id], jnp.asarray(jnp.inf, dtype))
     from mjx_mppi.distance import make_min_distance
 
     min_distance = make_min_distance(task.mj_model, task.obstacles)
-    return lambda data: (data.xpos[task.body_id], min_distance(data))
+    return lambda data, variant=None: (data.xpos[task.body_id], min_distance(data, variant))
 
 
 def with_params(task: Task, data, params):
@@ -128,11 +155,44 @@ def _violation(task: Task, qpos, qvel, controls, cost, obstacle_distance, overfl
     return violation, finite
 
 
+def _held(substep, period: int, first: bool):
+    """One control step from ``substep`` ((data, u) -> (data, (qpos, qvel, applied, pos, dist,
+    obs))): ``substep`` itself for period 1, else ``period`` substeps under the same u giving
+    every substep's qpos, qvel and dist and the kinematics (pos, obs) of the first substep
+    (``first``: they describe the pre-step state, the control step's own) or the last."""
+    if period == 1:
+        return substep
+
+    def step(data, u):
+        data, (qpos, qvel, applied, pos, dist, obs) = jax.lax.scan(lambda d, _: substep(d, u), data, None, length=period)
+        at = 0 if first else -1
+        return data, (qpos, qvel, applied[0], pos[at], dist, jax.tree.map(lambda x: x[at], obs))
+
+    return step
+
+
+def _states(start, period: int, qpos, qvel, dist):
+    """The scanned states with the ``start`` data's first: (qpos (T+1, nq), qvel (T+1, nv) at
+    the control steps, the same at every simulation state (T p + 1, ...), and dist (T p,) per
+    simulation state). Constraints hold at every simulation state; the cost reads the states at
+    the control steps."""
+    if period == 1:
+        sim_qpos, sim_qvel = qpos, qvel
+    else:
+        sim_qpos, sim_qvel = (x.reshape(-1, x.shape[-1]) for x in (qpos, qvel))
+        qpos, qvel, dist = qpos[:, -1], qvel[:, -1], dist.reshape(-1)
+    states = [jnp.concatenate([x0[None], x]) for x0, x in ((start.qpos, qpos), (start.qvel, qvel),
+                                                            (start.qpos, sim_qpos), (start.qvel, sim_qvel))]
+    return (*states, dist)
+
+
 def make_single_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = None, worlds: int = 1):
-    """Roll out one control sequence: ``(T, nu) controls, qpos0 (nq,), qvel0 (nv,), params ->
-    Rollout`` (``params``: the task's run-time parameters, ``Task.params``). Fields of the
-    returned ``Rollout`` have no leading batch axis. ``backend`` (``mjx_mppi.backend``) steps
-    it; with Warp, ``worlds`` is the size of the batch it will be vmapped over."""
+    """Roll out one control sequence: ``(T, nu) controls, qpos0 (nq,), qvel0 (nv,), params,
+    variant=None -> Rollout`` (``params``: the task's run-time parameters, ``Task.params``).
+    Fields of the returned ``Rollout`` have no leading batch axis. ``backend``
+    (``mjx_mppi.backend``) steps it; with Warp, ``worlds`` is the size of the batch it will be
+    vmapped over. ``variant`` (an ``(mjx.Model, randomize.GeomVariant)`` pair, one model
+    variant of ``mjx_mppi.randomize``) replaces the task's MJX model and obstacle geometry."""
     from mujoco import mjx
 
     model = task.mjx_model_for(backend, graph_mode)
@@ -148,31 +208,33 @@ def make_single_rollout(task: Task, backend: str = "jax", *, graph_mode: str | N
     # Sensors need the whole forward pass; positions and orientations only the kinematics.
     refresh = mjx.forward if task.trace.sensors else mjx.kinematics
 
-    def seen(data):
-        pos, distance = geometry(data)
-        return pos, distance, terms.observe(task.mj_model, task.trace, data)
+    def rollout(controls, qpos0, qvel0, params, variant=None):
+        m, geom = (model, None) if variant is None else variant
 
-    def step(data, u):
-        data, applied = mjx_step(task, model, data, u)
-        return data, (data.qpos, data.qvel, applied, *(seen(data) if pre_step_valid else seen(refresh(model, data))))
+        def seen(data):
+            pos, distance = geometry(data, geom)
+            return pos, distance, terms.observe(task.mj_model, task.trace, data)
 
-    def rollout(controls, qpos0, qvel0, params):
+        def substep(data, u):
+            data, applied = mjx_step(task, m, data, u)
+            return data, (data.qpos, data.qvel, applied, *(seen(data) if pre_step_valid else seen(refresh(m, data))))
+
         data = with_params(task, template.replace(qpos=qpos0.astype(dtype), qvel=qvel0.astype(dtype)), params)
+        step = _held(substep, task.control_period, pre_step_valid)  # one control step
         final, (qpos, qvel, applied, pos, dist, obs) = jax.lax.scan(step, data, controls)
-        # pos[t], dist[t], obs[t] describe state t (t = 0..T-1) with Euler, state t+1 with RK4;
-        # the missing end (the last state, or the start) gets its own pass.
-        end = seen(refresh(model, final if pre_step_valid else data))
+        qpos, qvel, sim_qpos, sim_qvel, dist = _states(data, task.control_period, qpos, qvel, dist)
+        # pos[t], obs[t] describe state t (t = 0..T-1) with Euler, state t+1 with RK4 (dist[j]:
+        # simulation state j); the missing end (the last state, or the start) gets its own pass.
+        end = seen(refresh(m, final if pre_step_valid else data))
         join = (lambda seq, x: jnp.concatenate([seq, x[None]])) if pre_step_valid else \
             (lambda seq, x: jnp.concatenate([x[None], seq]))
         pos = join(pos, end[0])
         obs = jax.tree.map(join, obs, end[2])
         dist = jnp.concatenate([dist[1:], end[1][None]]) if pre_step_valid else dist
-        qpos = jnp.concatenate([data.qpos[None], qpos])
-        qvel = jnp.concatenate([data.qvel[None], qvel])
-        # dist covers states 1..T: the start state is not a decision.
+        # dist covers simulation states 1..T period: the start state is not a decision.
         obstacle_distance = jnp.min(dist) if task.obstacles is not None else jnp.asarray(jnp.inf, dtype)
         cost = task.cost(Trajectory(qpos, qvel, applied, pos, **obs), params)
-        violation, finite = _violation(task, qpos, qvel, controls, cost, obstacle_distance,
+        violation, finite = _violation(task, sim_qpos, sim_qvel, controls, cost, obstacle_distance,
                                        backends.capacity_overflow(final))
         return Rollout(
             qpos=qpos,
@@ -189,6 +251,25 @@ def make_single_rollout(task: Task, backend: str = "jax", *, graph_mode: str | N
     return rollout
 
 
+def checked_inputs(task: Task, controls, qpos0=None, qvel0=None) -> tuple:
+    """(controls (N, T, nu), qpos0 (nq,), qvel0 (nv,)) as arrays of the planner's float, checked
+    on the host (``HyperparameterError`` naming the argument and the shape expected); None
+    takes the task's start."""
+    dtype = jnp.result_type(float)
+    qpos0 = task.qpos0 if qpos0 is None else validate.vector("qpos0", qpos0, task.mj_model.nq)
+    qvel0 = task.qvel0 if qvel0 is None else validate.vector("qvel0", qvel0, task.mj_model.nv)
+    if not hasattr(controls, "dtype"):  # a list: its numbers (strings and booleans refused)
+        controls = validate.real_array(controls)
+        controls = np.zeros(0) if controls is None else controls
+    shape, dtype_in = (task.horizon, task.nu), np.dtype(controls.dtype)
+    real = np.issubdtype(dtype_in, np.floating) or np.issubdtype(dtype_in, np.integer)
+    if np.ndim(controls) != 3 or np.shape(controls)[1:] != shape or not real:
+        raise HyperparameterError(f"controls must be a real (N, {shape[0]}, {shape[1]}) array (N sequences of the "
+                                  f"horizon's {shape[0]} steps by {shape[1]} decision actuators), got shape "
+                                  f"{np.shape(controls)}")
+    return jnp.asarray(controls, dtype), jnp.asarray(qpos0, dtype), jnp.asarray(qvel0, dtype)
+
+
 def make_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = None):
     """The batched, jitted rollout ``(N, T, nu) controls -> Rollout`` from the task's start,
     stepped by ``backend`` (``"jax"`` or ``"warp"``, ``mjx_mppi.backend``).
@@ -199,6 +280,12 @@ def make_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = N
     inside other programs (the planner's update).
     """
     vmapped = {}
+    spec = task.randomization
+    if spec is not None and backend != "jax":
+        raise HyperparameterError(f"{task.source}: [randomize] needs backend = \"jax\" (the model variants are "
+                                  f"vmapped fields of one MJX model), got backend = {backend!r}; use the JAX backend")
+    task.mjx_model_for(backend, graph_mode)  # a backend that cannot step the model fails here, before tracing
+    variants = None if spec is None else variant_batch(task)
 
     def batched(controls, qpos0, qvel0, params):
         # One single rollout per batch size N, read from the traced shape: Warp's data
@@ -208,24 +295,49 @@ def make_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = N
         if worlds not in vmapped:
             with jax.ensure_compile_time_eval():
                 single = make_single_rollout(task, backend, graph_mode=graph_mode, worlds=worlds)
+            if variants is not None:  # every sample in every variant: (N, R) rollouts, then one per sample
+                single = robust_rollout(single, variants, spec)
             vmapped[worlds] = jax.vmap(single, in_axes=(0, None, None, None))
         return vmapped[worlds](controls, qpos0, qvel0, params)
 
-    task.mjx_model_for(backend, graph_mode)  # a backend that cannot step the model fails here, before tracing
     dtype = jnp.result_type(float)
-    default_qpos0 = jnp.asarray(task.qpos0, dtype)
-    default_qvel0 = jnp.asarray(task.qvel0, dtype)
     default_params = terms.cast_params(task.params, dtype)
     compiled = jax.jit(batched)
 
     def rollout(controls, qpos0=None, qvel0=None, params=None) -> Rollout:
         changed = {} if params is None else terms.cast_params(task.check_params(params), dtype)
-        return compiled(
-            jnp.asarray(controls, dtype),
-            default_qpos0 if qpos0 is None else jnp.asarray(qpos0, dtype),
-            default_qvel0 if qvel0 is None else jnp.asarray(qvel0, dtype),
-            {**default_params, **changed},
-        )
+        return compiled(*checked_inputs(task, controls, qpos0, qvel0), {**default_params, **changed})
 
     rollout.batched = batched
     return rollout
+
+
+def variant_batch(task: Task, *, seed: int | None = None, variants: int | None = None):
+    """(the task's R model variants as one ``(mjx.Model, randomize.GeomVariant)`` pair with a
+    leading R axis on the randomised fields, its ``in_axes`` tree), drawn from the task's
+    ``[randomize]`` seed and count (or ``seed``/``variants``): what the rollout vmaps over."""
+    spec = task.randomization
+    host = randomize.variant_models(task.mj_model, spec, seed=seed, variants=variants)
+    model, axes = randomize.batch_model(task.mjx_model, host, spec)
+    return (model, randomize.geometry(host, jnp.result_type(float))), (axes, 0)
+
+
+def robust_rollout(single, variants, spec):
+    """``(controls (T, nu), qpos0, qvel0, params) -> Rollout`` of one sample over the model
+    variants: ``single`` (``make_single_rollout``'s) vmapped over ``variants`` (``variant_batch``'s
+    pair of arrays and axes), the R rollouts combined by ``combine_variants``."""
+    arrays, axes = variants
+    over_variants = jax.vmap(single, in_axes=(None, None, None, None, axes))
+    return lambda controls, qpos0, qvel0, params: combine_variants(over_variants(controls, qpos0, qvel0, params, arrays), spec)
+
+
+def combine_variants(out: Rollout, spec) -> Rollout:
+    """One sample's ``Rollout`` from its R per-variant rollouts (fields with a leading R axis):
+    the cost is ``randomize.risk`` of the R costs, the sample is feasible only if it is in every
+    variant (the violation masks OR-ed), the obstacle distance is the smallest; states and
+    positions are the first variant's; ``variant_cost``/``variant_feasible`` (R,) keep each."""
+    violation = jax.lax.reduce(out.violation, jnp.int32(0), jax.lax.bitwise_or, (0,))
+    first = jax.tree.map(lambda x: x[0], out)
+    return first._replace(cost=randomize.risk(out.cost, spec), violation=violation, feasible=violation == 0,
+                          obstacle_distance=jnp.min(out.obstacle_distance), variant_cost=out.cost,
+                          variant_feasible=out.feasible)

@@ -65,9 +65,12 @@ def device_fields(planner) -> dict:
 
 def setting_fields(planner, initial_mean) -> dict:
     """The task and planner settings a run used that the command line can change: horizon,
-    control mode, sampling family and the first mean (T, nu)."""
-    return {"horizon": planner.task.horizon, "control_bounds": planner.task.control_bounds,
-            "family": planner.config.family, "initial_mean": np.asarray(initial_mean).tolist()}
+    control period, control mode, sampling family, update rule, knots (None: one per control
+    step) and spline, and the first mean (T, nu)."""
+    return {"horizon": planner.task.horizon, "control_period": planner.task.control_period,
+            "control_bounds": planner.task.control_bounds, "family": planner.config.family,
+            "algorithm": planner.config.algorithm, "knots": planner.config.knots, "spline": planner.config.spline,
+            "initial_mean": np.asarray(initial_mean).tolist()}
 
 
 # Below this mean acceptance the command line says, in one line, why the samples are infeasible.
@@ -116,6 +119,37 @@ def acceptance_hint(acceptance: float, infeasible: dict[str, float], task, confi
                 "its defaults): use --backend jax")
     return (f"{head} had a non-finite rollout (the simulation diverged): lower --sigma (now {sigma:g}) or the "
             "MJCF timestep")
+
+
+def update_fields(status) -> dict:
+    """``updates_applied`` and ``updates_skipped`` ({why: count}) from a run's per-iteration
+    status codes (``datatypes.STATUS_NAMES``)."""
+    from mjx_mppi.datatypes import OK, STATUS_NAMES
+
+    status = np.asarray(status)
+    return {"updates_applied": int(np.sum(status == OK)),
+            "updates_skipped": {name: int(np.sum(status == code)) for code, name in STATUS_NAMES.items() if code != OK}}
+
+
+def no_result(summary: dict) -> str | None:
+    """Why a finished run left nothing to use (the command line then exits with status 3), in one
+    sentence with the fix, or None: every update was skipped (the plan is the initial mean), no
+    MPC step was executed, or the C MuJoCo plant diverged. Stored as the summary's ``no_result``."""
+    hint = summary.get("acceptance_hint")
+    if "plant" in summary:
+        if summary["plant_diverged"]:
+            return summary["reason"]
+        if summary["steps"] == 0:
+            return f"no MPC step was executed: {summary['reason']}" + (f"; {hint}" if hint else "")
+        if summary["updates_applied"] == 0:
+            return (f"every one of the {summary['updates_run']} updates of the episode was skipped, so each plan was the "
+                    "warm-started initial mean" + (f"; {hint}" if hint else "; raise --temperature or lower --sigma"))
+        return None
+    if summary["updates_applied"]:
+        return None
+    causes = ", ".join(f"{name} {count}" for name, count in summary["updates_skipped"].items() if count)
+    return (f"every one of the {summary['iterations']} updates was skipped ({causes}), so the plan is the initial mean"
+            + (f"; {hint}" if hint else "; raise --temperature or lower --sigma or --eta"))
 
 
 def _acceptance_line(label: str, summary: dict) -> str:
@@ -173,23 +207,44 @@ def print_plan_summary(summary: dict) -> None:
         f"iterations      {summary['iterations']}{'  (converged)' if summary['converged'] else ''}"
         + ("  (interrupted)" if summary["interrupted"] else "")
         + ("  (stopped: the recording could not be written)" if "recording_error" in summary else ""),
+        f"update rule     {summary['algorithm']} (family {summary['family']}{_knots(summary)}); final sigma {summary['final_sigma']:.4g} "
+        "(root mean square)",
         _acceptance_line("mean over iterations", summary),
         f"step size       {summary['step_size']:.4g} ({summary['step_size_policy']}"
         + (f", L = {lipschitz:.4g} unconstrained" if lipschitz is not None else "") + ")",
         f"local L_hat     {summary['lipschitz_local']:.4g} at the final iterate (feasible samples' tilted covariance)",
         f"wall time       {summary['wall_time_s']:.2f} s (compilation included)",
     ]
+    if any(summary["updates_skipped"].values()):
+        skipped = ", ".join(f"{name} {count}" for name, count in summary["updates_skipped"].items() if count)
+        after = next(i for i, line in enumerate(lines) if line.startswith("iterations")) + 1
+        lines.insert(after, f"updates         {summary['updates_applied']} of {summary['iterations']} applied (skipped: {skipped})")
+    _result_lines(summary, lines)
+
+
+def _result_lines(summary: dict, lines: list[str]) -> None:
+    """Print ``lines``, then the recording and the reason the run has no result, if any."""
     if "recording" in summary:
         lines.append(f"recording       {summary['recording']}")
+    if summary.get("no_result"):
+        lines.append(f"result          NONE: {summary['no_result']}")
     print("\n".join(lines))
+
+
+def _knots(summary: dict) -> str:
+    """", 8 cubic knots" where the plan lives on spline knots; "" for one decision per step."""
+    return f", {summary['knots']} {summary['spline']} knots" if summary.get("knots") is not None else ""
 
 
 def print_mpc_summary(summary: dict) -> None:
     """Print the ``mjx-mppi mpc`` summary (one fact a line)."""
     lines = [
-        f"task            {summary['task']} (plant: {summary['plant']}, K = {summary['iterations_per_step']})",
+        f"task            {summary['task']} (plant: {summary['plant']}, K = {summary['iterations_per_step']}, "
+        f"update rule {summary['algorithm']}{_knots(summary)})",
         f"outcome         {'success' if summary['success'] else 'FAILED'}: {summary['reason']}",
-        f"steps           {summary['steps']}",
+        f"steps           {summary['steps']}"
+        + (f" ({summary['updates_applied']} of {summary['updates_run']} updates applied)"
+           if summary["updates_applied"] < summary["updates_run"] else ""),
         f"collisions      {summary['collisions']} (min clearance {summary['min_clearance']:.3g})",
         _acceptance_line("mean", summary),
         f"plan applied    plan_choice = {summary['plan_choice']}: the mean at "
@@ -201,6 +256,4 @@ def print_mpc_summary(summary: dict) -> None:
         f"wall time       {summary['wall_time_s']:.2f} s ({1e3 * summary['time_per_step_s']:.1f} ms per step; "
         f"compilation {summary['compile_time_s']:.1f} s excluded)",
     ]
-    if "recording" in summary:
-        lines.append(f"recording       {summary['recording']}")
-    print("\n".join(lines))
+    _result_lines(summary, lines)

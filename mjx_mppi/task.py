@@ -25,6 +25,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -36,6 +37,7 @@ from mjx_mppi import terms as cost_terms
 from mjx_mppi import validate
 from mjx_mppi.config import check_defaults
 from mjx_mppi.errors import TaskError
+from mjx_mppi.randomize import parse as parse_randomization
 from mjx_mppi.task_checks import BOUND_VECTORS, COST_VECTORS
 
 CONTROL_BOUND_MODES = ("reject", "clip")
@@ -46,7 +48,8 @@ class Trajectory(NamedTuple):
 
     Shapes (T = horizon, nu = decision actuators): ``qpos (T+1, nq)``, ``qvel (T+1, nv)``,
     ``controls (T, nu)`` (as applied, i.e. after clipping under ``controls = "clip"``),
-    ``body_pos (T+1, 3)`` world position of the task's body. Index 0 is the start state.
+    ``body_pos (T+1, 3)`` world position of the task's body. Index 0 is the start state;
+    state t is the one after t control steps (t * ``Task.control_period`` simulation steps).
     The traced objects (``Task.trace``: the sites, bodies and sensors the cost names), keyed
     by name as in ``mjx.Data``: ``site_xpos[name] (T+1, 3)``, ``site_xmat[name] (T+1, 3, 3)``,
     ``xpos[name] (T+1, 3)``, ``xquat[name] (T+1, 4)``, ``sensordata[name] (T+1, dim)``.
@@ -75,7 +78,11 @@ class Task:
     ``decision_actuators`` are the actuators the planner controls (nu of them); all others
     are held at ``ctrl_fixed``. ``ctrl_lower``/``ctrl_upper`` (nu,) are the decision
     actuators' ctrlrange (+-inf where unlimited). ``ctrl0`` (T, nu) is the nominal control
-    sequence, the planner's first mean.
+    sequence, the planner's first mean. ``horizon`` counts control steps, each held for
+    ``control_period`` MJCF timesteps: the rollouts look ``horizon * control_period`` simulation
+    steps ahead, and their states (and so the cost) are those at the control steps.
+    sequence, the planner's first mean. ``randomization`` (a ``randomize.Randomization``, or
+    None) makes the rollout plan over R model variants (``mjx_mppi.randomize``).
     """
 
     name: str
@@ -109,6 +116,8 @@ class Task:
     planner_defaults: Mapping[str, Any]
     mpc_defaults: Mapping[str, Any]
     source: str
+    control_period: int = 1  # simulation steps each control is held for (rollouts and plants)
+    randomization: Any = None
 
     @property
     def nu(self) -> int:
@@ -219,8 +228,10 @@ def quadratic_cost(traj: Trajectory, params):
     return running + terminal + jnp.sum(traj.controls**2 * params["control_weight"])
 
 
-def _obstacles(mj_model, body, geoms, prefixes, margin, where: str):
-    """(the model to roll out, the ``ObstacleSpec`` or None) for the obstacle fields."""
+def _obstacles(mj_model, body, geoms, prefixes, margin, start_qpos, where: str):
+    """(the model to roll out, the ``ObstacleSpec`` or None) for the obstacle fields; a start
+    state (qpos (nq,)) closer to an obstacle than the margin is refused: it is infeasible, as
+    every later state would be."""
     geoms = checks.names(geoms, "obstacle_geoms", where)
     prefixes = checks.names(prefixes, "obstacle_prefixes", where)
     if not validate.is_number(margin) or not math.isfinite(margin) or margin < 0:
@@ -233,19 +244,27 @@ def _obstacles(mj_model, body, geoms, prefixes, margin, where: str):
         spec = collision.resolve_obstacles(mj_model, body, geoms, prefixes, margin=float(margin))
     except TaskError as exc:
         raise TaskError(f"{where}: {exc}") from None
-    return collision.prepare_collision_model(mj_model, spec), spec
+    model = collision.prepare_collision_model(mj_model, spec)
+    data = mujoco.MjData(model)
+    data.qpos[:] = start_qpos
+    mujoco.mj_kinematics(model, data)
+    distance, robot, obstacle = collision.closest_pair(model, data, spec)
+    if distance < spec.margin:
+        geom = lambda g: mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or f"#{g}"
+        raise TaskError(f"{where}: the start state is infeasible: robot geom {geom(robot)!r} is {distance:.3g} from "
+                        f"obstacle {geom(obstacle)!r} ({'inside it' if distance < 0 else 'within the margin'}; "
+                        f"obstacles.margin = {spec.margin:g}); move start.qpos clear of the obstacles")
+    return model, spec
 
 
 
 
-def _check_arguments(mj_model, horizon, control_bounds, cost, vectors, where: str, where_model: str) -> None:
+def _check_arguments(mj_model, control_bounds, cost, vectors, where: str, where_model: str) -> None:
     """The scalar arguments of ``make_task`` and the model's actuators."""
     unknown = sorted(set(vectors) - set(COST_VECTORS) - set(BOUND_VECTORS))
     if unknown:
         raise TaskError(f"{where}: unknown argument {unknown[0]!r}; cost and bound vectors are "
                         f"{list(COST_VECTORS + BOUND_VECTORS)}")
-    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
-        raise TaskError(f"{where}: horizon must be a positive integer number of steps, got {horizon!r}")
     if control_bounds not in CONTROL_BOUND_MODES:
         raise TaskError(
             f"{where}: bounds.controls must be one of {list(CONTROL_BOUND_MODES)}, got {control_bounds!r}"
@@ -268,7 +287,8 @@ def _cost_terms(mj_model, costs, sites, bodies, joints, params, where: str):
 
 
 def make_task(
-    model: str | Path | mujoco.MjModel, *, horizon: int, body: str | None = None,
+    model: str | Path | mujoco.MjModel, *, horizon: int | None = None, horizon_seconds: float | None = None,
+    control_period: int = 1, body: str | None = None,
     fixed_controls: Mapping[str, float] | None = None, qpos0: Sequence[float] | None = None,
     qvel0: Sequence[float] | None = None, ctrl0: Sequence[float] | None = None, control_bounds: str = "reject",
     obstacle_geoms: Sequence[str] | None = None, obstacle_prefixes: Sequence[str] | None = None,
@@ -276,7 +296,8 @@ def make_task(
     bodies: Sequence[Mapping[str, Any]] | None = None, joints: Sequence[Mapping[str, Any]] | None = None,
     trace: Mapping[str, Sequence[str]] | None = None, params: Mapping[str, Any] | None = None,
     planner_defaults: Mapping[str, Any] | None = None, mpc_defaults: Mapping[str, Any] | None = None,
-    name: str | None = None, source: str = "make_task", **vectors: Sequence[float] | float | None,
+    name: str | None = None, source: str = "make_task", randomize: Mapping[str, Any] | None = None,
+    **vectors: Sequence[float] | float | None,
 ) -> Task:
     """Build a task from an MJCF path (or a compiled ``mujoco.MjModel``) and Python values.
 
@@ -293,28 +314,86 @@ def make_task(
     the whole cost with a JAX function ``cost(traj)`` or ``cost(traj, params)`` of a
     ``Trajectory`` returning a scalar; ``trace`` (``{"sites": [...], "bodies": [...],
     "sensors": [...]}``) names what else it reads, ``params`` its own run-time arrays.
-    Raises ``TaskError`` naming the field.
+    ``horizon`` is T in control steps, or ``horizon_seconds`` a whole number of control periods;
+    ``control_period`` (>= 1) the simulation steps each control is held for. ``randomize`` is a
+    task file's ``[randomize]`` section as a dict (``mjx_mppi.randomize``): plan over R model
+    variants. Raises ``TaskError`` naming the field (``_checked``: what else is refused).
     """
     mj_model, where_model = model_check.load_model(model, source)
     where = source
-    _check_arguments(mj_model, horizon, control_bounds, cost, vectors, where, where_model)
+    _check_arguments(mj_model, control_bounds, cost, vectors, where, where_model)
+    horizon = checks.horizon(mj_model, horizon, horizon_seconds, control_period, where)
     controls = checks.controls(mj_model, fixed_controls, where)
     nq, nv, nu = mj_model.nq, mj_model.nv, controls["decision_actuators"].size
-    start_qpos = mj_model.qpos0.copy() if qpos0 is None else checks.vector(qpos0, nq, "qpos0", where, default=None)
+    start_qpos = mj_model.qpos0.copy() if qpos0 is None else checks.start_quaternions(
+        mj_model, checks.vector(qpos0, nq, "qpos0", where, default=None), f"{where}: start.qpos")
     start_qvel = checks.vector(qvel0, nv, "qvel0", where, default=0.0)
     costs = checks.cost_vectors(vectors, nq, nv, nu, where)
     bounds = checks.bounds(vectors, start_qpos, start_qvel, where)
     body_id = checks.body_id(mj_model, body, where)
     terms, task_params = _cost_terms(mj_model, costs, sites, bodies, joints, params, where)
-    mj_model, obstacles = _obstacles(mj_model, body, obstacle_geoms, obstacle_prefixes, obstacle_margin, where)
+    mj_model, obstacles = _obstacles(mj_model, body, obstacle_geoms, obstacle_prefixes, obstacle_margin, start_qpos, where)
     mj_model = model_check.check_mjx_support(mj_model, where_model)
-    return Task(
+    return _checked(Task(
         name=name or (Path(where_model).stem if isinstance(model, (str, Path)) else "task"), mj_model=mj_model,
-        horizon=int(horizon), qpos0=start_qpos, qvel0=start_qvel, control_bounds=control_bounds,
-        ctrl0=validate.control_sequence(f"{where}: start.ctrl", ctrl0, int(horizon), controls["ctrl_lower"],
+        horizon=horizon, control_period=int(control_period), qpos0=start_qpos, qvel0=start_qvel, control_bounds=control_bounds,
+        ctrl0=validate.control_sequence(f"{where}: start.ctrl", ctrl0, horizon, controls["ctrl_lower"],
                                         controls["ctrl_upper"], reject=control_bounds == "reject", error=TaskError),
         **controls, **costs, **bounds, body_id=body_id, obstacles=obstacles, custom_cost=cost, terms=terms,
         trace=cost_terms.make_trace(mj_model, terms, trace, where), params=task_params,
         planner_defaults=check_defaults(planner_defaults or {}, "planner", where),
         mpc_defaults=check_defaults(mpc_defaults or {}, "mpc", where), source=where,
-    )
+        randomization=parse_randomization(mj_model, randomize, where),
+    ))
+
+
+# The nominal rollout that make_task steps in C MuJoCo is at most this many simulation steps (a
+# divergence shows early).
+NOMINAL_CHECK_STEPS = 1000
+
+
+def _checked(task: Task) -> Task:
+    """``task`` once the nominal controls simulate (``model_check.check_nominal``) and a custom
+    cost returns a real scalar per sample (``check_cost``, traced once). Before it, make_task
+    refused a start inside an obstacle (``_obstacles``) and a free or ball joint's start
+    quaternion of norm 0 (a non-zero one is scaled to unit length, as MuJoCo does when it
+    steps: ``task_checks.start_quaternions``)."""
+    ctrl = np.tile(task.ctrl_fixed, (task.horizon, 1))
+    ctrl[:, task.decision_actuators] = np.clip(task.ctrl0, task.ctrl_lower, task.ctrl_upper) if task.control_bounds == "clip" \
+        else task.ctrl0
+    ctrl = np.repeat(ctrl, task.control_period, axis=0)[:NOMINAL_CHECK_STEPS]  # each held for a control period
+    fixed = [task.mj_model.actuator(int(i)).name for i in np.flatnonzero(~np.isin(np.arange(task.mj_model.nu),
+                                                                                  task.decision_actuators))]
+    held = ", ".join(f"{n} = {task.ctrl_fixed[task.mj_model.actuator(n).id]:g}" for n in fixed)
+    fix = (f"lower fixed_controls ({held}), the timestep or the actuator gains" if fixed
+           else "lower the timestep or the actuator gains, or change start.ctrl or the start state")
+    model_check.check_nominal(task.mj_model, task.qpos0, task.qvel0, ctrl, task.source, fix)
+    check_cost(task)
+    return task
+
+
+def check_cost(task: Task) -> None:
+    """Trace ``task.cost`` once on abstract arrays of a rollout's shapes (``jax.eval_shape``:
+    nothing runs or compiles) and refuse, in one line, a cost that fails to trace or does not
+    return a real scalar per sample (``TaskError``). The built-in cost is not checked."""
+    if task.custom_cost is None:
+        return
+    dtype, states = jnp.result_type(float), task.horizon + 1
+    data = mujoco.MjData(task.mj_model)
+    mujoco.mj_forward(task.mj_model, data)
+    observed = cost_terms.observe(task.mj_model, task.trace, data)
+    spec = lambda *shape: jax.ShapeDtypeStruct(shape, dtype)
+    traj = Trajectory(spec(states, task.mj_model.nq), spec(states, task.mj_model.nv), spec(task.horizon, task.nu),
+                      spec(states, 3), **{k: {n: spec(states, *np.shape(v)) for n, v in d.items()} for k, d in observed.items()})
+    params = {k: spec(*np.shape(v)) for k, v in task.params.items()}
+    try:
+        out = jax.eval_shape(task.cost, traj, params)
+    except Exception as exc:  # the user's function: any error it raises becomes one line naming it
+        message = " ".join(str(exc).split())[:300]
+        raise TaskError(f"{task.source}: the cost failed when traced on a Trajectory of the rollout's shapes "
+                        f"({type(exc).__name__}: {message}); fix the cost function (traced names go in trace=)") from None
+    kind = np.dtype(out.dtype) if isinstance(out, jax.ShapeDtypeStruct) else None
+    if kind is None or out.shape != () or not (np.issubdtype(kind, np.floating) or np.issubdtype(kind, np.integer)):
+        got = f"shape {out.shape} {kind}" if kind is not None else f"a {type(out).__name__}"
+        raise TaskError(f"{task.source}: the cost must return a real scalar per sample (one Trajectory in, a float of "
+                        f"shape () out), got {got}; reduce it over the horizon (e.g. jnp.sum) and return a real number")
