@@ -238,7 +238,7 @@ def _finish(args: argparse.Namespace, run: Run, summary: dict, interrupts: Inter
     if run.failure is not None:
         print(f"mjx-mppi: error: {' '.join(str(run.failure).split())}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    if interrupted:
+    if interrupted or interrupts.signum is not None:  # a signal while writing counts too
         print(f"mjx-mppi: {interrupts.describe()}: the summary above covers what ran"
               + ("" if run.json_path is None else f", written to {run.json_path}"), file=sys.stderr)
         return interrupts.exit_status or 130
