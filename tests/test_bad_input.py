@@ -267,7 +267,8 @@ def test_round_two_command_line(name, argv, fragments, tmp_path, capfd, monkeypa
     pointing at files that existed before."""
     monkeypatch.chdir(tmp_path)
     (tmp_path / "notes.txt").write_text("the user's notes")
-    (tmp_path / "old.json").write_text('{"an": "earlier summary"}')
+    # A summary of ours (its schema key), which --json may replace: the input's fault is reported.
+    (tmp_path / "old.json").write_text('{"schema": "mjx_mppi.summary/1", "task": "an earlier summary"}')
     before = _files(tmp_path)
     assert main(argv + ["--json", "old.json", "--record", "new.rrd", "--quiet"]) == 2
     out, err = capfd.readouterr()

@@ -83,7 +83,7 @@ def test_help_lists_options_with_defaults(background):
     # Every option but --help states its default.
     # An option starts its line at two spaces (a wrapped help line that begins with "--" does not).
     options = [line for line in result.stdout.splitlines() if line.startswith("  --") and "--help" not in line]
-    assert result.stdout.count("(default:") == len(options) == 30
+    assert result.stdout.count("(default:") == len(options) == 31
 
 
 def _build_the_wheel(out, run):
@@ -161,7 +161,7 @@ def test_json_summaries_are_strict_json(tmp_path):
     def refuse(constant):
         raise ValueError(f"non-strict JSON constant {constant}")
 
-    assert json.loads(path.read_text(), parse_constant=refuse) == {"best_sample_cost": None, "lipschitz_local": None, "costs": [1.5, None]}
+    assert json.loads(path.read_text(), parse_constant=refuse) == {"schema": "mjx_mppi.summary/1", "best_sample_cost": None, "lipschitz_local": None, "costs": [1.5, None]}
 
 
 @pytest.mark.slow
