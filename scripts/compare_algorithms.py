@@ -42,7 +42,9 @@ method) and algorithms_results.md from all parts found. ``--part lqr|dubins|scen
 part (the LQR part sets ``jax_enable_x64``, so parts run as separate processes). Usage:
 ``python scripts/compare_algorithms.py --part lqr --seeds 20 [--lqr-steps 300]``,
 ``python scripts/compare_algorithms.py --part dubins --seeds 20``,
-``python scripts/compare_algorithms.py --part scenes --scenes arm_reach pusher --seeds 20``;
+``python scripts/compare_algorithms.py --part scenes --scenes pusher cartpole_swingup --seeds 20`` (add
+``--resume`` to keep the methods a stopped run finished: each method's JSON entry records when it
+ran, so its times are of that run);
 ``python scripts/compare_algorithms.py`` (no part) rewrites the markdown from the parts' JSON.
 """
 
@@ -190,17 +192,21 @@ def closed_loop_method(method: Method, task, seeds: list[int], max_steps: int | 
     summary["success"] = wilson(sum(e["success"] for e in episodes), len(episodes))
     summary["collision"] = wilson(sum(e["collided"] for e in episodes), len(episodes))
     return dict(label=method.label, num_samples=config.num_samples, iterations=method.iterations,
-                summary=summary, episodes=episodes)
+                summary=summary, episodes=episodes, ran=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()))
 
 
 def run_closed_loop(scene: str, args, record: dict, write) -> None:
     """One scene's closed-loop part, every method, JSON after each."""
     task = load_task(scene)
     part = record.setdefault(scene, {})
+    if args.resume and part.get("methods") and part.get("max_steps") != args.mpc_steps:
+        raise SystemExit(f"--resume: {scene} ran with max_steps {part.get('max_steps')}, not {args.mpc_steps}")
     part.update(budget=task.planner_defaults.get("num_samples"), seeds=args.seeds, max_steps=args.mpc_steps,
                 sigma=task.planner_defaults.get("sigma"), temperature=task.planner_defaults.get("temperature"))
     methods = part.setdefault("methods", {})
     for method in METHODS:
+        if args.resume and method.key in methods:
+            continue  # run before with the same seeds and step limit (checked in main)
         methods[method.key] = closed_loop_method(method, task, list(range(args.seeds)), args.mpc_steps)
         s = methods[method.key]["summary"]
         print(f"{scene} {method.label}: success {s['success']['k']}/{s['success']['n']}, executed cost "
@@ -341,14 +347,22 @@ def main(argv: list[str] | None = None) -> dict:
                         help="the part to run (default: none; the markdown is rewritten from the parts' JSON)")
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--lqr-steps", type=int, default=300, help="LQR control steps (budget each)")
-    parser.add_argument("--scenes", nargs="+", default=["arm_reach", "pusher"])
+    parser.add_argument("--scenes", nargs="+", default=["pusher", "cartpole_swingup"])
     parser.add_argument("--mpc-steps", type=int, help="closed-loop step limit (default: the task file's; smaller "
                         "only for smoke tests, the results then mean nothing)")
     parser.add_argument("--out", type=Path, default=REPO / "docs")
+    parser.add_argument("--resume", action="store_true",
+                        help="keep the part's JSON and run only the methods it lacks (same seeds and step limit)")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     # One JSON per part, so parts can run as parallel processes; the markdown joins them.
     record = {"machine": {k: str(v) for k, v in machine_info().items()}, "seeds": args.seeds}
+    previous = args.out / f"algorithms_{args.part}.json"
+    if args.resume and args.part and previous.exists():
+        record = json.loads(previous.read_text())
+        if record.get("seeds") != args.seeds:
+            parser.error(f"--resume: {previous} has {record.get('seeds')} seeds, not {args.seeds}")
+    args.resume = args.resume and bool(args.part)
 
     def write():
         if args.part:
