@@ -241,8 +241,12 @@ class ViewerServer:
         self.port, self.received = free_port(), received
         rerun = Path(sys.executable).parent / "rerun"
         self.url = f"rerun+http://127.0.0.1:{self.port}/proxy"
+        # SIGINT back to its default in the child: a pytest started in the background (nohup, `&`,
+        # CI runners) ignores SIGINT, the server inherits that, and then Ctrl-C never stops it.
+        self.log = received.with_suffix(".log").open("wb")
         self.process = subprocess.Popen([str(rerun), "--port", str(self.port), "--save", str(received)],
-                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                        stdout=self.log, stderr=subprocess.STDOUT,
+                                        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         deadline = time.monotonic() + 30
         while socket.socket().connect_ex(("127.0.0.1", self.port)) != 0:
             assert time.monotonic() < deadline and self.process.poll() is None, "the gRPC server did not start"
@@ -251,7 +255,14 @@ class ViewerServer:
     def stop(self) -> None:
         """Ctrl-C, as a user would: the server writes what it has and exits."""
         self.process.send_signal(signal.SIGINT)
-        self.process.wait(timeout=30)
+        try:
+            self.process.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.log.close()
+            tail = self.log.name and Path(self.log.name).read_text(errors="replace")[-2000:]
+            raise AssertionError(f"rerun --save did not stop within 30 s of SIGINT; its log ends:\n{tail}") from None
+        self.log.close()
 
 
 def free_port():
