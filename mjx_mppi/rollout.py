@@ -92,10 +92,27 @@ def mjx_step(task: Task, model, data, controls):
     The controls are applied as the task says (``Task.applied_controls``) and assembled into
     the full ``ctrl`` (``Task.full_controls``); the rollout and the MJX plant both step here.
     """
+    applied = task.applied_controls(controls)
+    return _step_function(model)(model, data.replace(ctrl=task.full_controls(applied))), applied
+
+
+_JITTED_STEP = None
+
+
+def _step_function(model):
+    """``mjx.step``, under one process-wide ``jax.jit`` for the JAX backend: JAX then traces MJX's
+    step once per model layout and argument shapes, not once per program that steps it (a
+    planner compiles several: the update, the plan choice, the report's rollouts, the local
+    L_hat), which halves their tracing. XLA inlines the call, so the programs compute the same.
+    The Warp backend's step stays as MJX gives it."""
     from mujoco import mjx
 
-    applied = task.applied_controls(controls)
-    return mjx.step(model, data.replace(ctrl=task.full_controls(applied))), applied
+    global _JITTED_STEP
+    if getattr(model, "impl", mjx.Impl.JAX) != mjx.Impl.JAX:
+        return mjx.step
+    if _JITTED_STEP is None:
+        _JITTED_STEP = jax.jit(mjx.step)
+    return _JITTED_STEP
 
 
 def mjx_control_step(task: Task, model, data, controls):
@@ -236,17 +253,9 @@ def make_single_rollout(task: Task, backend: str = "jax", *, graph_mode: str | N
         cost = task.cost(Trajectory(qpos, qvel, applied, pos, **obs), params)
         violation, finite = _violation(task, sim_qpos, sim_qvel, controls, cost, obstacle_distance,
                                        backends.capacity_overflow(final))
-        return Rollout(
-            qpos=qpos,
-            qvel=qvel,
-            controls=applied,
-            body_pos=pos,
-            obstacle_distance=obstacle_distance,
-            cost=jnp.where(finite, cost, jnp.inf),
-            violation=violation,
-            feasible=violation == 0,
-            traced_pos=traced_positions(task.trace, obs, qpos.shape[0], dtype),
-        )
+        return Rollout(qpos=qpos, qvel=qvel, controls=applied, body_pos=pos, obstacle_distance=obstacle_distance,
+                       cost=jnp.where(finite, cost, jnp.inf), violation=violation, feasible=violation == 0,
+                       traced_pos=traced_positions(task.trace, obs, qpos.shape[0], dtype))
 
     return rollout
 

@@ -103,3 +103,33 @@ def test_the_checks_catch_an_upward_import_and_a_cycle(tmp_path):
     assert LAYERS["planner"] > LAYERS["task"]  # so this import inside task.py would fail the test above
     private = ast.parse("from mjx_mppi.planner import _select_logged\n")
     assert [n for _, _, names in _imports(private) for n in names if n.startswith("_")] == ["_select_logged"]
+
+
+def _too_long(modules: dict[str, ast.Module], sources: dict[str, str]) -> list[str]:
+    """Modules of 400 lines or more and top-level functions or methods of more than 60 lines
+    (issue 12: a newcomer reads each in one sitting), and those without a docstring."""
+    found = [f"{name}.py: {len(text.splitlines())} lines" for name, text in sources.items()
+             if len(text.splitlines()) >= 400]
+    for name, tree in modules.items():
+        definitions = [n for n in tree.body if isinstance(n, ast.FunctionDef)]
+        definitions += [m for c in tree.body if isinstance(c, ast.ClassDef) for m in c.body
+                        if isinstance(m, ast.FunctionDef)]
+        for node in definitions:
+            length = node.end_lineno - node.lineno + 1
+            if length > 60:
+                found.append(f"{name}.{node.name}: {length} lines")
+            if ast.get_docstring(node) is None:
+                found.append(f"{name}.{node.name}: no docstring")
+    return found
+
+
+def test_every_module_and_function_is_short_and_documented():
+    sources = {p.stem: p.read_text() for p in PACKAGE.glob("*.py") if p.stem != "__init__"}
+    assert _too_long(_modules(), sources) == []
+
+
+def test_the_length_check_catches_a_long_function_and_a_long_module():
+    body = "\n".join(f"    x{i} = {i}" for i in range(61))
+    text = f'def long():\n    """doc"""\n{body}\n\ndef bare():\n    pass\n' + "\n" * 400
+    found = _too_long({"m": ast.parse(text)}, {"m": text})
+    assert found == [f"m.py: {len(text.splitlines())} lines", "m.long: 63 lines", "m.bare: no docstring"]
