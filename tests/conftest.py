@@ -8,6 +8,15 @@ import os
 import subprocess
 import threading
 
+# XLA's CPU backend without LLVM's optimisation passes, for this process and the command-line
+# subprocesses (they inherit the environment): compiling, not running, dominates the tests
+# (programs of N = 16-256 samples), and level 0 compiles a planner step about 30 % faster
+# (Dubins, N = 64, K = 2: 7.0 -> 4.8 s). It changes code generation, not the program: tests that
+# compare two programs bit for bit compile both the same way, and the rest compare with
+# tolerances. Set before JAX starts its backend; a user's own XLA_FLAGS are kept in front.
+if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+
 import jax
 import pytest
 

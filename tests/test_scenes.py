@@ -8,12 +8,14 @@ and no executed state touching an obstacle (measured by ``mj_geomDistance``).
 """
 
 import math
+import sys
+import types
 
 import mujoco
 import numpy as np
 import pytest
 
-from mjx_mppi import MpcConfig, Planner, load_task, run_mpc
+from mjx_mppi import load_task
 from mjx_mppi.collision import host_clearance
 
 
@@ -40,12 +42,38 @@ def _ball_in_goal(task, data):
     return np.linalg.norm(ball[:2] - np.array([0.35, 0.0])) <= 0.05
 
 
+_EPISODE = """
+import sys
+import numpy as np
+from mjx_mppi import MpcConfig, Planner, load_task, run_mpc
+task = load_task(sys.argv[1])
+result = run_mpc(Planner(task), MpcConfig.for_task(task), seed=0)
+np.savez(sys.argv[2], qpos=result.qpos, success=result.success, reason=result.reason, collisions=result.collisions)
+"""
+
+
+def _episode_job(name):
+    """A background job (tests/conftest.py): seed 0's episode of scene ``name`` in a subprocess,
+    so the three full-size episodes overlap with the in-process tests."""
+
+    def job(out, run):
+        done = run([sys.executable, "-c", _EPISODE, name, str(out / "episode.npz")], text=True)
+        assert done.returncode == 0, done.stderr[-3000:]
+        with np.load(out / "episode.npz") as saved:
+            return types.SimpleNamespace(qpos=saved["qpos"], success=bool(saved["success"]),
+                                         reason=str(saved["reason"]), collisions=int(saved["collisions"]))
+
+    job.__name__ = f"episode_{name}"
+    return job
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("name, at_goal", [("arm_reach", _arm_at_target), ("cartpole_swingup", _pole_upright),
-                                           ("pusher", _ball_in_goal)])
-def test_bundled_scene_reaches_its_goal_without_touching_an_obstacle(name, at_goal):
+@pytest.mark.parametrize("name, at_goal", [
+    pytest.param(name, at_goal, marks=pytest.mark.background.with_args(_episode_job(name)))
+    for name, at_goal in [("arm_reach", _arm_at_target), ("cartpole_swingup", _pole_upright), ("pusher", _ball_in_goal)]])
+def test_bundled_scene_reaches_its_goal_without_touching_an_obstacle(name, at_goal, background):
     task = load_task(name)
-    result = run_mpc(Planner(task), MpcConfig.for_task(task), seed=0)
+    result, _ = background
     assert result.success, result.reason
     assert at_goal(task, _final(task, result)), "the loop's goal test and C MuJoCo disagree"
     assert result.collisions == 0
