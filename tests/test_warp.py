@@ -62,6 +62,7 @@ def scene(request):
     return request.param, task, controls, rollouts, plans
 
 
+@pytest.mark.slow
 def test_both_backends_roll_out_the_same_states_costs_and_feasibility(scene):
     name, _, _, rollouts, _ = scene
     jax_out, warp_out = rollouts["jax"], rollouts["warp"]
@@ -95,6 +96,7 @@ def test_both_backends_plan_the_same_from_the_same_seed(scene):
     assert (jax_info.status == 0).all() and np.abs(jax_mean).max() > 10 * PLAN_ATOL  # it moved from the zero mean
 
 
+@pytest.mark.slow
 def test_the_warp_mjx_plant_runs_the_episode_the_c_mujoco_plant_runs():
     """The same Warp planner in closed loop on the MJX (Warp) plant and on C MuJoCo (float64):
     the same executed states and controls. (The JAX plant's episode is another 35 s compile.)"""
