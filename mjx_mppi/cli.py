@@ -64,12 +64,12 @@ def run_mpc_command(args: argparse.Namespace, run: Run, interrupts: Interrupts) 
     from mjx_mppi.record_file import RecordingWriteError
 
     planner, mpc_config, recorder = run.planner, run.mpc_config, run.recorder
-    interrupts.set_phase("compiling", on_stuck=run.close_recording)
+    interrupts.set_phase("compiling", on_stuck=run.on_stuck)
     with _progress(mpc_config.max_steps, args.quiet) as bar:
 
         def on_step(step, result, info):
             """After each MPC step: record it, advance the bar, stop here if a signal arrived."""
-            interrupts.set_phase("running MPC", on_stuck=run.close_recording)
+            interrupts.set_phase("running MPC", on_stuck=run.on_stuck)
             if recorder is not None and run.failure is None:
                 logged = result.diagnostics if planner.config.logged_samples else None
                 try:
@@ -131,7 +131,7 @@ def run_plan(args: argparse.Namespace, run: Run, interrupts: Interrupts) -> dict
 
     planner, config = run.planner, run.planner.config
     t0 = time.perf_counter()
-    interrupts.set_phase("compiling", on_stuck=run.close_recording)
+    interrupts.set_phase("compiling", on_stuck=run.on_stuck)
     state = planner.init(run.initial_mean)
     # Compiled (and CVXPY imported) now, not after the last iteration, so that an interrupted
     # plan is summarised at once.
@@ -202,7 +202,7 @@ def _plan_chunks(run: Run, state, interrupts: Interrupts, quiet: bool):
     try:
         with _progress(planner.config.iterations, quiet) as bar:
             for state, diagnostics in planner.run_chunks(state):
-                interrupts.set_phase("planning", on_stuck=run.close_recording)
+                interrupts.set_phase("planning", on_stuck=run.on_stuck)
                 chunks.append(diagnostics)
                 if recorder is not None:
                     recorder.log_iterations(diagnostics, diagnostics if planner.config.logged_samples else None)

@@ -76,6 +76,12 @@ class Run:
     initial_mean: np.ndarray
     failure: Exception | None = None
 
+    @property
+    def on_stuck(self):
+        """What an interruption stuck in compiled code runs before the process ends: closing the
+        recording, or nothing when the run records none (its one line then mentions none)."""
+        return self.close_recording if self.recorder is not None else None
+
     def close_recording(self) -> None:
         """Closes the recording (footer written); a write error becomes the run's `failure`."""
         from mjx_mppi.record_file import RecordingWriteError
