@@ -18,6 +18,7 @@ is feasible in every variant (``combine_variants``).
 
 from __future__ import annotations
 
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -92,27 +93,23 @@ def mjx_step(task: Task, model, data, controls):
     The controls are applied as the task says (``Task.applied_controls``) and assembled into
     the full ``ctrl`` (``Task.full_controls``); the rollout and the MJX plant both step here.
     """
+    from mujoco import mjx
+
     applied = task.applied_controls(controls)
-    return _step_function(model)(model, data.replace(ctrl=task.full_controls(applied))), applied
+    step = _jitted_step() if getattr(model, "impl", mjx.Impl.JAX) == mjx.Impl.JAX else mjx.step
+    return step(model, data.replace(ctrl=task.full_controls(applied))), applied
 
 
-_JITTED_STEP = None
-
-
-def _step_function(model):
-    """``mjx.step``, under one process-wide ``jax.jit`` for the JAX backend: JAX then traces MJX's
+@functools.cache
+def _jitted_step():
+    """``mjx.step`` under one process-wide ``jax.jit``, for the JAX backend: JAX then traces MJX's
     step once per model layout and argument shapes, not once per program that steps it (a
     planner compiles several: the update, the plan choice, the report's rollouts, the local
-    L_hat), which halves their tracing. XLA inlines the call, so the programs compute the same.
+    L_hat), so the later ones skip MJX's Python. XLA inlines the call: the programs compute the same.
     The Warp backend's step stays as MJX gives it."""
     from mujoco import mjx
 
-    global _JITTED_STEP
-    if getattr(model, "impl", mjx.Impl.JAX) != mjx.Impl.JAX:
-        return mjx.step
-    if _JITTED_STEP is None:
-        _JITTED_STEP = jax.jit(mjx.step)
-    return _JITTED_STEP
+    return jax.jit(mjx.step)
 
 
 def mjx_control_step(task: Task, model, data, controls):
