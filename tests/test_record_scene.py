@@ -259,10 +259,10 @@ class ViewerServer:
             self.process.wait(timeout=30)
         except subprocess.TimeoutExpired:
             self.process.kill()
-            self.log.close()
-            tail = self.log.name and Path(self.log.name).read_text(errors="replace")[-2000:]
+            tail = Path(self.log.name).read_text(errors="replace")[-2000:]
             raise AssertionError(f"rerun --save did not stop within 30 s of SIGINT; its log ends:\n{tail}") from None
-        self.log.close()
+        finally:
+            self.log.close()
 
 
 def free_port():
