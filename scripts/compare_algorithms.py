@@ -150,9 +150,14 @@ def run_lqr(args, record: dict, write) -> None:
     _, f_star = baselines.solve_qp(qp)
     rollout = make_linear_rollout(task, qp)
     part = record.setdefault("lqr", {})
+    if args.resume and part.get("methods") and part.get("control_steps") != args.lqr_steps:
+        raise SystemExit(f"--resume: the LQR part ran {part.get('control_steps')} control steps, not {args.lqr_steps}")
+    methods = part.get("methods", {}) if args.resume else {}
     part.update(f_star=f_star, target=TARGET_FRACTION * f_star, budget=LQR_BUDGET, control_steps=args.lqr_steps,
-                sigma=LQR_SIGMA, temperature=LQR_TAU, seeds=args.seeds, methods={})
+                sigma=LQR_SIGMA, temperature=LQR_TAU, seeds=args.seeds, methods=methods)
     for method in METHODS:
+        if method.key in methods:
+            continue  # --resume: run before with the same seeds and control steps
         part["methods"][method.key] = lqr_method(method, task, rollout, qp, f_star, list(range(args.seeds)), args.lqr_steps)
         print(f"lqr {method.label}: final gap {part['methods'][method.key]['gap_at'][str(args.lqr_steps)]['mean']:.4g}",
               flush=True)
@@ -206,7 +211,7 @@ def run_closed_loop(scene: str, args, record: dict, write) -> None:
     methods = part.setdefault("methods", {})
     for method in METHODS:
         if args.resume and method.key in methods:
-            continue  # run before with the same seeds and step limit (checked in main)
+            continue  # run before with the same seeds (checked in main) and step limit (above)
         methods[method.key] = closed_loop_method(method, task, list(range(args.seeds)), args.mpc_steps)
         s = methods[method.key]["summary"]
         print(f"{scene} {method.label}: success {s['success']['k']}/{s['success']['n']}, executed cost "
