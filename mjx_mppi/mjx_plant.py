@@ -55,7 +55,7 @@ def _plant_model(planner: Planner):
 
 
 def make_episode(planner: Planner, config: MpcConfig):
-    """``episode(state, plant) -> (steps run, stop code, buffers, (updates applied, run))``,
+    """``episode(state, plant) -> (steps run, stop code, buffers, (updates applied, run), start body position (3,))``,
     traceable: MPC steps in a ``while_loop`` until the goal, the step limit, no feasible plan
     or a non-finite plant."""
     from mujoco import mjx
@@ -97,21 +97,19 @@ def make_episode(planner: Planner, config: MpcConfig):
         init = (jnp.asarray(0), jnp.asarray(False), jnp.asarray(STEP_LIMIT), state, plant, _buffers(planner, config.max_steps),
                 jnp.zeros(2, jnp.int32))
         steps, _, stop, _, _, buffers, updates = jax.lax.while_loop(lambda c: (c[0] < config.max_steps) & ~c[1], body, init)
-        return steps, stop, buffers, updates
+        start_pos = geometry(mjx.kinematics(model, plant))[0]  # here, not eagerly on the host: ~230 small compilations
+        return steps, stop, buffers, updates, start_pos
 
     return episode
 
 
 def run_mjx_episode(planner: Planner, config: MpcConfig, *, seed: int | None = None, params=None) -> MpcResult:
     """One episode on the MJX plant (``run_mpc(..., MpcConfig(plant="mjx"))``)."""
-    from mujoco import mjx
-
     task, model = planner.task, _plant_model(planner)
     state = planner.init(first_mean(task, config), seed=seed, params=params)
     plant = backends.make_data(task.mj_model, model, planner.config.backend)
     plant = plant.replace(qpos=jnp.asarray(task.qpos0, plant.qpos.dtype), qvel=jnp.asarray(task.qvel0, plant.qvel.dtype))
     plant = with_params(task, plant, jax.device_get(state.params))
-    start_pos = np.asarray(make_geometry(task)(mjx.kinematics(model, plant))[0])
     # The plant is placed as the planner's state is (replicated over the devices the samples
     # are split across, under shard_samples; else on the default device): one program cannot
     # take arguments committed to different devices, and the episode runs the planner's own
@@ -124,12 +122,12 @@ def run_mjx_episode(planner: Planner, config: MpcConfig, *, seed: int | None = N
         compiled[key] = jax.jit(make_episode(planner, config)).lower(state, plant).compile()
     compile_time = time.perf_counter() - t0
     t0 = time.perf_counter()
-    steps, stop, buffers, updates = compiled[key](state, plant)
+    steps, stop, buffers, updates, start_pos = compiled[key](state, plant)
     jax.block_until_ready(buffers)
     wall_time = time.perf_counter() - t0
     steps, stop = int(steps), int(stop)
     b = {k: np.asarray(v)[:steps] for k, v in buffers.items()}
-    columns = dict(b, qpos=[task.qpos0, *b["qpos"]], qvel=[task.qvel0, *b["qvel"]], body_pos=[start_pos, *b["body_pos"]],
+    columns = dict(b, qpos=[task.qpos0, *b["qpos"]], qvel=[task.qvel0, *b["qvel"]], body_pos=[np.asarray(start_pos), *b["body_pos"]],
                    step_time=np.full(steps, wall_time / max(steps, 1)))
     # The stop code is set at the step that ended the episode: a goal or a non-finite plant
     # after applying step `steps - 1`, no feasible plan before applying step `steps`.

@@ -15,7 +15,7 @@ import threading
 # compare two programs bit for bit compile both the same way, and the rest compare with
 # tolerances. Set before JAX starts its backend; a user's own XLA_FLAGS are kept in front.
 if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false").strip()
 
 import jax
 import pytest
@@ -162,6 +162,43 @@ def background(request, background_runs):
     if marker is None:
         raise pytest.UsageError(f"{request.node.nodeid} uses the background fixture without a background marker")
     return background_runs.result(marker.args[0])
+
+
+def pytest_addoption(parser):
+    parser.addoption("--compile-report", metavar="PATH", default=None,
+                     help="write PATH (JSON): per test, this process's XLA compilations and the seconds spent "
+                          "tracing, lowering and compiling (JAX's monitoring events; subprocesses not counted)")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compile_report(request):
+    """With ``--compile-report PATH``: which tests spend the session's compile time (where to
+    share programs). Each of JAX's duration events is charged to the test running when it fires."""
+    path = request.config.getoption("--compile-report")
+    if path is None:
+        yield None
+        return
+    import json
+
+    per_test = {}
+
+    def listener(event, duration, **kwargs):
+        test = os.environ.get("PYTEST_CURRENT_TEST", "(outside a test)").rsplit(" (", 1)[0]
+        row = per_test.setdefault(test, {"compiles": 0, "trace_s": 0.0, "lower_s": 0.0, "compile_s": 0.0})
+        if event.endswith("backend_compile_duration"):
+            row["compiles"] += 1
+            row["compile_s"] += duration
+        elif event.endswith("jaxpr_trace_duration"):
+            row["trace_s"] += duration
+        elif event.endswith("jaxpr_to_mlir_module_duration"):
+            row["lower_s"] += duration
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    yield per_test
+    jax.monitoring.unregister_event_duration_listener(listener)
+    rows = sorted(per_test.items(), key=lambda kv: -(kv[1]["trace_s"] + kv[1]["lower_s"] + kv[1]["compile_s"]))
+    with open(path, "w") as f:
+        json.dump(dict(rows), f, indent=1)
 
 
 @pytest.fixture(scope="session")
