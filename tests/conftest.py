@@ -7,6 +7,8 @@ session-scoped and tests reuse their shapes.
 import os
 import subprocess
 import threading
+import time
+from pathlib import Path
 
 # XLA's CPU backend without LLVM's optimisation passes, for this process and the command-line
 # subprocesses (they inherit the environment): compiling, not running, dominates the tests
@@ -114,10 +116,12 @@ class BackgroundRuns:
                 if not self._pending:
                     return
                 entry = self._pending.pop(0)
+            entry["started"] = time.monotonic()
             try:
                 entry["value"] = entry["job"](entry["out"], self.run)
             except BaseException as error:  # handed to the test
                 entry["error"] = error
+            entry["seconds"] = time.monotonic() - entry["started"]
             entry["done"].set()
 
     def result(self, job):
@@ -127,6 +131,11 @@ class BackgroundRuns:
         if entry["error"] is not None:
             raise entry["error"]
         return entry["value"], entry["out"]
+
+    def timings(self) -> dict:
+        """Wall seconds of each finished job, by its output folder's name, in the order they ran."""
+        done = sorted((e for e in self._jobs.values() if "seconds" in e), key=lambda e: e["started"])
+        return {Path(e["out"]).name: round(e["seconds"], 1) for e in done}
 
     def stop(self):
         self._stopped = True
@@ -171,7 +180,7 @@ def pytest_addoption(parser):
 
 
 @pytest.fixture(scope="session", autouse=True)
-def compile_report(request):
+def compile_report(request, background_runs):
     """With ``--compile-report PATH``: which tests spend the session's compile time (where to
     share programs). Each of JAX's duration events is charged to the test running when it fires."""
     path = request.config.getoption("--compile-report")
@@ -198,7 +207,7 @@ def compile_report(request):
     jax.monitoring.unregister_event_duration_listener(listener)
     rows = sorted(per_test.items(), key=lambda kv: -(kv[1]["trace_s"] + kv[1]["lower_s"] + kv[1]["compile_s"]))
     with open(path, "w") as f:
-        json.dump(dict(rows), f, indent=1)
+        json.dump({"tests": dict(rows), "background_jobs_s": background_runs.timings()}, f, indent=1)
 
 
 @pytest.fixture(scope="session")
