@@ -13,11 +13,18 @@ from pathlib import Path
 # XLA's CPU backend without LLVM's optimisation passes, for this process and the command-line
 # subprocesses (they inherit the environment): compiling, not running, dominates the tests
 # (programs of N = 16-256 samples), and level 0 compiles a planner step about 30 % faster
-# (Dubins, N = 64, K = 2: 7.0 -> 4.8 s). It changes code generation, not the program: tests that
-# compare two programs bit for bit compile both the same way, and the rest compare with
-# tolerances. Set before JAX starts its backend; a user's own XLA_FLAGS are kept in front.
+# (Dubins, N = 64, K = 2: 7.0 -> 4.8 s). It changes code generation, not the program; the tests
+# that compare two programs bit for bit compile both the same way (one of them, a zero-width
+# robust variant against the nominal task, differs in one diagnostic by one float32 ulp at the
+# default level), and the rest compare with tolerances. Set before JAX starts its backend; a
+# user's own XLA_FLAGS are kept in front.
+# Without XLA's new CPU fusion emitters a program compiles about 25-45 % faster and runs as fast
+# (scripts/xla_cpu_flags.py: Dubins step, N = 1024, K = 2, 8.1 -> 6.0 s compile, 38.7 -> 37.4 ms run).
+# Subprocess jobs that run long programs (the paper's LQR run, full-size episodes) take this
+# set alone, not level 0, which runs them about 2.5 times slower.
+FAST_COMPILE_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
 if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false").strip()
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_backend_optimization_level=0 {FAST_COMPILE_XLA_FLAGS}").strip()
 
 import jax
 import pytest

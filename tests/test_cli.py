@@ -6,6 +6,7 @@ import sys
 import pytest
 
 from mjx_mppi.cli import main
+from conftest import FAST_COMPILE_XLA_FLAGS
 
 
 @pytest.mark.slow
@@ -114,7 +115,7 @@ def _cli_process(run, tmp_path, env_changes, *args):
         # The double integrator: the device count does not depend on the task, and it compiles fastest.
         [sys.executable, "-m", "mjx_mppi.cli", "plan", "double_integrator", "--iterations", "2", "--samples", "64",
          "--sigma", "0.3", "--quiet", "--json", str(out), *args],
-        drop_env=("XLA_FLAGS",), env_changes={"JAX_PLATFORMS": "cpu", **env_changes}, text=True, timeout=600,
+        env_changes={"XLA_FLAGS": FAST_COMPILE_XLA_FLAGS, "JAX_PLATFORMS": "cpu", **env_changes}, text=True, timeout=600,
     )
     return result, (json.loads(out.read_text()) if out.exists() else None)
 
@@ -124,7 +125,7 @@ def _four_device_settings(out, run):
         _cli_process(run, out, {}),
         _cli_process(run, out, {"MJX_MPPI_CPU_DEVICES": "4"}, "--no-shard-samples"),
         # An explicit XLA_FLAGS wins over the default.
-        _cli_process(run, out, {"XLA_FLAGS": "--xla_force_host_platform_device_count=1"}),
+        _cli_process(run, out, {"XLA_FLAGS": f"{FAST_COMPILE_XLA_FLAGS} --xla_force_host_platform_device_count=1"}),
         _cli_process(run, out, {"MJX_MPPI_CPU_DEVICES": "two"}),
     ]
 
@@ -234,7 +235,7 @@ def _mjx_plant_on_two_cpu_devices(out, run):
         json_path = out / f"mpc{len(results)}.json"
         result = run([sys.executable, "-m", "mjx_mppi.cli", "mpc", str(out / "task.toml"), "--plant", "mjx", "--quiet",
                       "--controls", "clip", "--sigma", "0.3", "--json", str(json_path), *extra],
-                     drop_env=("XLA_FLAGS",), env_changes={"JAX_PLATFORMS": "cpu", "MJX_MPPI_CPU_DEVICES": "2"},
+                     env_changes={"XLA_FLAGS": FAST_COMPILE_XLA_FLAGS, "JAX_PLATFORMS": "cpu", "MJX_MPPI_CPU_DEVICES": "2"},
                      text=True, timeout=600)
         results.append((result, json.loads(json_path.read_text()) if json_path.exists() else None))
     return results

@@ -17,6 +17,7 @@ from mjx_mppi.errors import HyperparameterError
 from mjx_mppi import Planner, PlannerConfig
 from mjx_mppi.datatypes import NO_FEASIBLE_SAMPLE
 from mjx_mppi.step_size import lipschitz_constant
+from conftest import FAST_COMPILE_XLA_FLAGS
 
 
 def samples_of(planner, state):
@@ -218,7 +219,8 @@ PAPER_LQR_RUN = textwrap.dedent(
 
 
 def _paper_lqr_run(out, run):
-    done = run([sys.executable, "-c", PAPER_LQR_RUN], drop_env=("XLA_FLAGS",), env_changes={"JAX_PLATFORMS": "cpu"}, text=True)
+    done = run([sys.executable, "-c", PAPER_LQR_RUN], env_changes={"XLA_FLAGS": FAST_COMPILE_XLA_FLAGS, "JAX_PLATFORMS": "cpu"},
+               text=True)
     assert done.returncode == 0, done.stderr[-3000:]
     return json.loads(done.stdout.strip().splitlines()[-1])
 

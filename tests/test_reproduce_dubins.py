@@ -18,6 +18,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
+from conftest import FAST_COMPILE_XLA_FLAGS
 
 
 REPO = Path(__file__).resolve().parents[1]
@@ -104,7 +105,7 @@ EPISODES = textwrap.dedent(
 
 
 def _k10_and_k1_episodes(out, run):
-    done = run([sys.executable, "-c", EPISODES, str(SEED)], drop_env=("XLA_FLAGS",), env_changes={"JAX_PLATFORMS": "cpu"},
+    done = run([sys.executable, "-c", EPISODES, str(SEED)], env_changes={"XLA_FLAGS": FAST_COMPILE_XLA_FLAGS, "JAX_PLATFORMS": "cpu"},
                text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     return json.loads(done.stdout.strip().splitlines()[-1])

@@ -9,6 +9,7 @@ import sys
 import textwrap
 
 import pytest
+from conftest import FAST_COMPILE_XLA_FLAGS
 
 SCRIPT = textwrap.dedent(
     """
@@ -36,7 +37,7 @@ SCRIPT = textwrap.dedent(
 )
 
 
-FOUR_DEVICES = dict(XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+FOUR_DEVICES = dict(XLA_FLAGS=f"{FAST_COMPILE_XLA_FLAGS} --xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
 
 
 def _sharded_and_single_device_plans(out, run):
