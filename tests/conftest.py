@@ -18,10 +18,10 @@ from pathlib import Path
 # robust variant against the nominal task, differs in one diagnostic by one float32 ulp at the
 # default level), and the rest compare with tolerances. Set before JAX starts its backend; a
 # user's own XLA_FLAGS are kept in front.
-# Without XLA's new CPU fusion emitters a program compiles about 25-45 % faster and runs as fast
-# (scripts/xla_cpu_flags.py: Dubins step, N = 1024, K = 2, 8.1 -> 6.0 s compile, 38.7 -> 37.4 ms run).
-# Subprocess jobs that run long programs (the paper's LQR run, full-size episodes) take this
-# set alone, not level 0, which runs them about 2.5 times slower.
+# Without XLA's new CPU fusion emitters a planner step compiles in 0.63-0.88 of the time and
+# runs about as fast (docs/BENCHMARKS.md, "XLA CPU flags", from scripts/xla_cpu_flags.py).
+# Subprocess jobs that run long programs (the paper's LQR run, the Dubins episodes) take this
+# flag alone, not level 0, which runs a step 2.7-4.4 times slower.
 FAST_COMPILE_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
 if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_backend_optimization_level=0 {FAST_COMPILE_XLA_FLAGS}").strip()
