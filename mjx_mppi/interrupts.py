@@ -155,9 +155,21 @@ class Interrupts:
 
     @staticmethod
     def _end(message: str, status: int) -> None:
-        """One line on stderr, then ``os._exit(status)`` (no cleanup can hang it)."""
+        """One line on stderr, then ``os._exit(status)`` (no cleanup can hang it). The line
+        starts on a line of its own: a progress bar still open (tqdm, stuck in compiled code)
+        ends its line without a newline."""
         try:
             sys.stdout.flush()
-            print(f"mjx-mppi: {message}", file=sys.stderr, flush=True)
+            print(("\n" if _progress_bar_open() else "") + f"mjx-mppi: {message}", file=sys.stderr, flush=True)
         finally:
             os._exit(status)
+
+
+def _progress_bar_open() -> bool:
+    """Whether a tqdm bar that prints is open (tqdm not imported: no). Reads tqdm's registry of
+    open bars without its lock, which a stuck main thread may hold."""
+    bars = getattr(getattr(sys.modules.get("tqdm"), "tqdm", None), "_instances", None)
+    try:
+        return any(not getattr(bar, "disable", True) for bar in list(bars or ()))
+    except Exception:  # noqa: BLE001 - a registry changing under us: print the line as it is
+        return False

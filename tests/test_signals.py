@@ -123,3 +123,22 @@ def test_a_signal_ends_the_run_at_once_with_one_line_and_what_ran(phase, sig, ba
     else:
         assert summary["reason"].startswith("interrupted after") and summary["steps"] >= 1
         assert len(summary["executed_qpos"]) == summary["steps"] + 1 and "while running MPC" in lines[0]
+
+
+BAR_THEN_END = """
+import sys
+from tqdm import tqdm
+from mjx_mppi.interrupts import Interrupts
+bar = tqdm(total=10, file=sys.stderr)  # open, as while the first chunk compiles
+Interrupts._end("interrupted by SIGINT while compiling; no summary", 130)
+"""
+
+
+@pytest.mark.parametrize("bar", [True, False], ids=["bar open", "no bar"])
+def test_the_one_line_starts_its_own_line_after_an_open_progress_bar(bar):
+    code = BAR_THEN_END if bar else BAR_THEN_END.replace("bar = tqdm", "bar = None and tqdm")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 130, done.stderr
+    lines = done.stderr.splitlines()
+    assert lines[-1] == "mjx-mppi: interrupted by SIGINT while compiling; no summary", done.stderr
+    assert ("0/10" in lines[-2]) if bar else len(lines) == 1, done.stderr
