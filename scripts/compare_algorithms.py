@@ -63,7 +63,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks.machine import machine_info
-from reproduce_dubins import t_interval, wilson
+from benchmarks.stats import t_interval, wilson
 from mjx_mppi import MpcConfig, Planner, PlannerConfig, load_task, run_mpc
 
 REPO = Path(__file__).resolve().parents[1]

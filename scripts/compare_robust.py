@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.machine import machine_info
-from reproduce_dubins import t_interval, wilson
+from benchmarks.stats import t_interval, wilson
 
 from mjx_mppi import MpcConfig, Planner, PlannerConfig, load_task, randomize, run_mpc
 

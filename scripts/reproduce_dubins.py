@@ -79,11 +79,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from scipy.stats import fisher_exact
-from scipy.stats import t as student_t
 from tqdm import tqdm
 
 import draw_dubins_scene as scene
 from benchmarks.machine import machine_info
+from benchmarks.stats import t_interval, wilson
 from mjx_mppi.families import LOG_MPPI_SIGMA_LN, GaussianFamily, LogNormalMixtureFamily
 from mjx_mppi import MpcConfig, MpcResult, run_mpc
 from mjx_mppi import Planner, PlannerConfig
@@ -95,7 +95,6 @@ GRID_SIGMAS = (0.5, 1.0, 1.5, 2.0, 3.0)
 GRID_TAUS = (1.0, 10.0, 100.0)
 TUNING_SEED0 = 1000
 EQUAL_BUDGET_FACTOR = 10  # K = 1 with 10 N rollouts per MPC step, against K = 10 with N
-Z95 = 1.959963984540054
 TUNING_RULE = (
     "Grid sigma in {0.5, 1.0, 1.5, 2.0, 3.0} x tau in {1, 10, 100}; each cell runs classical MPPI (K = 1, Gaussian, "
     "plan_choice=\"mean\", N = 1024) on the tuning seeds 1000..1019 (disjoint from the table's seeds 0..19). Chosen: "
@@ -239,28 +238,7 @@ def run_episode(planner, mpc_config, seed: int, centres, keep_path: bool = True)
     return record, result
 
 
-# -- statistics -------------------------------------------------------------------------------
-
-def t_interval(values) -> dict:
-    """Mean, sample std and the 95 % t-interval (None for fewer than 2 values)."""
-    v = np.asarray(values, np.float64)
-    n = len(v)
-    mean = float(v.mean())
-    if n < 2:
-        return dict(mean=mean, std=None, lo=None, hi=None, n=n)
-    std = float(v.std(ddof=1))
-    half = float(student_t.ppf(0.975, n - 1)) * std / math.sqrt(n)
-    return dict(mean=mean, std=std, lo=mean - half, hi=mean + half, n=n)
-
-
-def wilson(k: int, n: int) -> dict:
-    """k/n with its 95 % Wilson score interval."""
-    p = k / n
-    denom = 1 + Z95**2 / n
-    centre = (p + Z95**2 / (2 * n)) / denom
-    half = Z95 * math.sqrt(p * (1 - p) / n + Z95**2 / (4 * n * n)) / denom
-    return dict(k=k, n=n, rate=p, lo=max(0.0, centre - half), hi=min(1.0, centre + half))
-
+# -- statistics (intervals: benchmarks/stats.py) ------------------------------------------------
 
 def summarise(episodes: list[dict]) -> dict:
     n = len(episodes)

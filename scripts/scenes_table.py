@@ -24,17 +24,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
 
+from benchmarks.stats import wilson  # noqa: E402
+
 SCENES = ("arm_reach", "cartpole_swingup", "pusher")
-
-
-def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """The 95 % Wilson score interval of a success rate."""
-    if n == 0:
-        return (math.nan, math.nan)
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return (max(0.0, centre - half), min(1.0, centre + half))
 
 
 def run_scene(name: str, seeds: int, plant: str) -> dict:
@@ -51,7 +43,8 @@ def run_scene(name: str, seeds: int, plant: str) -> dict:
         print(f"  {name} seed {seed}: success={result.success} steps={result.steps} "
               f"collisions={result.collisions} ({result.reason})", flush=True)
     wins = [e for e in episodes if e["success"]]
-    low, high = wilson(len(wins), seeds)
+    interval = wilson(len(wins), seeds)
+    low, high = interval["lo"], interval["hi"]
     return {
         "scene": name, "num_samples": planner.config.num_samples, "iterations": planner.config.iterations,
         "horizon": task.horizon, "plant": plant, "seeds": seeds, "successes": len(wins), "success_ci95": [low, high],

@@ -38,7 +38,7 @@ TASKS = ("cartpole_swingup", "dubins_car")
 def run_variant(name: str, knots: int | None, spline: str, seeds: int, max_steps: int | None):
     """Every seed's episode of one task with one parametrisation, summarised; (row, planner)."""
     from mjx_mppi import MpcConfig, Planner, PlannerConfig, load_task, run_mpc
-    from scenes_table import wilson
+    from benchmarks.stats import wilson
 
     task = load_task(name)
     config = PlannerConfig.for_task(task, knots=knots, spline=spline if knots is not None else "zero")
@@ -51,7 +51,8 @@ def run_variant(name: str, knots: int | None, spline: str, seeds: int, max_steps
         print(f"  {name} knots={knots} seed {seed}: success={result.success} steps={result.steps} "
               f"cost={result.executed_cost:.1f} {1e3 * result.wall_time / max(result.steps, 1):.1f} ms/step", flush=True)
     wins = [e for e in episodes if e["success"]]
-    low, high = wilson(len(wins), seeds)
+    interval = wilson(len(wins), seeds)
+    low, high = interval["lo"], interval["hi"]
 
     def mean(values):
         return float(np.mean(values)) if len(values) else math.nan
@@ -107,7 +108,7 @@ def paired(rows: list[dict]) -> list[dict]:
     """Each knot row against its task's per-step row, seed by seed over the seeds where both
     reached the goal: the mean difference (knots - per-step) of the executed cost and of the
     MPC steps, with 95 % t-intervals."""
-    from reproduce_dubins import t_interval
+    from benchmarks.stats import t_interval
 
     base = {r["task"]: r for r in rows if r["knots"] is None}
     out = []
