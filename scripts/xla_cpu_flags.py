@@ -37,7 +37,8 @@ import json, sys, time
 import jax
 events = {}
 def listen(event, seconds, **kwargs):
-    events[event.rsplit("/", 1)[-1]] = events.get(event.rsplit("/", 1)[-1], 0.0) + seconds
+    name = event.rsplit("/", 1)[-1]
+    events[name] = events.get(name, 0.0) + seconds
 jax.monitoring.register_event_duration_secs_listener(listen)
 from mjx_mppi import Planner, PlannerConfig, load_task
 task = load_task(sys.argv[1])

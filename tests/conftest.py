@@ -20,8 +20,9 @@ from pathlib import Path
 # user's own XLA_FLAGS are kept in front.
 # Without XLA's new CPU fusion emitters a planner step compiles in 0.63-0.88 of the time and
 # runs about as fast (docs/BENCHMARKS.md, "XLA CPU flags", from scripts/xla_cpu_flags.py).
-# Subprocess jobs that run long programs (the paper's LQR run, the Dubins episodes) take this
-# flag alone, not level 0, which runs a step 2.7-4.4 times slower.
+# Subprocess jobs that set XLA_FLAGS themselves (device counts) or run long programs (the paper's
+# LQR run, the Dubins K = 10 / K = 1 episodes) take this flag alone, not level 0, which runs a
+# step 2.7-4.4 times slower.
 FAST_COMPILE_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
 if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_backend_optimization_level=0 {FAST_COMPILE_XLA_FLAGS}").strip()
