@@ -13,7 +13,7 @@ to compare) and the compile time (the first episode's: compilation plus one warm
 interrupted run keeps what finished; the markdown table goes to ``--markdown`` and stdout.
 
     python scripts/spline_table.py [--tasks cartpole_swingup dubins_car] [--knots 4 8 16] [--seeds 20]
-    python scripts/spline_table.py --quick     # smoke test: 1 seed, 3 MPC steps, K = 4
+    python scripts/spline_table.py --quick     # smoke test: 1 seed, 3 MPC steps, K = 4, N <= 64, 2 iterations
     python scripts/spline_table.py --render docs/spline_table.json   # the markdown of a finished run
 """
 
@@ -35,13 +35,21 @@ sys.path.insert(0, str(ROOT / "scripts"))
 TASKS = ("cartpole_swingup", "dubins_car")
 
 
-def run_variant(name: str, knots: int | None, spline: str, seeds: int, max_steps: int | None):
+# --quick: at most this many samples and inner iterations per MPC step (the double integrator's
+# task file plans with N = 1000 and 2000 iterations, some 40 s per MPC step on a 2-core CPU).
+QUICK_LIMITS = {"num_samples": 64, "iterations": 2}
+
+
+def run_variant(name: str, knots: int | None, spline: str, seeds: int, max_steps: int | None, quick: bool = False):
     """Every seed's episode of one task with one parametrisation, summarised; (row, planner)."""
     from mjx_mppi import MpcConfig, Planner, PlannerConfig, load_task, run_mpc
     from benchmarks.stats import wilson
 
     task = load_task(name)
     config = PlannerConfig.for_task(task, knots=knots, spline=spline if knots is not None else "zero")
+    if quick:
+        config = PlannerConfig.for_task(task, knots=knots, spline=config.spline,
+                                        **{k: min(getattr(config, k), v) for k, v in QUICK_LIMITS.items()})
     planner = Planner(task, config)
     mpc = MpcConfig.for_task(task, max_steps=max_steps)
     load_before, episodes = os.getloadavg()[0], []
@@ -135,11 +143,11 @@ def paired_table(pairs: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def write(path: str, machine: dict, spline: str, rows: list[dict], wall_s: float) -> None:
+def write(path: str, machine: dict, spline: str, rows: list[dict], wall_s: float, quick: bool = False) -> None:
     """The JSON record so far (rewritten after every variant: an interrupted run keeps what finished)."""
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(json.dumps({"machine": machine, "spline_rule": spline, "rows": rows, "wall_s": wall_s},
-                                     indent=2) + "\n")
+    Path(path).write_text(json.dumps({"machine": machine, "spline_rule": spline, "quick": quick, "rows": rows,
+                                      "wall_s": wall_s}, indent=2) + "\n")
 
 
 def main():
@@ -149,11 +157,18 @@ def main():
     parser.add_argument("--spline", default="cubic", choices=["zero", "linear", "cubic"], help="the one interpolant")
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--rounds", type=int, default=30, help="rounds of the interleaved planner-step timing")
-    parser.add_argument("--quick", action="store_true", help="smoke test: 1 seed, 3 MPC steps, 4 knots, 2 rounds")
-    parser.add_argument("--out", default=str(ROOT / "docs" / "spline_table.json"))
-    parser.add_argument("--markdown", default=str(ROOT / "docs" / "spline_table.md"))
+    parser.add_argument("--quick", action="store_true",
+                        help="smoke test: 1 seed, 3 MPC steps, 4 knots, 2 rounds, N <= 64, 2 iterations; "
+                             "writes --out/--markdown only where given (not docs/)")
+    parser.add_argument("--out", default=None, help="JSON record (default docs/spline_table.json)")
+    parser.add_argument("--markdown", default=None, help="markdown tables (default docs/spline_table.md)")
     parser.add_argument("--render", metavar="JSON", help="write the markdown of an earlier run's JSON; run nothing")
     args = parser.parse_args()
+    if args.quick:  # a smoke test's numbers mean nothing: never over the published table
+        args.out = args.out or os.devnull
+        args.markdown = args.markdown or os.devnull
+    args.out = args.out or str(ROOT / "docs" / "spline_table.json")
+    args.markdown = args.markdown or str(ROOT / "docs" / "spline_table.md")
     if args.render:
         record = json.loads(Path(args.render).read_text())
         return publish(record["rows"], record["machine"], args.markdown)
@@ -165,13 +180,13 @@ def main():
     for name in args.tasks:
         planners = []
         for knots in [None, *knot_counts]:
-            row, planner = run_variant(name, knots, args.spline, seeds, max_steps)
+            row, planner = run_variant(name, knots, args.spline, seeds, max_steps, args.quick)
             rows.append({**row, "step_ms_interleaved": math.nan})
             planners.append(planner)
-            write(args.out, machine, args.spline, rows, time.perf_counter() - start)
+            write(args.out, machine, args.spline, rows, time.perf_counter() - start, args.quick)
         for row, ms in zip(rows[-len(planners):], interleaved_step_ms(planners, rounds)):
             row["step_ms_interleaved"] = ms
-        write(args.out, machine, args.spline, rows, time.perf_counter() - start)
+        write(args.out, machine, args.spline, rows, time.perf_counter() - start, args.quick)
     publish(rows, machine, args.markdown)
 
 
