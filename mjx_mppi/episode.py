@@ -25,15 +25,26 @@ from mjx_mppi.task import Task, Trajectory
 STEP_LIMIT, GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, PLANT_DIVERGED = 0, 1, 2, 3, 4
 
 
-def stop_reason(code: int, step: int, config: MpcConfig, detail: str = "") -> str:
+# How the MJX plant diverged, by ``mjx_plant``'s divergence code: C MuJoCo's own tests of a state
+# (mj_checkPos, mj_checkVel, mj_checkAcc: NaN or a magnitude above mjMAXVAL = 1e10), which MJX
+# does not make. C MuJoCo resets such a state and warns; the MJX plant stops before it.
+MJX_DIVERGENCE = {
+    1: "a position became NaN or above 1e10 in magnitude (C MuJoCo's mjWARN_BADQPOS test)",
+    2: "a velocity became NaN or above 1e10 in magnitude (C MuJoCo's mjWARN_BADQVEL test)",
+    3: "the acceleration became NaN or above 1e10 in magnitude, the simulation is unstable (C MuJoCo's "
+       "mjWARN_BADQACC test)",
+}
+
+
+def stop_reason(code: int, step: int, config: MpcConfig, detail: str = "", plant: str = "C MuJoCo") -> str:
     """The sentence for stop ``code`` at MPC step ``step`` (0-based); ``detail`` says how the
-    C MuJoCo plant diverged (``model_check.DIVERGENCE``)."""
+    ``plant`` ("C MuJoCo" or "MJX") diverged (``model_check.DIVERGENCE``, ``MJX_DIVERGENCE``)."""
     return {
         STEP_LIMIT: f"step limit ({config.max_steps}) reached",
         GOAL_REACHED: f"goal reached within {config.goal_tolerance} at MPC step {step}",
         NO_FEASIBLE_PLAN: f"no feasible plan at MPC step {step}: stopped instead of applying an infeasible control",
         NON_FINITE_PLANT: f"the plant state became non-finite at MPC step {step}",
-        PLANT_DIVERGED: f"the C MuJoCo plant diverged at MPC step {step}: {detail}; the episode ends at the state "
+        PLANT_DIVERGED: f"the {plant} plant diverged at MPC step {step}: {detail}; the episode ends at the state "
                         "before that step (lower the control range or sigma, or the MJCF timestep)",
     }[code]
 

@@ -7,7 +7,8 @@ inside a ``while_loop`` over steps, so an episode makes no host round trip. The 
 owned by this module: ``_EPISODES`` maps a planner (weakly, so it dies with the planner) to
 its compiled episodes by MPC config, and another episode of the same planner and config
 (seeds, repeats, another ``initial_mean``) compiles nothing: the seed and the first mean are
-inputs.
+inputs. A state that C MuJoCo would give up on (NaN, or a position, velocity or acceleration
+above 1e10) ends the episode before that step, as on the C plant (``episode.MJX_DIVERGENCE``).
 """
 
 from __future__ import annotations
@@ -24,13 +25,23 @@ from mjx_mppi import backend as backends
 from mjx_mppi.config import MpcConfig
 from mjx_mppi.datatypes import OK
 from mjx_mppi.episode import (
-    GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, STEP_LIMIT, MpcResult, episode_result, first_mean, make_goal,
-    stop_reason,
+    GOAL_REACHED, MJX_DIVERGENCE, NO_FEASIBLE_PLAN, PLANT_DIVERGED, STEP_LIMIT, MpcResult, episode_result, first_mean,
+    make_goal, stop_reason,
 )
 from mjx_mppi.planner import Planner
 from mjx_mppi.rollout import VIOLATION_NAMES, make_geometry, mjx_control_step, with_params
 
 _EPISODES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+MAX_VALUE = 1e10  # C MuJoCo's mjMAXVAL: a larger |qpos|, |qvel| or |qacc| is a diverged simulation
+
+
+def divergence(data) -> jax.Array:
+    """Which of C MuJoCo's state tests the stepped ``data`` fails first (``episode.MJX_DIVERGENCE``;
+    NaN or a magnitude above ``MAX_VALUE``), else 0; int32 (). In C MuJoCo's order: the
+    acceleration (3) of the state stepped from, which ``mjx.step`` leaves in ``qacc``, then the new
+    state's position (1) and velocity (2), which C MuJoCo tests at the start of the next step."""
+    bad = [~(jnp.abs(x) <= MAX_VALUE).all() for x in (data.qacc, data.qpos, data.qvel)]  # NaN compares False
+    return jnp.where(bad[0], 3, jnp.where(bad[1], 1, jnp.where(bad[2], 2, 0))).astype(jnp.int32)
 
 
 def _buffers(planner: Planner, max_steps: int) -> dict:
@@ -55,9 +66,9 @@ def _plant_model(planner: Planner):
 
 
 def make_episode(planner: Planner, config: MpcConfig):
-    """``episode(state, plant) -> (steps run, stop code, buffers, (updates applied, run), start body position (3,))``,
-    traceable: MPC steps in a ``while_loop`` until the goal, the step limit, no feasible plan
-    or a non-finite plant."""
+    """``episode(state, plant) -> (steps run, stop code, divergence code, buffers, (updates applied, run), start body
+    position (3,))``, traceable: MPC steps in a ``while_loop`` until the goal, the step limit, no feasible plan or
+    a diverged plant (``divergence``; the diverged step is not applied)."""
     from mujoco import mjx
 
     task = planner.task
@@ -66,12 +77,14 @@ def make_episode(planner: Planner, config: MpcConfig):
     geometry = make_geometry(task)
 
     def body(carry):
-        step, _, stop, state, plant, buffers, updates = carry
+        step, _, stop, _, state, plant, buffers, updates = carry
         controls, next_state, info = planner.step(state, plant.qpos, plant.qvel)
         choice, ran = info.choice, info.iterations
         infeasible = ~choice.feasible
         stepped, applied = mjx_control_step(task, model, plant, controls[0])
-        plant = jax.tree.map(lambda new, old: jnp.where(infeasible, old, new), stepped, plant)
+        diverged = jnp.where(infeasible, 0, divergence(stepped))
+        kept = infeasible | (diverged > 0)  # the state before: no step is applied
+        plant = jax.tree.map(lambda new, old: jnp.where(kept, old, new), stepped, plant)
         rows = jnp.arange(info.diagnostics.acceptance.shape[0]) < ran
         updates = updates + jnp.stack([jnp.sum(rows & (info.diagnostics.status == OK)), ran]).astype(jnp.int32)
         per_row = jnp.maximum(ran, 1) * planner.config.num_samples
@@ -88,17 +101,17 @@ def make_episode(planner: Planner, config: MpcConfig):
         )
         buffers = {k: buffers[k].at[step].set(values[k]) for k in buffers}
         reached = goal(kinematics, state.params) <= config.goal_tolerance
-        non_finite = ~jnp.isfinite(plant.qpos).all()
         stop = jnp.where(infeasible, NO_FEASIBLE_PLAN,
-                         jnp.where(non_finite, NON_FINITE_PLANT, jnp.where(reached, GOAL_REACHED, STEP_LIMIT)))
-        return step + jnp.where(infeasible, 0, 1), stop != STEP_LIMIT, stop, next_state, plant, buffers, updates
+                         jnp.where(diverged > 0, PLANT_DIVERGED, jnp.where(reached, GOAL_REACHED, STEP_LIMIT)))
+        return step + jnp.where(kept, 0, 1), stop != STEP_LIMIT, stop, diverged, next_state, plant, buffers, updates
 
     def episode(state, plant):
-        init = (jnp.asarray(0), jnp.asarray(False), jnp.asarray(STEP_LIMIT), state, plant, _buffers(planner, config.max_steps),
-                jnp.zeros(2, jnp.int32))
-        steps, _, stop, _, _, buffers, updates = jax.lax.while_loop(lambda c: (c[0] < config.max_steps) & ~c[1], body, init)
+        init = (jnp.asarray(0), jnp.asarray(False), jnp.asarray(STEP_LIMIT), jnp.asarray(0, jnp.int32), state, plant,
+                _buffers(planner, config.max_steps), jnp.zeros(2, jnp.int32))
+        steps, _, stop, diverged, _, _, buffers, updates = jax.lax.while_loop(
+            lambda c: (c[0] < config.max_steps) & ~c[1], body, init)
         start_pos = geometry(mjx.kinematics(model, plant))[0]  # here, not eagerly on the host: ~230 small compilations
-        return steps, stop, buffers, updates, start_pos
+        return steps, stop, diverged, buffers, updates, start_pos
 
     return episode
 
@@ -122,16 +135,17 @@ def run_mjx_episode(planner: Planner, config: MpcConfig, *, seed: int | None = N
         compiled[key] = jax.jit(make_episode(planner, config)).lower(state, plant).compile()
     compile_time = time.perf_counter() - t0
     t0 = time.perf_counter()
-    steps, stop, buffers, updates, start_pos = compiled[key](state, plant)
+    steps, stop, diverged, buffers, updates, start_pos = compiled[key](state, plant)
     jax.block_until_ready(buffers)
     wall_time = time.perf_counter() - t0
-    steps, stop = int(steps), int(stop)
+    steps, stop, diverged = int(steps), int(stop), int(diverged)
     b = {k: np.asarray(v)[:steps] for k, v in buffers.items()}
     columns = dict(b, qpos=[task.qpos0, *b["qpos"]], qvel=[task.qvel0, *b["qvel"]], body_pos=[np.asarray(start_pos), *b["body_pos"]],
                    step_time=np.full(steps, wall_time / max(steps, 1)))
-    # The stop code is set at the step that ended the episode: a goal or a non-finite plant
-    # after applying step `steps - 1`, no feasible plan before applying step `steps`.
-    at = steps if stop == NO_FEASIBLE_PLAN else steps - 1
-    return episode_result(task, columns, success=stop == GOAL_REACHED, reason=stop_reason(stop, at, config),
-                          wall_time=wall_time, compile_time=compile_time, params=jax.device_get(state.params),
-                          updates=np.asarray(updates))
+    # The stop code is set at the step that ended the episode: a goal after applying step
+    # `steps - 1`; no feasible plan or a diverged plant instead of applying step `steps`.
+    at = steps if stop in (NO_FEASIBLE_PLAN, PLANT_DIVERGED) else steps - 1
+    reason = stop_reason(stop, at, config, MJX_DIVERGENCE.get(diverged, ""), plant="MJX")
+    return episode_result(task, columns, success=stop == GOAL_REACHED, reason=reason, wall_time=wall_time,
+                          compile_time=compile_time, params=jax.device_get(state.params), updates=np.asarray(updates),
+                          diverged=stop == PLANT_DIVERGED)

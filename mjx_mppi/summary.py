@@ -134,7 +134,7 @@ def update_fields(status) -> dict:
 def no_result(summary: dict) -> str | None:
     """Why a finished run left nothing to use (the command line then exits with status 3), in one
     sentence with the fix, or None: every update was skipped (the plan is the initial mean), no
-    MPC step was executed, or the C MuJoCo plant diverged. Stored as the summary's ``no_result``."""
+    MPC step was executed, or the plant (C MuJoCo or MJX) diverged. Stored as the summary's ``no_result``."""
     hint = summary.get("acceptance_hint")
     if "plant" in summary:
         if summary["plant_diverged"]:

@@ -267,6 +267,29 @@ def test_a_diverged_c_plant_ends_the_episode_with_its_own_outcome(tmp_path, capf
     assert capfd.readouterr().err == ""
 
 
+def test_a_diverged_mjx_plant_stops_before_the_step_as_the_c_plant_does(tmp_path, capfd):
+    """MJX steps on from the huge gear's acceleration (1e11 > 1e10); the MJX plant makes C
+    MuJoCo's test itself and ends the episode at the state before, with the same outcome."""
+    from mjx_mppi import MpcConfig, load_task
+    from mjx_mppi.cli import main
+
+    (tmp_path / "huge_gear.xml").write_text(HUGE_GEAR_XML)
+    (tmp_path / "task.toml").write_text(HUGE_GEAR_TOML)
+    planner = Planner(load_task(tmp_path / "task.toml"))
+    episode = run_mpc(planner, MpcConfig.for_task(planner.task, plant="mjx"))
+    assert episode.diverged and episode.steps == 0 and not episode.success, episode.reason
+    assert episode.reason.startswith("the MJX plant diverged at MPC step 0: the acceleration became NaN or above 1e10")
+    assert "mjWARN_BADQACC" in episode.reason and "lower the control range or sigma" in episode.reason
+    np.testing.assert_array_equal(episode.qpos, [[1.0]])
+    assert episode.updates_applied == episode.updates_run == 1
+    # The command line: exit 3, one line, the JSON's outcome (the same compiled episode, from the cache).
+    assert main(["mpc", str(tmp_path / "task.toml"), "--plant", "mjx", "--quiet", "--json", str(tmp_path / "o.json")]) == 3
+    err = capfd.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("mjx-mppi: error: the MJX plant diverged at MPC step 0: "), err
+    summary = json.loads((tmp_path / "o.json").read_text())
+    assert summary["plant_diverged"] and summary["steps"] == 0 and summary["executed_qpos"] == [[1.0]]
+
+
 def test_a_run_whose_every_update_was_skipped_says_so_and_exits_3(tmp_path, capfd):
     """sigma = 100 against the control box [-1, 1] under controls = "reject": a sample of the 10
     steps lies inside with probability 0.008^10, so every update finds no feasible sample and
