@@ -112,9 +112,10 @@ def _cli_process(run, tmp_path, env_changes, *args):
     out = tmp_path / "summary.json"
     out.unlink(missing_ok=True)
     result = run(
-        # The double integrator: the device count does not depend on the task, and it compiles fastest.
+        # The double integrator: the device count does not depend on the task, and it compiles fastest
+        # (the step size neither: eta = 1 skips the Lipschitz rule's Hessian program).
         [sys.executable, "-m", "mjx_mppi.cli", "plan", "double_integrator", "--iterations", "2", "--samples", "64",
-         "--sigma", "0.3", "--quiet", "--json", str(out), *args],
+         "--sigma", "0.3", "--step-size", "mppi", "--quiet", "--json", str(out), *args],
         env_changes={"XLA_FLAGS": FAST_COMPILE_XLA_FLAGS, "JAX_PLATFORMS": "cpu", **env_changes}, text=True, timeout=600,
     )
     return result, (json.loads(out.read_text()) if out.exists() else None)

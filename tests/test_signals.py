@@ -45,8 +45,9 @@ sys.exit(cli.console_main())
 
 def _command(phase: str, out) -> tuple[list[str], dict]:
     """The command line and environment changes of one case (small sizes)."""
-    common = ["--samples", "16", "--max-logged-samples", "4", "--record", str(out / "run.rrd"), "--json",
-              str(out / "run.json"), "--quiet"]
+    # --step-size mppi (eta = 1): no phase depends on the step size, and it skips the Lipschitz rule's Hessian program.
+    common = ["--samples", "16", "--step-size", "mppi", "--max-logged-samples", "4", "--record", str(out / "run.rrd"),
+              "--json", str(out / "run.json"), "--quiet"]
     if phase == "running MPC":  # sigma 0.1 keeps the double integrator's plans feasible for thousands of steps
         return ["mpc", "double_integrator", "--sigma", "0.1", "--iterations", "1", "--max-steps", "100000",
                 "--goal-tolerance", "0", *common], {}
