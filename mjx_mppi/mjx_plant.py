@@ -39,7 +39,8 @@ def divergence(data) -> jax.Array:
     """Which of C MuJoCo's state tests the stepped ``data`` fails first (``episode.MJX_DIVERGENCE``;
     NaN or a magnitude above ``MAX_VALUE``), else 0; int32 (). In C MuJoCo's order: the
     acceleration (3) of the state stepped from, which ``mjx.step`` leaves in ``qacc``, then the new
-    state's position (1) and velocity (2), which C MuJoCo tests at the start of the next step."""
+    state's position (1) and velocity (2), which C MuJoCo tests at the start of the next step.
+    Applied after every simulation step of a control period, as C MuJoCo tests every one."""
     bad = [~(jnp.abs(x) <= MAX_VALUE).all() for x in (data.qacc, data.qpos, data.qvel)]  # NaN compares False
     return jnp.where(bad[0], 3, jnp.where(bad[1], 1, jnp.where(bad[2], 2, 0))).astype(jnp.int32)
 
@@ -81,8 +82,8 @@ def make_episode(planner: Planner, config: MpcConfig):
         controls, next_state, info = planner.step(state, plant.qpos, plant.qvel)
         choice, ran = info.choice, info.iterations
         infeasible = ~choice.feasible
-        stepped, applied = mjx_control_step(task, model, plant, controls[0])
-        diverged = jnp.where(infeasible, 0, divergence(stepped))
+        stepped, applied, diverged = mjx_control_step(task, model, plant, controls[0], divergence)
+        diverged = jnp.where(infeasible, 0, diverged)
         kept = infeasible | (diverged > 0)  # the state before: no step is applied
         plant = jax.tree.map(lambda new, old: jnp.where(kept, old, new), stepped, plant)
         rows = jnp.arange(info.diagnostics.acceptance.shape[0]) < ran

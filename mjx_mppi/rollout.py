@@ -112,13 +112,21 @@ def _jitted_step():
     return jax.jit(mjx.step)
 
 
-def mjx_control_step(task: Task, model, data, controls):
+def mjx_control_step(task: Task, model, data, controls, watch):
     """One control step of an MJX plant: ``mjx_step`` ``Task.control_period`` times under the
-    held decision controls (nu,); ``(next data, applied controls)``."""
+    held decision controls (nu,); ``(next data, applied controls, code)``, ``code`` the first
+    nonzero ``watch(data)`` (an int32 () per simulation step, 0: nothing wrong) over the
+    simulation steps, else 0."""
     data, applied = mjx_step(task, model, data, controls)
+    code = watch(data)
     if task.control_period > 1:
-        data = jax.lax.fori_loop(1, task.control_period, lambda _, d: mjx_step(task, model, d, controls)[0], data)
-    return data, applied
+        def substep(_, carry):
+            d, c = carry
+            d = mjx_step(task, model, d, controls)[0]
+            return d, jnp.where(c != 0, c, watch(d))
+
+        data, code = jax.lax.fori_loop(1, task.control_period, substep, (data, code))
+    return data, applied, code
 
 
 def make_geometry(task: Task):

@@ -228,8 +228,14 @@ def test_a_control_period_holds_each_control_and_checks_every_simulation_state(d
     # The MJX plant's step holds the control as long; the C MuJoCo plant does too (run_mpc).
     model = held.mjx_model
     data = make_data(held.mj_model, model, "jax").replace(qpos=jnp.asarray(start[0], jnp.float32), qvel=jnp.asarray(start[1], jnp.float32))
-    stepped, _ = jax.jit(lambda d, u: mjx_control_step(held, model, d, u))(data, jnp.asarray(controls[5, 0]))
-    np.testing.assert_allclose(np.asarray(stepped.qpos), np.asarray(a.qpos)[5, 1], atol=1e-5)
+    # watch (the MJX plant's divergence test) sees every simulation step; the first nonzero code is kept.
+    dt = float(held.mj_model.opt.timestep)
+    watches = {5: lambda d: jnp.where(d.time < 1.5 * dt, 5, 0), 6: lambda d: jnp.where(d.time > 1.5 * dt, 6, 0),
+               0: lambda d: jnp.asarray(0)}
+    for expected, watch in watches.items():
+        stepped, _, code = jax.jit(lambda d, u: mjx_control_step(held, model, d, u, watch))(data, jnp.asarray(controls[5, 0]))
+        np.testing.assert_allclose(np.asarray(stepped.qpos), np.asarray(a.qpos)[5, 1], atol=1e-5)
+        assert int(code) == expected and float(stepped.time) == pytest.approx(2 * dt)
     planner = Planner(held, PlannerConfig(num_samples=16, iterations=1, sigma=0.1, step_size="mppi"))
     episode = run_mpc(planner, MpcConfig(max_steps=2, goal_tolerance=0.0))
     np.testing.assert_allclose(episode.body_pos[1], episode.plan_body_pos[0][1], atol=1e-4)
