@@ -322,9 +322,9 @@ def make_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = N
                 single = make_single_rollout(task, backend, graph_mode=graph_mode, worlds=worlds)
             if variants is not None:  # every sample in every variant: (N, R) rollouts, then one per sample
                 single = robust_rollout(single, variants, spec)
-            # jit: the per-sample rollout is traced once, not once per program that rolls out N
-            # samples (update, plan choice, step-size rules, the QP's linearisation); XLA inlines
-            # the call, so the compiled programs compute the same numbers.
+            # jit: the per-sample rollout is traced once per rollout object, not once per program
+            # that rolls out through it (a planner's update, plan choice, Lipschitz Hessian, local
+            # L_hat); XLA inlines the call, so the compiled programs compute the same numbers.
             vmapped[worlds] = jax.vmap(jax.jit(single), in_axes=(0, None, None, None))
         return vmapped[worlds](controls, qpos0, qvel0, params)
 
