@@ -22,7 +22,7 @@ from mjx_mppi.rollout import VIOLATION_NAMES
 from mjx_mppi.task import Task, Trajectory
 
 # Why an episode stopped, written once for both plants (``stop_reason``).
-STEP_LIMIT, GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, PLANT_DIVERGED = 0, 1, 2, 3, 4
+STEP_LIMIT, GOAL_REACHED, NO_FEASIBLE_PLAN, PLANT_DIVERGED = 0, 1, 2, 3
 
 
 # How the MJX plant diverged, by ``mjx_plant``'s divergence code: C MuJoCo's own tests of a state
@@ -43,7 +43,6 @@ def stop_reason(code: int, step: int, config: MpcConfig, detail: str = "", plant
         STEP_LIMIT: f"step limit ({config.max_steps}) reached",
         GOAL_REACHED: f"goal reached within {config.goal_tolerance} at MPC step {step}",
         NO_FEASIBLE_PLAN: f"no feasible plan at MPC step {step}: stopped instead of applying an infeasible control",
-        NON_FINITE_PLANT: f"the plant state became non-finite at MPC step {step}",
         PLANT_DIVERGED: f"the {plant} plant diverged at MPC step {step}: {detail}; the episode ends at the state "
                         "before that step (lower the control range or sigma, or the MJCF timestep)",
     }[code]
@@ -67,8 +66,8 @@ class MpcResult(NamedTuple):
     reached; reason: why the loop stopped; executed_cost: the task cost summed along the
     executed path; step_time (S,): wall time per step; updates_applied, updates_run: the
     K-loop updates applied (status ok) and run over every planning call of the episode, the
-    last one (which may have found no feasible plan) included; diverged: the C MuJoCo plant
-    gave up on its state (``PLANT_DIVERGED``, ``model_check.DIVERGENCE``); wall_time: the episode without
+    last one (which may have found no feasible plan) included; diverged: the plant's state failed
+    C MuJoCo's tests (``PLANT_DIVERGED``; ``model_check.DIVERGENCE``, ``MJX_DIVERGENCE``); wall_time: the episode without
     compilation and without the time spent in ``on_step``; compile_time: compilation plus
     one warm-up run of the K-loop (a planner that ran an episode before keeps its compiled
     step or episode and reports only that run, or nothing).

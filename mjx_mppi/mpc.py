@@ -28,7 +28,7 @@ from mjx_mppi.config import MpcConfig
 from mjx_mppi.datatypes import OK
 from mjx_mppi.errors import HyperparameterError
 from mjx_mppi.episode import (
-    GOAL_REACHED, NO_FEASIBLE_PLAN, NON_FINITE_PLANT, PLANT_DIVERGED, STEP_COLUMNS, STEP_LIMIT, MpcResult, episode_result,
+    GOAL_REACHED, NO_FEASIBLE_PLAN, PLANT_DIVERGED, STEP_COLUMNS, STEP_LIMIT, MpcResult, episode_result,
     first_mean, make_goal, stop_reason,
 )
 from mjx_mppi.mjx_plant import run_mjx_episode
@@ -165,8 +165,6 @@ class _CPlantEpisode:
             # Progress bars and recordings are the caller's time, not the controller's.
             self.callback_time += time.perf_counter() - callback_start
         self.state = next_state
-        if not np.isfinite(data.qpos).all():
-            return NON_FINITE_PLANT
         if float(self.goal(data, self.params)) <= self.config.goal_tolerance:
             return GOAL_REACHED
         return STEP_LIMIT
