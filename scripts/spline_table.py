@@ -20,6 +20,7 @@ interrupted run keeps what finished; the markdown table goes to ``--markdown`` a
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -48,8 +49,7 @@ def run_variant(name: str, knots: int | None, spline: str, seeds: int, max_steps
     task = load_task(name)
     config = PlannerConfig.for_task(task, knots=knots, spline=spline if knots is not None else "zero")
     if quick:
-        config = PlannerConfig.for_task(task, knots=knots, spline=config.spline,
-                                        **{k: min(getattr(config, k), v) for k, v in QUICK_LIMITS.items()})
+        config = dataclasses.replace(config, **{k: min(getattr(config, k), v) for k, v in QUICK_LIMITS.items()})
     planner = Planner(task, config)
     mpc = MpcConfig.for_task(task, max_steps=max_steps)
     load_before, episodes = os.getloadavg()[0], []
