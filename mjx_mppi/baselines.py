@@ -1,7 +1,8 @@
 """Reference solutions and baselines from the paper's experiments.
 
 - ``lqr_qp(task)``: the stacked QP of the appendix (``x = M u + b``, ``Q_qp``, ``c``) built from
-  the task's own rollouts, for tasks with linear dynamics and the quadratic task cost.
+  rollouts of the task's model (C MuJoCo, float64), for tasks with linear dynamics and the
+  quadratic task cost.
 - ``solve_qp(qp)``: its exact optimum with CVXPY (the paper's reference f*).
 - ``project_onto_feasible(qp, u)``: Euclidean projection onto the polytope C, through CVXPY.
 - ``finite_difference_descent``: the appendix's baseline, projected descent with a Gaussian
@@ -13,10 +14,11 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 
+import mujoco
 import numpy as np
+from mujoco import rollout as mj_rollout
 
 from mjx_mppi.errors import TaskError
-from mjx_mppi.rollout import make_rollout
 from mjx_mppi.task import Task
 
 
@@ -59,12 +61,39 @@ class LqrQp:
         )
 
 
+def state_responses(task: Task, controls: np.ndarray) -> np.ndarray:
+    """The states (qpos_t, qvel_t), t = 1..T, of C MuJoCo rollouts of the task's model from its
+    start under decision controls (B, T, nu), in float64: (B, T, nq + nv). Each control is
+    applied as the planner's rollout applies it (clipped under ``control_bounds = "clip"``, the
+    fixed actuators at ``ctrl_fixed``) and held for ``control_period`` simulation steps."""
+    m, period = task.mj_model, task.control_period
+    data = mujoco.MjData(m)
+    data.qpos[:], data.qvel[:] = task.qpos0, task.qvel0
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    start = np.empty(mujoco.mj_stateSize(m, spec))
+    mujoco.mj_getState(m, data, start, spec)
+    decision = np.asarray(controls, np.float64)
+    if task.control_bounds == "clip":
+        decision = np.clip(decision, task.ctrl_lower, task.ctrl_upper)
+    full = np.broadcast_to(np.asarray(task.ctrl_fixed, np.float64), (*decision.shape[:2], m.nu)).copy()
+    full[..., np.asarray(task.decision_actuators)] = decision
+    states, _ = mj_rollout.rollout(m, data, start[None], np.repeat(full, period, axis=1))
+    states = states[:, period - 1 :: period]  # the state after each control step's last simulation step
+    # A full-physics state is ordered by mjtState bit: time, qpos, qvel, ...
+    qpos_at = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_TIME)
+    qvel_at = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_TIME | mujoco.mjtState.mjSTATE_QPOS)
+    return np.concatenate([states[..., qpos_at : qpos_at + m.nq], states[..., qvel_at : qvel_at + m.nv]], axis=2)
+
+
 def lqr_qp(task: Task, *, linearity_tol: float = 1e-3, seed: int = 0) -> LqrQp:
     """Build the stacked QP from rollouts of the task (appendix, "LQR Details").
 
     ``b`` is the free response (u = 0) and column i of M the response to a unit control in
-    coordinate i. Raises ``TaskError`` if the task's dynamics are not linear (checked on random
-    controls, to ``linearity_tol`` relative) or it has a custom cost.
+    coordinate i, each a C MuJoCo rollout of the task's model (``state_responses``: the
+    simulator MJX reproduces, in float64, in milliseconds; the MJX rollout's cost equals the QP
+    objective, tests/test_qp.py). Raises ``TaskError`` if the task's dynamics are not linear
+    (checked on random controls, to ``linearity_tol`` relative) or it has a custom cost. A task
+    with ``[randomize]`` gets the QP of its nominal model.
     """
     if not task.is_quadratic:
         raise TaskError("lqr_qp needs the task's quadratic cost; this task has a custom cost function or named cost terms")
@@ -72,18 +101,15 @@ def lqr_qp(task: Task, *, linearity_tol: float = 1e-3, seed: int = 0) -> LqrQp:
         raise TaskError("lqr_qp handles box and state-bound constraints only; this task has obstacles")
     T, nu = task.horizon, task.nu
     m = T * nu
-    rollout = make_rollout(task)
     rng = np.random.default_rng(seed)
     probes = rng.uniform(-1.0, 1.0, (4, m))
     batch = np.concatenate([np.zeros((1, m)), np.eye(m), probes]).reshape(-1, T, nu)
-    out = rollout(batch)
-    states = np.concatenate([np.asarray(out.qpos, np.float64)[:, 1:], np.asarray(out.qvel, np.float64)[:, 1:]], axis=2)
-    states = states.reshape(len(batch), -1)
+    states = state_responses(task, batch).reshape(len(batch), -1)
     b = states[0]
     M = (states[1 : m + 1] - b).T
     predicted = probes @ M.T + b
     error = np.max(np.abs(predicted - states[m + 1 :]))
-    if error > linearity_tol * max(1.0, np.max(np.abs(states))):
+    if not np.isfinite(error) or error > linearity_tol * max(1.0, np.max(np.abs(states))):
         raise TaskError(
             f"lqr_qp needs linear dynamics, but {task.name} deviates from x = M u + b by {error:.3g}; "
             "the QP reference applies to the double integrator and other linear scenes"

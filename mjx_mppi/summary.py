@@ -160,8 +160,8 @@ def _acceptance_line(label: str, summary: dict) -> str:
 
 
 def qp_optimum(task) -> float | None:
-    """The exact QP optimum f* (CVXPY) of a linear-quadratic task; None for any other. Slow
-    to import and, for the linearity check, to compile: the command computes it before planning."""
+    """The exact QP optimum f* (CVXPY) of a linear-quadratic task; None for any other. CVXPY is
+    slow to import: the command computes it before planning."""
     from mjx_mppi.baselines import lqr_qp, solve_qp
     from mjx_mppi.errors import TaskError
 

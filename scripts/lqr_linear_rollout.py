@@ -3,8 +3,8 @@
 The MJX rollout of the double integrator costs about 16 ms per planner iteration at N = 1000 on
 two CPU cores, too slow for the paper's 20,000 iterations on a dozen curves. This module rolls
 out the same dynamics as one matrix product, ``x = M u + F x_0``, with M taken from
-``mjx_mppi.baselines.lqr_qp`` (itself measured from MJX rollouts) and F the free response
-identified from M. Cost and feasibility reuse the library's own definitions: the cost is
+``mjx_mppi.baselines.lqr_qp`` (itself measured from C MuJoCo rollouts of the model MJX steps)
+and F the free response identified from M. Cost and feasibility reuse the library's own definitions: the cost is
 ``mjx_mppi.task.quadratic_cost`` and the violation bits are those of ``mjx_mppi.rollout``
 (control bound under ``reject``, state bound at steps 1..T, non-finite state). Only the
 figure script and its test use it; the library's job is MJX.

@@ -49,7 +49,7 @@ processes (CPU only); their cost is the QP objective (checked equal to the linea
 Rollouts: NOT MJX. The MJX rollout costs about 16 ms per iteration here, so 20,000 iterations
 on nine curves and ten seeds would take hours; the planner instead runs on a pure-JAX linear
 model of the same dynamics (``scripts/lqr_linear_rollout.py``: ``x = M u + F x0`` from the QP
-that ``lqr_qp`` measures from MJX, with the library's cost and feasibility rules), vmapped over
+that ``lqr_qp`` measures from C MuJoCo rollouts of the task's model, with the library's cost and feasibility rules), vmapped over
 curves and seeds. The script first checks that model against the MJX rollout (costs and
 feasibility on random controls, and 20 planner iterations giving the same means) and records
 the check in the JSON.

@@ -59,3 +59,52 @@ def test_qp_refuses_nonlinear_dynamics(tmp_path):
     task = make_task(tmp_path / "pendulum.xml", horizon=20, qpos0=[2.0], qpos_weight=1.0)
     with pytest.raises(TaskError, match="linear dynamics"):
         lqr_qp(task)
+
+
+def test_qp_is_the_closed_form_double_integrator_qp(di_task, di_qp):
+    """Every matrix of the measured QP equals the one built from A and B by hand
+    (tests/test_theory.py), to float64 rounding."""
+    from test_theory import closed_form_lqr_qp
+
+    exact = closed_form_lqr_qp(di_task)
+    for field in ("M", "b", "Q", "c", "lower", "upper", "state_lower", "state_upper"):
+        np.testing.assert_allclose(getattr(di_qp, field), getattr(exact, field), rtol=1e-12, atol=1e-12, err_msg=field)
+    assert di_qp.constant == pytest.approx(exact.constant, rel=1e-12)
+
+
+def test_state_responses_are_the_mjx_rollout_states(di_task, di_rollout):
+    from mjx_mppi.baselines import state_responses
+
+    controls = np.random.default_rng(2).uniform(-1.5, 1.5, (16, 10, 1))  # N = 16: the fixture's compiled rollout
+    out = di_rollout(controls)
+    states = state_responses(di_task, controls)
+    assert states.shape == (16, 10, 2) and states.dtype == np.float64
+    np.testing.assert_allclose(states, np.concatenate([np.asarray(out.qpos)[:, 1:], np.asarray(out.qvel)[:, 1:]], axis=2),
+                               rtol=1e-5, atol=1e-5)
+
+
+def test_state_responses_clip_fill_the_fixed_actuators_and_hold_each_control_period(tmp_path):
+    """A slide joint driven by two motors, one fixed at 0.5, the other the decision variable,
+    clipped to [-1, 1] by the task (MuJoCo's own clamp is off) and held for 3 simulation steps:
+    the states equal a hand-written mj_step loop's after every third step."""
+    import mujoco
+
+    from mjx_mppi.baselines import state_responses
+
+    xml = """<mujoco><option timestep="0.1"><flag clampctrl="disable"/></option><worldbody><body><joint name="x" type="slide" axis="1 0 0" damping="0.3"/>
+      <geom type="sphere" size="0.1" mass="1"/></body></worldbody><actuator>
+      <motor name="push" joint="x" ctrlrange="-1 1" ctrllimited="true"/>
+      <motor name="bias" joint="x" gear="2" ctrlrange="-1 1" ctrllimited="true"/></actuator></mujoco>"""
+    (tmp_path / "slide.xml").write_text(xml)
+    task = make_task(tmp_path / "slide.xml", horizon=4, control_period=3, control_bounds="clip", qpos0=[0.2],
+                     qvel0=[-0.1], fixed_controls={"bias": 0.5})
+    controls = np.array([[[3.0], [-0.5], [-7.0], [0.25]], [[0.0], [1.0], [0.0], [-1.0]]])
+    states = state_responses(task, controls)
+    m = task.mj_model
+    for sequence, got in zip(controls, states):
+        data = mujoco.MjData(m)
+        data.qpos[:], data.qvel[:] = [0.2], [-0.1]
+        for u, row in zip(sequence, got):
+            data.ctrl[:] = [np.clip(u[0], -1.0, 1.0), 0.5]
+            mujoco.mj_step(m, data, nstep=3)
+            np.testing.assert_array_equal(row, [data.qpos[0], data.qvel[0]])

@@ -19,7 +19,7 @@ Problems:
   "reject"``), sigma = 0.8, so ``D^2 = 2^2 / 0.64 = 6.25 < 12`` and the cost a tilted double well.
 - LQR: the paper's double integrator with the pure-JAX linear rollout of
   ``scripts/lqr_linear_rollout.py``; its QP is built here in closed form from A and B (equal to
-  ``baselines.lqr_qp``, which would compile the MJX rollout: f* = 8.58375 either way).
+  ``baselines.lqr_qp``, tests/test_qp.py: f* = 8.58375 either way).
 """
 
 import sys
@@ -577,7 +577,7 @@ def test_stopping_rule_stops_at_the_first_iterate_below_the_tolerance(box_planne
 
 
 def closed_form_lqr_qp(task):
-    """The double integrator's stacked QP (as baselines.lqr_qp builds it from MJX rollouts):
+    """The double integrator's stacked QP (as baselines.lqr_qp builds it from rollouts):
     x_t = A^t x_0 + sum_j A^(t-1-j) B u_j, cost sum_t |x_t|^2 + |u_t|^2 = 1/2 u'Qu + c'u + b'b."""
     A, B = np.array([[1.0, 1.0], [0.0, 1.0]]), np.array([0.5, 1.0])
     horizon, x0 = task.horizon, np.concatenate([task.qpos0, task.qvel0])
