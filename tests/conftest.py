@@ -45,7 +45,11 @@ def compilation_cache(tmp_path_factory):
     user's own cache (~/.cache/mjx_mppi), and the settings are restored at the end."""
     from jax.experimental.compilation_cache import compilation_cache as jax_cache
 
-    location = tmp_path_factory.mktemp("jax_compilation_cache")
+    if XDIST_WORKER:  # one cache for every worker of the run (JAX writes each entry atomically)
+        location = tmp_path_factory.getbasetemp().parent / "jax_compilation_cache"
+        location.mkdir(exist_ok=True)
+    else:
+        location = tmp_path_factory.mktemp("jax_compilation_cache")
     old_env = os.environ.get("MJX_MPPI_COMPILATION_CACHE")
     settings = {"jax_compilation_cache_dir": str(location), "jax_persistent_cache_min_compile_time_secs": 0.0,
                 "jax_persistent_cache_min_entry_size_bytes": 0}
@@ -64,6 +68,11 @@ def compilation_cache(tmp_path_factory):
         os.environ["MJX_MPPI_COMPILATION_CACHE"] = old_env
 
 
+# Set in each worker of ``pytest -n 2`` (pytest-xdist): a worker cannot know in advance which
+# tests it will be handed, so it starts a background job only when a test of it asks.
+XDIST_WORKER = os.environ.get("PYTEST_XDIST_WORKER")
+
+
 class BackgroundRuns:
     """Jobs of subprocess tests, run in worker threads from the start of the session, so that
     they overlap with the in-process tests: XLA compiles on one core, the machine has two.
@@ -74,7 +83,9 @@ class BackgroundRuns:
     ``job(out, run)`` called there, once for all the tests marked with the same job (``out``: a
     fresh directory; ``run``: ``BackgroundRuns.run``, whose processes the session kills when it
     ends), and reads ``(return value, out)`` from the ``background`` fixture (a job's exception
-    is re-raised). The assertions stay in the tests, on the returned values."""
+    is re-raised). The assertions stay in the tests, on the returned values. Under pytest-xdist
+    (``-n 2``) no job is queued at the start: each worker runs the jobs of the tests it is given,
+    when the first of them asks, and the workers are the two cores."""
 
     def __init__(self):
         self._jobs, self._pending, self._current, self._stopped = {}, [], set(), False
@@ -82,10 +93,13 @@ class BackgroundRuns:
         self._workers = []
 
     def add(self, job, out):
-        """Queue ``job`` (once, however many tests share it)."""
+        """Queue ``job`` (once, however many tests share it); ``out`` a directory or a callable
+        that makes one."""
         if job not in self._jobs:
-            self._jobs[job] = dict(job=job, out=out, done=threading.Event(), value=None, error=None)
-            self._pending.append(self._jobs[job])
+            out = out() if callable(out) else out
+            with self._lock:
+                self._jobs[job] = dict(job=job, out=out, done=threading.Event(), value=None, error=None)
+                self._pending.append(self._jobs[job])
 
     def start(self):
         self._env = dict(os.environ)
@@ -119,9 +133,10 @@ class BackgroundRuns:
         return subprocess.CompletedProcess(command, process.returncode, stdout, stderr)
 
     def _work(self):
-        while not self._stopped:
-            with self._lock:
-                if not self._pending:
+        while True:
+            with self._lock:  # a worker leaves the list as it decides to end: _add_worker never counts a finished one
+                if self._stopped or not self._pending:
+                    self._workers.remove(threading.current_thread())
                     return
                 entry = self._pending.pop(0)
             entry["started"] = time.monotonic()
@@ -165,8 +180,8 @@ def background_runs(request, tmp_path_factory, compilation_cache):
     # The jobs of slow tests first, so that the last one to finish is a short one.
     for item in sorted(request.session.items, key=lambda item: item.get_closest_marker("slow") is None):
         marker = item.get_closest_marker("background")
-        if marker is not None:
-            runs.add(marker.args[0], tmp_path_factory.mktemp(marker.args[0].__name__.strip("_")[:40]))
+        if marker is not None and not XDIST_WORKER:
+            runs.add(marker.args[0], _job_folder(tmp_path_factory, marker.args[0]))
     runs.start()
     yield runs
     runs.stop()
@@ -178,7 +193,13 @@ def background(request, background_runs):
     marker = request.node.get_closest_marker("background")
     if marker is None:
         raise pytest.UsageError(f"{request.node.nodeid} uses the background fixture without a background marker")
+    background_runs.add(marker.args[0], lambda: _job_folder(request.getfixturevalue("tmp_path_factory"), marker.args[0]))
     return background_runs.result(marker.args[0])
+
+
+def _job_folder(tmp_path_factory, job):
+    """A fresh output folder named after ``job``."""
+    return tmp_path_factory.mktemp(job.__name__.strip("_")[:40])
 
 
 def pytest_addoption(parser):
