@@ -16,6 +16,10 @@ turns into an infeasible sample (``capacity_overflow``), never a silently wrong 
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+
 import mujoco
 
 from mjx_mppi.errors import HyperparameterError, TaskError
@@ -45,6 +49,44 @@ def quiet_warp() -> None:
 
     if mjx_warp.WARP_INSTALLED:
         mjx_warp.warp.config.log_level = mjx_warp.warp.LOG_WARNING
+
+
+def warp_accepts(mj_model: mujoco.MjModel) -> bool:
+    """Whether MuJoCo Warp can step ``mj_model`` (its ``put_model`` raises no
+    ``NotImplementedError``); False without warp-lang. Warp's banner and native notices stay off
+    meanwhile. For the JAX backend's refusal to point at the backend that would take the model."""
+    from mujoco import mjx
+    from mujoco.mjx import warp as mjx_warp
+
+    if not mjx_warp.WARP_INSTALLED:
+        return False
+    config = mjx_warp.warp.config
+    level = config.log_level
+    config.log_level = mjx_warp.warp.LOG_WARNING
+    try:
+        with _native_stderr_silenced():
+            mjx.put_model(mj_model, impl="warp")
+    except NotImplementedError:
+        return False
+    finally:
+        config.log_level = level
+    return True
+
+
+@contextlib.contextmanager
+def _native_stderr_silenced():
+    """File descriptor 2 on /dev/null meanwhile: what native code writes there (Warp's start
+    prints "Could not find or load the NVIDIA CUDA driver" on a machine without a GPU), which
+    would otherwise come before an error's one line."""
+    sys.stderr.flush()
+    saved, devnull = os.dup(2), os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
 
 
 def put_warp_model(mj_model: mujoco.MjModel, graph_mode: str | None = None, where: str = "model"):

@@ -25,7 +25,8 @@ MPC_METRICS = ("plan_cost", "acceptance", "solve_time", "clearance")
 
 
 def _load_task(args: argparse.Namespace):
-    """The task file with ``--horizon``, ``--controls`` and ``--control-period`` applied; a line
+    """The task file with ``--horizon``, ``--controls``, ``--control-period`` and ``--backend`` (the
+    MJX backend its model is checked for) applied; a line
     about its model (``model_check.ModelWarning``: a cleared flag, a compiler warning) is printed
     as one line on stderr."""
     import warnings
@@ -40,7 +41,7 @@ def _load_task(args: argparse.Namespace):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ModelWarning)
         task = load_task(args.task, horizon=args.horizon, control_bounds=args.control_bounds,
-                         control_period=args.control_period)
+                         control_period=args.control_period, backend=args.backend)
     for warning in caught:
         if issubclass(warning.category, ModelWarning):
             print(f"mjx-mppi: warning: {' '.join(str(warning.message).split())}", file=sys.stderr)
@@ -117,6 +118,7 @@ def setup(args: argparse.Namespace) -> Run:
         raise CliError(f"--max-logged-samples must be >= 0, got {args.max_logged_samples}")
     if args.record_every < 1:
         raise CliError(f"--record-every must be >= 1, got {args.record_every}")
+    backend.quiet_warp()  # stdout is the command's result: no Warp banner (a task for Warp starts it at load)
     task = _load_task(args)
     initial_mean = _initial_ctrl(args, task)
     overrides = {
@@ -130,8 +132,6 @@ def setup(args: argparse.Namespace) -> Run:
     config = PlannerConfig.for_task(task, **{**overrides, "shard_samples": bool(overrides["shard_samples"])})
     if overrides["shard_samples"] is None and config.backend == "jax" and devices.shard_by_default(config.num_samples):
         config = dataclasses.replace(config, shard_samples=True)
-    if config.backend == "warp":
-        backend.quiet_warp()
     mpc_config = None
     if args.command == "mpc":
         mpc_config = MpcConfig.for_task(

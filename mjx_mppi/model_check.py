@@ -13,6 +13,11 @@ the exact version pinned in pyproject.toml), so they follow MJX rather than a co
 ``put_model`` is the backstop: anything these rules miss still becomes a one-line
 ``TaskError``. tests/test_model_check.py checks every rule against ``mjx.put_model``.
 
+A task for MJX's Warp backend (``check_mjx_support(..., backend="warp")``) is checked against
+the same rules less ``WARP_SIMULATES`` (what MuJoCo Warp was measured to simulate as C MuJoCo
+does, tests/test_warp.py), then against MuJoCo Warp's own ``put_model``; the JAX backend's
+refusal of a model the Warp backend takes says so.
+
 Models MuJoCo compiles but no planner can use are refused too: ``check_numbers`` (a timestep
 that is not positive, a NaN anywhere; a NaN the compiler dropped is caught in ``load_model``),
 ``noslip_iterations`` (MJX ignores it), and ``check_nominal``: the nominal controls diverge
@@ -32,6 +37,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from mjx_mppi import backend as backends
+from mjx_mppi.config import BACKENDS
 from mjx_mppi.errors import TaskError
 
 # Enable flags that only compute diagnostics (mjData.energy, mjData.solver_fwdinv): harmless to clear.
@@ -134,8 +141,9 @@ def _enable_bits(flags: int) -> list[mujoco.mjtEnableBit]:
     return [bit for bit in bits if flags & int(bit)]
 
 
-def _option_problems(m: mujoco.MjModel, mjx) -> list[str]:
-    """Integrator, solver, enable flags and fluid drag in ``<option>``."""
+def _option_problems(m: mujoco.MjModel, mjx, warp: bool) -> list[str]:
+    """Integrator, solver, enable flags and fluid drag in ``<option>`` (``warp``: less what
+    ``WARP_SIMULATES``)."""
     o, problems = m.opt, []
     if o.integrator not in set(mjx.IntegratorType):
         problems.append(f'<option integrator="{mujoco.mjtIntegrator(o.integrator).name[6:].lower()}">: '
@@ -145,11 +153,11 @@ def _option_problems(m: mujoco.MjModel, mjx) -> list[str]:
     for bit in _enable_bits(o.enableflags):
         if bit not in set(mjx.EnableBit) and bit not in DIAGNOSTIC_FLAGS:
             problems.append(f'<flag {_flag(bit)}="enable"/>: remove it (MJX does not implement it)')
-    if o.noslip_iterations > 0:
+    if o.noslip_iterations > 0 and not warp:
         problems.append(f'<option noslip_iterations="{o.noslip_iterations}">: remove it (MJX has no noslip solver, '
                         "so its rollouts would not match C MuJoCo's)")
     fluid = o.density > 0 or o.viscosity > 0 or np.any(o.wind)
-    if fluid and o.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST:
+    if fluid and o.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST and not warp:
         problems.append('fluid drag (<option density/viscosity/wind>) with integrator="implicitfast": '
                         'use integrator="Euler" or "RK4", or remove density, viscosity and wind')
     return problems
@@ -171,6 +179,14 @@ _ENUM_RULES = (
      "remove the sensor (MJX cannot compute it)"),
     ("wrap_type", "WrapType", mujoco.mjtWrap, "tendon wrap", None, "type", "use site, sphere or cylinder wrapping"),
 )
+
+
+# What MJX's JAX step refuses that MuJoCo Warp simulates as C MuJoCo does, each measured in
+# tests/test_warp.py at every step of a scene where the feature moves C MuJoCo's state by more
+# than 1e-3 (with it against without) and Warp stays within 1e-4 of C MuJoCo. The rest of the JAX
+# step's list stands for Warp too: not measured, refused by Warp's put_model, or measured wrong
+# (an adhesion actuator: Warp's box sinks 0.001 in its first step, C MuJoCo's 0.004).
+WARP_SIMULATES = ("noslip", "fluid drag under implicitfast", "condim 1 under the elliptic cone")
 
 
 def _element_problems(m: mujoco.MjModel, mjx) -> list[str]:
@@ -209,9 +225,9 @@ def _geom_label(m: mujoco.MjModel, g: int) -> str:
     return f"{mujoco.mjtGeom(m.geom_type[g]).name[7:].lower()} geom {_name(m, mujoco.mjtObj.mjOBJ_GEOM, g)}"
 
 
-def _collision_problems(m: mujoco.MjModel) -> list[str]:
+def _collision_problems(m: mujoco.MjModel, warp: bool) -> list[str]:
     """Colliding geom pairs MJX has no collision function for, mesh/hfield pairs with a margin,
-    and condim-1 contacts under the elliptic cone."""
+    and (not for ``warp``) condim-1 contacts under the elliptic cone."""
     from mujoco.mjx._src import collision_driver
 
     unsupported, margins, elliptic = [], [], []
@@ -225,7 +241,7 @@ def _collision_problems(m: mujoco.MjModel) -> list[str]:
         if no_margin & {t1, t2} and np.any(margin):
             margins.append(pair)
         condim = m.pair_dim[ip] if ip != -1 else _contact_condim(m, g1, g2)
-        if m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC and condim == 1:
+        if m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC and condim == 1 and not warp:
             elliptic.append(pair)
     problems = []
     for pairs, what, fix in (
@@ -248,16 +264,49 @@ def _contact_condim(m: mujoco.MjModel, g1: int, g2: int) -> int:
     return int(max(m.geom_condim[g1], m.geom_condim[g2]))
 
 
-def check_mjx_support(mj_model: mujoco.MjModel, where: str) -> mujoco.MjModel:
-    """The model the task uses: ``mj_model`` itself, or a copy with ``DIAGNOSTIC_FLAGS`` cleared
-    (one ``MjxFlagWarning``). Raises one ``TaskError`` line naming every feature MJX cannot
-    simulate, where it is and its fix."""
+def mjx_problems(mj_model: mujoco.MjModel, backend: str = "jax") -> list[str]:
+    """Every feature of ``mj_model`` MJX cannot simulate with ``backend``, each as ``what: fix``:
+    for ``"warp"`` the JAX step's list less what ``WARP_SIMULATES`` (MuJoCo Warp's own
+    ``put_model`` refuses the rest it lacks)."""
     from mujoco import mjx
 
-    problems = (_option_problems(mj_model, mjx) + _element_problems(mj_model, mjx)
-                + _contact_sensor_problems(mj_model) + _collision_problems(mj_model))
+    warp = backend == "warp"
+    return (_option_problems(mj_model, mjx, warp) + _element_problems(mj_model, mjx)
+            + _contact_sensor_problems(mj_model) + _collision_problems(mj_model, warp))
+
+
+def refusal(mj_model: mujoco.MjModel, where: str, problems: list[str], backend: str = "jax") -> TaskError:
+    """The one-line ``TaskError`` for ``problems`` (``mjx_problems`` with ``backend``); for the
+    JAX backend it points at the Warp backend where that simulates the model (only features of
+    ``WARP_SIMULATES``, and MuJoCo Warp takes it: ``backend.warp_accepts``)."""
+    warp_takes = backend == "jax" and not mjx_problems(mj_model, "warp") and backends.warp_accepts(mj_model)
+    hint = ('; or plan with MJX\'s Warp backend, which simulates this as C MuJoCo does (backend = "warp" in the '
+            'task file\'s [planner], --backend warp, load_task(..., backend="warp"))') if warp_takes else ""
+    return TaskError(f"{where}: MJX cannot simulate this model: {'; '.join(problems)}{hint}")
+
+
+def model_backend(backend: str | None, planner_defaults: dict | None, where: str) -> str:
+    """The MJX backend a task's model is checked for: ``backend``, else the planner defaults'
+    (a task file's ``[planner] backend``), else ``"jax"``."""
+    chosen = backend if backend is not None else (planner_defaults or {}).get("backend", "jax")
+    if chosen not in BACKENDS:
+        raise TaskError(f"{where}: backend must be one of {list(BACKENDS)}, got {chosen!r}")
+    return chosen
+
+
+def check_mjx_support(mj_model: mujoco.MjModel, where: str, backend: str = "jax") -> mujoco.MjModel:
+    """The model the task uses, checked for the MJX ``backend`` it will be stepped with: one
+    ``TaskError`` line naming every feature MJX cannot simulate with it, where it is and its fix
+    (``mjx_problems``, ``refusal``). JAX: ``mj_model`` itself, or a copy with ``DIAGNOSTIC_FLAGS``
+    cleared (one ``MjxFlagWarning``). Warp: ``mj_model`` unchanged, once MuJoCo Warp's own
+    ``put_model`` takes it too (``backend.put_warp_model``: one line naming what Warp lacks, or a
+    missing warp-lang)."""
+    problems = mjx_problems(mj_model, backend)
     if problems:
-        raise TaskError(f"{where}: MJX cannot simulate this model: {'; '.join(problems)}")
+        raise refusal(mj_model, where, problems, backend)
+    if backend == "warp":
+        backends.put_warp_model(mj_model, None, where)
+        return mj_model
     cleared = [bit for bit in _enable_bits(mj_model.opt.enableflags) if bit in DIAGNOSTIC_FLAGS]
     if not cleared:
         return mj_model
@@ -327,10 +376,14 @@ def check_nominal(m: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, ctrl: n
 
 
 def put_model(mj_model: mujoco.MjModel, where: str):
-    """``mjx.put_model(mj_model)``, with any ``NotImplementedError`` the rules above missed
-    turned into a one-line ``TaskError`` naming the model."""
+    """``mjx.put_model(mj_model)`` for the JAX backend: the rules above first (a task loaded
+    for the Warp backend was not checked against them), and any ``NotImplementedError`` they
+    missed turned into a one-line ``TaskError`` naming the model."""
     from mujoco import mjx
 
+    problems = mjx_problems(mj_model)
+    if problems:
+        raise refusal(mj_model, where, problems)
     try:
         return mjx.put_model(mj_model)
     except NotImplementedError as exc:

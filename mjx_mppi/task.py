@@ -288,7 +288,7 @@ def _cost_terms(mj_model, costs, sites, bodies, joints, params, where: str):
 
 def make_task(
     model: str | Path | mujoco.MjModel, *, horizon: int | None = None, horizon_seconds: float | None = None,
-    control_period: int = 1, body: str | None = None,
+    control_period: int = 1, body: str | None = None, backend: str | None = None,
     fixed_controls: Mapping[str, float] | None = None, qpos0: Sequence[float] | None = None,
     qvel0: Sequence[float] | None = None, ctrl0: Sequence[float] | None = None, control_bounds: str = "reject",
     obstacle_geoms: Sequence[str] | None = None, obstacle_prefixes: Sequence[str] | None = None,
@@ -307,17 +307,18 @@ def make_task(
     (e.g. a constant forward speed); the other actuators are the decision variables. (MuJoCo
     rejects a zero-width ctrlrange, so a fixed actuator is declared here, not in the MJCF.)
     ``ctrl0`` is the nominal control sequence ((nu,) held over the horizon, or (T, nu); inside
-    the ctrlrange under ``"reject"``). Defaults: start at the model's ``qpos0`` at rest, nominal
-    controls zero (moved into the ctrlrange), targets and weights zero, bounds
-    infinite, ``control_bounds="reject"``. ``sites``/``bodies``/``joints`` are named cost terms,
-    lists of dicts as in a task file's ``[[cost.site]]`` (``mjx_mppi.terms``). ``cost`` replaces
-    the whole cost with a JAX function ``cost(traj)`` or ``cost(traj, params)`` of a
-    ``Trajectory`` returning a scalar; ``trace`` (``{"sites": [...], "bodies": [...],
-    "sensors": [...]}``) names what else it reads, ``params`` its own run-time arrays.
-    ``horizon`` is T in control steps, or ``horizon_seconds`` a whole number of control periods;
-    ``control_period`` (>= 1) the simulation steps each control is held for. ``randomize`` is a
-    task file's ``[randomize]`` section as a dict (``mjx_mppi.randomize``): plan over R model
-    variants. Raises ``TaskError`` naming the field (``_checked``: what else is refused).
+    the ctrlrange under ``"reject"``). Defaults: start at the model's ``qpos0`` at rest, nominal controls
+    zero (moved into the ctrlrange), targets and weights zero, bounds infinite, ``control_bounds="reject"``.
+    ``sites``/``bodies``/``joints`` are named cost terms, lists of dicts as in a task file's
+    ``[[cost.site]]`` (``mjx_mppi.terms``). ``cost`` replaces the whole cost with a JAX function
+    ``cost(traj)`` or ``cost(traj, params)`` of a ``Trajectory`` returning a scalar; ``trace``
+    (``{"sites": [...], "bodies": [...], "sensors": [...]}``) names what else it reads, ``params`` its
+    own run-time arrays. ``horizon`` is T in control steps, or ``horizon_seconds`` a whole number of
+    control periods; ``control_period`` (>= 1) the simulation steps each control is held for.
+    ``randomize`` is a task file's ``[randomize]`` section as a dict (``mjx_mppi.randomize``): plan
+    over R model variants. ``backend`` (default the ``planner_defaults``' backend, else ``"jax"``) is
+    the MJX backend the model is checked for (``model_check.check_mjx_support``; MuJoCo Warp steps
+    models MJX's JAX step cannot). Raises ``TaskError`` naming the field (``_checked``: what else is refused).
     """
     mj_model, where_model = model_check.load_model(model, source)
     where = source
@@ -333,7 +334,7 @@ def make_task(
     body_id = checks.body_id(mj_model, body, where)
     terms, task_params = _cost_terms(mj_model, costs, sites, bodies, joints, params, where)
     mj_model, obstacles = _obstacles(mj_model, body, obstacle_geoms, obstacle_prefixes, obstacle_margin, start_qpos, where)
-    mj_model = model_check.check_mjx_support(mj_model, where_model)
+    mj_model = model_check.check_mjx_support(mj_model, where_model, model_check.model_backend(backend, planner_defaults, where))
     return _checked(Task(
         name=name or (Path(where_model).stem if isinstance(model, (str, Path)) else "task"), mj_model=mj_model,
         horizon=horizon, control_period=int(control_period), qpos0=start_qpos, qvel0=start_qvel, control_bounds=control_bounds,
@@ -347,9 +348,7 @@ def make_task(
     ))
 
 
-# The nominal rollout that make_task steps in C MuJoCo is at most this many simulation steps (a
-# divergence shows early).
-NOMINAL_CHECK_STEPS = 1000
+NOMINAL_CHECK_STEPS = 1000  # at most this many simulation steps of the nominal rollout (a divergence shows early)
 
 
 def _checked(task: Task) -> Task:

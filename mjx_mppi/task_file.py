@@ -72,7 +72,7 @@ _ARGUMENT = {
 
 
 # make_task arguments that load_task's callers may set instead of the file.
-_OVERRIDABLE = ("horizon", "control_bounds", "control_period")
+_OVERRIDABLE = ("horizon", "control_bounds", "control_period", "backend")
 
 
 def models_dir() -> Path:
@@ -122,9 +122,11 @@ def load_task(name_or_path: str | Path, *, cost: CostFn | None = None, **overrid
 
     ``cost`` optionally replaces the file's whole cost with a JAX function ``cost(traj)`` or
     ``cost(traj, params)`` of a ``Trajectory`` returning a scalar. ``overrides`` replace the
-    file's values of these ``make_task`` arguments: ``horizon``, ``control_bounds`` and
-    ``control_period`` (the CLI's ``--horizon``, ``--controls`` and ``--control-period``; a
-    horizon in steps replaces the file's ``horizon_seconds``); None keeps the file's.
+    file's values of these ``make_task`` arguments: ``horizon``, ``control_bounds``,
+    ``control_period`` and ``backend`` (the CLI's ``--horizon``, ``--controls``,
+    ``--control-period`` and ``--backend``; a horizon in steps replaces the file's
+    ``horizon_seconds``; ``backend``, the MJX backend the model is checked for, defaults to the
+    file's ``[planner] backend``); None keeps the file's.
     """
     unknown = sorted(set(overrides) - set(_OVERRIDABLE))
     if unknown:

@@ -16,10 +16,10 @@ PACKAGE = Path(__file__).resolve().parent.parent / "mjx_mppi"
 LAYERS = {
     "errors": 0,
     "validate": 1, "datatypes": 1, "free_energy": 1, "devices": 1, "memory": 1, "outputs": 1, "interrupts": 1,
-    "config": 2, "families": 2,
+    "config": 2, "families": 2, "backend": 2,
     "distance_box": 2,
     "distance": 3, "terms": 3, "task_checks": 3, "model_check": 3, "adaptive": 3, "controls": 3,
-    "collision": 4, "backend": 4, "update_rules": 4, "randomize": 4,
+    "collision": 4, "update_rules": 4, "randomize": 4,
     "task": 5,
     "task_file": 6, "rollout": 6,
     "step_size": 7, "sizes": 7,

@@ -176,9 +176,13 @@ def test_a_model_with_contacts_mjx_supports_passes():
     assert model_check.check_mjx_support(model, "scene.xml") is model
 
 
-def test_put_model_turns_what_the_rules_miss_into_one_task_error_line():
-    """The backstop behind ``Task.mjx_model``: a model the rules were not run on."""
+def test_put_model_applies_the_rules_and_turns_what_they_miss_into_one_task_error_line(monkeypatch):
+    """``Task.mjx_model_for("jax")``: the rules (a task loaded for the Warp backend was not
+    checked against them), and behind them MJX's own refusal as the backstop."""
     model = mujoco.MjModel.from_xml_string(scene(option='<option solver="PGS"/>'))
+    with pytest.raises(TaskError, match=r'^scene.xml: MJX cannot simulate this model: <option solver="PGS">: use solver="Newton"'):
+        model_check.put_model(model, "scene.xml")
+    monkeypatch.setattr(model_check, "mjx_problems", lambda m, backend="jax": [])  # a feature the rules miss
     with pytest.raises(TaskError, match=r"^scene.xml: MJX cannot simulate this model: mjtSolver.mjSOL_PGS$"):
         model_check.put_model(model, "scene.xml")
 

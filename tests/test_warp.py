@@ -149,10 +149,12 @@ def test_a_model_feature_warp_lacks_is_one_line_naming_the_jax_backend(monkeypat
 
     monkeypatch.setattr(mjx, "put_model", refuse_warp)
     task = make_task(mujoco.MjModel.from_xml_string(PUSH_SCENE), horizon=2, name="scene")
-    with pytest.raises(TaskError, match=r"^make_task: MJX backend 'warp' cannot step this model "
-                                        r"\(\['SOME_FEATURE'\] not supported\.\); try backend='jax'$"):
+    refused = r"MJX backend 'warp' cannot step this model \(\['SOME_FEATURE'\] not supported\.\); try backend='jax'$"
+    with pytest.raises(TaskError, match=r"^make_task: " + refused):
         make_rollout(task, "warp")
     make_rollout(task, "jax")  # the JAX backend still takes it
+    with pytest.raises(TaskError, match=r"^make_task: " + refused):  # and a task loaded for Warp is refused at load
+        make_task(mujoco.MjModel.from_xml_string(PUSH_SCENE), horizon=2, backend="warp")
 
 
 def test_bad_backend_options_fail_before_anything_compiles():
@@ -165,3 +167,124 @@ def test_bad_backend_options_fail_before_anything_compiles():
     task = make_task(mujoco.MjModel.from_xml_string(PUSH_SCENE), horizon=2)
     with jax.enable_x64(True), pytest.raises(HyperparameterError, match="float32 and jax_enable_x64 is on"):
         make_rollout(task, "warp")
+
+
+# ---- models only the Warp backend simulates (model_check.WARP_SIMULATES) ----------------------------------------------
+
+FLOOR_BOX = """<mujoco><option timestep="0.01" {option}/><worldbody><geom name="floor" type="plane" size="5 5 .1" {floor}/>
+  <body name="box" pos="0 0 {z}"><freejoint/><geom type="{shape}" size="{size}" mass="{mass}" {geom}/><site name="s"/></body>
+  </worldbody><actuator><motor name="push" site="s" gear="1 0 0 0 0 0" ctrlrange="-5 5"/>{actuator}</actuator></mujoco>"""
+
+
+def _floor_box(option="", floor='friction="1"', z="0.1", shape="box", size=".1 .1 .1", mass="1", geom='friction="1"', actuator=""):
+    return FLOOR_BOX.format(option=option, floor=floor, z=z, shape=shape, size=size, mass=mass, geom=geom, actuator=actuator)
+
+
+# feature -> (MJCF with it, make_task arguments, MJCF without it, arguments without it, push controls):
+# each a scene where the feature moves C MuJoCo's state by 1e-3 or more over the horizon.
+WARP_FEATURES = {
+    "noslip": (_floor_box(option='noslip_iterations="10"'), {}, _floor_box(), {}, (4.0, 2.0)),  # stops the creep under a push
+    "fluid drag under implicitfast": (  # a light plate in wind
+        _floor_box(option='integrator="implicitfast" density="1.2" viscosity="0.1" wind="3 0 0"', z="1", size=".1 .05 .02",
+                   mass="0.1", geom='fluidshape="ellipsoid" contype="0" conaffinity="0"'), {},
+        _floor_box(option='integrator="implicitfast"', z="1", size=".1 .05 .02", mass="0.1", geom='contype="0" conaffinity="0"'),
+        {}, (0.5, -0.5)),
+    "condim 1 under the elliptic cone": (  # a frictionless ball keeps sliding
+        _floor_box(option='cone="elliptic"', floor='condim="1"', shape="sphere", size=".1", geom='condim="1"'),
+        {"qvel0": [2, 0, 0, 0, 0, 0]},
+        _floor_box(option='cone="elliptic"', shape="sphere", size=".1"), {"qvel0": [2, 0, 0, 0, 0, 0]}, (0.0, 1.0)),
+}
+WARP_HINT = "or plan with MJX's Warp backend"
+
+
+@pytest.mark.parametrize("feature", sorted(WARP_FEATURES))
+def test_a_feature_only_warp_simulates_plans_on_warp_as_c_mujoco_steps_it(feature, tmp_path):
+    """The Warp backend's rollout of a task loaded for it equals C MuJoCo's (float64,
+    ``baselines.state_responses``) to 1e-4 while the feature moves C MuJoCo's state by more than
+    1e-3; the JAX backend refuses the model in one line that points at Warp, at load and when a
+    task loaded for Warp is rolled out with it."""
+    from mjx_mppi import model_check
+    from mjx_mppi.baselines import state_responses
+
+    assert feature in model_check.WARP_SIMULATES
+    with_it, arguments, without_it, arguments_without, pushes = WARP_FEATURES[feature]
+    (tmp_path / "on.xml").write_text(with_it)
+    (tmp_path / "off.xml").write_text(without_it)
+    task = make_task(tmp_path / "on.xml", horizon=50, backend="warp", **arguments)
+    controls = np.array(pushes, np.float64)[:, None, None] * np.ones((1, task.horizon, 1))
+    out = make_rollout(task, "warp")(controls)
+    warp_states = np.concatenate([np.asarray(out.qpos)[:, 1:], np.asarray(out.qvel)[:, 1:]], axis=2)
+    c_states = state_responses(task, controls)
+    effect = np.abs(c_states - state_responses(make_task(tmp_path / "off.xml", horizon=50, backend="warp", **arguments_without),
+                                               controls)).max()
+    assert np.abs(warp_states - c_states).max() < 1e-4 < 1e-3 < effect, (np.abs(warp_states - c_states).max(), effect)
+    with pytest.raises(TaskError) as refused:
+        make_task(tmp_path / "on.xml", horizon=50, **arguments)
+    assert "\n" not in str(refused.value) and "MJX cannot simulate this model" in str(refused.value)
+    assert WARP_HINT in str(refused.value) and 'backend="warp"' in str(refused.value)
+    with pytest.raises(TaskError, match=WARP_HINT):
+        make_rollout(task, "jax")
+
+
+def test_the_warp_backend_loads_exactly_the_refused_features_it_simulates(tmp_path):
+    """Every model of the JAX step's refusal corpus (tests/test_model_check.py): loaded for the
+    Warp backend where its feature is one of WARP_SIMULATES, else refused there too in one line;
+    the JAX refusal points at Warp exactly then."""
+    from test_model_check import DEGENERATE_CASES, MJX_CASES, _task_file
+
+    simulated = {"fluid drag with implicitfast", "condim 1 under the elliptic cone", "noslip"}
+    cases = MJX_CASES + [case for case in DEGENERATE_CASES if case[0] == "noslip"]
+    assert simulated <= {name for name, _, _ in cases}
+    for name, xml, _ in cases:
+        path = _task_file(tmp_path / name.replace(" ", "_"), xml) if (tmp_path / name.replace(" ", "_")).mkdir() is None else None
+        with pytest.raises(TaskError) as refused:
+            load_task(path)
+        assert (WARP_HINT in str(refused.value)) == (name in simulated), (name, str(refused.value))
+        if name in simulated:
+            assert load_task(path, backend="warp").mj_model.nu == 1, name
+        else:
+            with pytest.raises(TaskError) as refused_too:
+                load_task(path, backend="warp")
+            assert "\n" not in str(refused_too.value) and "cannot" in str(refused_too.value), name
+
+
+def test_warps_adhesion_actuator_differs_from_c_mujoco_so_it_stays_refused():
+    """An adhesion actuator holding a box on the floor: C MuJoCo's box sinks 0.004 into the
+    floor in the first step, Warp's 0.001, as if the adhesion were absent (the reason it is not
+    in WARP_SIMULATES)."""
+    from mujoco import mjx
+
+    model = mujoco.MjModel.from_xml_string(_floor_box(actuator='<adhesion name="grip" body="box" ctrlrange="0 1" gain="30"/>'))
+    data = mujoco.MjData(model)
+    data.ctrl[:] = (0.0, 1.0)
+    mujoco.mj_step(model, data)
+    warp_data = mjx.make_data(model, impl="warp", naconmax=16, njmax=64).replace(ctrl=np.array((0.0, 1.0), np.float32))
+    warp_data = jax.jit(mjx.step)(mjx.put_model(model, impl="warp"), warp_data)
+    sink_c, sink_warp = 0.1 - data.qpos[2], 0.1 - float(warp_data.qpos[2])
+    assert sink_c > 3e-3 and sink_warp < 1.5e-3, (sink_c, sink_warp)
+    with pytest.raises(TaskError, match="transmission body"):
+        make_task(model, horizon=2, backend="warp", fixed_controls={"grip": 1.0})
+
+
+def test_the_command_line_plans_a_noslip_scene_with_warp_and_refuses_it_in_one_line_without(tmp_path):
+    """In a real process (Warp's native start-up notice goes to file descriptor 2): without
+    --backend warp, exit 2 and one stderr line pointing at it; with it, the plan."""
+    import json
+    import subprocess
+
+    xml, _, _, _, _ = WARP_FEATURES["noslip"]
+    (tmp_path / "box.xml").write_text(xml)
+    (tmp_path / "task.toml").write_text('model = "box.xml"\nhorizon = 8\nbody = "box"\n[cost]\n'
+                                        "qpos_target = [0.01, 0, 0.1, 1, 0, 0, 0]\nqpos_weight = [100, 0, 0, 0, 0, 0, 0]\n")
+    command = [sys.executable, "-m", "mjx_mppi.cli", "plan", str(tmp_path / "task.toml"), "--samples", "8", "--iterations", "2",
+               "--sigma", "1", "--quiet", "--json", str(tmp_path / "out.json")]
+    refused = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    lines = [line for line in refused.stderr.splitlines() if "Failed to import warp" not in line]
+    assert refused.returncode == 2 and len(lines) == 1, refused.stderr
+    assert lines[0].startswith("mjx-mppi: error: ") and 'noslip_iterations="10"' in lines[0] and "--backend warp" in lines[0]
+    assert not (tmp_path / "out.json").exists()
+    planned = subprocess.run(command + ["--backend", "warp"], capture_output=True, text=True, timeout=300)
+    assert planned.returncode == 0, planned.stderr[-2000:]
+    assert "Warp" not in planned.stdout  # no banner where the command's output goes
+    summary = json.loads((tmp_path / "out.json").read_text())
+    assert summary["mjx_backend"] == "warp" and summary["iterations"] == 2 and np.isfinite(summary["controls"]).all()
