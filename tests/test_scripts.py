@@ -87,3 +87,30 @@ def test_every_command_line_script_prints_its_usage():
     result = subprocess.run([sys.executable, "-c", HELP_ALL, *map(str, COMMANDS)], capture_output=True, text=True,
                             cwd=ROOT, timeout=300)
     assert result.returncode == 0 and result.stdout.strip() == "", result.stdout + result.stderr[-2000:]
+
+
+def _algorithm_comparison(out, run):
+    return run([sys.executable, str(SCRIPTS / "compare_algorithms.py"), "--part", "lqr", "--seeds", "2", "--lqr-steps", "2",
+                "--out", str(out)], text=True, timeout=600)
+
+
+@pytest.mark.slow
+@pytest.mark.background.with_args(_algorithm_comparison)
+def test_the_algorithm_comparison_runs_its_lqr_part_end_to_end(background):
+    """scripts/compare_algorithms.py (issue 16's published comparison), its LQR part at 2 seeds
+    and 2 control steps (about 20 s): the record holds every method at the budget's split, each
+    a finite gap above zero against the CVXPY optimum f* = 8.58375, and the markdown its table."""
+    import json
+    import math
+
+    done, out = background
+    assert done.returncode == 0, done.stderr[-3000:]
+    lqr = json.loads((out / "algorithms_lqr.json").read_text())["lqr"]
+    assert lqr["f_star"] == pytest.approx(8.58375, abs=1e-5) and lqr["control_steps"] == 2 and lqr["seeds"] == 2
+    methods = lqr["methods"]
+    assert list(methods) == ["mppi_k1", "mppi_k10", "log_mppi", "cov_adapt", "cem", "predictive"]
+    for key, method in methods.items():
+        assert method["num_samples"] * method["iterations"] == lqr["budget"], key
+        assert len(method["per_seed_final_gap"]) == 2 and all(0 < g < math.inf for g in method["per_seed_final_gap"]), key
+    table = (out / "algorithms_results.md").read_text()
+    assert all(f"| {method['label']} |" in table for method in methods.values())
