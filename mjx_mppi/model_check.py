@@ -182,18 +182,22 @@ _ENUM_RULES = (
 
 
 # What MJX's JAX step refuses that MuJoCo Warp simulates as C MuJoCo does, each measured in
-# tests/test_warp.py at every step of a scene where the feature moves C MuJoCo's state by more
-# than 1e-3 (with it against without) and Warp stays within 1e-4 of C MuJoCo. The rest of the JAX
-# step's list stands for Warp too: not measured, refused by Warp's put_model, or measured wrong
-# (an adhesion actuator: Warp's box sinks 0.001 in its first step, C MuJoCo's 0.004).
-WARP_SIMULATES = ("noslip", "fluid drag under implicitfast", "condim 1 under the elliptic cone")
+# tests/test_warp.py: at every step of a scene where the feature moves C MuJoCo's state by more
+# than 1e-3 (with it against without) Warp stays within 1e-4 of C MuJoCo, and a distance sensor
+# read by a cost gives C MuJoCo's cost within 1e-5. The rest of the JAX step's list stands for
+# Warp too: not measured, refused by Warp's put_model, or measured wrong (an adhesion actuator:
+# Warp's box sinks 0.001 in its first step, C MuJoCo's 0.004).
+WARP_SIMULATES = ("noslip", "fluid drag under implicitfast", "condim 1 under the elliptic cone",
+                  "distance sensors (geomdist)")
+_WARP_ENUM_VALUES = {"sensor_type": {int(mujoco.mjtSensor.mjSENS_GEOMDIST)}}
 
 
-def _element_problems(m: mujoco.MjModel, mjx) -> list[str]:
-    """Actuators, equalities, sensors and tendon wraps of a type MJX lacks; flex; plugins."""
+def _element_problems(m: mujoco.MjModel, mjx, warp: bool) -> list[str]:
+    """Actuators, equalities, sensors and tendon wraps of a type MJX lacks; flex; plugins
+    (``warp``: less what ``WARP_SIMULATES``)."""
     problems = []
     for field, mjx_enum, mj_enum, kind, obj, attribute, fix in _ENUM_RULES:
-        supported = set(getattr(mjx, mjx_enum))
+        supported = set(getattr(mjx, mjx_enum)) | (_WARP_ENUM_VALUES.get(field, set()) if warp else set())
         for i, value in enumerate(getattr(m, field)):
             if int(value) not in supported:
                 where = f"{kind} {_name(m, obj, i)}" if obj is not None else f"{kind} #{i}"
@@ -271,7 +275,7 @@ def mjx_problems(mj_model: mujoco.MjModel, backend: str = "jax") -> list[str]:
     from mujoco import mjx
 
     warp = backend == "warp"
-    return (_option_problems(mj_model, mjx, warp) + _element_problems(mj_model, mjx)
+    return (_option_problems(mj_model, mjx, warp) + _element_problems(mj_model, mjx, warp)
             + _contact_sensor_problems(mj_model) + _collision_problems(mj_model, warp))
 
 

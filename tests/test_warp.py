@@ -207,6 +207,7 @@ def test_a_feature_only_warp_simulates_plans_on_warp_as_c_mujoco_steps_it(featur
     from mjx_mppi.baselines import state_responses
 
     assert feature in model_check.WARP_SIMULATES
+    assert set(model_check.WARP_SIMULATES) == {*WARP_FEATURES, "distance sensors (geomdist)"}  # each measured here
     with_it, arguments, without_it, arguments_without, pushes = WARP_FEATURES[feature]
     (tmp_path / "on.xml").write_text(with_it)
     (tmp_path / "off.xml").write_text(without_it)
@@ -226,13 +227,46 @@ def test_a_feature_only_warp_simulates_plans_on_warp_as_c_mujoco_steps_it(featur
         make_rollout(task, "jax")
 
 
+def test_a_cost_reading_a_distance_sensor_gets_c_mujocos_distances_on_warp(tmp_path):
+    """A ball on a slide toward the floor, the cost the sum of its ``<distance>`` sensor to the
+    floor over the states 0..T: the Warp rollout's cost equals C MuJoCo's (the sensor read after
+    mj_forward of each C state) within 1e-5 relative, over distances that vary by more than 0.05;
+    MJX's JAX step has no such sensor, and its refusal points at Warp."""
+    import jax.numpy as jnp
+
+    from mjx_mppi.baselines import state_responses
+
+    xml = """<mujoco><option timestep="0.01"/><worldbody><geom name="floor" type="plane" size="5 5 .1"/>
+      <body name="ball" pos="0 0 0.5"><joint type="slide" axis="1 0 1" damping="1"/><geom name="bead" type="sphere" size=".1" mass="1"/>
+      </body></worldbody><actuator><motor name="push" joint="slide" ctrlrange="-20 20"/></actuator>
+      <sensor><distance name="gap" geom1="bead" geom2="floor" cutoff="2"/></sensor></mujoco>""".replace('joint type="slide"', 'joint name="slide" type="slide"')
+    (tmp_path / "ball.xml").write_text(xml)
+    arguments = dict(horizon=30, cost=lambda traj: jnp.sum(traj.sensordata["gap"]), trace={"sensors": ["gap"]})
+    task = make_task(tmp_path / "ball.xml", backend="warp", **arguments)
+    controls = np.stack([np.full((30, 1), -15.0), np.full((30, 1), 10.0)])
+    costs = np.asarray(make_rollout(task, "warp")(controls).cost)
+    m, data = task.mj_model, mujoco.MjData(task.mj_model)
+    expected = []
+    for states in state_responses(task, controls):
+        gaps = []
+        for qpos, qvel in [(task.qpos0, task.qvel0)] + [(row[: m.nq], row[m.nq :]) for row in states]:
+            data.qpos[:], data.qvel[:] = qpos, qvel
+            mujoco.mj_forward(m, data)
+            gaps.append(data.sensor("gap").data[0])
+        assert np.ptp(gaps) > 0.05
+        expected.append(sum(gaps))
+    np.testing.assert_allclose(costs, expected, rtol=1e-5)
+    with pytest.raises(TaskError, match="sensor 'gap' has type geomdist.*" + WARP_HINT):
+        make_task(tmp_path / "ball.xml", **arguments)
+
+
 def test_the_warp_backend_loads_exactly_the_refused_features_it_simulates(tmp_path):
     """Every model of the JAX step's refusal corpus (tests/test_model_check.py): loaded for the
     Warp backend where its feature is one of WARP_SIMULATES, else refused there too in one line;
     the JAX refusal points at Warp exactly then."""
     from test_model_check import DEGENERATE_CASES, MJX_CASES, _task_file
 
-    simulated = {"fluid drag with implicitfast", "condim 1 under the elliptic cone", "noslip"}
+    simulated = {"fluid drag with implicitfast", "condim 1 under the elliptic cone", "noslip", "distance sensor"}
     cases = MJX_CASES + [case for case in DEGENERATE_CASES if case[0] == "noslip"]
     assert simulated <= {name for name, _, _ in cases}
     for name, xml, _ in cases:
