@@ -52,13 +52,15 @@ def quiet_warp() -> None:
 
 
 def warp_accepts(mj_model: mujoco.MjModel) -> bool:
-    """Whether MuJoCo Warp can step ``mj_model`` (its ``put_model`` raises no
-    ``NotImplementedError``); False without warp-lang. Warp's banner and native notices stay off
-    meanwhile. For the JAX backend's refusal to point at the backend that would take the model."""
+    """Whether MuJoCo Warp can step ``mj_model`` (its ``put_model`` raises nothing); False
+    without warp-lang or with ``jax_enable_x64`` on (Warp steps in float32 only). Warp's banner
+    and native notices stay off meanwhile. For the JAX backend's refusal to point at the
+    backend that would take the model: a probe, so any error of Warp's only means no."""
+    import jax
     from mujoco import mjx
     from mujoco.mjx import warp as mjx_warp
 
-    if not mjx_warp.WARP_INSTALLED:
+    if not mjx_warp.WARP_INSTALLED or jax.config.jax_enable_x64:
         return False
     config = mjx_warp.warp.config
     level = config.log_level
@@ -66,7 +68,7 @@ def warp_accepts(mj_model: mujoco.MjModel) -> bool:
     try:
         with _native_stderr_silenced():
             mjx.put_model(mj_model, impl="warp")
-    except NotImplementedError:
+    except Exception:  # noqa: BLE001 - NotImplementedError for a feature, anything else Warp raises: no
         return False
     finally:
         config.log_level = level

@@ -20,8 +20,8 @@ refusal of a model the Warp backend takes says so.
 
 Models MuJoCo compiles but no planner can use are refused too: ``check_numbers`` (a timestep
 that is not positive, a NaN anywhere; a NaN the compiler dropped is caught in ``load_model``),
-``noslip_iterations`` (MJX ignores it), and ``check_nominal``: the nominal controls diverge
-in C MuJoCo from the start. C MuJoCo gives up on a diverged state by resetting it (or zeroing
+``noslip_iterations`` (MJX's JAX step ignores it; Warp's backend does not), and
+``check_nominal``: the nominal controls diverge in C MuJoCo from the start. C MuJoCo gives up on a diverged state by resetting it (or zeroing
 a huge control) with a warning; ``step_or_divergence`` reads that from the data's warning
 counters, inside ``quiet_mujoco_warnings`` (no stderr, no MUJOCO_LOG.TXT), for this check and
 for the C plant of an MPC episode.

@@ -322,3 +322,14 @@ def test_the_command_line_plans_a_noslip_scene_with_warp_and_refuses_it_in_one_l
     assert "Warp" not in planned.stdout  # no banner where the command's output goes
     summary = json.loads((tmp_path / "out.json").read_text())
     assert summary["mjx_backend"] == "warp" and summary["iterations"] == 2 and np.isfinite(summary["controls"]).all()
+
+
+def test_the_jax_refusal_names_no_warp_backend_where_float64_rules_warp_out(tmp_path):
+    """With jax_enable_x64 on Warp cannot step at all (float32 only), so the refusal of a noslip
+    model stays without the pointer; float32 again, it has it."""
+    (tmp_path / "box.xml").write_text(WARP_FEATURES["noslip"][0])
+    with jax.enable_x64(True), pytest.raises(TaskError) as refused:
+        make_task(tmp_path / "box.xml", horizon=2)
+    assert 'noslip_iterations="10"' in str(refused.value) and WARP_HINT not in str(refused.value)
+    with pytest.raises(TaskError, match=WARP_HINT):
+        make_task(tmp_path / "box.xml", horizon=2)
