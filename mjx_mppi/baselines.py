@@ -64,20 +64,16 @@ class LqrQp:
 def state_responses(task: Task, controls: np.ndarray) -> np.ndarray:
     """The states (qpos_t, qvel_t), t = 1..T, of C MuJoCo rollouts of the task's model from its
     start under decision controls (B, T, nu), in float64: (B, T, nq + nv). Each control is
-    applied as the planner's rollout applies it (clipped under ``control_bounds = "clip"``, the
-    fixed actuators at ``ctrl_fixed``) and held for ``control_period`` simulation steps."""
+    applied as the planner's rollout applies it (``Task.plant_controls``: clipped under
+    ``control_bounds = "clip"``, the fixed actuators at ``ctrl_fixed``, held for
+    ``control_period`` simulation steps)."""
     m, period = task.mj_model, task.control_period
     data = mujoco.MjData(m)
     data.qpos[:], data.qvel[:] = task.qpos0, task.qvel0
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     start = np.empty(mujoco.mj_stateSize(m, spec))
     mujoco.mj_getState(m, data, start, spec)
-    decision = np.asarray(controls, np.float64)
-    if task.control_bounds == "clip":
-        decision = np.clip(decision, task.ctrl_lower, task.ctrl_upper)
-    full = np.broadcast_to(np.asarray(task.ctrl_fixed, np.float64), (*decision.shape[:2], m.nu)).copy()
-    full[..., np.asarray(task.decision_actuators)] = decision
-    states, _ = mj_rollout.rollout(m, data, start[None], np.repeat(full, period, axis=1))
+    states, _ = mj_rollout.rollout(m, data, start[None], task.plant_controls(controls))
     states = states[:, period - 1 :: period]  # the state after each control step's last simulation step
     # A full-physics state is ordered by mjtState bit: time, qpos, qvel, ...
     qpos_at = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_TIME)

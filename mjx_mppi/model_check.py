@@ -363,15 +363,18 @@ def step_or_divergence(m: mujoco.MjModel, data: mujoco.MjData, nstep: int = 1) -
     return None
 
 
+NOMINAL_CHECK_STEPS = 1000  # the simulation steps check_nominal takes at most (a divergence shows early)
+
+
 def check_nominal(m: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray, where: str, fix: str) -> None:
     """Step C MuJoCo from (qpos (nq,), qvel (nv,)) under the full controls ``ctrl`` (S, nu), one
-    row a step, and refuse (``TaskError`` ending in ``fix``) a model that diverges there: a
-    model no rollout around the nominal can simulate (a fixed control too large, a timestep
-    too long for its gains)."""
+    row a step (the first ``NOMINAL_CHECK_STEPS``), and refuse (``TaskError`` ending in ``fix``)
+    a model that diverges there: a model no rollout around the nominal can simulate (a fixed
+    control too large, a timestep too long for its gains)."""
     data = mujoco.MjData(m)
     data.qpos[:], data.qvel[:] = qpos, qvel
     with quiet_mujoco_warnings():
-        for step, row in enumerate(ctrl):
+        for step, row in enumerate(ctrl[:NOMINAL_CHECK_STEPS]):
             data.ctrl[:] = row
             problem = step_or_divergence(m, data)
             if problem is not None:

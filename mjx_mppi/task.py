@@ -81,8 +81,8 @@ class Task:
     sequence, the planner's first mean. ``horizon`` counts control steps, each held for
     ``control_period`` MJCF timesteps: the rollouts look ``horizon * control_period`` simulation
     steps ahead, and their states (and so the cost) are those at the control steps.
-    sequence, the planner's first mean. ``randomization`` (a ``randomize.Randomization``, or
-    None) makes the rollout plan over R model variants (``mjx_mppi.randomize``).
+    ``randomization`` (a ``randomize.Randomization``, or None) makes the rollout plan over R
+    model variants (``mjx_mppi.randomize``).
     """
 
     name: str
@@ -208,6 +208,15 @@ class Task:
             return controls
         dtype = jnp.result_type(float)
         return jnp.clip(controls, jnp.asarray(self.ctrl_lower, dtype), jnp.asarray(self.ctrl_upper, dtype))
+
+    def plant_controls(self, controls) -> np.ndarray:
+        """Decision controls ``(..., T, nu)`` -> C MuJoCo's ``ctrl`` rows ``(..., T * control_period, model.nu)``, float64
+        on the host, as the rollout applies them (``applied_controls``, ``full_controls``), each held for a control period."""
+        decision = np.asarray(controls, np.float64)
+        full = np.broadcast_to(np.asarray(self.ctrl_fixed, np.float64), (*decision.shape[:-1], self.mj_model.nu)).copy()
+        full[..., self.decision_actuators] = np.clip(decision, self.ctrl_lower, self.ctrl_upper) \
+            if self.control_bounds == "clip" else decision
+        return np.repeat(full, self.control_period, axis=-2)
 
     def __repr__(self) -> str:
         """A one-line description: name, horizon, nu, control mode, obstacle count."""
@@ -348,25 +357,17 @@ def make_task(
     ))
 
 
-NOMINAL_CHECK_STEPS = 1000  # at most this many simulation steps of the nominal rollout (a divergence shows early)
-
-
 def _checked(task: Task) -> Task:
     """``task`` once the nominal controls simulate (``model_check.check_nominal``) and a custom
     cost returns a real scalar per sample (``check_cost``, traced once). Before it, make_task
     refused a start inside an obstacle (``_obstacles``) and a free or ball joint's start
     quaternion of norm 0 (a non-zero one is scaled to unit length, as MuJoCo does when it
     steps: ``task_checks.start_quaternions``)."""
-    ctrl = np.tile(task.ctrl_fixed, (task.horizon, 1))
-    ctrl[:, task.decision_actuators] = np.clip(task.ctrl0, task.ctrl_lower, task.ctrl_upper) if task.control_bounds == "clip" \
-        else task.ctrl0
-    ctrl = np.repeat(ctrl, task.control_period, axis=0)[:NOMINAL_CHECK_STEPS]  # each held for a control period
-    fixed = [task.mj_model.actuator(int(i)).name for i in np.flatnonzero(~np.isin(np.arange(task.mj_model.nu),
-                                                                                  task.decision_actuators))]
+    fixed = [task.mj_model.actuator(int(i)).name for i in np.setdiff1d(np.arange(task.mj_model.nu), task.decision_actuators)]
     held = ", ".join(f"{n} = {task.ctrl_fixed[task.mj_model.actuator(n).id]:g}" for n in fixed)
     fix = (f"lower fixed_controls ({held}), the timestep or the actuator gains" if fixed
            else "lower the timestep or the actuator gains, or change start.ctrl or the start state")
-    model_check.check_nominal(task.mj_model, task.qpos0, task.qvel0, ctrl, task.source, fix)
+    model_check.check_nominal(task.mj_model, task.qpos0, task.qvel0, task.plant_controls(task.ctrl0), task.source, fix)
     check_cost(task)
     return task
 

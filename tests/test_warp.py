@@ -270,7 +270,9 @@ def test_the_warp_backend_loads_exactly_the_refused_features_it_simulates(tmp_pa
     cases = MJX_CASES + [case for case in DEGENERATE_CASES if case[0] == "noslip"]
     assert simulated <= {name for name, _, _ in cases}
     for name, xml, _ in cases:
-        path = _task_file(tmp_path / name.replace(" ", "_"), xml) if (tmp_path / name.replace(" ", "_")).mkdir() is None else None
+        folder = tmp_path / name.replace(" ", "_")
+        folder.mkdir()
+        path = _task_file(folder, xml)
         with pytest.raises(TaskError) as refused:
             load_task(path)
         assert (WARP_HINT in str(refused.value)) == (name in simulated), (name, str(refused.value))
