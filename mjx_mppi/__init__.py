@@ -1,43 +1,58 @@
 """mjx_mppi: MPPI as preconditioned gradient descent on the free energy, rolled out with MJX.
 
-The public names, each importable from here::
+The names a user needs are importable from here::
 
-    from mjx_mppi import load_task, Planner, PlannerConfig, run_mpc, MpcConfig
+    from mjx_mppi import load_task, load_settings, Planner, MPPI, SamplingConfig, run_mpc, MpcConfig
 
-Layers (each module imports only those above it; tests/test_architecture.py checks it):
-errors -> validate -> config -> task (collision, model_check) -> task_file -> rollout -> families,
-adaptive, update_rules, free_energy, step_size -> planner -> episode -> mjx_plant -> mpc -> record, cli.
-The names are resolved on first use (PEP 562), so ``import mjx_mppi`` imports neither JAX
-nor Rerun: the command line sets XLA's flags before JAX starts.
+and the rest from the subpackages, each a layer of the architecture (lowest first;
+``tests/test_architecture.py`` holds the layering and checks it):
+
+- ``mjx_mppi.tasks``: the problem: MJCF scene, start, cost, constraints (``make_task``,
+  ``load_task``), cost terms, model checks, obstacle geometry, model randomisation;
+- ``mjx_mppi.sim``: batched MJX rollouts of a task (``jit(vmap(scan(mjx.step)))``);
+- ``mjx_mppi.core``: the paper's method: free energy, sampling families, the algorithms, step
+  sizes from L_Sigma, spline knots and the ``Planner``;
+- ``mjx_mppi.mpc``: the closed loop on a C MuJoCo or MJX plant (``run_mpc``);
+- ``mjx_mppi.baselines``: the QP optimum and finite differences the paper compares with;
+- ``mjx_mppi.recording``: Rerun recordings (needs the ``record`` extra);
+- ``mjx_mppi.cli``: the ``mjx-mppi`` command.
+
+Names are resolved on first use (PEP 562): ``import mjx_mppi`` imports neither JAX nor Rerun.
 """
 
 from __future__ import annotations
 
-import importlib
+from pathlib import Path
 
-_PUBLIC = {
-    "ConfigError": "errors", "TaskError": "errors", "HyperparameterError": "errors",
-    "PlannerConfig": "config", "MpcConfig": "config", "STEP_SIZE_POLICIES": "config", "ALGORITHMS": "config",
-    "Task": "task", "Trajectory": "task", "make_task": "task",
-    "load_task": "task_file", "bundled_tasks": "task_file", "models_dir": "task_file",
-    "Rollout": "rollout", "make_rollout": "rollout",
-    "GaussianFamily": "families", "LogNormalMixtureFamily": "families", "AdaptiveGaussianFamily": "adaptive",
-    "Planner": "planner",
-    "PlannerState": "datatypes", "IterationInfo": "datatypes", "PlanChoice": "datatypes", "StepInfo": "datatypes",
-    "PlanResult": "datatypes", "STATUS_NAMES": "datatypes",
-    "MpcResult": "episode", "run_mpc": "mpc", "MjxFlagWarning": "model_check", "ModelWarning": "model_check",
-}
+from mjx_mppi._lazy import lazy_exports
 
-__all__ = sorted(_PUBLIC)
+__version__ = "0.2.0"
+
+# 0.1's flat modules that the README named (mjx_mppi.record, ...): warning aliases for one
+# release, found here (mjx_mppi._compat).
+__path__.append(str(Path(__file__).parent / "_compat"))
+
+_public_getattr, __dir__, __all__ = lazy_exports(__name__, {
+    "ConfigError": "._errors", "TaskError": "._errors", "HyperparameterError": "._errors",
+    "Task": ".tasks._task", "Trajectory": ".tasks._task", "make_task": ".tasks._task",
+    "load_task": ".tasks._file", "bundled_tasks": ".tasks._file",
+    "Planner": ".core._planner",
+    "MPPI": ".core.algorithms._mppi", "CovarianceAdaptation": ".core.algorithms._cov_adapt",
+    "CEM": ".core.algorithms._cem", "PredictiveSampling": ".core.algorithms._predictive",
+    "SamplingConfig": ".core._config", "ExecutionConfig": ".core._config",
+    "PlannerState": ".core._types", "IterationInfo": ".core._types", "PlanChoice": ".core._types",
+    "StepInfo": ".core._types", "PlanResult": ".core._types",
+    "MpcConfig": ".mpc._config", "MpcResult": ".mpc._episode", "run_mpc": ".mpc._loop",
+    "Settings": "._settings", "load_settings": "._settings",
+    "PlannerConfig": "._compat",  # deprecated
+})
 
 
 def __getattr__(name: str):
-    if name not in _PUBLIC:
-        raise AttributeError(f"module 'mjx_mppi' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"mjx_mppi.{_PUBLIC[name]}"), name)
-    globals()[name] = value
-    return value
+    """A public name (``__all__``), or a 0.1 name that moved (a warning says where to)."""
+    import importlib
 
-
-def __dir__() -> list[str]:
-    return __all__
+    _compat = importlib.import_module("mjx_mppi._compat")
+    if name in _compat.MOVED:
+        return _compat.moved(name)
+    return _public_getattr(name)

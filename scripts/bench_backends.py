@@ -27,7 +27,7 @@ measured; a later run into the same DIR adds the other sections):
   N = 1024, K = 1 and 10, its wall time per step after a compiled first episode.
 
 Variants: ``jax`` (MJX's JAX step, the default backend) and ``warp/<mode>`` for each Warp graph
-mode (``mjx_mppi.config.GRAPH_MODES``); a mode that fails is recorded with its error and skipped
+mode (``mjx_mppi.core._config.GRAPH_MODES``); a mode that fails is recorded with its error and skipped
 for that task's larger sizes. The device is ``jax.devices()[0].device_kind``. Warp compiles
 its kernels once per machine (``WARP_CACHE_PATH``, default ~/.cache/warp): keep that cache
 between calls on one machine. Imports neither rerun-sdk nor cvxpy.
@@ -54,9 +54,10 @@ from benchmarks.machine import machine_info  # noqa: E402
 from benchmarks.planning import make_planner, time_plan, time_update  # noqa: E402
 from benchmarks.rollouts import compare, time_jitted  # noqa: E402
 from benchmarks.timing import error_text, failure  # noqa: E402
-from mjx_mppi import MpcConfig, load_task, make_rollout, run_mpc  # noqa: E402
-from mjx_mppi.backend import quiet_warp  # noqa: E402
-from mjx_mppi.config import GRAPH_MODES  # noqa: E402
+from mjx_mppi import MpcConfig, load_settings, load_task, run_mpc  # noqa: E402
+from mjx_mppi.sim import make_rollout
+from mjx_mppi.tasks._backend import quiet_warp  # noqa: E402
+from mjx_mppi.tasks._backend import GRAPH_MODES  # noqa: E402
 
 SECTIONS = ("rollouts", "planner", "mpc")
 # jax first (the reference), then Warp's graph modes, WARP (MJX's GPU default) first and JAX
@@ -177,7 +178,7 @@ def bench_mpc(plan: Plan, variants, log, out: list, save) -> None:
     """The MJX-plant MPC step of the Dubins car (N = ``plan.mpc_samples``) for each variant and
     K, appended to ``out``: a first episode (compiles, seed 0), then a timed one (seed 1)."""
     task = load_task("dubins_car")
-    config = MpcConfig.for_task(task, plant="mjx", max_steps=plan.mpc_max_steps)
+    config = load_settings(task.source, plant="mjx", max_steps=plan.mpc_max_steps).mpc
     measure_variants(
         task, variants, [(plan.mpc_samples, k) for k in plan.mpc_iterations],
         lambda planner: {"first": episode(planner, config, 0), "timed": episode(planner, config, 1)},

@@ -25,8 +25,8 @@ import mujoco
 import numpy as np
 
 from benchmarks.machine import machine_info
-from mjx_mppi import Planner, PlannerConfig
-from mjx_mppi.record import Recorder
+from mjx_mppi import Planner, Settings, load_settings
+from mjx_mppi.recording._recorder import Recorder
 from mjx_mppi import load_task
 
 
@@ -47,7 +47,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--out", default="docs")
     args = parser.parse_args(argv)
     task = load_task("dubins_car")
-    base = PlannerConfig.for_task(task, iterations=10, num_samples=1024)
+    base = load_settings(task.source, iterations=10, num_samples=1024)
     plain = Planner(task, base)
     traced = Planner(task, dataclasses.replace(base, logged_samples=args.max_logged_samples))
     data = mujoco.MjData(task.mj_model)

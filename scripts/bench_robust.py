@@ -29,7 +29,8 @@ import jax
 
 from benchmarks.machine import machine_info
 
-from mjx_mppi import Planner, PlannerConfig, load_task, randomize
+from mjx_mppi import Planner, Settings, load_settings, load_task
+from mjx_mppi.tasks import _randomize as randomize
 
 SCENES = {
     "dubins_car": {"position": [dict(prefix="pillar_", lower=[-0.15, -0.15, 0.0], upper=[0.15, 0.15, 0.0])]},
@@ -41,7 +42,7 @@ SCENES = {
 
 def measure(task, num_samples: int, repeats: int) -> dict:
     """Compile time, memory analysis and median time of one ``Planner.update`` on ``task``."""
-    planner = Planner(task, PlannerConfig.for_task(task, num_samples=num_samples, iterations=1, step_size="mppi"))
+    planner = Planner(task, load_settings(task.source, num_samples=num_samples, iterations=1, step_size="mppi"))
     state = planner.init(seed=0)
     start = time.perf_counter()
     compiled = planner.update.lower(state).compile()

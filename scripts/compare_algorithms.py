@@ -1,6 +1,6 @@
 """Compare the update rules at equal rollout budget per control step (issue 16, item 4).
 
-Methods (``PlannerConfig.algorithm`` / ``family``; mjx_mppi/update_rules.py, docs/algorithms.md),
+Methods (``PlannerConfig.algorithm`` / ``family``; mjx_mppi/core/algorithms/_rules.py, docs/algorithms.md),
 each with K iterations of N = B / K samples per control step (B the budget, N rounded down to
 even for antithetic pairs; every iteration also rolls out the mean, the same for every method):
 
@@ -64,7 +64,7 @@ import numpy as np
 
 from benchmarks.machine import machine_info
 from benchmarks.stats import t_interval, wilson
-from mjx_mppi import MpcConfig, Planner, PlannerConfig, load_task, run_mpc
+from mjx_mppi import MpcConfig, Planner, Settings, load_settings, load_task, run_mpc
 
 REPO = Path(__file__).resolve().parents[1]
 LQR_SIGMA, LQR_TAU, LQR_BUDGET = 0.01, 1.0, 10_000
@@ -82,24 +82,24 @@ class Method:
     key: str
     label: str
     algorithm: str
-    family: str
     iterations: int
+    options: tuple = ()  # the algorithm's own options, (name, value) pairs
 
-    def config(self, task, budget: int, **overrides) -> PlannerConfig:
-        """The method's PlannerConfig on ``task`` at ``budget`` sample rollouts per control step."""
+    def config(self, task, budget: int, **overrides) -> Settings:
+        """The method's settings on ``task`` at ``budget`` sample rollouts per control step."""
         num_samples = 2 * (budget // self.iterations // 2)
-        return PlannerConfig.for_task(task, num_samples=num_samples, iterations=self.iterations, algorithm=self.algorithm,
-                                      family=self.family, step_size="mppi", plan_choice="mean", antithetic=True,
-                                      tolerance=0.0, **overrides)
+        return load_settings(task.source, num_samples=num_samples, iterations=self.iterations, algorithm=self.algorithm,
+                             plan_choice="mean", antithetic=True, tolerance=0.0, **dict(self.options), **overrides)
 
 
+UNIT_STEP = (("step_size", "mppi"),)
 METHODS = (
-    Method("mppi_k1", "MPPI (K = 1)", "mppi", "gaussian", 1),
-    Method("mppi_k10", "MPPI (K = 10)", "mppi", "gaussian", 10),
-    Method("log_mppi", "Log-MPPI (K = 1)", "mppi", "log-mppi", 1),
-    Method("cov_adapt", "cov-adapt (K = 10)", "cov-adapt", "gaussian", 10),
-    Method("cem", "CEM (K = 10)", "cem", "gaussian", 10),
-    Method("predictive", "predictive sampling (K = 10)", "predictive", "gaussian", 10),
+    Method("mppi_k1", "MPPI (K = 1)", "mppi", 1, (("family", "gaussian"), *UNIT_STEP)),
+    Method("mppi_k10", "MPPI (K = 10)", "mppi", 10, (("family", "gaussian"), *UNIT_STEP)),
+    Method("log_mppi", "Log-MPPI (K = 1)", "mppi", 1, (("family", "log-mppi"), *UNIT_STEP)),
+    Method("cov_adapt", "cov-adapt (K = 10)", "cov-adapt", 10, UNIT_STEP),
+    Method("cem", "CEM (K = 10)", "cem", 10),
+    Method("predictive", "predictive sampling (K = 10)", "predictive", 10),
 )
 
 
@@ -129,7 +129,7 @@ def lqr_method(method: Method, task, rollout, qp, f_star: float, seeds: list[int
     gaps = np.stack(gaps, axis=1)  # (S, P)
     target = TARGET_FRACTION * f_star
     reached = [int(np.argmax(g <= target)) + 1 if (g <= target).any() else None for g in gaps]
-    return dict(label=method.label, num_samples=config.num_samples, iterations=method.iterations,
+    return dict(label=method.label, num_samples=config.sampling.num_samples, iterations=method.iterations,
                 seconds=time.perf_counter() - start, gap_curve_mean=np.mean(gaps, axis=0).tolist(),
                 gap_at={str(p): t_interval(gaps[:, p - 1]) for p in sorted({max(1, steps // 10), steps // 2, steps})},
                 per_seed_final_gap=gaps[:, -1].tolist(), steps_to_target=reached,
@@ -143,7 +143,7 @@ def run_lqr(args, record: dict, write) -> None:
     """The LQR part (float64, linear rollout), every method, JSON after each."""
     jax.config.update("jax_enable_x64", True)
     from lqr_linear_rollout import make_linear_rollout
-    from mjx_mppi import baselines
+    from mjx_mppi.baselines import _baselines as baselines
 
     task = load_task("double_integrator")
     qp = baselines.lqr_qp(task)
@@ -188,15 +188,15 @@ def episode(planner: Planner, mpc_config: MpcConfig, seed: int) -> dict:
 
 def closed_loop_method(method: Method, task, seeds: list[int], max_steps: int | None) -> dict:
     """Every seed of one method on one scene (one planner: its compiled step is reused)."""
-    config = method.config(task, task.planner_defaults.get("num_samples", 1024))
-    planner, mpc_config = Planner(task, config), MpcConfig.for_task(task, max_steps=max_steps)
+    config = method.config(task, load_settings(task.source).sampling.num_samples)
+    planner, mpc_config = Planner(task, config), load_settings(task.source, max_steps=max_steps).mpc
     episodes = [episode(planner, mpc_config, seed) for seed in seeds]
     summary = {name: t_interval([e[name] for e in episodes])
                for name in ("executed_cost", "mean_acceptance", "mean_ess", "mean_free_energy", "mean_sigma", "steps",
                             "time_per_step_s")}
     summary["success"] = wilson(sum(e["success"] for e in episodes), len(episodes))
     summary["collision"] = wilson(sum(e["collided"] for e in episodes), len(episodes))
-    return dict(label=method.label, num_samples=config.num_samples, iterations=method.iterations,
+    return dict(label=method.label, num_samples=config.sampling.num_samples, iterations=method.iterations,
                 summary=summary, episodes=episodes, ran=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()))
 
 
@@ -206,8 +206,9 @@ def run_closed_loop(scene: str, args, record: dict, write) -> None:
     part = record.setdefault(scene, {})
     if args.resume and part.get("methods") and part.get("max_steps") != args.mpc_steps:
         raise SystemExit(f"--resume: {scene} ran with max_steps {part.get('max_steps')}, not {args.mpc_steps}")
-    part.update(budget=task.planner_defaults.get("num_samples"), seeds=args.seeds, max_steps=args.mpc_steps,
-                sigma=task.planner_defaults.get("sigma"), temperature=task.planner_defaults.get("temperature"))
+    own = load_settings(task.source)
+    part.update(budget=own.sampling.num_samples, seeds=args.seeds, max_steps=args.mpc_steps,
+                sigma=own.algorithm.sigma, temperature=own.algorithm.temperature)
     methods = part.setdefault("methods", {})
     for method in METHODS:
         if args.resume and method.key in methods:

@@ -43,7 +43,8 @@ import numpy as np
 from benchmarks.machine import machine_info
 from benchmarks.stats import t_interval, wilson
 
-from mjx_mppi import MpcConfig, Planner, PlannerConfig, load_task, randomize, run_mpc
+from mjx_mppi import MpcConfig, Planner, Settings, load_settings, load_task, run_mpc
+from mjx_mppi.tasks import _randomize as randomize
 
 SHIFT = 0.15
 RANDOMIZE = {"variants": 8, "seed": 0, "risk": "mean",
@@ -66,7 +67,7 @@ def arm_task(arm: str, nominal, variants: int):
 def episode(planner: Planner, plant, seed: int) -> dict:
     """One closed-loop episode of ``planner`` on the C MuJoCo ``plant``; its outcome."""
     task = planner.task
-    result = run_mpc(planner, MpcConfig.for_task(task), seed=seed, plant_model=plant)
+    result = run_mpc(planner, load_settings(task.source).mpc, seed=seed, plant_model=plant)
     clearance = np.asarray(result.clearance)  # the plant's own geometry; a margin changes only the planner
     collided = bool(np.any(clearance < 0.0))
     reached = bool(result.success)
@@ -95,7 +96,7 @@ def run(args) -> None:
     out = Path(args.out)
     for arm in args.arms:
         task = arm_task(arm, nominal, args.variants)
-        config = PlannerConfig.for_task(task, **({"num_samples": args.num_samples} if args.num_samples else {}))
+        config = load_settings(task.source, **({"num_samples": args.num_samples} if args.num_samples else {}))
         planner = Planner(task, config)
         episodes = []
         for seed in range(args.seeds):

@@ -24,7 +24,7 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=7)
     args = parser.parse_args()
     # One XLA device per core, as the CLI does (before JAX starts; devices imports no JAX).
-    from mjx_mppi import devices
+    from mjx_mppi.sim import _devices as devices
 
     devices.use_every_cpu_core()
     import jax
@@ -32,11 +32,11 @@ def main() -> None:
 
     from benchmarks.baselines import NativeRollout, sample_controls as _controls
     from benchmarks.machine import machine_info
-    from mjx_mppi import Planner, PlannerConfig
+    from mjx_mppi import Planner, Settings, load_settings
     from mjx_mppi import load_task
 
     task = load_task("dubins_car")
-    config = PlannerConfig.for_task(task, num_samples=1024, iterations=10, tolerance=0.0, step_size="mppi",
+    config = load_settings(task.source, num_samples=1024, iterations=10, tolerance=0.0, step_size="mppi",
                                     shard_samples=jax.device_count() > 1)
     planner = Planner(task, config)
     state, _ = planner.update(planner.init())

@@ -5,7 +5,7 @@ two CPU cores, too slow for the paper's 20,000 iterations on a dozen curves. Thi
 out the same dynamics as one matrix product, ``x = M u + F x_0``, with M taken from
 ``mjx_mppi.baselines.lqr_qp`` (itself measured from C MuJoCo rollouts of the model MJX steps)
 and F the free response identified from M. Cost and feasibility reuse the library's own definitions: the cost is
-``mjx_mppi.task.quadratic_cost`` and the violation bits are those of ``mjx_mppi.rollout``
+``mjx_mppi.tasks._task.quadratic_cost`` and the violation bits are those of ``mjx_mppi.sim._rollout``
 (control bound under ``reject``, state bound at steps 1..T, non-finite state). Only the
 figure script and its test use it; the library's job is MJX.
 """
@@ -16,10 +16,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_mppi.baselines import LqrQp
-from mjx_mppi import Rollout
-from mjx_mppi.rollout import CONTROL_BOUND, NON_FINITE, STATE_BOUND
-from mjx_mppi.task import quadratic_cost
+from mjx_mppi.baselines._baselines import LqrQp
+from mjx_mppi.sim import Rollout
+from mjx_mppi.sim._rollout import CONTROL_BOUND, NON_FINITE, STATE_BOUND
+from mjx_mppi.tasks._task import quadratic_cost
 from mjx_mppi import Task, Trajectory
 
 

@@ -22,7 +22,7 @@ import numpy as np
 
 import mjx_mppi
 from mjx_mppi import MpcConfig, run_mpc
-from mjx_mppi import Planner, PlannerConfig
+from mjx_mppi import Planner, Settings, load_settings
 from mjx_mppi import load_task
 
 
@@ -36,9 +36,9 @@ def main() -> None:
     task = load_task("dubins_car")
     out = {"mjx_mppi": mjx_mppi.__file__}
     for k in (1, 10):
-        planner = Planner(task, PlannerConfig.for_task(task, num_samples=1024, iterations=k))
+        planner = Planner(task, load_settings(task.source, num_samples=1024, iterations=k))
         for plant in args.plants.split(","):
-            episodes = [run_mpc(planner, MpcConfig.for_task(task, plant=plant), seed=s) for s in range(args.seeds)]
+            episodes = [run_mpc(planner, load_settings(task.source, plant=plant).mpc, seed=s) for s in range(args.seeds)]
             out[f"K={k} {plant}"] = row = {
                 "ms_per_step": float(np.median([1e3 * e.wall_time / e.steps for e in episodes])),
                 "compile_s": [round(e.compile_time, 1) for e in episodes],

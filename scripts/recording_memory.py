@@ -38,7 +38,8 @@ def child(args) -> dict:
     """One recorded episode in this process; the samples (step, RSS MB, file MB) and totals."""
     from rerun.chunk import RrdReader
 
-    from mjx_mppi import cli, record
+    from mjx_mppi.cli import _main as cli
+    from mjx_mppi.recording import _recorder as record
 
     rrd = Path(args.workdir) / "episode.rrd"
     samples = []

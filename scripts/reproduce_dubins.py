@@ -49,7 +49,7 @@ always 0 under plan_choice="mean"); route: "A" through the gate ``pillar_spine_0
 ``pillar_front_0``, "B" over the top of the spine, else "other" (docs/dubins_scene.md).
 
 The grid reuses one compiled planner for all its cells: sigma (in the family) and tau (in the
-hyperparameters) are arrays of the planner state (mjx_mppi/planner.py), so ``RetunedPlanner``
+hyperparameters) are arrays of the planner state (mjx_mppi/core/_planner.py), so ``RetunedPlanner``
 sets them per cell in ``init`` without recompiling; likewise the tolerance row reuses the K = 10
 planner. Runs every row on one JAX device (``jax.devices()[0]``: the GPU if there is one).
 
@@ -84,9 +84,9 @@ from tqdm import tqdm
 import draw_dubins_scene as scene
 from benchmarks.machine import machine_info
 from benchmarks.stats import t_interval, wilson
-from mjx_mppi.families import LOG_MPPI_SIGMA_LN, GaussianFamily, LogNormalMixtureFamily
+from mjx_mppi.core._families import LOG_MPPI_SIGMA_LN, GaussianFamily, LogNormalMixtureFamily
 from mjx_mppi import MpcConfig, MpcResult, run_mpc
-from mjx_mppi import Planner, PlannerConfig
+from mjx_mppi import Planner, Settings, load_settings
 from mjx_mppi import load_task
 
 REPO = Path(__file__).resolve().parents[1]
@@ -152,7 +152,7 @@ ROWS = (
 class RetunedPlanner(Planner):
     """A planner whose sigma (Gaussian family), tau and tolerance are set per episode.
 
-    They are arrays of the planner state (mjx_mppi/planner.py), so changing them in ``init``
+    They are arrays of the planner state (mjx_mppi/core/_planner.py), so changing them in ``init``
     reuses the compiled step: one compilation serves every cell of the grid."""
 
     overrides: dict = {}
@@ -172,7 +172,7 @@ class RetunedPlanner(Planner):
 
 
 def make_planner(task, row: Row, sigma: float, tau: float, num_samples: int) -> RetunedPlanner:
-    config = PlannerConfig.for_task(task, iterations=row.iterations, num_samples=num_samples * row.samples_factor,
+    config = load_settings(task.source, iterations=row.iterations, num_samples=num_samples * row.samples_factor,
                                     step_size="mppi", sigma=sigma, temperature=tau, plan_choice=row.plan_choice,
                                     tolerance=0.0)
     family = None
@@ -348,7 +348,7 @@ def run_table(task, mpc_config, num_samples: int, seeds: list[int], sigma: float
             rows[row.key] = dict(
                 name=row.name, iterations=row.iterations, plan_choice=row.plan_choice,
                 family="normal log-normal (Log-MPPI)" if row.log_mppi else "Gaussian",
-                num_samples=planner.config.num_samples,
+                num_samples=planner.sampling.num_samples,
                 tolerance=tolerance if row.stopping_rule else 0.0,
                 episodes=episodes, summary=summarise(episodes),
             )
@@ -636,8 +636,8 @@ def main(argv: list[str] | None = None) -> dict:
         jax.config.update("jax_disable_most_optimizations", True)
 
     task = load_task("dubins_car")
-    mpc_config = MpcConfig.for_task(task, plant="mujoco", max_steps=QUICK["max_steps"] if args.quick else None)
-    num_samples = QUICK["num_samples"] if args.quick else PlannerConfig.for_task(task).num_samples
+    mpc_config = load_settings(task.source, plant="mujoco", max_steps=QUICK["max_steps"] if args.quick else None).mpc
+    num_samples = QUICK["num_samples"] if args.quick else load_settings(task.source).sampling.num_samples
     centres = pillar_centres(task)
     print(f"device: {jax.devices()[0]}")
 
@@ -667,7 +667,7 @@ def main(argv: list[str] | None = None) -> dict:
     plot(args.out / figure_file, [(rows[k]["name"], *figure_results[k]) for k in figure_methods], task.obstacles.margin,
          mpc_config.goal_tolerance)
     machine = machine_info()
-    config = PlannerConfig.for_task(task, num_samples=num_samples)
+    config = load_settings(task.source, num_samples=num_samples)
     record = dict(
         description="The paper's Dubins car Table 1 (tab:dubins) and Figure 3 (fig:dubins), closed loop, this project's scene",
         task="dubins_car",

@@ -27,7 +27,7 @@ over seeds of the best single feasible sample seen so far (``min_{j<k}`` of the 
 sample cost, minus f*): NOT the iterate, only what ``plan_choice="best"`` could apply. The mean
 may leave C when eta > 1, so its feasibility (fraction of seeds) is recorded beside every gap.
 
-Stopping rule (``PlannerConfig(tolerance=...)``: the K-loop stops once ``||grad F_hat||_P <=
+Stopping rule (``Settings().replace(tolerance=...)``: the K-loop stops once ``||grad F_hat||_P <=
 tolerance``): the tolerance is fixed by this rule, stated before any result: the smallest round
 value (1, 2 or 5 times a power of ten) at or above the largest, over seeds, of the median of
 ``||grad F_hat||_P`` over the last 10 % of iterations of the eta = 1/L_Sigma run at the paper's
@@ -85,9 +85,9 @@ from tqdm import tqdm
 
 from lqr_linear_rollout import make_linear_rollout
 from benchmarks.machine import machine_info
-from mjx_mppi import baselines
-from mjx_mppi import Planner, PlannerConfig
-from mjx_mppi.step_size import lipschitz_constant
+from mjx_mppi.baselines import _baselines as baselines
+from mjx_mppi import MPPI, Planner, Settings, load_settings
+from mjx_mppi.core._step_size import lipschitz_constant
 from mjx_mppi import load_task
 
 REPO = Path(__file__).resolve().parents[1]
@@ -153,9 +153,9 @@ def make_runs() -> list[Run]:
     return [Run(policy, s, t, tuple(p)) for (policy, s, t), p in panels.items()]
 
 
-def config_for(run: Run, seed: int) -> PlannerConfig:
+def config_for(run: Run, seed: int) -> Settings:
     """The planner configuration of one curve (the paper's N = 1000 antithetic samples)."""
-    return PlannerConfig(
+    return Settings().replace(
         num_samples=NUM_SAMPLES,
         temperature=run.temperature,
         sigma=float(np.sqrt(run.sigma_sq)),
@@ -207,8 +207,8 @@ def verify_linear_rollout(task, qp, linear_rollout, *, seed: int) -> dict:
     MuJoCo clamps ctrl to ctrlrange while the linear model does not, and both reject the sample
     anyway. Then ``VERIFY_ITERATIONS`` planner updates from the same seed must give the same means.
     """
-    from mjx_mppi import make_rollout
-    from mjx_mppi.rollout import CONTROL_BOUND
+    from mjx_mppi.sim import make_rollout
+    from mjx_mppi.sim._rollout import CONTROL_BOUND
 
     rng = np.random.default_rng(seed)
     # Spreads chosen so that about half the sequences are feasible and every violation kind occurs.
@@ -232,7 +232,7 @@ def verify_linear_rollout(task, qp, linear_rollout, *, seed: int) -> dict:
 
     sigma_sq, tau = PAPER_SETTING
     eta = 1.0 / float(lipschitz_constant(qp.Q, np.full(task.num_decisions, sigma_sq), tau))
-    config = PlannerConfig(
+    config = Settings().replace(
         num_samples=NUM_SAMPLES, temperature=tau, sigma=float(np.sqrt(sigma_sq)), step_size="fixed", eta=eta, seed=seed
     )
     means = []
@@ -718,7 +718,7 @@ def markdown(curves: list[dict], fd_runs: list[dict], marks: list[int], sentence
         "",
         "## The stopping rule",
         "",
-        f"`PlannerConfig(tolerance={stop['tolerance']:g})` on {stop['curve']} (the paper's setting), {seeds} seeds, "
+        f"`Settings().replace(tolerance={stop['tolerance']:g})` on {stop['curve']} (the paper's setting), {seeds} seeds, "
         f"budget K = {stop['iterations_budget']}. Rule, fixed before the results: the smallest round value (1, 2 or 5 x 10^n) "
         f"at or above the largest per-seed median of ||grad F_hat||_P over the last {TAIL_FRACTION:.0%} of the full run "
         f"(per-seed tail medians {min(stop['grad_norm_tail_median_per_seed']):.3g} to "
@@ -909,7 +909,7 @@ def main(argv: list[str] | None = None) -> dict:
         f_star=f_star,
         f_initial=qp.objective(np.zeros(task.num_decisions)),
         lambda_max_Q=lambda_max,
-        adaptive_step_bounds=[PlannerConfig.adaptive_min_step, PlannerConfig.adaptive_max_step],
+        adaptive_step_bounds=[MPPI.adaptive_min_step, MPPI.adaptive_max_step],
         speed_measure=dict(target_factor=TARGET_FACTOR, tail_fraction=TAIL_FRACTION, tie_band=TIE_BAND,
                            curve="seed-mean iterate gap"),
         checkpoints=marks,

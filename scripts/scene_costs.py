@@ -6,7 +6,7 @@ here as Python costs of a ``Trajectory`` (qpos (T+1, nq), qvel (T+1, nv), contro
 body_pos (T+1, 3)). Each term is one the task file's named terms now express (issue 14):
 docs/scenes/README.md gives them in that form, checked equal to these costs.
 
-Hard obstacles with contacts on: when these scenes were tuned ``mjx_mppi.collision`` refused an
+Hard obstacles with contacts on: when these scenes were tuned ``mjx_mppi.tasks._collision`` refused an
 obstacle scene unless constraints were disabled, which would have dropped the table, the joint
 limits and the pushing contacts. So these costs return +inf for a trajectory in which a robot
 geom penetrates an obstacle (the rollout then marks the sample infeasible: weight exactly 0, as

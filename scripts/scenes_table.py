@@ -31,11 +31,11 @@ SCENES = ("arm_reach", "cartpole_swingup", "pusher")
 
 def run_scene(name: str, seeds: int, plant: str) -> dict:
     """Every seed's episode of one bundled scene, summarised."""
-    from mjx_mppi import MpcConfig, Planner, load_task, run_mpc
+    from mjx_mppi import load_settings, load_task, run_mpc
 
-    task = load_task(name)
-    planner = Planner(task)
-    config = MpcConfig.for_task(task, plant=plant)
+    task, settings = load_task(name), load_settings(name, plant=plant)
+    planner = settings.planner(task)
+    config = settings.mpc
     episodes = []
     for seed in range(seeds):
         result = run_mpc(planner, config, seed=seed)
@@ -46,7 +46,7 @@ def run_scene(name: str, seeds: int, plant: str) -> dict:
     interval = wilson(len(wins), seeds)
     low, high = interval["lo"], interval["hi"]
     return {
-        "scene": name, "num_samples": planner.config.num_samples, "iterations": planner.config.iterations,
+        "scene": name, "num_samples": planner.sampling.num_samples, "iterations": planner.sampling.iterations,
         "horizon": task.horizon, "plant": plant, "seeds": seeds, "successes": len(wins), "success_ci95": [low, high],
         "collisions": int(sum(e["collisions"] for e in episodes)),
         "mean_steps_successful": float(np.mean([e["steps"] for e in wins])) if wins else math.nan,

@@ -43,15 +43,15 @@ QUICK_LIMITS = {"num_samples": 64, "iterations": 2}
 
 def run_variant(name: str, knots: int | None, spline: str, seeds: int, max_steps: int | None, quick: bool = False):
     """Every seed's episode of one task with one parametrisation, summarised; (row, planner)."""
-    from mjx_mppi import MpcConfig, Planner, PlannerConfig, load_task, run_mpc
+    from mjx_mppi import MpcConfig, Planner, Settings, load_settings, load_task, run_mpc
     from benchmarks.stats import wilson
 
     task = load_task(name)
-    config = PlannerConfig.for_task(task, knots=knots, spline=spline if knots is not None else "zero")
+    config = load_settings(task.source, knots=knots, spline=spline if knots is not None else "zero")
     if quick:
         config = dataclasses.replace(config, **{k: min(getattr(config, k), v) for k, v in QUICK_LIMITS.items()})
     planner = Planner(task, config)
-    mpc = MpcConfig.for_task(task, max_steps=max_steps)
+    mpc = load_settings(task.source, max_steps=max_steps).mpc
     load_before, episodes = os.getloadavg()[0], []
     for seed in range(seeds):
         result = run_mpc(planner, mpc, seed=seed)

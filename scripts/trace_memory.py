@@ -30,7 +30,7 @@ from benchmarks.machine import machine_info  # noqa: E402
 from test_terms import ARM  # noqa: E402
 
 from mjx_mppi import make_task  # noqa: E402
-from mjx_mppi.rollout import make_rollout  # noqa: E402
+from mjx_mppi.sim._rollout import make_rollout  # noqa: E402
 
 
 def tasks(model, horizon):

@@ -251,9 +251,9 @@ def episode(scene: Scene, task, sigma: float, seed: int) -> dict[str, Any]:
     """One closed-loop episode on the C MuJoCo plant (module docstring); its metrics."""
     import jax
     import mujoco
-    from mjx_mppi import Planner, PlannerConfig
+    from mjx_mppi import Planner, Settings, load_settings
 
-    config = PlannerConfig.for_task(task, num_samples=NUM_SAMPLES, iterations=ITERATIONS, temperature=TEMPERATURE,
+    config = load_settings(task.source, num_samples=NUM_SAMPLES, iterations=ITERATIONS, temperature=TEMPERATURE,
                                     sigma=sigma, step_size="mppi", plan_choice="mean", antithetic=True)
     planner = Planner(task, config)
     model, goal_error = task.mj_model, scene.make_goal_error(task.mj_model)

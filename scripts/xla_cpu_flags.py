@@ -3,7 +3,7 @@
 Why the test suite sets ``--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false``
 (tests/conftest.py): compiling dominates the tests, and this measures what each flag set costs
 and buys, against the default flags (the baseline) in the same run. For every flag set and
-task, a fresh Python process builds ``Planner(task, PlannerConfig(num_samples=N,
+task, a fresh Python process builds ``Planner(task, Settings().replace(num_samples=N,
 iterations=K))``, times its first ``planner.step`` (trace + lower + compile + run; JAX's
 monitoring events split it) and the best of ``--repeats`` later steps (run time only).
 
@@ -40,9 +40,9 @@ def listen(event, seconds, **kwargs):
     name = event.rsplit("/", 1)[-1]
     events[name] = events.get(name, 0.0) + seconds
 jax.monitoring.register_event_duration_secs_listener(listen)
-from mjx_mppi import Planner, PlannerConfig, load_task
+from mjx_mppi import Planner, Settings, load_settings, load_task
 task = load_task(sys.argv[1])
-planner = Planner(task, PlannerConfig(num_samples=int(sys.argv[2]), iterations=int(sys.argv[3]), sigma=0.3,
+planner = Planner(task, Settings().replace(num_samples=int(sys.argv[2]), iterations=int(sys.argv[3]), sigma=0.3,
                                       step_size="mppi", seed=3))
 state = planner.init()
 t0 = time.perf_counter()

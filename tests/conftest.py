@@ -30,7 +30,7 @@ if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
 import jax
 import pytest
 
-from mjx_mppi import Planner, PlannerConfig
+from mjx_mppi import Planner, Settings, load_settings
 from mjx_mppi import load_task
 
 
@@ -246,21 +246,21 @@ def di_task():
 
 @pytest.fixture(scope="session")
 def di_rollout(di_task):
-    from mjx_mppi import make_rollout
+    from mjx_mppi.sim import make_rollout
 
     return make_rollout(di_task)
 
 
 @pytest.fixture(scope="session")
 def di_qp(di_task):
-    from mjx_mppi.baselines import lqr_qp
+    from mjx_mppi.baselines._baselines import lqr_qp
 
     return lqr_qp(di_task)
 
 
 @pytest.fixture(scope="session")
 def small_config():
-    return PlannerConfig(num_samples=64, iterations=5, temperature=1.0, sigma=0.3, step_size="mppi", seed=3)
+    return Settings().replace(num_samples=64, iterations=5, temperature=1.0, sigma=0.3, step_size="mppi", seed=3)
 
 
 @pytest.fixture(scope="session")

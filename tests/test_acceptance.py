@@ -14,18 +14,18 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_mppi import Planner, PlannerConfig, load_task
-from mjx_mppi.cli import main
-from mjx_mppi.rollout import COLLISION, CONTROL_BOUND, NON_FINITE, OVERFLOW, STATE_BOUND, VIOLATION_NAMES, violation_counts
-from mjx_mppi.summary import LOW_ACCEPTANCE, acceptance_hint
+from mjx_mppi import Planner, Settings, load_settings, load_task
+from mjx_mppi.cli._main import main
+from mjx_mppi.sim._rollout import COLLISION, CONTROL_BOUND, NON_FINITE, OVERFLOW, CONSTRAINT, STATE_BOUND, VIOLATION_NAMES, violation_counts
+from mjx_mppi.cli._summary import LOW_ACCEPTANCE, acceptance_hint
 
 
 def test_violation_counts_count_each_cause_once_per_sample():
     masks = jnp.array([0, CONTROL_BOUND, CONTROL_BOUND | STATE_BOUND, COLLISION, NON_FINITE | COLLISION, STATE_BOUND,
-                       OVERFLOW])
+                       OVERFLOW, CONSTRAINT | STATE_BOUND])
     assert list(VIOLATION_NAMES.values()) == ["control bound", "state bound", "non-finite state", "collision",
-                                              "Warp buffer overflow"]
-    np.testing.assert_array_equal(violation_counts(masks), [2, 2, 1, 2, 1])
+                                              "Warp buffer overflow", "task constraint"]
+    np.testing.assert_array_equal(violation_counts(masks), [2, 3, 1, 2, 1, 1])
 
 
 @pytest.mark.parametrize("controls", ["reject", "clip"])
@@ -35,8 +35,8 @@ def test_the_planner_counts_every_rejected_sample_under_its_cause(point_mass_fil
     task file's N = 16, K = 2: the program of the command line's episode below (and of
     tests/test_nominal_controls.py), which the session's compilation cache shares."""
     task = load_task(point_mass_file, control_bounds=controls)
-    planner = Planner(task, PlannerConfig.for_task(task, sigma=0.45))
-    n = planner.config.num_samples
+    planner = Planner(task, load_settings(task.source, sigma=0.45))
+    n = planner.sampling.num_samples
     d = planner.plan().diagnostics
     assert n == 16 and len(d.acceptance) == 2
     control, state, non_finite, collision, overflow = np.asarray(d.infeasible_samples).T

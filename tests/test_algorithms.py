@@ -1,4 +1,4 @@
-"""Update rules beyond the paper (mjx_mppi.update_rules, mjx_mppi.adaptive) against closed forms.
+"""Update rules beyond the paper (mjx_mppi.core.algorithms._rules, mjx_mppi.core._learned_sigma) against closed forms.
 
 On the unconstrained quadratic of tests/test_theory.py (QUAD: f = 1/2 u'Qu + c'u, m = 8, pure-JAX
 rollouts, so nothing MJX is compiled), the Gaussian tilt of N(mu, diag(sigma^2)) by exp(-f/tau)
@@ -13,11 +13,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_mppi import Planner, PlannerConfig
-from mjx_mppi.adaptive import AdaptiveGaussianFamily, GaussianParams
-from mjx_mppi.errors import HyperparameterError
-from mjx_mppi.families import GaussianFamily
-from mjx_mppi.update_rules import best_weights, elite_weights, num_elites
+from mjx_mppi import Planner, Settings, load_settings
+from mjx_mppi.core._learned_sigma import DiagonalGaussianFamily, GaussianParams
+from mjx_mppi import HyperparameterError
+from mjx_mppi.core._families import GaussianFamily
+from mjx_mppi.core.algorithms._cem import elite_weights, num_elites
+from mjx_mppi.core.algorithms._predictive import best_weights
 from test_theory import BOX, NU, SIGMA_STEP, TWO_SLIDES, T, M, Q, U_OPT, _rollout_of, exact_F, quad_cost_jax, quad_cost_np, tilt
 
 N_BIG = 20000
@@ -34,7 +35,7 @@ def quad_task():
 
 def planner_for(task, lower=-BOX, upper=BOX, **config):
     """A planner on QUAD, feasible iff every u_i is in [lower, upper]."""
-    return Planner(task, PlannerConfig(**{"temperature": 1.0, "seed": 0, **config}),
+    return Planner(task, Settings().replace(**{"temperature": 1.0, "seed": 0, **config}),
                    rollout=_rollout_of(quad_cost_jax, T, NU, 2, lower, upper))
 
 
@@ -68,7 +69,7 @@ def exact_cov_adapt_step(mu, sigma, tau, eta, low=0.0, high=np.inf):
 
 
 def test_score_is_the_gradient_of_the_log_density_and_P_the_inverse_fisher():
-    family = AdaptiveGaussianFamily.make(SIGMA_STEP, T, NU, sigma_min=0.01, sigma_max=5.0)
+    family = DiagonalGaussianFamily.make(SIGMA_STEP, T, NU, sigma_min=0.01, sigma_max=5.0)
     mu = jnp.asarray(np.linspace(-0.5, 0.5, M).reshape(T, NU), jnp.float32)
     theta = family.init(mu)
     np.testing.assert_allclose(np.exp(np.asarray(theta.log_sigma)), SIGMA_STEP, rtol=1e-6)
@@ -182,7 +183,7 @@ def test_cem_refits_mean_and_variance_to_the_feasible_elites(quad_task):
     those; ESS = 205. A refit that let infeasible samples in would differ (asserted)."""
     planner = planner_for(quad_task, lower=-0.25, upper=np.inf, num_samples=4096, iterations=1, sigma=0.3,
                           algorithm="cem", elite_fraction=0.05, smoothing=0.7, sigma_min=0.01, logged_samples=2)
-    count = num_elites(planner.config)
+    count = num_elites(planner.algorithm.elite_fraction, planner.sampling.num_samples)
     assert count == 205
     mu0 = np.full((T, NU), 0.2)
     state = planner.init(mu0, seed=4)
@@ -240,7 +241,7 @@ def test_predictive_sampling_jumps_to_the_best_feasible_candidate(quad_task):
 
 
 def test_warm_start_shifts_mean_and_log_sigma():
-    family = AdaptiveGaussianFamily.make(np.arange(1.0, T + 1)[:, None] * np.ones((1, NU)), T, NU)
+    family = DiagonalGaussianFamily.make(np.arange(1.0, T + 1)[:, None] * np.ones((1, NU)), T, NU)
     theta = family.init(jnp.asarray(np.arange(M, dtype=np.float32).reshape(T, NU)))
     shifted = family.shift(theta)
     for name in ("mean", "log_sigma"):
@@ -264,11 +265,11 @@ def test_warm_start_shifts_mean_and_log_sigma():
 )
 def test_bad_algorithm_options_raise_by_name(changes, field):
     with pytest.raises(HyperparameterError, match=field):
-        PlannerConfig(**changes)
+        Settings().replace(**changes)
 
 
 def test_sigma_outside_its_bounds_and_a_family_without_refit_are_refused(quad_task):
     with pytest.raises(HyperparameterError, match="sigma_min <= sigma <= sigma_max"):
         planner_for(quad_task, sigma=0.3, algorithm="cov-adapt", sigma_min=0.5)
     with pytest.raises(HyperparameterError, match="refit"):
-        Planner(quad_task, PlannerConfig(algorithm="cem"), family=GaussianFamily.make(0.3, T, NU))
+        Planner(quad_task, Settings().replace(algorithm="cem"), family=GaussianFamily.make(0.3, T, NU))

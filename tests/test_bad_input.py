@@ -12,9 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjx_mppi.cli import main
-from mjx_mppi.errors import ConfigError
-from mjx_mppi import load_task, models_dir
+from mjx_mppi.cli._main import main
+from mjx_mppi import ConfigError
+from mjx_mppi import load_settings, load_task
+from mjx_mppi.tasks import models_dir
 
 DI = (models_dir() / "double_integrator.toml").read_text()
 DUBINS = (models_dir() / "dubins_car.toml").read_text()
@@ -23,7 +24,7 @@ DUBINS = (models_dir() / "dubins_car.toml").read_text()
 @pytest.fixture(autouse=True)
 def eight_gib_free(monkeypatch):
     """Every size case is refused against the same free memory on any machine: 8 GiB."""
-    from mjx_mppi import memory
+    from mjx_mppi import _memory as memory
 
     monkeypatch.setattr(memory, "host_free_bytes", lambda: 8 * 2**30)
 
@@ -161,8 +162,9 @@ def test_corpus_has_the_listed_cases_each_distinct_and_each_malformed():
 def test_malformed_task_file(name, base, edit, expected, tmp_path, capsys, compile_counter):
     before = len(compile_counter)
     path = materialise(tmp_path, edit(base))
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(ConfigError) as info:  # the task's sections, then the [planner] and [mpc] tables
         load_task(path)
+        load_settings(path)
     message = str(info.value)
     assert expected in message and str(path) in message
     command = "mpc" if "[mpc]" in base else "plan"
@@ -283,9 +285,9 @@ def test_round_two_command_line(name, argv, fragments, tmp_path, capfd, monkeypa
 # line before anything compiles. A call takes the bundled tasks and three planners built
 # beforehand (`p`: "di", "dubins" with N = 8, K = 1, and "dubins_K" with K = 10^8).
 def _planner(task, **config):
-    from mjx_mppi import Planner, PlannerConfig
+    from mjx_mppi import Planner, Settings, load_settings
 
-    return Planner(task, PlannerConfig(**{"num_samples": 8, "iterations": 1, "step_size": "mppi", **config}))
+    return Planner(task, Settings().replace(**{"num_samples": 8, "iterations": 1, "step_size": "mppi", **config}))
 
 
 FREE_JOINT_XML = """<mujoco><worldbody><body name="box"><freejoint name="root"/><geom size=".1" mass="1"/></body>

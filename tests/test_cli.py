@@ -5,13 +5,13 @@ import sys
 
 import pytest
 
-from mjx_mppi.cli import main
+from mjx_mppi.cli._main import main
 from conftest import FAST_COMPILE_XLA_FLAGS
 
 
 @pytest.mark.slow
 def test_plan_writes_summary_and_a_recording_read_back_by_rerun(tmp_path, capsys):
-    from mjx_mppi.record import read_summary
+    from mjx_mppi.recording._recorder import read_summary
 
     rrd, summary = tmp_path / "run.rrd", tmp_path / "run.json"
     argv = ["plan", "double_integrator", "--samples", "64", "--iterations", "3", "--sigma", "0.3"]
@@ -57,7 +57,7 @@ def test_bad_input_exits_2_with_one_line_before_compiling(argv, message, capsys)
 
 
 def _import_the_planner(out, run):
-    return run([sys.executable, "-c", "import sys, mjx_mppi, mjx_mppi.planner, mjx_mppi.cli; assert 'rerun' not in sys.modules"], text=True)
+    return run([sys.executable, "-c", "import sys, mjx_mppi, mjx_mppi.core._planner, mjx_mppi.cli; assert 'rerun' not in sys.modules"], text=True)
 
 
 @pytest.mark.background.with_args(_import_the_planner)
@@ -155,7 +155,7 @@ def test_the_command_uses_every_cpu_core_unless_told_otherwise(background):
 def test_json_summaries_are_strict_json(tmp_path):
     """inf (no feasible sample) and NaN (a diagnostic not computed) are written as null, so a
     strict JSON reader (parse_constant raising on Infinity/NaN) reads the file."""
-    from mjx_mppi.summary import write_json
+    from mjx_mppi.cli._summary import write_json
 
     path = tmp_path / "s.json"
     write_json(path, {"best_sample_cost": float("inf"), "lipschitz_local": float("nan"), "costs": [1.5, float("-inf")]})
@@ -169,12 +169,13 @@ def test_json_summaries_are_strict_json(tmp_path):
 @pytest.mark.slow
 def test_horizon_and_family_options_rebuild_the_task_and_the_family(tmp_path, di_task):
     """--horizon 4 plans 4 steps; --family log-mppi plans exactly what Python's Log-MPPI planner
-    of the same settings plans (the family ``PlannerConfig(family="log-mppi")`` names; a
+    of the same settings plans (the family ``Settings().replace(family="log-mppi")`` names; a
     Gaussian's samples differ, so a family ignored would fail)."""
     import numpy as np
 
-    from mjx_mppi import LogNormalMixtureFamily, Planner, PlannerConfig, load_task
-    from mjx_mppi.families import LOG_MPPI_SIGMA_LN
+    from mjx_mppi import Planner, Settings, load_settings, load_task
+    from mjx_mppi.core import LogNormalMixtureFamily
+    from mjx_mppi.core._families import LOG_MPPI_SIGMA_LN
 
     out = tmp_path / "plan.json"
     argv = ["plan", "double_integrator", "--samples", "16", "--iterations", "3", "--sigma", "0.3", "--step-size", "mppi",
@@ -183,7 +184,7 @@ def test_horizon_and_family_options_rebuild_the_task_and_the_family(tmp_path, di
     summary = json.loads(out.read_text())
     assert summary["horizon"] == 4 and len(summary["controls"]) == 4 and summary["family"] == "log-mppi"
     task = load_task("double_integrator", horizon=4)
-    config = PlannerConfig.for_task(task, num_samples=16, iterations=3, sigma=0.3, step_size="mppi")
+    config = load_settings(task.source, num_samples=16, iterations=3, sigma=0.3, step_size="mppi")
     family = LogNormalMixtureFamily.with_variance(0.3, LOG_MPPI_SIGMA_LN, 4, 1)
     planner = Planner(task, config, family=family)
     # The command line's own sequence (K = 3 iterations in one chunk, then the plan choice):
@@ -202,8 +203,8 @@ def test_algorithm_option_plans_what_the_python_planner_of_that_rule_plans(tmp_p
     recording holds every iteration's diagnostics and weights."""
     import numpy as np
 
-    from mjx_mppi import Planner, PlannerConfig, load_task
-    from mjx_mppi.record import read_summary
+    from mjx_mppi import Planner, Settings, load_settings, load_task
+    from mjx_mppi.recording._recorder import read_summary
 
     out, rrd = tmp_path / "plan.json", tmp_path / "plan.rrd"
     argv = ["plan", "double_integrator", "--samples", "16", "--iterations", "3", "--sigma", "0.3", "--step-size", "mppi",
@@ -216,11 +217,11 @@ def test_algorithm_option_plans_what_the_python_planner_of_that_rule_plans(tmp_p
     summary = json.loads(out.read_text())
     assert summary["algorithm"] == "cov-adapt" and summary["final_sigma"] != pytest.approx(0.3)
     task = load_task("double_integrator")
-    config = PlannerConfig.for_task(task, num_samples=16, iterations=3, sigma=0.3, step_size="mppi", algorithm="cov-adapt",
+    config = load_settings(task.source, num_samples=16, iterations=3, sigma=0.3, step_size="mppi", algorithm="cov-adapt",
                                     sigma_min=0.05, sigma_max=0.6)
     expected = Planner(task, config).plan()
     np.testing.assert_allclose(summary["controls"], expected.controls, rtol=1e-5, atol=1e-7)
-    fixed = Planner(task, PlannerConfig.for_task(task, num_samples=16, iterations=3, sigma=0.3, step_size="mppi")).plan()
+    fixed = Planner(task, load_settings(task.source, num_samples=16, iterations=3, sigma=0.3, step_size="mppi")).plan()
     assert np.abs(fixed.controls - expected.controls).max() > 1e-3
 
 

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from mjx_mppi import collision, distance
-from mjx_mppi.errors import TaskError
+from mjx_mppi.tasks import _collision as collision
+from mjx_mppi.tasks import _distance as distance
+from mjx_mppi import TaskError
 
 SCENE = Path(__file__).resolve().parent.parent / "models" / "dubins_car.xml"
 N, T = 64, 20

@@ -1,4 +1,4 @@
-"""Box and cylinder distances (mjx_mppi/distance_box.py) against C MuJoCo's mj_geomDistance for
+"""Box and cylinder distances (mjx_mppi/tasks/_distance_box.py) against C MuJoCo's mj_geomDistance for
 every pair type, separated and penetrating: the exact ones agree, the conservative ones are
 never larger; where MuJoCo's capsule-box depth differs, an independent search over directions
 says which is the true signed distance."""
@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from mjx_mppi import collision, distance
+from mjx_mppi.tasks import _collision as collision
+from mjx_mppi.tasks import _distance as distance
 
 _G = mujoco.mjtGeom
 

@@ -9,9 +9,9 @@ import jax
 import mujoco
 import numpy as np
 import pytest
-from mjx_mppi import collision
-from mjx_mppi.rollout import COLLISION, make_rollout
-from mjx_mppi.task import make_task
+from mjx_mppi.tasks import _collision as collision
+from mjx_mppi.sim._rollout import COLLISION, make_rollout
+from mjx_mppi.tasks._task import make_task
 
 # Constraints on (the default). The robot, a box hull on slide joints 0.3 m up, is driven at
 # 1 m/s in x and y: y stops at its joint limit (0.15), x carries it through the box post at

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy.special import softmax
 
-from mjx_mppi.errors import HyperparameterError
-from mjx_mppi.families import GaussianFamily, LogNormalMixtureFamily
-from mjx_mppi import Planner, PlannerConfig
+from mjx_mppi import HyperparameterError
+from mjx_mppi.core._families import GaussianFamily, LogNormalMixtureFamily
+from mjx_mppi import Planner, Settings, load_settings
 
 HORIZON, NU = 4, 2
 # Per-element parameters, so a broadcasting slip between them would show.
@@ -79,7 +79,7 @@ def test_invalid_parameters_are_rejected_by_name(kwargs, name):
 @pytest.fixture(scope="module")
 def nln_planner(di_task):
     # The planner is unchanged: the family comes in as an argument (step_size "mppi", eta = 1).
-    config = PlannerConfig(num_samples=64, iterations=5, temperature=1.0, step_size="mppi", seed=3, curvature_diagnostic=True)
+    config = Settings().replace(num_samples=64, iterations=5, temperature=1.0, step_size="mppi", seed=3, curvature_diagnostic=True)
     family = LogNormalMixtureFamily.with_variance(0.3, 0.5, di_task.horizon, di_task.nu)
     return Planner(di_task, config, family=family)
 
@@ -102,7 +102,7 @@ def test_the_family_plugs_into_the_planner_and_its_parameters_are_array_leaves(n
     d = result.diagnostics
     assert result.iterations == 5 and result.feasible
     assert np.all(d.status == 0) and np.all(np.isfinite(d.grad_norm)) and np.all(np.isfinite(d.lipschitz_estimate))
-    if getattr(nln_planner.config, "plan_choice", "best") == "best":  # never worse than a recorded sample
+    if nln_planner.sampling.plan_choice == "best":  # never worse than a recorded sample
         assert result.cost <= np.min(d.best_sample_cost) + 1e-5
     else:  # "mean": the final mean
         np.testing.assert_array_equal(result.controls, result.final_mean)
@@ -117,14 +117,14 @@ def test_the_family_plugs_into_the_planner_and_its_parameters_are_array_leaves(n
 
 
 def test_the_config_names_the_family_and_log_mppi_matches_the_gaussian_variance(di_task):
-    from mjx_mppi.errors import HyperparameterError
-    from mjx_mppi.families import LOG_MPPI_SIGMA_LN
+    from mjx_mppi import HyperparameterError
+    from mjx_mppi.core._families import LOG_MPPI_SIGMA_LN
 
-    planner = Planner(di_task, PlannerConfig(num_samples=16, sigma=0.3, family="log-mppi"))
+    planner = Planner(di_task, Settings().replace(num_samples=16, sigma=0.3, family="log-mppi"))
     family = planner.init().family
     assert isinstance(family, LogNormalMixtureFamily)
     np.testing.assert_allclose(np.asarray(family.sigma_ln), LOG_MPPI_SIGMA_LN)
     np.testing.assert_allclose(np.asarray(family.covariance(None)), 0.09, rtol=1e-5)
-    assert isinstance(Planner(di_task, PlannerConfig(num_samples=16, sigma=0.3)).init().family, GaussianFamily)
+    assert isinstance(Planner(di_task, Settings().replace(num_samples=16, sigma=0.3)).init().family, GaussianFamily)
     with pytest.raises(HyperparameterError, match=r"family must be one of \['gaussian', 'log-mppi'\]"):
-        PlannerConfig(family="cem")
+        Settings().replace(family="cem")

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.special import logsumexp
 
-from mjx_mppi import free_energy as fe
+from mjx_mppi.core import _free_energy as fe
 
 RNG = np.random.default_rng(0)
 # Multiples of 1/1024, so that adding a constant below is exact in float32.

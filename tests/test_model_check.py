@@ -16,9 +16,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_mppi import load_task, make_task, model_check, models_dir
-from mjx_mppi.cli import main
-from mjx_mppi.errors import TaskError
+from mjx_mppi import load_task, make_task
+from mjx_mppi.tasks import models_dir
+from mjx_mppi.tasks import _model_check as model_check
+from mjx_mppi.cli._main import main
+from mjx_mppi import TaskError
 
 # One slide joint on body "mass" and one actuator, so the double integrator's task file fits.
 SCENE = """<mujoco>{option}

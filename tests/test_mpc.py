@@ -3,16 +3,17 @@
 import numpy as np
 import pytest
 
-from mjx_mppi.errors import HyperparameterError
+from mjx_mppi import HyperparameterError
 from mjx_mppi import MpcConfig, run_mpc
-from mjx_mppi import Planner, PlannerConfig
-from mjx_mppi import load_task, models_dir
+from mjx_mppi import Planner, Settings, load_settings
+from mjx_mppi import load_task
+from mjx_mppi.tasks import models_dir
 
 
 def _dubins_planner(task):
     """N = 64, K = 2 on a Dubins task: every planner of this file compiles the same programs
     (shared through the session's compilation cache, tests/conftest.py)."""
-    return Planner(task, PlannerConfig.for_task(task, num_samples=64, iterations=2, seed=1))
+    return Planner(task, load_settings(task.source, num_samples=64, iterations=2, seed=1))
 
 
 # The episode every test of the Dubins planner runs (one compiled MJX episode, config as key).

@@ -7,9 +7,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_mppi import MpcConfig, Planner, PlannerConfig, load_task, make_task, run_mpc
-from mjx_mppi.cli import main
-from mjx_mppi.errors import HyperparameterError, TaskError
+from mjx_mppi import MpcConfig, Planner, Settings, load_settings, load_task, make_task, run_mpc
+from mjx_mppi.cli._main import main
+from mjx_mppi import HyperparameterError, TaskError
 
 
 def _with_start_ctrl(point_mass_file, tmp_path, ctrl: str):
@@ -45,7 +45,7 @@ def test_the_default_nominal_is_zero_moved_into_the_box():
 
 def test_the_planner_starts_at_the_tasks_nominal_and_holds_a_vector(point_mass_file, tmp_path):
     task = load_task(_with_start_ctrl(point_mass_file, tmp_path, "[0.5, -0.25]"))
-    planner = Planner(task, PlannerConfig.for_task(task, sigma=0.1))
+    planner = Planner(task, load_settings(task.source, sigma=0.1))
     np.testing.assert_array_equal(np.asarray(planner.init().theta), np.tile(np.float32([0.5, -0.25]), (20, 1)))
     np.testing.assert_array_equal(np.asarray(planner.init([0.1, 0.2]).theta), np.tile(np.float32([0.1, 0.2]), (20, 1)))
     with pytest.raises(HyperparameterError, match=r"initial mean must be 2 finite numbers"):
@@ -63,29 +63,29 @@ def test_mpc_config_initial_mean_is_validated_and_hashable():
 
 def test_run_mpc_starts_from_the_initial_mean_and_checks_it_first(point_mass_file, compile_counter):
     task = load_task(point_mass_file, control_bounds="clip")
-    planner = Planner(task, PlannerConfig.for_task(task, sigma=0.3))
+    planner = Planner(task, load_settings(task.source, sigma=0.3))
     first = {}
 
     def on_step(step, result, info):
         first.setdefault(step, np.asarray(result.diagnostics.mean[0]))
 
-    run_mpc(planner, MpcConfig.for_task(task, max_steps=2, initial_mean=[0.3, -0.7]), on_step=on_step)
+    run_mpc(planner, load_settings(task.source, max_steps=2, initial_mean=[0.3, -0.7]).mpc, on_step=on_step)
     np.testing.assert_array_equal(first[0], np.tile(np.float32([0.3, -0.7]), (20, 1)))
     assert not np.allclose(first[1], first[0])  # a warm start of the plan, not the nominal again
-    strict = Planner(load_task(point_mass_file), PlannerConfig.for_task(task, sigma=0.3))
+    strict = Planner(load_task(point_mass_file), load_settings(task.source, sigma=0.3))
     before = len(compile_counter)
     with pytest.raises(HyperparameterError, match=r"MpcConfig\.initial_mean\[0\]\[1\] = -1.5 lies outside"):
-        run_mpc(strict, MpcConfig.for_task(task, initial_mean=[0.3, -1.5]))
+        run_mpc(strict, load_settings(task.source, initial_mean=[0.3, -1.5]).mpc)
     assert len(compile_counter) == before
 
 
 @pytest.mark.slow
 def test_another_initial_mean_on_the_mjx_plant_compiles_nothing(point_mass_file, compile_counter):
     task = load_task(point_mass_file, control_bounds="clip")
-    planner = Planner(task, PlannerConfig.for_task(task, sigma=0.3))
-    first = run_mpc(planner, MpcConfig.for_task(task, plant="mjx", initial_mean=[1.0, 1.0]))
+    planner = Planner(task, load_settings(task.source, sigma=0.3))
+    first = run_mpc(planner, load_settings(task.source, plant="mjx", initial_mean=[1.0, 1.0]).mpc)
     before = len(compile_counter)
-    second = run_mpc(planner, MpcConfig.for_task(task, plant="mjx", initial_mean=[-1.0, -1.0]))
+    second = run_mpc(planner, load_settings(task.source, plant="mjx", initial_mean=[-1.0, -1.0]).mpc)
     assert len(compile_counter) == before, "a new first mean compiled the episode again"
     # The first control applied starts from the nominal: pushed up, then down (sigma 0.3, K = 2).
     assert np.all(first.controls[0] > 0.3) and np.all(second.controls[0] < -0.3)

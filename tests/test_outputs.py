@@ -18,9 +18,9 @@ from pathlib import Path
 import mujoco
 import pytest
 
-from mjx_mppi import models_dir
-from mjx_mppi.cli import main
-from mjx_mppi.outputs import OutputError, check_targets, is_summary, write_atomic
+from mjx_mppi.tasks import models_dir
+from mjx_mppi.cli._main import main
+from mjx_mppi._outputs import OutputError, check_targets, is_summary, write_atomic
 
 REPO = Path(__file__).resolve().parent.parent
 DI_TOML = (models_dir() / "double_integrator.toml").read_text()
@@ -49,7 +49,7 @@ def _included_task(tmp_path: Path) -> Path:
 
 def _recording(path: Path) -> Path:
     """A real (small) recording of ours at ``path``."""
-    from mjx_mppi.record import Recorder
+    from mjx_mppi.recording._recorder import Recorder
 
     with Recorder(path, mujoco.MjModel.from_xml_path(str(models_dir() / "double_integrator.xml"))):
         pass
@@ -185,7 +185,7 @@ def test_ours_are_recognised_and_force_replaces_only_foreign_files(tmp_path):
 
 
 def test_the_python_recorder_refuses_a_fifo_a_directory_and_a_device(tmp_path):
-    from mjx_mppi.record import Recorder
+    from mjx_mppi.recording._recorder import Recorder
 
     model = mujoco.MjModel.from_xml_path(str(models_dir() / "double_integrator.xml"))
     for path, message in ((_fifo(tmp_path), "is a FIFO"), (tmp_path, "is a directory"), ("/dev/null", "is a character device")):
@@ -228,7 +228,7 @@ RECORD_UNTIL_FULL = """
 import sys, time
 import mujoco
 from test_record import SCENE, synthetic_run
-from mjx_mppi.record import Recorder, RecordingWriteError
+from mjx_mppi.recording._recorder import Recorder, RecordingWriteError
 recorder = Recorder("/mnt/run.rrd", mujoco.MjModel.from_xml_string(SCENE))
 start = time.monotonic()
 try:
@@ -261,8 +261,8 @@ def test_a_failing_write_is_raised_by_the_next_flush_and_the_file_stays_readable
     """The same without a tmpfs: the relay's write fails after 200 kB (as ENOSPC would)."""
     from test_record import SCENE, synthetic_run
 
-    from mjx_mppi import record_file
-    from mjx_mppi.record import Recorder, RecordingWriteError
+    from mjx_mppi.recording import _file as record_file
+    from mjx_mppi.recording._recorder import Recorder, RecordingWriteError
 
     write = record_file.FileRelay._write
 
@@ -287,7 +287,7 @@ def test_a_failing_write_is_raised_by_the_next_flush_and_the_file_stays_readable
 
 PLAN_ONTO_A_FULL_DISK = """
 import sys
-from mjx_mppi.cli import main
+from mjx_mppi.cli._main import main
 sys.exit(main(["plan", "double_integrator", "--samples", "64", "--iterations", "3000", "--sigma", "0.3",
                "--max-logged-samples", "4", "--record", "/mnt/run.rrd", "--json", "{json}", "--quiet"]))
 """

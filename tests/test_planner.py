@@ -12,18 +12,18 @@ import numpy as np
 import pytest
 from scipy.special import softmax
 
-from mjx_mppi.baselines import solve_qp
-from mjx_mppi.errors import HyperparameterError
-from mjx_mppi import Planner, PlannerConfig
-from mjx_mppi.datatypes import NO_FEASIBLE_SAMPLE
-from mjx_mppi.step_size import lipschitz_constant
+from mjx_mppi.baselines._baselines import solve_qp
+from mjx_mppi import HyperparameterError
+from mjx_mppi import Planner, Settings, load_settings
+from mjx_mppi.core._types import NO_FEASIBLE_SAMPLE
+from mjx_mppi.core._step_size import lipschitz_constant
 from conftest import FAST_COMPILE_XLA_FLAGS
 
 
 def samples_of(planner, state):
     """The samples an update draws from `state` (same key split as Planner._update)."""
     _, sample_key, _ = jax.random.split(state.key, 3)
-    return np.asarray(state.family.sample(state.theta, sample_key, planner.config.num_samples), np.float64)
+    return np.asarray(state.family.sample(state.theta, sample_key, planner.sampling.num_samples), np.float64)
 
 
 def test_unit_step_with_sigma_over_tau_is_classical_mppi(small_planner, di_task):
@@ -43,7 +43,7 @@ def test_k_iterations_equal_k_single_updates_bitwise(small_planner):
     state = small_planner.init()
     looped, diagnostics = small_planner.optimize(state)
     single = state
-    for k in range(small_planner.config.iterations):
+    for k in range(small_planner.sampling.iterations):
         single, info = small_planner.update(single)
         np.testing.assert_array_equal(np.asarray(diagnostics.mean[k]), np.asarray(info.mean))
         np.testing.assert_array_equal(np.asarray(diagnostics.free_energy[k]), np.asarray(info.free_energy))
@@ -58,24 +58,24 @@ def test_diagnostics_are_consistent(small_planner):
     assert np.all((d.acceptance >= 0) & (d.acceptance <= 1))
     assert np.all((d.ess >= 1) & (d.ess <= 64 + 1e-3))
     assert np.all(d.status == 0) and np.all(np.isfinite(d.grad_norm))
-    assert np.all(np.isnan(d.lipschitz_estimate))  # opt-in diagnostic (PlannerConfig.curvature_diagnostic)
+    assert np.all(np.isnan(d.lipschitz_estimate))  # opt-in diagnostic (ExecutionConfig.curvature_diagnostic)
     assert result.feasible
     check_plan_source(small_planner, result)
     # And the other policy, on the same samples. plan_choice is read after the K-loop, so the
     # other planner's ``optimize`` is small_planner's program (the session's compilation cache
     # has it); its own choice runs in ``summarize``, as in the command line's plan.
-    other = "best" if small_planner.config.plan_choice == "mean" else "mean"
-    planner = Planner(small_planner.task, dataclasses.replace(small_planner.config, plan_choice=other))
+    other = "best" if small_planner.sampling.plan_choice == "mean" else "mean"
+    planner = Planner(small_planner.task, small_planner.algorithm, dataclasses.replace(small_planner.sampling, plan_choice=other))
     state, diagnostics = planner.optimize(planner.init())
-    check_plan_source(planner, planner.result(planner.summarize(state, diagnostics, planner.config.iterations), state))
+    check_plan_source(planner, planner.result(planner.summarize(state, diagnostics, planner.sampling.iterations), state))
 
 
 def check_plan_source(planner, result):
     """The plan is the candidate the policy picks. ``plan_choice="best"`` (the only policy
-    before ``PlannerConfig.plan_choice``): the final mean if feasible and no worse than the best
+    before ``SamplingConfig.plan_choice``): the final mean if feasible and no worse than the best
     feasible sample seen, else that sample, so never worse than a recorded sample.
     ``"mean"``: the final mean, always. The mean is rolled out here again."""
-    choice = getattr(planner.config, "plan_choice", "best")
+    choice = planner.sampling.plan_choice
     again = planner.rollout(np.stack([result.final_mean] * 2), planner.task.qpos0, planner.task.qvel0)
     mean_cost, mean_feasible = float(again.cost[0]), bool(again.feasible[0])
     assert mean_cost == pytest.approx(result.final_mean_cost, rel=1e-6) and mean_feasible == result.final_mean_feasible
@@ -155,7 +155,7 @@ def test_sampled_update_converges_to_the_closed_form_gaussian_tilt(di_task, di_q
     assert frozen == pytest.approx(1.371, abs=1e-3)
     error = {}
     for num_samples in (64, 10000):
-        config = PlannerConfig(num_samples=num_samples, iterations=1, sigma=sigma, temperature=tau, step_size="mppi")
+        config = Settings().replace(num_samples=num_samples, iterations=1, sigma=sigma, temperature=tau, step_size="mppi")
         planner = Planner(di_task, config)
         errors = []
         for seed in range(4):
@@ -206,11 +206,11 @@ def test_theorem_1_descent_on_the_exact_iteration(di_qp, sigma_sq, tau):
 PAPER_LQR_RUN = textwrap.dedent(
     """
     import json
-    from mjx_mppi import Planner, load_task
+    from mjx_mppi import load_settings, load_task
 
-    planner = Planner(load_task("double_integrator"))  # the task file's defaults are the paper's settings
+    planner = load_settings("double_integrator").planner(load_task("double_integrator"))  # the file's: the paper's
     result = planner.plan()
-    print(json.dumps(dict(step_size=planner.config.step_size, iterations=planner.config.iterations,
+    print(json.dumps(dict(step_size=planner.algorithm.step_size, iterations=planner.sampling.iterations,
                           lipschitz=planner.lipschitz, feasible=result.feasible, cost=result.cost,
                           source=result.source, best_sample_cost=result.best_sample_cost,
                           controls=result.controls.tolist())))
@@ -262,11 +262,11 @@ def test_lqr_reaches_the_papers_optimality_gap(background, di_qp):
 )
 def test_bad_hyperparameters_raise_before_compiling(changes, field):
     with pytest.raises(HyperparameterError, match=field):
-        PlannerConfig(**changes)
+        Settings().replace(**changes)
 
 
 def test_diameter_policy_uses_theorem_2_bound(di_task):
-    planner = Planner(di_task, PlannerConfig(num_samples=64, iterations=1, sigma=0.5, step_size="diameter"))
+    planner = Planner(di_task, Settings().replace(num_samples=64, iterations=1, sigma=0.5, step_size="diameter"))
     planner.init()
     diameter_sq = 10 * 2.0**2 / 0.25
     assert planner.lipschitz == pytest.approx(max(1.0, diameter_sq / 4 - 1))

@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from mjx_mppi.baselines import FeasibleSetProjection, lqr_qp, solve_qp
-from mjx_mppi.errors import TaskError
-from mjx_mppi import make_task, models_dir
+from mjx_mppi.baselines._baselines import FeasibleSetProjection, lqr_qp, solve_qp
+from mjx_mppi import TaskError
+from mjx_mppi import make_task
+from mjx_mppi.tasks import models_dir
 
 
 def test_qp_objective_equals_rollout_cost(di_qp, di_rollout):
@@ -73,7 +74,7 @@ def test_qp_is_the_closed_form_double_integrator_qp(di_task, di_qp):
 
 
 def test_state_responses_are_the_mjx_rollout_states(di_task, di_rollout):
-    from mjx_mppi.baselines import state_responses
+    from mjx_mppi.baselines._baselines import state_responses
 
     controls = np.random.default_rng(2).uniform(-1.5, 1.5, (16, 10, 1))  # N = 16: the fixture's compiled rollout
     out = di_rollout(controls)
@@ -89,7 +90,7 @@ def test_state_responses_clip_fill_the_fixed_actuators_and_hold_each_control_per
     the states equal a hand-written mj_step loop's after every third step."""
     import mujoco
 
-    from mjx_mppi.baselines import state_responses
+    from mjx_mppi.baselines._baselines import state_responses
 
     xml = """<mujoco><option timestep="0.1"><flag clampctrl="disable"/></option><worldbody><body><joint name="x" type="slide" axis="1 0 0" damping="0.3"/>
       <geom type="sphere" size="0.1" mass="1"/></body></worldbody><actuator>

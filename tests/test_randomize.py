@@ -1,4 +1,4 @@
-"""Robust planning over domain-randomised model variants (mjx_mppi.randomize, the rollout's side).
+"""Robust planning over domain-randomised model variants (mjx_mppi.tasks._randomize, the rollout's side).
 
 Known answers: the double integrator with mass m steps x_{t+1} = A x_t + B u_t / m, so each
 variant's cost is the paper's recursion with its drawn mass; the risk measures against numpy
@@ -17,12 +17,15 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_mppi import Planner, PlannerConfig, load_task, make_rollout, make_task, models_dir, randomize
-from mjx_mppi import free_energy as fe
-from mjx_mppi.cli import main
-from mjx_mppi.collision import host_clearance
-from mjx_mppi.errors import ConfigError, HyperparameterError, TaskError
-from mjx_mppi.rollout import make_single_rollout, variant_batch
+from mjx_mppi import Planner, Settings, load_settings, load_task, make_task
+from mjx_mppi.sim import make_rollout
+from mjx_mppi.tasks import models_dir
+from mjx_mppi.tasks import _randomize as randomize
+from mjx_mppi.core import _free_energy as fe
+from mjx_mppi.cli._main import main
+from mjx_mppi.tasks._collision import host_clearance
+from mjx_mppi import ConfigError, HyperparameterError, TaskError
+from mjx_mppi.sim._rollout import make_single_rollout, variant_batch
 
 A = np.array([[1.0, 1.0], [0.0, 1.0]])
 B = np.array([0.5, 1.0])
@@ -285,7 +288,7 @@ def test_shifted_obstacles_move_the_mjx_geometry_and_the_closed_form_distances()
 def test_one_variant_of_zero_width_plans_bit_for_bit_as_the_nominal_task(name, raw):
     nominal = load_task(name)
     robust = dataclasses.replace(nominal, randomization=randomize.parse(nominal.mj_model, raw, name))
-    config = PlannerConfig.for_task(nominal, num_samples=32, iterations=3, step_size="mppi")
+    config = load_settings(nominal.source, num_samples=32, iterations=3, step_size="mppi")
     a, b = Planner(nominal, config).plan(seed=1), Planner(robust, config).plan(seed=1)
     np.testing.assert_array_equal(a.controls, b.controls)
     for x, y in zip(jax.tree.leaves(a.diagnostics), jax.tree.leaves(b.diagnostics)):
@@ -299,7 +302,7 @@ def test_a_held_out_plant_model_is_the_plant(di_task):
     spec = randomize.parse(di_task.mj_model, {"variants": 1, "mass": [dict(body="mass", lower=2.0, upper=2.0)]}, "t")
     heavy = randomize.variant_models(di_task.mj_model, spec).models[0]
     assert heavy.body_mass[1] == 2.0 * di_task.mj_model.body_mass[1]
-    planner = Planner(di_task, PlannerConfig.for_task(di_task, num_samples=16, iterations=1, step_size="mppi"))
+    planner = Planner(di_task, load_settings(di_task.source, num_samples=16, iterations=1, step_size="mppi"))
     from mjx_mppi import MpcConfig, run_mpc
 
     config = MpcConfig(max_steps=2, goal_tolerance=1e-9)

@@ -18,8 +18,8 @@ import pytest
 rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
-from mjx_mppi.record import SCALAR_FIELDS, Recorder, read_summary  # noqa: E402
-from mjx_mppi.record_read import executed_path  # noqa: E402
+from mjx_mppi.recording._recorder import SCALAR_FIELDS, Recorder, read_summary  # noqa: E402
+from mjx_mppi.recording._read import executed_path  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -314,7 +314,7 @@ def test_mpc_steps_carry_both_timelines(model, tmp_path):
 def test_a_long_executed_path_is_logged_in_parts_of_constant_size(model, tmp_path):
     """600 MPC steps: each logs only its part of the path (at most PART_STATES + 1 points), and
     the parts joined are the whole path at every step, as the viewer shows it."""
-    from mjx_mppi.record_samples import PART_STATES
+    from mjx_mppi.recording._samples import PART_STATES
 
     path, steps = tmp_path / "long.rrd", 600
     executed = np.cumsum(np.random.default_rng(0).normal(size=(steps + 1, 3)), axis=0).astype(np.float32)
@@ -367,7 +367,7 @@ import mujoco
 sys.path.insert(0, {tests!r})
 from test_record import SCENE, synthetic_run
 
-from mjx_mppi.record import Recorder
+from mjx_mppi.recording._recorder import Recorder
 
 recorder = Recorder(sys.argv[1], mujoco.MjModel.from_xml_string(SCENE))
 for call in range(1000):

@@ -25,9 +25,9 @@ rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
 from mjx_mppi import make_task  # noqa: E402
-from mjx_mppi.record import Recorder, read_summary  # noqa: E402
-from mjx_mppi.record_read import executed_path  # noqa: E402
-from mjx_mppi.record_state import geom_roles  # noqa: E402
+from mjx_mppi.recording._recorder import Recorder, read_summary  # noqa: E402
+from mjx_mppi.recording._read import executed_path  # noqa: E402
+from mjx_mppi.recording._state import geom_roles  # noqa: E402
 
 # A two-link arm reaching for a mocap target, a free ball, a pillar and a floor, all left at
 # MuJoCo's default grey but the ball.

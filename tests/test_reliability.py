@@ -13,10 +13,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_mppi.families import GaussianFamily
+from mjx_mppi.core._families import GaussianFamily
 from mjx_mppi import MpcConfig, run_mpc
-from mjx_mppi import Planner, PlannerConfig
-from mjx_mppi import make_task, models_dir
+from mjx_mppi import Planner, Settings, load_settings
+from mjx_mppi import make_task
+from mjx_mppi.tasks import models_dir
 
 DI_XML = models_dir() / "double_integrator.xml"
 
@@ -29,7 +30,7 @@ def test_samples_with_non_finite_states_are_infeasible_and_controls_stay_finite(
     xml = DI_XML.read_text().replace('gear="1" ctrllimited="true" ctrlrange="-1 1"', 'gear="1e37"')
     (tmp_path / "unstable.xml").write_text(xml)
     task = make_task(tmp_path / "unstable.xml", horizon=5, qpos0=[0.0], cost=lambda t: jnp.sum(jnp.log1p(jnp.abs(t.qpos))))
-    planner = Planner(task, PlannerConfig(num_samples=64, iterations=4, sigma=5.0, seed=0))
+    planner = Planner(task, Settings().replace(num_samples=64, iterations=4, sigma=5.0, seed=0))
     result = planner.plan()
     d = result.diagnostics
     assert result.iterations == 4
@@ -46,7 +47,7 @@ def test_samples_with_non_finite_states_are_infeasible_and_controls_stay_finite(
 
 def test_planner_state_stays_finite_under_random_hyperparameters(di_task):
     """1000 seeded draws of tau, sigma, eta and start states, one compiled vmapped update."""
-    planner = Planner(di_task, PlannerConfig(num_samples=16, iterations=1, step_size="fixed", seed=0))
+    planner = Planner(di_task, Settings().replace(num_samples=16, iterations=1, step_size="fixed", seed=0))
     rng = np.random.default_rng(1234)
     n = 1000
     tau = 10 ** rng.uniform(-3, 3, n)
@@ -124,7 +125,7 @@ def _rss_bytes():
 
 def test_long_mpc_soak_does_not_recompile_or_grow_memory(di_task):
     # sigma = 0.1 keeps sampled velocities (a random walk over 10 steps) inside |v| <= 1.
-    planner = Planner(di_task, PlannerConfig(num_samples=32, iterations=1, sigma=0.1, seed=0))
+    planner = Planner(di_task, Settings().replace(num_samples=32, iterations=1, sigma=0.1, seed=0))
     compiles, rss = [], {}
     warm = {"done": False}
 
@@ -195,7 +196,7 @@ def _interrupted_run(sig):
     [pytest.param(sig, marks=pytest.mark.background.with_args(_interrupted_run(sig))) for sig in (signal.SIGINT, signal.SIGKILL)],
 )
 def test_interrupted_or_killed_run_leaves_a_verifiable_recording(sig, background):
-    from mjx_mppi.record import read_summary
+    from mjx_mppi.recording._recorder import read_summary
 
     done, _ = background
     rrd, summary, result = done["rrd"], done["summary"], done["verified"]
@@ -242,7 +243,7 @@ goal_tolerance = 0.0
 
 def test_a_diverged_c_plant_ends_the_episode_with_its_own_outcome(tmp_path, capfd, monkeypatch):
     from mjx_mppi import load_task
-    from mjx_mppi.cli import main
+    from mjx_mppi.cli._main import main
 
     monkeypatch.chdir(tmp_path)  # MuJoCo's default warning handler would write MUJOCO_LOG.TXT here
     (tmp_path / "huge_gear.xml").write_text(HUGE_GEAR_XML)
@@ -258,8 +259,9 @@ def test_a_diverged_c_plant_ends_the_episode_with_its_own_outcome(tmp_path, capf
     # The executed path ends at the start, not at MuJoCo's reset state (qpos0 = 0 of the model).
     assert summary["executed_qpos"] == [[1.0]] and summary["success"] is False
     # The same through the Python API, on the same compiled program (the persistent cache).
-    planner = Planner(load_task(tmp_path / "task.toml"))
-    episode = run_mpc(planner)
+    settings = load_settings(tmp_path / "task.toml")
+    planner = settings.planner(load_task(tmp_path / "task.toml"))
+    episode = run_mpc(planner, settings.mpc)
     assert episode.diverged and episode.steps == 0 and "mjWARN_BADQACC" in episode.reason
     assert episode.updates_applied == episode.updates_run == 1
     np.testing.assert_array_equal(episode.qpos, [[1.0]])
@@ -271,12 +273,13 @@ def test_a_diverged_mjx_plant_stops_before_the_step_as_the_c_plant_does(tmp_path
     """MJX steps on from the huge gear's acceleration (1e11 > 1e10); the MJX plant makes C
     MuJoCo's test itself and ends the episode at the state before, with the same outcome."""
     from mjx_mppi import MpcConfig, load_task
-    from mjx_mppi.cli import main
+    from mjx_mppi.cli._main import main
 
     (tmp_path / "huge_gear.xml").write_text(HUGE_GEAR_XML)
     (tmp_path / "task.toml").write_text(HUGE_GEAR_TOML)
-    planner = Planner(load_task(tmp_path / "task.toml"))
-    episode = run_mpc(planner, MpcConfig.for_task(planner.task, plant="mjx"))
+    settings = load_settings(tmp_path / "task.toml", plant="mjx")
+    planner = settings.planner(load_task(tmp_path / "task.toml"))
+    episode = run_mpc(planner, settings.mpc)
     assert episode.diverged and episode.steps == 0 and not episode.success, episode.reason
     assert episode.reason.startswith("the MJX plant diverged at MPC step 0: the acceleration became NaN or above 1e10")
     assert "mjWARN_BADQACC" in episode.reason and "lower the control range or sigma" in episode.reason
@@ -294,7 +297,7 @@ def test_a_run_whose_every_update_was_skipped_says_so_and_exits_3(tmp_path, capf
     """sigma = 100 against the control box [-1, 1] under controls = "reject": a sample of the 10
     steps lies inside with probability 0.008^10, so every update finds no feasible sample and
     the plan is the initial mean (zeros, itself feasible)."""
-    from mjx_mppi.cli import main
+    from mjx_mppi.cli._main import main
 
     argv = ["plan", "double_integrator", "--samples", "16", "--iterations", "3", "--sigma", "100", "--step-size", "mppi", "--quiet"]
     assert main(argv + ["--json", str(tmp_path / "out.json")]) == 3
@@ -310,7 +313,7 @@ def test_a_run_whose_every_update_was_skipped_says_so_and_exits_3(tmp_path, capf
     # The Python API: the result counts the updates, and an episode of such plans too.
     from mjx_mppi import load_task
 
-    planner = Planner(load_task("double_integrator"), PlannerConfig(num_samples=16, iterations=3, sigma=100.0, step_size="mppi"))
+    planner = Planner(load_task("double_integrator"), Settings().replace(num_samples=16, iterations=3, sigma=100.0, step_size="mppi"))
     result = planner.plan()
     assert result.updates_applied == 0 and result.iterations == 3 and result.feasible
     episode = run_mpc(planner, MpcConfig(max_steps=2, goal_tolerance=0.0))
@@ -343,7 +346,7 @@ def test_recordings_of_the_mjx_plant_and_of_no_logged_samples_are_written(backgr
 
 
 def test_no_result_is_none_for_a_run_with_an_applied_update_and_names_why_otherwise():
-    from mjx_mppi.summary import no_result, update_fields
+    from mjx_mppi.cli._summary import no_result, update_fields
 
     plan = {"iterations": 4, "acceptance_hint": None, **update_fields([0, 1, 2, 1])}
     assert plan["updates_skipped"] == {"no feasible sample": 2, "non-finite update": 1} and no_result(plan) is None

@@ -90,13 +90,13 @@ def test_quick_run_writes_the_table_the_record_and_the_figure(background):
 EPISODES = textwrap.dedent(
     """
     import json, sys
-    from mjx_mppi import MpcConfig, Planner, PlannerConfig, load_task, run_mpc
+    from mjx_mppi import MpcConfig, Planner, Settings, load_settings, load_task, run_mpc
 
     task = load_task("dubins_car")
     out = {}
     for iterations in (10, 1):
-        planner = Planner(task, PlannerConfig.for_task(task, iterations=iterations))
-        e = run_mpc(planner, MpcConfig.for_task(task, plant="mujoco"), seed=int(sys.argv[1]))
+        planner = Planner(task, load_settings(task.source, iterations=iterations))
+        e = run_mpc(planner, load_settings(task.source, plant="mujoco").mpc, seed=int(sys.argv[1]))
         out[iterations] = dict(success=bool(e.success), reason=e.reason, collisions=int(e.collisions),
                                min_clearance=float(e.clearance.min()), executed_cost=float(e.executed_cost))
     print(json.dumps(out))

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_mppi.rollout import CONTROL_BOUND
+from mjx_mppi.sim._rollout import CONTROL_BOUND
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))

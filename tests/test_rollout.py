@@ -5,8 +5,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_mppi.rollout import CONTROL_BOUND, NON_FINITE, STATE_BOUND, make_single_rollout
-from mjx_mppi import make_task, models_dir
+from mjx_mppi.sim._rollout import CONTROL_BOUND, NON_FINITE, STATE_BOUND, make_single_rollout
+from mjx_mppi import make_task
+from mjx_mppi.tasks import models_dir
 
 A = np.array([[1.0, 1.0], [0.0, 1.0]])
 B = np.array([0.5, 1.0])
@@ -96,7 +97,7 @@ def test_control_outside_ctrlrange_rejected_or_clipped(di_rollout):
     out = di_rollout(padded(controls[0]))
     assert int(out.violation[0]) & CONTROL_BOUND and not bool(out.feasible[0])
     clip = make_task(models_dir() / "double_integrator.xml", horizon=10, qpos0=[2.5], control_bounds="clip")
-    from mjx_mppi import make_rollout
+    from mjx_mppi.sim import make_rollout
 
     clipped = make_rollout(clip)(controls)
     assert bool(clipped.feasible[0]) and float(clipped.controls[0, 3, 0]) == 1.0

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from mjx_mppi import load_task
-from mjx_mppi.collision import host_clearance
+from mjx_mppi.tasks._collision import host_clearance
 
 
 def _final(task, result):
@@ -45,9 +45,9 @@ def _ball_in_goal(task, data):
 _EPISODE = """
 import sys
 import numpy as np
-from mjx_mppi import MpcConfig, Planner, load_task, run_mpc
-task = load_task(sys.argv[1])
-result = run_mpc(Planner(task), MpcConfig.for_task(task), seed=0)
+from mjx_mppi import load_settings, load_task, run_mpc
+task, settings = load_task(sys.argv[1]), load_settings(sys.argv[1])
+result = run_mpc(settings.planner(task), settings.mpc, seed=0)
 np.savez(sys.argv[2], qpos=result.qpos, success=result.success, reason=result.reason, collisions=result.collisions)
 """
 

@@ -14,7 +14,7 @@ from conftest import FAST_COMPILE_XLA_FLAGS
 SCRIPT = textwrap.dedent(
     """
     import json, jax, numpy as np
-    from mjx_mppi import Planner, PlannerConfig
+    from mjx_mppi import Planner, Settings, load_settings
     from mjx_mppi import load_task
 
     assert jax.device_count() == 4, jax.devices()
@@ -25,7 +25,7 @@ SCRIPT = textwrap.dedent(
         task = load_task(name)
         plans = {}
         for shard in (False, True):
-            config = PlannerConfig.for_task(task, num_samples=64, iterations=5, seed=3, shard_samples=shard, **overrides)
+            config = load_settings(task.source, num_samples=64, iterations=5, seed=3, shard_samples=shard, **overrides)
             planner = Planner(task, config)
             state, info = planner.optimize(planner.init())
             plans[shard] = dict(theta=np.asarray(state.theta).tolist(), free_energy=np.asarray(info.free_energy).tolist(),
@@ -63,11 +63,11 @@ def test_sharded_plan_equals_single_device_plan_on_four_virtual_devices(backgrou
 def _ten_samples_on_four_devices(out, run):
     code = textwrap.dedent(
         """
-        from mjx_mppi.errors import HyperparameterError
-        from mjx_mppi import Planner, PlannerConfig
+        from mjx_mppi import HyperparameterError
+        from mjx_mppi import Planner, Settings, load_settings
         from mjx_mppi import load_task
         try:
-            Planner(load_task("double_integrator"), PlannerConfig(num_samples=10, shard_samples=True))
+            Planner(load_task("double_integrator"), Settings().replace(num_samples=10, shard_samples=True))
         except HyperparameterError as e:
             print("REJECTED", e)
         """

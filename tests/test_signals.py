@@ -23,7 +23,9 @@ LIMIT_S = {"compiling": 3.0, "planning": 3.0, "running MPC": 4.0, "writing": 4.0
 SHIM = """
 import os, signal, sys, time
 signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal: a background pytest ignores SIGINT
-from mjx_mppi import cli, interrupts, summary
+from mjx_mppi.cli._main import _main as cli
+from mjx_mppi.cli._main import _interrupts as interrupts
+from mjx_mppi.cli._main import _summary as summary
 log = open(os.environ["MJX_MPPI_TEST_PHASES"], "a", buffering=1)
 set_phase = interrupts.Interrupts.set_phase
 def logged(self, phase, on_stuck=None):
@@ -129,7 +131,7 @@ def test_a_signal_ends_the_run_at_once_with_one_line_and_what_ran(phase, sig, ba
 BAR_THEN_END = """
 import sys
 from tqdm import tqdm
-from mjx_mppi.interrupts import Interrupts
+from mjx_mppi.cli._interrupts import Interrupts
 bar = tqdm(total=10, file=sys.stderr)  # open, as while the first chunk compiles
 Interrupts._end("interrupted by SIGINT while compiling; no summary", 130)
 """

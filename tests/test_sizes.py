@@ -1,12 +1,14 @@
-"""Memory estimates (mjx_mppi.sizes) against XLA's own accounting, and the free-memory reader
-(mjx_mppi.memory) against known inputs."""
+"""Memory estimates (mjx_mppi.core._sizes) against XLA's own accounting, and the free-memory reader
+(mjx_mppi._memory) against known inputs."""
 
 import jax
 import numpy as np
 import pytest
 
-from mjx_mppi import Planner, PlannerConfig, load_task, memory, sizes
-from mjx_mppi.errors import HyperparameterError, TaskError
+from mjx_mppi import Planner, Settings, load_settings, load_task
+from mjx_mppi import _memory as memory
+from mjx_mppi.core import _sizes as sizes
+from mjx_mppi import HyperparameterError, TaskError
 
 
 @pytest.mark.parametrize("name", ["double_integrator", "dubins_car"])
@@ -14,7 +16,7 @@ def test_the_rollout_estimate_bounds_xla_s_memory_of_the_update_within_a_factor_
     """The estimate of N + 1 rollouts against the temporary memory XLA allocates for the
     compiled update at N = 256 (its memory analysis): never below it, at most twice it."""
     task = load_task(name)
-    planner = Planner(task, PlannerConfig(num_samples=256, iterations=1, step_size="mppi", shard_samples=False))
+    planner = Planner(task, Settings().replace(num_samples=256, iterations=1, step_size="mppi", shard_samples=False))
     compiled = planner.update.lower(planner.init()).compile()
     actual = compiled.memory_analysis().temp_size_in_bytes
     estimate = 257 * sizes.sample_bytes(task)
@@ -58,7 +60,7 @@ def test_describe_writes_binary_units():
 
 
 def test_the_planner_is_refused_exactly_when_its_estimate_exceeds_the_free_memory(di_task, monkeypatch):
-    config = PlannerConfig(num_samples=1000, iterations=1, step_size="mppi", shard_samples=False)
+    config = Settings().replace(num_samples=1000, iterations=1, step_size="mppi", shard_samples=False)
     needed = 1001 * sizes.sample_bytes(di_task)
     monkeypatch.setattr(memory, "host_free_bytes", lambda: needed)
     Planner(di_task, config)
@@ -71,7 +73,7 @@ def test_the_lipschitz_estimate_counts_the_hessian_s_host_arrays(di_task, monkey
     """m = T nu = 10: cost_hessian's two (4, m, m, m) float64 arrays are 64 m^3 = 64000 bytes,
     its 4 m^2 = 400 rollouts 400 samples' worth: refused one byte short of their sum."""
     hessian = 64 * 10**3 + 400 * sizes.sample_bytes(di_task)
-    config = PlannerConfig.for_task(di_task, num_samples=16, shard_samples=False)  # lipschitz
+    config = load_settings(di_task.source, num_samples=16, shard_samples=False)  # lipschitz
     monkeypatch.setattr(memory, "host_free_bytes", lambda: hessian)
     Planner(di_task, config)
     monkeypatch.setattr(memory, "host_free_bytes", lambda: hessian - 1)
@@ -91,15 +93,15 @@ def test_an_episode_is_refused_on_the_host_for_c_mujoco_and_on_the_device_for_mj
     from mjx_mppi import MpcConfig
 
     task = load_task("dubins_car")
-    config = PlannerConfig.for_task(task, shard_samples=False)
+    config = load_settings(task.source, shard_samples=False)
     seen = []
     monkeypatch.setattr(memory, "require", lambda what, needed, fix, device=None, error=None: seen.append((what, needed, device)))
-    sizes.check_episode(task, config, MpcConfig(max_steps=1000, plant="mujoco"))
-    sizes.check_episode(task, config, MpcConfig(max_steps=1000, plant="mjx"))
+    sizes.check_episode(task, config.sampling, config.execution, 1000, "mujoco")
+    sizes.check_episode(task, config.sampling, config.execution, 1000, "mjx")
     (_, loop_c, device_c), (episode_c, host_bytes, on_host), (episode_mjx, device_bytes, device_mjx) = seen
     assert on_host is None and device_c is device_mjx is jax.devices()[0]
     assert "max_steps = 1000" in episode_c and episode_c == episode_mjx
-    # Per step: nq + nv + nu + 3 + 3 (T + 1) + 16 = 89 numbers, float64 on the host plus the
+    # Per step: nq + nv + nu + 3 + 3 (T + 1) + 11 + 6 causes = 90 numbers, float64 on the host plus the
     # arrays' object overhead, float32 on the device beside the K-loop.
-    assert host_bytes == 1000 * (89 * 8 + 15 * 112) and device_bytes == loop_c + 1000 * 89 * 4
-    assert np.isclose(loop_c, 1025 * sizes.sample_bytes(task) + 2 * sizes.row_bytes(task, config))
+    assert host_bytes == 1000 * (90 * 8 + 15 * 112) and device_bytes == loop_c + 1000 * 90 * 4
+    assert np.isclose(loop_c, 1025 * sizes.sample_bytes(task) + 2 * sizes.row_bytes(task, config.sampling, config.execution))

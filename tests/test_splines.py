@@ -1,4 +1,4 @@
-"""Spline knots and the control period (``mjx_mppi.controls``, ``Task.control_period``).
+"""Spline knots and the control period (``mjx_mppi.core._splines``, ``Task.control_period``).
 
 The parametrisation is a fixed linear map ``u = B k``; these tests check the map itself against
 independent formulas (polynomial reproduction, textbook Catmull-Rom), the planner's use of it
@@ -17,12 +17,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_mppi import MpcConfig, Planner, PlannerConfig, load_task, make_rollout, run_mpc
-from mjx_mppi.backend import make_data
-from mjx_mppi.controls import interpolate, make_control_map
-from mjx_mppi.errors import HyperparameterError
-from mjx_mppi.families import shift_sequence
-from mjx_mppi.rollout import mjx_control_step
+from mjx_mppi import MpcConfig, Planner, Settings, load_settings, load_task, run_mpc
+from mjx_mppi.sim import make_rollout
+from mjx_mppi.tasks._backend import make_data
+from mjx_mppi.core._splines import interpolate, make_control_map
+from mjx_mppi import HyperparameterError
+from mjx_mppi.core._families import shift_sequence
+from mjx_mppi.sim._rollout import mjx_control_step
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 from lqr_linear_rollout import make_linear_rollout  # noqa: E402 - after sys.path
@@ -138,7 +139,7 @@ def test_lipschitz_constant_in_knot_space_is_the_closed_form_on_the_lqr(lqr, spl
     diameter rule's bound is max(1, D^2 / 4 - 1) with D^2 = K w^2 / sigma^2 on the knot box."""
     task, qp, rollout = lqr
     sigma, tau, knots = 0.01, 1.0, 4
-    config = PlannerConfig(num_samples=20000, iterations=1, temperature=tau, sigma=sigma, step_size="lipschitz",
+    config = Settings().replace(num_samples=20000, iterations=1, temperature=tau, sigma=sigma, step_size="lipschitz",
                            knots=knots, spline=spline)
     planner = Planner(task, config, rollout=rollout)
     B = planner.control_map.basis
@@ -149,7 +150,7 @@ def test_lipschitz_constant_in_knot_space_is_the_closed_form_on_the_lqr(lqr, spl
     # From rest at the origin u = 0 is the optimum: no linear term, so the weights stay even.
     state = planner.init(np.zeros((task.horizon, 1)), qpos0=[0.0], qvel0=[0.0])
     assert float(planner.local_lipschitz(state)) == pytest.approx(closed, abs=0.03)
-    diameter = Planner(task, PlannerConfig(num_samples=2, iterations=1, sigma=sigma, step_size="diameter",
+    diameter = Planner(task, Settings().replace(num_samples=2, iterations=1, sigma=sigma, step_size="diameter",
                                            knots=knots, spline=spline), rollout=rollout)
     assert diameter.lipschitz == pytest.approx(knots * 2.0**2 / sigma**2 / 4 - 1)
 
@@ -159,7 +160,7 @@ def test_the_planner_lives_on_the_knots_and_warm_starts_along_the_spline(lqr):
     knots are inside the box but whose controls overshoot it is infeasible under reject), the
     first mean is the nominal at the knot times, and ``warm_start`` re-samples the spline."""
     task, _, rollout = lqr
-    planner = Planner(task, PlannerConfig(num_samples=64, iterations=2, sigma=0.05, knots=4, spline="cubic", seed=1),
+    planner = Planner(task, Settings().replace(num_samples=64, iterations=2, sigma=0.05, knots=4, spline="cubic", seed=1),
                       rollout=rollout)
     m = planner.control_map
     ramp = np.linspace(-0.5, 0.4, task.horizon)[:, None]
@@ -185,7 +186,7 @@ def test_zero_order_hold_with_a_knot_per_step_plans_exactly_as_per_step(di_task)
     """Two receding-horizon steps (K-loop, plan choice of the best sample, warm start) from the
     same seed: every output of ``knots = T, spline = "zero"`` (B = I, a matrix product) equals
     the per-step planner's (no product) bit for bit."""
-    config = PlannerConfig(num_samples=32, iterations=3, sigma=0.3, seed=5, plan_choice="best")
+    config = Settings().replace(num_samples=32, iterations=3, sigma=0.3, seed=5, plan_choice="best")
     outputs = []
     for knots in (None, di_task.horizon):
         planner = Planner(di_task, dataclasses.replace(config, knots=knots))
@@ -236,7 +237,7 @@ def test_a_control_period_holds_each_control_and_checks_every_simulation_state(d
         stepped, _, code = jax.jit(lambda d, u: mjx_control_step(held, model, d, u, watch))(data, jnp.asarray(controls[5, 0]))
         np.testing.assert_allclose(np.asarray(stepped.qpos), np.asarray(a.qpos)[5, 1], atol=1e-5)
         assert int(code) == expected and float(stepped.time) == pytest.approx(2 * dt)
-    planner = Planner(held, PlannerConfig(num_samples=16, iterations=1, sigma=0.1, step_size="mppi"))
+    planner = Planner(held, Settings().replace(num_samples=16, iterations=1, sigma=0.1, step_size="mppi"))
     episode = run_mpc(planner, MpcConfig(max_steps=2, goal_tolerance=0.0))
     np.testing.assert_allclose(episode.body_pos[1], episode.plan_body_pos[0][1], atol=1e-4)
     assert abs(episode.body_pos[1][0] - held.qpos0[0]) > 0.0  # it moved
@@ -247,7 +248,7 @@ def test_a_control_period_holds_each_control_and_checks_every_simulation_state(d
 
 def test_task_file_controls_section(tmp_path):
     """``[controls]``: period and horizon_seconds set the task, spline and knots the planner."""
-    from mjx_mppi import models_dir
+    from mjx_mppi.tasks import models_dir
 
     text = (models_dir() / "double_integrator.toml").read_text().replace("horizon = 10\n", "")
     (tmp_path / "double_integrator.xml").write_text((models_dir() / "double_integrator.xml").read_text())
@@ -255,10 +256,10 @@ def test_task_file_controls_section(tmp_path):
     path.write_text(text + '\n[controls]\nperiod = 2\nhorizon_seconds = 12.0\nspline = "linear"\nknots = 3\n')
     task = load_task(path)
     assert (task.horizon, task.control_period) == (6, 2)  # 12 s / (2 x 1 s)
-    config = PlannerConfig.for_task(task)
-    assert (config.knots, config.spline) == (3, "linear")
+    sampling = load_settings(task.source).sampling
+    assert (sampling.knots, sampling.spline) == (3, "linear")
     assert load_task(path, horizon=4).horizon == 4  # a horizon in steps replaces the seconds
     with pytest.raises(HyperparameterError, match=r"knots \(7\) cannot exceed the horizon T = 6"):
-        Planner(task, PlannerConfig.for_task(task, knots=7))
+        Planner(task, load_settings(task.source, knots=7))
     with pytest.raises(HyperparameterError, match="sigma has shape"):
-        Planner(task, PlannerConfig.for_task(task, sigma=np.full((6, 1), 0.1)))  # (T, nu) is not (K, nu)
+        Planner(task, load_settings(task.source, sigma=np.full((6, 1), 0.1)))  # (T, nu) is not (K, nu)

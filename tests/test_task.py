@@ -6,8 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjx_mppi.errors import ConfigError, TaskError
-from mjx_mppi import bundled_tasks, load_task, make_task, models_dir
+from mjx_mppi import ConfigError, TaskError
+from mjx_mppi import bundled_tasks, load_settings, load_task, make_task
+from mjx_mppi.tasks import models_dir
 
 MODELS = models_dir()
 DI_XML = MODELS / "double_integrator.xml"
@@ -30,7 +31,8 @@ def test_bundled_task_loads_by_name_with_the_papers_lqr_problem(di_task):
     np.testing.assert_array_equal([t.ctrl_lower, t.ctrl_upper], [[-1.0], [1.0]])
     np.testing.assert_array_equal([t.qpos_lower, t.qpos_upper, t.qvel_lower, t.qvel_upper], [[-5], [5], [-1], [1]])
     assert t.control_bounds == "reject"
-    assert t.planner_defaults["num_samples"] == 1000 and t.planner_defaults["sigma"] == 0.01
+    settings = load_settings("double_integrator")
+    assert settings.sampling.num_samples == 1000 and settings.algorithm.sigma == 0.01
 
 
 def test_python_api_builds_the_same_task(di_task):
@@ -71,7 +73,7 @@ def test_fixed_control_actuator_is_held_and_not_a_decision(tmp_path):
 def test_custom_cost_replaces_the_quadratic_cost(di_task, tmp_path):
     import jax.numpy as jnp
 
-    from mjx_mppi import make_rollout
+    from mjx_mppi.sim import make_rollout
 
     t = make_task(DI_XML, horizon=4, qpos0=[1.0], cost=lambda traj: jnp.sum(traj.qpos[1:, 0]))
     out = make_rollout(t)(np.zeros((1, 4, 1)))
@@ -102,8 +104,9 @@ def test_custom_cost_replaces_the_quadratic_cost(di_task, tmp_path):
 )
 def test_bad_task_files_raise_a_task_error_naming_the_field(tmp_path, edit, expected):
     path = write_task(tmp_path, edit(DI_TOML))
-    with pytest.raises(TaskError) as info:
+    with pytest.raises(TaskError) as info:  # the task's sections, then the [planner] and [mpc] tables
         load_task(path)
+        load_settings(path)
     assert expected in str(info.value)
     assert str(path) in str(info.value)  # the message names the file it is about
 

@@ -8,9 +8,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_mppi import MpcConfig, Planner, PlannerConfig, TaskError, load_task, make_task, run_mpc
-from mjx_mppi.rollout import make_rollout
-from mjx_mppi.terms import quat_error
+from mjx_mppi import MpcConfig, Planner, Settings, TaskError, load_settings, load_task, make_task, run_mpc
+from mjx_mppi.sim._rollout import make_rollout
+from mjx_mppi.tasks._terms import quat_error
 
 ARM = """
 <mujoco model="arm2">
@@ -157,11 +157,12 @@ goal = { site = "fingertip", tolerance = 0.05 }
     task = load_task(tmp_path / "arm.toml")
     assert [t.prefix for t in task.terms] == ["site.fingertip", "joint.elbow"]
     np.testing.assert_array_equal(task.params["site.fingertip.weight"], [10.0, 10.0, 10.0])
-    config = MpcConfig.for_task(task)
+    config = load_settings(task.source).mpc
     assert (config.goal_site, config.goal_tolerance) == ("fingertip", 0.05)
     (tmp_path / "bad.toml").write_text('model = "arm.xml"\nhorizon = 8\n[mpc]\ngoal = { joint = "elbow" }\n')
-    with pytest.raises(TaskError, match="goal must be a table with one of site, body or qpos"):
-        load_task(tmp_path / "bad.toml")
+    load_task(tmp_path / "bad.toml")  # the task is fine; its [mpc] table is the settings'
+    with pytest.raises(TaskError, match=r"bad.toml: \[mpc\] goal must be a table with one of site, body or qpos"):
+        load_settings(tmp_path / "bad.toml")
 
 
 @pytest.fixture(scope="module")
@@ -169,7 +170,7 @@ def reach_planner(arm_model):
     task = make_task(arm_model, horizon=30, control_bounds="clip", control_weight=0.001,
                      sites=[dict(name="fingertip", mocap="target", weight=10.0, terminal_weight=10.0)],
                      qvel_weight=[0.01, 0.01, 0, 0, 0, 0, 0, 0])
-    return Planner(task, PlannerConfig(num_samples=64, iterations=3, sigma=3.0, temperature=1.0, step_size="mppi"))
+    return Planner(task, Settings().replace(num_samples=64, iterations=3, sigma=3.0, temperature=1.0, step_size="mppi"))
 
 
 @pytest.mark.slow

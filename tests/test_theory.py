@@ -32,12 +32,12 @@ import numpy as np
 import pytest
 from scipy.special import logsumexp
 
-from mjx_mppi import Planner, PlannerConfig, load_task, make_task
-from mjx_mppi import free_energy as fe
-from mjx_mppi.baselines import LqrQp, solve_qp
-from mjx_mppi.families import GaussianFamily
-from mjx_mppi.rollout import CONTROL_BOUND, Rollout
-from mjx_mppi.step_size import curvature_estimate, diameter_lipschitz_bound, lipschitz_constant
+from mjx_mppi import Planner, Settings, load_settings, load_task, make_task
+from mjx_mppi.core import _free_energy as fe
+from mjx_mppi.baselines._baselines import LqrQp, solve_qp
+from mjx_mppi.core._families import GaussianFamily
+from mjx_mppi.sim._rollout import CONTROL_BOUND, Rollout
+from mjx_mppi.core._step_size import curvature_estimate, diameter_lipschitz_bound, lipschitz_constant
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 from lqr_linear_rollout import make_linear_rollout  # noqa: E402 - after sys.path
@@ -138,7 +138,7 @@ def quad_task():
 @pytest.fixture(scope="module")
 def quad_planner(quad_task):
     """N = 20000 antithetic, constant ("fixed") step read from the state, weights in the trace."""
-    config = PlannerConfig(num_samples=N_BIG, iterations=8, temperature=1.0, sigma=0.3, step_size="fixed", eta=1.0,
+    config = Settings().replace(num_samples=N_BIG, iterations=8, temperature=1.0, sigma=0.3, step_size="fixed", eta=1.0,
                            logged_samples=2, seed=0)
     return Planner(quad_task, config, rollout=_rollout_of(quad_cost_jax, T, NU, 2, -BOX, BOX))
 
@@ -174,7 +174,7 @@ IDENTITY_LOWER = -0.25  # the identity planner's feasible set: u_i >= -0.25, cut
 def identity_planner(quad_task):
     """N = 4096 antithetic, feasible iff every u_i >= -0.25: about 60 % of the samples around the
     identity test's mean are infeasible, and those are the cheaper ones (toward U_OPT)."""
-    config = PlannerConfig(num_samples=4096, iterations=1, temperature=1.0, sigma=0.3, step_size="fixed", eta=1.0, seed=0)
+    config = Settings().replace(num_samples=4096, iterations=1, temperature=1.0, sigma=0.3, step_size="fixed", eta=1.0, seed=0)
     return Planner(quad_task, config, rollout=_rollout_of(quad_cost_jax, T, NU, 2, IDENTITY_LOWER, np.inf))
 
 
@@ -190,7 +190,7 @@ def test_update_is_the_relaxed_mppi_weighted_mean(identity_planner, tau):
     by tau or 1/tau (P = Sigma or Sigma tau^2 instead of Sigma/tau, identical at tau = 1 only),
     land over 100x the tolerance away.
     """
-    num = identity_planner.config.num_samples
+    num = identity_planner.sampling.num_samples
     sigma = 1.5 * SIGMA_STEP  # 0.3 .. 0.68
     mu0 = np.full((T, NU), 0.3) + np.linspace(-0.1, 0.1, M).reshape(T, NU)
     for eta in (1.0, 0.4):
@@ -509,7 +509,7 @@ def box_F_and_mean(mu):
 @pytest.fixture(scope="module")
 def box_planner():
     task = make_task(mujoco.MjModel.from_xml_string(ONE_SLIDE_BOX), horizon=1, body="a", control_bounds="reject")
-    config = PlannerConfig(num_samples=N_BIG, iterations=12, temperature=BOX_TAU, sigma=BOX_SIGMA, step_size="diameter", seed=1)
+    config = Settings().replace(num_samples=N_BIG, iterations=12, temperature=BOX_TAU, sigma=BOX_SIGMA, step_size="diameter", seed=1)
     rollout = _rollout_of(lambda u: double_well(u[:, 0]), 1, 1, 1, -1.0, 1.0)
     return Planner(task, config, rollout=rollout)
 
@@ -606,7 +606,7 @@ def test_adaptive_step_converges_on_the_lqr():
     np.testing.assert_allclose(costs, [qp.objective(p) for p in probe], rtol=1e-5)
     _, f_star = solve_qp(qp)
     assert f_star == pytest.approx(8.58375, abs=1e-3)
-    config = PlannerConfig(num_samples=256, iterations=40, temperature=0.1, sigma=0.1, step_size="adaptive", seed=0)
+    config = Settings().replace(num_samples=256, iterations=40, temperature=0.1, sigma=0.1, step_size="adaptive", seed=0)
     planner = Planner(task, config, rollout=rollout)
     state, d = planner.optimize(planner.init())
     mu = np.asarray(state.theta, np.float64)

@@ -1,4 +1,4 @@
-"""The two MJX backends (``mjx_mppi.backend``): MuJoCo Warp gives the rollouts and plans that
+"""The two MJX backends (``mjx_mppi.tasks._backend``): MuJoCo Warp gives the rollouts and plans that
 MJX's JAX step gives, on both bundled tasks and a scene with contacts (the benchmark's push
 scene, scripts/benchmarks/contact_scene.py, with one ball), and its MJX plant runs the episode
 the C MuJoCo plant runs; where Warp cannot be used, the error is one line naming the other.
@@ -20,9 +20,10 @@ import pytest
 
 pytest.importorskip("warp", reason="warp-lang is not installed: pip install 'mjx-mppi[warp]' (pins warp-lang==1.18.0)")
 
-from mjx_mppi import MpcConfig, Planner, PlannerConfig, load_task, make_task, run_mpc, terms  # noqa: E402
-from mjx_mppi.errors import HyperparameterError, TaskError  # noqa: E402
-from mjx_mppi.rollout import COLLISION, CONTROL_BOUND, OVERFLOW, make_rollout, make_single_rollout  # noqa: E402
+from mjx_mppi import MpcConfig, Planner, Settings, load_settings, load_task, make_task, run_mpc  # noqa: E402
+from mjx_mppi.tasks import _terms as terms
+from mjx_mppi import HyperparameterError, TaskError  # noqa: E402
+from mjx_mppi.sim._rollout import COLLISION, CONTROL_BOUND, OVERFLOW, make_rollout, make_single_rollout  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 from benchmarks.contact_scene import push_scene, push_task  # noqa: E402 - the benchmark's contact scene, one object
@@ -52,7 +53,7 @@ def scene(request):
     rollouts, plans = {}, {}
     for backend in BACKENDS:
         rollouts[backend] = jax.tree.map(np.asarray, make_rollout(task, backend)(controls))
-        planner = Planner(task, PlannerConfig(num_samples=16, iterations=3, sigma=sigma, seed=1, backend=backend))
+        planner = Planner(task, Settings().replace(num_samples=16, iterations=3, sigma=sigma, seed=1, backend=backend))
         # The K-loop (Algorithm 1) without the plan choice's extra rollouts: one program less to compile.
         start = planner.init()
         state, diagnostics = planner.optimize(start)
@@ -101,7 +102,7 @@ def test_the_warp_mjx_plant_runs_the_episode_the_c_mujoco_plant_runs():
     """The same Warp planner in closed loop on the MJX (Warp) plant and on C MuJoCo (float64):
     the same executed states and controls. (The JAX plant's episode is another 35 s compile.)"""
     planner = Planner(load_task("double_integrator"),
-                      PlannerConfig(num_samples=16, iterations=2, sigma=0.3, seed=2, backend="warp"))
+                      Settings().replace(num_samples=16, iterations=2, sigma=0.3, seed=2, backend="warp"))
     episodes = {plant: run_mpc(planner, MpcConfig(max_steps=4, goal_tolerance=0.0, plant=plant))
                 for plant in ("mjx", "mujoco")}
     mjx_run, c_run = episodes["mjx"], episodes["mujoco"]
@@ -130,7 +131,7 @@ def test_a_missing_warp_is_one_line_naming_the_jax_backend(monkeypatch):
     monkeypatch.setattr(mjx_warp, "WARP_INSTALLED", False)
     task = make_task(mujoco.MjModel.from_xml_string(PUSH_SCENE), horizon=2)
     with pytest.raises(HyperparameterError, match=r"warp-lang.*backend='jax'") as error:
-        Planner(task, PlannerConfig(num_samples=4, backend="warp"))
+        Planner(task, Settings().replace(num_samples=4, backend="warp"))
     assert "\n" not in str(error.value)
 
 
@@ -159,11 +160,11 @@ def test_a_model_feature_warp_lacks_is_one_line_naming_the_jax_backend(monkeypat
 
 def test_bad_backend_options_fail_before_anything_compiles():
     with pytest.raises(HyperparameterError, match="backend must be one of"):
-        PlannerConfig(backend="cuda")
+        Settings().replace(backend="cuda")
     with pytest.raises(HyperparameterError, match="applies to backend='warp' only"):
-        PlannerConfig(graph_mode="warp")
+        Settings().replace(graph_mode="warp")
     with pytest.raises(HyperparameterError, match="shard_samples is not supported with backend='warp'"):
-        PlannerConfig(backend="warp", shard_samples=True)
+        Settings().replace(backend="warp", shard_samples=True)
     task = make_task(mujoco.MjModel.from_xml_string(PUSH_SCENE), horizon=2)
     with jax.enable_x64(True), pytest.raises(HyperparameterError, match="float32 and jax_enable_x64 is on"):
         make_rollout(task, "warp")
@@ -203,8 +204,8 @@ def test_a_feature_only_warp_simulates_plans_on_warp_as_c_mujoco_steps_it(featur
     ``baselines.state_responses``) to 1e-4 while the feature moves C MuJoCo's state by more than
     1e-3; the JAX backend refuses the model in one line that points at Warp, at load and when a
     task loaded for Warp is rolled out with it."""
-    from mjx_mppi import model_check
-    from mjx_mppi.baselines import state_responses
+    from mjx_mppi.tasks import _model_check as model_check
+    from mjx_mppi.baselines._baselines import state_responses
 
     assert feature in model_check.WARP_SIMULATES
     assert set(model_check.WARP_SIMULATES) == {*WARP_FEATURES, "distance sensors (geomdist)"}  # each measured here
@@ -234,7 +235,7 @@ def test_a_cost_reading_a_distance_sensor_gets_c_mujocos_distances_on_warp(tmp_p
     MJX's JAX step has no such sensor, and its refusal points at Warp."""
     import jax.numpy as jnp
 
-    from mjx_mppi.baselines import state_responses
+    from mjx_mppi.baselines._baselines import state_responses
 
     xml = """<mujoco><option timestep="0.01"/><worldbody><geom name="floor" type="plane" size="5 5 .1"/>
       <body name="ball" pos="0 0 0.5"><joint type="slide" axis="1 0 1" damping="1"/><geom name="bead" type="sphere" size=".1" mass="1"/>

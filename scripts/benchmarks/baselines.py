@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_mppi.devices import cpu_cores
+from mjx_mppi.sim._devices import cpu_cores
 
 FLOOR_PATH = Path(__file__).resolve().parent / "jax_floor.py"
 """The floor module beside this one (``scripts/benchmarks/jax_floor.py``)."""
@@ -33,7 +33,9 @@ def load_floor(path: str | Path | None = None):
 
 def sample_controls(task, n: int, seed: int = 0):
     """(n, T, nu) sample-like decision controls: zero mean, the task's planner sigma."""
-    sigma = float(np.mean(task.planner_defaults.get("sigma", 1.0)))
+    from .planning import task_settings
+
+    sigma = float(np.mean(task_settings(task).algorithm.sigma))
     return sigma * jax.random.normal(jax.random.key(seed), (n, task.horizon, task.nu), jnp.result_type(float))
 
 

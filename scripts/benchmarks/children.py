@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-from mjx_mppi.devices import cpu_cores
+from mjx_mppi.sim._devices import cpu_cores
 
 from .config import XLA_FLAG_VARIANTS
 
@@ -61,7 +61,7 @@ def bench_xla_flags(config, log, on_row: Callable[[list[dict]], None] = lambda r
 
 
 CACHE_CHILD = (
-    "import json, sys, time; t = time.perf_counter(); from mjx_mppi.cli import main; "
+    "import json, sys, time; t = time.perf_counter(); from mjx_mppi.cli._main import main; "
     "rc = main(['plan', sys.argv[1], '--quiet', '--json', sys.argv[2]]); "
     "print(json.dumps({'process_s': time.perf_counter() - t, 'rc': rc}))"
 )

@@ -10,21 +10,23 @@ import tempfile
 import jax
 import numpy as np
 
-from mjx_mppi import LogNormalMixtureFamily, MpcConfig, run_mpc
+from mjx_mppi import MpcConfig, load_settings, run_mpc
+from mjx_mppi.core import LogNormalMixtureFamily
 
 from .config import PAPER_RUNTIME_S
-from .planning import make_planner
+from .planning import make_planner, task_settings
 from .timing import error_text
 
 
 def mpc_planner(task, method: str):
     """The planner of one row of the paper's Table 1 (N and sigma from the task file)."""
-    n = task.planner_defaults.get("num_samples", 1024)
+    settings = task_settings(task)
+    n = settings.sampling.num_samples
     if method == "Log-MPPI":
-        sigma = float(np.mean(task.planner_defaults.get("sigma", 1.0)))
+        sigma = float(np.mean(settings.algorithm.sigma))
         # sigma_ln = 0.5: the benchmark needs the NLN's work per iteration, not tuned tails.
         family = LogNormalMixtureFamily.with_variance(
-            sigma, 0.5, task.horizon, task.nu, task.planner_defaults.get("antithetic", True))
+            sigma, 0.5, task.horizon, task.nu, settings.sampling.antithetic)
         return make_planner(task, n, 1, family=family)
     return make_planner(task, n, int(re.search(r"K=(\d+)", method).group(1)))
 
@@ -60,7 +62,7 @@ def episode_record(result, seed: int) -> dict:
 def method_row(method: str, plant: str, planner, runs: list[dict]) -> dict:
     """The medians over seeds of one (method, plant) pair, with the paper's runtime."""
     return {
-        "method": method, "plant": plant, "N": planner.config.num_samples, "K": planner.config.iterations,
+        "method": method, "plant": plant, "N": planner.sampling.num_samples, "K": planner.sampling.iterations,
         "runs": runs,
         "wall_time_s": statistics.median(r["wall_time_s"] for r in runs),
         "time_per_step_s": statistics.median(r["time_per_step_s"] for r in runs),
@@ -91,7 +93,7 @@ def bench_method(task, method: str, config, log) -> list[dict]:
         return [{"method": method, "error": error_text(exc)}]
     rows = []
     for plant in config.mpc_plants:
-        mpc_config = MpcConfig.for_task(task, plant=plant)
+        mpc_config = load_settings(task.source, plant=plant).mpc
         runs = []
         try:
             for seed in config.mpc_seeds:

@@ -47,10 +47,14 @@ def push_scene(objects: int = 1) -> str:
 """
 
 
+# The push scenes' planner settings (what a task file's [planner] table would hold).
+PUSH_SETTINGS = {"num_samples": 1024, "sigma": 0.3}
+
+
 def push_task(objects: int = 1, horizon: int = 15):
     """The task on ``push_scene(objects)``: ball to (1, 0, 0.1), weight 10; control weight 0.01;
-    the post an obstacle; N = 1024, sigma = 0.3 in its planner defaults."""
+    the post an obstacle (planned with ``PUSH_SETTINGS``: N = 1024, sigma = 0.3)."""
     model = mujoco.MjModel.from_xml_string(push_scene(objects))
     return make_task(model, horizon=horizon, body="pusher", obstacle_geoms=["post"], control_weight=0.01,
-                     bodies=[dict(name="ball", target=[1.0, 0.0, 0.1], weight=10.0)],
-                     planner_defaults=dict(num_samples=1024, sigma=0.3), name=f"push_{objects}")
+                     bodies=[dict(name="ball", target=[1.0, 0.0, 0.1], weight=10.0)], name=f"push_{objects}",
+                     source="benchmarks.contact_scene")

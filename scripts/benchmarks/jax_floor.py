@@ -1,7 +1,7 @@
 """Hand-written pure-JAX rollouts of the two bundled models: the floor for the MJX rollout.
 
 Each model's dynamics are written out in closed form (no MJX, no generic rigid-body code), with
-the same cost and the same feasibility test as ``mjx_mppi.rollout``: control bounds
+the same cost and the same feasibility test as ``mjx_mppi.sim._rollout``: control bounds
 (``controls = "reject"``), state bounds at steps 1..T, finite states, and for the Dubins car the
 car-pillar clearance at states 1..T. What this costs on a device is about the least any
 rollout of these problems can cost there, so ``scripts/bench.py`` reports the MJX rollout as a
@@ -64,7 +64,7 @@ def pillars(task) -> Pillars | None:
 
 
 def evaluate(task, qpos, qvel, controls, clearance, xp=jnp):
-    """Cost (N,) and feasibility (N,) of trajectories, as ``mjx_mppi.rollout`` computes them.
+    """Cost (N,) and feasibility (N,) of trajectories, as ``mjx_mppi.sim._rollout`` computes them.
 
     qpos (N, T+1, nq), qvel (N, T+1, nv) with index 0 the start; controls (N, T, nu) the decision
     controls; clearance (N,) the smallest obstacle distance over states 1..T (inf without

@@ -16,7 +16,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from mjx_mppi import make_rollout
+from mjx_mppi.sim import make_rollout
 
 from .baselines import NativeRollout, sample_controls, scored_rollout
 from .planning import make_planner, time_plan, time_update
@@ -26,10 +26,10 @@ LEVERS: dict[str, tuple[str, tuple[str, ...]]] = {
     "baseline": ("the library as it is", ()),
     "mjx_options": ("springs, dampers, gravity, sensors off; solver iterations 1 (MJCF options)", ("lean",)),
     "donate_state": ("planner state donated to the jitted update", ("donate",)),
-    "shard_batch": ("samples split over the process's devices (PlannerConfig(shard_samples=True), the CLI's CPU default)", ("shard",)),
+    "shard_batch": ("samples split over the process's devices (Settings().replace(shard_samples=True), the CLI's CPU default)", ("shard",)),
 }
 """Lever name -> (description, parts). Parts: ``lean`` (``lean_mjx_task``), ``donate``
-(``time_update(donate=True)``), ``shard`` (``PlannerConfig(shard_samples=True)`` and the
+(``time_update(donate=True)``), ``shard`` (``Settings().replace(shard_samples=True)`` and the
 rollout's controls placed with ``Planner.sample_sharding``)."""
 
 PLANNED_LEVERS = ("baseline", "shard_batch")

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_mppi.devices import cpu_cores
+from mjx_mppi.sim._devices import cpu_cores
 
 
 def cpu_name() -> str:

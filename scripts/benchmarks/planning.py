@@ -2,13 +2,25 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import dataclasses
 
 import jax
 
-from mjx_mppi import Planner, PlannerConfig
+from mjx_mppi import Planner, Settings, load_settings
 
 from .timing import compile_timed, failure, kernel_count, time_calls
+
+
+def task_settings(task, **options) -> Settings:
+    """The task's own settings (its task file's ``[planner]`` and ``[mpc]``; the generated push
+    scenes': ``contact_scene.PUSH_SETTINGS``) with ``options`` on top."""
+    from .contact_scene import PUSH_SETTINGS
+
+    if Path(task.source).suffix == ".toml":
+        return load_settings(task.source, **options)
+    return Settings().replace(**{**(PUSH_SETTINGS if task.name.startswith("push_") else {}), **options})
 
 
 def make_planner(task, n: int, iterations: int, *, family=None, **overrides) -> Planner:
@@ -16,10 +28,10 @@ def make_planner(task, n: int, iterations: int, *, family=None, **overrides) -> 
 
     Every constant step-size policy does the same work per iteration (eta is an array in the
     state); "mppi" skips the Hessian rollout that "lipschitz" needs before the first plan.
-    ``overrides`` are further ``PlannerConfig`` fields (e.g. ``shard_samples``).
+    ``overrides`` are further planner options by their ``[planner]`` names (e.g. ``shard_samples``).
     """
-    config = PlannerConfig.for_task(task, num_samples=n, iterations=iterations, tolerance=0.0, step_size="mppi", **overrides)
-    return Planner(task, config, family=family)
+    settings = task_settings(task, num_samples=n, iterations=iterations, tolerance=0.0, step_size="mppi", **overrides)
+    return Planner(task, settings, family=family)
 
 
 def time_update(planner: Planner, config, donate: bool = False) -> dict:

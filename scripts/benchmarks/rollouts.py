@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from mjx_mppi import make_rollout
+from mjx_mppi.sim import make_rollout
 
 from .baselines import NativeRollout, sample_controls, scored_rollout
 from .timing import compile_timed, failure, kernel_count, throughput_row, time_calls

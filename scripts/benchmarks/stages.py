@@ -8,7 +8,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from mjx_mppi.rollout import make_geometry
+from mjx_mppi.sim._rollout import make_geometry
 
 from .baselines import sample_controls, scored_rollout
 from .timing import bytes_accessed, compile_timed, error_text, kernel_count, time_calls
@@ -20,7 +20,7 @@ PROFILE_STAGES = (
 )
 """The pieces of ``mjx.step`` (implicitfast: forward = fwd_position, fwd_velocity, fwd_actuation,
 fwd_acceleration; then implicit), each timed alone on a batch of N states, and the rollout's
-closed-form obstacle distance (``mjx_mppi.rollout.make_geometry``). No MJX collision pass runs:
+closed-form obstacle distance (``mjx_mppi.sim._rollout.make_geometry``). No MJX collision pass runs:
 task models with obstacles have contacts off."""
 
 

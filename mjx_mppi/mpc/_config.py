@@ -1,0 +1,72 @@
+"""Receding-horizon options: plain, immutable data, validated on construction."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from mjx_mppi import _validate as validate
+from mjx_mppi._errors import HyperparameterError
+
+PLANTS = ("mujoco", "mjx")
+
+
+@dataclasses.dataclass(frozen=True)
+class MpcConfig:
+    """Receding-horizon options, validated on construction (``HyperparameterError``).
+
+    max_steps: the most MPC steps (plant steps).
+    goal_tolerance: success when ``||q[goal_coordinates] - q*[goal_coordinates]|| <= tol``,
+    or, with ``goal_site``/``goal_body``, when that site's/body's world position is within tol
+    of its cost term's target (the task needs a ``[[cost.site]]``/``[[cost.body]]`` on it).
+    goal_coordinates: qpos indices of the goal test (default: every qpos with a cost weight).
+    goal_site, goal_body: a task-space goal (names; at most one of the three goal fields).
+    plant: ``"mujoco"`` (C MuJoCo, default) or ``"mjx"`` (one compiled episode).
+    A task file's ``[mpc] goal = { site = "fingertip", tolerance = 0.02 }`` (or ``body = ...``,
+    or ``qpos = [indices]``) sets these (``mjx_mppi.load_settings``).
+    initial_mean: the first mean of the episode, (nu,) held over the horizon or (T, nu)
+    (default: the task's nominal ``ctrl0``, its file's ``[start] ctrl``); warm starts follow.
+    Its shape and control box are checked against the task when the episode starts.
+    """
+
+    max_steps: int = 100
+    goal_tolerance: float = 0.25
+    goal_coordinates: Sequence[int] | None = None
+    goal_site: str | None = None
+    goal_body: str | None = None
+    plant: str = "mujoco"
+    initial_mean: Any = None
+
+    def __post_init__(self):
+        """Validate every field; ``goal_coordinates`` and ``initial_mean`` become tuples, so the
+        config is hashable (compiled episodes are cached by it)."""
+        validate.integer("max_steps", self.max_steps, 1)
+        validate.finite("goal_tolerance", self.goal_tolerance, positive=True, allow_zero=True)
+        validate.one_of("plant", self.plant, PLANTS)
+        coords = self.goal_coordinates
+        if coords is not None:
+            if (
+                isinstance(coords, (str, bytes))
+                or not isinstance(coords, Sequence)
+                or not coords
+                or not all(isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in coords)
+            ):
+                raise HyperparameterError(f"goal_coordinates must be a non-empty list of qpos indices, got {coords!r}")
+            object.__setattr__(self, "goal_coordinates", tuple(coords))
+        if self.initial_mean is not None:
+            mean = validate.real_array(self.initial_mean)
+            if mean is None or mean.ndim not in (1, 2) or not mean.size or not np.isfinite(mean).all():
+                raise HyperparameterError(
+                    f"initial_mean must be a finite (nu,) vector or (T, nu) array of controls, got {self.initial_mean!r}"
+                )
+            object.__setattr__(self, "initial_mean", tuple(map(tuple, mean.tolist())) if mean.ndim == 2 else tuple(mean.tolist()))
+        for name in ("goal_site", "goal_body"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, str) or not value):
+                raise HyperparameterError(f"{name} must be a site/body name (a string), got {value!r}")
+        given = [n for n in ("goal_coordinates", "goal_site", "goal_body") if getattr(self, n) is not None]
+        if len(given) > 1:
+            raise HyperparameterError(f"give one goal, not {' and '.join(given)}; drop all but one")

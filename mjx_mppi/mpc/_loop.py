@@ -1,0 +1,180 @@
+"""Receding-horizon MPC: plan with K inner iterations, apply the first control, warm-start.
+
+Each MPC step is one call of the planner's public ``Planner.step``: it plans from the plant's
+current state, chooses the plan and warm-starts the next problem (the mean shifted one step,
+the new last step repeating the old last); the loop applies the plan's first control to the
+plant. The loop ends when the goal is reached within a tolerance, at a step limit, or when no
+feasible plan exists (the plant is then left where it is rather than driven on).
+
+The plant is C MuJoCo on the task's MJCF by default (the "real" system, stepped on the host,
+``run_mpc``); ``plant="mjx"`` steps MJX instead, and the whole episode is then one compiled
+program (``mjx_mppi.mpc._mjx_plant``). Your own loop needs only ``Planner.init`` and
+``Planner.step`` (README: "Your own MPC loop").
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import mujoco
+import numpy as np
+
+from mjx_mppi.tasks import _model_check as model_check
+from mjx_mppi.core import _sizes as sizes
+from mjx_mppi.tasks._collision import host_clearance
+from mjx_mppi.mpc._config import MpcConfig
+from mjx_mppi.core._types import OK
+from mjx_mppi._errors import HyperparameterError
+from mjx_mppi.mpc._episode import (
+    GOAL_REACHED, NO_FEASIBLE_PLAN, PLANT_DIVERGED, STEP_COLUMNS, STEP_LIMIT, MpcResult, episode_result,
+    first_mean, make_goal, stop_reason,
+)
+from mjx_mppi.mpc._mjx_plant import run_mjx_episode
+from mjx_mppi.core._planner import Planner
+
+def run_mpc(
+    planner: Planner,
+    config: MpcConfig | None = None,
+    *,
+    seed: int | None = None,
+    params=None,
+    on_step: Callable[[int, Any, dict], None] | None = None,
+    plant_model: mujoco.MjModel | None = None,
+) -> MpcResult:
+    """Run one closed-loop episode of ``planner`` on its task's plant.
+
+    ``params`` (name -> array) replaces some of the task's run-time parameters for the whole
+    episode (a moved target or mocap body, another weight): nothing is recompiled for it.
+    ``on_step(step, plan_result, info)`` is called on the host after each MPC step of the C
+    MuJoCo plant (progress bars, recordings); ``info`` holds the executed path so far, the
+    plant's ``qpos`` after the step and the step's metrics. The MJX plant runs as one program
+    and calls nothing. ``plant_model`` replaces the task's model as the C MuJoCo plant (a model
+    variant the planner has not seen, e.g. ``randomize.variant_models``' with another seed: the
+    robust planner's held-out test); its clearances are measured in its own geometry.
+    """
+    config = config if config is not None else MpcConfig()
+    sizes.check_episode(planner.task, planner.sampling, planner.execution, config.max_steps, config.plant)
+    if plant_model is not None:
+        _check_plant_model(planner.task, config, plant_model)
+    if config.plant == "mjx":
+        return run_mjx_episode(planner, config, seed=seed, params=params)
+    return _CPlantEpisode(planner, config, seed, params, on_step, plant_model).run()
+
+
+def _check_plant_model(task, config: MpcConfig, plant_model) -> None:
+    """``HyperparameterError`` unless ``plant_model`` is a C MuJoCo model of the task's shape."""
+    if not isinstance(plant_model, mujoco.MjModel) or config.plant == "mjx":
+        raise HyperparameterError(f"plant_model must be a mujoco.MjModel for the C MuJoCo plant (plant = \"mujoco\"), "
+                                  f"got {type(plant_model).__name__} with plant = {config.plant!r}")
+    dims = ("nq", "nv", "nu", "nbody", "ngeom", "nmocap")
+    if any(getattr(plant_model, n) != getattr(task.mj_model, n) for n in dims):
+        raise HyperparameterError(f"plant_model must have the task model's {', '.join(dims)} (a variant of it: "
+                                  "randomize.variant_models), got a model of another shape")
+
+
+class _CPlantEpisode:
+    """One C MuJoCo episode: the plant on the host, one ``Planner.step`` call per MPC step."""
+
+    def __init__(self, planner: Planner, config: MpcConfig, seed: int | None, params, on_step, plant_model=None):
+        """The plant at the task's start, the planner's state and its compiled step warmed up."""
+        self.planner, self.config, self.on_step = planner, config, on_step
+        self.task = task = planner.task
+        self.model = task.mj_model if plant_model is None else plant_model
+        self.goal = make_goal(task, config)
+        self.data = mujoco.MjData(self.model)
+        self.data.qpos[:], self.data.qvel[:] = task.qpos0, task.qvel0
+        t0 = time.perf_counter()
+        self.state = planner.init(first_mean(task, config), seed=seed, params=params)
+        # The plant's mocap bodies (moved targets, obstacles) follow the planner's parameters.
+        self.params = {k: np.asarray(v) for k, v in jax.device_get(self.state.params).items()}
+        if task.mj_model.nmocap:
+            self.data.mocap_pos[:], self.data.mocap_quat[:] = self.params["mocap_pos"], self.params["mocap_quat"]
+        mujoco.mj_forward(self.model, self.data)
+        # Compile the step (K-loop, plan choice, warm start: one program) outside the timed
+        # episode, with host arrays as in the loop (device arrays of another placement would
+        # compile again there). A planner that ran an episode before compiles nothing here.
+        jax.block_until_ready(planner.step(self.state, np.asarray(self.state.qpos0), np.asarray(self.state.qvel0)))
+        self.compile_time = time.perf_counter() - t0
+        data = self.data
+        self.rows = {k: [] for k in STEP_COLUMNS}
+        for k, v in (("qpos", data.qpos), ("qvel", data.qvel), ("body_pos", data.xpos[task.body_id])):
+            self.rows[k].append(v.copy())
+        self.callback_time = 0.0
+        self.updates = [0, 0]  # applied, run: over every planning call
+        self.divergence = ""  # how the plant diverged (model_check.DIVERGENCE), if it did
+
+    def run(self) -> MpcResult:
+        """Step until a stop code or the step limit (Ctrl-C ends it cleanly); the episode."""
+        code, step, reason = STEP_LIMIT, 0, None
+        start = time.perf_counter()
+        try:
+            with model_check.quiet_mujoco_warnings():
+                for step in range(self.config.max_steps):
+                    code = self._step(step)
+                    if code != STEP_LIMIT:
+                        break
+        except KeyboardInterrupt:
+            # Ctrl-C ends the episode cleanly: the steps done so far are returned (and recorded).
+            reason = f"interrupted after {len(self.rows['controls'])} MPC steps"
+        wall_time = time.perf_counter() - start - self.callback_time
+        steps_done = len(self.rows["controls"])
+        columns = {k: v[: steps_done + (k in ("qpos", "qvel", "body_pos"))] for k, v in self.rows.items()}
+        return episode_result(
+            self.task, columns, success=code == GOAL_REACHED and reason is None,
+            reason=reason or stop_reason(code, step, self.config, self.divergence), wall_time=wall_time,
+            compile_time=self.compile_time, params=self.params, updates=self.updates,
+            diverged=code == PLANT_DIVERGED,
+        )
+
+    def _step(self, step: int) -> int:
+        """Plan, apply the first control, record; returns the stop code (STEP_LIMIT: go on)."""
+        planner, task, data, model = self.planner, self.task, self.data, self.model
+        step_start = time.perf_counter()
+        dtype = np.dtype(self.state.qpos0.dtype)
+        _, next_state, info = planner.step(self.state, data.qpos.astype(dtype), data.qvel.astype(dtype))
+        result = planner.result(info, next_state)
+        self.updates[0] += int(np.sum(result.diagnostics.status == OK))
+        self.updates[1] += result.iterations
+        if not result.feasible:
+            return NO_FEASIBLE_PLAN
+        data.ctrl[:] = np.asarray(task.full_controls(result.controls[0]))
+        # The control held for one control period; a state C MuJoCo gave up on (and reset) ends the
+        # episode, the step left out of the executed path.
+        self.divergence = model_check.step_or_divergence(model, data, nstep=task.control_period) or ""
+        if self.divergence:
+            return PLANT_DIVERGED
+        mujoco.mj_forward(model, data)  # kinematics of the new state, for its position and clearance
+        row = dict(
+            qpos=data.qpos.copy(), qvel=data.qvel.copy(), controls=result.controls[0].copy(),
+            body_pos=data.xpos[task.body_id].copy(), plan_cost=result.cost, plan_feasible=result.feasible,
+            mean_cost=result.final_mean_cost, best_sample_cost=result.best_sample_cost,
+            plan_from_mean=result.source == "mean",
+            plan_body_pos=result.body_pos, acceptance=float(np.mean(result.diagnostics.acceptance)),
+            infeasible=np.mean(result.diagnostics.infeasible_samples, axis=0) / planner.sampling.num_samples,
+            iterations=result.iterations, clearance=host_clearance(model, data, task.obstacles),
+            step_time=time.perf_counter() - step_start,
+        )
+        self._append(row)
+        if self.on_step is not None:
+            callback_start = time.perf_counter()
+            info_row = {"body_pos": np.array(self.rows["body_pos"]), "qpos": row["qpos"], "plan_cost": result.cost,
+                        "acceptance": row["acceptance"], "solve_time": row["step_time"], "clearance": row["clearance"]}
+            self.on_step(step, result, info_row)
+            # Progress bars and recordings are the caller's time, not the controller's.
+            self.callback_time += time.perf_counter() - callback_start
+        self.state = next_state
+        if float(self.goal(data, self.params)) <= self.config.goal_tolerance:
+            return GOAL_REACHED
+        return STEP_LIMIT
+
+    def _append(self, row: dict) -> None:
+        """Add one step's values (``STEP_COLUMNS``) to the episode's columns."""
+        # Every column grows together, the controls last: an interrupt never leaves the
+        # episode ragged (run() trims the state columns to the controls' length).
+        for k in STEP_COLUMNS:
+            if k != "controls":
+                self.rows[k].append(row[k])
+        self.rows["controls"].append(row["controls"])
