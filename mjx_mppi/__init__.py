@@ -32,20 +32,36 @@ __version__ = "0.2.0"
 # release, found here (mjx_mppi._compat).
 __path__.append(str(Path(__file__).parent / "_compat"))
 
-_public_getattr, __dir__, __all__ = lazy_exports(__name__, {
-    "ConfigError": "._errors", "TaskError": "._errors", "HyperparameterError": "._errors",
-    "Task": ".tasks._task", "Trajectory": ".tasks._task", "make_task": ".tasks._task",
-    "load_task": ".tasks._file", "bundled_tasks": ".tasks._file",
-    "Planner": ".core._planner",
-    "MPPI": ".core.algorithms._mppi", "CovarianceAdaptation": ".core.algorithms._cov_adapt",
-    "CEM": ".core.algorithms._cem", "PredictiveSampling": ".core.algorithms._predictive",
-    "SamplingConfig": ".core._config", "ExecutionConfig": ".core._config",
-    "PlannerState": ".core._types", "IterationInfo": ".core._types", "PlanChoice": ".core._types",
-    "StepInfo": ".core._types", "PlanResult": ".core._types",
-    "MpcConfig": ".mpc._config", "MpcResult": ".mpc._episode", "run_mpc": ".mpc._loop",
-    "Settings": "._settings", "load_settings": "._settings",
-    "PlannerConfig": "._compat",  # deprecated
-})
+_public_getattr, __dir__, __all__ = lazy_exports(
+    __name__,
+    {
+        "ConfigError": "._errors",
+        "TaskError": "._errors",
+        "HyperparameterError": "._errors",
+        "Task": ".tasks._task",
+        "Trajectory": ".tasks._task",
+        "make_task": ".tasks._task",
+        "load_task": ".tasks._file",
+        "bundled_tasks": ".tasks._file",
+        "Planner": ".core._planner",
+        "MPPI": ".core.algorithms._mppi",
+        "CovarianceAdaptation": ".core.algorithms._cov_adapt",
+        "CEM": ".core.algorithms._cem",
+        "PredictiveSampling": ".core.algorithms._predictive",
+        "SamplingConfig": ".core._config",
+        "ExecutionConfig": ".core._config",
+        "PlannerState": ".core._types",
+        "IterationInfo": ".core._types",
+        "PlanChoice": ".core._types",
+        "StepInfo": ".core._types",
+        "PlanResult": ".core._types",
+        "MpcConfig": ".mpc._config",
+        "MpcResult": ".mpc._episode",
+        "run_mpc": ".mpc._loop",
+        "Settings": "._settings",
+        "load_settings": "._settings",
+    },
+)
 
 
 def __getattr__(name: str):
@@ -55,4 +71,6 @@ def __getattr__(name: str):
     _compat = importlib.import_module("mjx_mppi._compat")
     if name in _compat.MOVED:
         return _compat.moved(name)
+    if name == "PlannerConfig":  # deprecated: constructing one warns
+        return _compat.PlannerConfig
     return _public_getattr(name)

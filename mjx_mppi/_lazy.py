@@ -10,14 +10,20 @@ from __future__ import annotations
 import importlib
 import sys
 
+from mjx_mppi._errors import require_extra
 
-def lazy_exports(package: str, names: dict[str, str]):
+
+def lazy_exports(package: str, names: dict[str, str], requires: tuple[str, str] | None = None):
     """``(__getattr__, __dir__, __all__)`` for ``package`` whose public ``names`` map to the
-    private module (relative, e.g. ``"._planner"``) that defines each."""
+    private module (relative, e.g. ``"._planner"``) that defines each. ``requires`` =
+    ``(module, extra)``: an optional dependency the names need, refused by name
+    (``MissingExtraError``: the install command) when it is not installed."""
 
     def __getattr__(name: str):
         if name not in names:
             raise AttributeError(f"module {package!r} has no attribute {name!r}")
+        if requires is not None:
+            require_extra(requires[0], requires[1], f"{package}.{name}")
         value = getattr(importlib.import_module(names[name], package), name)
         setattr(sys.modules[package], name, value)
         return value

@@ -29,10 +29,13 @@ def host_free_bytes() -> int | None:
 
 
 def free_bytes(device=None) -> tuple[int | None, str]:
-    """(free bytes, where the number comes from) on ``device`` (a ``jax.Device``; None: the host)."""
+    """(free bytes, where the number comes from) on ``device`` (a ``jax.Device``; None: the
+    host)."""
     stats = device.memory_stats() if device is not None and device.platform != "cpu" else None
     if stats and "bytes_limit" in stats:
-        return int(stats["bytes_limit"]) - int(stats.get("bytes_in_use", 0)), f"free on {device.platform} device {device.id}"
+        return int(stats["bytes_limit"]) - int(
+            stats.get("bytes_in_use", 0)
+        ), f"free on {device.platform} device {device.id}"
     return host_free_bytes(), f"available on the host ({MEMINFO} MemAvailable)"
 
 
@@ -44,9 +47,14 @@ def describe(nbytes: float) -> str:
     return f"{int(nbytes)} bytes"
 
 
-def require(what: str, needed: float, fix: str, device=None, error: type[ConfigError] = HyperparameterError) -> None:
+def require(
+    what: str, needed: float, fix: str, device=None, error: type[ConfigError] = HyperparameterError
+) -> None:
     """Raise ``error`` if ``needed`` bytes (an estimate of ``what``) exceed the free memory of
     ``device`` (None: the host); the message names the estimate, the free memory and ``fix``."""
     free, source = free_bytes(device)
     if free is not None and needed > free:
-        raise error(f"{what} needs about {describe(needed)} (an estimate) but {describe(free)} is {source}; {fix}")
+        raise error(
+            f"{what} needs about {describe(needed)} (an estimate) but {describe(free)} is "
+            f"{source}; {fix}"
+        )

@@ -49,10 +49,15 @@ class OutputError(ConfigError):
 
 
 def _kind(mode: int) -> str | None:
-    """``"a directory"``, ``"a FIFO"``, ... for a file that is not regular; None for a regular one."""
-    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
-                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
-                       (stat.S_ISSOCK, "a socket")):
+    """``"a directory"``, ``"a FIFO"``, ... for a file that is not regular; None for a regular
+    one."""
+    for test, name in (
+        (stat.S_ISDIR, "a directory"),
+        (stat.S_ISFIFO, "a FIFO (named pipe)"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISSOCK, "a socket"),
+    ):
         if test(mode):
             return name
     return None if stat.S_ISREG(mode) else "not a regular file"
@@ -62,9 +67,13 @@ def _refuse_kind(option: str, given, mode: int) -> None:
     """``OutputError`` for a directory, FIFO, device or socket (``mode``: its ``st_mode``)."""
     kind = _kind(mode)
     if kind == "a directory":
-        raise OutputError(f"{option} {given}: is a directory; give a file path such as {Path(given) / 'run.rrd'}")
+        raise OutputError(
+            f"{option} {given}: is a directory; give a file path such as {Path(given) / 'run.rrd'}"
+        )
     if kind is not None:
-        raise OutputError(f"{option} {given}: is {kind}, not a regular file; give the path of a file to write")
+        raise OutputError(
+            f"{option} {given}: is {kind}, not a regular file; give the path of a file to write"
+        )
 
 
 def check_file_kind(name: str, path) -> None:
@@ -93,58 +102,81 @@ def is_summary(path: Path) -> bool:
         data = json.loads(path.read_bytes())
     except (ValueError, UnicodeDecodeError):
         return False
-    return isinstance(data, dict) and (data.get("schema") == SCHEMA or {"task", "plan_choice"} <= data.keys())
+    return isinstance(data, dict) and (
+        data.get("schema") == SCHEMA or {"task", "plan_choice"} <= data.keys()
+    )
 
 
-_OURS = {"--record": (is_recording, "a Rerun recording"), "--json": (is_summary, "a JSON summary of mjx-mppi")}
+_OURS = {
+    "--record": (is_recording, "a Rerun recording"),
+    "--json": (is_summary, "a JSON summary of mjx-mppi"),
+}
 
 
 def _check_target(option: str, given: str, inputs: Mapping[tuple, Path], force: bool) -> Path:
-    """The file ``given`` resolves to (symbolic links followed), refused unless it may be written."""
+    """The file ``given`` resolves to (symbolic links followed), refused unless it may be
+    written."""
     try:
         path = Path(os.path.realpath(given))
         info = os.stat(path)
     except FileNotFoundError:
         info = None
     except OSError as exc:
-        hint = "use a shorter file name" if exc.errno == 36 else "choose another path"  # ENAMETOOLONG
+        hint = (
+            "use a shorter file name" if exc.errno == 36 else "choose another path"
+        )  # ENAMETOOLONG
         raise OutputError(f"{option} {given}: {exc.strerror}; {hint}") from None
     if info is None:
         parent = path.parent
         if not parent.is_dir():
-            raise OutputError(f"{option} {given}: directory {str(parent)!r} does not exist; create it first")
+            raise OutputError(
+                f"{option} {given}: directory {str(parent)!r} does not exist; create it first"
+            )
         return path
     if (info.st_dev, info.st_ino) in inputs:
-        raise OutputError(f"{option} {given}: is an input of this run ({inputs[info.st_dev, info.st_ino]}); writing "
-                          "there would destroy it; choose another path")
+        raise OutputError(
+            f"{option} {given}: is an input of this run ({inputs[info.st_dev, info.st_ino]}); "
+            "writing "
+            "there would destroy it; choose another path"
+        )
     _refuse_kind(option, given, info.st_mode)
     recognise, ours = _OURS[option]
     if info.st_size and not force:
         try:
             mine = recognise(path)
         except OSError as exc:
-            raise OutputError(f"{option} {given}: cannot be read ({exc.strerror}); choose another path") from None
+            raise OutputError(
+                f"{option} {given}: cannot be read ({exc.strerror}); choose another path"
+            ) from None
         if not mine:
-            raise OutputError(f"{option} {given}: exists and is not {ours}; choose another path, or pass --force "
-                              "to replace it")
+            raise OutputError(
+                f"{option} {given}: exists and is not {ours}; choose another path, or pass --force "
+                "to replace it"
+            )
     return path
 
 
-def check_targets(outputs: Mapping[str, str | None], inputs: Iterable[Path] = (), *,
-                  force: bool = False) -> dict[str, Path | None]:
+def check_targets(
+    outputs: Mapping[str, str | None], inputs: Iterable[Path] = (), *, force: bool = False
+) -> dict[str, Path | None]:
     """``{option: path}`` checked (module docstring) and resolved; ``OutputError`` naming the
     option otherwise. ``outputs`` maps ``--record`` / ``--json`` to the path given (or None);
     ``inputs`` are the files the run reads."""
     inputs = {_identity(Path(p))[1:]: Path(p) for p in inputs if _identity(Path(p))[0] == "inode"}
-    targets = {option: None if given is None else _check_target(option, given, inputs, force)
-               for option, given in outputs.items()}
+    targets = {
+        option: None if given is None else _check_target(option, given, inputs, force)
+        for option, given in outputs.items()
+    }
     seen: dict[tuple, str] = {}
     for option, path in targets.items():
         if path is None:
             continue
         key = _identity(path)
         if key in seen:
-            raise OutputError(f"{option} {outputs[option]}: is also the {seen[key]} file; give each output its own path")
+            raise OutputError(
+                f"{option} {outputs[option]}: is also the {seen[key]} file; give each output its "
+                "own path"
+            )
         seen[key] = option
     return targets
 
@@ -174,8 +206,12 @@ def mjcf_files(model: Path) -> list[Path]:
         except (ElementTree.ParseError, OSError):
             continue
         base = Path(model).parent
-        folders = [base] + [base / c.get(d) for c in root.iter("compiler") for d in ("meshdir", "texturedir", "assetdir")
-                            if c.get(d)]
+        folders = [base] + [
+            base / c.get(d)
+            for c in root.iter("compiler")
+            for d in ("meshdir", "texturedir", "assetdir")
+            if c.get(d)
+        ]
         for element in root.iter():
             name = element.get("file")
             if name:
@@ -193,7 +229,9 @@ def probe_directory(option: str, path: Path) -> None:
         if path.exists() and not os.access(path, os.W_OK):
             raise PermissionError(13, "Permission denied")
     except OSError as exc:
-        raise OutputError(f"{option} {path}: not writable ({exc.strerror}); choose a path in a writable directory") from None
+        raise OutputError(
+            f"{option} {path}: not writable ({exc.strerror}); choose a path in a writable directory"
+        ) from None
 
 
 def write_atomic(option: str, path: Path, text: str) -> None:
@@ -213,8 +251,10 @@ def write_atomic(option: str, path: Path, text: str) -> None:
     except OSError as exc:
         if temporary is not None:
             Path(temporary).unlink(missing_ok=True)
-        raise OutputError(f"{option} {path}: could not be written ({exc.strerror}); free some space or "
-                          "choose another path") from None
+        raise OutputError(
+            f"{option} {path}: could not be written ({exc.strerror}); free some space or "
+            "choose another path"
+        ) from None
 
 
 def _umask() -> int:

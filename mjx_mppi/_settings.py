@@ -16,12 +16,13 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
+from mjx_mppi import _validate as validate
 from mjx_mppi._errors import HyperparameterError, TaskError
 from mjx_mppi.core._config import ExecutionConfig, SamplingConfig
-from mjx_mppi.core.algorithms._registry import flat_options, planner_configs
 from mjx_mppi.core.algorithms import _registry as registry
 from mjx_mppi.core.algorithms._base import Algorithm
 from mjx_mppi.core.algorithms._mppi import MPPI
+from mjx_mppi.core.algorithms._registry import flat_options, planner_configs
 from mjx_mppi.mpc._config import MpcConfig
 from mjx_mppi.tasks._file import read_task_file
 
@@ -34,7 +35,11 @@ def planner_option_names() -> tuple[str, ...]:
     hyperparameters and the sampling and execution options."""
     from mjx_mppi.core._config import EXECUTION_OPTIONS, SAMPLING_OPTIONS
 
-    own = {name for rule in registry.algorithm_names() for name in registry.algorithm_class(rule).option_names()}
+    own = {
+        name
+        for rule in registry.algorithm_names()
+        for name in registry.algorithm_class(rule).option_names()
+    }
     return tuple(sorted({"algorithm", *own, *SAMPLING_OPTIONS, *EXECUTION_OPTIONS}))
 
 
@@ -82,7 +87,8 @@ def _without_old_options(old: Algorithm, new_name: Any, planner: dict[str, Any])
     """``planner`` without ``old``'s hyperparameters that algorithm ``new_name`` lacks; one of
     them set away from ``old``'s default is a ``HyperparameterError``."""
     new_class = registry.algorithm_class(new_name)  # HyperparameterError for an unknown name
-    dropped = set(old.option_names()) - set(new_class.option_names())
+    # step_size stays: every rule has a policy, and planner_configs judges it for the new one.
+    dropped = set(old.option_names()) - set(new_class.option_names()) - {"step_size"}
     defaults = type(old)()
     for name in sorted(dropped):
         value, default = planner[name], getattr(defaults, name)
@@ -100,7 +106,9 @@ def _same(value: Any, default: Any) -> bool:
     import numpy as np
 
     try:
-        return bool(np.array_equal(np.asarray(value, dtype=object), np.asarray(default, dtype=object)))
+        return bool(
+            np.array_equal(np.asarray(value, dtype=object), np.asarray(default, dtype=object))
+        )
     except (TypeError, ValueError):
         return value == default
 
@@ -111,11 +119,15 @@ def load_settings(name_or_path, **options: Any) -> Settings:
     tolerance = ... }`` included), then ``options`` on top (``Settings.replace``). A bad table is a
     ``TaskError`` naming the file; a bad option a ``HyperparameterError``."""
     path, raw = read_task_file(name_or_path)
-    settings = settings_from_tables(raw.get("planner", {}), raw.get("mpc", {}), raw.get("controls", {}), str(path))
+    settings = settings_from_tables(
+        raw.get("planner", {}), raw.get("mpc", {}), raw.get("controls", {}), str(path)
+    )
     return settings.replace(**options)
 
 
-def settings_from_tables(planner: Any, mpc: Any, controls: Any = None, where: str = "settings") -> Settings:
+def settings_from_tables(
+    planner: Any, mpc: Any, controls: Any = None, where: str = "settings"
+) -> Settings:
     """``Settings`` from a task file's tables (``TaskError`` naming ``where`` and the table)."""
     for section, table in (("planner", planner), ("mpc", mpc), ("controls", controls or {})):
         if not isinstance(table, Mapping):
@@ -123,9 +135,15 @@ def settings_from_tables(planner: Any, mpc: Any, controls: Any = None, where: st
     splines = {k: v for k, v in (controls or {}).items() if k in ("spline", "knots")}
     twice = sorted(set(splines) & set(planner))
     if twice:
-        raise TaskError(f"{where}: {twice[0]} is given in [controls] and in [planner]; keep it in [controls] only")
+        raise TaskError(
+            f"{where}: {twice[0]} is given in [controls] and in [planner]; keep it in [controls] "
+            "only"
+        )
     _check_keys(planner, planner_option_names(), "planner", where)
-    mpc = {**{k: v for k, v in mpc.items() if k != "goal"}, **(_goal_fields(mpc["goal"], where) if "goal" in mpc else {})}
+    mpc = {
+        **{k: v for k, v in mpc.items() if k != "goal"},
+        **(_goal_fields(mpc["goal"], where) if "goal" in mpc else {}),
+    }
     _check_keys(mpc, MPC_OPTIONS, "mpc", where)
     try:
         SamplingConfig(**splines)
@@ -144,16 +162,20 @@ def settings_from_tables(planner: Any, mpc: Any, controls: Any = None, where: st
 
 def _check_keys(table: Mapping[str, Any], allowed, section: str, where: str) -> None:
     """An unknown key of ``[section]`` is a ``TaskError`` listing the allowed keys."""
-    for key in table:
-        if key not in allowed:
-            raise TaskError(f"{where}: unknown key {key!r} in [{section}]; allowed keys are {sorted(allowed)}")
+    validate.known_keys(table, allowed, where, f"[{section}]")
 
 
 def _goal_fields(goal: Any, where: str) -> dict[str, Any]:
     """``[mpc] goal = { site | body | qpos = ..., tolerance = ... }`` as ``MpcConfig`` fields."""
-    if not isinstance(goal, Mapping) or len(set(goal) & set(_GOAL_KEYS)) != 1 or set(goal) - {*_GOAL_KEYS, "tolerance"}:
-        raise TaskError(f"{where}: [mpc] goal must be a table with one of site, body or qpos (and optionally "
-                        f"tolerance), e.g. goal = {{ site = \"fingertip\", tolerance = 0.02 }}; got {goal!r}")
+    if (
+        not isinstance(goal, Mapping)
+        or len(set(goal) & set(_GOAL_KEYS)) != 1
+        or set(goal) - {*_GOAL_KEYS, "tolerance"}
+    ):
+        raise TaskError(
+            f"{where}: [mpc] goal must be a table with one of site, body or qpos (and optionally "
+            f'tolerance), e.g. goal = {{ site = "fingertip", tolerance = 0.02 }}; got {goal!r}'
+        )
     fields = {_GOAL_KEYS[k]: v for k, v in goal.items() if k in _GOAL_KEYS}
     if "tolerance" in goal:
         fields["goal_tolerance"] = goal["tolerance"]

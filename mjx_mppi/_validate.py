@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from mjx_mppi._errors import ConfigError, HyperparameterError
+from mjx_mppi._errors import ConfigError, HyperparameterError, TaskError
 
 
 def is_number(value: Any) -> bool:
@@ -28,7 +28,12 @@ INT32_MAX = 2**31 - 1
 
 
 def integer(
-    name: str, value: Any, minimum: int, error: type[ConfigError] = HyperparameterError, *, maximum: int = INT32_MAX,
+    name: str,
+    value: Any,
+    minimum: int,
+    error: type[ConfigError] = HyperparameterError,
+    *,
+    maximum: int = INT32_MAX,
     why: str = "the planner counts in int32",
 ) -> int:
     """``value`` as an int in ``[minimum, maximum]`` (``why`` says where the maximum comes from);
@@ -36,12 +41,21 @@ def integer(
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
         raise error(f"{name} must be an integer >= {minimum}, got {value!r}")
     if value > maximum:
-        raise error(f"{name} = {value} is too large: at most {maximum} ({why}); use a smaller value")
+        raise error(
+            f"{name} = {value} is too large: at most {maximum} ({why}); use a smaller value"
+        )
     return int(value)
 
 
-def representable(name: str, value: Any, dtype: Any, error: type[ConfigError] = HyperparameterError, *,
-                  power: int = 1, zero: bool = False) -> None:
+def representable(
+    name: str,
+    value: Any,
+    dtype: Any,
+    error: type[ConfigError] = HyperparameterError,
+    *,
+    power: int = 1,
+    zero: bool = False,
+) -> None:
     """Refuse a finite ``value`` whose ``power``-th power (the planner's use: sigma enters as the
     variance sigma^2 and its inverse) over- or underflows in ``dtype`` (a numpy float dtype, the
     one the planner computes in): it must lie in ``[tiny^(1/power), max^(1/power)]`` (its normal
@@ -52,14 +66,25 @@ def representable(name: str, value: Any, dtype: Any, error: type[ConfigError] = 
     if (zero and magnitude == 0) or low <= magnitude <= high:
         return
     fault = "overflows to inf" if magnitude > high else "underflows to 0"
-    head = f"{name} = {float(value):g} {fault}" if power == 1 else f"{name} = {float(value):g}: {name}^{power} {fault}"
-    raise error(f"{head} in {info.dtype}, the dtype the planner computes in; use a value "
-                f"in [{low:.3g}, {high:.3g}]" + (" (or 0)" if zero else "")
-                + (" or turn on float64 (jax_enable_x64)" if info.dtype == np.float32 else ""))
+    head = (
+        f"{name} = {float(value):g} {fault}"
+        if power == 1
+        else f"{name} = {float(value):g}: {name}^{power} {fault}"
+    )
+    raise error(
+        f"{head} in {info.dtype}, the dtype the planner computes in; use a value "
+        f"in [{low:.3g}, {high:.3g}]"
+        + (" (or 0)" if zero else "")
+        + (" or turn on float64 (jax_enable_x64)" if info.dtype == np.float32 else "")
+    )
 
 
 def finite(
-    name: str, value: Any, *, positive: bool = False, allow_zero: bool = False,
+    name: str,
+    value: Any,
+    *,
+    positive: bool = False,
+    allow_zero: bool = False,
     error: type[ConfigError] = HyperparameterError,
 ) -> float:
     """``value`` as a finite float; with ``positive``, ``> 0`` (``>= 0`` with ``allow_zero``)."""
@@ -79,7 +104,9 @@ def flag(name: str, value: Any, error: type[ConfigError] = HyperparameterError) 
     return value
 
 
-def one_of(name: str, value: Any, options: Sequence[str], error: type[ConfigError] = HyperparameterError) -> str:
+def one_of(
+    name: str, value: Any, options: Sequence[str], error: type[ConfigError] = HyperparameterError
+) -> str:
     """``value`` if it is one of ``options``."""
     if not isinstance(value, str) or value not in options:
         raise error(f"{name} must be one of {list(options)}, got {value!r}")
@@ -103,17 +130,28 @@ def real_array(value: Any) -> np.ndarray | None:
     return elements.astype(np.float64)
 
 
-def vector(name: str, value: Any, length: int, error: type[ConfigError] = HyperparameterError) -> np.ndarray:
+def vector(
+    name: str, value: Any, length: int, error: type[ConfigError] = HyperparameterError
+) -> np.ndarray:
     """``value`` as a finite float64 vector of shape (length,)."""
     array = real_array(value)
     if array is None or array.shape != (length,) or not np.isfinite(array).all():
         shape = "not numeric" if array is None else f"shape {array.shape}"
-        raise error(f"{name} must be a finite vector of {length} numbers, got {shape}; pass one value per coordinate")
+        raise error(
+            f"{name} must be a finite vector of {length} numbers, got {shape}; pass one value per "
+            "coordinate"
+        )
     return array
 
 
 def control_sequence(
-    name: str, value: Any, horizon: int, lower: np.ndarray, upper: np.ndarray, *, reject: bool,
+    name: str,
+    value: Any,
+    horizon: int,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    *,
+    reject: bool,
     error: type[ConfigError] = HyperparameterError,
 ) -> np.ndarray:
     """A nominal control sequence as a finite (horizon, nu) float64 array: ``value`` is (nu,)
@@ -127,16 +165,31 @@ def control_sequence(
     if array is not None and array.shape == (nu,):
         array = np.broadcast_to(array, (horizon, nu)).copy()
     if array is None or array.shape != (horizon, nu) or not np.isfinite(array).all():
-        got = "not numeric" if array is None else f"shape {array.shape}" if array.shape != (horizon, nu) else "non-finite values"
-        raise error(f"{name} must be {nu} finite number{'s' * (nu != 1)} (one per decision actuator, held over the horizon) or a "
-                    f"({horizon}, {nu}) array (one row per step of the horizon {horizon}), got {got}")
+        got = (
+            "not numeric"
+            if array is None
+            else f"shape {array.shape}"
+            if array.shape != (horizon, nu)
+            else "non-finite values"
+        )
+        raise error(
+            f"{name} must be {nu} finite number{'s' * (nu != 1)} (one per decision actuator, held "
+            "over the horizon) or a "
+            f"({horizon}, {nu}) array (one row per step of the horizon {horizon}), got {got}"
+        )
     outside = np.argwhere((array < lower) | (array > upper))
     if reject and outside.size:
         t, j = (int(i) for i in outside[0])
-        raise error(f"{name}[{t}][{j}] = {array[t, j]:g} lies outside the control box [{lower[j]:g}, {upper[j]:g}] of "
-                    f"decision actuator {j}, so the samples around it are infeasible under controls = \"reject\"; "
-                    "move it inside the ctrlrange or use controls = \"clip\"")
+        raise error(
+            f"{name}[{t}][{j}] = {array[t, j]:g} lies outside the control box [{lower[j]:g}, "
+            f"{upper[j]:g}] of "
+            f"decision actuator {j}, so the samples around it are infeasible under controls = "
+            '"reject"; '
+            'move it inside the ctrlrange or use controls = "clip"'
+        )
     return array
+
+
 def accepts(fn: Any, count: int) -> bool:
     """``fn`` can be called with ``count`` positional arguments (False where no signature can
     be read, e.g. some builtins)."""
@@ -145,3 +198,14 @@ def accepts(fn: Any, count: int) -> bool:
     except (TypeError, ValueError):
         return False
     return True
+
+
+def known_keys(table, allowed, where: str, label: str | None = None) -> None:
+    """``TaskError`` for the first key of ``table`` not in ``allowed``: ``"{where}: unknown key
+    'k' in {label}; allowed keys are [...]"`` (without `` in {label}`` when label is None)."""
+    for key in table:
+        if key not in allowed:
+            inside = f" in {label}" if label is not None else ""
+            raise TaskError(
+                f"{where}: unknown key {key!r}{inside}; allowed keys are {sorted(allowed)}"
+            )

@@ -1,9 +1,12 @@
 """MJX's two backends side by side on one device: MJX-JAX, MJX-Warp in each graph mode, the floor.
 
-    python scripts/bench_backends.py --out docs/bench_backends               # every section (issue 17)
-    python scripts/bench_backends.py --quick --out /tmp/bench_backends       # CPU smoke test, tiny sizes
+    python scripts/bench_backends.py --out docs/bench_backends               # every section (issue
+    17)
+    python scripts/bench_backends.py --quick --out /tmp/bench_backends       # CPU smoke test, tiny
+    sizes
     python scripts/bench_backends.py --out DIR --sections planner,mpc        # a part of it
-    python scripts/bench_backends.py --table DIR                             # print the tables of DIR
+    python scripts/bench_backends.py --table DIR                             # print the tables of
+    DIR
 
 On a GPU the whole run is about 100 compiled programs (MJX-JAX ~5 s each) plus Warp's kernel
 build on a cold cache, so in 10-minute device calls run it as three calls on one warm
@@ -27,7 +30,8 @@ measured; a later run into the same DIR adds the other sections):
   N = 1024, K = 1 and 10, its wall time per step after a compiled first episode.
 
 Variants: ``jax`` (MJX's JAX step, the default backend) and ``warp/<mode>`` for each Warp graph
-mode (``mjx_mppi.core._config.GRAPH_MODES``); a mode that fails is recorded with its error and skipped
+mode (``mjx_mppi.core._config.GRAPH_MODES``); a mode that fails is recorded with its error and
+skipped
 for that task's larger sizes. The device is ``jax.devices()[0].device_kind``. Warp compiles
 its kernels once per machine (``WARP_CACHE_PATH``, default ~/.cache/warp): keep that cache
 between calls on one machine. Imports neither rerun-sdk nor cvxpy.
@@ -56,8 +60,10 @@ from benchmarks.rollouts import compare, time_jitted  # noqa: E402
 from benchmarks.timing import error_text, failure  # noqa: E402
 from mjx_mppi import MpcConfig, load_settings, load_task, run_mpc  # noqa: E402
 from mjx_mppi.sim import make_rollout
-from mjx_mppi.tasks._backend import quiet_warp  # noqa: E402
-from mjx_mppi.tasks._backend import GRAPH_MODES  # noqa: E402
+from mjx_mppi.tasks._backend import (
+    GRAPH_MODES,  # noqa: E402
+    quiet_warp,  # noqa: E402
+)
 
 SECTIONS = ("rollouts", "planner", "mpc")
 # jax first (the reference), then Warp's graph modes, WARP (MJX's GPU default) first and JAX
@@ -66,7 +72,12 @@ SECTIONS = ("rollouts", "planner", "mpc")
 WARP_ORDER = sorted(GRAPH_MODES, key=lambda mode: (mode == "jax", mode != "warp"))
 VARIANTS = {"jax": ("jax", None), **{f"warp/{mode}": ("warp", mode) for mode in WARP_ORDER}}
 ROLLOUT_TASKS = ("dubins_car", "double_integrator", "push")
-ENVIRONMENT = ("XLA_FLAGS", "XLA_PYTHON_CLIENT_PREALLOCATE", "XLA_PYTHON_CLIENT_MEM_FRACTION", "WARP_CACHE_PATH")
+ENVIRONMENT = (
+    "XLA_FLAGS",
+    "XLA_PYTHON_CLIENT_PREALLOCATE",
+    "XLA_PYTHON_CLIENT_MEM_FRACTION",
+    "WARP_CACHE_PATH",
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,15 +94,25 @@ class Plan:
     tasks: tuple[str, ...] = ROLLOUT_TASKS
 
     @classmethod
-    def quick(cls) -> "Plan":
-        return cls(rollout_sizes=(16, 32), planner_sizes=(16,), iterations=2, mpc_samples=16, mpc_iterations=(1, 2),
-                   mpc_max_steps=3, contact_objects=2)
+    def quick(cls) -> Plan:
+        return cls(
+            rollout_sizes=(16, 32),
+            planner_sizes=(16,),
+            iterations=2,
+            mpc_samples=16,
+            mpc_iterations=(1, 2),
+            mpc_max_steps=3,
+            contact_objects=2,
+        )
 
 
 def rollout_tasks(plan: Plan) -> dict:
     """The tasks of the rollouts section (``plan.tasks`` of ``ROLLOUT_TASKS``), by task name."""
-    make = {"dubins_car": lambda: load_task("dubins_car"), "double_integrator": lambda: load_task("double_integrator"),
-            "push": lambda: push_task(plan.contact_objects)}
+    make = {
+        "dubins_car": lambda: load_task("dubins_car"),
+        "double_integrator": lambda: load_task("double_integrator"),
+        "push": lambda: push_task(plan.contact_objects),
+    }
     tasks = [make[name]() for name in plan.tasks]
     return {task.name: task for task in tasks}
 
@@ -100,8 +121,14 @@ def bench_task_rollouts(task, sizes, variants, floor, timing, log, out: dict, sa
     """Fill ``out`` with ``{method: [row per N]}`` (each variant, and the floor for the bundled
     models) and ``agreement`` (each Warp variant against jax at the smallest N), saving after
     every row; a method stops at its first failure or a call over the time budget."""
-    builds = {name: (lambda b=VARIANTS[name]: scored_rollout(make_rollout(task, b[0], graph_mode=b[1]).batched, task))
-              for name in variants}
+    builds = {
+        name: (
+            lambda b=VARIANTS[name]: scored_rollout(
+                make_rollout(task, b[0], graph_mode=b[1]).batched, task
+            )
+        )
+        for name in variants
+    }
     if floor is not None and task.name in ("dubins_car", "double_integrator"):
         builds["floor"] = lambda: scored_rollout(floor.make_floor(task), task)
     out.update(horizon=task.horizon, agreement={}, stopped={})
@@ -118,7 +145,10 @@ def bench_task_rollouts(task, sizes, variants, floor, timing, log, out: dict, sa
                 log(f"  {task.name:18s} {name:20s} N={n:7d} failed: {out['stopped'][name][:120]}")
                 break
             out[name].append(row)
-            log(f"  {task.name:18s} {name:20s} N={n:7d} {row['median_s'] * 1e3:10.3f} ms (compile {row['compile_s']:.1f} s)")
+            log(
+                f"  {task.name:18s} {name:20s} N={n:7d} {row['median_s'] * 1e3:10.3f} ms (compile "
+                f"{row['compile_s']:.1f} s)"
+            )
             if n == sizes[0] and name != "floor":
                 result = tuple(jax.device_get(x) for x in compiled(controls[n]))
                 reference = result if name == "jax" else reference
@@ -134,7 +164,16 @@ def bench_rollouts(plan: Plan, variants, floor, timing, log, out: dict, save) ->
     """The rollouts section: every task of ``rollout_tasks``, into ``out[task name]``."""
     for name, task in rollout_tasks(plan).items():
         try:
-            bench_task_rollouts(task, plan.rollout_sizes, variants, floor, timing, log, out.setdefault(name, {}), save)
+            bench_task_rollouts(
+                task,
+                plan.rollout_sizes,
+                variants,
+                floor,
+                timing,
+                log,
+                out.setdefault(name, {}),
+                save,
+            )
         except Exception as exc:  # noqa: BLE001 - one task's failure keeps the others
             out[name] = {"error": error_text(exc)}
 
@@ -153,25 +192,46 @@ def measure_variants(task, variants, sizes, measure, describe, log, out: list, s
             except Exception as exc:  # noqa: BLE001 - record it, go on with the other variants
                 row["error"] = failure(exc)
             save()
-            log(f"  {name:20s} N={n:6d} K={k:3d} " + (f"failed: {row['error'][:120]}" if "error" in row else describe(row)))
+            log(
+                f"  {name:20s} N={n:6d} K={k:3d} "
+                + (f"failed: {row['error'][:120]}" if "error" in row else describe(row))
+            )
             if "error" in row:
                 break
 
 
 def bench_planner(plan: Plan, variants, timing, log, out: list, save) -> None:
-    """One iteration and one K-plan of the Dubins car for each variant and N, appended to ``out``."""
+    """One iteration and one K-plan of the Dubins car for each variant and N, appended to
+    ``out``."""
     measure_variants(
-        load_task("dubins_car"), variants, [(n, plan.iterations) for n in plan.planner_sizes],
-        lambda planner: {"iteration": time_update(planner, timing), "plan": time_plan(planner, timing)},
-        lambda row: f"iteration {row['iteration']['median_s'] * 1e3:8.3f} ms, plan {row['plan']['median_s'] * 1e3:8.3f} ms",
-        log, out, save)
+        load_task("dubins_car"),
+        variants,
+        [(n, plan.iterations) for n in plan.planner_sizes],
+        lambda planner: {
+            "iteration": time_update(planner, timing),
+            "plan": time_plan(planner, timing),
+        },
+        lambda row: (
+            f"iteration {row['iteration']['median_s'] * 1e3:8.3f} ms, plan "
+            f"{row['plan']['median_s'] * 1e3:8.3f} ms"
+        ),
+        log,
+        out,
+        save,
+    )
 
 
 def episode(planner, config: MpcConfig, seed: int) -> dict:
     """One MJX-plant episode's numbers."""
     result = run_mpc(planner, config, seed=seed)
-    return {"seed": seed, "steps": result.steps, "success": bool(result.success), "wall_time_s": result.wall_time,
-            "compile_time_s": result.compile_time, "time_per_step_s": result.wall_time / max(result.steps, 1)}
+    return {
+        "seed": seed,
+        "steps": result.steps,
+        "success": bool(result.success),
+        "wall_time_s": result.wall_time,
+        "compile_time_s": result.compile_time,
+        "time_per_step_s": result.wall_time / max(result.steps, 1),
+    }
 
 
 def bench_mpc(plan: Plan, variants, log, out: list, save) -> None:
@@ -180,11 +240,22 @@ def bench_mpc(plan: Plan, variants, log, out: list, save) -> None:
     task = load_task("dubins_car")
     config = load_settings(task.source, plant="mjx", max_steps=plan.mpc_max_steps).mpc
     measure_variants(
-        task, variants, [(plan.mpc_samples, k) for k in plan.mpc_iterations],
-        lambda planner: {"first": episode(planner, config, 0), "timed": episode(planner, config, 1)},
-        lambda row: (f"{row['timed']['time_per_step_s'] * 1e3:8.3f} ms per MPC step ({row['timed']['steps']} steps, "
-                     f"compile {row['first']['compile_time_s']:.1f} s)"),
-        log, out, save)
+        task,
+        variants,
+        [(plan.mpc_samples, k) for k in plan.mpc_iterations],
+        lambda planner: {
+            "first": episode(planner, config, 0),
+            "timed": episode(planner, config, 1),
+        },
+        lambda row: (
+            f"{row['timed']['time_per_step_s'] * 1e3:8.3f} ms per MPC step "
+            f"({row['timed']['steps']} steps, "
+            f"compile {row['first']['compile_time_s']:.1f} s)"
+        ),
+        log,
+        out,
+        save,
+    )
 
 
 def ms(row: dict | None) -> str:
@@ -214,20 +285,34 @@ def rollout_table(section: dict) -> list[str]:
         methods = [m for m in ("floor", *VARIANTS) if m in data]
         by_n = {m: {r["N"]: r for r in data[m]} for m in methods}
         sizes = sorted({n for rows in by_n.values() for n in rows})
-        lines += [f"\nRollouts, {task} (T = {data['horizon']}), ms per call of N rollouts:\n",
-                  "| N | " + " | ".join(methods) + " | jax / floor | best warp / floor | jax / best warp |",
-                  "|---" * (len(methods) + 4) + "|"]
+        lines += [
+            f"\nRollouts, {task} (T = {data['horizon']}), ms per call of N rollouts:\n",
+            "| N | "
+            + " | ".join(methods)
+            + " | jax / floor | best warp / floor | jax / best warp |",
+            "|---" * (len(methods) + 4) + "|",
+        ]
         for n in sizes:
-            warps = [by_n[m].get(n) for m in methods if m.startswith("warp") and "median_s" in by_n[m].get(n, {})]
+            warps = [
+                by_n[m].get(n)
+                for m in methods
+                if m.startswith("warp") and "median_s" in by_n[m].get(n, {})
+            ]
             best = min(warps, key=lambda r: r["median_s"], default=None)
             jax_row, floor_row = by_n.get("jax", {}).get(n), by_n.get("floor", {}).get(n)
-            cells = [ms(by_n[m].get(n)) for m in methods] + [ratio(jax_row, floor_row), ratio(best, floor_row), ratio(jax_row, best)]
+            cells = [ms(by_n[m].get(n)) for m in methods] + [
+                ratio(jax_row, floor_row),
+                ratio(best, floor_row),
+                ratio(jax_row, best),
+            ]
             lines.append(f"| {n} | " + " | ".join(cells) + " |")
         for name, agreement in data.get("agreement", {}).items():
             worst = agreement["max_relative_cost_difference"]
-            lines.append(f"\n{name} against jax at N = {data['jax'][0]['N']}: feasibility agreement "
-                         f"{agreement['feasibility_agreement']:.4f}, largest relative cost difference "
-                         f"{'-' if worst is None else f'{worst:.2g}'}")
+            lines.append(
+                f"\n{name} against jax at N = {data['jax'][0]['N']}: feasibility agreement "
+                f"{agreement['feasibility_agreement']:.4f}, largest relative cost difference "
+                f"{'-' if worst is None else f'{worst:.2g}'}"
+            )
     return lines
 
 
@@ -236,7 +321,11 @@ def variant_table(title: str, columns: tuple[str, ...], rows: list[dict], cells)
     and "failed" for a row with an error."""
     lines = [f"\n{title}\n", "| " + " | ".join(columns) + " |", "|---" * len(columns) + "|"]
     for r in rows:
-        values = [r["variant"], str(r["N"]), str(r["K"])] + ["failed"] * (len(columns) - 3) if "error" in r else cells(r)
+        values = (
+            [r["variant"], str(r["N"]), str(r["K"])] + ["failed"] * (len(columns) - 3)
+            if "error" in r
+            else cells(r)
+        )
         lines.append("| " + " | ".join(values) + " |")
     return lines
 
@@ -245,19 +334,35 @@ def planner_table(rows: list[dict]) -> list[str]:
     """Markdown rows: one iteration and one K-plan per variant and N."""
     return variant_table(
         "Planner, dubins_car (T = 20): one iteration (chained) and one K-iteration plan:",
-        ("variant", "N", "K", "iteration ms", "plan ms", "plans per s"), rows,
-        lambda r: [r["variant"], str(r["N"]), str(r["K"]), ms(r["iteration"]), ms(r["plan"]),
-                   f"{1 / r['plan']['median_s']:.1f}"])
+        ("variant", "N", "K", "iteration ms", "plan ms", "plans per s"),
+        rows,
+        lambda r: [
+            r["variant"],
+            str(r["N"]),
+            str(r["K"]),
+            ms(r["iteration"]),
+            ms(r["plan"]),
+            f"{1 / r['plan']['median_s']:.1f}",
+        ],
+    )
 
 
 def mpc_table(rows: list[dict]) -> list[str]:
     """Markdown rows: the MJX-plant MPC step per variant and K."""
     return variant_table(
         "Closed loop, dubins_car on the MJX plant (one program per episode):",
-        ("variant", "N", "K", "ms per step", "steps per s", "steps", "first compile s"), rows,
-        lambda r: [r["variant"], str(r["N"]), str(r["K"]), f"{r['timed']['time_per_step_s'] * 1e3:.3f}",
-                   f"{1 / r['timed']['time_per_step_s']:.1f}", str(r["timed"]["steps"]),
-                   f"{r['first']['compile_time_s']:.1f}"])
+        ("variant", "N", "K", "ms per step", "steps per s", "steps", "first compile s"),
+        rows,
+        lambda r: [
+            r["variant"],
+            str(r["N"]),
+            str(r["K"]),
+            f"{r['timed']['time_per_step_s'] * 1e3:.3f}",
+            f"{1 / r['timed']['time_per_step_s']:.1f}",
+            str(r["timed"]["steps"]),
+            f"{r['first']['compile_time_s']:.1f}",
+        ],
+    )
 
 
 def table(out: Path) -> str:
@@ -270,23 +375,48 @@ def table(out: Path) -> str:
             continue
         result = json.loads(path.read_text())
         machine = result["machine"]
-        lines.append(f"\n### {section}: {machine['device']} ({machine['backend']}), {machine['date']}")
+        lines.append(
+            f"\n### {section}: {machine['device']} ({machine['backend']}), {machine['date']}"
+        )
         data = result[section]
-        lines += [f"failed: {data['error']}"] if isinstance(data, dict) and "error" in data else render[section](data)
+        lines += (
+            [f"failed: {data['error']}"]
+            if isinstance(data, dict) and "error" in data
+            else render[section](data)
+        )
     return "\n".join(lines)
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The command line (module docstring)."""
-    p = argparse.ArgumentParser(prog="scripts/bench_backends.py", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        prog="scripts/bench_backends.py", description=__doc__.split("\n\n")[0]
+    )
     p.add_argument("--out", metavar="DIR", help="write DIR/<section>.json (created if missing)")
-    p.add_argument("--table", metavar="DIR", help="print the tables of an earlier run's DIR; run nothing")
-    p.add_argument("--quick", action="store_true", help="tiny sizes (a CPU smoke test of every code path)")
-    p.add_argument("--sections", default=",".join(SECTIONS), help=f"comma-separated subset of {','.join(SECTIONS)}")
-    p.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated subset of {','.join(VARIANTS)}")
+    p.add_argument(
+        "--table", metavar="DIR", help="print the tables of an earlier run's DIR; run nothing"
+    )
+    p.add_argument(
+        "--quick", action="store_true", help="tiny sizes (a CPU smoke test of every code path)"
+    )
+    p.add_argument(
+        "--sections",
+        default=",".join(SECTIONS),
+        help=f"comma-separated subset of {','.join(SECTIONS)}",
+    )
+    p.add_argument(
+        "--variants",
+        default=",".join(VARIANTS),
+        help=f"comma-separated subset of {','.join(VARIANTS)}",
+    )
     p.add_argument("--sizes", help="rollout sizes N, comma-separated (default 1024,16384,131072)")
-    p.add_argument("--tasks", help=f"tasks of the rollouts section, comma-separated subset of {','.join(ROLLOUT_TASKS)}")
-    p.add_argument("--floor", metavar="PATH", help="the floor module (default: benchmarks/jax_floor.py)")
+    p.add_argument(
+        "--tasks",
+        help=f"tasks of the rollouts section, comma-separated subset of {','.join(ROLLOUT_TASKS)}",
+    )
+    p.add_argument(
+        "--floor", metavar="PATH", help="the floor module (default: benchmarks/jax_floor.py)"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p
 
@@ -294,17 +424,32 @@ def build_parser() -> argparse.ArgumentParser:
 def run_sections(args, plan: Plan, out: Path, log) -> None:
     """Measure each requested section into ``out/<section>.json``, rewritten after every row."""
     variants = tuple(args.variants.split(","))
-    timing = BenchConfig.for_backend(jax.default_backend(), quick=args.quick)  # repeats and the time budget
+    timing = BenchConfig.for_backend(
+        jax.default_backend(), quick=args.quick
+    )  # repeats and the time budget
     floor = load_floor(args.floor)
-    steps = {"rollouts": (dict, lambda data, save: bench_rollouts(plan, variants, floor, timing, log, data, save)),
-             "planner": (list, lambda data, save: bench_planner(plan, variants, timing, log, data, save)),
-             "mpc": (list, lambda data, save: bench_mpc(plan, variants, log, data, save))}
+    steps = {
+        "rollouts": (
+            dict,
+            lambda data, save: bench_rollouts(plan, variants, floor, timing, log, data, save),
+        ),
+        "planner": (
+            list,
+            lambda data, save: bench_planner(plan, variants, timing, log, data, save),
+        ),
+        "mpc": (list, lambda data, save: bench_mpc(plan, variants, log, data, save)),
+    }
     environment = {k: os.environ.get(k) for k in ENVIRONMENT}
     for section in args.sections.split(","):
         log(f"[{section}]")
         make, measure = steps[section]
-        result = {"machine": machine_info(), "environment": environment, "plan": dataclasses.asdict(plan),
-                  "variants": variants, section: make()}
+        result = {
+            "machine": machine_info(),
+            "environment": environment,
+            "plan": dataclasses.asdict(plan),
+            "variants": variants,
+            section: make(),
+        }
         t0 = time.perf_counter()
 
         def save():
@@ -324,11 +469,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.table:
         print(table(Path(args.table)))
         return 0
-    unknown = (set(args.sections.split(",")) - set(SECTIONS) | set(args.variants.split(",")) - set(VARIANTS)
-               | set((args.tasks or "").split(",")) - set(ROLLOUT_TASKS) - {""})
+    unknown = (
+        set(args.sections.split(",")) - set(SECTIONS)
+        | set(args.variants.split(",")) - set(VARIANTS)
+        | set((args.tasks or "").split(",")) - set(ROLLOUT_TASKS) - {""}
+    )
     if not args.out or unknown:
-        print(f"scripts/bench_backends.py: error: {'--out DIR is required' if not args.out else f'unknown {sorted(unknown)}'}",
-              file=sys.stderr)
+        print(
+            "scripts/bench_backends.py: error: "
+            f"{'--out DIR is required' if not args.out else f'unknown {sorted(unknown)}'}",
+            file=sys.stderr,
+        )
         return 2
     quiet_warp()
     plan = Plan.quick() if args.quick else Plan()

@@ -13,7 +13,6 @@ prints a table.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import statistics
 import tempfile
@@ -25,9 +24,8 @@ import mujoco
 import numpy as np
 
 from benchmarks.machine import machine_info
-from mjx_mppi import Planner, Settings, load_settings
+from mjx_mppi import Planner, load_settings, load_task
 from mjx_mppi.recording._recorder import Recorder
-from mjx_mppi import load_task
 
 
 def timed(fn, repeats: int) -> float:
@@ -49,7 +47,7 @@ def main(argv=None) -> dict:
     task = load_task("dubins_car")
     base = load_settings(task.source, iterations=10, num_samples=1024)
     plain = Planner(task, base)
-    traced = Planner(task, dataclasses.replace(base, logged_samples=args.max_logged_samples))
+    traced = Planner(task, base.replace(logged_samples=args.max_logged_samples))
     data = mujoco.MjData(task.mj_model)
     data.qpos[:] = task.qpos0
     workdir = Path(tempfile.mkdtemp())
@@ -62,7 +60,9 @@ def main(argv=None) -> dict:
 
     def run_recorded():
         path = workdir / f"run{len(sizes)}.rrd"
-        with Recorder(path, task.mj_model, data, max_logged_samples=args.max_logged_samples) as recorder:
+        with Recorder(
+            path, task.mj_model, data, max_logged_samples=args.max_logged_samples
+        ) as recorder:
             diagnostics = jax.tree.map(np.asarray, run(traced))
             recorder.log_iterations(diagnostics, diagnostics)
         sizes.append(path.stat().st_size)
@@ -72,12 +72,19 @@ def main(argv=None) -> dict:
     recorded = timed(run_recorded, args.repeats)
     # Successive plans into one open recording (MPC steps, chunks of a long plan): the file,
     # scene and blueprint are written once, so each plan pays only for its own iterations.
-    with Recorder(workdir / "open.rrd", task.mj_model, data, max_logged_samples=args.max_logged_samples) as recorder:
-        streamed = timed(lambda: recorder.log_iterations(*(2 * [jax.tree.map(np.asarray, run(traced))])), args.repeats)
+    with Recorder(
+        workdir / "open.rrd", task.mj_model, data, max_logged_samples=args.max_logged_samples
+    ) as recorder:
+        streamed = timed(
+            lambda: recorder.log_iterations(*(2 * [jax.tree.map(np.asarray, run(traced))])),
+            args.repeats,
+        )
     # The host's share alone: one plan's output, fetched once, logged again and again (the
     # plan's own run-to-run noise, as large as the overhead on a shared CPU, drops out).
     fetched = jax.tree.map(np.asarray, run(traced))
-    with Recorder(workdir / "log_only.rrd", task.mj_model, data, max_logged_samples=args.max_logged_samples) as recorder:
+    with Recorder(
+        workdir / "log_only.rrd", task.mj_model, data, max_logged_samples=args.max_logged_samples
+    ) as recorder:
         log_only = timed(lambda: recorder.log_iterations(fetched, fetched), 5 * args.repeats)
     result = {
         "machine": machine_info(),
@@ -99,13 +106,17 @@ def main(argv=None) -> dict:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_recording.json").write_text(json.dumps(result, indent=2))
-    print(f"machine: {result['machine']['cpu']} ({result['machine']['cpu_cores']} cores), Dubins plan K=10, N=1024, M={args.max_logged_samples}")
+    print(
+        f"machine: {result['machine']['cpu']} ({result['machine']['cpu_cores']} cores), Dubins "
+        f"plan K=10, N=1024, M={args.max_logged_samples}"
+    )
     print("| run | median wall time |\n|---|---|")
     for name, value in result["median_s"].items():
         print(f"| {name} | {1e3 * value:.1f} ms |")
     print(
         f"recording overhead: {result['overhead_percent']:.1f}% with a new file per plan, "
-        f"{result['overhead_percent_open_file']:.1f}% per plan into an open file; file size {result['file_bytes'] / 1e6:.2f} MB"
+        f"{result['overhead_percent_open_file']:.1f}% per plan into an open file; file size "
+        f"{result['file_bytes'] / 1e6:.2f} MB"
     )
     return result
 

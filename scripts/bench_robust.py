@@ -28,21 +28,26 @@ from pathlib import Path
 import jax
 
 from benchmarks.machine import machine_info
-
-from mjx_mppi import Planner, Settings, load_settings, load_task
+from mjx_mppi import Planner, load_settings, load_task
 from mjx_mppi.tasks import _randomize as randomize
 
 SCENES = {
-    "dubins_car": {"position": [dict(prefix="pillar_", lower=[-0.15, -0.15, 0.0], upper=[0.15, 0.15, 0.0])]},
-    "pusher": {"mass": [dict(body="object", lower=0.5, upper=2.0)],
-               "friction": [dict(geom="object", lower=0.3, upper=1.0)],
-               "position": [dict(geom="post", lower=[-0.02, -0.02, 0.0], upper=[0.02, 0.02, 0.0])]},
+    "dubins_car": {
+        "position": [dict(prefix="pillar_", lower=[-0.15, -0.15, 0.0], upper=[0.15, 0.15, 0.0])]
+    },
+    "pusher": {
+        "mass": [dict(body="object", lower=0.5, upper=2.0)],
+        "friction": [dict(geom="object", lower=0.3, upper=1.0)],
+        "position": [dict(geom="post", lower=[-0.02, -0.02, 0.0], upper=[0.02, 0.02, 0.0])],
+    },
 }
 
 
 def measure(task, num_samples: int, repeats: int) -> dict:
     """Compile time, memory analysis and median time of one ``Planner.update`` on ``task``."""
-    planner = Planner(task, load_settings(task.source, num_samples=num_samples, iterations=1, step_size="mppi"))
+    planner = Planner(
+        task, load_settings(task.source, num_samples=num_samples, iterations=1, step_size="mppi")
+    )
     state = planner.init(seed=0)
     start = time.perf_counter()
     compiled = planner.update.lower(state).compile()
@@ -56,43 +61,73 @@ def measure(task, num_samples: int, repeats: int) -> dict:
         jax.block_until_ready(info)
         times.append(time.perf_counter() - start)
     field = lambda name: int(getattr(memory, name, 0) or 0)
-    return dict(compile_s=compile_s, time_s=statistics.median(times), times_s=times,
-                temp_bytes=field("temp_size_in_bytes"), argument_bytes=field("argument_size_in_bytes"),
-                output_bytes=field("output_size_in_bytes"), code_bytes=field("generated_code_size_in_bytes"))
+    return dict(
+        compile_s=compile_s,
+        time_s=statistics.median(times),
+        times_s=times,
+        temp_bytes=field("temp_size_in_bytes"),
+        argument_bytes=field("argument_size_in_bytes"),
+        output_bytes=field("output_size_in_bytes"),
+        code_bytes=field("generated_code_size_in_bytes"),
+    )
 
 
 def run(args) -> dict:
-    record = {"machine": machine_info(), "load_average_start": os.getloadavg(), "num_samples": args.num_samples,
-              "repeats": args.repeats, "scenes": {}}
+    record = {
+        "machine": machine_info(),
+        "load_average_start": os.getloadavg(),
+        "num_samples": args.num_samples,
+        "repeats": args.repeats,
+        "scenes": {},
+    }
     out = Path(args.out)
     for scene in args.scenes:
         nominal = load_task(scene)
         rows = []
         for count in args.variants:
-            task = nominal if count == 0 else dataclasses.replace(
-                nominal, randomization=randomize.parse(nominal.mj_model, {"variants": count, **SCENES[scene]}, scene))
+            task = (
+                nominal
+                if count == 0
+                else dataclasses.replace(
+                    nominal,
+                    randomization=randomize.parse(
+                        nominal.mj_model, {"variants": count, **SCENES[scene]}, scene
+                    ),
+                )
+            )
             row = dict(variants=count, **measure(task, args.num_samples, args.repeats))
             row["rollouts_per_s"] = args.num_samples * max(count, 1) / row["time_s"]
             rows.append(row)
             record["scenes"][scene] = rows
             record["load_average_end"] = os.getloadavg()
             out.write_text(json.dumps(record, indent=1))
-            print(f"{scene} R={count}: {row['time_s'] * 1e3:.1f} ms, temp {row['temp_bytes'] / 2**20:.1f} MiB, "
-                  f"compile {row['compile_s']:.1f} s", flush=True)
+            print(
+                f"{scene} R={count}: {row['time_s'] * 1e3:.1f} ms, temp "
+                f"{row['temp_bytes'] / 2**20:.1f} MiB, "
+                f"compile {row['compile_s']:.1f} s",
+                flush=True,
+            )
     return record
 
 
 def table(record: dict) -> str:
     """The markdown table of a record."""
-    lines = ["| scene | R | time per iteration (ms) | x nominal | rollouts / s | temp memory (MiB) | "
-             "arguments + outputs (KiB) | compile (s) |", "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| scene | R | time per iteration (ms) | x nominal | rollouts / s | temp memory (MiB) | "
+        "arguments + outputs (KiB) | compile (s) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     mib = 2.0**20
     for scene, rows in record["scenes"].items():
         base = next((r for r in rows if r["variants"] == 0), rows[0])
         for r in rows:
-            lines.append(f"| {scene} | {'nominal' if r['variants'] == 0 else r['variants']} | {r['time_s'] * 1e3:.1f} | "
-                         f"{r['time_s'] / base['time_s']:.2f} | {r['rollouts_per_s']:.3g} | {r['temp_bytes'] / mib:.2f} | "
-                         f"{(r['argument_bytes'] + r['output_bytes']) / 1024:.1f} | {r['compile_s']:.1f} |")
+            lines.append(
+                f"| {scene} | {'nominal' if r['variants'] == 0 else r['variants']} | "
+                f"{r['time_s'] * 1e3:.1f} | "
+                f"{r['time_s'] / base['time_s']:.2f} | {r['rollouts_per_s']:.3g} | "
+                f"{r['temp_bytes'] / mib:.2f} | "
+                f"{(r['argument_bytes'] + r['output_bytes']) / 1024:.1f} | {r['compile_s']:.1f} |"
+            )
     return "\n".join(lines)
 
 
@@ -103,7 +138,9 @@ def main(argv=None) -> int:
     parser.add_argument("--num-samples", type=int, default=256)
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--out", default="docs/robust_bench.json")
-    parser.add_argument("--table", default=None, help="print the markdown table of this JSON file and exit")
+    parser.add_argument(
+        "--table", default=None, help="print the markdown table of this JSON file and exit"
+    )
     args = parser.parse_args(argv)
     record = json.loads(Path(args.table).read_text()) if args.table else run(args)
     print(table(record))

@@ -1,6 +1,7 @@
 """Compare the update rules at equal rollout budget per control step (issue 16, item 4).
 
-Methods (``PlannerConfig.algorithm`` / ``family``; mjx_mppi/core/algorithms/_rules.py, docs/algorithms.md),
+Methods (``[planner] algorithm`` / ``family``; mjx_mppi/core/algorithms/,
+docs/algorithms.md),
 each with K iterations of N = B / K samples per control step (B the budget, N rounded down to
 even for antithetic pairs; every iteration also rolls out the mean, the same for every method):
 
@@ -42,7 +43,8 @@ method) and algorithms_results.md from all parts found. ``--part lqr|dubins|scen
 part (the LQR part sets ``jax_enable_x64``, so parts run as separate processes). Usage:
 ``python scripts/compare_algorithms.py --part lqr --seeds 20 [--lqr-steps 300]``,
 ``python scripts/compare_algorithms.py --part dubins --seeds 20``,
-``python scripts/compare_algorithms.py --part scenes --scenes pusher cartpole_swingup --seeds 20`` (add
+``python scripts/compare_algorithms.py --part scenes --scenes pusher cartpole_swingup --seeds 20``
+(add
 ``--resume`` to keep the methods a stopped run finished: each method's JSON entry records when it
 ran, so its times are of that run);
 ``python scripts/compare_algorithms.py`` (no part) rewrites the markdown from the parts' JSON.
@@ -70,10 +72,14 @@ REPO = Path(__file__).resolve().parents[1]
 LQR_SIGMA, LQR_TAU, LQR_BUDGET = 0.01, 1.0, 10_000
 TARGET_FRACTION = 0.01  # LQR target: gap <= 1 % of f*
 HYPERPARAMETER_RULE = (
-    "Initial sigma and tau of the task file (LQR: the paper's sigma^2 = 1e-4, tau = 1), unit step (CEM: its "
-    "smoothing), antithetic sampling, the mean applied (plan_choice='mean'), library defaults for the methods' own "
-    "options (CEM elite fraction 0.1, smoothing 0.9; sigma in [0.1, 10] x initial sigma for cov-adapt and CEM): the "
-    "same for every method. K = 1 for MPPI (K = 1) and Log-MPPI, K = 10 for the others; N = budget / K."
+    "Initial sigma and tau of the task file (LQR: the paper's sigma^2 = 1e-4, tau = 1), unit step "
+    "(CEM: its "
+    "smoothing), antithetic sampling, the mean applied (plan_choice='mean'), library defaults for "
+    "the methods' own "
+    "options (CEM elite fraction 0.1, smoothing 0.9; sigma in [0.1, 10] x initial sigma for "
+    "cov-adapt and CEM): the "
+    "same for every method. K = 1 for MPPI (K = 1) and Log-MPPI, K = 10 for the others; N = budget "
+    "/ K."
 )
 
 
@@ -88,8 +94,18 @@ class Method:
     def config(self, task, budget: int, **overrides) -> Settings:
         """The method's settings on ``task`` at ``budget`` sample rollouts per control step."""
         num_samples = 2 * (budget // self.iterations // 2)
-        return load_settings(task.source, num_samples=num_samples, iterations=self.iterations, algorithm=self.algorithm,
-                             plan_choice="mean", antithetic=True, tolerance=0.0, **dict(self.options), **overrides)
+        # The unit step for every method: set before the algorithm changes, so that a rule
+        # without a step_size option (CEM, predictive sampling) drops the file's one.
+        return load_settings(task.source, step_size="mppi").replace(
+            num_samples=num_samples,
+            iterations=self.iterations,
+            algorithm=self.algorithm,
+            plan_choice="mean",
+            antithetic=True,
+            tolerance=0.0,
+            **dict(self.options),
+            **overrides,
+        )
 
 
 UNIT_STEP = (("step_size", "mppi"),)
@@ -110,7 +126,10 @@ def sigma_mean(state) -> np.ndarray:
 
 # -- LQR ---------------------------------------------------------------------------------------
 
-def lqr_method(method: Method, task, rollout, qp, f_star: float, seeds: list[int], steps: int) -> dict:
+
+def lqr_method(
+    method: Method, task, rollout, qp, f_star: float, seeds: list[int], steps: int
+) -> dict:
     """P control steps of one method on the LQR, vmapped over seeds; per-seed gap curves."""
     config = method.config(task, LQR_BUDGET, sigma=LQR_SIGMA, temperature=LQR_TAU)
     planner = Planner(task, config, rollout=rollout)
@@ -129,14 +148,27 @@ def lqr_method(method: Method, task, rollout, qp, f_star: float, seeds: list[int
     gaps = np.stack(gaps, axis=1)  # (S, P)
     target = TARGET_FRACTION * f_star
     reached = [int(np.argmax(g <= target)) + 1 if (g <= target).any() else None for g in gaps]
-    return dict(label=method.label, num_samples=config.sampling.num_samples, iterations=method.iterations,
-                seconds=time.perf_counter() - start, gap_curve_mean=np.mean(gaps, axis=0).tolist(),
-                gap_at={str(p): t_interval(gaps[:, p - 1]) for p in sorted({max(1, steps // 10), steps // 2, steps})},
-                per_seed_final_gap=gaps[:, -1].tolist(), steps_to_target=reached,
-                reached=wilson(sum(r is not None for r in reached), len(reached)),
-                steps_to_target_reached=t_interval([r for r in reached if r is not None]) if any(reached) else None,
-                final_feasible=int(np.sum(feasible[-1])), ess=t_interval(np.mean(ess, axis=0)),
-                acceptance=t_interval(np.mean(acceptance, axis=0)), final_sigma=t_interval(sigma_mean(state)))
+    return dict(
+        label=method.label,
+        num_samples=config.sampling.num_samples,
+        iterations=method.iterations,
+        seconds=time.perf_counter() - start,
+        gap_curve_mean=np.mean(gaps, axis=0).tolist(),
+        gap_at={
+            str(p): t_interval(gaps[:, p - 1])
+            for p in sorted({max(1, steps // 10), steps // 2, steps})
+        },
+        per_seed_final_gap=gaps[:, -1].tolist(),
+        steps_to_target=reached,
+        reached=wilson(sum(r is not None for r in reached), len(reached)),
+        steps_to_target_reached=t_interval([r for r in reached if r is not None])
+        if any(reached)
+        else None,
+        final_feasible=int(np.sum(feasible[-1])),
+        ess=t_interval(np.mean(ess, axis=0)),
+        acceptance=t_interval(np.mean(acceptance, axis=0)),
+        final_sigma=t_interval(sigma_mean(state)),
+    )
 
 
 def run_lqr(args, record: dict, write) -> None:
@@ -151,20 +183,37 @@ def run_lqr(args, record: dict, write) -> None:
     rollout = make_linear_rollout(task, qp)
     part = record.setdefault("lqr", {})
     if args.resume and part.get("methods") and part.get("control_steps") != args.lqr_steps:
-        raise SystemExit(f"--resume: the LQR part ran {part.get('control_steps')} control steps, not {args.lqr_steps}")
+        raise SystemExit(
+            f"--resume: the LQR part ran {part.get('control_steps')} control steps, not "
+            f"{args.lqr_steps}"
+        )
     methods = part.get("methods", {}) if args.resume else {}
-    part.update(f_star=f_star, target=TARGET_FRACTION * f_star, budget=LQR_BUDGET, control_steps=args.lqr_steps,
-                sigma=LQR_SIGMA, temperature=LQR_TAU, seeds=args.seeds, methods=methods)
+    part.update(
+        f_star=f_star,
+        target=TARGET_FRACTION * f_star,
+        budget=LQR_BUDGET,
+        control_steps=args.lqr_steps,
+        sigma=LQR_SIGMA,
+        temperature=LQR_TAU,
+        seeds=args.seeds,
+        methods=methods,
+    )
     for method in METHODS:
         if method.key in methods:
             continue  # --resume: run before with the same seeds and control steps
-        part["methods"][method.key] = lqr_method(method, task, rollout, qp, f_star, list(range(args.seeds)), args.lqr_steps)
-        print(f"lqr {method.label}: final gap {part['methods'][method.key]['gap_at'][str(args.lqr_steps)]['mean']:.4g}",
-              flush=True)
+        part["methods"][method.key] = lqr_method(
+            method, task, rollout, qp, f_star, list(range(args.seeds)), args.lqr_steps
+        )
+        print(
+            f"lqr {method.label}: final gap "
+            f"{part['methods'][method.key]['gap_at'][str(args.lqr_steps)]['mean']:.4g}",
+            flush=True,
+        )
         write()
 
 
 # -- closed loop ---------------------------------------------------------------------------------
+
 
 def episode(planner: Planner, mpc_config: MpcConfig, seed: int) -> dict:
     """One closed-loop episode's metrics, with the ESS and F_hat the planner reported."""
@@ -173,17 +222,28 @@ def episode(planner: Planner, mpc_config: MpcConfig, seed: int) -> dict:
     def on_step(step, result, info):
         ess.append(float(np.mean(result.diagnostics.ess)))
         free_energy.append(float(result.diagnostics.free_energy[-1]))
-        sigma.append(float(np.sqrt(np.mean(np.asarray(result.state.family.covariance(result.state.theta))))))
+        sigma.append(
+            float(np.sqrt(np.mean(np.asarray(result.state.family.covariance(result.state.theta)))))
+        )
 
     result = run_mpc(planner, mpc_config, seed=seed, on_step=on_step)
     metrics = result.metrics()
     finite_f = [f for f in free_energy if math.isfinite(f)]
-    return dict(seed=seed, success=bool(result.success), executed_cost=float(result.executed_cost),
-                collided=bool(result.collisions > 0), collisions=int(result.collisions), steps=int(result.steps),
-                mean_acceptance=metrics["mean_acceptance"], mean_ess=float(np.mean(ess)) if ess else 0.0,
-                mean_free_energy=float(np.mean(finite_f)) if finite_f else math.nan,
-                mean_sigma=float(np.mean(sigma)) if sigma else math.nan,
-                time_per_step_s=metrics["time_per_step_s"], compile_time_s=metrics["compile_time_s"], reason=result.reason)
+    return dict(
+        seed=seed,
+        success=bool(result.success),
+        executed_cost=float(result.executed_cost),
+        collided=bool(result.collisions > 0),
+        collisions=int(result.collisions),
+        steps=int(result.steps),
+        mean_acceptance=metrics["mean_acceptance"],
+        mean_ess=float(np.mean(ess)) if ess else 0.0,
+        mean_free_energy=float(np.mean(finite_f)) if finite_f else math.nan,
+        mean_sigma=float(np.mean(sigma)) if sigma else math.nan,
+        time_per_step_s=metrics["time_per_step_s"],
+        compile_time_s=metrics["compile_time_s"],
+        reason=result.reason,
+    )
 
 
 def closed_loop_method(method: Method, task, seeds: list[int], max_steps: int | None) -> dict:
@@ -191,13 +251,28 @@ def closed_loop_method(method: Method, task, seeds: list[int], max_steps: int | 
     config = method.config(task, load_settings(task.source).sampling.num_samples)
     planner, mpc_config = Planner(task, config), load_settings(task.source, max_steps=max_steps).mpc
     episodes = [episode(planner, mpc_config, seed) for seed in seeds]
-    summary = {name: t_interval([e[name] for e in episodes])
-               for name in ("executed_cost", "mean_acceptance", "mean_ess", "mean_free_energy", "mean_sigma", "steps",
-                            "time_per_step_s")}
+    summary = {
+        name: t_interval([e[name] for e in episodes])
+        for name in (
+            "executed_cost",
+            "mean_acceptance",
+            "mean_ess",
+            "mean_free_energy",
+            "mean_sigma",
+            "steps",
+            "time_per_step_s",
+        )
+    }
     summary["success"] = wilson(sum(e["success"] for e in episodes), len(episodes))
     summary["collision"] = wilson(sum(e["collided"] for e in episodes), len(episodes))
-    return dict(label=method.label, num_samples=config.sampling.num_samples, iterations=method.iterations,
-                summary=summary, episodes=episodes, ran=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()))
+    return dict(
+        label=method.label,
+        num_samples=config.sampling.num_samples,
+        iterations=method.iterations,
+        summary=summary,
+        episodes=episodes,
+        ran=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+    )
 
 
 def run_closed_loop(scene: str, args, record: dict, write) -> None:
@@ -205,22 +280,36 @@ def run_closed_loop(scene: str, args, record: dict, write) -> None:
     task = load_task(scene)
     part = record.setdefault(scene, {})
     if args.resume and part.get("methods") and part.get("max_steps") != args.mpc_steps:
-        raise SystemExit(f"--resume: {scene} ran with max_steps {part.get('max_steps')}, not {args.mpc_steps}")
+        raise SystemExit(
+            f"--resume: {scene} ran with max_steps {part.get('max_steps')}, not {args.mpc_steps}"
+        )
     own = load_settings(task.source)
-    part.update(budget=own.sampling.num_samples, seeds=args.seeds, max_steps=args.mpc_steps,
-                sigma=own.algorithm.sigma, temperature=own.algorithm.temperature)
+    part.update(
+        budget=own.sampling.num_samples,
+        seeds=args.seeds,
+        max_steps=args.mpc_steps,
+        sigma=own.algorithm.sigma,
+        temperature=own.algorithm.temperature,
+    )
     methods = part.setdefault("methods", {})
     for method in METHODS:
         if args.resume and method.key in methods:
             continue  # run before with the same seeds (checked in main) and step limit (above)
-        methods[method.key] = closed_loop_method(method, task, list(range(args.seeds)), args.mpc_steps)
+        methods[method.key] = closed_loop_method(
+            method, task, list(range(args.seeds)), args.mpc_steps
+        )
         s = methods[method.key]["summary"]
-        print(f"{scene} {method.label}: success {s['success']['k']}/{s['success']['n']}, executed cost "
-              f"{s['executed_cost']['mean']:.1f}", flush=True)
+        print(
+            f"{scene} {method.label}: success {s['success']['k']}/{s['success']['n']}, executed "
+            "cost "
+            f"{s['executed_cost']['mean']:.1f}",
+            flush=True,
+        )
         write()
 
 
 # -- verdicts and the report -----------------------------------------------------------------------
+
 
 def paired_winner(per_seed: dict[str, list[float]], lower_is_better: bool = True) -> str:
     """'X wins' when X's 95 % paired t-interval against every other method excludes 0 in its
@@ -251,7 +340,9 @@ def success_winner(summaries: dict[str, dict]) -> str:
     ties = [k for k in summaries if k not in best and summaries[k]["success"]["hi"] >= low]
     if len(best) == 1 and not ties:
         return f"{best[0]} wins"
-    return f"highest rate {', '.join(best)}" + (f"; within their intervals: {', '.join(ties)}" if ties else "")
+    return f"highest rate {', '.join(best)}" + (
+        f"; within their intervals: {', '.join(ties)}" if ties else ""
+    )
 
 
 def ci(entry: dict | None, fmt: str = ".3g") -> str:
@@ -265,11 +356,17 @@ def ci(entry: dict | None, fmt: str = ".3g") -> str:
 
 def percent(entry: dict, scale: float = 100.0) -> dict:
     """A t_interval with its mean and bounds times ``scale`` (fractions as percent, s as ms)."""
-    return {k: (scale * v if isinstance(v, float) and k in ("mean", "lo", "hi") else v) for k, v in entry.items()}
+    return {
+        k: (scale * v if isinstance(v, float) and k in ("mean", "lo", "hi") else v)
+        for k, v in entry.items()
+    }
 
 
 def rate(entry: dict) -> str:
-    return f"{entry['k']}/{entry['n']} ({100 * entry['rate']:.0f} % [{100 * entry['lo']:.0f}, {100 * entry['hi']:.0f}])"
+    return (
+        f"{entry['k']}/{entry['n']} ({100 * entry['rate']:.0f} % [{100 * entry['lo']:.0f}, "
+        f"{100 * entry['hi']:.0f}])"
+    )
 
 
 def iterations_text(method: dict) -> str:
@@ -287,42 +384,74 @@ def successful_cost(method: dict) -> dict | None:
 def lqr_markdown(part: dict) -> list[str]:
     steps = part["control_steps"]
     checkpoints = sorted(int(p) for p in next(iter(part["methods"].values()))["gap_at"])
-    lines = [f"## LQR (open loop, budget {part['budget']} sample rollouts per control step, {steps} control steps, "
-             f"{part['seeds']} seeds; f* = {part['f_star']:.6g}, target gap <= {part['target']:.4g})", "",
-             "| method | N x K | " + " | ".join(f"gap after {p} steps" for p in checkpoints)
-             + " | reached target | control steps to target (reached) | iterations to target | final mean feasible"
-             " | acceptance % | ESS | final sigma | s |", "|---" * (10 + len(checkpoints)) + "|"]
+    lines = [
+        f"## LQR (open loop, budget {part['budget']} sample rollouts per control step, {steps} "
+        "control steps, "
+        f"{part['seeds']} seeds; f* = {part['f_star']:.6g}, target gap <= {part['target']:.4g})",
+        "",
+        "| method | N x K | "
+        + " | ".join(f"gap after {p} steps" for p in checkpoints)
+        + " | reached target | control steps to target (reached) | iterations to target | final "
+        "mean feasible"
+        " | acceptance % | ESS | final sigma | s |",
+        "|---" * (10 + len(checkpoints)) + "|",
+    ]
     for key, m in part["methods"].items():
         gaps = " | ".join(ci(m["gap_at"][str(p)]) for p in checkpoints)
-        lines.append(f"| {m['label']} | {m['num_samples']} x {m['iterations']} | {gaps} | {rate(m['reached'])} | "
-                     f"{ci(m['steps_to_target_reached'], '.1f')} | {iterations_text(m)} | {m['final_feasible']}/{part['seeds']} | "
-                     f"{ci(percent(m['acceptance']), '.1f')} | {ci(m['ess'], '.1f')} | {ci(m['final_sigma'])} | {m['seconds']:.0f} |")
+        lines.append(
+            f"| {m['label']} | {m['num_samples']} x {m['iterations']} | {gaps} | "
+            f"{rate(m['reached'])} | "
+            f"{ci(m['steps_to_target_reached'], '.1f')} | {iterations_text(m)} | "
+            f"{m['final_feasible']}/{part['seeds']} | "
+            f"{ci(percent(m['acceptance']), '.1f')} | {ci(m['ess'], '.1f')} | "
+            f"{ci(m['final_sigma'])} | {m['seconds']:.0f} |"
+        )
     final = {m["label"]: m["per_seed_final_gap"] for m in part["methods"].values()}
-    censored = {m["label"]: [r if r is not None else steps + 1 for r in m["steps_to_target"]] for m in part["methods"].values()}
-    lines += ["", f"- Final gap (after {steps} control steps, paired over seeds): {paired_winner(final)}.",
-              f"- Control steps to target (never = {steps + 1}, paired): {paired_winner(censored)}."]
+    censored = {
+        m["label"]: [r if r is not None else steps + 1 for r in m["steps_to_target"]]
+        for m in part["methods"].values()
+    }
+    lines += [
+        "",
+        f"- Final gap (after {steps} control steps, paired over seeds): {paired_winner(final)}.",
+        f"- Control steps to target (never = {steps + 1}, paired): {paired_winner(censored)}.",
+    ]
     return lines
 
 
 def closed_loop_markdown(scene: str, part: dict) -> list[str]:
-    lines = [f"## {scene} (closed loop, C MuJoCo plant, budget {part['budget']} sample rollouts per MPC step, "
-             f"sigma = {part['sigma']}, tau = {part['temperature']}, {part['seeds']} seeds)", "",
-             "| method | N x K | success | collision episodes | executed cost | executed cost (successful) | "
-             "acceptance % | ESS | mean sigma | MPC steps | ms per step |", "|---" * 11 + "|"]
+    lines = [
+        f"## {scene} (closed loop, C MuJoCo plant, budget {part['budget']} sample rollouts per MPC "
+        "step, "
+        f"sigma = {part['sigma']}, tau = {part['temperature']}, {part['seeds']} seeds)",
+        "",
+        "| method | N x K | success | collision episodes | executed cost | executed cost "
+        "(successful) | "
+        "acceptance % | ESS | mean sigma | MPC steps | ms per step |",
+        "|---" * 11 + "|",
+    ]
     for key, m in part["methods"].items():
         s = m["summary"]
-        lines.append(f"| {m['label']} | {m['num_samples']} x {m['iterations']} | {rate(s['success'])} | "
-                     f"{rate(s['collision'])} | {ci(s['executed_cost'], '.1f')} | {ci(successful_cost(m), '.1f')} | "
-                     f"{ci(percent(s['mean_acceptance']), '.1f')} | "
-                     f"{ci(s['mean_ess'], '.1f')} | {ci(s['mean_sigma'])} | {ci(s['steps'], '.1f')} | "
-                     f"{ci(percent(s['time_per_step_s'], 1000), '.0f')} |")
+        lines.append(
+            f"| {m['label']} | {m['num_samples']} x {m['iterations']} | {rate(s['success'])} | "
+            f"{rate(s['collision'])} | {ci(s['executed_cost'], '.1f')} | "
+            f"{ci(successful_cost(m), '.1f')} | "
+            f"{ci(percent(s['mean_acceptance']), '.1f')} | "
+            f"{ci(s['mean_ess'], '.1f')} | {ci(s['mean_sigma'])} | {ci(s['steps'], '.1f')} | "
+            f"{ci(percent(s['time_per_step_s'], 1000), '.0f')} |"
+        )
     methods = part["methods"].values()
     common = [i for i in range(part["seeds"]) if all(m["episodes"][i]["success"] for m in methods)]
     cost = {m["label"]: [m["episodes"][i]["executed_cost"] for i in common] for m in methods}
-    lines += ["", f"- Success: {success_winner({m['label']: m['summary'] for m in methods})}.",
-              f"- Executed cost, paired over the {len(common)} seeds every method solved (a failed episode's cost "
-              f"covers however many steps it ran, so it is not compared): "
-              + (paired_winner(cost) if len(common) > 1 else "too few seeds") + "."]
+    lines += [
+        "",
+        f"- Success: {success_winner({m['label']: m['summary'] for m in methods})}.",
+        f"- Executed cost, paired over the {len(common)} seeds every method solved (a failed "
+        "episode's cost "
+        f"covers however many steps it ran, so it is not compared): "
+        + (paired_winner(cost) if len(common) > 1 else "too few seeds")
+        + ".",
+    ]
     missing = [m.label for m in METHODS if m.key not in part["methods"]]
     if missing:
         lines.append(f"- Not run (the part stopped before them): {', '.join(missing)}.")
@@ -330,15 +459,25 @@ def closed_loop_markdown(scene: str, part: dict) -> list[str]:
 
 
 def markdown(record: dict, machine_lines: list[str]) -> str:
-    lines = ["# Update rules at equal rollout budget (generated by scripts/compare_algorithms.py)", "",
-             "Machines (times are of these, shared with other jobs): " + "; ".join(machine_lines) + ".", "",
-             "## Rules, fixed before the run", "",
-             f"- Hyperparameters: {HYPERPARAMETER_RULE}",
-             "- Statistics: mean [95 % t-interval] over seeds; rates k/n (% [95 % Wilson]); a method wins a metric when "
-             "its 95 % paired t-interval against every other method excludes 0 in its favour (success: Wilson "
-             "intervals that do not overlap), else it is best and ties with those it does not beat.",
-             "- Added after the runs (episodes stopped at MPC step 0 with cost 0): executed costs are compared over the "
-             "seeds every method solved; the tables give the cost over successful episodes beside the raw one.", ""]
+    lines = [
+        "# Update rules at equal rollout budget (generated by scripts/compare_algorithms.py)",
+        "",
+        "Machines (times are of these, shared with other jobs): " + "; ".join(machine_lines) + ".",
+        "",
+        "## Rules, fixed before the run",
+        "",
+        f"- Hyperparameters: {HYPERPARAMETER_RULE}",
+        "- Statistics: mean [95 % t-interval] over seeds; rates k/n (% [95 % Wilson]); a method "
+        "wins a metric when "
+        "its 95 % paired t-interval against every other method excludes 0 in its favour (success: "
+        "Wilson "
+        "intervals that do not overlap), else it is best and ties with those it does not beat.",
+        "- Added after the runs (episodes stopped at MPC step 0 with cost 0): executed costs are "
+        "compared over the "
+        "seeds every method solved; the tables give the cost over successful episodes beside the "
+        "raw one.",
+        "",
+    ]
     if "lqr" in record:
         lines += lqr_markdown(record["lqr"]) + [""]
     for scene, part in record.items():
@@ -349,16 +488,28 @@ def markdown(record: dict, machine_lines: list[str]) -> str:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--part", choices=("lqr", "dubins", "scenes"),
-                        help="the part to run (default: none; the markdown is rewritten from the parts' JSON)")
+    parser.add_argument(
+        "--part",
+        choices=("lqr", "dubins", "scenes"),
+        help="the part to run (default: none; the markdown is rewritten from the parts' JSON)",
+    )
     parser.add_argument("--seeds", type=int, default=20)
-    parser.add_argument("--lqr-steps", type=int, default=300, help="LQR control steps (budget each)")
+    parser.add_argument(
+        "--lqr-steps", type=int, default=300, help="LQR control steps (budget each)"
+    )
     parser.add_argument("--scenes", nargs="+", default=["pusher", "cartpole_swingup"])
-    parser.add_argument("--mpc-steps", type=int, help="closed-loop step limit (default: the task file's; smaller "
-                        "only for smoke tests, the results then mean nothing)")
+    parser.add_argument(
+        "--mpc-steps",
+        type=int,
+        help="closed-loop step limit (default: the task file's; smaller "
+        "only for smoke tests, the results then mean nothing)",
+    )
     parser.add_argument("--out", type=Path, default=REPO / "docs")
-    parser.add_argument("--resume", action="store_true",
-                        help="keep the part's JSON and run only the methods it lacks (same seeds and step limit)")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the part's JSON and run only the methods it lacks (same seeds and step limit)",
+    )
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     # One JSON per part, so parts can run as parallel processes; the markdown joins them.
@@ -399,7 +550,10 @@ def machines(out: Path) -> list[str]:
         path = out / f"algorithms_{name}.json"
         if path.exists():
             m = json.loads(path.read_text())["machine"]
-            found.append(f"{name}: {m.get('cpu')} ({m.get('cpu_cores')} cores), device {m.get('device')}, {m.get('date')}")
+            found.append(
+                f"{name}: {m.get('cpu')} ({m.get('cpu_cores')} cores), device {m.get('device')}, "
+                f"{m.get('date')}"
+            )
     return found
 
 

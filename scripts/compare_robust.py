@@ -42,13 +42,16 @@ import numpy as np
 
 from benchmarks.machine import machine_info
 from benchmarks.stats import t_interval, wilson
-
-from mjx_mppi import MpcConfig, Planner, Settings, load_settings, load_task, run_mpc
+from mjx_mppi import Planner, load_settings, load_task, run_mpc
 from mjx_mppi.tasks import _randomize as randomize
 
 SHIFT = 0.15
-RANDOMIZE = {"variants": 8, "seed": 0, "risk": "mean",
-             "position": [dict(prefix="pillar_", lower=[-SHIFT, -SHIFT, 0.0], upper=[SHIFT, SHIFT, 0.0])]}
+RANDOMIZE = {
+    "variants": 8,
+    "seed": 0,
+    "risk": "mean",
+    "position": [dict(prefix="pillar_", lower=[-SHIFT, -SHIFT, 0.0], upper=[SHIFT, SHIFT, 0.0])],
+}
 ARMS = ("nominal", "nominal+margin", "robust-mean", "robust-worst")
 HELD_OUT_SEED = 1000
 
@@ -60,7 +63,11 @@ def arm_task(arm: str, nominal, variants: int):
     if arm == "nominal+margin":
         spec = nominal.obstacles
         return dataclasses.replace(nominal, obstacles=spec._replace(margin=SHIFT))
-    spec = randomize.parse(nominal.mj_model, {**RANDOMIZE, "risk": arm.split("-")[1], "variants": variants}, "compare_robust")
+    spec = randomize.parse(
+        nominal.mj_model,
+        {**RANDOMIZE, "risk": arm.split("-")[1], "variants": variants},
+        "compare_robust",
+    )
     return dataclasses.replace(nominal, randomization=spec)
 
 
@@ -68,20 +75,36 @@ def episode(planner: Planner, plant, seed: int) -> dict:
     """One closed-loop episode of ``planner`` on the C MuJoCo ``plant``; its outcome."""
     task = planner.task
     result = run_mpc(planner, load_settings(task.source).mpc, seed=seed, plant_model=plant)
-    clearance = np.asarray(result.clearance)  # the plant's own geometry; a margin changes only the planner
+    clearance = np.asarray(
+        result.clearance
+    )  # the plant's own geometry; a margin changes only the planner
     collided = bool(np.any(clearance < 0.0))
     reached = bool(result.success)
-    return dict(seed=seed, reached=reached, collided=collided, success=reached and not collided,
-                stopped=result.reason.startswith("no feasible plan"), steps=result.steps, reason=result.reason,
-                executed_cost=float(result.executed_cost), min_clearance=float(np.min(clearance)) if result.steps else None,
-                time_per_step_s=result.wall_time / max(result.steps, 1), compile_time_s=result.compile_time)
+    return dict(
+        seed=seed,
+        reached=reached,
+        collided=collided,
+        success=reached and not collided,
+        stopped=result.reason.startswith("no feasible plan"),
+        steps=result.steps,
+        reason=result.reason,
+        executed_cost=float(result.executed_cost),
+        min_clearance=float(np.min(clearance)) if result.steps else None,
+        time_per_step_s=result.wall_time / max(result.steps, 1),
+        compile_time_s=result.compile_time,
+    )
 
 
 def summarise(episodes: list[dict]) -> dict:
     """Rates with Wilson intervals, costs and times with t-intervals."""
     n = len(episodes)
-    out = {k: wilson(sum(e[k] for e in episodes), n) for k in ("success", "reached", "collided", "stopped")}
-    out["executed_cost_successes"] = t_interval([e["executed_cost"] for e in episodes if e["success"]] or [float("nan")])
+    out = {
+        k: wilson(sum(e[k] for e in episodes), n)
+        for k in ("success", "reached", "collided", "stopped")
+    }
+    out["executed_cost_successes"] = t_interval(
+        [e["executed_cost"] for e in episodes if e["success"]] or [float("nan")]
+    )
     out["time_per_step_s"] = t_interval([e["time_per_step_s"] for e in episodes])
     out["episodes"] = n
     return out
@@ -90,23 +113,40 @@ def summarise(episodes: list[dict]) -> dict:
 def run(args) -> None:
     nominal = load_task("dubins_car")
     spec = randomize.parse(nominal.mj_model, RANDOMIZE, "compare_robust")
-    record = {"machine": machine_info(), "randomize": {**RANDOMIZE, "variants": args.variants}, "shift_m": SHIFT,
-              "held_out_seed": HELD_OUT_SEED,
-              "arms": {}, "started": time.strftime("%Y-%m-%d %H:%M:%S")}
+    record = {
+        "machine": machine_info(),
+        "randomize": {**RANDOMIZE, "variants": args.variants},
+        "shift_m": SHIFT,
+        "held_out_seed": HELD_OUT_SEED,
+        "arms": {},
+        "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
     out = Path(args.out)
     for arm in args.arms:
         task = arm_task(arm, nominal, args.variants)
-        config = load_settings(task.source, **({"num_samples": args.num_samples} if args.num_samples else {}))
+        config = load_settings(
+            task.source, **({"num_samples": args.num_samples} if args.num_samples else {})
+        )
         planner = Planner(task, config)
         episodes = []
         for seed in range(args.seeds):
-            plant = randomize.variant_models(nominal.mj_model, spec, seed=HELD_OUT_SEED + seed, variants=1).models[0]
+            plant = randomize.variant_models(
+                nominal.mj_model, spec, seed=HELD_OUT_SEED + seed, variants=1
+            ).models[0]
             episodes.append(episode(planner, plant, seed))
-            record["arms"][arm] = {"num_samples": config.num_samples, "episodes": episodes, "summary": summarise(episodes)}
+            record["arms"][arm] = {
+                "num_samples": config.sampling.num_samples,
+                "episodes": episodes,
+                "summary": summarise(episodes),
+            }
             out.write_text(json.dumps(record, indent=1, default=float))
             e = episodes[-1]
-            print(f"{arm:15s} seed {seed:2d}: success {e['success']} reached {e['reached']} collided {e['collided']} "
-                  f"steps {e['steps']} {e['time_per_step_s'] * 1e3:.0f} ms/step", flush=True)
+            print(
+                f"{arm:15s} seed {seed:2d}: success {e['success']} reached {e['reached']} collided "
+                f"{e['collided']} "
+                f"steps {e['steps']} {e['time_per_step_s'] * 1e3:.0f} ms/step",
+                flush=True,
+            )
 
 
 def table(path: str) -> str:
@@ -114,13 +154,19 @@ def table(path: str) -> str:
     record = json.loads(Path(path).read_text())
     rate = lambda s: f"{s['k']}/{s['n']} ({s['rate']:.0%}) [{s['lo']:.0%}, {s['hi']:.0%}]"
     ci = lambda s: "-" if s["lo"] is None else f"{s['mean']:.1f} [{s['lo']:.1f}, {s['hi']:.1f}]"
-    rows = ["| arm | success (reached, no collision) | reached | collided | stopped (no feasible plan) | "
-            "executed cost of successes | ms per MPC step |", "|---|---|---|---|---|---|---|"]
+    rows = [
+        "| arm | success (reached, no collision) | reached | collided | stopped (no feasible plan) "
+        "| "
+        "executed cost of successes | ms per MPC step |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for arm, entry in record["arms"].items():
         s = entry["summary"]
         t = s["time_per_step_s"]
-        rows.append(f"| {arm} | {rate(s['success'])} | {rate(s['reached'])} | {rate(s['collided'])} | "
-                    f"{rate(s['stopped'])} | {ci(s['executed_cost_successes'])} | {t['mean'] * 1e3:.0f} |")
+        rows.append(
+            f"| {arm} | {rate(s['success'])} | {rate(s['reached'])} | {rate(s['collided'])} | "
+            f"{rate(s['stopped'])} | {ci(s['executed_cost_successes'])} | {t['mean'] * 1e3:.0f} |"
+        )
     return "\n".join(rows)
 
 
@@ -128,10 +174,16 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--arms", nargs="+", default=list(ARMS), choices=ARMS)
-    parser.add_argument("--num-samples", type=int, default=None, help="override N (smoke tests only)")
-    parser.add_argument("--variants", type=int, default=RANDOMIZE["variants"], help="R of the robust arms")
+    parser.add_argument(
+        "--num-samples", type=int, default=None, help="override N (smoke tests only)"
+    )
+    parser.add_argument(
+        "--variants", type=int, default=RANDOMIZE["variants"], help="R of the robust arms"
+    )
     parser.add_argument("--out", default="docs/robust_compare.json")
-    parser.add_argument("--table", default=None, help="print the markdown table of this JSON file and exit")
+    parser.add_argument(
+        "--table", default=None, help="print the markdown table of this JSON file and exit"
+    )
     args = parser.parse_args(argv)
     if args.table:
         print(table(args.table))

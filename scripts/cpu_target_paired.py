@@ -17,7 +17,6 @@ import sys
 import time
 
 
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--json", help="write the pairs here")
@@ -30,14 +29,20 @@ def main() -> None:
     import jax
     import numpy as np
 
-    from benchmarks.baselines import NativeRollout, sample_controls as _controls
+    from benchmarks.baselines import NativeRollout
+    from benchmarks.baselines import sample_controls as _controls
     from benchmarks.machine import machine_info
-    from mjx_mppi import Planner, Settings, load_settings
-    from mjx_mppi import load_task
+    from mjx_mppi import Planner, load_settings, load_task
 
     task = load_task("dubins_car")
-    config = load_settings(task.source, num_samples=1024, iterations=10, tolerance=0.0, step_size="mppi",
-                                    shard_samples=jax.device_count() > 1)
+    config = load_settings(
+        task.source,
+        num_samples=1024,
+        iterations=10,
+        tolerance=0.0,
+        step_size="mppi",
+        shard_samples=jax.device_count() > 1,
+    )
     planner = Planner(task, config)
     state, _ = planner.update(planner.init())
     jax.block_until_ready(state)
@@ -57,16 +62,32 @@ def main() -> None:
                 t = time.perf_counter()
                 native.states(full)
                 rollout.append(time.perf_counter() - t)
-            pairs.append({"iteration_s": float(np.median(iteration)), "native_s": float(np.median(rollout))})
-            print(f"iteration {pairs[-1]['iteration_s'] * 1e3:6.1f} ms   native {pairs[-1]['native_s'] * 1e3:6.1f} ms", flush=True)
+            pairs.append(
+                {"iteration_s": float(np.median(iteration)), "native_s": float(np.median(rollout))}
+            )
+            print(
+                f"iteration {pairs[-1]['iteration_s'] * 1e3:6.1f} ms   native "
+                f"{pairs[-1]['native_s'] * 1e3:6.1f} ms",
+                flush=True,
+            )
     finally:
         native.close()
     ratios = [p["iteration_s"] / p["native_s"] for p in pairs]
-    summary = {"machine": machine_info(), "devices": jax.device_count(), "shard_samples": config.shard_samples,
-               "native_threads": native.threads, "pairs": pairs, "median_ratio": float(np.median(ratios)),
-               "min_ratio": float(min(ratios)), "max_ratio": float(max(ratios))}
-    print(f"iteration / native: median {summary['median_ratio']:.2f} (range {summary['min_ratio']:.2f}-{summary['max_ratio']:.2f}) "
-          f"on {summary['devices']} XLA devices, native on {native.threads} threads")
+    summary = {
+        "machine": machine_info(),
+        "devices": jax.device_count(),
+        "shard_samples": config.execution.shard_samples,
+        "native_threads": native.threads,
+        "pairs": pairs,
+        "median_ratio": float(np.median(ratios)),
+        "min_ratio": float(min(ratios)),
+        "max_ratio": float(max(ratios)),
+    }
+    print(
+        f"iteration / native: median {summary['median_ratio']:.2f} (range "
+        f"{summary['min_ratio']:.2f}-{summary['max_ratio']:.2f}) "
+        f"on {summary['devices']} XLA devices, native on {native.threads} threads"
+    )
     if args.json:
         with open(args.json, "w") as f:
             json.dump(summary, f, indent=1)

@@ -34,12 +34,48 @@ TASK_FILE = ROOT / "models" / "dubins_car.toml"
 # Yaw-rate sequences w_0..w_19 (rad/s), rounded to 1e-3 (the clearances below hold after rounding).
 ROUTES = {
     "A: narrow gap, hard right at the start": [
-        -4.712, -3.088, 0.059, 0.086, 0.109, 0.139, 0.18, 0.238, 0.322, 0.443,
-        0.568, -4.007, -0.089, -0.011, 0.003, 0.01, 0.01, -0.01, -0.145, -0.524,
+        -4.712,
+        -3.088,
+        0.059,
+        0.086,
+        0.109,
+        0.139,
+        0.18,
+        0.238,
+        0.322,
+        0.443,
+        0.568,
+        -4.007,
+        -0.089,
+        -0.011,
+        0.003,
+        0.01,
+        0.01,
+        -0.01,
+        -0.145,
+        -0.524,
     ],
     "B: up the corridor, around the spine": [
-        -3.085, 0.625, 0.78, 0.935, 1.039, -1.334, -0.391, 1.297, -1.697, 1.621,
-        -1.157, 1.875, -4.453, -4.712, -4.712, -2.012, -0.033, -0.001, -0.003, -0.026,
+        -3.085,
+        0.625,
+        0.78,
+        0.935,
+        1.039,
+        -1.334,
+        -0.391,
+        1.297,
+        -1.697,
+        1.621,
+        -1.157,
+        1.875,
+        -4.453,
+        -4.712,
+        -4.712,
+        -2.012,
+        -0.033,
+        -0.001,
+        -0.003,
+        -0.026,
     ],
 }
 
@@ -52,7 +88,8 @@ def load_scene() -> tuple[mujoco.MjModel, dict]:
 
 
 def pillars(model: mujoco.MjModel, prefixes: list[str]) -> list[tuple[str, float, float, float]]:
-    """(name, x, y, radius) of every obstacle geom; all must be vertical capsules on the world body."""
+    """(name, x, y, radius) of every obstacle geom; all must be vertical capsules on the world
+    body."""
     out = []
     for g in range(model.ngeom):
         name = model.geom(g).name
@@ -60,7 +97,11 @@ def pillars(model: mujoco.MjModel, prefixes: list[str]) -> list[tuple[str, float
             continue
         axis = np.zeros(9)
         mujoco.mju_quat2Mat(axis, model.geom_quat[g])
-        if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_CAPSULE or model.geom_bodyid[g] != 0 or abs(axis[8]) < 1 - 1e-9:
+        if (
+            model.geom_type[g] != mujoco.mjtGeom.mjGEOM_CAPSULE
+            or model.geom_bodyid[g] != 0
+            or abs(axis[8]) < 1 - 1e-9
+        ):
             raise ValueError(f"{name}: a top view draws static vertical capsules only")
         x, y, _ = model.geom_pos[g]
         out.append((name, float(x), float(y), float(model.geom_size[g, 0])))
@@ -68,7 +109,8 @@ def pillars(model: mujoco.MjModel, prefixes: list[str]) -> list[tuple[str, float
 
 
 def roll_out(model: mujoco.MjModel, task: dict, yaw_rates) -> tuple[np.ndarray, np.ndarray]:
-    """States (T+1, 3) [x, y, yaw] for t = 0..T and the smallest car-pillar distance (T,) of states 1..T."""
+    """States (T+1, 3) [x, y, yaw] for t = 0..T and the smallest car-pillar distance (T,) of states
+    1..T."""
     data = mujoco.MjData(model)
     data.qpos[:] = task["start"]["qpos"]
     data.qvel[:] = task["start"]["qvel"]
@@ -85,7 +127,9 @@ def roll_out(model: mujoco.MjModel, task: dict, yaw_rates) -> tuple[np.ndarray, 
         mujoco.mj_step(model, data)
         mujoco.mj_kinematics(model, data)  # mj_step leaves the geom poses of the pre-step state
         states.append(data.qpos.copy())
-        clearance.append(min(mujoco.mj_geomDistance(model, data, car, g, 10.0, None) for g in obstacles))
+        clearance.append(
+            min(mujoco.mj_geomDistance(model, data, car, g, 10.0, None) for g in obstacles)
+        )
     return np.array(states), np.array(clearance)
 
 
@@ -102,20 +146,47 @@ def draw(out: Path) -> None:
     car_radius = float(model.geom_size[model.geom("car_geom").id, 0])
     fig, ax = plt.subplots(figsize=(7, 7))
     for name, x, y, r in pillars(model, task["obstacles"]["prefixes"]):
-        # The dashed ring is the pillar grown by the car's radius: the car's centre must stay outside.
+        # The dashed ring is the pillar grown by the car's radius: the car's centre must stay
+        # outside.
         ax.add_patch(plt.Circle((x, y), r + car_radius, fill=False, ls="--", lw=0.8, color="0.55"))
         ax.add_patch(plt.Circle((x, y), r, color="0.45"))
-        ax.annotate(name.removeprefix("pillar_"), (x, y), ha="center", va="center", fontsize=6, color="white")
+        ax.annotate(
+            name.removeprefix("pillar_"),
+            (x, y),
+            ha="center",
+            va="center",
+            fontsize=6,
+            color="white",
+        )
     for (label, yaw_rates), colour in zip(ROUTES.items(), ["tab:blue", "tab:orange"]):
         states, clearance = roll_out(model, task, yaw_rates)
         cost = trajectory_cost(task, states, yaw_rates)
-        print(f"{label}: cost {cost:.2f}, min clearance {clearance.min():.4f} m, final state {np.round(states[-1], 3)}")
-        ax.plot(states[:, 0], states[:, 1], ".-", color=colour, lw=1.5, ms=5, label=f"{label} (cost {cost:.1f})")
+        print(
+            f"{label}: cost {cost:.2f}, min clearance {clearance.min():.4f} m, final state "
+            f"{np.round(states[-1], 3)}"
+        )
+        ax.plot(
+            states[:, 0],
+            states[:, 1],
+            ".-",
+            color=colour,
+            lw=1.5,
+            ms=5,
+            label=f"{label} (cost {cost:.1f})",
+        )
     x0, y0, yaw0 = task["start"]["qpos"]
     gx, gy, _ = task["cost"]["qpos_target"]
     ax.plot([x0, gx], [y0, gy], ":", color="0.3", lw=1, label="straight line (blocked)")
     ax.plot(x0, y0, "o", color="tab:green", ms=9, label="start (0, 0), heading +y")
-    ax.arrow(x0, y0, 0.6 * np.cos(yaw0), 0.6 * np.sin(yaw0), width=0.03, color="tab:green", length_includes_head=True)
+    ax.arrow(
+        x0,
+        y0,
+        0.6 * np.cos(yaw0),
+        0.6 * np.sin(yaw0),
+        width=0.03,
+        color="tab:green",
+        length_includes_head=True,
+    )
     ax.plot(gx, gy, "*", color="tab:red", ms=15, label=f"goal ({gx:g}, {gy:g})")
     ax.set(xlim=(-2.2, 7.5), ylim=(-1.5, 8.0), xlabel="x (m)", ylabel="y (m)", aspect="equal")
     ax.set_title("Dubins car in clutter: v = 4, T = 20, dt = 0.1 (dots: states)", fontsize=10)

@@ -27,7 +27,10 @@ OUT = ROOT / "docs" / "scenes"
 TRACKS = {
     "arm_reach": [("site", "fingertip", (0.95, 0.75, 0.1, 0.9))],
     "cartpole_swingup": [("site", "tip", (0.85, 0.2, 0.2, 0.9))],
-    "pusher": [("body", "pusher", (0.2, 0.45, 0.85, 0.9)), ("body", "object", (0.95, 0.6, 0.1, 0.9))],
+    "pusher": [
+        ("body", "pusher", (0.2, 0.45, 0.85, 0.9)),
+        ("body", "object", (0.95, 0.6, 0.1, 0.9)),
+    ],
 }
 DOT = {"arm_reach": 0.008, "cartpole_swingup": 0.02, "pusher": 0.008}
 
@@ -36,8 +39,14 @@ def _add(scene: mujoco.MjvScene, geom_type, size, pos, mat, rgba) -> None:
     """Append one decorative geom to the render scene (ignored when the scene is full)."""
     if scene.ngeom >= scene.maxgeom:
         return
-    mujoco.mjv_initGeom(scene.geoms[scene.ngeom], geom_type, np.asarray(size, float), np.asarray(pos, float),
-                        np.asarray(mat, float).ravel(), np.asarray(rgba, np.float32))
+    mujoco.mjv_initGeom(
+        scene.geoms[scene.ngeom],
+        geom_type,
+        np.asarray(size, float),
+        np.asarray(pos, float),
+        np.asarray(mat, float).ravel(),
+        np.asarray(rgba, np.float32),
+    )
     scene.ngeom += 1
 
 
@@ -48,7 +57,14 @@ def _ghost(scene, model, data) -> None:
             continue
         rgba = model.geom_rgba[g].copy()
         rgba[3] = 0.35
-        _add(scene, model.geom_type[g], model.geom_size[g], data.geom_xpos[g], data.geom_xmat[g], rgba)
+        _add(
+            scene,
+            model.geom_type[g],
+            model.geom_size[g],
+            data.geom_xpos[g],
+            data.geom_xmat[g],
+            rgba,
+        )
 
 
 def _track(scene, model, data, path, tracks, radius) -> None:
@@ -80,9 +96,15 @@ def draw(name: str, episode: dict | None) -> Path:
         mujoco.mj_forward(model, final)
         _ghost(renderer.scene, model, final)
         _track(renderer.scene, model, mujoco.MjData(model), path, TRACKS[name], DOT[name])
-        outcome = f"goal at MPC step {episode['steps_to_goal']}" if episode["success"] else "goal not reached"
-        caption += (f"; seed 0, sigma {episode['sigma']}, T {episode['horizon']}: {outcome} "
-                    f"(dots: executed path, ghost: last state)")
+        outcome = (
+            f"goal at MPC step {episode['steps_to_goal']}"
+            if episode["success"]
+            else "goal not reached"
+        )
+        caption += (
+            f"; seed 0, sigma {episode['sigma']}, T {episode['horizon']}: {outcome} "
+            f"(dots: executed path, ghost: last state)"
+        )
     image = Image.fromarray(renderer.render())
     ImageDraw.Draw(image).text((10, 10), caption, fill=(255, 255, 255))
     OUT.mkdir(parents=True, exist_ok=True)

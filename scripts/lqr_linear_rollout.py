@@ -4,8 +4,10 @@ The MJX rollout of the double integrator costs about 16 ms per planner iteration
 two CPU cores, too slow for the paper's 20,000 iterations on a dozen curves. This module rolls
 out the same dynamics as one matrix product, ``x = M u + F x_0``, with M taken from
 ``mjx_mppi.baselines.lqr_qp`` (itself measured from C MuJoCo rollouts of the model MJX steps)
-and F the free response identified from M. Cost and feasibility reuse the library's own definitions: the cost is
-``mjx_mppi.tasks._task.quadratic_cost`` and the violation bits are those of ``mjx_mppi.sim._rollout``
+and F the free response identified from M. Cost and feasibility reuse the library's own definitions:
+the cost is
+``mjx_mppi.tasks._task.quadratic_cost`` and the violation bits are those of
+``mjx_mppi.sim._rollout``
 (control bound under ``reject``, state bound at steps 1..T, non-finite state). Only the
 figure script and its test use it; the library's job is MJX.
 """
@@ -16,11 +18,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_mppi import Task, Trajectory
 from mjx_mppi.baselines._baselines import LqrQp
 from mjx_mppi.sim import Rollout
 from mjx_mppi.sim._rollout import CONTROL_BOUND, NON_FINITE, STATE_BOUND
 from mjx_mppi.tasks._task import quadratic_cost
-from mjx_mppi import Task, Trajectory
 
 
 def free_response(qp: LqrQp, state_dim: int, *, tol: float = 1e-6) -> np.ndarray:
@@ -37,7 +39,8 @@ def free_response(qp: LqrQp, state_dim: int, *, tol: float = 1e-6) -> np.ndarray
     after = np.concatenate(list(krylov[1:]), axis=1)
     if np.linalg.matrix_rank(before, tol=tol * max(1.0, np.abs(before).max())) < n:
         raise ValueError(
-            f"the stacked QP's dynamics are not controllable over horizon {T}, so A cannot be identified "
+            f"the stacked QP's dynamics are not controllable over horizon {T}, so A cannot be "
+            "identified "
             "from M; this linear rollout needs a controllable linear task"
         )
     A = np.linalg.lstsq(before.T, after.T, rcond=None)[0].T
@@ -49,14 +52,16 @@ def free_response(qp: LqrQp, state_dim: int, *, tol: float = 1e-6) -> np.ndarray
     error = np.abs(rebuilt - qp.M).max()
     if error > tol * max(1.0, np.abs(qp.M).max()):
         raise ValueError(
-            f"x_t = A x_(t-1) + B u_(t-1) with one A reproduces M only to {error:.3g}; the dynamics are not "
+            f"x_t = A x_(t-1) + B u_(t-1) with one A reproduces M only to {error:.3g}; the "
+            "dynamics are not "
             "linear time-invariant, so use the MJX rollout"
         )
     return np.concatenate(powers[1:], axis=0)
 
 
 def make_linear_rollout(task: Task, qp: LqrQp):
-    """The batched rollout ``(controls (N, T, nu), qpos0 (nq,), qvel0 (nv,), params) -> Rollout`` of a
+    """The batched rollout ``(controls (N, T, nu), qpos0 (nq,), qvel0 (nv,), params) -> Rollout`` of
+    a
     linear task, a drop-in for ``Planner(..., rollout=...)``.
 
     ``body_pos`` is NaN: body positions are not part of the linear model, and neither the cost
@@ -64,7 +69,8 @@ def make_linear_rollout(task: Task, qp: LqrQp):
     """
     if task.control_bounds != "reject" or task.obstacles is not None or not task.is_quadratic:
         raise ValueError(
-            f"make_linear_rollout models the paper's LQR setting only: control_bounds='reject', no obstacles, "
+            "make_linear_rollout models the paper's LQR setting only: control_bounds='reject', no "
+            "obstacles, "
             f"the quadratic task cost; {task!r} differs, so use the MJX rollout"
         )
     nq, nv, T, nu = task.mj_model.nq, task.mj_model.nv, task.horizon, task.nu
@@ -81,10 +87,17 @@ def make_linear_rollout(task: Task, qp: LqrQp):
         num = controls.shape[0]
         start = jnp.concatenate([qpos0, qvel0]).astype(dtype)
         states = (controls.reshape(num, T * nu) @ M.T + F @ start).reshape(num, T, nq + nv)
-        qpos = jnp.concatenate([jnp.broadcast_to(start[:nq], (num, 1, nq)), states[..., :nq]], axis=1)
-        qvel = jnp.concatenate([jnp.broadcast_to(start[nq:], (num, 1, nv)), states[..., nq:]], axis=1)
+        qpos = jnp.concatenate(
+            [jnp.broadcast_to(start[:nq], (num, 1, nq)), states[..., :nq]], axis=1
+        )
+        qvel = jnp.concatenate(
+            [jnp.broadcast_to(start[nq:], (num, 1, nv)), states[..., nq:]], axis=1
+        )
         body_pos = jnp.full((num, T + 1, 3), jnp.nan, dtype)
-        cost = cost_fn(Trajectory(qpos=qpos, qvel=qvel, controls=controls, body_pos=body_pos), defaults if params is None else params)
+        cost = cost_fn(
+            Trajectory(qpos=qpos, qvel=qvel, controls=controls, body_pos=body_pos),
+            defaults if params is None else params,
+        )
         finite = jnp.isfinite(states).all(axis=(1, 2)) & jnp.isfinite(cost)
         out_of_bounds = ((states < state_lower) | (states > state_upper)).any(axis=(1, 2))
         control_violation = ((controls < lower) | (controls > upper)).any(axis=(1, 2))

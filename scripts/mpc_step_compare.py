@@ -21,15 +21,15 @@ import json
 import numpy as np
 
 import mjx_mppi
-from mjx_mppi import MpcConfig, run_mpc
-from mjx_mppi import Planner, Settings, load_settings
-from mjx_mppi import load_task
+from mjx_mppi import Planner, load_settings, load_task, run_mpc
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("json", help="write the results here")
-    parser.add_argument("--plants", default="mujoco", help="comma-separated plants: mujoco, mjx (default: mujoco)")
+    parser.add_argument(
+        "--plants", default="mujoco", help="comma-separated plants: mujoco, mjx (default: mujoco)"
+    )
     parser.add_argument("--seeds", type=int, default=3)
     args = parser.parse_args()
     print(mjx_mppi.__file__)
@@ -38,7 +38,10 @@ def main() -> None:
     for k in (1, 10):
         planner = Planner(task, load_settings(task.source, num_samples=1024, iterations=k))
         for plant in args.plants.split(","):
-            episodes = [run_mpc(planner, load_settings(task.source, plant=plant).mpc, seed=s) for s in range(args.seeds)]
+            episodes = [
+                run_mpc(planner, load_settings(task.source, plant=plant).mpc, seed=s)
+                for s in range(args.seeds)
+            ]
             out[f"K={k} {plant}"] = row = {
                 "ms_per_step": float(np.median([1e3 * e.wall_time / e.steps for e in episodes])),
                 "compile_s": [round(e.compile_time, 1) for e in episodes],

@@ -10,7 +10,8 @@ that Rerun's file sink keeps in memory for the footer); with ``--before DIR``, a
 recorder of another checkout (``PYTHONPATH=DIR``: the code before). Writes JSON, prints a table.
 
     python scripts/recording_memory.py [--steps 2000] [--samples 16] [--task double_integrator]
-                                       [--settings now,"flush every call"] [--before DIR] [--out docs]
+                                       [--settings now,"flush every call"] [--before DIR] [--out
+                                       docs]
 """
 
 from __future__ import annotations
@@ -52,14 +53,36 @@ def child(args) -> dict:
 
     record.Recorder.log_mpc_step = sampled
     if args.flush_interval is not None:
-        record.Recorder.__init__ = functools.partialmethod(record.Recorder.__init__, flush_interval=args.flush_interval)
-    status = cli.main(["mpc", args.task, "--samples", str(args.samples), "--iterations", "1", "--max-steps", str(args.steps),
-                       "--goal-tolerance", "0", "--record", str(rrd), "--max-logged-samples", "8", "--quiet"])
+        record.Recorder.__init__ = functools.partialmethod(
+            record.Recorder.__init__, flush_interval=args.flush_interval
+        )
+    status = cli.main(
+        [
+            "mpc",
+            args.task,
+            "--samples",
+            str(args.samples),
+            "--iterations",
+            "1",
+            "--max-steps",
+            str(args.steps),
+            "--goal-tolerance",
+            "0",
+            "--record",
+            str(rrd),
+            "--max-logged-samples",
+            "8",
+            "--quiet",
+        ]
+    )
     after_warmup = next(s for s in samples if s[0] >= 2 * SAMPLE_EVERY)
     return {
-        "status": status, "samples": samples, "rss_after_warmup_mb": after_warmup[1],
+        "status": status,
+        "samples": samples,
+        "rss_after_warmup_mb": after_warmup[1],
         "rss_growth_mb": max(s[1] for s in samples if s[0] >= after_warmup[0]) - after_warmup[1],
-        "file_mb": rrd.stat().st_size / 1e6, "chunks": sum(1 for _ in RrdReader(rrd).stream()),
+        "file_mb": rrd.stat().st_size / 1e6,
+        "chunks": sum(1 for _ in RrdReader(rrd).stream()),
     }
 
 
@@ -68,8 +91,12 @@ def main(argv=None) -> dict:
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--samples", type=int, default=16)
     parser.add_argument("--task", default="double_integrator")
-    parser.add_argument("--settings", default=",".join(SETTINGS), help="comma-separated names of SETTINGS to run")
-    parser.add_argument("--before", help="a checkout of the code before, run with the default setting as well")
+    parser.add_argument(
+        "--settings", default=",".join(SETTINGS), help="comma-separated names of SETTINGS to run"
+    )
+    parser.add_argument(
+        "--before", help="a checkout of the code before, run with the default setting as well"
+    )
     parser.add_argument("--out", default="docs")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--flush-interval", type=float, default=None, help=argparse.SUPPRESS)
@@ -80,22 +107,47 @@ def main(argv=None) -> dict:
         return {}
     from benchmarks.machine import machine_info
 
-    result = {"machine": machine_info(), "task": args.task, "steps": args.steps, "num_samples": args.samples,
-              "iterations_per_step": 1, "growth_measured_from_step": 2 * SAMPLE_EVERY, "settings": {}}
+    result = {
+        "machine": machine_info(),
+        "task": args.task,
+        "steps": args.steps,
+        "num_samples": args.samples,
+        "iterations_per_step": 1,
+        "growth_measured_from_step": 2 * SAMPLE_EVERY,
+        "settings": {},
+    }
     runs = [(name, SETTINGS[name], None) for name in args.settings.split(",")]
     runs += [] if args.before is None else [(f"before ({args.before})", None, args.before)]
     for name, interval, code in runs:
         with tempfile.TemporaryDirectory() as workdir:
-            command = [sys.executable, __file__, "--child", "--workdir", workdir, "--steps", str(args.steps),
-                       "--samples", str(args.samples), "--task", args.task]
+            command = [
+                sys.executable,
+                __file__,
+                "--child",
+                "--workdir",
+                workdir,
+                "--steps",
+                str(args.steps),
+                "--samples",
+                str(args.samples),
+                "--task",
+                args.task,
+            ]
             command += [] if interval is None else ["--flush-interval", str(interval)]
-            env = dict(os.environ) if code is None else {**os.environ, "PYTHONPATH": str(Path(code).resolve())}
+            env = (
+                dict(os.environ)
+                if code is None
+                else {**os.environ, "PYTHONPATH": str(Path(code).resolve())}
+            )
             done = subprocess.run(command, capture_output=True, text=True, check=True, env=env)
             result["settings"][name] = json.loads(done.stdout.strip().splitlines()[-1])
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "recording_memory.json").write_text(json.dumps(result, indent=2))
-    print(f"{args.task}, {args.steps} MPC steps, N = {args.samples}, K = 1; RSS growth from step {2 * SAMPLE_EVERY}")
+    print(
+        f"{args.task}, {args.steps} MPC steps, N = {args.samples}, K = 1; RSS growth from step "
+        f"{2 * SAMPLE_EVERY}"
+    )
     print("| recorder | RSS growth | file | chunks |\n|---|---|---|---|")
     for name, r in result["settings"].items():
         print(f"| {name} | {r['rss_growth_mb']:.1f} MB | {r['file_mb']:.1f} MB | {r['chunks']} |")

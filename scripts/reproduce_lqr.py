@@ -1,4 +1,5 @@
-"""Reproduce the paper's LQR figure (section 5.1, fig:LQR) over seeds: optimality gap of MPPI's iterate.
+"""Reproduce the paper's LQR figure (section 5.1, fig:LQR) over seeds: optimality gap of MPPI's
+iterate.
 
 Three panels on the constrained double-integrator LQR (``load_task("double_integrator")``,
 cost ``J = sum_t ||x_t||^2 + ||u_t||^2``), N = 1000 antithetic samples, mean initialised at
@@ -49,7 +50,8 @@ processes (CPU only); their cost is the QP objective (checked equal to the linea
 Rollouts: NOT MJX. The MJX rollout costs about 16 ms per iteration here, so 20,000 iterations
 on nine curves and ten seeds would take hours; the planner instead runs on a pure-JAX linear
 model of the same dynamics (``scripts/lqr_linear_rollout.py``: ``x = M u + F x0`` from the QP
-that ``lqr_qp`` measures from C MuJoCo rollouts of the task's model, with the library's cost and feasibility rules), vmapped over
+that ``lqr_qp`` measures from C MuJoCo rollouts of the task's model, with the library's cost and
+feasibility rules), vmapped over
 curves and seeds. The script first checks that model against the MJX rollout (costs and
 feasibility on random controls, and 20 planner iterations giving the same means) and records
 the check in the JSON.
@@ -83,12 +85,11 @@ import numpy as np
 from scipy import stats
 from tqdm import tqdm
 
-from lqr_linear_rollout import make_linear_rollout
 from benchmarks.machine import machine_info
+from lqr_linear_rollout import make_linear_rollout
+from mjx_mppi import MPPI, Planner, Settings, load_task
 from mjx_mppi.baselines import _baselines as baselines
-from mjx_mppi import MPPI, Planner, Settings, load_settings
 from mjx_mppi.core._step_size import lipschitz_constant
-from mjx_mppi import load_task
 
 REPO = Path(__file__).resolve().parents[1]
 NUM_SAMPLES = 1000
@@ -182,7 +183,11 @@ def t_interval(values, axis=0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     count = np.sum(np.isfinite(values), axis=axis)
     mean = np.nanmean(values, axis=axis) if values.size else np.nan
     spread = np.nanstd(values, axis=axis, ddof=1) if np.max(count) > 1 else np.zeros_like(mean)
-    half = stats.t.ppf(0.5 + CONFIDENCE / 2, np.maximum(count - 1, 1)) * spread / np.sqrt(np.maximum(count, 1))
+    half = (
+        stats.t.ppf(0.5 + CONFIDENCE / 2, np.maximum(count - 1, 1))
+        * spread
+        / np.sqrt(np.maximum(count, 1))
+    )
     half = np.where(count > 1, half, 0.0)
     return mean, mean - half, mean + half
 
@@ -191,7 +196,9 @@ def interval_record(values) -> dict:
     """Mean, t-interval and per-seed values of a per-seed scalar, for the JSON."""
     values = np.asarray(values, np.float64)
     mean, low, high = t_interval(values)
-    return dict(mean=float(mean), ci95=[float(low), float(high)], per_seed=[float(v) for v in values])
+    return dict(
+        mean=float(mean), ci95=[float(low), float(high)], per_seed=[float(v) for v in values]
+    )
 
 
 def interval_text(entry: dict, fmt: str = ".3g") -> str:
@@ -213,7 +220,9 @@ def verify_linear_rollout(task, qp, linear_rollout, *, seed: int) -> dict:
     rng = np.random.default_rng(seed)
     # Spreads chosen so that about half the sequences are feasible and every violation kind occurs.
     shape = (task.horizon, task.nu)
-    controls = np.concatenate([rng.normal(0.0, 0.3, (192, *shape)), rng.normal(0.0, 0.8, (64, *shape))])
+    controls = np.concatenate(
+        [rng.normal(0.0, 0.3, (192, *shape)), rng.normal(0.0, 0.8, (64, *shape))]
+    )
     mjx_out = make_rollout(task)(controls)
     start = (jnp.asarray(task.qpos0), jnp.asarray(task.qvel0))
     lin_out = jax.jit(linear_rollout)(jnp.asarray(controls), *start)
@@ -222,9 +231,13 @@ def verify_linear_rollout(task, qp, linear_rollout, *, seed: int) -> dict:
     cost_error = float(np.max(np.abs(mjx_cost - lin_cost) / np.abs(mjx_cost)))
     # The finite-difference jobs evaluate the QP objective in numpy: it must be the same cost.
     all_lin_cost = np.asarray(lin_out.cost)
-    objective_error = float(np.max(np.abs(batch_objective(qp, controls) - all_lin_cost) / np.abs(all_lin_cost)))
+    objective_error = float(
+        np.max(np.abs(batch_objective(qp, controls) - all_lin_cost) / np.abs(all_lin_cost))
+    )
     mjx_violation, lin_violation = np.asarray(mjx_out.violation), np.asarray(lin_out.violation)
-    feasible_agree = bool(np.array_equal(np.asarray(mjx_out.feasible), np.asarray(lin_out.feasible)))
+    feasible_agree = bool(
+        np.array_equal(np.asarray(mjx_out.feasible), np.asarray(lin_out.feasible))
+    )
     violation_agree = bool(
         np.array_equal(mjx_violation[in_bounds], lin_violation[in_bounds])
         and np.array_equal(mjx_violation & CONTROL_BOUND, lin_violation & CONTROL_BOUND)
@@ -233,7 +246,12 @@ def verify_linear_rollout(task, qp, linear_rollout, *, seed: int) -> dict:
     sigma_sq, tau = PAPER_SETTING
     eta = 1.0 / float(lipschitz_constant(qp.Q, np.full(task.num_decisions, sigma_sq), tau))
     config = Settings().replace(
-        num_samples=NUM_SAMPLES, temperature=tau, sigma=float(np.sqrt(sigma_sq)), step_size="fixed", eta=eta, seed=seed
+        num_samples=NUM_SAMPLES,
+        temperature=tau,
+        sigma=float(np.sqrt(sigma_sq)),
+        step_size="fixed",
+        eta=eta,
+        seed=seed,
     )
     means = []
     for rollout in (None, linear_rollout):
@@ -253,12 +271,20 @@ def verify_linear_rollout(task, qp, linear_rollout, *, seed: int) -> dict:
         planner_eta=eta,
         max_mean_error=mean_error,
     )
-    if not (cost_error < 1e-9 and objective_error < 1e-9 and feasible_agree and violation_agree and mean_error < 1e-9):
+    if not (
+        cost_error < 1e-9
+        and objective_error < 1e-9
+        and feasible_agree
+        and violation_agree
+        and mean_error < 1e-9
+    ):
         raise RuntimeError(f"the linear rollout disagrees with MJX: {report}")
     return report
 
 
-def run_mppi(task, runs: list[Run], linear_rollout, iterations: int, seeds: list[int], qp, f_star: float) -> dict[Run, dict]:
+def run_mppi(
+    task, runs: list[Run], linear_rollout, iterations: int, seeds: list[int], qp, f_star: float
+) -> dict[Run, dict]:
     """Run every curve for every seed, vmapped over (run, seed) pairs that share a program.
 
     A planner closes over the policy only to choose between a constant step (in the state) and
@@ -275,7 +301,9 @@ def run_mppi(task, runs: list[Run], linear_rollout, iterations: int, seeds: list
     def gap(u):
         return batch_objective(qp, u) - f_star
 
-    planners = {run: Planner(task, config_for(run, seeds[0]), rollout=linear_rollout) for run in runs}
+    planners = {
+        run: Planner(task, config_for(run, seeds[0]), rollout=linear_rollout) for run in runs
+    }
     num_seeds = len(seeds)
     results = {}
     for adaptive in (False, True):
@@ -283,20 +311,35 @@ def run_mppi(task, runs: list[Run], linear_rollout, iterations: int, seeds: list
         program = planners[group[0]]
         # Row r * S + s: run r of the group, seed s.
         state = jax.tree.map(
-            lambda *leaves: jnp.stack(leaves), *(planners[run].init(seed=seed) for run in group for seed in seeds)
+            lambda *leaves: jnp.stack(leaves),
+            *(planners[run].init(seed=seed) for run in group for seed in seeds),
         )
         # One compiled program per chunk length (at most two: CHUNK and the remainder).
         compiled = {}
         gaps, feasible, steps, best, grads, means = [], [], [], [], [], []
-        keep = [i for i, run in enumerate(group) if (run.policy, run.sigma_sq, run.temperature) == ("lipschitz", *PAPER_SETTING)]
-        kept_rows = np.concatenate([np.arange(i * num_seeds, (i + 1) * num_seeds) for i in keep]) if keep else None
+        keep = [
+            i
+            for i, run in enumerate(group)
+            if (run.policy, run.sigma_sq, run.temperature) == ("lipschitz", *PAPER_SETTING)
+        ]
+        kept_rows = (
+            np.concatenate([np.arange(i * num_seeds, (i + 1) * num_seeds) for i in keep])
+            if keep
+            else None
+        )
         label = "adaptive step" if adaptive else "eta = 1 and 1/L"
-        with tqdm(total=iterations, desc=f"MPPI, {label} ({len(group)} curves x {num_seeds} seeds)", unit="it") as bar:
+        with tqdm(
+            total=iterations,
+            desc=f"MPPI, {label} ({len(group)} curves x {num_seeds} seeds)",
+            unit="it",
+        ) as bar:
             done = 0
             while done < iterations:
                 count = min(CHUNK, iterations - done)
                 if count not in compiled:
-                    compiled[count] = jax.jit(jax.vmap(functools.partial(program.optimize, num_iterations=count)))
+                    compiled[count] = jax.jit(
+                        jax.vmap(functools.partial(program.optimize, num_iterations=count))
+                    )
                 state, info = compiled[count](state)
                 chunk_means = np.asarray(info.mean)
                 gaps.append(gap(chunk_means))
@@ -309,14 +352,18 @@ def run_mppi(task, runs: list[Run], linear_rollout, iterations: int, seeds: list
                 done += count
                 bar.update(count)
         final = np.asarray(state.theta)
-        final_out = jax.vmap(program.rollout, in_axes=(0, 0, 0))(final[:, None], state.qpos0, state.qvel0)
+        final_out = jax.vmap(program.rollout, in_axes=(0, 0, 0))(
+            final[:, None], state.qpos0, state.qvel0
+        )
         gaps = np.concatenate([*gaps, gap(final)[:, None]], axis=1)
         feasible = np.concatenate([*feasible, np.asarray(final_out.feasible)], axis=1)
         steps = np.concatenate(steps, axis=1)
         grads = np.concatenate(grads, axis=1)
         # The best feasible sample seen before iterate k (none before the first update).
         best_seen = np.minimum.accumulate(np.concatenate(best, axis=1), axis=1)
-        best_gap = np.concatenate([np.full((len(best_seen), 1), np.nan), best_seen - f_star], axis=1)
+        best_gap = np.concatenate(
+            [np.full((len(best_seen), 1), np.nan), best_seen - f_star], axis=1
+        )
         local = np.asarray(jax.vmap(program.local_lipschitz)(state))
         for i, run in enumerate(group):
             rows = slice(i * num_seeds, (i + 1) * num_seeds)
@@ -347,7 +394,16 @@ def tolerance_rule(grad_norm: np.ndarray) -> tuple[float, list[float]]:
     raise AssertionError("unreachable")
 
 
-def run_stopping_rule(task, linear_rollout, iterations: int, seeds: list[int], tolerance: float, full: dict, qp, f_star) -> dict:
+def run_stopping_rule(
+    task,
+    linear_rollout,
+    iterations: int,
+    seeds: list[int],
+    tolerance: float,
+    full: dict,
+    qp,
+    f_star,
+) -> dict:
     """Run eta = 1/L at the paper's setting with ``tolerance`` for every seed (one vmapped
     ``optimize`` of up to K iterations) and compare with the full run ``full``.
 
@@ -357,11 +413,15 @@ def run_stopping_rule(task, linear_rollout, iterations: int, seeds: list[int], t
     """
     sigma_sq, tau = PAPER_SETTING
     run = Run("lipschitz", sigma_sq, tau, ("right",))
-    config = dataclasses.replace(config_for(run, seeds[0]), tolerance=tolerance)
+    config = config_for(run, seeds[0]).replace(tolerance=tolerance)
     planner = Planner(task, config, rollout=linear_rollout)
-    state = jax.tree.map(lambda *leaves: jnp.stack(leaves), *(planner.init(seed=seed) for seed in seeds))
+    state = jax.tree.map(
+        lambda *leaves: jnp.stack(leaves), *(planner.init(seed=seed) for seed in seeds)
+    )
     started = time.perf_counter()
-    state, _ = jax.jit(jax.vmap(functools.partial(planner.optimize, num_iterations=iterations)))(state)
+    state, _ = jax.jit(jax.vmap(functools.partial(planner.optimize, num_iterations=iterations)))(
+        state
+    )
     ran = np.asarray(state.iteration).astype(int)
     seconds = time.perf_counter() - started
     stopped = np.asarray(state.theta)
@@ -372,7 +432,7 @@ def run_stopping_rule(task, linear_rollout, iterations: int, seeds: list[int], t
     converged = np.asarray(state.converged).astype(bool)
     return dict(
         tolerance=tolerance,
-        curve="sigma^2 = {:g}, tau = {:g}, eta = 1/L".format(sigma_sq, tau),
+        curve=f"sigma^2 = {sigma_sq:g}, tau = {tau:g}, eta = 1/L",
         seeds=seeds,
         iterations_budget=iterations,
         converged=[bool(c) for c in converged],
@@ -386,7 +446,9 @@ def run_stopping_rule(task, linear_rollout, iterations: int, seeds: list[int], t
     )
 
 
-def finite_difference_job(qp, f_star: float, iterations: int, seed: int, step: float) -> tuple[np.ndarray, float]:
+def finite_difference_job(
+    qp, f_star: float, iterations: int, seed: int, step: float
+) -> tuple[np.ndarray, float]:
     """One seed of the appendix's baseline from u = 0: Gaussian finite differences of the QP
     objective (the rollout cost, checked in ``verify_linear_rollout``), a step, CVXPY projection.
     Returns the gaps of u_0..u_K and the seconds per iteration. Runs in a worker process."""
@@ -413,24 +475,43 @@ def finite_difference_job(qp, f_star: float, iterations: int, seed: int, step: f
     return gaps, (time.perf_counter() - started) / iterations
 
 
-def run_finite_differences(qp, f_star: float, iterations: int, seeds: list[int], workers: int) -> dict[float, dict]:
+def run_finite_differences(
+    qp, f_star: float, iterations: int, seeds: list[int], workers: int
+) -> dict[float, dict]:
     """Every (step, seed) job of the baseline, in ``workers`` CPU processes (in this process
-    when ``workers`` is 1). Returns per step the (S, K+1) gaps and the mean seconds per iteration."""
+    when ``workers`` is 1). Returns per step the (S, K+1) gaps and the mean seconds per
+    iteration."""
     jobs = [(step, seed) for step in FD_STEPS for seed in seeds]
     outputs = {}
-    with tqdm(total=len(jobs), desc=f"finite differences + CVXPY projection ({len(jobs)} runs, {workers} processes)", unit="run") as bar:
+    with tqdm(
+        total=len(jobs),
+        desc=f"finite differences + CVXPY projection ({len(jobs)} runs, {workers} processes)",
+        unit="run",
+    ) as bar:
         if workers <= 1:
             for step, seed in jobs:
                 outputs[step, seed] = finite_difference_job(qp, f_star, iterations, seed, step)
                 bar.update(1)
         else:
-            # Workers compute on the CPU only (they must not claim the accelerator), one thread each.
-            saved = {k: os.environ.get(k) for k in ("JAX_PLATFORMS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+            # Workers compute on the CPU only (they must not claim the accelerator), one thread
+            # each.
+            saved = {
+                k: os.environ.get(k)
+                for k in ("JAX_PLATFORMS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+            }
             os.environ.update(JAX_PLATFORMS="cpu", OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
             try:
                 context = multiprocessing.get_context("spawn")
-                with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-                    futures = {pool.submit(finite_difference_job, qp, f_star, iterations, seed, step): (step, seed) for step, seed in jobs}
+                with concurrent.futures.ProcessPoolExecutor(
+                    max_workers=workers, mp_context=context
+                ) as pool:
+                    futures = {
+                        pool.submit(finite_difference_job, qp, f_star, iterations, seed, step): (
+                            step,
+                            seed,
+                        )
+                        for step, seed in jobs
+                    }
                     for future in concurrent.futures.as_completed(futures):
                         outputs[futures[future]] = future.result()
                         bar.update(1)
@@ -503,7 +584,9 @@ def summarise(curves: list[dict], fd_runs: list[dict]) -> None:
         fd["target"] = targets[PAPER_SETTING]
     for entry in curves + fd_runs:
         entry["iterations_to_target"] = iterations_to(entry["_gap"], entry["target"])
-        entry["iterations_to_target_per_seed"] = [iterations_to(g, entry["target"]) for g in entry["_gap_seeds"]]
+        entry["iterations_to_target_per_seed"] = [
+            iterations_to(g, entry["target"]) for g in entry["_gap_seeds"]
+        ]
 
 
 def public(entry: dict) -> dict:
@@ -516,7 +599,9 @@ def steps_text(k: int | None) -> str:
     return "never" if k is None else str(k)
 
 
-def compare_intervals(mine: list[float], theirs: list[float], mine_mean: float, theirs_mean: float) -> str:
+def compare_intervals(
+    mine: list[float], theirs: list[float], mine_mean: float, theirs_mean: float
+) -> str:
     """'beats', 'ties' or 'loses to' for smaller-is-better 95 % intervals over seeds: decided
     only where the intervals do not overlap (with one seed, by ``compare`` on the values)."""
     if mine[0] == mine[1] and theirs[0] == theirs[1]:
@@ -533,15 +618,19 @@ def versus(mine: dict, theirs: dict, final: int) -> tuple[str, str, str]:
     final gap: the 95 % t-intervals over seeds of the iterate's gap at the last iteration."""
     speed = compare(mine["iterations_to_target"], theirs["iterations_to_target"])
     k = str(final)
-    end = compare_intervals(mine["gap_at_ci95"][k], theirs["gap_at_ci95"][k], mine["gap_at"][k], theirs["gap_at"][k])
+    end = compare_intervals(
+        mine["gap_at_ci95"][k], theirs["gap_at_ci95"][k], mine["gap_at"][k], theirs["gap_at"][k]
+    )
 
     def interval(entry):
         low, high = entry["gap_at_ci95"][k]
         return f"{entry['gap_at'][k]:.3g} [{low:.3g}, {high:.3g}]"
 
     numbers = (
-        f"{steps_text(mine['iterations_to_target'])} vs {steps_text(theirs['iterations_to_target'])} iterations to "
-        f"mean iterate gap <= {mine['target']:.2g}; iterate gap@{final} {interval(mine)} vs {interval(theirs)}"
+        f"{steps_text(mine['iterations_to_target'])} vs "
+        f"{steps_text(theirs['iterations_to_target'])} iterations to "
+        f"mean iterate gap <= {mine['target']:.2g}; iterate gap@{final} {interval(mine)} vs "
+        f"{interval(theirs)}"
     )
     return speed, end, numbers
 
@@ -562,28 +651,40 @@ def verdicts(curves: list[dict], fd_runs: list[dict], final: int) -> dict[str, s
             speed, end, numbers = versus(inverse, by_key[("mppi", sigma_sq, tau)], final)
             outcomes.append(speed)
             parts.append(
-                f"sigma^2 = {sigma_sq:g}, tau = {tau:g}, L_Sigma = {inverse['L_sigma']:.3g}, 1/L = {inverse['eta']:.3g}: "
+                f"sigma^2 = {sigma_sq:g}, tau = {tau:g}, L_Sigma = {inverse['L_sigma']:.3g}, 1/L = "
+                f"{inverse['eta']:.3g}: "
                 f"{speed} in speed, {end} in final gap ({numbers})"
             )
         if all(o == "beats" for o in outcomes):
             verdict = "beats eta = 1 in every setting, as the paper claims"
         elif "beats" in outcomes and "loses to" not in outcomes:
-            verdict = f"beats eta = 1 in {outcomes.count('beats')} of {len(outcomes)} settings and ties in the rest"
+            verdict = (
+                f"beats eta = 1 in {outcomes.count('beats')} of {len(outcomes)} settings "
+                "and ties in the rest"
+            )
         elif "beats" not in outcomes and "loses to" not in outcomes:
-            verdict = "ties with eta = 1 in every setting, so the paper's claim is not borne out here"
+            verdict = (
+                "ties with eta = 1 in every setting, so the paper's claim is not borne out here"
+            )
         else:
             verdict = (
                 f"does not consistently beat eta = 1 (beats in {outcomes.count('beats')}, loses in "
                 f"{outcomes.count('loses to')} of {len(outcomes)} settings)"
             )
-        sentences[panel] = f"{panel.capitalize()} panel: eta = 1/L {verdict}; speed is iterations to the target ({'; '.join(parts)})."
+        sentences[panel] = (
+            f"{panel.capitalize()} panel: eta = 1/L {verdict}; speed is iterations to the target "
+            f"({'; '.join(parts)})."
+        )
     mmppi = next(c for c in curves if "right" in c["panels"])
     parts, holds = [], []
     for fd in fd_runs:
         speed, end, numbers = versus(mmppi, fd, final)
         holds.append(speed == end == "beats")
         against = {"beats": "beats it", "ties": "ties with it", "loses to": "loses to it"}
-        parts.append(f"against FD at step {fd['step']:g} it {against[speed]} in speed and {against[end]} in final gap ({numbers})")
+        parts.append(
+            f"against FD at step {fd['step']:g} it {against[speed]} in speed and {against[end]} in "
+            f"final gap ({numbers})"
+        )
     if all(holds):
         verdict = "outperforms finite differences at every step tried, as the paper claims"
     elif any(holds):
@@ -595,8 +696,11 @@ def verdicts(curves: list[dict], fd_runs: list[dict], final: int) -> dict[str, s
     return sentences
 
 
-def plot(path: Path, curves: list[dict], fd_runs: list[dict], iterations: int, record: dict) -> None:
-    """The three-panel figure: seed-mean iterate gap with its 95 % band, and the best sample seen."""
+def plot(
+    path: Path, curves: list[dict], fd_runs: list[dict], iterations: int, record: dict
+) -> None:
+    """The three-panel figure: seed-mean iterate gap with its 95 % band, and the best sample
+    seen."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -609,7 +713,8 @@ def plot(path: Path, curves: list[dict], fd_runs: list[dict], iterations: int, r
     titles = {
         "left": f"tau = {LEFT_TEMPERATURE:g}, Sigma = sigma^2 I",
         "middle": f"Sigma = {MIDDLE_SIGMA_SQ:g} I",
-        "right": f"M-MPPI vs finite differences (sigma^2 = {PAPER_SETTING[0]:g}, tau = {PAPER_SETTING[1]:g})",
+        "right": f"M-MPPI vs finite differences (sigma^2 = {PAPER_SETTING[0]:g}, tau = "
+        f"{PAPER_SETTING[1]:g})",
     }
 
     def positive(gap):
@@ -620,17 +725,26 @@ def plot(path: Path, curves: list[dict], fd_runs: list[dict], iterations: int, r
         ax.plot(ks, positive(entry["_gap"]), style, color=colour, lw=lw, label=label)
         low, high = entry["_band"]
         floor = np.nanmin(positive(entry["_gap"])) * 1e-3 if np.any(entry["_gap"] > 0) else 1e-12
-        ax.fill_between(ks, np.maximum(low, floor), np.maximum(high, floor), color=colour, alpha=0.15, lw=0)
+        ax.fill_between(
+            ks, np.maximum(low, floor), np.maximum(high, floor), color=colour, alpha=0.15, lw=0
+        )
 
     for ax, panel in zip(axes, ("left", "middle", "right")):
         for curve in curves:
             if panel not in curve["panels"]:
                 continue
             if panel == "right":
-                colour, label = colours[0], f"M-MPPI iterate, eta = 1/L (L = {curve['L_sigma']:.3g})"
+                colour, label = (
+                    colours[0],
+                    f"M-MPPI iterate, eta = 1/L (L = {curve['L_sigma']:.3g})",
+                )
             else:
                 colour = colours[SETTINGS[panel].index((curve["sigma_sq"], curve["temperature"]))]
-                varied = f"sigma^2 = {curve['sigma_sq']:g}" if panel == "left" else f"tau = {curve['temperature']:g}"
+                varied = (
+                    f"sigma^2 = {curve['sigma_sq']:g}"
+                    if panel == "left"
+                    else f"tau = {curve['temperature']:g}"
+                )
                 label = f"{varied}, {POLICY_LABEL[curve['policy']]} (L = {curve['L_sigma']:.3g})"
             draw(ax, curve, POLICY_STYLE[curve["policy"]], colour, label)
             ax.plot(ks, positive(curve["_best"]), BEST_STYLE, color=colour, lw=0.7, alpha=0.7)
@@ -650,10 +764,14 @@ def plot(path: Path, curves: list[dict], fd_runs: list[dict], iterations: int, r
     axes[0].set_ylabel(f"optimality gap f(mu_k) - f*, mean over {record['num_seeds']} seeds")
     machine = record["machine"]
     fig.suptitle(
-        f"Constrained LQR (double integrator, T = 10, N = {NUM_SAMPLES}): gap of the ITERATE (mean mu_k), mean over "
-        f"{record['num_seeds']} seeds with 95 % t-interval band; dash-dot eta = 1 (MPPI), solid eta = 1/L_Sigma, "
-        "dotted adaptive (beyond the paper);\nthin dashed: best single sample seen so far (not the iterate). "
-        f"Linear JAX rollout, checked against MJX; float64; run on {machine['device']} ({machine['backend']}).",
+        f"Constrained LQR (double integrator, T = 10, N = {NUM_SAMPLES}): gap of the ITERATE (mean "
+        "mu_k), mean over "
+        f"{record['num_seeds']} seeds with 95 % t-interval band; dash-dot eta = 1 (MPPI), solid "
+        "eta = 1/L_Sigma, "
+        "dotted adaptive (beyond the paper);\nthin dashed: best single sample seen so far (not the "
+        "iterate). "
+        f"Linear JAX rollout, checked against MJX; float64; run on {machine['device']} "
+        f"({machine['backend']}).",
         fontsize=9,
     )
     fig.tight_layout()
@@ -661,35 +779,62 @@ def plot(path: Path, curves: list[dict], fd_runs: list[dict], iterations: int, r
     plt.close(fig)
 
 
-def markdown(curves: list[dict], fd_runs: list[dict], marks: list[int], sentences: dict, record: dict) -> str:
-    """The results snippet: gaps with intervals, the stopping rule, L_Sigma against L_hat, verdicts."""
+def markdown(
+    curves: list[dict], fd_runs: list[dict], marks: list[int], sentences: dict, record: dict
+) -> str:
+    """The results snippet: gaps with intervals, the stopping rule, L_Sigma against L_hat,
+    verdicts."""
     final = str(marks[-1])
     seeds = record["num_seeds"]
     machine = record["machine"]
-    columns = ["panel", "curve", "L_Sigma", "eta", *(f"iterate gap@{k}" for k in marks), f"best sample gap@{final}",
-               "tail median", "target", "iterations to target"]
+    columns = [
+        "panel",
+        "curve",
+        "L_Sigma",
+        "eta",
+        *(f"iterate gap@{k}" for k in marks),
+        f"best sample gap@{final}",
+        "tail median",
+        "target",
+        "iterations to target",
+    ]
     lines = [
         "# LQR figure: optimality gap of the iterate (the mean), over seeds",
         "",
-        f"Generated by `scripts/reproduce_lqr.py --seeds {seeds}` ({record['iterations']} iterations, N = {NUM_SAMPLES} "
-        f"antithetic samples, seeds {record['seeds'][0]}..{record['seeds'][-1]}, {record['dtype']}; "
-        f"{record['runtime_s']['total']:.0f} s on {machine['device']} ({machine['backend']} backend; host CPU "
-        f"{machine['cpu']}, {machine['cpu_cores']} cores; finite differences in {record['fd_workers']} CPU processes), "
-        f"{machine['date']}). f* = {record['f_star']:.10g} (CVXPY), f(0) - f* = {record['f_initial'] - record['f_star']:.4g}, "
-        f"lambda_max(Q) = {record['lambda_max_Q']:.5g}. Rollouts: a pure-JAX linear model of the double integrator, not "
+        f"Generated by `scripts/reproduce_lqr.py --seeds {seeds}` ({record['iterations']} "
+        f"iterations, N = {NUM_SAMPLES} "
+        f"antithetic samples, seeds {record['seeds'][0]}..{record['seeds'][-1]}, "
+        f"{record['dtype']}; "
+        f"{record['runtime_s']['total']:.0f} s on {machine['device']} ({machine['backend']} "
+        "backend; host CPU "
+        f"{machine['cpu']}, {machine['cpu_cores']} cores; finite differences in "
+        f"{record['fd_workers']} CPU processes), "
+        f"{machine['date']}). f* = {record['f_star']:.10g} (CVXPY), f(0) - f* = "
+        f"{record['f_initial'] - record['f_star']:.4g}, "
+        f"lambda_max(Q) = {record['lambda_max_Q']:.5g}. Rollouts: a pure-JAX linear model of the "
+        "double integrator, not "
         "MJX, checked against the MJX rollout (max relative cost error "
         f"{record['verification']['max_relative_cost_error']:.1e}, max mean difference after "
-        f"{record['verification']['planner_iterations']} planner iterations {record['verification']['max_mean_error']:.1e}).",
+        f"{record['verification']['planner_iterations']} planner iterations "
+        f"{record['verification']['max_mean_error']:.1e}).",
         "",
-        f"Every number is over the {seeds} seeds: `mean [95 % t-interval]` (mean +- t_0.975,{seeds - 1} s / sqrt({seeds})). "
-        "\"Iterate gap\" is f(mu_k) - f* of the MPPI mean mu_k, the iterate the paper studies (the library's default "
-        "`plan_choice=\"mean\"`); \"best sample gap\" is the best single feasible sample seen in iterations 0..k-1, which "
-        "is NOT the iterate (only `plan_choice=\"best\"` would apply it). The mean stayed in C on "
-        f"{record['mean_feasible_fraction']:.1%} of (iteration, seed) pairs over all curves. The curves level off at a "
-        "tail set by Sigma and tau, not by eta: the iteration converges to a stationary point of the free energy F "
-        f"(Theorem 1), not to u*. Speed is the iterations for the seed-mean iterate gap to reach the target, "
-        f"{TARGET_FACTOR:g}x the largest tail median (median over the last {TAIL_FRACTION:.0%} of iterations) among the "
-        "setting's curves; final gaps are compared by their intervals (overlap = tie). The adaptive step is beyond the paper.",
+        f"Every number is over the {seeds} seeds: `mean [95 % t-interval]` (mean +- "
+        f"t_0.975,{seeds - 1} s / sqrt({seeds})). "
+        '"Iterate gap" is f(mu_k) - f* of the MPPI mean mu_k, the iterate the paper studies (the '
+        "library's default "
+        '`plan_choice="mean"`); "best sample gap" is the best single feasible sample seen in '
+        "iterations 0..k-1, which "
+        'is NOT the iterate (only `plan_choice="best"` would apply it). The mean stayed in C on '
+        f"{record['mean_feasible_fraction']:.1%} of (iteration, seed) pairs over all curves. The "
+        "curves level off at a "
+        "tail set by Sigma and tau, not by eta: the iteration converges to a stationary point of "
+        "the free energy F "
+        "(Theorem 1), not to u*. Speed is the iterations for the seed-mean iterate gap to reach "
+        "the target, "
+        f"{TARGET_FACTOR:g}x the largest tail median (median over the last {TAIL_FRACTION:.0%} of "
+        "iterations) among the "
+        "setting's curves; final gaps are compared by their intervals (overlap = tie). The "
+        "adaptive step is beyond the paper.",
         "",
         "| " + " | ".join(columns) + " |",
         "|" + "---|" * len(columns),
@@ -706,11 +851,26 @@ def markdown(curves: list[dict], fd_runs: list[dict], marks: list[int], sentence
                 cells = [panel, curve["label"], f"{curve['L_sigma']:.4g}", eta]
                 cells += [gap_cell(curve, str(k)) for k in marks]
                 cells += [gap_cell(curve, final, "best_sample_gap_at")]
-                cells += [f"{curve['tail']:.3g}", f"{curve['target']:.2g}", steps_text(curve["iterations_to_target"])]
+                cells += [
+                    f"{curve['tail']:.3g}",
+                    f"{curve['target']:.2g}",
+                    steps_text(curve["iterations_to_target"]),
+                ]
                 lines.append("| " + " | ".join(cells) + " |")
     for fd in fd_runs:
-        cells = ["right", fd["label"], "-", f"{fd['step']:g} (step)", *(gap_cell(fd, str(k)) for k in marks), "-"]
-        cells += [f"{fd['tail']:.3g}", f"{fd['target']:.2g}", steps_text(fd["iterations_to_target"])]
+        cells = [
+            "right",
+            fd["label"],
+            "-",
+            f"{fd['step']:g} (step)",
+            *(gap_cell(fd, str(k)) for k in marks),
+            "-",
+        ]
+        cells += [
+            f"{fd['tail']:.3g}",
+            f"{fd['target']:.2g}",
+            steps_text(fd["iterations_to_target"]),
+        ]
         lines.append("| " + " | ".join(cells) + " |")
 
     stop = record["stopping_rule"]
@@ -718,9 +878,12 @@ def markdown(curves: list[dict], fd_runs: list[dict], marks: list[int], sentence
         "",
         "## The stopping rule",
         "",
-        f"`Settings().replace(tolerance={stop['tolerance']:g})` on {stop['curve']} (the paper's setting), {seeds} seeds, "
-        f"budget K = {stop['iterations_budget']}. Rule, fixed before the results: the smallest round value (1, 2 or 5 x 10^n) "
-        f"at or above the largest per-seed median of ||grad F_hat||_P over the last {TAIL_FRACTION:.0%} of the full run "
+        f"`Settings().replace(tolerance={stop['tolerance']:g})` on {stop['curve']} (the paper's "
+        f"setting), {seeds} seeds, "
+        f"budget K = {stop['iterations_budget']}. Rule, fixed before the results: the smallest "
+        "round value (1, 2 or 5 x 10^n) "
+        "at or above the largest per-seed median of ||grad F_hat||_P over the last "
+        f"{TAIL_FRACTION:.0%} of the full run "
         f"(per-seed tail medians {min(stop['grad_norm_tail_median_per_seed']):.3g} to "
         f"{max(stop['grad_norm_tail_median_per_seed']):.3g}). The K-loop stopped early in "
         f"{sum(stop['converged'])} of {seeds} seeds.",
@@ -728,25 +891,36 @@ def markdown(curves: list[dict], fd_runs: list[dict], marks: list[int], sentence
         "| quantity (over seeds) | mean [95 % t-interval] |",
         "|---|---|",
         f"| iterations run | {interval_text(stop['iterations_run'], '.4g')} |",
-        f"| iterations saved (of {stop['iterations_budget']}) | {interval_text(stop['iterations_saved'], '.4g')} |",
+        f"| iterations saved (of {stop['iterations_budget']}) | "
+        f"{interval_text(stop['iterations_saved'], '.4g')} |",
         f"| iterate gap when stopped | {interval_text(stop['gap_stopped_iterate'])} |",
-        f"| iterate gap after all {stop['iterations_budget']} | {interval_text(stop['gap_full_iterate'])} |",
+        f"| iterate gap after all {stop['iterations_budget']} | "
+        f"{interval_text(stop['gap_full_iterate'])} |",
         f"| gap paid (stopped minus full) | {interval_text(stop['gap_paid'])} |",
         "",
-        "The stopped iterate equals the full run's iterate at the same iteration (same seeds; max difference "
+        "The stopped iterate equals the full run's iterate at the same iteration (same seeds; max "
+        "difference "
         f"{stop['stopped_iterate_matches_full_run']['max_abs_difference']:.1e}).",
         "",
         "## L_Sigma against the local constrained estimate",
         "",
-        "The closed form L_Sigma = 1 - tau / (tau + sigma^2 lambda_max(Q)) is exact for the unconstrained quadratic; it "
-        "ignores the feasible set C. `Planner.local_lipschitz` estimates L_hat = ||I - Sigma^-1/2 Cov_rho Sigma^-1/2|| "
-        "at an iterate from the feasible samples' tilted covariance (one fresh batch of N samples). Below, L_hat at each "
-        f"constant-step curve's final iterate (after {record['iterations']} iterations), over the {seeds} seeds, and "
-        "whether the step meets Theorem 2's condition eta < 2 / L judged with the local L_hat. L_hat is a sampled "
-        "estimate at one iterate, while Theorem 2 needs a bound over the iterates: eta >= 2 / L_hat means the theorem's "
-        "guarantee does not cover that step there; eta < 2 / L_hat is necessary for it, not sufficient.",
+        "The closed form L_Sigma = 1 - tau / (tau + sigma^2 lambda_max(Q)) is exact for the "
+        "unconstrained quadratic; it "
+        "ignores the feasible set C. `Planner.local_lipschitz` estimates L_hat = ||I - Sigma^-1/2 "
+        "Cov_rho Sigma^-1/2|| "
+        "at an iterate from the feasible samples' tilted covariance (one fresh batch of N "
+        "samples). Below, L_hat at each "
+        f"constant-step curve's final iterate (after {record['iterations']} iterations), over the "
+        f"{seeds} seeds, and "
+        "whether the step meets Theorem 2's condition eta < 2 / L judged with the local L_hat. "
+        "L_hat is a sampled "
+        "estimate at one iterate, while Theorem 2 needs a bound over the iterates: eta >= 2 / "
+        "L_hat means the theorem's "
+        "guarantee does not cover that step there; eta < 2 / L_hat is necessary for it, not "
+        "sufficient.",
         "",
-        "| curve | L_Sigma (closed form) | L_hat at final iterate | eta | 2 / L_hat | seeds with eta >= 2 / L_hat |",
+        "| curve | L_Sigma (closed form) | L_hat at final iterate | eta | 2 / L_hat | seeds with "
+        "eta >= 2 / L_hat |",
         "|---|---|---|---|---|---|",
     ]
     for curve in curves:
@@ -754,23 +928,40 @@ def markdown(curves: list[dict], fd_runs: list[dict], marks: list[int], sentence
             continue
         local = curve["local_lipschitz_final"]
         lines.append(
-            f"| {curve['label']} | {curve['L_sigma']:.4g} | {interval_text(local, '.4g')} | {curve['eta']:.4g} | "
+            f"| {curve['label']} | {curve['L_sigma']:.4g} | {interval_text(local, '.4g')} | "
+            f"{curve['eta']:.4g} | "
             f"{2.0 / local['mean']:.4g} | {curve['theorem2_local_violations']} of {seeds} |"
         )
     lines += ["", "## Verdicts", "", *(sentences[p] for p in ("left", "middle", "right")), ""]
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> dict:
+def main(argv: list[str] | None = None) -> dict:  # noqa: PLR0915 - the experiment, in order
     """Run the experiment, write the PNG, JSON and markdown, and return the JSON record."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--iterations", type=int, default=20000, help="updates per curve (default 20000)")
-    parser.add_argument("--quick", action="store_true", help="50 iterations: a smoke test of the whole pipeline")
-    parser.add_argument("--out", type=Path, default=REPO / "docs", help="output folder (default docs/)")
+    parser.add_argument(
+        "--iterations", type=int, default=20000, help="updates per curve (default 20000)"
+    )
+    parser.add_argument(
+        "--quick", action="store_true", help="50 iterations: a smoke test of the whole pipeline"
+    )
+    parser.add_argument(
+        "--out", type=Path, default=REPO / "docs", help="output folder (default docs/)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="first PRNG seed (default 0)")
-    parser.add_argument("--seeds", type=int, default=10, help="number of seeds, seed .. seed + seeds - 1 (default 10)")
-    parser.add_argument("--workers", type=int, default=None,
-                        help="CPU processes for the finite-difference runs (default: the CPU count, 1 with --quick)")
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        default=10,
+        help="number of seeds, seed .. seed + seeds - 1 (default 10)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="CPU processes for the finite-difference runs "
+        "(default: the CPU count, 1 with --quick)",
+    )
     args = parser.parse_args(argv)
     iterations = 50 if args.quick else args.iterations
     if iterations < 1:
@@ -779,7 +970,9 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error(f"--seeds must be >= 1, got {args.seeds}")
     seeds = list(range(args.seed, args.seed + args.seeds))
     jobs = len(FD_STEPS) * len(seeds)
-    workers = args.workers if args.workers is not None else (1 if args.quick else os.cpu_count() or 1)
+    workers = (
+        args.workers if args.workers is not None else (1 if args.quick else os.cpu_count() or 1)
+    )
     workers = max(1, min(workers, jobs))
     jax.config.update("jax_enable_x64", True)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -799,17 +992,28 @@ def main(argv: list[str] | None = None) -> dict:
     results = run_mppi(task, runs, linear_rollout, iterations, seeds, qp, f_star)
     mppi_s = time.perf_counter() - mppi_started
     stop_started = time.perf_counter()
-    paper_run = next(run for run in runs if (run.policy, run.sigma_sq, run.temperature) == ("lipschitz", *PAPER_SETTING))
+    paper_run = next(
+        run
+        for run in runs
+        if (run.policy, run.sigma_sq, run.temperature) == ("lipschitz", *PAPER_SETTING)
+    )
     tolerance, grad_tails = tolerance_rule(results[paper_run]["grad_norm"])
-    stopping = run_stopping_rule(task, linear_rollout, iterations, seeds, tolerance, results[paper_run], qp, f_star)
+    stopping = run_stopping_rule(
+        task, linear_rollout, iterations, seeds, tolerance, results[paper_run], qp, f_star
+    )
     stopping["grad_norm_tail_median_per_seed"] = grad_tails
     stopping["rule"] = (
-        "smallest 1/2/5 x 10^n >= the largest over seeds of the median ||grad F_hat||_P over the last "
-        f"{TAIL_FRACTION:.0%} of the full eta = 1/L run at sigma^2 = {PAPER_SETTING[0]:g}, tau = {PAPER_SETTING[1]:g}"
+        "smallest 1/2/5 x 10^n >= the largest over seeds of the median ||grad F_hat||_P over the "
+        "last "
+        f"{TAIL_FRACTION:.0%} of the full eta = 1/L run at sigma^2 = {PAPER_SETTING[0]:g}, tau = "
+        f"{PAPER_SETTING[1]:g}"
     )
     stop_s = time.perf_counter() - stop_started
-    print(f"stopping rule: tolerance {tolerance:g}, iterations saved {interval_text(stopping['iterations_saved'], '.4g')}, "
-          f"gap paid {interval_text(stopping['gap_paid'])}")
+    print(
+        f"stopping rule: tolerance {tolerance:g}, iterations saved "
+        f"{interval_text(stopping['iterations_saved'], '.4g')}, "
+        f"gap paid {interval_text(stopping['gap_paid'])}"
+    )
     fd_started = time.perf_counter()
     fd_results = run_finite_differences(qp, f_star, iterations, seeds, workers)
     fd_s = time.perf_counter() - fd_started
@@ -832,17 +1036,22 @@ def main(argv: list[str] | None = None) -> dict:
         eta = None if run.policy == "adaptive" else float(steps[0, 0])
         local = result["local_lipschitz"]
         curve = dict(
-            label=f"sigma^2 = {run.sigma_sq:g}, tau = {run.temperature:g}, {POLICY_LABEL[run.policy]}",
+            label=f"sigma^2 = {run.sigma_sq:g}, tau = {run.temperature:g}, "
+            f"{POLICY_LABEL[run.policy]}",
             policy=run.policy,
             panels=list(run.panels),
             sigma_sq=run.sigma_sq,
             temperature=run.temperature,
             eta=eta,
-            L_sigma=float(lipschitz_constant(qp.Q, np.full(task.num_decisions, run.sigma_sq), run.temperature)),
+            L_sigma=float(
+                lipschitz_constant(qp.Q, np.full(task.num_decisions, run.sigma_sq), run.temperature)
+            ),
             L_sigma_planner=result["planner_lipschitz"],
             local_lipschitz_final=interval_record(local),
             theorem2_local_violations=None if eta is None else int(np.sum(eta >= 2.0 / local)),
-            step_size_quantiles=dict(zip(("min", "median", "max"), map(float, np.quantile(steps, [0.0, 0.5, 1.0]))))
+            step_size_quantiles=dict(
+                zip(("min", "median", "max"), map(float, np.quantile(steps, [0.0, 0.5, 1.0])))
+            )
             if run.policy == "adaptive"
             else None,
             mean_feasible_at={str(k): float(result["feasible"][:, k].mean()) for k in marks},
@@ -853,7 +1062,9 @@ def main(argv: list[str] | None = None) -> dict:
                 gap=mean[points].tolist(),
                 gap_ci95_low=low[points].tolist(),
                 gap_ci95_high=high[points].tolist(),
-                best_sample_gap=[None if not np.isfinite(v) else float(v) for v in best_mean[points]],
+                best_sample_gap=[
+                    None if not np.isfinite(v) else float(v) for v in best_mean[points]
+                ],
                 mean_feasible_fraction=result["feasible"][:, points].mean(axis=0).tolist(),
             ),
             _gap=mean,
@@ -863,7 +1074,9 @@ def main(argv: list[str] | None = None) -> dict:
         )
         over_seeds(curve, result["gap"])
         best = result["best_gap"].copy()
-        best[:, 0] = best[:, 1] if best.shape[1] > 1 else np.nan  # k = 0 has no sample yet; shown from k = 1
+        best[:, 0] = (
+            best[:, 1] if best.shape[1] > 1 else np.nan
+        )  # k = 0 has no sample yet; shown from k = 1
         over_seeds(curve, best, "best_sample_")
         curves.append(curve)
     fd_runs = []
@@ -879,8 +1092,12 @@ def main(argv: list[str] | None = None) -> dict:
             num_samples=NUM_SAMPLES,
             projection="CVXPY (Clarabel) Euclidean projection onto C every iteration",
             seconds_per_iteration=fd_results[step]["seconds_per_iteration"],
-            curve=dict(iteration=points.tolist(), gap=mean[points].tolist(), gap_ci95_low=low[points].tolist(),
-                       gap_ci95_high=high[points].tolist()),
+            curve=dict(
+                iteration=points.tolist(),
+                gap=mean[points].tolist(),
+                gap_ci95_low=low[points].tolist(),
+                gap_ci95_high=high[points].tolist(),
+            ),
             _gap=mean,
             _gap_seeds=gaps,
             _band=(low, high),
@@ -891,10 +1108,13 @@ def main(argv: list[str] | None = None) -> dict:
     sentences = verdicts(curves, fd_runs, marks[-1])
 
     record = dict(
-        description="Paper's LQR figure over seeds: optimality gap f(mu_k) - f* of the MPPI iterate (the mean; fig:LQR), "
-        "mean and 95 % t-interval over seeds, with the best sample seen (not the iterate) beside it",
-        statistics=f"mean over seeds and two-sided {CONFIDENCE:.0%} Student-t interval of the mean (t_0.975,S-1 s / sqrt(S))",
-        rollout="pure-JAX linear model x = M u + F x0 of the double integrator (scripts/lqr_linear_rollout.py), "
+        description="Paper's LQR figure over seeds: optimality gap f(mu_k) - f* of the MPPI "
+        "iterate (the mean; fig:LQR), mean and 95 % t-interval over seeds, with the best sample "
+        "seen (not the iterate) beside it",
+        statistics=f"mean over seeds and two-sided {CONFIDENCE:.0%} Student-t interval of the mean "
+        "(t_0.975,S-1 s / sqrt(S))",
+        rollout="pure-JAX linear model x = M u + F x0 of the double integrator "
+        "(scripts/lqr_linear_rollout.py), "
         "not MJX; verified against the MJX rollout",
         verification=verification,
         task="double_integrator",
@@ -904,14 +1124,19 @@ def main(argv: list[str] | None = None) -> dict:
         seed=args.seed,
         seeds=seeds,
         num_seeds=len(seeds),
-        plan_choice="mean (gap_at: the iterate); best_sample_gap_at: best feasible sample seen, not the iterate",
+        plan_choice="mean (gap_at: the iterate); best_sample_gap_at: best feasible sample seen, "
+        "not the iterate",
         dtype="float64",
         f_star=f_star,
         f_initial=qp.objective(np.zeros(task.num_decisions)),
         lambda_max_Q=lambda_max,
         adaptive_step_bounds=[MPPI.adaptive_min_step, MPPI.adaptive_max_step],
-        speed_measure=dict(target_factor=TARGET_FACTOR, tail_fraction=TAIL_FRACTION, tie_band=TIE_BAND,
-                           curve="seed-mean iterate gap"),
+        speed_measure=dict(
+            target_factor=TARGET_FACTOR,
+            tail_fraction=TAIL_FRACTION,
+            tie_band=TIE_BAND,
+            curve="seed-mean iterate gap",
+        ),
         checkpoints=marks,
         mean_feasible_fraction=float(np.mean([results[run]["feasible"].mean() for run in runs])),
         curves=[public(c) for c in curves],
@@ -922,13 +1147,21 @@ def main(argv: list[str] | None = None) -> dict:
         machine=machine_info(),
     )
     plot(args.out / "lqr_figure.png", curves, fd_runs, iterations, record)
-    record["runtime_s"] = dict(setup=setup_s, mppi=mppi_s, stopping_rule=stop_s, finite_differences=fd_s,
-                               total=time.perf_counter() - started)
+    record["runtime_s"] = dict(
+        setup=setup_s,
+        mppi=mppi_s,
+        stopping_rule=stop_s,
+        finite_differences=fd_s,
+        total=time.perf_counter() - started,
+    )
     (args.out / "lqr_results.md").write_text(markdown(curves, fd_runs, marks, sentences, record))
     (args.out / "lqr_figure.json").write_text(json.dumps(record, indent=1))
     for panel in ("left", "middle", "right"):
         print(sentences[panel])
-    print(f"wrote lqr_figure.png, lqr_figure.json, lqr_results.md to {args.out} in {record['runtime_s']['total']:.1f} s")
+    print(
+        f"wrote lqr_figure.png, lqr_figure.json, lqr_results.md to {args.out} in "
+        f"{record['runtime_s']['total']:.1f} s"
+    )
     return record
 
 

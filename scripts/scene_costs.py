@@ -6,7 +6,8 @@ here as Python costs of a ``Trajectory`` (qpos (T+1, nq), qvel (T+1, nv), contro
 body_pos (T+1, 3)). Each term is one the task file's named terms now express (issue 14):
 docs/scenes/README.md gives them in that form, checked equal to these costs.
 
-Hard obstacles with contacts on: when these scenes were tuned ``mjx_mppi.tasks._collision`` refused an
+Hard obstacles with contacts on: when these scenes were tuned ``mjx_mppi.tasks._collision`` refused
+an
 obstacle scene unless constraints were disabled, which would have dropped the table, the joint
 limits and the pushing contacts. So these costs return +inf for a trajectory in which a robot
 geom penetrates an obstacle (the rollout then marks the sample infeasible: weight exactly 0, as
@@ -22,6 +23,7 @@ The scripts measure the executed paths' clearances independently with C MuJoCo's
 from __future__ import annotations
 
 import math
+
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -40,6 +42,7 @@ def _point_segment(p, a, b):
 
 # -- arm_reach ---------------------------------------------------------------------------------
 
+
 def arm_geometry(model: mujoco.MjModel) -> dict[str, np.ndarray]:
     """Shoulder (x, z), link lengths (3,), link radii (3,), rod centres (R, 2) (x, z), rod radii
     (R,), target (x, z); checks the chain is planar in x-z with hinge axes along -y."""
@@ -55,14 +58,23 @@ def arm_geometry(model: mujoco.MjModel) -> dict[str, np.ndarray]:
     centres = np.array([model.geom_pos[g][[0, 2]] for g in rods])
     rod_radii = np.array([model.geom_size[g, 0] for g in rods])
     target = model.body("target").pos[[0, 2]]
-    return dict(shoulder=shoulder, lengths=lengths, radii=radii, rods=centres, rod_radii=rod_radii, target=target)
+    return dict(
+        shoulder=shoulder,
+        lengths=lengths,
+        radii=radii,
+        rods=centres,
+        rod_radii=rod_radii,
+        target=target,
+    )
 
 
 def arm_joints(geometry, qpos):
     """Joint and tip positions (..., 4, 2) in (x, z) for hinge angles qpos (..., 3)."""
     angles = jnp.cumsum(qpos, axis=-1)
     steps = geometry["lengths"][:, None] * jnp.stack([jnp.cos(angles), jnp.sin(angles)], -1)
-    points = jnp.cumsum(jnp.concatenate([jnp.zeros_like(steps[..., :1, :]), steps], axis=-2), axis=-2)
+    points = jnp.cumsum(
+        jnp.concatenate([jnp.zeros_like(steps[..., :1, :]), steps], axis=-2), axis=-2
+    )
     return points + geometry["shoulder"]
 
 
@@ -78,12 +90,16 @@ def arm_clearance(geometry, qpos):
 def arm_cost(geometry, weights=ARM):
     """The arm's cost of a ``Trajectory``: fingertip to target (running and terminal), joint
     velocities, controls; +inf if any state 1..T puts a link into a rod."""
+
     def cost(traj):
         tip = arm_joints(geometry, traj.qpos[1:])[:, -1, :]
         error = jnp.sum((tip - geometry["target"]) ** 2, -1)
-        total = (weights["tip_weight"] * jnp.sum(error) + weights["tip_terminal_weight"] * error[-1]
-                 + weights["qvel_weight"] * jnp.sum(traj.qvel[1:] ** 2)
-                 + weights["control_weight"] * jnp.sum(traj.controls**2))
+        total = (
+            weights["tip_weight"] * jnp.sum(error)
+            + weights["tip_terminal_weight"] * error[-1]
+            + weights["qvel_weight"] * jnp.sum(traj.qvel[1:] ** 2)
+            + weights["control_weight"] * jnp.sum(traj.controls**2)
+        )
         hit = jnp.min(arm_clearance(geometry, traj.qpos[1:])) < 0.0
         return jnp.where(hit, jnp.inf, total)
 
@@ -98,13 +114,20 @@ def arm_goal_error(geometry, qpos) -> float:
 
 # -- pusher ------------------------------------------------------------------------------------
 
+
 def pusher_geometry(model: mujoco.MjModel) -> dict[str, np.ndarray]:
     """Pusher start offset (x, y) and radius, ball radius, post centre and radius, goal centre
     and radius (the goal site's cylinder radius), in the floor plane; checks the geom types."""
     kinds = {name: model.geom_type[model.geom(name).id] for name in ("pusher", "object", "post")}
     G = mujoco.mjtGeom
-    if (kinds["pusher"], kinds["object"], kinds["post"]) != (G.mjGEOM_SPHERE, G.mjGEOM_SPHERE, G.mjGEOM_CAPSULE):
-        raise ValueError("pusher: the planar distances need a sphere pusher, a sphere object and a capsule post")
+    if (kinds["pusher"], kinds["object"], kinds["post"]) != (
+        G.mjGEOM_SPHERE,
+        G.mjGEOM_SPHERE,
+        G.mjGEOM_CAPSULE,
+    ):
+        raise ValueError(
+            "pusher: the planar distances need a sphere pusher, a sphere object and a capsule post"
+        )
     return dict(
         pusher_offset=model.body("pusher").pos[:2].copy(),
         pusher_radius=float(model.geom_size[model.geom("pusher").id, 0]),
@@ -128,13 +151,17 @@ def pusher_clearance(geometry, qpos):
 def pusher_cost(geometry, weights=PUSHER):
     """The pusher's cost: ball centre to goal (running and terminal), pusher to ball, controls;
     +inf if the pusher or the ball touches the post in any state 1..T."""
+
     def cost(traj):
         obj = traj.qpos[1:, 2:4]
         pusher = traj.qpos[1:, 0:2] + geometry["pusher_offset"]
         error = jnp.sum((obj - geometry["goal"]) ** 2, -1)
-        total = (weights["object_weight"] * jnp.sum(error) + weights["object_terminal_weight"] * error[-1]
-                 + weights["pusher_weight"] * jnp.sum((pusher - obj) ** 2)
-                 + weights["control_weight"] * jnp.sum(traj.controls**2))
+        total = (
+            weights["object_weight"] * jnp.sum(error)
+            + weights["object_terminal_weight"] * error[-1]
+            + weights["pusher_weight"] * jnp.sum((pusher - obj) ** 2)
+            + weights["control_weight"] * jnp.sum(traj.controls**2)
+        )
         hit = jnp.min(pusher_clearance(geometry, traj.qpos[1:])) < 0.0
         return jnp.where(hit, jnp.inf, total)
 
@@ -148,6 +175,7 @@ def pusher_goal_error(geometry, qpos) -> float:
 
 # -- cartpole_swingup --------------------------------------------------------------------------
 
+
 def cartpole_goal_error(qpos) -> float:
     """|hinge - pi| (rad): the task file's quadratic cost, not an angle modulo 2 pi."""
     return float(abs(qpos[1] - math.pi))
@@ -155,10 +183,14 @@ def cartpole_goal_error(qpos) -> float:
 
 # -- host measurements -------------------------------------------------------------------------
 
-def clearance(model: mujoco.MjModel, data: mujoco.MjData, robot: list[str], obstacles: list[str]) -> float:
+
+def clearance(
+    model: mujoco.MjModel, data: mujoco.MjData, robot: list[str], obstacles: list[str]
+) -> float:
     """Smallest C MuJoCo ``mj_geomDistance`` between the named robot and obstacle geoms at the
     kinematics in ``data`` (an independent check of the closed forms above)."""
     return min(
         mujoco.mj_geomDistance(model, data, model.geom(r).id, model.geom(o).id, 1.0, None)
-        for r in robot for o in obstacles
+        for r in robot
+        for o in obstacles
     )

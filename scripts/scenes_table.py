@@ -40,31 +40,48 @@ def run_scene(name: str, seeds: int, plant: str) -> dict:
     for seed in range(seeds):
         result = run_mpc(planner, config, seed=seed)
         episodes.append({"seed": seed, **result.metrics()})
-        print(f"  {name} seed {seed}: success={result.success} steps={result.steps} "
-              f"collisions={result.collisions} ({result.reason})", flush=True)
+        print(
+            f"  {name} seed {seed}: success={result.success} steps={result.steps} "
+            f"collisions={result.collisions} ({result.reason})",
+            flush=True,
+        )
     wins = [e for e in episodes if e["success"]]
     interval = wilson(len(wins), seeds)
     low, high = interval["lo"], interval["hi"]
     return {
-        "scene": name, "num_samples": planner.sampling.num_samples, "iterations": planner.sampling.iterations,
-        "horizon": task.horizon, "plant": plant, "seeds": seeds, "successes": len(wins), "success_ci95": [low, high],
+        "scene": name,
+        "num_samples": planner.sampling.num_samples,
+        "iterations": planner.sampling.iterations,
+        "horizon": task.horizon,
+        "plant": plant,
+        "seeds": seeds,
+        "successes": len(wins),
+        "success_ci95": [low, high],
         "collisions": int(sum(e["collisions"] for e in episodes)),
         "mean_steps_successful": float(np.mean([e["steps"] for e in wins])) if wins else math.nan,
         "ms_per_step": 1e3 * float(np.mean([e["time_per_step_s"] for e in episodes])),
-        "compile_s": float(episodes[0]["compile_time_s"]), "episodes": episodes,
+        "compile_s": float(episodes[0]["compile_time_s"]),
+        "episodes": episodes,
     }
 
 
 def table(rows: list[dict], device: str) -> str:
     """The markdown table of ``rows``."""
-    lines = [f"Device: {device}. Plan applied: the MPPI mean. Success: goal reached, 95 % Wilson interval.", "",
-             "| scene | N | K | T | success | 95 % CI | collisions | steps (successful) | ms / MPC step | compile s |",
-             "| --- | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: |"]
+    lines = [
+        f"Device: {device}. Plan applied: the MPPI mean. Success: goal reached, 95 % Wilson "
+        "interval.",
+        "",
+        "| scene | N | K | T | success | 95 % CI | collisions | steps (successful) | ms / MPC step "
+        "| compile s |",
+        "| --- | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: |",
+    ]
     for r in rows:
         low, high = r["success_ci95"]
-        lines.append(f"| {r['scene']} | {r['num_samples']} | {r['iterations']} | {r['horizon']} | "
-                     f"{r['successes']}/{r['seeds']} | [{low:.2f}, {high:.2f}] | {r['collisions']} | "
-                     f"{r['mean_steps_successful']:.1f} | {r['ms_per_step']:.1f} | {r['compile_s']:.1f} |")
+        lines.append(
+            f"| {r['scene']} | {r['num_samples']} | {r['iterations']} | {r['horizon']} | "
+            f"{r['successes']}/{r['seeds']} | [{low:.2f}, {high:.2f}] | {r['collisions']} | "
+            f"{r['mean_steps_successful']:.1f} | {r['ms_per_step']:.1f} | {r['compile_s']:.1f} |"
+        )
     return "\n".join(lines)
 
 

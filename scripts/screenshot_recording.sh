@@ -37,12 +37,12 @@ if [[ "$recording" == "--synthetic" ]]; then
     recording="$(mktemp -d)/synthetic.rrd"
     "$python" - "$recording" <<'EOF'
 import sys
-from typing import NamedTuple
 
 import mujoco
 import numpy as np
 
-from mjx_mppi.record import Recorder
+from mjx_mppi.core import iteration_info
+from mjx_mppi.recording import Recorder
 
 SCENE = """
 <mujoco>
@@ -66,26 +66,6 @@ SCENE = """
 """
 OBSTACLES = np.array([[2, 3], [4, 2], [3, 5], [5, 4]])
 GOAL = np.array([6.0, 6.0])
-
-
-class Diagnostics(NamedTuple):
-    free_energy: np.ndarray
-    mean_cost: np.ndarray
-    best_sample_cost: np.ndarray
-    grad_norm: np.ndarray
-    ess: np.ndarray
-    acceptance: np.ndarray
-    step_size: np.ndarray
-    status: np.ndarray
-    mean: np.ndarray
-
-
-class Trace(NamedTuple):
-    sample_positions: np.ndarray
-    sample_weights: np.ndarray
-    sample_feasible: np.ndarray
-    weights: np.ndarray
-    mean_positions: np.ndarray
 
 
 def positions(turn_rate, speed=4.0, dt=0.1):
@@ -121,7 +101,7 @@ def synthetic_plan(num_iterations=10, num_samples=1024, horizon=20, num_logged=6
         rest = rng.choice(order[half:], num_logged - half, replace=False)
         logged = np.concatenate([order[:half], rest])
         update = weights @ turn_rate - mean
-        diagnostics.append(Diagnostics(
+        diagnostics.append(dict(
             free_energy=best - np.log(np.exp(log_w).sum() / num_samples),
             mean_cost=cost(positions(mean)),
             best_sample_cost=best,
@@ -132,14 +112,13 @@ def synthetic_plan(num_iterations=10, num_samples=1024, horizon=20, num_logged=6
             status=0,
             mean=mean[:, None].copy(),
         ))
-        trace.append(Trace(path[logged], weights[logged], feasible[logged], weights, positions(mean)))
+        trace.append(dict(sample_positions=path[logged], sample_weights=weights[logged],
+                          sample_feasible=feasible[logged], weights=weights,
+                          mean_positions=positions(mean)))
         mean = mean + update
-    return stacked(diagnostics, Diagnostics), stacked(trace, Trace)
-
-
-def stacked(per_iteration, kind):
-    """A list of K per-iteration tuples -> one tuple of (K, ...) arrays."""
-    return kind(*[np.asarray(field) for field in zip(*per_iteration)])
+    info = iteration_info(**{name: np.asarray([d[name] for d in diagnostics]) for name in diagnostics[0]},
+                          **{name: np.asarray([t[name] for t in trace]) for name in trace[0]})
+    return info, info  # the planner's IterationInfo, as diagnostics and trace
 
 
 with Recorder(sys.argv[1], mujoco.MjModel.from_xml_string(SCENE)) as recorder:
@@ -163,7 +142,7 @@ import time
 
 from rerun.experimental import ViewerClient
 
-from mjx_mppi.record import read_summary
+from mjx_mppi.recording import read_summary
 
 recording, out, port = sys.argv[1], sys.argv[2], sys.argv[3]
 summary = read_summary(recording)

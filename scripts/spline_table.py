@@ -9,18 +9,21 @@ variant: one planner, one episode per seed 0..S-1; success with its 95 % Wilson 
 executed cost and the MPC steps of the successful episodes, the mean acceptance, ms per MPC
 step (mean over all episodes, compilation excluded), the median ms of one ``Planner.step``
 with the task's variants called in turn (``--rounds``; on a shared machine the paired number
-to compare) and the compile time (the first episode's: compilation plus one warm-up step). The JSON (``--out``) is rewritten after every variant, so an
+to compare) and the compile time (the first episode's: compilation plus one warm-up step). The JSON
+(``--out``) is rewritten after every variant, so an
 interrupted run keeps what finished; the markdown table goes to ``--markdown`` and stdout.
 
-    python scripts/spline_table.py [--tasks cartpole_swingup dubins_car] [--knots 4 8 16] [--seeds 20]
-    python scripts/spline_table.py --quick     # smoke test: 1 seed, 3 MPC steps, K = 4, N <= 64, 2 iterations
-    python scripts/spline_table.py --render docs/spline_table.json   # the markdown of a finished run
+    python scripts/spline_table.py [--tasks cartpole_swingup dubins_car] [--knots 4 8 16] [--seeds
+    20]
+    python scripts/spline_table.py --quick     # smoke test: 1 seed, 3 MPC steps, K = 4, N <= 64, 2
+    iterations
+    python scripts/spline_table.py --render docs/spline_table.json   # the markdown of a finished
+    run
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import os
@@ -41,23 +44,36 @@ TASKS = ("cartpole_swingup", "dubins_car")
 QUICK_LIMITS = {"num_samples": 64, "iterations": 2}
 
 
-def run_variant(name: str, knots: int | None, spline: str, seeds: int, max_steps: int | None, quick: bool = False):
+def run_variant(
+    name: str,
+    knots: int | None,
+    spline: str,
+    seeds: int,
+    max_steps: int | None,
+    quick: bool = False,
+):
     """Every seed's episode of one task with one parametrisation, summarised; (row, planner)."""
-    from mjx_mppi import MpcConfig, Planner, Settings, load_settings, load_task, run_mpc
     from benchmarks.stats import wilson
+    from mjx_mppi import Planner, load_settings, load_task, run_mpc
 
     task = load_task(name)
     config = load_settings(task.source, knots=knots, spline=spline if knots is not None else "zero")
     if quick:
-        config = dataclasses.replace(config, **{k: min(getattr(config, k), v) for k, v in QUICK_LIMITS.items()})
+        config = config.replace(
+            **{k: min(config.planner_options()[k], v) for k, v in QUICK_LIMITS.items()}
+        )
     planner = Planner(task, config)
     mpc = load_settings(task.source, max_steps=max_steps).mpc
     load_before, episodes = os.getloadavg()[0], []
     for seed in range(seeds):
         result = run_mpc(planner, mpc, seed=seed)
         episodes.append({"seed": seed, **result.metrics()})
-        print(f"  {name} knots={knots} seed {seed}: success={result.success} steps={result.steps} "
-              f"cost={result.executed_cost:.1f} {1e3 * result.wall_time / max(result.steps, 1):.1f} ms/step", flush=True)
+        print(
+            f"  {name} knots={knots} seed {seed}: success={result.success} steps={result.steps} "
+            f"cost={result.executed_cost:.1f} {1e3 * result.wall_time / max(result.steps, 1):.1f} "
+            "ms/step",
+            flush=True,
+        )
     wins = [e for e in episodes if e["success"]]
     interval = wilson(len(wins), seeds)
     low, high = interval["lo"], interval["hi"]
@@ -66,16 +82,25 @@ def run_variant(name: str, knots: int | None, spline: str, seeds: int, max_steps
         return float(np.mean(values)) if len(values) else math.nan
 
     return {
-        "task": name, "knots": knots, "spline": config.spline if knots is not None else "per-step",
-        "decisions": planner.control_map.num_knots * task.nu, "horizon": task.horizon,
-        "overshoot": planner.control_map.overshoot, "num_samples": config.num_samples, "iterations": config.iterations,
-        "sigma": config.sigma, "seeds": seeds, "successes": len(wins), "success_ci95": [low, high],
+        "task": name,
+        "knots": knots,
+        "spline": config.sampling.spline if knots is not None else "per-step",
+        "decisions": planner.control_map.num_knots * task.nu,
+        "horizon": task.horizon,
+        "overshoot": planner.control_map.overshoot,
+        "num_samples": config.sampling.num_samples,
+        "iterations": config.sampling.iterations,
+        "sigma": config.algorithm.sigma,
+        "seeds": seeds,
+        "successes": len(wins),
+        "success_ci95": [low, high],
         "executed_cost_successful": mean([e["executed_cost"] for e in wins]),
         "steps_successful": mean([e["steps"] for e in wins]),
         "acceptance": mean([e["mean_acceptance"] for e in episodes]),
         "ms_per_step": 1e3 * mean([e["time_per_step_s"] for e in episodes]),
         "compile_s": float(episodes[0]["compile_time_s"]),
-        "load_average": [load_before, os.getloadavg()[0]], "episodes": episodes,
+        "load_average": [load_before, os.getloadavg()[0]],
+        "episodes": episodes,
     }, planner
 
 
@@ -89,26 +114,37 @@ def interleaved_step_ms(planners: list, rounds: int) -> list[float]:
     for _ in range(rounds):
         for planner, state, out in zip(planners, states, times):
             start = time.perf_counter()
-            jax.block_until_ready(planner.step(state, np.asarray(state.qpos0), np.asarray(state.qvel0)))
+            jax.block_until_ready(
+                planner.step(state, np.asarray(state.qpos0), np.asarray(state.qvel0))
+            )
             out.append(time.perf_counter() - start)
     return [1e3 * float(np.median(t)) for t in times]
 
 
 def table(rows: list[dict], device: str) -> str:
     """The markdown table of ``rows``."""
-    lines = [f"Device: {device}. C MuJoCo plant, the MPPI mean applied, each task file's N, K and sigma. Success: "
-             "goal reached, 95 % Wilson interval; cost and steps over the successful episodes.", "",
-             "| task | controls | decisions | success | 95 % CI | executed cost | MPC steps | acceptance | ms / MPC step | "
-             "ms / step, interleaved | compile s | load avg |",
-             "| --- | --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    lines = [
+        f"Device: {device}. C MuJoCo plant, the MPPI mean applied, each task file's N, K and "
+        "sigma. Success: "
+        "goal reached, 95 % Wilson interval; cost and steps over the successful episodes.",
+        "",
+        "| task | controls | decisions | success | 95 % CI | executed cost | MPC steps | "
+        "acceptance | ms / MPC step | "
+        "ms / step, interleaved | compile s | load avg |",
+        "| --- | --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
     for r in rows:
         low, high = r["success_ci95"]
         controls = "per-step" if r["knots"] is None else f"{r['knots']} knots, {r['spline']}"
-        lines.append(f"| {r['task']} | {controls} | {r['decisions']} | {r['successes']}/{r['seeds']} | "
-                     f"[{low:.2f}, {high:.2f}] | {r['executed_cost_successful']:.1f} | {r['steps_successful']:.1f} | "
-                     f"{100 * r['acceptance']:.1f}% | {r['ms_per_step']:.1f} | {r['step_ms_interleaved']:.1f} | "
-                     f"{r['compile_s']:.1f} | "
-                     f"{r['load_average'][0]:.1f}-{r['load_average'][1]:.1f} |")
+        lines.append(
+            f"| {r['task']} | {controls} | {r['decisions']} | {r['successes']}/{r['seeds']} | "
+            f"[{low:.2f}, {high:.2f}] | {r['executed_cost_successful']:.1f} | "
+            f"{r['steps_successful']:.1f} | "
+            f"{100 * r['acceptance']:.1f}% | {r['ms_per_step']:.1f} | "
+            f"{r['step_ms_interleaved']:.1f} | "
+            f"{r['compile_s']:.1f} | "
+            f"{r['load_average'][0]:.1f}-{r['load_average'][1]:.1f} |"
+        )
     return "\n".join(lines)
 
 
@@ -123,46 +159,97 @@ def paired(rows: list[dict]) -> list[dict]:
     for r in rows:
         if r["knots"] is None or r["task"] not in base:
             continue
-        pairs = [(e, b) for e, b in zip(r["episodes"], base[r["task"]]["episodes"]) if e["success"] and b["success"]]
-        out.append({"task": r["task"], "knots": r["knots"], "spline": r["spline"], "seeds": len(pairs),
-                    "cost": t_interval([e["executed_cost"] - b["executed_cost"] for e, b in pairs]),
-                    "steps": t_interval([e["steps"] - b["steps"] for e, b in pairs])})
+        pairs = [
+            (e, b)
+            for e, b in zip(r["episodes"], base[r["task"]]["episodes"])
+            if e["success"] and b["success"]
+        ]
+        out.append(
+            {
+                "task": r["task"],
+                "knots": r["knots"],
+                "spline": r["spline"],
+                "seeds": len(pairs),
+                "cost": t_interval([e["executed_cost"] - b["executed_cost"] for e, b in pairs]),
+                "steps": t_interval([e["steps"] - b["steps"] for e, b in pairs]),
+            }
+        )
     return out
 
 
 def paired_table(pairs: list[dict]) -> str:
     """The markdown table of ``paired``."""
-    def cell(t):
-        return f"{t['mean']:+.1f} [{t['lo']:+.1f}, {t['hi']:+.1f}]" if t["lo"] is not None else f"{t['mean']:+.1f}"
 
-    lines = ["Paired by seed against per-step, over the seeds where both reached the goal (knots - per-step, "
-             "mean [95 % t-interval]):", "",
-             "| task | controls | seeds | executed cost | MPC steps |", "| --- | --- | ---: | ---: | ---: |"]
-    lines += [f"| {p['task']} | {p['knots']} knots, {p['spline']} | {p['seeds']} | {cell(p['cost'])} | {cell(p['steps'])} |"
-              for p in pairs]
+    def cell(t):
+        return (
+            f"{t['mean']:+.1f} [{t['lo']:+.1f}, {t['hi']:+.1f}]"
+            if t["lo"] is not None
+            else f"{t['mean']:+.1f}"
+        )
+
+    lines = [
+        "Paired by seed against per-step, over the seeds where both reached the goal (knots - "
+        "per-step, "
+        "mean [95 % t-interval]):",
+        "",
+        "| task | controls | seeds | executed cost | MPC steps |",
+        "| --- | --- | ---: | ---: | ---: |",
+    ]
+    lines += [
+        f"| {p['task']} | {p['knots']} knots, {p['spline']} | {p['seeds']} | {cell(p['cost'])} | "
+        f"{cell(p['steps'])} |"
+        for p in pairs
+    ]
     return "\n".join(lines)
 
 
-def write(path: str, machine: dict, spline: str, rows: list[dict], wall_s: float, quick: bool = False) -> None:
-    """The JSON record so far (rewritten after every variant: an interrupted run keeps what finished)."""
+def write(
+    path: str, machine: dict, spline: str, rows: list[dict], wall_s: float, quick: bool = False
+) -> None:
+    """The JSON record so far (rewritten after every variant: an interrupted run keeps what
+    finished)."""
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(json.dumps({"machine": machine, "spline_rule": spline, "quick": quick, "rows": rows,
-                                      "wall_s": wall_s}, indent=2) + "\n")
+    Path(path).write_text(
+        json.dumps(
+            {
+                "machine": machine,
+                "spline_rule": spline,
+                "quick": quick,
+                "rows": rows,
+                "wall_s": wall_s,
+            },
+            indent=2,
+        )
+        + "\n"
+    )
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
-    parser.add_argument("--knots", nargs="+", type=int, default=[4, 8, 16], help="knot counts beside per-step")
-    parser.add_argument("--spline", default="cubic", choices=["zero", "linear", "cubic"], help="the one interpolant")
+    parser.add_argument(
+        "--knots", nargs="+", type=int, default=[4, 8, 16], help="knot counts beside per-step"
+    )
+    parser.add_argument(
+        "--spline", default="cubic", choices=["zero", "linear", "cubic"], help="the one interpolant"
+    )
     parser.add_argument("--seeds", type=int, default=20)
-    parser.add_argument("--rounds", type=int, default=30, help="rounds of the interleaved planner-step timing")
-    parser.add_argument("--quick", action="store_true",
-                        help="smoke test: 1 seed, 3 MPC steps, 4 knots, 2 rounds, N <= 64, 2 iterations; "
-                             "writes --out/--markdown only where given (not docs/)")
+    parser.add_argument(
+        "--rounds", type=int, default=30, help="rounds of the interleaved planner-step timing"
+    )
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="smoke test: 1 seed, 3 MPC steps, 4 knots, 2 rounds, N <= 64, 2 iterations; "
+        "writes --out/--markdown only where given (not docs/)",
+    )
     parser.add_argument("--out", default=None, help="JSON record (default docs/spline_table.json)")
-    parser.add_argument("--markdown", default=None, help="markdown tables (default docs/spline_table.md)")
-    parser.add_argument("--render", metavar="JSON", help="write the markdown of an earlier run's JSON; run nothing")
+    parser.add_argument(
+        "--markdown", default=None, help="markdown tables (default docs/spline_table.md)"
+    )
+    parser.add_argument(
+        "--render", metavar="JSON", help="write the markdown of an earlier run's JSON; run nothing"
+    )
     args = parser.parse_args()
     if args.quick:  # a smoke test's numbers mean nothing: never over the published table
         args.out = args.out or os.devnull
@@ -174,7 +261,9 @@ def main():
         return publish(record["rows"], record["machine"], args.markdown)
     from benchmarks.machine import machine_info
 
-    seeds, max_steps, knot_counts, rounds = (1, 3, [4], 2) if args.quick else (args.seeds, None, args.knots, args.rounds)
+    seeds, max_steps, knot_counts, rounds = (
+        (1, 3, [4], 2) if args.quick else (args.seeds, None, args.knots, args.rounds)
+    )
     machine = machine_info()
     rows, start = [], time.perf_counter()
     for name in args.tasks:
@@ -184,7 +273,7 @@ def main():
             rows.append({**row, "step_ms_interleaved": math.nan})
             planners.append(planner)
             write(args.out, machine, args.spline, rows, time.perf_counter() - start, args.quick)
-        for row, ms in zip(rows[-len(planners):], interleaved_step_ms(planners, rounds)):
+        for row, ms in zip(rows[-len(planners) :], interleaved_step_ms(planners, rounds)):
             row["step_ms_interleaved"] = ms
         write(args.out, machine, args.spline, rows, time.perf_counter() - start, args.quick)
     publish(rows, machine, args.markdown)

@@ -27,22 +27,35 @@ sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "scripts"))
 
 from benchmarks.machine import machine_info  # noqa: E402
-from test_terms import ARM  # noqa: E402
-
 from mjx_mppi import make_task  # noqa: E402
 from mjx_mppi.sim._rollout import make_rollout  # noqa: E402
+from test_terms import ARM  # noqa: E402
 
 
 def tasks(model, horizon):
     """(label, task) of the three tracing levels."""
+
     def sensor_cost(traj, params):
-        return jnp.sum(traj.sensordata["tip_pos"] ** 2) + jnp.sum((traj.site_xpos["fingertip"] - params["goal"]) ** 2)
+        return jnp.sum(traj.sensordata["tip_pos"] ** 2) + jnp.sum(
+            (traj.site_xpos["fingertip"] - params["goal"]) ** 2
+        )
 
     return [
         ("nothing traced (quadratic cost)", make_task(model, horizon=horizon, qpos_weight=1.0)),
-        ("one site term", make_task(model, horizon=horizon, sites=[dict(name="fingertip", mocap="target")])),
-        ("site + sensor (custom cost)", make_task(model, horizon=horizon, cost=sensor_cost, params={"goal": [0, 0, 0]},
-                                                   trace={"sites": ["fingertip"], "sensors": ["tip_pos"]})),
+        (
+            "one site term",
+            make_task(model, horizon=horizon, sites=[dict(name="fingertip", mocap="target")]),
+        ),
+        (
+            "site + sensor (custom cost)",
+            make_task(
+                model,
+                horizon=horizon,
+                cost=sensor_cost,
+                params={"goal": [0, 0, 0]},
+                trace={"sites": ["fingertip"], "sensors": ["tip_pos"]},
+            ),
+        ),
     ]
 
 
@@ -50,12 +63,19 @@ def measure(task, samples):
     """XLA's memory analysis of the compiled batched rollout, in bytes."""
     dtype = jnp.result_type(float)
     params = {k: jnp.asarray(v, dtype) for k, v in task.params.items()}
-    args = (jnp.zeros((samples, task.horizon, task.nu), dtype), jnp.asarray(task.qpos0, dtype),
-            jnp.asarray(task.qvel0, dtype), params)
+    args = (
+        jnp.zeros((samples, task.horizon, task.nu), dtype),
+        jnp.asarray(task.qpos0, dtype),
+        jnp.asarray(task.qvel0, dtype),
+        params,
+    )
     compiled = jax.jit(make_rollout(task).batched).lower(*args).compile()
     stats = compiled.memory_analysis()
-    return {"argument_bytes": int(stats.argument_size_in_bytes), "output_bytes": int(stats.output_size_in_bytes),
-            "temp_bytes": int(stats.temp_size_in_bytes)}
+    return {
+        "argument_bytes": int(stats.argument_size_in_bytes),
+        "output_bytes": int(stats.output_size_in_bytes),
+        "temp_bytes": int(stats.temp_size_in_bytes),
+    }
 
 
 def main():
@@ -68,10 +88,21 @@ def main():
 
     model = mujoco.MjModel.from_xml_string(ARM)
     data = mjx.make_data(mjx.put_model(model))
-    whole = sum(np.asarray(x).nbytes for x in jax.tree.leaves(data)) * args.samples * (args.horizon + 1)
-    rows = [{"trace": label, **measure(task, args.samples)} for label, task in tasks(model, args.horizon)]
-    report = {"machine": machine_info(), "backend": jax.default_backend(),
-              "samples": args.samples, "horizon": args.horizon, "whole_mjx_data_per_state_bytes": whole, "rows": rows}
+    whole = (
+        sum(np.asarray(x).nbytes for x in jax.tree.leaves(data)) * args.samples * (args.horizon + 1)
+    )
+    rows = [
+        {"trace": label, **measure(task, args.samples)}
+        for label, task in tasks(model, args.horizon)
+    ]
+    report = {
+        "machine": machine_info(),
+        "backend": jax.default_backend(),
+        "samples": args.samples,
+        "horizon": args.horizon,
+        "whole_mjx_data_per_state_bytes": whole,
+        "rows": rows,
+    }
     Path(args.out).write_text(json.dumps(report, indent=2) + "\n")
     device = report["machine"]["device"] if report["backend"] != "cpu" else report["machine"]["cpu"]
     print(f"N = {args.samples}, T = {args.horizon}, {report['backend']} ({device})")

@@ -1,6 +1,7 @@
 """Check and tune the scenes arm_reach, cartpole_swingup and pusher (issue 14, item 6).
 
-    python scripts/tune_scenes.py check [SCENE ...]   # models load, MJX agrees with C MuJoCo, ms/step
+    python scripts/tune_scenes.py check [SCENE ...]   # models load, MJX agrees with C MuJoCo,
+    ms/step
     python scripts/tune_scenes.py grid [SCENE ...]    # the grid below on seeds 0-2
     python scripts/tune_scenes.py seeds [SCENE ...]   # the chosen cell on seeds 0-9
 
@@ -8,7 +9,8 @@ Results go to docs/scenes/tuning.json (each command replaces its own entries). C
 the C MuJoCo plant: each MPC step runs ``Planner.step`` (K inner iterations, the mean applied,
 warm start) from the plant's state and applies the first control with ``mj_step``. The loop is
 written out here rather than ``mjx_mppi.run_mpc`` because, when it was written, the goal test
-took qpos coordinates only, and the arm's goal is a fingertip distance; each scene's goal test is its
+took qpos coordinates only, and the arm's goal is a fingertip distance; each scene's goal test is
+its
 ``goal_error`` (scripts/scene_costs.py) against ``tolerance``. An episode ends ``hold_steps``
 after the goal is first reached (``held``: the error stayed within twice the tolerance that
 long), at ``max_steps``, or when no feasible plan exists. ``collisions`` counts executed states
@@ -37,8 +39,9 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -56,20 +59,30 @@ HORIZONS = {"arm_reach": (15, 25), "cartpole_swingup": (25, 40), "pusher": (15, 
 # Single episodes (seed 100, outside the grid's and the table's seeds) run while the scenes and
 # costs were designed, before the rule above was fixed; what each one changed.
 PILOTS = [
-    "cartpole, weights 0.1x today's, ctrl clipped at +-1, sigma 0.6, T 30: goal at step 54, not held (swings 0.18 rad "
+    "cartpole, weights 0.1x today's, ctrl clipped at +-1, sigma 0.6, T 30: goal at step 54, not "
+    "held (swings 0.18 rad "
     "about upright): weights scaled 10x",
-    "arm, fingertip weight 100 (tau = 1): goal at step 13, then drifted 0.09 m away (cost differences near the goal "
-    "well below tau, so the weights were flat): weights scaled 100x; with 1e4 the goal at step 32, held",
-    "pusher with a box: C MuJoCo and MJX differed by 6-8 cm within 20 steps of a push (point contact on a face): "
-    "box replaced by a ball; solver iterations 2 left contacts unconverged (box jumped 10 cm): 4 (pusher), 6 (arm)",
-    "pusher, post beside the push line, pusher starting beyond it: the pusher reached the ball's front and pushed it "
+    "arm, fingertip weight 100 (tau = 1): goal at step 13, then drifted 0.09 m away (cost "
+    "differences near the goal "
+    "well below tau, so the weights were flat): weights scaled 100x; with 1e4 the goal at step 32, "
+    "held",
+    "pusher with a box: C MuJoCo and MJX differed by 6-8 cm within 20 steps of a push (point "
+    "contact on a face): "
+    "box replaced by a ball; solver iterations 2 left contacts unconverged (box jumped 10 cm): 4 "
+    "(pusher), 6 (arm)",
+    "pusher, post beside the push line, pusher starting beyond it: the pusher reached the ball's "
+    "front and pushed it "
     "away; layout changed so the post blocks the way to the ball's back",
-    "pusher, velocity servos clipped at +-0.4 m/s: the sampling mean drifted to 2.25 m/s, outside the range, where "
-    "every clipped sample is the same, and stayed (the pusher ran off): all three scenes got a command range of +-3 "
+    "pusher, velocity servos clipped at +-0.4 m/s: the sampling mean drifted to 2.25 m/s, outside "
+    "the range, where "
+    "every clipped sample is the same, and stayed (the pusher ran off): all three scenes got a "
+    "command range of +-3 "
     "that saturates in the motor (forcerange +-1), so the control cost sees and limits the command",
-    "pusher, weights 1e3 / 1e2: stopped at step 1, no feasible plan (the mean of the ESS = 2.6 best samples cut "
+    "pusher, weights 1e3 / 1e2: stopped at step 1, no feasible plan (the mean of the ESS = 2.6 "
+    "best samples cut "
     "through the post): weights scaled 10x (ESS = 1); then the goal at step 30, held",
-    "cartpole, 10x weights, saturating motor, sigma 0.6, T 30: goal at step 56, not held (cart at its rail limit); "
+    "cartpole, 10x weights, saturating motor, sigma 0.6, T 30: goal at step 56, not held (cart at "
+    "its rail limit); "
     "arm, saturating motors, sigma 0.6, T 20: goal at step 24, held",
 ]
 GRID_SEEDS, FINAL_SEEDS = (0, 1, 2), tuple(range(10))
@@ -87,7 +100,9 @@ class Scene:
     hold_steps: int
     robot_geoms: tuple[str, ...] = ()
     obstacle_geoms: tuple[str, ...] = ()
-    contact_case: Callable[[Any], tuple[np.ndarray, np.ndarray]] | None = None  # -> (qpos0, ctrl (nu,))
+    contact_case: Callable[[Any], tuple[np.ndarray, np.ndarray]] | None = (
+        None  # -> (qpos0, ctrl (nu,))
+    )
 
 
 def _arm_contact(model):
@@ -109,23 +124,43 @@ def _cartpole_contact(model):
 
 SCENES = {
     "arm_reach": Scene(
-        "arm_reach", lambda m: sc.arm_cost(sc.arm_geometry(m)),
-        lambda m: (lambda q, g=sc.arm_geometry(m): sc.arm_goal_error(g, q)), tolerance=0.02, max_steps=100,
-        hold_steps=12, robot_geoms=("upper_arm", "forearm", "hand"), obstacle_geoms=("obstacle_high", "obstacle_low"),
-        contact_case=_arm_contact),
+        "arm_reach",
+        lambda m: sc.arm_cost(sc.arm_geometry(m)),
+        lambda m: lambda q, g=sc.arm_geometry(m): sc.arm_goal_error(g, q),
+        tolerance=0.02,
+        max_steps=100,
+        hold_steps=12,
+        robot_geoms=("upper_arm", "forearm", "hand"),
+        obstacle_geoms=("obstacle_high", "obstacle_low"),
+        contact_case=_arm_contact,
+    ),
     "cartpole_swingup": Scene(
-        "cartpole_swingup", lambda m: None, lambda m: sc.cartpole_goal_error, tolerance=0.1, max_steps=160,
-        hold_steps=20, contact_case=_cartpole_contact),
+        "cartpole_swingup",
+        lambda m: None,
+        lambda m: sc.cartpole_goal_error,
+        tolerance=0.1,
+        max_steps=160,
+        hold_steps=20,
+        contact_case=_cartpole_contact,
+    ),
     "pusher": Scene(
-        "pusher", lambda m: sc.pusher_cost(sc.pusher_geometry(m)),
-        lambda m: (lambda q, g=sc.pusher_geometry(m): sc.pusher_goal_error(g, q)), tolerance=0.05, max_steps=150,
-        hold_steps=12, robot_geoms=("pusher", "object"), obstacle_geoms=("post",), contact_case=_pusher_contact),
+        "pusher",
+        lambda m: sc.pusher_cost(sc.pusher_geometry(m)),
+        lambda m: lambda q, g=sc.pusher_geometry(m): sc.pusher_goal_error(g, q),
+        tolerance=0.05,
+        max_steps=150,
+        hold_steps=12,
+        robot_geoms=("pusher", "object"),
+        obstacle_geoms=("post",),
+        contact_case=_pusher_contact,
+    ),
 }
 
 
 def load(scene: Scene, horizon: int | None = None):
     """The scene's task (custom cost in place), with the horizon replaced if given."""
     import mujoco
+
     from mjx_mppi import load_task
 
     path = ROOT / "models" / f"{scene.name}.toml"
@@ -135,6 +170,7 @@ def load(scene: Scene, horizon: int | None = None):
 
 
 # -- check -------------------------------------------------------------------------------------
+
 
 def _agreement(task, qpos0, controls) -> dict[str, float]:
     """Max |MJX - C MuJoCo| of qpos and qvel over 20 steps of ``controls`` (20, model.nu) from
@@ -159,10 +195,15 @@ def _agreement(task, qpos0, controls) -> dict[str, float]:
         d = mjx.step(mx, d.replace(ctrl=u))
         return d, jax.numpy.concatenate([d.qpos, d.qvel])
 
-    _, states = jax.jit(lambda d, us: jax.lax.scan(step, d, us))(start, jax.numpy.asarray(controls, jax.numpy.float32))
+    _, states = jax.jit(lambda d, us: jax.lax.scan(step, d, us))(
+        start, jax.numpy.asarray(controls, jax.numpy.float32)
+    )
     error = np.abs(np.asarray(states, np.float64) - np.array(reference))
-    return {"qpos_max_error": float(error[:, : model.nq].max()), "qvel_max_error": float(error[:, model.nq :].max()),
-            "steps_with_constraints": int(constrained)}
+    return {
+        "qpos_max_error": float(error[:, : model.nq].max()),
+        "qvel_max_error": float(error[:, model.nq :].max()),
+        "steps_with_constraints": int(constrained),
+    }
 
 
 def _step_timing(task, num_samples: int = NUM_SAMPLES, calls: int = 20) -> dict[str, float]:
@@ -172,7 +213,9 @@ def _step_timing(task, num_samples: int = NUM_SAMPLES, calls: int = 20) -> dict[
     from mujoco import mjx
 
     mx = task.mjx_model
-    one = mjx.make_data(mx).replace(qpos=jnp.asarray(task.qpos0, jnp.float32), qvel=jnp.asarray(task.qvel0, jnp.float32))
+    one = mjx.make_data(mx).replace(
+        qpos=jnp.asarray(task.qpos0, jnp.float32), qvel=jnp.asarray(task.qvel0, jnp.float32)
+    )
     batch = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_samples, *x.shape)), one)
     step = jax.jit(jax.vmap(lambda d: mjx.step(mx, d)))
     t0 = time.perf_counter()
@@ -185,13 +228,19 @@ def _step_timing(task, num_samples: int = NUM_SAMPLES, calls: int = 20) -> dict[
     for _ in range(calls):
         out = step(out)
     jax.block_until_ready(out)
-    return {"step_compile_s": compile_s, "ms_per_vmapped_step": 1000 * (time.perf_counter() - t0) / calls}
+    return {
+        "step_compile_s": compile_s,
+        "ms_per_vmapped_step": 1000 * (time.perf_counter() - t0) / calls,
+    }
 
 
 # What `check` accepts (it exits non-zero beyond): float32 MJX against float64 C MuJoCo over
 # 20 steps, and the closed-form obstacle distances against mj_geomDistance (metres).
-CHECK_BOUNDS = {"random_controls.qpos_max_error": 1e-3, "contact_case.qpos_max_error": 1e-3,
-                "closed_form_vs_mj_geomDistance": 1e-5}
+CHECK_BOUNDS = {
+    "random_controls.qpos_max_error": 1e-3,
+    "contact_case.qpos_max_error": 1e-3,
+    "closed_form_vs_mj_geomDistance": 1e-5,
+}
 
 
 def _nested(result: dict, key: str) -> float:
@@ -212,9 +261,14 @@ def check(scene: Scene) -> dict[str, Any]:
     mjx.put_model(model)
     lo, hi = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
     random_controls = np.random.default_rng(0).uniform(lo, hi, size=(20, model.nu))
-    out = {"nq": model.nq, "nv": model.nv, "nu": model.nu, "timestep": model.opt.timestep,
-           "integrator": mujoco.mjtIntegrator(model.opt.integrator).name,
-           "random_controls": _agreement(task, task.qpos0, random_controls)}
+    out = {
+        "nq": model.nq,
+        "nv": model.nv,
+        "nu": model.nu,
+        "timestep": model.opt.timestep,
+        "integrator": mujoco.mjtIntegrator(model.opt.integrator).name,
+        "random_controls": _agreement(task, task.qpos0, random_controls),
+    }
     qpos0, ctrl = scene.contact_case(model)
     out["contact_case"] = _agreement(task, qpos0, np.tile(ctrl, (20, 1)))
     out.update(_step_timing(task))
@@ -224,7 +278,8 @@ def check(scene: Scene) -> dict[str, Any]:
 
 
 def _distance_check(scene: Scene, model) -> float:
-    """Max |closed-form clearance - mj_geomDistance| over 2000 random states (collisions included)."""
+    """Max |closed-form clearance - mj_geomDistance| over 2000 random states (collisions
+    included)."""
     import jax.numpy as jnp
     import mujoco
 
@@ -241,20 +296,36 @@ def _distance_check(scene: Scene, model) -> float:
             closed = float(sc.pusher_clearance(sc.pusher_geometry(model), jnp.asarray(qpos)))
         data.qpos[:] = qpos
         mujoco.mj_kinematics(model, data)
-        worst = max(worst, abs(closed - sc.clearance(model, data, list(scene.robot_geoms), list(scene.obstacle_geoms))))
+        worst = max(
+            worst,
+            abs(
+                closed
+                - sc.clearance(model, data, list(scene.robot_geoms), list(scene.obstacle_geoms))
+            ),
+        )
     return worst
 
 
 # -- closed loop -------------------------------------------------------------------------------
 
+
 def episode(scene: Scene, task, sigma: float, seed: int) -> dict[str, Any]:
     """One closed-loop episode on the C MuJoCo plant (module docstring); its metrics."""
     import jax
     import mujoco
-    from mjx_mppi import Planner, Settings, load_settings
 
-    config = load_settings(task.source, num_samples=NUM_SAMPLES, iterations=ITERATIONS, temperature=TEMPERATURE,
-                                    sigma=sigma, step_size="mppi", plan_choice="mean", antithetic=True)
+    from mjx_mppi import Planner, load_settings
+
+    config = load_settings(
+        task.source,
+        num_samples=NUM_SAMPLES,
+        iterations=ITERATIONS,
+        temperature=TEMPERATURE,
+        sigma=sigma,
+        step_size="mppi",
+        plan_choice="mean",
+        antithetic=True,
+    )
     planner = Planner(task, config)
     model, goal_error = task.mj_model, scene.make_goal_error(task.mj_model)
     data = mujoco.MjData(model)
@@ -282,20 +353,33 @@ def episode(scene: Scene, task, sigma: float, seed: int) -> dict[str, Any]:
         errors.append(goal_error(data.qpos))
         path.append(data.qpos.copy())
         if scene.obstacle_geoms:
-            clearances.append(sc.clearance(model, data, list(scene.robot_geoms), list(scene.obstacle_geoms)))
+            clearances.append(
+                sc.clearance(model, data, list(scene.robot_geoms), list(scene.obstacle_geoms))
+            )
         if reached is None and errors[-1] <= scene.tolerance:
             reached = step + 1
         if reached is not None and step + 1 >= reached + scene.hold_steps:
             reason = "goal reached and held window done"
             break
-    held = reached is not None and len(errors) > reached + scene.hold_steps and max(
-        errors[reached : reached + scene.hold_steps + 1]) <= 2 * scene.tolerance
+    held = (
+        reached is not None
+        and len(errors) > reached + scene.hold_steps
+        and max(errors[reached : reached + scene.hold_steps + 1]) <= 2 * scene.tolerance
+    )
     return {
-        "seed": seed, "success": reached is not None, "held": bool(held), "steps_to_goal": reached,
-        "steps_run": len(step_times), "reason": reason, "final_error": errors[-1], "min_error": min(errors),
-        "collisions": int(np.sum(np.array(clearances) < 0)), "min_clearance": min(clearances, default=float("inf")),
+        "seed": seed,
+        "success": reached is not None,
+        "held": bool(held),
+        "steps_to_goal": reached,
+        "steps_run": len(step_times),
+        "reason": reason,
+        "final_error": errors[-1],
+        "min_error": min(errors),
+        "collisions": int(np.sum(np.array(clearances) < 0)),
+        "min_clearance": min(clearances, default=float("inf")),
         "ms_per_step": 1000 * float(np.mean(step_times)) if step_times else float("nan"),
-        "compile_s": compile_s, "path": np.round(np.array(path), 4).tolist(),
+        "compile_s": compile_s,
+        "path": np.round(np.array(path), 4).tolist(),
     }
 
 
@@ -307,9 +391,15 @@ def run_cells(scene: Scene, cells, seeds) -> list[dict[str, Any]]:
         for seed in seeds:
             row = {"sigma": sigma, "horizon": horizon, **episode(scene, task, sigma, seed)}
             rows.append(row)
-            print(f"{scene.name} sigma={sigma} T={horizon} seed={seed}: success={row['success']} held={row['held']} "
-                  f"steps={row['steps_to_goal']} final_error={row['final_error']:.3f} collisions={row['collisions']} "
-                  f"{row['ms_per_step']:.0f} ms/step compile {row['compile_s']:.1f} s ({row['reason']})", flush=True)
+            print(
+                f"{scene.name} sigma={sigma} T={horizon} seed={seed}: success={row['success']} "
+                f"held={row['held']} "
+                f"steps={row['steps_to_goal']} final_error={row['final_error']:.3f} "
+                f"collisions={row['collisions']} "
+                f"{row['ms_per_step']:.0f} ms/step compile {row['compile_s']:.1f} s "
+                f"({row['reason']})",
+                flush=True,
+            )
     return rows
 
 
@@ -322,8 +412,13 @@ def choose(rows: list[dict[str, Any]]) -> tuple[float, int]:
     def key(cell):
         runs = cells[cell]
         steps = [r["steps_to_goal"] for r in runs if r["success"]]
-        return (-sum(r["success"] for r in runs), -sum(r["held"] for r in runs),
-                np.mean(steps) if steps else np.inf, cell[1], cell[0])
+        return (
+            -sum(r["success"] for r in runs),
+            -sum(r["held"] for r in runs),
+            np.mean(steps) if steps else np.inf,
+            cell[1],
+            cell[0],
+        )
 
     return min(cells, key=key)
 
@@ -342,9 +437,13 @@ def _environment() -> dict[str, Any]:
 
     import jax
 
-    return {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-            "load_average_at_save": os.getloadavg()[0], "jax_devices": len(jax.devices()),
-            "date": time.strftime("%Y-%m-%d %H:%M")}
+    return {
+        "cpu": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+        "load_average_at_save": os.getloadavg()[0],
+        "jax_devices": len(jax.devices()),
+        "date": time.strftime("%Y-%m-%d %H:%M"),
+    }
 
 
 def main() -> None:
@@ -356,7 +455,9 @@ def main() -> None:
 
     # Cells differ in sigma only (an array in the planner state), so their programs are identical:
     # the persistent cache compiles each (scene, horizon) once; each row's compile_s says so.
-    jax.config.update("jax_compilation_cache_dir", os.environ.get("TUNE_SCENES_CACHE", "/tmp/tune_scenes_cache"))
+    jax.config.update(
+        "jax_compilation_cache_dir", os.environ.get("TUNE_SCENES_CACHE", "/tmp/tune_scenes_cache")
+    )
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     for name in args.scenes:
         scene = SCENES[name]
@@ -374,8 +475,16 @@ def main() -> None:
             print(f"{name}: chosen sigma = {sigma}, horizon = {horizon}")
             for row in rows:
                 row.pop("path")
-            _save("grid", name, {"rows": rows, "chosen": {"sigma": sigma, "horizon": horizon}, "pilots": PILOTS,
-                                 "environment": _environment()})
+            _save(
+                "grid",
+                name,
+                {
+                    "rows": rows,
+                    "chosen": {"sigma": sigma, "horizon": horizon},
+                    "pilots": PILOTS,
+                    "environment": _environment(),
+                },
+            )
         else:
             chosen = json.loads(RESULTS.read_text())["grid"][name]["chosen"]
             rows = run_cells(scene, [(chosen["sigma"], chosen["horizon"])], FINAL_SEEDS)

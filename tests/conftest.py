@@ -25,13 +25,15 @@ from pathlib import Path
 # step 2.7-4.4 times slower.
 FAST_COMPILE_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
 if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_backend_optimization_level=0 {FAST_COMPILE_XLA_FLAGS}").strip()
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "")
+        + f" --xla_backend_optimization_level=0 {FAST_COMPILE_XLA_FLAGS}"
+    ).strip()
 
-import jax
-import pytest
+import jax  # noqa: E402 - after XLA_FLAGS
+import pytest  # noqa: E402
 
-from mjx_mppi import Planner, Settings, load_settings
-from mjx_mppi import load_task
+from mjx_mppi import Planner, Settings, load_task  # noqa: E402
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -51,8 +53,11 @@ def compilation_cache(tmp_path_factory):
     else:
         location = tmp_path_factory.mktemp("jax_compilation_cache")
     old_env = os.environ.get("MJX_MPPI_COMPILATION_CACHE")
-    settings = {"jax_compilation_cache_dir": str(location), "jax_persistent_cache_min_compile_time_secs": 0.0,
-                "jax_persistent_cache_min_entry_size_bytes": 0}
+    settings = {
+        "jax_compilation_cache_dir": str(location),
+        "jax_persistent_cache_min_compile_time_secs": 0.0,
+        "jax_persistent_cache_min_entry_size_bytes": 0,
+    }
     old_settings = {name: getattr(jax.config, name) for name in settings}
     os.environ["MJX_MPPI_COMPILATION_CACHE"] = str(location)
     for name, value in settings.items():
@@ -98,7 +103,9 @@ class BackgroundRuns:
         if job not in self._jobs:
             out = out() if callable(out) else out
             with self._lock:
-                self._jobs[job] = dict(job=job, out=out, done=threading.Event(), value=None, error=None)
+                self._jobs[job] = dict(
+                    job=job, out=out, done=threading.Event(), value=None, error=None
+                )
                 self._pending.append(self._jobs[job])
 
     def start(self):
@@ -134,7 +141,8 @@ class BackgroundRuns:
 
     def _work(self):
         while True:
-            with self._lock:  # a worker leaves the list as it decides to end: _add_worker never counts a finished one
+            # a worker leaves the list as it decides to end: _add_worker never counts a finished one
+            with self._lock:
                 if self._stopped or not self._pending:
                     self._workers.remove(threading.current_thread())
                     return
@@ -157,7 +165,9 @@ class BackgroundRuns:
 
     def timings(self) -> dict:
         """Wall seconds of each finished job, by its output folder's name, in the order they ran."""
-        done = sorted((e for e in self._jobs.values() if "seconds" in e), key=lambda e: e["started"])
+        done = sorted(
+            (e for e in self._jobs.values() if "seconds" in e), key=lambda e: e["started"]
+        )
         return {Path(e["out"]).name: round(e["seconds"], 1) for e in done}
 
     def stop(self):
@@ -178,7 +188,9 @@ def pytest_collection_modifyitems(config, items):
 def background_runs(request, tmp_path_factory, compilation_cache):
     runs = BackgroundRuns()
     # The jobs of slow tests first, so that the last one to finish is a short one.
-    for item in sorted(request.session.items, key=lambda item: item.get_closest_marker("slow") is None):
+    for item in sorted(
+        request.session.items, key=lambda item: item.get_closest_marker("slow") is None
+    ):
         marker = item.get_closest_marker("background")
         if marker is not None and not XDIST_WORKER:
             runs.add(marker.args[0], _job_folder(tmp_path_factory, marker.args[0]))
@@ -192,8 +204,13 @@ def background(request, background_runs):
     """(value, out) of this test's background job (see ``BackgroundRuns``)."""
     marker = request.node.get_closest_marker("background")
     if marker is None:
-        raise pytest.UsageError(f"{request.node.nodeid} uses the background fixture without a background marker")
-    background_runs.add(marker.args[0], lambda: _job_folder(request.getfixturevalue("tmp_path_factory"), marker.args[0]))
+        raise pytest.UsageError(
+            f"{request.node.nodeid} uses the background fixture without a background marker"
+        )
+    background_runs.add(
+        marker.args[0],
+        lambda: _job_folder(request.getfixturevalue("tmp_path_factory"), marker.args[0]),
+    )
     return background_runs.result(marker.args[0])
 
 
@@ -203,9 +220,13 @@ def _job_folder(tmp_path_factory, job):
 
 
 def pytest_addoption(parser):
-    parser.addoption("--compile-report", metavar="PATH", default=None,
-                     help="write PATH (JSON): per test, this process's XLA compilations and the seconds spent "
-                          "tracing, lowering and compiling (JAX's monitoring events; subprocesses not counted)")
+    parser.addoption(
+        "--compile-report",
+        metavar="PATH",
+        default=None,
+        help="write PATH (JSON): per test, this process's XLA compilations and the seconds spent "
+        "tracing, lowering and compiling (JAX's monitoring events; subprocesses not counted)",
+    )
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -222,7 +243,9 @@ def compile_report(request, background_runs):
 
     def listener(event, duration, **kwargs):
         test = os.environ.get("PYTEST_CURRENT_TEST", "(outside a test)").rsplit(" (", 1)[0]
-        row = per_test.setdefault(test, {"compiles": 0, "trace_s": 0.0, "lower_s": 0.0, "compile_s": 0.0})
+        row = per_test.setdefault(
+            test, {"compiles": 0, "trace_s": 0.0, "lower_s": 0.0, "compile_s": 0.0}
+        )
         if event.endswith("backend_compile_duration"):
             row["compiles"] += 1
             row["compile_s"] += duration
@@ -234,9 +257,13 @@ def compile_report(request, background_runs):
     jax.monitoring.register_event_duration_secs_listener(listener)
     yield per_test
     jax.monitoring.unregister_event_duration_listener(listener)
-    rows = sorted(per_test.items(), key=lambda kv: -(kv[1]["trace_s"] + kv[1]["lower_s"] + kv[1]["compile_s"]))
+    rows = sorted(
+        per_test.items(), key=lambda kv: -(kv[1]["trace_s"] + kv[1]["lower_s"] + kv[1]["compile_s"])
+    )
     with open(path, "w") as f:
-        json.dump({"tests": dict(rows), "background_jobs_s": background_runs.timings()}, f, indent=1)
+        json.dump(
+            {"tests": dict(rows), "background_jobs_s": background_runs.timings()}, f, indent=1
+        )
 
 
 @pytest.fixture(scope="session")
@@ -260,7 +287,9 @@ def di_qp(di_task):
 
 @pytest.fixture(scope="session")
 def small_config():
-    return Settings().replace(num_samples=64, iterations=5, temperature=1.0, sigma=0.3, step_size="mppi", seed=3)
+    return Settings().replace(
+        num_samples=64, iterations=5, temperature=1.0, sigma=0.3, step_size="mppi", seed=3
+    )
 
 
 @pytest.fixture(scope="session")

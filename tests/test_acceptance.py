@@ -14,17 +14,42 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_mppi import Planner, Settings, load_settings, load_task
+from mjx_mppi import Planner, load_settings, load_task
 from mjx_mppi.cli._main import main
-from mjx_mppi.sim._rollout import COLLISION, CONTROL_BOUND, NON_FINITE, OVERFLOW, CONSTRAINT, STATE_BOUND, VIOLATION_NAMES, violation_counts
 from mjx_mppi.cli._summary import LOW_ACCEPTANCE, acceptance_hint
+from mjx_mppi.sim._rollout import (
+    COLLISION,
+    CONSTRAINT,
+    CONTROL_BOUND,
+    NON_FINITE,
+    OVERFLOW,
+    STATE_BOUND,
+    VIOLATION_NAMES,
+    violation_counts,
+)
 
 
 def test_violation_counts_count_each_cause_once_per_sample():
-    masks = jnp.array([0, CONTROL_BOUND, CONTROL_BOUND | STATE_BOUND, COLLISION, NON_FINITE | COLLISION, STATE_BOUND,
-                       OVERFLOW, CONSTRAINT | STATE_BOUND])
-    assert list(VIOLATION_NAMES.values()) == ["control bound", "state bound", "non-finite state", "collision",
-                                              "Warp buffer overflow", "task constraint"]
+    masks = jnp.array(
+        [
+            0,
+            CONTROL_BOUND,
+            CONTROL_BOUND | STATE_BOUND,
+            COLLISION,
+            NON_FINITE | COLLISION,
+            STATE_BOUND,
+            OVERFLOW,
+            CONSTRAINT | STATE_BOUND,
+        ]
+    )
+    assert list(VIOLATION_NAMES.values()) == [
+        "control bound",
+        "state bound",
+        "non-finite state",
+        "collision",
+        "Warp buffer overflow",
+        "task constraint",
+    ]
     np.testing.assert_array_equal(violation_counts(masks), [2, 3, 1, 2, 1, 1])
 
 
@@ -39,9 +64,11 @@ def test_the_planner_counts_every_rejected_sample_under_its_cause(point_mass_fil
     n = planner.sampling.num_samples
     d = planner.plan().diagnostics
     assert n == 16 and len(d.acceptance) == 2
-    control, state, non_finite, collision, overflow = np.asarray(d.infeasible_samples).T
+    control, state, non_finite, collision, overflow, constraint = np.asarray(d.infeasible_samples).T
     np.testing.assert_allclose(control, n * (1 - np.asarray(d.acceptance)), atol=1e-4)
-    assert not (state.any() or non_finite.any() or collision.any() or overflow.any())
+    assert not (
+        state.any() or non_finite.any() or collision.any() or overflow.any() or constraint.any()
+    )
     if controls == "reject":
         assert 0 < control.min() and control.max() < n  # P(inside) = 0.974^40 = 0.34 per sample
     else:
@@ -51,26 +78,52 @@ def test_the_planner_counts_every_rejected_sample_under_its_cause(point_mass_fil
 def _task(lower, upper, horizon=20, margin=None):
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)
     obstacles = None if margin is None else SimpleNamespace(margin=margin)
-    return SimpleNamespace(ctrl_lower=lower, ctrl_upper=upper, num_decisions=horizon * lower.size, obstacles=obstacles)
+    return SimpleNamespace(
+        ctrl_lower=lower, ctrl_upper=upper, num_decisions=horizon * lower.size, obstacles=obstacles
+    )
 
 
 def test_the_hint_names_the_dominant_cause_and_the_option_to_change():
     config = SimpleNamespace(sigma=1.0)
     causes = dict.fromkeys(VIOLATION_NAMES.values(), 0.0)
-    box = acceptance_hint(0.0, {**causes, "control bound": 1.0, "state bound": 0.2}, _task([-1, -1], [1, 1]), config)
-    assert box.startswith("acceptance 0.0% (below 1%): every sample left the control box [-1, 1], [-1, 1]")
-    assert "sigma = 1 is large against it" in box and "lower --sigma" in box and "--controls clip" in box
-    state = acceptance_hint(0.005, {**causes, "control bound": 0.1, "state bound": 0.9}, _task([-1], [1]), config)
-    assert "90% of the samples left the state bounds" in state and "widen them" in state and "--initial-ctrl" in state
+    box = acceptance_hint(
+        0.0, {**causes, "control bound": 1.0, "state bound": 0.2}, _task([-1, -1], [1, 1]), config
+    )
+    assert box.startswith(
+        "acceptance 0.0% (below 1%): every sample left the control box [-1, 1], [-1, 1]"
+    )
+    assert (
+        "sigma = 1 is large against it" in box
+        and "lower --sigma" in box
+        and "--controls clip" in box
+    )
+    state = acceptance_hint(
+        0.005, {**causes, "control bound": 0.1, "state bound": 0.9}, _task([-1], [1]), config
+    )
+    assert (
+        "90% of the samples left the state bounds" in state
+        and "widen them" in state
+        and "--initial-ctrl" in state
+    )
     hit = acceptance_hint(0.0, {**causes, "collision": 1.0}, _task([-1], [1], margin=0.05), config)
     assert "hit an obstacle (margin 0.05)" in hit and "--samples" in hit
     diverged = acceptance_hint(0.0, {**causes, "non-finite state": 1.0}, _task([-1], [1]), config)
     assert "non-finite rollout" in diverged and "timestep" in diverged
-    overflow = acceptance_hint(0.0, {**causes, "Warp buffer overflow": 1.0}, _task([-1], [1]), config)
-    assert "overflowed MuJoCo Warp's contact or constraint buffers" in overflow and "--backend jax" in overflow
+    overflow = acceptance_hint(
+        0.0, {**causes, "Warp buffer overflow": 1.0}, _task([-1], [1]), config
+    )
+    assert (
+        "overflowed MuJoCo Warp's contact or constraint buffers" in overflow
+        and "--backend jax" in overflow
+    )
     # At or above the threshold nothing is said; an unbounded box suggests no sigma.
-    assert acceptance_hint(LOW_ACCEPTANCE, {**causes, "control bound": 0.99}, _task([-1], [1]), config) is None
-    unbounded = acceptance_hint(0.0, {**causes, "control bound": 1.0}, _task([-np.inf], [1]), config)
+    assert (
+        acceptance_hint(LOW_ACCEPTANCE, {**causes, "control bound": 0.99}, _task([-1], [1]), config)
+        is None
+    )
+    unbounded = acceptance_hint(
+        0.0, {**causes, "control bound": 1.0}, _task([-np.inf], [1]), config
+    )
     assert "about" not in unbounded and "lower --sigma or use --controls clip" in unbounded
 
 
@@ -86,7 +139,9 @@ def test_the_suggested_sigma_keeps_half_the_samples_inside_the_box(half_width, h
 
 
 @pytest.mark.slow
-def test_zero_acceptance_is_reported_in_one_line_and_the_suggested_options_fix_it(point_mass_file, tmp_path, capsys):
+def test_zero_acceptance_is_reported_in_one_line_and_the_suggested_options_fix_it(
+    point_mass_file, tmp_path, capsys
+):
     """The issue's reproduction (sigma = 1 against a [-1, 1] box under reject): every update of
     the episode is skipped, so the run left nothing to use: exit 3, 0 % acceptance in the summary
     with its cause, one error line on stderr naming the box, sigma and the options (the
@@ -96,15 +151,23 @@ def test_zero_acceptance_is_reported_in_one_line_and_the_suggested_options_fix_i
     assert main(["mpc", str(point_mass_file), "--quiet", "--json", str(out)]) == 3
     captured = capsys.readouterr()
     summary = json.loads(out.read_text())
-    assert summary["mean_acceptance"] == 0.0 and summary["infeasible_by_cause"]["control bound"] == 1.0
+    assert (
+        summary["mean_acceptance"] == 0.0 and summary["infeasible_by_cause"]["control bound"] == 1.0
+    )
     assert summary["control_bounds"] == "reject" and summary["horizon"] == 20
     assert summary["updates_applied"] == 0 and summary["acceptance_hint"] in summary["no_result"]
     assert "acceptance      0.0% mean (infeasible: control bound 100.0%)" in captured.out
     lines = [line for line in captured.err.splitlines() if line.startswith("mjx-mppi:")]
     assert lines == [f"mjx-mppi: error: {summary['no_result']}"]
-    assert "every sample left the control box [-1, 1], [-1, 1]" in lines[0] and "--controls clip" in lines[0]
+    assert (
+        "every sample left the control box [-1, 1], [-1, 1]" in lines[0]
+        and "--controls clip" in lines[0]
+    )
 
-    assert main(["mpc", str(point_mass_file), "--quiet", "--json", str(out), "--controls", "clip"]) == 0
+    assert (
+        main(["mpc", str(point_mass_file), "--quiet", "--json", str(out), "--controls", "clip"])
+        == 0
+    )
     captured = capsys.readouterr()
     summary = json.loads(out.read_text())
     assert summary["control_bounds"] == "clip" and summary["mean_acceptance"] == 1.0

@@ -34,33 +34,83 @@ PACKAGE = Path(__file__).resolve().parent.parent / "mjx_mppi"
 
 LAYERS = [
     # the foundation
-    "_errors", "_lazy", "_validate", "_memory", "_outputs",
+    "_errors",
+    "_lazy",
+    "_validate",
+    "_memory",
+    "_outputs",
     # tasks: the problem
-    "tasks._backend", "tasks._distance_box", "tasks._distance", "tasks._collision", "tasks._terms",
-    "tasks._checks", "tasks._protocol", "tasks._model_check", "tasks._randomize", "tasks._task", "tasks._file", "tasks",
+    "tasks._backend",
+    "tasks._distance_box",
+    "tasks._distance",
+    "tasks._collision",
+    "tasks._terms",
+    "tasks._checks",
+    "tasks._protocol",
+    "tasks._model_check",
+    "tasks._randomize",
+    "tasks._task",
+    "tasks._file",
+    "tasks",
     # sim: batched rollouts
-    "sim._devices", "sim._rollout", "sim",
+    "sim._devices",
+    "sim._rollout",
+    "sim",
     # core: the method
-    "core._free_energy", "core._types", "core._families", "core._learned_sigma", "core._splines",
-    "core._step_size", "core._config",
-    "core.algorithms._base", "core.algorithms._mppi", "core.algorithms._learned",
-    "core.algorithms._cov_adapt", "core.algorithms._cem", "core.algorithms._predictive",
-    "core.algorithms._registry", "core.algorithms",
-    "core._sizes", "core._planner", "core",
+    "core._free_energy",
+    "core._types",
+    "core._families",
+    "core._learned_sigma",
+    "core._splines",
+    "core._step_size",
+    "core._config",
+    "core.algorithms._base",
+    "core.algorithms._mppi",
+    "core.algorithms._learned",
+    "core.algorithms._cov_adapt",
+    "core.algorithms._cem",
+    "core.algorithms._predictive",
+    "core.algorithms._registry",
+    "core.algorithms",
+    "core._sizes",
+    "core._planner",
+    "core",
     # mpc: the closed loop
-    "mpc._config", "mpc._episode", "mpc._mjx_plant", "mpc._loop", "mpc",
+    "mpc._config",
+    "mpc._episode",
+    "mpc._mjx_plant",
+    "mpc._loop",
+    "mpc",
     # baselines: the paper's references
-    "baselines._baselines", "baselines",
+    "baselines._baselines",
+    "baselines",
     # recording: Rerun
-    "recording._blueprint", "recording._columns", "recording._read", "recording._file",
-    "recording._checks", "recording._samples", "recording._state", "recording._scene",
-    "recording._recorder", "recording",
+    "recording._blueprint",
+    "recording._columns",
+    "recording._read",
+    "recording._file",
+    "recording._checks",
+    "recording._samples",
+    "recording._state",
+    "recording._scene",
+    "recording._recorder",
+    "recording",
     # the application
     "_settings",
-    "cli._interrupts", "cli._parser", "cli._summary", "cli._setup", "cli._main", "cli.__main__", "cli",
+    "cli._interrupts",
+    "cli._parser",
+    "cli._summary",
+    "cli._setup",
+    "cli._main",
+    "cli.__main__",
+    "cli",
     # the public face, and 0.1's names for one release
     "",
-    "_compat", "_compat.families", "_compat.model_check", "_compat.randomize", "_compat.record",
+    "_compat",
+    "_compat.families",
+    "_compat.model_check",
+    "_compat.randomize",
+    "_compat.record",
     "_compat.record_read",
 ]
 # The library: every module below the baselines (foundation, tasks, sim, core, mpc).
@@ -70,7 +120,8 @@ PACKAGES = ["", "tasks", "sim", "core", "core.algorithms", "mpc", "baselines", "
 
 
 def _name(path: Path) -> str:
-    """``tasks._task`` for mjx_mppi/tasks/_task.py, ``tasks`` for its __init__, ``""`` for the top."""
+    """``tasks._task`` for mjx_mppi/tasks/_task.py, ``tasks`` for its __init__, ``""`` for the
+    top."""
     parts = list(path.relative_to(PACKAGE).with_suffix("").parts)
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
@@ -94,15 +145,21 @@ def _imports(tree: ast.Module, here: str = "") -> list[tuple[int, str, list[str]
                 continue
             base = node.module.removeprefix("mjx_mppi").lstrip(".")
             plain = [a.name for a in node.names if not _is_module(f"{base}.{a.name}".lstrip("."))]
-            found += [(node.lineno, f"{base}.{a.name}".lstrip("."), []) for a in node.names
-                      if _is_module(f"{base}.{a.name}".lstrip("."))]
+            found += [
+                (node.lineno, f"{base}.{a.name}".lstrip("."), [])
+                for a in node.names
+                if _is_module(f"{base}.{a.name}".lstrip("."))
+            ]
             if plain:
                 found.append((node.lineno, base, plain))
         elif isinstance(node, ast.ImportFrom) and node.level:
             raise AssertionError(f"{here}:{node.lineno}: relative import; write mjx_mppi.<module>")
         elif isinstance(node, ast.Import):
-            found += [(node.lineno, a.name.removeprefix("mjx_mppi").lstrip("."), []) for a in node.names
-                      if a.name == "mjx_mppi" or a.name.startswith("mjx_mppi.")]
+            found += [
+                (node.lineno, a.name.removeprefix("mjx_mppi").lstrip("."), [])
+                for a in node.names
+                if a.name == "mjx_mppi" or a.name.startswith("mjx_mppi.")
+            ]
     return found
 
 
@@ -110,7 +167,11 @@ def _module_aliases(tree: ast.Module) -> dict[str, str]:
     """Local names bound to mjx_mppi modules (``from mjx_mppi.core import _free_energy as fe``)."""
     aliases = {}
     for node in ast.walk(tree):
-        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "mjx_mppi":
+        if (
+            isinstance(node, ast.ImportFrom)
+            and node.module
+            and node.module.split(".")[0] == "mjx_mppi"
+        ):
             base = node.module.removeprefix("mjx_mppi").lstrip(".")
             for a in node.names:
                 if _is_module(f"{base}.{a.name}".lstrip(".")):
@@ -125,16 +186,29 @@ def _violations(name: str, tree: ast.Module, order: list[str]) -> list[str]:
         if imported not in rank:
             found.append(f"{name}:{line} imports mjx_mppi.{imported}, which LAYERS does not list")
         elif rank[imported] >= rank[name]:
-            found.append(f"{name}:{line} imports mjx_mppi.{imported or '(top)'}, listed at or above it in LAYERS")
+            found.append(
+                f"{name}:{line} imports mjx_mppi.{imported or '(top)'}, listed at or above it in "
+                "LAYERS"
+            )
         private = [n for n in names if n.startswith("_")]
         if private:
             found.append(f"{name}:{line} imports private names {private} from mjx_mppi.{imported}")
     aliases = _module_aliases(tree)
     for node in ast.walk(tree):
-        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases:
+        if (
+            isinstance(node, ast.Attribute)
+            and isinstance(node.value, ast.Name)
+            and node.value.id in aliases
+        ):
             target = f"{aliases[node.value.id]}.{node.attr}"
-            if node.attr.startswith("_") and not node.attr.startswith("__") and not _is_module(target):
-                found.append(f"{name}:{node.lineno} reads {node.value.id}.{node.attr}, a private name")
+            if (
+                node.attr.startswith("_")
+                and not node.attr.startswith("__")
+                and not _is_module(target)
+            ):
+                found.append(
+                    f"{name}:{node.lineno} reads {node.value.id}.{node.attr}, a private name"
+                )
     return found
 
 
@@ -159,11 +233,24 @@ def test_layers_lists_every_module_once_package_by_package():
     seen = []
     for block in blocks:
         if not seen or seen[-1] != block:
-            assert block == "." or block not in seen, f"package {block} is split in LAYERS; keep its modules together"
+            assert block == "." or block not in seen, (
+                f"package {block} is split in LAYERS; keep its modules together"
+            )
             seen.append(block)
-    for package in ("tasks", "sim", "core", "core.algorithms", "mpc", "baselines", "recording", "cli"):
+    for package in (
+        "tasks",
+        "sim",
+        "core",
+        "core.algorithms",
+        "mpc",
+        "baselines",
+        "recording",
+        "cli",
+    ):
         inside = [i for i, m in enumerate(LAYERS) if m.startswith(package + ".")]
-        assert LAYERS.index(package) > max(inside), f"{package}'s __init__ must come after its modules"
+        assert LAYERS.index(package) > max(inside), (
+            f"{package}'s __init__ must come after its modules"
+        )
 
 
 @pytest.mark.parametrize("name", LAYERS)
@@ -174,7 +261,9 @@ def test_a_module_imports_only_modules_below_it_and_no_private_names(name):
 @pytest.mark.parametrize("name", LIBRARY)
 def test_the_library_never_imports_an_application_dependency(name):
     used = _third_party(_sources()[name]) & set(APPLICATION_ONLY)
-    assert not used, f"mjx_mppi.{name} imports {sorted(used)}: only recording, baselines and the cli may"
+    assert not used, (
+        f"mjx_mppi.{name} imports {sorted(used)}: only recording, baselines and the cli may"
+    )
 
 
 def _lazy_table(tree: ast.Module) -> dict[str, str]:
@@ -194,8 +283,12 @@ def test_a_package_init_imports_nothing_but_lists_its_names(package):
     assert imported <= {"_lazy"}, f"mjx_mppi.{package} imports {imported - {'_lazy'}}"
     for public, module in _lazy_table(tree).items():
         target = f"{package}{module}".lstrip(".")
-        assert package == "" or target.startswith(package + "."), f"{package}.{public} lives outside it: {target}"
-        assert public in dir(importlib.import_module(f"mjx_mppi.{target}")), f"{target} does not define {public}"
+        assert package == "" or target.startswith(package + "."), (
+            f"{package}.{public} lives outside it: {target}"
+        )
+        assert public in dir(importlib.import_module(f"mjx_mppi.{target}")), (
+            f"{target} does not define {public}"
+        )
 
 
 def test_each_public_name_has_one_import_path():
@@ -215,16 +308,22 @@ def test_the_checks_catch_an_upward_import_a_private_name_and_an_unlisted_module
     lazy_up = ast.parse("def f():\n    from mjx_mppi.core._planner import Planner\n")
     assert _imports(lazy_up) == [(2, "core._planner", ["Planner"])]
     assert _violations("tasks._task", lazy_up, LAYERS) == [
-        "tasks._task:2 imports mjx_mppi.core._planner, listed at or above it in LAYERS"]
-    private = ast.parse("from mjx_mppi.core._planner import _select_logged\nfrom mjx_mppi.core import _free_energy as fe\n"
-                        "fe._clip(1)\n")
+        "tasks._task:2 imports mjx_mppi.core._planner, listed at or above it in LAYERS"
+    ]
+    private = ast.parse(
+        "from mjx_mppi.core._planner import _select_logged\nfrom mjx_mppi.core import _free_energy "
+        "as fe\n"
+        "fe._clip(1)\n"
+    )
     assert _violations("mpc._loop", private, LAYERS) == [
         "mpc._loop:1 imports private names ['_select_logged'] from mjx_mppi.core._planner",
-        "mpc._loop:3 reads fe._clip, a private name"]
+        "mpc._loop:3 reads fe._clip, a private name",
+    ]
     order = ["a", "b"]
     a, b = ast.parse("import mjx_mppi.b\n"), ast.parse("import mjx_mppi.a\n")
     assert _violations("a", a, order) == ["a:1 imports mjx_mppi.b, listed at or above it in LAYERS"]
     assert _violations("b", b, order) == []
     assert _violations("tasks._task", ast.parse("import mjx_mppi.nowhere\n"), LAYERS) == [
-        "tasks._task:1 imports mjx_mppi.nowhere, which LAYERS does not list"]
+        "tasks._task:1 imports mjx_mppi.nowhere, which LAYERS does not list"
+    ]
     assert _third_party(ast.parse("def f():\n    import rerun.blueprint as rrb\n")) == {"rerun"}

@@ -22,8 +22,18 @@ from benchmarks import cli, levers, planning, tables, targets  # noqa: E402 - af
 @pytest.fixture(scope="module")
 def quick_results(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
-    argv = ["--quick", "--sections", "rollouts", "--json", str(out / "bench.json"),
-            "--markdown", str(out / "BENCHMARKS.md"), "--label", "smoke", "--quiet"]
+    argv = [
+        "--quick",
+        "--sections",
+        "rollouts",
+        "--json",
+        str(out / "bench.json"),
+        "--markdown",
+        str(out / "BENCHMARKS.md"),
+        "--label",
+        "smoke",
+        "--quiet",
+    ]
     assert cli.main(argv) == 0
     return out
 
@@ -48,38 +58,65 @@ def test_floor_and_native_compute_the_mjx_rollout(quick_results):
 
 def test_markdown_block_is_replaced_not_duplicated(quick_results, tmp_path):
     text = (quick_results / "BENCHMARKS.md").read_text()
-    assert text.count("<!-- bench:smoke:begin -->") == 1 and "Rollout throughput, dubins_car" in text
+    assert (
+        text.count("<!-- bench:smoke:begin -->") == 1 and "Rollout throughput, dubins_car" in text
+    )
     path = tmp_path / "B.md"
     path.write_text("# Benchmarks\n\nnotes\n")
     tables.write_markdown_block(path, "x", "first")
     tables.write_markdown_block(path, "x", "second")
     text = path.read_text()
-    assert "notes" in text and "second" in text and "first" not in text and text.count("bench:x:begin") == 1
+    assert (
+        "notes" in text
+        and "second" in text
+        and "first" not in text
+        and text.count("bench:x:begin") == 1
+    )
 
 
 def test_from_json_renders_plot(quick_results, tmp_path):
     pytest.importorskip("matplotlib")
     png = tmp_path / "scaling.png"
-    assert cli.main(["--from-json", str(quick_results / "bench.json"), "--plot", str(png), "--quiet"]) == 0
+    assert (
+        cli.main(["--from-json", str(quick_results / "bench.json"), "--plot", str(png), "--quiet"])
+        == 0
+    )
     assert png.read_bytes()[:4] == b"\x89PNG"
 
 
 def test_import_pulls_in_neither_rerun_nor_matplotlib():
-    code = (f"import sys; sys.path.insert(0, {str(SCRIPTS)!r}); import benchmarks.cli; "
-            "print('benchmarks.levers' in sys.modules, 'matplotlib' in sys.modules or 'rerun' in sys.modules)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    code = (
+        f"import sys; sys.path.insert(0, {str(SCRIPTS)!r}); import benchmarks.cli; "
+        "print('benchmarks.levers' in sys.modules, 'matplotlib' in sys.modules or 'rerun' in "
+        "sys.modules)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout
     # The last line is ours (MuJoCo may print "Failed to import warp" lines before it).
     assert out.strip().splitlines()[-1].split() == ["True", "False"]
 
 
 def test_latency_knee_and_targets_from_known_numbers():
-    rows = [{"N": n, "median_s": t} for n, t in [(256, 1e-3), (1024, 1.1e-3), (4096, 1.5e-3), (16384, 4e-3), (65536, 1.5e-2)]]
+    rows = [
+        {"N": n, "median_s": t}
+        for n, t in [(256, 1e-3), (1024, 1.1e-3), (4096, 1.5e-3), (16384, 4e-3), (65536, 1.5e-2)]
+    ]
     knee = planning.latency_knee(rows)
     assert knee["flat_until_N"] == 4096 and knee["throughput_within_2x_from_N"] == 4096
     results = {
         "machine": {"backend": "gpu"},
-        "rollouts": {"dubins_car": {"mjx": [{"N": 131072, "median_s": 0.01}], "floor": [{"N": 131072, "median_s": 0.001}]}},
-        "planner": {"dubins_car": [{"N": 1024, "K": 10, "iteration": {"median_s": 5e-4}, "plan": {"median_s": 2e-2}}]},
+        "rollouts": {
+            "dubins_car": {
+                "mjx": [{"N": 131072, "median_s": 0.01}],
+                "floor": [{"N": 131072, "median_s": 0.001}],
+            }
+        },
+        "planner": {
+            "dubins_car": [
+                {"N": 1024, "K": 10, "iteration": {"median_s": 5e-4}, "plan": {"median_s": 2e-2}}
+            ]
+        },
     }
     met = {g["target"]: g["met"] for g in targets.targets(results)}
     assert met == {
@@ -91,7 +128,9 @@ def test_latency_knee_and_targets_from_known_numbers():
 
 def test_entry_script_help_and_unknown_lever():
     script = SCRIPTS / "bench.py"
-    proc = subprocess.run([sys.executable, str(script), "--help"], capture_output=True, text=True, check=True)
+    proc = subprocess.run(
+        [sys.executable, str(script), "--help"], capture_output=True, text=True, check=True
+    )
     assert "--quick" in proc.stdout and "--from-json" in proc.stdout
     # The levers that patched JAX or the library are gone: asking for one is an error, not a no-op.
     for lever in ("unroll_scan", "no_curvature_diagnostic", "all"):
@@ -117,10 +156,26 @@ def test_lean_task_is_a_new_task_and_leaves_the_original_alone():
 def _backend_benchmark(out, run):
     if importlib.util.find_spec("warp") is None:  # the test skips
         return None
-    argv = ["bench_backends.py", "--quick", "--out", str(out), "--sections", "rollouts", "--tasks", "double_integrator",
-            "--variants", "jax,warp/warp,warp/none", "--sizes", "8", "--quiet"]
-    code = (f"import runpy, sys; sys.modules['rerun'] = sys.modules['cvxpy'] = None; sys.argv = {argv!r}; "
-            f"runpy.run_path({str(SCRIPTS / 'bench_backends.py')!r}, run_name='__main__')")
+    argv = [
+        "bench_backends.py",
+        "--quick",
+        "--out",
+        str(out),
+        "--sections",
+        "rollouts",
+        "--tasks",
+        "double_integrator",
+        "--variants",
+        "jax,warp/warp,warp/none",
+        "--sizes",
+        "8",
+        "--quiet",
+    ]
+    code = (
+        "import runpy, sys; sys.modules['rerun'] = sys.modules['cvxpy'] = None; sys.argv = "
+        f"{argv!r}; "
+        f"runpy.run_path({str(SCRIPTS / 'bench_backends.py')!r}, run_name='__main__')"
+    )
     return run([sys.executable, "-c", code], text=True, timeout=600)
 
 

@@ -5,13 +5,13 @@ import sys
 
 import pytest
 
-from mjx_mppi.cli._main import main
 from conftest import FAST_COMPILE_XLA_FLAGS
+from mjx_mppi.cli._main import main
 
 
 @pytest.mark.slow
 def test_plan_writes_summary_and_a_recording_read_back_by_rerun(tmp_path, capsys):
-    from mjx_mppi.recording._recorder import read_summary
+    from mjx_mppi.recording import read_summary
 
     rrd, summary = tmp_path / "run.rrd", tmp_path / "run.json"
     argv = ["plan", "double_integrator", "--samples", "64", "--iterations", "3", "--sigma", "0.3"]
@@ -24,11 +24,20 @@ def test_plan_writes_summary_and_a_recording_read_back_by_rerun(tmp_path, capsys
     assert data["iterations"] == 3 and data["feasible"] and data["optimality_gap"] >= -1e-6
     # The plan applied is the mean, and both candidates are reported with their gaps.
     assert data["applied"] == "mean" and data["final_cost"] == data["mean_cost"]
-    assert data["optimality_gap"] == data["mean_gap"] == pytest.approx(data["mean_cost"] - data["qp_optimum"])
+    assert (
+        data["optimality_gap"]
+        == data["mean_gap"]
+        == pytest.approx(data["mean_cost"] - data["qp_optimum"])
+    )
     assert data["best_sample_gap"] == pytest.approx(data["best_sample_cost"] - data["qp_optimum"])
     recording = read_summary(rrd)
     assert recording.iterations == (0, 1, 2)
-    assert {"plan/samples/feasible", "plan/mean", "weights/histogram", "diagnostics/free_energy"} <= recording.entity_paths
+    assert {
+        "plan/samples/feasible",
+        "plan/mean",
+        "weights/histogram",
+        "diagnostics/free_energy",
+    } <= recording.entity_paths
     assert any(path.startswith("scene/") for path in recording.entity_paths)
 
 
@@ -40,13 +49,32 @@ def test_plan_writes_summary_and_a_recording_read_back_by_rerun(tmp_path, capsys
         (["plan", "double_integrator", "--json", "/proc/x.json"], "not writable"),
         (["plan", "double_integrator", "--samples", "7"], "num_samples must be even"),
         (["plan", "double_integrator", "--sigma", "-1"], "sigma must be"),
-        (["plan", "double_integrator", "--max-logged-samples", "-3"], "--max-logged-samples must be >= 0"),
+        (
+            ["plan", "double_integrator", "--max-logged-samples", "-3"],
+            "--max-logged-samples must be >= 0",
+        ),
         (["plan", "double_integrator", "--record-every", "0"], "--record-every must be >= 1"),
-        (["plan", "double_integrator", "--connect", "http://localhost:9876"], "expected a viewer URL"),
+        (
+            ["plan", "double_integrator", "--connect", "http://localhost:9876"],
+            "expected a viewer URL",
+        ),
         # The task file's step_size is "lipschitz", which CEM does not take.
         (["plan", "double_integrator", "--algorithm", "cem"], "does not apply to algorithm='cem'"),
-        (["plan", "double_integrator", "--algorithm", "cov-adapt", "--step-size", "mppi", "--sigma", "0.3",
-          "--sigma-min", "0.5"], "sigma_min <= sigma <= sigma_max"),
+        (
+            [
+                "plan",
+                "double_integrator",
+                "--algorithm",
+                "cov-adapt",
+                "--step-size",
+                "mppi",
+                "--sigma",
+                "0.3",
+                "--sigma-min",
+                "0.5",
+            ],
+            "sigma_min <= sigma <= sigma_max",
+        ),
         (["plan", "double_integrator", "--sigma-max", "2"], "sigma_max applies to algorithm"),
     ],
 )
@@ -57,7 +85,15 @@ def test_bad_input_exits_2_with_one_line_before_compiling(argv, message, capsys)
 
 
 def _import_the_planner(out, run):
-    return run([sys.executable, "-c", "import sys, mjx_mppi, mjx_mppi.core._planner, mjx_mppi.cli; assert 'rerun' not in sys.modules"], text=True)
+    return run(
+        [
+            sys.executable,
+            "-c",
+            "import sys, mjx_mppi, mjx_mppi.core._planner, mjx_mppi.cli; assert 'rerun' not in "
+            "sys.modules",
+        ],
+        text=True,
+    )
 
 
 @pytest.mark.background.with_args(_import_the_planner)
@@ -74,16 +110,42 @@ def _plan_help(out, run):
 def test_help_lists_options_with_defaults(background):
     result, _ = background
     assert result.returncode == 0
-    for option in ("--samples", "--iterations", "--temperature", "--sigma", "--step-size", "--tolerance", "--seed",
-                   "--plan-choice", "--record", "--connect", "--record-every", "--max-logged-samples", "--quiet",
-                   "--family {gaussian,log-mppi}", "--horizon T", "--controls {reject,clip}", "--initial-ctrl U1,U2,...",
-                   "--algorithm {mppi,cov-adapt,cem,predictive}", "--elite-fraction F", "--smoothing A", "--sigma-min",
-                   "--sigma-max", "--knots K", "--spline {zero,linear,cubic}", "--control-period P"):
+    for option in (
+        "--samples",
+        "--iterations",
+        "--temperature",
+        "--sigma",
+        "--step-size",
+        "--tolerance",
+        "--seed",
+        "--plan-choice",
+        "--record",
+        "--connect",
+        "--record-every",
+        "--max-logged-samples",
+        "--quiet",
+        "--family {gaussian,log-mppi}",
+        "--horizon T",
+        "--controls {reject,clip}",
+        "--initial-ctrl U1,U2,...",
+        "--algorithm {mppi,cov-adapt,cem,predictive}",
+        "--elite-fraction F",
+        "--smoothing A",
+        "--sigma-min",
+        "--sigma-max",
+        "--knots K",
+        "--spline {zero,linear,cubic}",
+        "--control-period P",
+    ):
         assert option in result.stdout
     assert "default: 64" in result.stdout
     # Every option but --help states its default.
     # An option starts its line at two spaces (a wrapped help line that begins with "--" does not).
-    options = [line for line in result.stdout.splitlines() if line.startswith("  --") and "--help" not in line]
+    options = [
+        line
+        for line in result.stdout.splitlines()
+        if line.startswith("  --") and "--help" not in line
+    ]
     assert result.stdout.count("(default:") == len(options) == 31
 
 
@@ -91,7 +153,11 @@ def _build_the_wheel(out, run):
     from pathlib import Path
 
     repo = Path(__file__).resolve().parent.parent
-    return run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(out), str(repo)], text=True, timeout=600)
+    return run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(out), str(repo)],
+        text=True,
+        timeout=600,
+    )
 
 
 @pytest.mark.background.with_args(_build_the_wheel)
@@ -112,11 +178,31 @@ def _cli_process(run, tmp_path, env_changes, *args):
     out = tmp_path / "summary.json"
     out.unlink(missing_ok=True)
     result = run(
-        # The double integrator: the device count does not depend on the task, and it compiles fastest
+        # The double integrator: the device count does not depend on the task, and it compiles
+        # fastest
         # (the step size neither: eta = 1 skips the Lipschitz rule's Hessian program).
-        [sys.executable, "-m", "mjx_mppi.cli", "plan", "double_integrator", "--iterations", "2", "--samples", "64",
-         "--sigma", "0.3", "--step-size", "mppi", "--quiet", "--json", str(out), *args],
-        env_changes={"XLA_FLAGS": FAST_COMPILE_XLA_FLAGS, "JAX_PLATFORMS": "cpu", **env_changes}, text=True, timeout=600,
+        [
+            sys.executable,
+            "-m",
+            "mjx_mppi.cli",
+            "plan",
+            "double_integrator",
+            "--iterations",
+            "2",
+            "--samples",
+            "64",
+            "--sigma",
+            "0.3",
+            "--step-size",
+            "mppi",
+            "--quiet",
+            "--json",
+            str(out),
+            *args,
+        ],
+        env_changes={"XLA_FLAGS": FAST_COMPILE_XLA_FLAGS, "JAX_PLATFORMS": "cpu", **env_changes},
+        text=True,
+        timeout=600,
     )
     return result, (json.loads(out.read_text()) if out.exists() else None)
 
@@ -126,7 +212,11 @@ def _four_device_settings(out, run):
         _cli_process(run, out, {}),
         _cli_process(run, out, {"MJX_MPPI_CPU_DEVICES": "4"}, "--no-shard-samples"),
         # An explicit XLA_FLAGS wins over the default.
-        _cli_process(run, out, {"XLA_FLAGS": f"{FAST_COMPILE_XLA_FLAGS} --xla_force_host_platform_device_count=1"}),
+        _cli_process(
+            run,
+            out,
+            {"XLA_FLAGS": f"{FAST_COMPILE_XLA_FLAGS} --xla_force_host_platform_device_count=1"},
+        ),
         _cli_process(run, out, {"MJX_MPPI_CPU_DEVICES": "two"}),
     ]
 
@@ -143,10 +233,14 @@ def test_the_command_uses_every_cpu_core_unless_told_otherwise(background):
     assert summary["backend"] == "cpu" and summary["devices"] == cores
     assert summary["shard_samples"] is (cores > 1 and 64 % cores == 0)
     result, summary = four
-    assert result.returncode == 0 and summary["devices"] == 4 and summary["shard_samples"] is False, result.stderr[-2000:]
+    assert (
+        result.returncode == 0 and summary["devices"] == 4 and summary["shard_samples"] is False
+    ), result.stderr[-2000:]
     # An explicit XLA_FLAGS wins over the default.
     result, summary = explicit
-    assert result.returncode == 0 and summary["devices"] == 1 and summary["shard_samples"] is False, result.stderr[-2000:]
+    assert (
+        result.returncode == 0 and summary["devices"] == 1 and summary["shard_samples"] is False
+    ), result.stderr[-2000:]
     result, summary = bad
     assert result.returncode == 2 and summary is None
     assert "MJX_MPPI_CPU_DEVICES must be a whole number" in result.stderr
@@ -158,12 +252,24 @@ def test_json_summaries_are_strict_json(tmp_path):
     from mjx_mppi.cli._summary import write_json
 
     path = tmp_path / "s.json"
-    write_json(path, {"best_sample_cost": float("inf"), "lipschitz_local": float("nan"), "costs": [1.5, float("-inf")]})
+    write_json(
+        path,
+        {
+            "best_sample_cost": float("inf"),
+            "lipschitz_local": float("nan"),
+            "costs": [1.5, float("-inf")],
+        },
+    )
 
     def refuse(constant):
         raise ValueError(f"non-strict JSON constant {constant}")
 
-    assert json.loads(path.read_text(), parse_constant=refuse) == {"schema": "mjx_mppi.summary/1", "best_sample_cost": None, "lipschitz_local": None, "costs": [1.5, None]}
+    assert json.loads(path.read_text(), parse_constant=refuse) == {
+        "schema": "mjx_mppi.summary/1",
+        "best_sample_cost": None,
+        "lipschitz_local": None,
+        "costs": [1.5, None],
+    }
 
 
 @pytest.mark.slow
@@ -173,16 +279,33 @@ def test_horizon_and_family_options_rebuild_the_task_and_the_family(tmp_path, di
     Gaussian's samples differ, so a family ignored would fail)."""
     import numpy as np
 
-    from mjx_mppi import Planner, Settings, load_settings, load_task
+    from mjx_mppi import Planner, load_settings, load_task
     from mjx_mppi.core import LogNormalMixtureFamily
     from mjx_mppi.core._families import LOG_MPPI_SIGMA_LN
 
     out = tmp_path / "plan.json"
-    argv = ["plan", "double_integrator", "--samples", "16", "--iterations", "3", "--sigma", "0.3", "--step-size", "mppi",
-            "--quiet", "--json", str(out)]
+    argv = [
+        "plan",
+        "double_integrator",
+        "--samples",
+        "16",
+        "--iterations",
+        "3",
+        "--sigma",
+        "0.3",
+        "--step-size",
+        "mppi",
+        "--quiet",
+        "--json",
+        str(out),
+    ]
     assert main(argv + ["--horizon", "4", "--family", "log-mppi"]) == 0
     summary = json.loads(out.read_text())
-    assert summary["horizon"] == 4 and len(summary["controls"]) == 4 and summary["family"] == "log-mppi"
+    assert (
+        summary["horizon"] == 4
+        and len(summary["controls"]) == 4
+        and summary["family"] == "log-mppi"
+    )
     task = load_task("double_integrator", horizon=4)
     config = load_settings(task.source, num_samples=16, iterations=3, sigma=0.3, step_size="mppi")
     family = LogNormalMixtureFamily.with_variance(0.3, LOG_MPPI_SIGMA_LN, 4, 1)
@@ -190,7 +313,9 @@ def test_horizon_and_family_options_rebuild_the_task_and_the_family(tmp_path, di
     # The command line's own sequence (K = 3 iterations in one chunk, then the plan choice):
     # the same programs, which the session's compilation cache holds from the run above.
     ((state, diagnostics),) = planner.run_chunks(planner.init())
-    expected = planner.result(planner.summarize(state, diagnostics, len(diagnostics.free_energy)), state)
+    expected = planner.result(
+        planner.summarize(state, diagnostics, len(diagnostics.free_energy)), state
+    )
     assert expected.iterations == 3 and expected.source == "mean"
     np.testing.assert_allclose(summary["controls"], expected.controls, rtol=1e-5, atol=1e-7)
 
@@ -203,25 +328,61 @@ def test_algorithm_option_plans_what_the_python_planner_of_that_rule_plans(tmp_p
     recording holds every iteration's diagnostics and weights."""
     import numpy as np
 
-    from mjx_mppi import Planner, Settings, load_settings, load_task
-    from mjx_mppi.recording._recorder import read_summary
+    from mjx_mppi import Planner, load_settings, load_task
+    from mjx_mppi.recording import read_summary
 
     out, rrd = tmp_path / "plan.json", tmp_path / "plan.rrd"
-    argv = ["plan", "double_integrator", "--samples", "16", "--iterations", "3", "--sigma", "0.3", "--step-size", "mppi",
-            "--algorithm", "cov-adapt", "--sigma-min", "0.05", "--sigma-max", "0.6", "--quiet", "--json", str(out),
-            "--record", str(rrd), "--max-logged-samples", "4"]
+    argv = [
+        "plan",
+        "double_integrator",
+        "--samples",
+        "16",
+        "--iterations",
+        "3",
+        "--sigma",
+        "0.3",
+        "--step-size",
+        "mppi",
+        "--algorithm",
+        "cov-adapt",
+        "--sigma-min",
+        "0.05",
+        "--sigma-max",
+        "0.6",
+        "--quiet",
+        "--json",
+        str(out),
+        "--record",
+        str(rrd),
+        "--max-logged-samples",
+        "4",
+    ]
     assert main(argv) == 0
     recording = read_summary(rrd)
     assert recording.iterations == (0, 1, 2)
-    assert {"weights/histogram", "diagnostics/free_energy", "diagnostics/ess"} <= recording.entity_paths
+    assert {
+        "weights/histogram",
+        "diagnostics/free_energy",
+        "diagnostics/ess",
+    } <= recording.entity_paths
     summary = json.loads(out.read_text())
     assert summary["algorithm"] == "cov-adapt" and summary["final_sigma"] != pytest.approx(0.3)
     task = load_task("double_integrator")
-    config = load_settings(task.source, num_samples=16, iterations=3, sigma=0.3, step_size="mppi", algorithm="cov-adapt",
-                                    sigma_min=0.05, sigma_max=0.6)
+    config = load_settings(
+        task.source,
+        num_samples=16,
+        iterations=3,
+        sigma=0.3,
+        step_size="mppi",
+        algorithm="cov-adapt",
+        sigma_min=0.05,
+        sigma_max=0.6,
+    )
     expected = Planner(task, config).plan()
     np.testing.assert_allclose(summary["controls"], expected.controls, rtol=1e-5, atol=1e-7)
-    fixed = Planner(task, load_settings(task.source, num_samples=16, iterations=3, sigma=0.3, step_size="mppi")).plan()
+    fixed = Planner(
+        task, load_settings(task.source, num_samples=16, iterations=3, sigma=0.3, step_size="mppi")
+    ).plan()
     assert np.abs(fixed.controls - expected.controls).max() > 1e-3
 
 
@@ -235,10 +396,32 @@ def _mjx_plant_on_two_cpu_devices(out, run):
     results = []
     for extra in ([], ["--no-shard-samples"]):
         json_path = out / f"mpc{len(results)}.json"
-        result = run([sys.executable, "-m", "mjx_mppi.cli", "mpc", str(out / "task.toml"), "--plant", "mjx", "--quiet",
-                      "--controls", "clip", "--sigma", "0.3", "--json", str(json_path), *extra],
-                     env_changes={"XLA_FLAGS": FAST_COMPILE_XLA_FLAGS, "JAX_PLATFORMS": "cpu", "MJX_MPPI_CPU_DEVICES": "2"},
-                     text=True, timeout=600)
+        result = run(
+            [
+                sys.executable,
+                "-m",
+                "mjx_mppi.cli",
+                "mpc",
+                str(out / "task.toml"),
+                "--plant",
+                "mjx",
+                "--quiet",
+                "--controls",
+                "clip",
+                "--sigma",
+                "0.3",
+                "--json",
+                str(json_path),
+                *extra,
+            ],
+            env_changes={
+                "XLA_FLAGS": FAST_COMPILE_XLA_FLAGS,
+                "JAX_PLATFORMS": "cpu",
+                "MJX_MPPI_CPU_DEVICES": "2",
+            },
+            text=True,
+            timeout=600,
+        )
         results.append((result, json.loads(json_path.read_text()) if json_path.exists() else None))
     return results
 
@@ -254,6 +437,10 @@ def test_the_mjx_plant_runs_with_samples_sharded_over_cpu_devices(background):
     ((sharded, a), (single, b)), _ = background
     assert sharded.returncode == 0, sharded.stderr[-3000:]
     assert single.returncode == 0, single.stderr[-3000:]
-    assert a["devices"] == b["devices"] == 2 and a["shard_samples"] is True and b["shard_samples"] is False
+    assert (
+        a["devices"] == b["devices"] == 2
+        and a["shard_samples"] is True
+        and b["shard_samples"] is False
+    )
     assert a["plant"] == "mjx" and a["steps"] == b["steps"] == 3
     np.testing.assert_allclose(a["executed_qpos"], b["executed_qpos"], atol=1e-6)

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
+from mjx_mppi import TaskError
 from mjx_mppi.tasks import _collision as collision
 from mjx_mppi.tasks import _distance as distance
-from mjx_mppi import TaskError
 
 SCENE = Path(__file__).resolve().parent.parent / "models" / "dubins_car.xml"
 N, T = 64, 20
@@ -43,11 +43,18 @@ def rollouts(scene):
     min_distance = distance.make_min_distance(prepared, spec)
     rng = np.random.default_rng(1)
     half = N // 2
-    qpos0 = np.column_stack([rng.uniform(-1.5, 6.5, N), rng.uniform(-1.0, 7.0, N), rng.uniform(-np.pi, np.pi, N)])
-    yaw_rates = np.concatenate([rng.uniform(-W_MAX, W_MAX, (half, T)), rng.uniform(-1.0, 1.0, (N - half, T))])
+    qpos0 = np.column_stack(
+        [rng.uniform(-1.5, 6.5, N), rng.uniform(-1.0, 7.0, N), rng.uniform(-np.pi, np.pi, N)]
+    )
+    yaw_rates = np.concatenate(
+        [rng.uniform(-W_MAX, W_MAX, (half, T)), rng.uniform(-1.0, 1.0, (N - half, T))]
+    )
     for j in range(half, N):
         pillar = spec.obstacle_geoms[j % len(spec.obstacle_geoms)]
-        x = mj_model.geom_pos[pillar, :2] + rng.uniform(-0.5, 0.5, 2) * mj_model.geom_size[pillar, 0]
+        x = (
+            mj_model.geom_pos[pillar, :2]
+            + rng.uniform(-0.5, 0.5, 2) * mj_model.geom_size[pillar, 0]
+        )
         heading = rng.uniform(-np.pi, np.pi)
         for w in yaw_rates[j, ::-1]:
             heading -= w * 0.1
@@ -65,7 +72,10 @@ def rollouts(scene):
         return qpos, jnp.append(dist, last), pair_dist
 
     qpos, dist, pair_dist = map(
-        np.asarray, jax.jit(jax.vmap(rollout))(jnp.asarray(qpos0, jnp.float32), jnp.asarray(yaw_rates, jnp.float32))
+        np.asarray,
+        jax.jit(jax.vmap(rollout))(
+            jnp.asarray(qpos0, jnp.float32), jnp.asarray(yaw_rates, jnp.float32)
+        ),
     )
     return np.concatenate([qpos0[:, None], qpos], axis=1), dist, pair_dist
 
@@ -173,7 +183,9 @@ def c_distances(m, spec, qpos, mocap_pos=None):
     if mocap_pos is not None:
         data.mocap_pos[:] = mocap_pos
     mujoco.mj_kinematics(m, data)
-    return np.array([mujoco.mj_geomDistance(m, data, r, o, 50.0, None) for r, o in collision.pairs(spec)])
+    return np.array(
+        [mujoco.mj_geomDistance(m, data, r, o, 50.0, None) for r, o in collision.pairs(spec)]
+    )
 
 
 def test_arm_distances_match_c_mujoco_through_every_filter():
@@ -183,11 +195,18 @@ def test_arm_distances_match_c_mujoco_through_every_filter():
     spec = collision.resolve_obstacles(m, "arm", ["bumper"], ["post_"])
     link = geom_id(m, "link")
     assert spec.robot_geoms == (link,)
-    assert spec.obstacle_geoms == tuple(sorted(geom_id(m, n) for n in ["bumper", "post_a", "post_b"]))
+    assert spec.obstacle_geoms == tuple(
+        sorted(geom_id(m, n) for n in ["bumper", "post_a", "post_b"])
+    )
     prepared = collision.prepare_collision_model(m, spec)
     model = mjx.put_model(prepared)
-    distances = jax.jit(jax.vmap(lambda q: distance.make_pair_distances(prepared, spec)(
-        mjx.kinematics(model, mjx.make_data(model).replace(qpos=q)))))
+    distances = jax.jit(
+        jax.vmap(
+            lambda q: distance.make_pair_distances(prepared, spec)(
+                mjx.kinematics(model, mjx.make_data(model).replace(qpos=q))
+            )
+        )
+    )
     rng = np.random.default_rng(3)
     qpos = np.column_stack([rng.uniform(-1.5, 1.5, 200), rng.uniform(-np.pi, np.pi, 200)])
     got = np.asarray(distances(jnp.asarray(qpos, jnp.float32)))
@@ -210,7 +229,8 @@ EVERY_PAIR = """
     <geom name="ob_upright" type="capsule" size="0.1 0.3" pos="0 -0.6 0"/>
     <body name="spinner" pos="0.2 0.8 0">
       <joint name="spin" type="hinge" axis="0 0 1"/>
-      <geom name="ob_spin_capsule" type="capsule" size="0.1 0.5" pos="0.1 0 0" euler="0 1.5707963 0"/>
+      <geom name="ob_spin_capsule" type="capsule" size="0.1 0.5" pos="0.1 0 0"
+            euler="0 1.5707963 0"/>
     </body>
     <body name="target" mocap="true" pos="-0.5 -0.5 0.3">
       <geom name="ob_mocap_sphere" type="sphere" size="0.2"/>
@@ -218,8 +238,10 @@ EVERY_PAIR = """
     <body name="robot">
       <freejoint/>
       <geom name="r_sphere" type="sphere" size="0.12" pos="0.1 -0.05 0.02"/>
-      <geom name="r_capsule" type="capsule" size="0.08 0.3" pos="-0.1 0.1 0" euler="0.3 0.5 0.7"/>
-      <geom name="r_ellipsoid" type="ellipsoid" size="0.1 0.2 0.05" pos="0 0 -0.1" euler="0.5 0 0.9"/>
+      <geom name="r_capsule" type="capsule" size="0.08 0.3" pos="-0.1 0.1 0"
+            euler="0.3 0.5 0.7"/>
+      <geom name="r_ellipsoid" type="ellipsoid" size="0.1 0.2 0.05" pos="0 0 -0.1"
+            euler="0.5 0 0.9"/>
     </body>
   </worldbody>
 </mujoco>
@@ -231,7 +253,14 @@ def test_every_exact_pair_type_matches_c_mujoco():
     # The ellipsoid is only exact against the plane: it gets a spec of its own (built by hand,
     # as resolve_obstacles would refuse ellipsoid-sphere pairs).
     r_ids = {n: geom_id(m, n) for n in ["r_sphere", "r_capsule", "r_ellipsoid"]}
-    obstacles = ["ob_plane", "ob_sphere", "ob_capsule", "ob_upright", "ob_spin_capsule", "ob_mocap_sphere"]
+    obstacles = [
+        "ob_plane",
+        "ob_sphere",
+        "ob_capsule",
+        "ob_upright",
+        "ob_spin_capsule",
+        "ob_mocap_sphere",
+    ]
     spec_spheres_capsules = collision.ObstacleSpec(
         robot_geoms=(r_ids["r_sphere"], r_ids["r_capsule"]),
         obstacle_geoms=tuple(sorted(geom_id(m, n) for n in obstacles)),
@@ -240,8 +269,11 @@ def test_every_exact_pair_type_matches_c_mujoco():
         obstacle_types=tuple(int(m.geom_type[g]) for g in sorted(geom_id(m, n) for n in obstacles)),
     )
     spec_ellipsoid = collision.ObstacleSpec(
-        robot_geoms=(r_ids["r_ellipsoid"],), obstacle_geoms=(geom_id(m, "ob_plane"),), margin=0.0,
-        robot_types=(int(mujoco.mjtGeom.mjGEOM_ELLIPSOID),), obstacle_types=(int(mujoco.mjtGeom.mjGEOM_PLANE),),
+        robot_geoms=(r_ids["r_ellipsoid"],),
+        obstacle_geoms=(geom_id(m, "ob_plane"),),
+        margin=0.0,
+        robot_types=(int(mujoco.mjtGeom.mjGEOM_ELLIPSOID),),
+        obstacle_types=(int(mujoco.mjtGeom.mjGEOM_PLANE),),
     )
     model = mjx.put_model(m)
     rng = np.random.default_rng(7)
@@ -251,7 +283,9 @@ def test_every_exact_pair_type_matches_c_mujoco():
     quat = rng.normal(size=(count, 4))
     qpos[:, 3:7] = quat / np.linalg.norm(quat, axis=1, keepdims=True)
     qpos[:, 7] = rng.uniform(-np.pi, np.pi, count)  # the spinner
-    mocap = np.column_stack([rng.uniform(-1, 1, count), rng.uniform(-1, 1, count), rng.uniform(-0.2, 0.6, count)])
+    mocap = np.column_stack(
+        [rng.uniform(-1, 1, count), rng.uniform(-1, 1, count), rng.uniform(-0.2, 0.6, count)]
+    )
     # A few exactly parallel capsule pairs: the robot capsule aligned with the upright one.
     qpos[:20, 3:7] = 0
     for i in range(20):
@@ -263,11 +297,19 @@ def test_every_exact_pair_type_matches_c_mujoco():
         qpos[i, 3:7] = inverse
     for spec in (spec_spheres_capsules, spec_ellipsoid):
         fn = distance.make_pair_distances(m, spec)
-        distances = jax.jit(jax.vmap(lambda q, mp: fn(mjx.kinematics(model, mjx.make_data(model).replace(qpos=q, mocap_pos=mp[None])))))
+        distances = jax.jit(
+            jax.vmap(
+                lambda q, mp: fn(
+                    mjx.kinematics(model, mjx.make_data(model).replace(qpos=q, mocap_pos=mp[None]))
+                )
+            )
+        )
         got = np.asarray(distances(jnp.asarray(qpos, jnp.float32), jnp.asarray(mocap, jnp.float32)))
         expected = np.array([c_distances(m, spec, q, mp) for q, mp in zip(qpos, mocap)])
         np.testing.assert_allclose(got, expected, atol=5e-5, rtol=0)
-        assert (expected < -0.05).sum() > 10 and (expected > 0.3).sum() > 10  # both sides of contact
+        assert (expected < -0.05).sum() > 10 and (
+            expected > 0.3
+        ).sum() > 10  # both sides of contact
 
 
 def test_body_none_takes_every_moving_collidable_geom_except_obstacles():
@@ -292,7 +334,9 @@ def test_body_none_takes_every_moving_collidable_geom_except_obstacles():
 def test_bad_obstacle_fields_name_the_field(kwargs, field, words):
     args = dict(body="arm", names=["post_a"], prefixes=[], margin=0.0) | kwargs
     with pytest.raises(TaskError) as error:
-        collision.resolve_obstacles(arm_model(), args["body"], args["names"], args["prefixes"], margin=args["margin"])
+        collision.resolve_obstacles(
+            arm_model(), args["body"], args["names"], args["prefixes"], margin=args["margin"]
+        )
     message = str(error.value)
     assert message.startswith(field + ":")
     for word in words:
@@ -316,27 +360,45 @@ MESH_ASSET = '<asset><mesh name="tetra" vertex="0 0 0 0.2 0 0 0 0.2 0 0 0 0.2"/>
 
 @pytest.mark.parametrize(
     "obstacle_type, pair, why",
-    [("ellipsoid", "capsule) vs obstacle geom 'crate' (ellipsoid)", "only to planes"),
-     ("mesh", "capsule) vs obstacle geom 'crate' (mesh)", "iterative convex search")],
+    [
+        ("ellipsoid", "capsule) vs obstacle geom 'crate' (ellipsoid)", "only to planes"),
+        ("mesh", "capsule) vs obstacle geom 'crate' (mesh)", "iterative convex search"),
+    ],
 )
-def test_pairs_without_a_closed_form_are_rejected_with_the_pair_and_the_fix(obstacle_type, pair, why):
+def test_pairs_without_a_closed_form_are_rejected_with_the_pair_and_the_fix(
+    obstacle_type, pair, why
+):
     xml = ARM.format(world_extra="crate", world_extra_type=obstacle_type)
     if obstacle_type == "mesh":
-        xml = xml.replace("<worldbody>", MESH_ASSET).replace('type="mesh" size="0.2 0.2 0.2"', 'type="mesh" mesh="tetra"')
+        xml = xml.replace("<worldbody>", MESH_ASSET).replace(
+            'type="mesh" size="0.2 0.2 0.2"', 'type="mesh" mesh="tetra"'
+        )
     with pytest.raises(TaskError) as error:
         collision.resolve_obstacles(mujoco.MjModel.from_xml_string(xml), "arm", ["crate"], [])
     message = str(error.value)
     assert message.startswith("obstacles.geoms:") and pair in message and why in message
-    assert "box or cylinder vs sphere, capsule, box, cylinder or plane" in message and "\n" not in message
+    assert (
+        "box or cylinder vs sphere, capsule, box, cylinder or plane" in message
+        and "\n" not in message
+    )
 
 
 def test_a_robot_obstacle_pair_element_is_rejected_where_constraints_act():
     """An explicit <pair> bypasses the contype filter that excludes robot-obstacle contacts: with
     constraints on its force would act, so it is refused with the fix; with constraints off it
     is harmless (test_explicit_contact_pairs_change_no_distance)."""
-    xml = ARM.format(world_extra="crate", world_extra_type="sphere").replace("<contact>", '<contact><pair geom1="link" geom2="post_a"/>')
-    with pytest.raises(TaskError, match=r"^model: the <pair> of geoms 'post_a' and 'link' .*remove that <pair>") as error:
-        collision.resolve_obstacles(mujoco.MjModel.from_xml_string(xml.replace('<flag constraint="disable"/>', "")), "arm", ["post_a"], [])
+    xml = ARM.format(world_extra="crate", world_extra_type="sphere").replace(
+        "<contact>", '<contact><pair geom1="link" geom2="post_a"/>'
+    )
+    with pytest.raises(
+        TaskError, match=r"^model: the <pair> of geoms 'post_a' and 'link' .*remove that <pair>"
+    ) as error:
+        collision.resolve_obstacles(
+            mujoco.MjModel.from_xml_string(xml.replace('<flag constraint="disable"/>', "")),
+            "arm",
+            ["post_a"],
+            [],
+        )
     assert "\n" not in str(error.value)
     collision.resolve_obstacles(mujoco.MjModel.from_xml_string(xml), "arm", ["post_a"], [])
 
@@ -344,10 +406,14 @@ def test_a_robot_obstacle_pair_element_is_rejected_where_constraints_act():
 def test_too_many_contact_bits_to_split_are_rejected():
     """Each bit a robot and an obstacle geom collide through needs two spare ones, of 31."""
     m = arm_model(flags="")
-    m.geom_conaffinity[geom_id(m, "ground")] = (1 << 20) - 1  # used, but not between robot and obstacle
+    m.geom_conaffinity[geom_id(m, "ground")] = (
+        1 << 20
+    ) - 1  # used, but not between robot and obstacle
     collision.resolve_obstacles(m, "arm", ["post_a"], [])
     m.geom_contype[geom_id(m, "post_a")] = m.geom_conaffinity[geom_id(m, "link")] = (1 << 6) - 1
-    with pytest.raises(TaskError, match=r"^model: the geoms use 20 distinct contype/conaffinity bits, 6 of them"):
+    with pytest.raises(
+        TaskError, match=r"^model: the geoms use 20 distinct contype/conaffinity bits, 6 of them"
+    ):
         collision.resolve_obstacles(m, "arm", ["post_a"], [])
     m.geom_conaffinity[geom_id(m, "ground")] = (1 << 19) - 1
     collision.resolve_obstacles(m, "arm", ["post_a"], [])  # 19 + 2 * 6 = 31
@@ -356,9 +422,11 @@ def test_too_many_contact_bits_to_split_are_rejected():
 def test_explicit_contact_pairs_change_no_distance():
     """<pair> elements are collided by MuJoCo's own pass, which the prepared model switches
     off: they are accepted and leave every distance as it is."""
-    paired = mujoco.MjModel.from_xml_string(ARM.format(world_extra="crate", world_extra_type="sphere").replace(
-        "<contact>", '<contact><pair geom1="bumper" geom2="post_b"/>'
-    ))
+    paired = mujoco.MjModel.from_xml_string(
+        ARM.format(world_extra="crate", world_extra_type="sphere").replace(
+            "<contact>", '<contact><pair geom1="bumper" geom2="post_b"/>'
+        )
+    )
     plain = arm_model()
     qpos = np.array([0.4, -0.3])
     results = []
@@ -366,7 +434,9 @@ def test_explicit_contact_pairs_change_no_distance():
         spec = collision.resolve_obstacles(m, "arm", ["post_a", "post_b"], [])
         prepared = collision.prepare_collision_model(m, spec)
         model = mjx.put_model(prepared)
-        data = mjx.kinematics(model, mjx.make_data(model).replace(qpos=jnp.asarray(qpos, jnp.float32)))
+        data = mjx.kinematics(
+            model, mjx.make_data(model).replace(qpos=jnp.asarray(qpos, jnp.float32))
+        )
         results.append(np.asarray(distance.make_pair_distances(prepared, spec)(data)))
         np.testing.assert_allclose(results[-1], c_distances(m, spec, qpos), atol=2e-5)
     np.testing.assert_array_equal(results[0], results[1])

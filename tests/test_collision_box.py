@@ -1,4 +1,5 @@
-"""Box and cylinder distances (mjx_mppi/tasks/_distance_box.py) against C MuJoCo's mj_geomDistance for
+"""Box and cylinder distances (mjx_mppi/tasks/_distance_box.py) against C MuJoCo's mj_geomDistance
+for
 every pair type, separated and penetrating: the exact ones agree, the conservative ones are
 never larger; where MuJoCo's capsule-box depth differs, an independent search over directions
 says which is the true signed distance."""
@@ -30,10 +31,12 @@ SCENE = """
     <geom name="ob_capsule" type="capsule" size="0.1 0.3" pos="-0.5 -0.4 0" euler="1 0 0.3"/>
     <body name="spinner" pos="0.3 -0.3 -0.2">
       <joint name="spin" type="hinge" axis="0 0 1"/>
-      <geom name="ob_spin_box" type="box" size="0.05 0.4 0.1" pos="0.1 0 0" euler="0 0.3 0" contype="0" conaffinity="0"/>
+      <geom name="ob_spin_box" type="box" size="0.05 0.4 0.1" pos="0.1 0 0" euler="0 0.3 0"
+            contype="0" conaffinity="0"/>
     </body>
     <body name="target" mocap="true" pos="-0.5 -0.5 0.3">
-      <geom name="ob_mocap_cylinder" type="cylinder" size="0.05 0.3" euler="1.2 0 0" contype="0" conaffinity="0"/>
+      <geom name="ob_mocap_cylinder" type="cylinder" size="0.05 0.3" euler="1.2 0 0"
+            contype="0" conaffinity="0"/>
     </body>
     <body name="robot">
       <freejoint/>
@@ -46,11 +49,20 @@ SCENE = """
 </mujoco>
 """
 COUNT = 600
-NEW_TYPES = {frozenset(p) for p in [
-    (_G.mjGEOM_SPHERE, _G.mjGEOM_BOX), (_G.mjGEOM_CAPSULE, _G.mjGEOM_BOX), (_G.mjGEOM_BOX, _G.mjGEOM_BOX),
-    (_G.mjGEOM_PLANE, _G.mjGEOM_BOX), (_G.mjGEOM_SPHERE, _G.mjGEOM_CYLINDER), (_G.mjGEOM_CAPSULE, _G.mjGEOM_CYLINDER),
-    (_G.mjGEOM_CYLINDER, _G.mjGEOM_BOX), (_G.mjGEOM_CYLINDER, _G.mjGEOM_CYLINDER), (_G.mjGEOM_PLANE, _G.mjGEOM_CYLINDER),
-]}
+NEW_TYPES = {
+    frozenset(p)
+    for p in [
+        (_G.mjGEOM_SPHERE, _G.mjGEOM_BOX),
+        (_G.mjGEOM_CAPSULE, _G.mjGEOM_BOX),
+        (_G.mjGEOM_BOX, _G.mjGEOM_BOX),
+        (_G.mjGEOM_PLANE, _G.mjGEOM_BOX),
+        (_G.mjGEOM_SPHERE, _G.mjGEOM_CYLINDER),
+        (_G.mjGEOM_CAPSULE, _G.mjGEOM_CYLINDER),
+        (_G.mjGEOM_CYLINDER, _G.mjGEOM_BOX),
+        (_G.mjGEOM_CYLINDER, _G.mjGEOM_CYLINDER),
+        (_G.mjGEOM_PLANE, _G.mjGEOM_CYLINDER),
+    ]
+}
 CAPSULE_BOX = frozenset((_G.mjGEOM_CAPSULE, _G.mjGEOM_BOX))
 
 
@@ -61,7 +73,9 @@ def measured():
     m = mujoco.MjModel.from_xml_string(SCENE)
     spec = collision.resolve_obstacles(m, "robot", [], ["ob_"])
     prepared = collision.prepare_collision_model(m, spec)
-    model = mjx.put_model(prepared)  # would raise for the cylinder-box pair had it not been excluded
+    model = mjx.put_model(
+        prepared
+    )  # would raise for the cylinder-box pair had it not been excluded
     rng = np.random.default_rng(11)
     qpos = np.zeros((COUNT, m.nq))
     qpos[:, :3] = rng.uniform(-0.9, 0.9, (COUNT, 3))
@@ -70,7 +84,13 @@ def measured():
     qpos[:, 7] = rng.uniform(-np.pi, np.pi, COUNT)
     mocap = rng.uniform(-0.8, 0.8, (COUNT, 3))
     fn = distance.make_pair_distances(prepared, spec)
-    batched = jax.jit(jax.vmap(lambda q, p: fn(mjx.kinematics(model, mjx.make_data(model).replace(qpos=q, mocap_pos=p[None])))))
+    batched = jax.jit(
+        jax.vmap(
+            lambda q, p: fn(
+                mjx.kinematics(model, mjx.make_data(model).replace(qpos=q, mocap_pos=p[None]))
+            )
+        )
+    )
     ours = np.asarray(batched(jnp.asarray(qpos, jnp.float32), jnp.asarray(mocap, jnp.float32)))
     data = mujoco.MjData(m)
     out = {}
@@ -112,7 +132,9 @@ def test_conservative_pairs_are_never_larger_and_exact_when_apart(measured):
         assert (got <= expected + 1e-5).all(), kinds  # float32 rounding only
         apart, shortfall = expected > 0, expected - got
         assert np.quantile(shortfall[apart], 0.99) < 1e-5 and shortfall[apart].max() < 1e-3, kinds
-        assert np.median(shortfall[~apart]) < 1e-5 and np.quantile(shortfall[~apart], 0.9) < 1e-2, kinds
+        assert np.median(shortfall[~apart]) < 1e-5 and np.quantile(shortfall[~apart], 0.9) < 1e-2, (
+            kinds
+        )
 
 
 # -- an independent reference: the signed distance of two convex solids is the largest gap between
@@ -142,10 +164,13 @@ def _directions(n):
 
 def _reference_distance(m, data, a, b, u):
     """max over directions u of the projection gap of geoms a and b, refined around the best."""
+
     def gaps(u):
         delta = data.geom_xpos[b] - data.geom_xpos[a]
         return np.abs(u @ delta) - sum(
-            _support(_G(m.geom_type[g]), m.geom_size[g], data.geom_xmat[g].reshape(3, 3), u) for g in (a, b))
+            _support(_G(m.geom_type[g]), m.geom_size[g], data.geom_xmat[g].reshape(3, 3), u)
+            for g in (a, b)
+        )
 
     best = u[np.argmax(gaps(u))]
     for spread in (3e-2, 3e-3, 3e-4):
@@ -155,7 +180,10 @@ def _reference_distance(m, data, a, b, u):
     return gaps(best[None])[0]
 
 
-@pytest.mark.parametrize("kinds", [CAPSULE_BOX, frozenset((_G.mjGEOM_BOX,)), frozenset((_G.mjGEOM_CYLINDER, _G.mjGEOM_BOX))])
+@pytest.mark.parametrize(
+    "kinds",
+    [CAPSULE_BOX, frozenset((_G.mjGEOM_BOX,)), frozenset((_G.mjGEOM_CYLINDER, _G.mjGEOM_BOX))],
+)
 def test_penetration_depths_against_a_search_over_directions(measured, kinds):
     """Exact pairs reach the true signed distance (no direction does better, none is far off),
     including capsule-box where MuJoCo differs; the conservative cylinder-box never exceeds it."""

@@ -9,8 +9,9 @@ import jax
 import mujoco
 import numpy as np
 import pytest
-from mjx_mppi.tasks import _collision as collision
+
 from mjx_mppi.sim._rollout import COLLISION, make_rollout
+from mjx_mppi.tasks import _collision as collision
 from mjx_mppi.tasks._task import make_task
 
 # Constraints on (the default). The robot, a box hull on slide joints 0.3 m up, is driven at
@@ -28,10 +29,13 @@ SCENE = """
       <joint name="y" type="slide" axis="0 1 0" range="-0.15 0.15"/>
       <geom name="hull" type="box" size="0.08 0.08 0.08" mass="1"/>
     </body>
-    <body name="ball" pos="-1 0 0.1"><freejoint name="ball"/><geom name="ball" type="sphere" size="0.1" mass="0.5"/></body>
-    <body name="puck" pos="0.5 -0.6 0.1"><freejoint name="puck"/><geom name="puck" type="sphere" size="0.1" mass="0.5"/></body>
+    <body name="ball" pos="-1 0 0.1"><freejoint name="ball"/>
+    <geom name="ball" type="sphere" size="0.1" mass="0.5"/></body>
+    <body name="puck" pos="0.5 -0.6 0.1"><freejoint name="puck"/>
+    <geom name="puck" type="sphere" size="0.1" mass="0.5"/></body>
   </worldbody>
-  <actuator><velocity name="vx" joint="x" kv="50"/><velocity name="vy" joint="y" kv="50"/></actuator>
+  <actuator><velocity name="vx" joint="x" kv="50"/><velocity name="vy" joint="y" kv="50"/>
+  </actuator>
 </mujoco>
 """
 STEPS = 30
@@ -77,7 +81,9 @@ def mjx_rollout(scene):
 
 def collides(m, g1, g2):
     """MuJoCo's contype/conaffinity filter for geoms g1, g2."""
-    return bool(m.geom_contype[g1] & m.geom_conaffinity[g2] or m.geom_contype[g2] & m.geom_conaffinity[g1])
+    return bool(
+        m.geom_contype[g1] & m.geom_conaffinity[g2] or m.geom_contype[g2] & m.geom_conaffinity[g1]
+    )
 
 
 def test_the_prepared_model_filters_out_exactly_the_robot_obstacle_pairs(scene):
@@ -88,26 +94,37 @@ def test_the_prepared_model_filters_out_exactly_the_robot_obstacle_pairs(scene):
         expected = collides(m, g1, g2) and frozenset((g1, g2)) not in robot_obstacle
         assert collides(prepared, g1, g2) == expected, (m.geom(g1).name, m.geom(g2).name)
     assert prepared.opt.disableflags == m.opt.disableflags == 0  # constraints and contacts stay on
-    again = collision.prepare_collision_model(prepared, collision.resolve_obstacles(prepared, "robot", OBSTACLES, []))
-    np.testing.assert_array_equal(again.geom_contype, prepared.geom_contype)  # a task built on task.mj_model
+    again = collision.prepare_collision_model(
+        prepared, collision.resolve_obstacles(prepared, "robot", OBSTACLES, [])
+    )
+    np.testing.assert_array_equal(
+        again.geom_contype, prepared.geom_contype
+    )  # a task built on task.mj_model
     np.testing.assert_array_equal(again.geom_conaffinity, prepared.geom_conaffinity)
     assert mujoco.MjModel.from_xml_string(SCENE).geom_contype.tolist() == m.geom_contype.tolist()
 
 
 def test_the_ball_rests_on_the_floor(mjx_rollout):
-    """It fell through the floor (z = -1.78 after 30 steps) when obstacles needed constraints off."""
+    """It fell through the floor (z = -1.78 after 30 steps) when obstacles needed constraints
+    off."""
     assert np.abs(mjx_rollout.qpos[1:, BALL_Z] - 0.1).max() < 5e-3
 
 
-def test_the_robot_passes_through_the_obstacle_feeling_no_force_and_is_infeasible(scene, mjx_rollout):
+def test_the_robot_passes_through_the_obstacle_feeling_no_force_and_is_infeasible(
+    scene, mjx_rollout
+):
     m, spec, prepared = scene
     qpos = mjx_rollout.qpos[1:]
-    removed = mujoco.MjModel.from_xml_string(SCENE.replace('<geom name="post_box"', '<geom name="gone" contype="0" conaffinity="0"'))
+    removed = mujoco.MjModel.from_xml_string(
+        SCENE.replace('<geom name="post_box"', '<geom name="gone" contype="0" conaffinity="0"')
+    )
     robot_without_post = c_rollout(removed)[:, :2]
     np.testing.assert_allclose(c_rollout(prepared)[:, :2], robot_without_post, atol=1e-9, rtol=0)
     np.testing.assert_allclose(qpos[:, :2], robot_without_post, atol=1e-5, rtol=0)
     assert qpos[-1, 0] > 0.5  # through the post, whose faces are at x = 0.4 and 0.6
-    assert c_rollout(m)[-1, 0] < 0.33  # the force now excluded: in the unprepared model the post stops it at 0.32
+    assert (
+        c_rollout(m)[-1, 0] < 0.33
+    )  # the force now excluded: in the unprepared model the post stops it at 0.32
     # The exact distance marks the sample infeasible: 2.6 cm deep in y, the shortest way out.
     assert not mjx_rollout.feasible and mjx_rollout.violation & COLLISION
     data = mujoco.MjData(m)
@@ -116,7 +133,10 @@ def test_the_robot_passes_through_the_obstacle_feeling_no_force_and_is_infeasibl
         data.qpos[:] = q
         mujoco.mj_kinematics(m, data)
         clearance.append(collision.host_clearance(m, data, spec))
-    assert mjx_rollout.obstacle_distance == pytest.approx(min(clearance), abs=1e-5) and min(clearance) < -0.02
+    assert (
+        mjx_rollout.obstacle_distance == pytest.approx(min(clearance), abs=1e-5)
+        and min(clearance) < -0.02
+    )
     # No contact between the robot and an obstacle exists at the deepest state; the floor's do.
     data.qpos[:] = qpos[int(np.argmin(clearance))]
     mujoco.mj_forward(prepared, data)
@@ -126,8 +146,12 @@ def test_the_robot_passes_through_the_obstacle_feeling_no_force_and_is_infeasibl
 
 def test_joint_limits_and_obstacle_contacts_with_other_objects_still_act(mjx_rollout):
     qpos = mjx_rollout.qpos[1:]
-    assert np.abs(qpos[STEPS // 2 :, 1] - 0.15).max() < 0.01  # commanded to 0.6 m, held at the limit
-    assert qpos[:, PUCK_Y].max() < -0.18  # the post stops the puck (its face is at y = -0.1, radius 0.1)
+    assert (
+        np.abs(qpos[STEPS // 2 :, 1] - 0.15).max() < 0.01
+    )  # commanded to 0.6 m, held at the limit
+    assert (
+        qpos[:, PUCK_Y].max() < -0.18
+    )  # the post stops the puck (its face is at y = -0.1, radius 0.1)
 
 
 def test_mjx_steps_the_scene_as_c_mujoco_does(scene, mjx_rollout):

@@ -55,7 +55,9 @@ def mjx_states(model, yaw_rates):
         return jax.lax.scan(step, data0, ws)[1]
 
     qpos = jax.jit(jax.vmap(rollout))(jnp.asarray(yaw_rates, jnp.float32))
-    return np.concatenate([np.broadcast_to(START, (len(yaw_rates), 1, 3)), np.asarray(qpos, np.float64)], axis=1)
+    return np.concatenate(
+        [np.broadcast_to(START, (len(yaw_rates), 1, 3)), np.asarray(qpos, np.float64)], axis=1
+    )
 
 
 def c_mujoco_states(model, ws):
@@ -76,7 +78,9 @@ def test_model_is_the_documented_car(model):
     assert [model.actuator(a).name for a in range(model.nu)] == ["forward", "lateral", "yaw_rate"]
     np.testing.assert_array_equal(model.actuator_ctrlrange[:2], [[4.0, 4.0], [0.0, 0.0]])
     np.testing.assert_allclose(model.actuator_ctrlrange[2], [-W_MAX, W_MAX], rtol=0, atol=1e-14)
-    assert model.opt.timestep == DT and model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert (
+        model.opt.timestep == DT and model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    )
     np.testing.assert_array_equal(model.opt.gravity, 0.0)
     assert model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
     car = model.geom("car_geom")
@@ -95,7 +99,10 @@ def test_pillars_are_vertical_capsules_away_from_the_start(model):
         mujoco.mju_quat2Mat(axis, model.geom_quat[g])
         assert abs(axis[8]) == pytest.approx(1.0)  # capsule axis (local z) is vertical
         # the car's centre height lies within the capsule's segment: distances are planar
-        assert abs(model.geom_pos[g, 2] - model.body_pos[model.body("car").id, 2]) < model.geom_size[g, 1]
+        assert (
+            abs(model.geom_pos[g, 2] - model.body_pos[model.body("car").id, 2])
+            < model.geom_size[g, 1]
+        )
         assert np.linalg.norm(model.geom_pos[g, :2]) - model.geom_size[g, 0] - car_radius >= 1.0
 
 
@@ -108,7 +115,9 @@ def test_mjx_rollout_follows_the_dubins_recursion(mjx_states, yaw_rates):
 
 def test_mjx_agrees_with_c_mujoco(model, mjx_states, yaw_rates):
     for j in range(8):
-        np.testing.assert_allclose(mjx_states[j], c_mujoco_states(model, yaw_rates[j]), atol=2e-5, rtol=0)
+        np.testing.assert_allclose(
+            mjx_states[j], c_mujoco_states(model, yaw_rates[j]), atol=2e-5, rtol=0
+        )
 
 
 def test_task_file_plans_the_yaw_rate_only():
@@ -123,7 +132,9 @@ def test_task_file_plans_the_yaw_rate_only():
 
 @pytest.fixture(scope="module")
 def scene_script():
-    spec = importlib.util.spec_from_file_location("draw_dubins_scene", ROOT / "scripts" / "draw_dubins_scene.py")
+    spec = importlib.util.spec_from_file_location(
+        "draw_dubins_scene", ROOT / "scripts" / "draw_dubins_scene.py"
+    )
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -136,7 +147,10 @@ def test_straight_route_is_blocked(model):
         model.geom(g).name
         for g in range(model.ngeom)
         if model.geom(g).name.startswith("pillar_")
-        and (np.linalg.norm(line - model.geom_pos[g, :2], axis=1) < model.geom_size[g, 0] + car_radius).any()
+        and (
+            np.linalg.norm(line - model.geom_pos[g, :2], axis=1)
+            < model.geom_size[g, 0] + car_radius
+        ).any()
     ]
     assert blocked
 
@@ -156,7 +170,8 @@ def test_documented_routes_are_collision_free_and_a_is_cheaper(scene_script):
     states_a, _ = scene_script.roll_out(model, task, route_a)
     states_b, _ = scene_script.roll_out(model, task, route_b)
     spine = np.array([model.geom(f"pillar_spine_{i}").pos[:2] for i in range(4)])
-    # distinct routes: A passes the spine on its right (below its foot), B on its left and over its top
+    # distinct routes: A passes the spine on its right (below its foot), B on its left and over its
+    # top
     a_cross = np.flatnonzero(states_a[:, 0] > spine[0, 0])[0]
     assert states_a[a_cross, 1] < spine[0, 1]
     b_cross = np.flatnonzero(states_b[:, 0] > spine[3, 0])[0]

@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 from scipy.special import softmax
 
-from mjx_mppi import HyperparameterError
+from mjx_mppi import HyperparameterError, Planner, Settings
 from mjx_mppi.core._families import GaussianFamily, LogNormalMixtureFamily
-from mjx_mppi import Planner, Settings, load_settings
 
 HORIZON, NU = 4, 2
 # Per-element parameters, so a broadcasting slip between them would show.
@@ -49,7 +48,9 @@ def test_antithetic_pairs_flip_the_normal_factor_and_share_the_log_normal_one():
     mean = np.linspace(-1.0, 1.0, HORIZON * NU, dtype=np.float32).reshape(HORIZON, NU)
     u = np.asarray(family.sample(mean, jax.random.key(5), 64), np.float64)
     np.testing.assert_allclose(u[:32] + u[32:], np.broadcast_to(2 * mean, u[:32].shape), atol=1e-5)
-    plain = np.asarray(nln(antithetic=False).sample(np.zeros((HORIZON, NU), np.float32), jax.random.key(5), 64))
+    plain = np.asarray(
+        nln(antithetic=False).sample(np.zeros((HORIZON, NU), np.float32), jax.random.key(5), 64)
+    )
     assert not np.allclose(plain[:32], -plain[32:])
 
 
@@ -58,8 +59,12 @@ def test_zero_log_normal_spread_is_the_gaussian_family():
     gaussian = GaussianFamily.make(0.3, HORIZON, NU)
     mean = np.zeros((HORIZON, NU), np.float32)
     u = np.asarray(family.sample(mean, jax.random.key(2), 16))
-    np.testing.assert_allclose(np.asarray(family.covariance(mean)), np.asarray(gaussian.covariance(mean)), rtol=1e-6)
-    np.testing.assert_allclose(np.asarray(family.score(mean, u)), np.asarray(gaussian.score(mean, u)), rtol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(family.covariance(mean)), np.asarray(gaussian.covariance(mean)), rtol=1e-6
+    )
+    np.testing.assert_allclose(
+        np.asarray(family.score(mean, u)), np.asarray(gaussian.score(mean, u)), rtol=1e-5
+    )
 
 
 @pytest.mark.parametrize(
@@ -79,7 +84,14 @@ def test_invalid_parameters_are_rejected_by_name(kwargs, name):
 @pytest.fixture(scope="module")
 def nln_planner(di_task):
     # The planner is unchanged: the family comes in as an argument (step_size "mppi", eta = 1).
-    config = Settings().replace(num_samples=64, iterations=5, temperature=1.0, step_size="mppi", seed=3, curvature_diagnostic=True)
+    config = Settings().replace(
+        num_samples=64,
+        iterations=5,
+        temperature=1.0,
+        step_size="mppi",
+        seed=3,
+        curvature_diagnostic=True,
+    )
     family = LogNormalMixtureFamily.with_variance(0.3, 0.5, di_task.horizon, di_task.nu)
     return Planner(di_task, config, family=family)
 
@@ -93,7 +105,9 @@ def test_unit_step_is_the_weighted_mean_of_the_nln_samples(nln_planner, di_task)
     cost, feasible = np.asarray(out.cost, np.float64), np.asarray(out.feasible)
     assert 0 < feasible.sum() < len(feasible)
     w = np.where(feasible, softmax(np.where(feasible, -cost, -np.inf)), 0.0)
-    np.testing.assert_allclose(np.asarray(new_state.theta), np.tensordot(w, u, axes=1), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(new_state.theta), np.tensordot(w, u, axes=1), rtol=1e-5, atol=1e-6
+    )
     assert float(info.step_size) == 1.0 and int(info.status) == 0
 
 
@@ -101,7 +115,11 @@ def test_the_family_plugs_into_the_planner_and_its_parameters_are_array_leaves(n
     result = nln_planner.plan()
     d = result.diagnostics
     assert result.iterations == 5 and result.feasible
-    assert np.all(d.status == 0) and np.all(np.isfinite(d.grad_norm)) and np.all(np.isfinite(d.lipschitz_estimate))
+    assert (
+        np.all(d.status == 0)
+        and np.all(np.isfinite(d.grad_norm))
+        and np.all(np.isfinite(d.lipschitz_estimate))
+    )
     if nln_planner.sampling.plan_choice == "best":  # never worse than a recorded sample
         assert result.cost <= np.min(d.best_sample_cost) + 1e-5
     else:  # "mean": the final mean
@@ -125,6 +143,11 @@ def test_the_config_names_the_family_and_log_mppi_matches_the_gaussian_variance(
     assert isinstance(family, LogNormalMixtureFamily)
     np.testing.assert_allclose(np.asarray(family.sigma_ln), LOG_MPPI_SIGMA_LN)
     np.testing.assert_allclose(np.asarray(family.covariance(None)), 0.09, rtol=1e-5)
-    assert isinstance(Planner(di_task, Settings().replace(num_samples=16, sigma=0.3)).init().family, GaussianFamily)
-    with pytest.raises(HyperparameterError, match=r"family must be one of \['gaussian', 'log-mppi'\]"):
+    assert isinstance(
+        Planner(di_task, Settings().replace(num_samples=16, sigma=0.3)).init().family,
+        GaussianFamily,
+    )
+    with pytest.raises(
+        HyperparameterError, match=r"family must be one of \['gaussian', 'log-mppi'\]"
+    ):
         Settings().replace(family="cem")

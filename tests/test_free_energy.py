@@ -14,7 +14,9 @@ FEASIBLE = RNG.uniform(size=200) > 0.3
 
 
 def weights(cost, feasible, tau):
-    return np.asarray(fe.normalized_weights(fe.log_weights(jnp.asarray(cost), jnp.asarray(feasible), tau)))
+    return np.asarray(
+        fe.normalized_weights(fe.log_weights(jnp.asarray(cost), jnp.asarray(feasible), tau))
+    )
 
 
 def test_weights_sum_to_one_and_infeasible_weigh_exactly_zero():
@@ -26,7 +28,9 @@ def test_weights_sum_to_one_and_infeasible_weigh_exactly_zero():
 def test_adding_a_constant_to_every_cost_changes_nothing():
     shifted = COST + np.float32(4096.0)
     np.testing.assert_array_equal(shifted - np.float32(4096.0), COST)
-    np.testing.assert_allclose(weights(shifted, FEASIBLE, 2.0), weights(COST, FEASIBLE, 2.0), rtol=1e-5, atol=1e-12)
+    np.testing.assert_allclose(
+        weights(shifted, FEASIBLE, 2.0), weights(COST, FEASIBLE, 2.0), rtol=1e-5, atol=1e-12
+    )
 
 
 def test_small_temperature_selects_the_best_feasible_sample():
@@ -66,4 +70,9 @@ def test_tilted_covariance_matches_numpy_weighted_covariance():
     w = RNG.uniform(size=50)
     w /= w.sum()
     expected = np.cov(samples.reshape(50, -1).T, aweights=w, bias=True)
-    np.testing.assert_allclose(np.asarray(fe.tilted_covariance(jnp.asarray(w), jnp.asarray(samples))), expected, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(fe.tilted_covariance(jnp.asarray(w), jnp.asarray(samples))),
+        expected,
+        rtol=1e-4,
+        atol=1e-6,
+    )

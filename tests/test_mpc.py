@@ -3,10 +3,14 @@
 import numpy as np
 import pytest
 
-from mjx_mppi import HyperparameterError
-from mjx_mppi import MpcConfig, run_mpc
-from mjx_mppi import Planner, Settings, load_settings
-from mjx_mppi import load_task
+from mjx_mppi import (
+    HyperparameterError,
+    MpcConfig,
+    Planner,
+    load_settings,
+    load_task,
+    run_mpc,
+)
 from mjx_mppi.tasks import models_dir
 
 
@@ -39,7 +43,10 @@ def test_warm_start_shifts_the_mean_and_forgets_the_best_plan(small_planner):
 @pytest.fixture(scope="module")
 def first_episodes(dubins_planner):
     """The first episode on each plant of a planner that has compiled nothing yet."""
-    return {plant: run_mpc(dubins_planner, MpcConfig(**EPISODE, plant=plant)) for plant in ("mujoco", "mjx")}
+    return {
+        plant: run_mpc(dubins_planner, MpcConfig(**EPISODE, plant=plant))
+        for plant in ("mujoco", "mjx")
+    }
 
 
 @pytest.mark.slow
@@ -59,8 +66,12 @@ def test_c_mujoco_and_mjx_plants_run_the_same_episode(first_episodes):
 
 
 @pytest.mark.parametrize("plant", ["mujoco", "mjx"])
-def test_a_second_episode_of_a_planner_compiles_nothing_and_repeats_the_first(first_episodes, dubins_planner, plant, compile_counter):
-    config = MpcConfig(**EPISODE, plant=plant)  # compiled by the first episodes: this test compiles nothing new
+def test_a_second_episode_of_a_planner_compiles_nothing_and_repeats_the_first(
+    first_episodes, dubins_planner, plant, compile_counter
+):
+    config = MpcConfig(
+        **EPISODE, plant=plant
+    )  # compiled by the first episodes: this test compiles nothing new
     first = run_mpc(dubins_planner, config, seed=4)
     before = len(compile_counter)
     second = run_mpc(dubins_planner, config, seed=4)
@@ -85,14 +96,19 @@ def test_no_feasible_plan_stops_without_applying_a_control(tmp_path):
     """The bundled task file started 0.05 m from a pillar (the car's sphere of radius 0.2 at
     y = 1.85 below the capsule of radius 0.4 at (0.9, 2.5)), heading into it: the first step
     moves 0.4 m along the start's heading whatever the control, so every sample collides and the
-    loop must stop at once (a start inside the pillar is refused when the task is made). The planner and the episode are those of the tests above (the start state is
+    loop must stop at once (a start inside the pillar is refused when the task is made). The planner
+    and the episode are those of the tests above (the start state is
     an input of their programs), so nothing new is compiled when they ran first."""
     text = (models_dir() / "dubins_car.toml").read_text()
     text = text.replace('model = "dubins_car.xml"', f'model = "{models_dir() / "dubins_car.xml"}"')
-    text = text.replace("qpos = [0.0, 0.0, 1.5707963267948966]", "qpos = [0.9, 1.85, 1.5707963267948966]")
+    text = text.replace(
+        "qpos = [0.0, 0.0, 1.5707963267948966]", "qpos = [0.9, 1.85, 1.5707963267948966]"
+    )
     (tmp_path / "inside.toml").write_text(text)
     inside = load_task(tmp_path / "inside.toml")
-    assert inside.obstacles is not None and np.array_equal(inside.qpos0, [0.9, 1.85, 1.5707963267948966])
+    assert inside.obstacles is not None and np.array_equal(
+        inside.qpos0, [0.9, 1.85, 1.5707963267948966]
+    )
     planner = _dubins_planner(inside)
     for plant in ("mujoco", "mjx"):
         episode = run_mpc(planner, MpcConfig(**EPISODE, plant=plant))
@@ -103,7 +119,12 @@ def test_no_feasible_plan_stops_without_applying_a_control(tmp_path):
 
 @pytest.mark.parametrize(
     "changes, message",
-    [(dict(max_steps=0), "max_steps"), (dict(goal_tolerance=-1.0), "goal_tolerance"), (dict(plant="gazebo"), "plant"), (dict(goal_coordinates=[]), "goal_coordinates")],
+    [
+        (dict(max_steps=0), "max_steps"),
+        (dict(goal_tolerance=-1.0), "goal_tolerance"),
+        (dict(plant="gazebo"), "plant"),
+        (dict(goal_coordinates=[]), "goal_coordinates"),
+    ],
 )
 def test_bad_mpc_options(changes, message):
     with pytest.raises(HyperparameterError, match=message):

@@ -18,9 +18,9 @@ from pathlib import Path
 import mujoco
 import pytest
 
-from mjx_mppi.tasks import models_dir
-from mjx_mppi.cli._main import main
 from mjx_mppi._outputs import OutputError, check_targets, is_summary, write_atomic
+from mjx_mppi.cli._main import main
+from mjx_mppi.tasks import models_dir
 
 REPO = Path(__file__).resolve().parent.parent
 DI_TOML = (models_dir() / "double_integrator.toml").read_text()
@@ -28,7 +28,8 @@ INCLUDE_XML = """<mujoco>
   <include file="parts.xml"/>
   <actuator><motor joint="x" ctrlrange="-1 1"/></actuator>
 </mujoco>"""
-PARTS_XML = """<mujoco><worldbody><body name="mass"><joint name="x" type="slide"/><geom size=".1" mass="1"/></body>
+PARTS_XML = """<mujoco><worldbody><body name="mass"><joint name="x" type="slide"/>
+      <geom size=".1" mass="1"/></body>
 </worldbody></mujoco>"""
 
 
@@ -73,40 +74,114 @@ def _links(tmp_path: Path) -> tuple[Path, Path]:
     return target, tmp_path / "link.json"
 
 
-# (name, argv from tmp_path, expected fragment of the one stderr line: the option, the problem, the fix)
+# (name, argv from tmp_path, expected fragment of the one stderr line: the option, the problem, the
+# fix)
 OUTPUT_CASES = [
-    ("json over the task file", lambda t: ["plan", str(_task(t)), "--json", str(t / "task.toml")],
-     "is an input of this run"),
-    ("json over the task file with force", lambda t: ["plan", str(_task(t)), "--json", str(t / "task.toml"), "--force"],
-     "writing there would destroy it; choose another path"),
-    ("record over the mjcf", lambda t: ["plan", str(_task(t)), "--record", str(t / "double_integrator.xml"), "--force"],
-     "is an input of this run"),
-    ("json over an included mjcf", lambda t: ["plan", str(_included_task(t)), "--json", str(t / "parts.xml"), "--force"],
-     "is an input of this run"),
-    ("record over a text file", lambda t: ["plan", "double_integrator", "--record", str(_notes(t))],
-     "exists and is not a Rerun recording; choose another path, or pass --force"),
-    ("json over a text file", lambda t: ["plan", "double_integrator", "--json", str(_notes(t))],
-     "exists and is not a JSON summary of mjx-mppi"),
-    ("json over a recording", lambda t: ["plan", "double_integrator", "--json", str(_recording(t / "old.rrd"))],
-     "is not a JSON summary"),
-    ("record and json the same new file", lambda t: ["plan", "double_integrator", "--record", str(t / "x"), "--json",
-                                                     str(t / "x")], "is also the --record file; give each output its own"),
-    ("json a link to the recording", lambda t: ["plan", "double_integrator", "--record", str(_links(t)[0]), "--json",
-                                                str(t / "link.json"), "--force"], "is also the --record file"),
-    ("json a fifo", lambda t: ["plan", "double_integrator", "--json", str(_fifo(t))], "is a FIFO (named pipe), not a regular"),
-    ("record a fifo", lambda t: ["plan", "double_integrator", "--record", str(_fifo(t)), "--force"], "is a FIFO"),
-    ("json a full device", lambda t: ["plan", "double_integrator", "--json", "/dev/full"],
-     "is a character device, not a regular file; give the path of a file"),
-    ("record the null device", lambda t: ["plan", "double_integrator", "--record", "/dev/null"], "is a character device"),
-    ("json a directory", lambda t: ["plan", "double_integrator", "--json", str(t)], "is a directory; give a file path"),
-    ("json name too long", lambda t: ["plan", "double_integrator", "--json", str(t / ("x" * 300 + ".json"))],
-     "File name too long; use a shorter file name"),
-    ("json below a file", lambda t: ["plan", "double_integrator", "--json", str(_notes(t) / "x.json")],
-     "Not a directory; choose another path"),
-    ("bad input keeps an old recording", lambda t: ["plan", "double_integrator", "--record", str(_recording(t / "good.rrd")),
-                                                    "--sigma", "-1"], "sigma must be"),
-    ("bad task keeps an old recording", lambda t: ["plan", str(t / "missing.toml"), "--record",
-                                                   str(_recording(t / "good.rrd"))], "does not exist"),
+    (
+        "json over the task file",
+        lambda t: ["plan", str(_task(t)), "--json", str(t / "task.toml")],
+        "is an input of this run",
+    ),
+    (
+        "json over the task file with force",
+        lambda t: ["plan", str(_task(t)), "--json", str(t / "task.toml"), "--force"],
+        "writing there would destroy it; choose another path",
+    ),
+    (
+        "record over the mjcf",
+        lambda t: ["plan", str(_task(t)), "--record", str(t / "double_integrator.xml"), "--force"],
+        "is an input of this run",
+    ),
+    (
+        "json over an included mjcf",
+        lambda t: ["plan", str(_included_task(t)), "--json", str(t / "parts.xml"), "--force"],
+        "is an input of this run",
+    ),
+    (
+        "record over a text file",
+        lambda t: ["plan", "double_integrator", "--record", str(_notes(t))],
+        "exists and is not a Rerun recording; choose another path, or pass --force",
+    ),
+    (
+        "json over a text file",
+        lambda t: ["plan", "double_integrator", "--json", str(_notes(t))],
+        "exists and is not a JSON summary of mjx-mppi",
+    ),
+    (
+        "json over a recording",
+        lambda t: ["plan", "double_integrator", "--json", str(_recording(t / "old.rrd"))],
+        "is not a JSON summary",
+    ),
+    (
+        "record and json the same new file",
+        lambda t: ["plan", "double_integrator", "--record", str(t / "x"), "--json", str(t / "x")],
+        "is also the --record file; give each output its own",
+    ),
+    (
+        "json a link to the recording",
+        lambda t: [
+            "plan",
+            "double_integrator",
+            "--record",
+            str(_links(t)[0]),
+            "--json",
+            str(t / "link.json"),
+            "--force",
+        ],
+        "is also the --record file",
+    ),
+    (
+        "json a fifo",
+        lambda t: ["plan", "double_integrator", "--json", str(_fifo(t))],
+        "is a FIFO (named pipe), not a regular",
+    ),
+    (
+        "record a fifo",
+        lambda t: ["plan", "double_integrator", "--record", str(_fifo(t)), "--force"],
+        "is a FIFO",
+    ),
+    (
+        "json a full device",
+        lambda t: ["plan", "double_integrator", "--json", "/dev/full"],
+        "is a character device, not a regular file; give the path of a file",
+    ),
+    (
+        "record the null device",
+        lambda t: ["plan", "double_integrator", "--record", "/dev/null"],
+        "is a character device",
+    ),
+    (
+        "json a directory",
+        lambda t: ["plan", "double_integrator", "--json", str(t)],
+        "is a directory; give a file path",
+    ),
+    (
+        "json name too long",
+        lambda t: ["plan", "double_integrator", "--json", str(t / ("x" * 300 + ".json"))],
+        "File name too long; use a shorter file name",
+    ),
+    (
+        "json below a file",
+        lambda t: ["plan", "double_integrator", "--json", str(_notes(t) / "x.json")],
+        "Not a directory; choose another path",
+    ),
+    (
+        "bad input keeps an old recording",
+        lambda t: [
+            "plan",
+            "double_integrator",
+            "--record",
+            str(_recording(t / "good.rrd")),
+            "--sigma",
+            "-1",
+        ],
+        "sigma must be",
+    ),
+    (
+        "bad task keeps an old recording",
+        lambda t: ["plan", str(t / "missing.toml"), "--record", str(_recording(t / "good.rrd"))],
+        "does not exist",
+    ),
 ]
 
 
@@ -150,7 +225,9 @@ def test_output_corpus_has_its_cases_each_distinct():
     assert len(OUTPUT_CASES) == 18 and len({c[0] for c in OUTPUT_CASES}) == len(OUTPUT_CASES)
 
 
-@pytest.mark.parametrize("name, make_argv, expected", OUTPUT_CASES, ids=[c[0] for c in OUTPUT_CASES])
+@pytest.mark.parametrize(
+    "name, make_argv, expected", OUTPUT_CASES, ids=[c[0] for c in OUTPUT_CASES]
+)
 def test_bad_output_path(name, make_argv, expected, tmp_path, capsys, compile_counter):
     argv = make_argv(tmp_path) + ["--quiet"]
     before, compiles = _checksums(tmp_path), len(compile_counter)
@@ -158,7 +235,9 @@ def test_bad_output_path(name, make_argv, expected, tmp_path, capsys, compile_co
     assert _main_within(argv, 60) == 2
     err = capsys.readouterr().err
     lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("mjx-mppi: error:") and "Traceback" not in err, err
+    assert len(lines) == 1 and lines[0].startswith("mjx-mppi: error:") and "Traceback" not in err, (
+        err
+    )
     assert expected in lines[0]
     if not name.startswith("bad"):  # the output path's problem: the option is named
         assert ("--json" if "--json" in argv else "--record") in lines[0]
@@ -169,13 +248,18 @@ def test_bad_output_path(name, make_argv, expected, tmp_path, capsys, compile_co
 def test_ours_are_recognised_and_force_replaces_only_foreign_files(tmp_path):
     ours, legacy, notes = tmp_path / "s.json", tmp_path / "old.json", _notes(tmp_path)
     write_atomic("--json", ours, json.dumps({"schema": "mjx_mppi.summary/1", "task": "t"}))
-    legacy.write_text(json.dumps({"task": "t", "plan_choice": "mean"}))  # written before the schema key
+    legacy.write_text(
+        json.dumps({"task": "t", "plan_choice": "mean"})
+    )  # written before the schema key
     (tmp_path / "empty").touch()
     assert is_summary(ours) and is_summary(legacy) and not is_summary(notes)
     rrd = _recording(tmp_path / "run.rrd")
     targets = check_targets({"--record": str(rrd), "--json": str(legacy)})
     assert targets == {"--record": rrd.resolve(), "--json": legacy.resolve()}
-    assert check_targets({"--json": str(tmp_path / "empty")})["--json"] == (tmp_path / "empty").resolve()
+    assert (
+        check_targets({"--json": str(tmp_path / "empty")})["--json"]
+        == (tmp_path / "empty").resolve()
+    )
     with pytest.raises(OutputError, match="--force"):
         check_targets({"--json": str(notes)})
     assert check_targets({"--json": str(notes)}, force=True)["--json"] == notes.resolve()
@@ -188,7 +272,11 @@ def test_the_python_recorder_refuses_a_fifo_a_directory_and_a_device(tmp_path):
     from mjx_mppi.recording._recorder import Recorder
 
     model = mujoco.MjModel.from_xml_path(str(models_dir() / "double_integrator.xml"))
-    for path, message in ((_fifo(tmp_path), "is a FIFO"), (tmp_path, "is a directory"), ("/dev/null", "is a character device")):
+    for path, message in (
+        (_fifo(tmp_path), "is a FIFO"),
+        (tmp_path, "is a directory"),
+        ("/dev/null", "is a character device"),
+    ):
         with pytest.raises(ValueError, match=f"Recorder path {path}: {message}"):
             _within(30, Recorder, path, model)
 
@@ -204,24 +292,43 @@ def test_json_is_replaced_atomically_and_a_failed_write_keeps_the_old_file(tmp_p
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(os, "fsync", full_disk)
-    with pytest.raises(OutputError, match=r"--json .*s.json: could not be written \(No space left on device\); free"):
+    with pytest.raises(
+        OutputError,
+        match=r"--json .*s.json: could not be written \(No space left on device\); free",
+    ):
         write_atomic("--json", path, "newer")
     assert path.read_text() == "new" and sorted(p.name for p in tmp_path.iterdir()) == ["s.json"]
 
 
 def _unshare_works() -> bool:
     try:
-        return subprocess.run(["unshare", "-m", "true"], capture_output=True, timeout=30).returncode == 0
+        return (
+            subprocess.run(["unshare", "-m", "true"], capture_output=True, timeout=30).returncode
+            == 0
+        )
     except (OSError, subprocess.TimeoutExpired):
         return False
 
 
-def _in_a_small_tmpfs(script: str, size: str = "256k", timeout: float = 120) -> subprocess.CompletedProcess:
-    """``script`` (Python, the tmpfs at $FULL) in a private mount namespace with a tmpfs of ``size``."""
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "tests"), os.environ.get("PYTHONPATH", "")])}
+def _in_a_small_tmpfs(
+    script: str, size: str = "256k", timeout: float = 120
+) -> subprocess.CompletedProcess:
+    """``script`` (Python, the tmpfs at $FULL) in a private mount namespace with a tmpfs of
+    ``size``."""
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join(
+            [str(REPO), str(REPO / "tests"), os.environ.get("PYTHONPATH", "")]
+        ),
+    }
     shell = f'mount -t tmpfs -o size={size} tmpfs "$FULL" && exec "{sys.executable}" -c "$SCRIPT"'
-    return subprocess.run(["unshare", "-m", "sh", "-c", shell], capture_output=True, text=True, timeout=timeout,
-                          env={**env, "FULL": "/mnt", "SCRIPT": script})
+    return subprocess.run(
+        ["unshare", "-m", "sh", "-c", shell],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**env, "FULL": "/mnt", "SCRIPT": script},
+    )
 
 
 RECORD_UNTIL_FULL = """
@@ -233,19 +340,22 @@ recorder = Recorder("/mnt/run.rrd", mujoco.MjModel.from_xml_string(SCENE))
 start = time.monotonic()
 try:
     for call in range(10000):
-        recorder.log_iterations(*synthetic_run(call, num_iterations=2, num_logged=8, num_samples=64, horizon=10))
+        run = synthetic_run(call, num_iterations=2, num_logged=8, num_samples=64, horizon=10)
+        recorder.log_iterations(*run)
         recorder.flush()
 except RecordingWriteError as error:
     print("raised after", call, "calls:", error, file=sys.stderr)
 recorder.close()  # idempotent: the error was raised already, the file is closed
 import subprocess
-verify = subprocess.run([sys.executable, "-m", "rerun_cli", "rrd", "verify", "--check-footers", "false", "/mnt/run.rrd"],
-                        capture_output=True, text=True)
+verify = subprocess.run([sys.executable, "-m", "rerun_cli", "rrd", "verify", "--check-footers",
+                         "false", "/mnt/run.rrd"], capture_output=True, text=True)
 print(verify.returncode, round(time.monotonic() - start, 1))
 """
 
 
-@pytest.mark.skipif(not _unshare_works(), reason="needs `unshare -m` (root or user namespaces) for a small tmpfs")
+@pytest.mark.skipif(
+    not _unshare_works(), reason="needs `unshare -m` (root or user namespaces) for a small tmpfs"
+)
 def test_a_full_disk_raises_once_and_leaves_a_readable_recording():
     """A real full disk (a 256 kB tmpfs): Rerun's own file sink would log two lines and hang
     in the next flush; the relay raises ``RecordingWriteError`` and the file verifies."""
@@ -257,12 +367,13 @@ def test_a_full_disk_raises_once_and_leaves_a_readable_recording():
     assert status == "0" and float(seconds) < 60
 
 
-def test_a_failing_write_is_raised_by_the_next_flush_and_the_file_stays_readable(tmp_path, monkeypatch):
+def test_a_failing_write_is_raised_by_the_next_flush_and_the_file_stays_readable(
+    tmp_path, monkeypatch
+):
     """The same without a tmpfs: the relay's write fails after 200 kB (as ENOSPC would)."""
-    from test_record import SCENE, synthetic_run
-
     from mjx_mppi.recording import _file as record_file
     from mjx_mppi.recording._recorder import Recorder, RecordingWriteError
+    from test_record import SCENE, synthetic_run
 
     write = record_file.FileRelay._write
 
@@ -274,36 +385,65 @@ def test_a_failing_write_is_raised_by_the_next_flush_and_the_file_stays_readable
     monkeypatch.setattr(record_file.FileRelay, "_write", fail_after)
     path = tmp_path / "run.rrd"
     recorder = Recorder(path, mujoco.MjModel.from_xml_string(SCENE))
-    with pytest.raises(RecordingWriteError, match=r"run.rrd: the recording could not be written \(No space left"):
+    with pytest.raises(
+        RecordingWriteError, match=r"run.rrd: the recording could not be written \(No space left"
+    ):
         for call in range(1000):
-            recorder.log_iterations(*synthetic_run(call, num_iterations=2, num_logged=8, num_samples=64, horizon=10))
+            recorder.log_iterations(
+                *synthetic_run(call, num_iterations=2, num_logged=8, num_samples=64, horizon=10)
+            )
             recorder.flush()
     recorder.close()
     assert 0 < path.stat().st_size <= 200_000
-    verify = subprocess.run([sys.executable, "-m", "rerun_cli", "rrd", "verify", "--check-footers", "false", str(path)],
-                            capture_output=True, text=True)
+    verify = subprocess.run(
+        [sys.executable, "-m", "rerun_cli", "rrd", "verify", "--check-footers", "false", str(path)],
+        capture_output=True,
+        text=True,
+    )
     assert verify.returncode == 0, verify.stderr
 
 
 PLAN_ONTO_A_FULL_DISK = """
 import sys
 from mjx_mppi.cli._main import main
-sys.exit(main(["plan", "double_integrator", "--samples", "64", "--iterations", "3000", "--sigma", "0.3",
-               "--max-logged-samples", "4", "--record", "/mnt/run.rrd", "--json", "{json}", "--quiet"]))
+sys.exit(main(["plan", "double_integrator", "--samples", "64", "--iterations", "3000",
+               "--sigma", "0.3", "--max-logged-samples", "4", "--record", "/mnt/run.rrd",
+               "--json", "{json}", "--quiet"]))
 """
 
 
 def _plan_onto_a_full_disk(out, run):
     if not _unshare_works():
         return None
-    env = {"PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]), "FULL": "/mnt",
-           "SCRIPT": PLAN_ONTO_A_FULL_DISK.format(json=out / "run.json")}
-    shell = ('mount -t tmpfs -o size=300k tmpfs "$FULL" && "$0" -c "$SCRIPT"; status=$?; '
-             'cp /mnt/run.rrd "$1"; exit $status')
-    result = run(["unshare", "-m", "sh", "-c", shell, sys.executable, str(out / "copy.rrd")], env_changes=env, text=True,
-                 timeout=900)
-    verify = subprocess.run([sys.executable, "-m", "rerun_cli", "rrd", "verify", "--check-footers", "false",
-                             str(out / "copy.rrd")], capture_output=True, text=True)
+    env = {
+        "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
+        "FULL": "/mnt",
+        "SCRIPT": PLAN_ONTO_A_FULL_DISK.format(json=out / "run.json"),
+    }
+    shell = (
+        'mount -t tmpfs -o size=300k tmpfs "$FULL" && "$0" -c "$SCRIPT"; status=$?; '
+        'cp /mnt/run.rrd "$1"; exit $status'
+    )
+    result = run(
+        ["unshare", "-m", "sh", "-c", shell, sys.executable, str(out / "copy.rrd")],
+        env_changes=env,
+        text=True,
+        timeout=900,
+    )
+    verify = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rerun_cli",
+            "rrd",
+            "verify",
+            "--check-footers",
+            "false",
+            str(out / "copy.rrd"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     return result, verify
 
 
@@ -316,9 +456,14 @@ def test_a_plan_recorded_onto_a_full_disk_ends_with_one_line_and_keeps_its_summa
     result, verify = done
     assert result.returncode == 2, result.stderr[-3000:]
     lines = [line for line in result.stderr.splitlines() if line.startswith("mjx-mppi:")]
-    assert len(lines) == 1 and "/mnt/run.rrd: the recording could not be written (No space left" in lines[0]
+    assert (
+        len(lines) == 1
+        and "/mnt/run.rrd: the recording could not be written (No space left" in lines[0]
+    )
     assert "Traceback" not in result.stderr and "ERROR" not in result.stderr
-    assert "(stopped: the recording could not be written)" in result.stdout  # the summary, printed first
+    assert (
+        "(stopped: the recording could not be written)" in result.stdout
+    )  # the summary, printed first
     summary = json.loads((out / "run.json").read_text())
     assert summary["schema"] == "mjx_mppi.summary/1" and 0 < summary["iterations"] < 3000
     assert "No space left" in summary["recording_error"]

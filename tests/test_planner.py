@@ -12,18 +12,19 @@ import numpy as np
 import pytest
 from scipy.special import softmax
 
-from mjx_mppi.baselines._baselines import solve_qp
-from mjx_mppi import HyperparameterError
-from mjx_mppi import Planner, Settings, load_settings
-from mjx_mppi.core._types import NO_FEASIBLE_SAMPLE
-from mjx_mppi.core._step_size import lipschitz_constant
 from conftest import FAST_COMPILE_XLA_FLAGS
+from mjx_mppi import HyperparameterError, Planner, Settings
+from mjx_mppi.baselines._baselines import solve_qp
+from mjx_mppi.core._step_size import lipschitz_constant
+from mjx_mppi.core._types import NO_FEASIBLE_SAMPLE
 
 
 def samples_of(planner, state):
     """The samples an update draws from `state` (same key split as Planner._update)."""
     _, sample_key, _ = jax.random.split(state.key, 3)
-    return np.asarray(state.family.sample(state.theta, sample_key, planner.sampling.num_samples), np.float64)
+    return np.asarray(
+        state.family.sample(state.theta, sample_key, planner.sampling.num_samples), np.float64
+    )
 
 
 def test_unit_step_with_sigma_over_tau_is_classical_mppi(small_planner, di_task):
@@ -46,9 +47,13 @@ def test_k_iterations_equal_k_single_updates_bitwise(small_planner):
     for k in range(small_planner.sampling.iterations):
         single, info = small_planner.update(single)
         np.testing.assert_array_equal(np.asarray(diagnostics.mean[k]), np.asarray(info.mean))
-        np.testing.assert_array_equal(np.asarray(diagnostics.free_energy[k]), np.asarray(info.free_energy))
+        np.testing.assert_array_equal(
+            np.asarray(diagnostics.free_energy[k]), np.asarray(info.free_energy)
+        )
     np.testing.assert_array_equal(np.asarray(looped.theta), np.asarray(single.theta))
-    np.testing.assert_array_equal(np.asarray(looped.best_controls), np.asarray(single.best_controls))
+    np.testing.assert_array_equal(
+        np.asarray(looped.best_controls), np.asarray(single.best_controls)
+    )
 
 
 def test_diagnostics_are_consistent(small_planner):
@@ -58,16 +63,25 @@ def test_diagnostics_are_consistent(small_planner):
     assert np.all((d.acceptance >= 0) & (d.acceptance <= 1))
     assert np.all((d.ess >= 1) & (d.ess <= 64 + 1e-3))
     assert np.all(d.status == 0) and np.all(np.isfinite(d.grad_norm))
-    assert np.all(np.isnan(d.lipschitz_estimate))  # opt-in diagnostic (ExecutionConfig.curvature_diagnostic)
+    assert np.all(
+        np.isnan(d.lipschitz_estimate)
+    )  # opt-in diagnostic (ExecutionConfig.curvature_diagnostic)
     assert result.feasible
     check_plan_source(small_planner, result)
     # And the other policy, on the same samples. plan_choice is read after the K-loop, so the
     # other planner's ``optimize`` is small_planner's program (the session's compilation cache
     # has it); its own choice runs in ``summarize``, as in the command line's plan.
     other = "best" if small_planner.sampling.plan_choice == "mean" else "mean"
-    planner = Planner(small_planner.task, small_planner.algorithm, dataclasses.replace(small_planner.sampling, plan_choice=other))
+    planner = Planner(
+        small_planner.task,
+        small_planner.algorithm,
+        dataclasses.replace(small_planner.sampling, plan_choice=other),
+    )
     state, diagnostics = planner.optimize(planner.init())
-    check_plan_source(planner, planner.result(planner.summarize(state, diagnostics, planner.sampling.iterations), state))
+    check_plan_source(
+        planner,
+        planner.result(planner.summarize(state, diagnostics, planner.sampling.iterations), state),
+    )
 
 
 def check_plan_source(planner, result):
@@ -76,9 +90,14 @@ def check_plan_source(planner, result):
     feasible sample seen, else that sample, so never worse than a recorded sample.
     ``"mean"``: the final mean, always. The mean is rolled out here again."""
     choice = planner.sampling.plan_choice
-    again = planner.rollout(np.stack([result.final_mean] * 2), planner.task.qpos0, planner.task.qvel0)
+    again = planner.rollout(
+        np.stack([result.final_mean] * 2), planner.task.qpos0, planner.task.qvel0
+    )
     mean_cost, mean_feasible = float(again.cost[0]), bool(again.feasible[0])
-    assert mean_cost == pytest.approx(result.final_mean_cost, rel=1e-6) and mean_feasible == result.final_mean_feasible
+    assert (
+        mean_cost == pytest.approx(result.final_mean_cost, rel=1e-6)
+        and mean_feasible == result.final_mean_feasible
+    )
     best_sample_cost = result.best_sample_cost
     assert best_sample_cost == pytest.approx(np.min(result.diagnostics.best_sample_cost), rel=1e-6)
     use_mean = choice == "mean" or (mean_feasible and mean_cost <= best_sample_cost)
@@ -88,7 +107,9 @@ def check_plan_source(planner, result):
         np.testing.assert_array_equal(result.controls, result.final_mean)
     else:  # the best sample seen: its own rollout has the reported cost
         replay = planner.rollout(np.stack([result.controls] * 2))
-        assert float(replay.cost[0]) == pytest.approx(best_sample_cost, rel=1e-6) and bool(replay.feasible[0])
+        assert float(replay.cost[0]) == pytest.approx(best_sample_cost, rel=1e-6) and bool(
+            replay.feasible[0]
+        )
     if choice == "best":
         assert result.cost <= np.min(result.diagnostics.best_sample_cost) + 1e-5
 
@@ -102,7 +123,9 @@ def test_all_samples_infeasible_skips_the_update_without_nan(small_planner):
     np.testing.assert_array_equal(np.asarray(new_state.theta), start.astype(np.float32))
     # L_hat is NaN by design here: "not computed" (opt-in diagnostic), not a fault.
     assert np.isnan(float(info.lipschitz_estimate))
-    for leaf in jax.tree.leaves(new_state._replace(key=None)) + list(info._replace(lipschitz_estimate=0.0)):
+    for leaf in jax.tree.leaves(new_state._replace(key=None)) + list(
+        info._replace(lipschitz_estimate=0.0)
+    ):
         assert not np.isnan(np.asarray(leaf)).any()
     result = small_planner.plan(start)
     assert not result.feasible and not np.isnan(result.controls).any()
@@ -124,7 +147,9 @@ def test_early_stop_on_the_preconditioned_gradient_norm(small_planner):
     """A tolerance above any ||grad F_hat||_P stops the K = 5 loop after its first iteration;
     at tolerance 0 all five run. The tolerance is a state array: one compiled step for both."""
     state = small_planner.init()
-    loose = state._replace(hyper=state.hyper._replace(tolerance=jnp.asarray(1e6, state.hyper.tolerance.dtype)))
+    loose = state._replace(
+        hyper=state.hyper._replace(tolerance=jnp.asarray(1e6, state.hyper.tolerance.dtype))
+    )
     result = small_planner.plan(state=loose)
     assert result.converged and result.iterations == 1
     result = small_planner.plan(state=state)
@@ -146,7 +171,8 @@ def test_sampled_update_converges_to_the_closed_form_gaussian_tilt(di_task, di_q
 
     Measured (seeds 0..3): N = 64: 0.796, N = 10000: 0.069 (Monte Carlo error ~ 1/sqrt(N)).
     A frozen mean (an update that never moves mu = 0) scores ||E_rho[u]|| / sigma = 1.371 at
-    every N, so it fails both thresholds (1.0 and 0.15) and the ratio test (1.371 / 1.371 = 1 > 1/3).
+    every N, so it fails both thresholds (1.0 and 0.15) and the ratio test (1.371 / 1.371 = 1 >
+    1/3).
     """
     sigma, tau = 0.02, 5.0
     mean = np.zeros((10, 1))  # the state stays at rest at 2.5: far from every bound
@@ -155,7 +181,9 @@ def test_sampled_update_converges_to_the_closed_form_gaussian_tilt(di_task, di_q
     assert frozen == pytest.approx(1.371, abs=1e-3)
     error = {}
     for num_samples in (64, 10000):
-        config = Settings().replace(num_samples=num_samples, iterations=1, sigma=sigma, temperature=tau, step_size="mppi")
+        config = Settings().replace(
+            num_samples=num_samples, iterations=1, sigma=sigma, temperature=tau, step_size="mppi"
+        )
         planner = Planner(di_task, config)
         errors = []
         for seed in range(4):
@@ -173,7 +201,9 @@ def exact_free_energy(qp, mean, sigma_sq, tau):
     m = len(mean)
     precision = np.eye(m) / sigma_sq + qp.Q / tau
     b = mean / sigma_sq - qp.c / tau
-    log_z = -0.5 * np.linalg.slogdet(np.eye(m) + sigma_sq * qp.Q / tau)[1] + 0.5 * b @ np.linalg.solve(precision, b)
+    log_z = -0.5 * np.linalg.slogdet(np.eye(m) + sigma_sq * qp.Q / tau)[
+        1
+    ] + 0.5 * b @ np.linalg.solve(precision, b)
     log_z -= 0.5 * mean @ mean / sigma_sq
     return -tau * log_z
 
@@ -186,11 +216,15 @@ def test_theorem_1_descent_on_the_exact_iteration(di_qp, sigma_sq, tau):
         mu = np.zeros(10)
         F = exact_free_energy(di_qp, mu, sigma_sq, tau)
         for _ in range(30):
-            grad = -tau / sigma_sq * (gaussian_tilt(di_qp, mu, sigma_sq, tau) - mu)  # eq. (grad_gaussian_conv)
+            grad = (
+                -tau / sigma_sq * (gaussian_tilt(di_qp, mu, sigma_sq, tau) - mu)
+            )  # eq. (grad_gaussian_conv)
             norm_sq = grad @ (sigma_sq / tau * grad)
             mu = mu - eta * sigma_sq / tau * grad
             F_next = exact_free_energy(di_qp, mu, sigma_sq, tau)
-            assert F_next <= F - eta * (1 - eta * L / 2) * norm_sq + 1e-9 * max(1.0, abs(F))  # eq. (descent_general)
+            assert F_next <= F - eta * (1 - eta * L / 2) * norm_sq + 1e-9 * max(
+                1.0, abs(F)
+            )  # eq. (descent_general)
             F = F_next
     # Beyond 2/L the iteration diverges along the top eigenvector: the bound is not vacuous.
     mu = np.zeros(10)
@@ -208,9 +242,11 @@ PAPER_LQR_RUN = textwrap.dedent(
     import json
     from mjx_mppi import load_settings, load_task
 
-    planner = load_settings("double_integrator").planner(load_task("double_integrator"))  # the file's: the paper's
+    # The task file's settings: the paper's.
+    planner = load_settings("double_integrator").planner(load_task("double_integrator"))
     result = planner.plan()
-    print(json.dumps(dict(step_size=planner.algorithm.step_size, iterations=planner.sampling.iterations,
+    print(json.dumps(dict(step_size=planner.algorithm.step_size,
+                          iterations=planner.sampling.iterations,
                           lipschitz=planner.lipschitz, feasible=result.feasible, cost=result.cost,
                           source=result.source, best_sample_cost=result.best_sample_cost,
                           controls=result.controls.tolist())))
@@ -219,8 +255,11 @@ PAPER_LQR_RUN = textwrap.dedent(
 
 
 def _paper_lqr_run(out, run):
-    done = run([sys.executable, "-c", PAPER_LQR_RUN], env_changes={"XLA_FLAGS": FAST_COMPILE_XLA_FLAGS, "JAX_PLATFORMS": "cpu"},
-               text=True)
+    done = run(
+        [sys.executable, "-c", PAPER_LQR_RUN],
+        env_changes={"XLA_FLAGS": FAST_COMPILE_XLA_FLAGS, "JAX_PLATFORMS": "cpu"},
+        text=True,
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     return json.loads(done.stdout.strip().splitlines()[-1])
 
@@ -234,11 +273,14 @@ def test_lqr_reaches_the_papers_optimality_gap(background, di_qp):
     run, _ = background
     assert run["step_size"] == "lipschitz" and run["iterations"] == 2000
     _, f_star = solve_qp(di_qp)
-    assert run["lipschitz"] == pytest.approx(1 - 1 / (1 + 1e-4 * np.linalg.eigvalsh(di_qp.Q)[-1]), rel=1e-4)
+    assert run["lipschitz"] == pytest.approx(
+        1 - 1 / (1 + 1e-4 * np.linalg.eigvalsh(di_qp.Q)[-1]), rel=1e-4
+    )
     controls = np.asarray(run["controls"])
     assert run["source"] == "mean" and run["feasible"]
     assert 0 < run["cost"] - f_star < 0.05  # the zero mean it starts from has gap 53.9
-    # Measured (seed 0): best sample 8.58628 < mean 8.61129; f* = 8.58375 bounds every feasible cost.
+    # Measured (seed 0): best sample 8.58628 < mean 8.61129; f* = 8.58375 bounds every feasible
+    # cost.
     assert f_star - 1e-6 <= run["best_sample_cost"] < run["cost"]
     assert di_qp.objective(controls) == pytest.approx(run["cost"], rel=1e-5)
     assert di_qp.is_feasible(controls, tol=1e-5)
@@ -266,7 +308,9 @@ def test_bad_hyperparameters_raise_before_compiling(changes, field):
 
 
 def test_diameter_policy_uses_theorem_2_bound(di_task):
-    planner = Planner(di_task, Settings().replace(num_samples=64, iterations=1, sigma=0.5, step_size="diameter"))
+    planner = Planner(
+        di_task, Settings().replace(num_samples=64, iterations=1, sigma=0.5, step_size="diameter")
+    )
     planner.init()
     diameter_sq = 10 * 2.0**2 / 0.25
     assert planner.lipschitz == pytest.approx(max(1.0, diameter_sq / 4 - 1))

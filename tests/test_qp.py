@@ -3,14 +3,15 @@
 import numpy as np
 import pytest
 
+from mjx_mppi import TaskError, make_task
 from mjx_mppi.baselines._baselines import FeasibleSetProjection, lqr_qp, solve_qp
-from mjx_mppi import TaskError
-from mjx_mppi import make_task
 from mjx_mppi.tasks import models_dir
 
 
 def test_qp_objective_equals_rollout_cost(di_qp, di_rollout):
-    controls = np.random.default_rng(1).uniform(-1, 1, (16, 10, 1))  # N of tests/test_rollout.py: one compiled rollout
+    controls = np.random.default_rng(1).uniform(
+        -1, 1, (16, 10, 1)
+    )  # N of tests/test_rollout.py: one compiled rollout
     costs = np.asarray(di_rollout(controls).cost)
     for u, cost in zip(controls, costs):
         assert di_qp.objective(u) == pytest.approx(float(cost), rel=1e-5)
@@ -48,14 +49,19 @@ def test_projection_lands_on_the_feasible_set(di_qp):
 
 
 def test_qp_refuses_nonlinear_dynamics(tmp_path):
-    xml = (models_dir() / "double_integrator.xml").read_text().replace(
-        'damping="0"', 'damping="0" stiffness="3"'
-    ).replace('<option timestep="1"', '<option timestep="0.5"')
+    xml = (
+        (models_dir() / "double_integrator.xml")
+        .read_text()
+        .replace('damping="0"', 'damping="0" stiffness="3"')
+        .replace('<option timestep="1"', '<option timestep="0.5"')
+    )
     (tmp_path / "spring.xml").write_text(xml)
     # A linear spring is still linear: build a pendulum-like nonlinearity instead.
     pendulum = """<mujoco><option timestep="0.05"/><worldbody><body>
-      <joint name="h" type="hinge" axis="0 1 0"/><geom type="capsule" fromto="0 0 0 0 0 -1" size=".05" mass="1"/>
-      </body></worldbody><actuator><motor joint="h" ctrlrange="-1 1" ctrllimited="true"/></actuator></mujoco>"""
+      <joint name="h" type="hinge" axis="0 1 0"/>
+      <geom type="capsule" fromto="0 0 0 0 0 -1" size=".05" mass="1"/>
+      </body></worldbody><actuator><motor joint="h" ctrlrange="-1 1" ctrllimited="true"/>
+      </actuator></mujoco>"""
     (tmp_path / "pendulum.xml").write_text(pendulum)
     task = make_task(tmp_path / "pendulum.xml", horizon=20, qpos0=[2.0], qpos_weight=1.0)
     with pytest.raises(TaskError, match="linear dynamics"):
@@ -69,19 +75,27 @@ def test_qp_is_the_closed_form_double_integrator_qp(di_task, di_qp):
 
     exact = closed_form_lqr_qp(di_task)
     for field in ("M", "b", "Q", "c", "lower", "upper", "state_lower", "state_upper"):
-        np.testing.assert_allclose(getattr(di_qp, field), getattr(exact, field), rtol=1e-12, atol=1e-12, err_msg=field)
+        np.testing.assert_allclose(
+            getattr(di_qp, field), getattr(exact, field), rtol=1e-12, atol=1e-12, err_msg=field
+        )
     assert di_qp.constant == pytest.approx(exact.constant, rel=1e-12)
 
 
 def test_state_responses_are_the_mjx_rollout_states(di_task, di_rollout):
     from mjx_mppi.baselines._baselines import state_responses
 
-    controls = np.random.default_rng(2).uniform(-1.5, 1.5, (16, 10, 1))  # N = 16: the fixture's compiled rollout
+    controls = np.random.default_rng(2).uniform(
+        -1.5, 1.5, (16, 10, 1)
+    )  # N = 16: the fixture's compiled rollout
     out = di_rollout(controls)
     states = state_responses(di_task, controls)
     assert states.shape == (16, 10, 2) and states.dtype == np.float64
-    np.testing.assert_allclose(states, np.concatenate([np.asarray(out.qpos)[:, 1:], np.asarray(out.qvel)[:, 1:]], axis=2),
-                               rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(
+        states,
+        np.concatenate([np.asarray(out.qpos)[:, 1:], np.asarray(out.qvel)[:, 1:]], axis=2),
+        rtol=1e-5,
+        atol=1e-5,
+    )
 
 
 def test_state_responses_clip_fill_the_fixed_actuators_and_hold_each_control_period(tmp_path):
@@ -92,13 +106,22 @@ def test_state_responses_clip_fill_the_fixed_actuators_and_hold_each_control_per
 
     from mjx_mppi.baselines._baselines import state_responses
 
-    xml = """<mujoco><option timestep="0.1"><flag clampctrl="disable"/></option><worldbody><body><joint name="x" type="slide" axis="1 0 0" damping="0.3"/>
+    xml = """<mujoco><option timestep="0.1"><flag clampctrl="disable"/></option><worldbody><body>
+      <joint name="x" type="slide" axis="1 0 0" damping="0.3"/>
       <geom type="sphere" size="0.1" mass="1"/></body></worldbody><actuator>
       <motor name="push" joint="x" ctrlrange="-1 1" ctrllimited="true"/>
-      <motor name="bias" joint="x" gear="2" ctrlrange="-1 1" ctrllimited="true"/></actuator></mujoco>"""
+      <motor name="bias" joint="x" gear="2" ctrlrange="-1 1" ctrllimited="true"/></actuator>
+      </mujoco>"""
     (tmp_path / "slide.xml").write_text(xml)
-    task = make_task(tmp_path / "slide.xml", horizon=4, control_period=3, control_bounds="clip", qpos0=[0.2],
-                     qvel0=[-0.1], fixed_controls={"bias": 0.5})
+    task = make_task(
+        tmp_path / "slide.xml",
+        horizon=4,
+        control_period=3,
+        control_bounds="clip",
+        qpos0=[0.2],
+        qvel0=[-0.1],
+        fixed_controls={"bias": 0.5},
+    )
     controls = np.array([[[3.0], [-0.5], [-7.0], [0.25]], [[0.0], [1.0], [0.0], [-1.0]]])
     states = state_responses(task, controls)
     m = task.mj_model

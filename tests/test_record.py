@@ -9,7 +9,6 @@ import sys
 import textwrap
 import time
 from pathlib import Path
-from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -18,7 +17,9 @@ import pytest
 rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
-from mjx_mppi.recording._recorder import SCALAR_FIELDS, Recorder, read_summary  # noqa: E402
+from mjx_mppi.core._types import IterationInfo, iteration_info  # noqa: E402
+from mjx_mppi.recording import Recorder, read_summary  # noqa: E402
+from mjx_mppi.recording._blueprint import SCALAR_FIELDS  # noqa: E402
 from mjx_mppi.recording._read import executed_path  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -49,28 +50,9 @@ SCENE = """
 DRAWN_GEOMS = ("floor", "pillar", "drum", "crate", "egg", "rock")
 
 
-class Diagnostics(NamedTuple):
-    free_energy: np.ndarray
-    mean_cost: np.ndarray
-    best_sample_cost: np.ndarray
-    grad_norm: np.ndarray
-    ess: np.ndarray
-    acceptance: np.ndarray
-    step_size: np.ndarray
-    status: np.ndarray
-    mean: np.ndarray
-
-
-class Trace(NamedTuple):
-    sample_positions: np.ndarray
-    sample_weights: np.ndarray
-    sample_feasible: np.ndarray
-    weights: np.ndarray
-    mean_positions: np.ndarray
-
-
 def synthetic_run(seed, num_iterations, num_logged, num_samples, horizon, nu=2):
-    """Planner-shaped output: random paths, about a quarter infeasible, weights summing to 1.
+    """The planner's ``IterationInfo`` (as diagnostics and trace: the pair ``log_iterations``
+    takes) of a synthetic run: random paths, about a quarter infeasible, weights summing to 1.
 
     The last iteration has no feasible sample (status 1, inf best cost, all weights 0), as the
     planner reports it.
@@ -85,7 +67,7 @@ def synthetic_run(seed, num_iterations, num_logged, num_samples, horizon, nu=2):
     logged = np.stack([rng.choice(n, m, replace=False) for _ in range(k)])
     best = np.where(feasible_all.any(axis=1), rng.random(k), np.inf)
     status = np.where(feasible_all.any(axis=1), 0, 1)
-    diagnostics = Diagnostics(
+    info = iteration_info(
         free_energy=rng.random(k),
         mean_cost=rng.random(k),
         best_sample_cost=best,
@@ -95,15 +77,13 @@ def synthetic_run(seed, num_iterations, num_logged, num_samples, horizon, nu=2):
         step_size=np.ones(k),
         status=status,
         mean=rng.standard_normal((k, t, nu)),
-    )
-    trace = Trace(
         sample_positions=np.cumsum(rng.standard_normal((k, m, t + 1, 3)), axis=2),
         sample_weights=np.take_along_axis(weights, logged, axis=1),
         sample_feasible=np.take_along_axis(feasible_all, logged, axis=1),
         weights=weights,
         mean_positions=np.cumsum(rng.standard_normal((k, t + 1, 3)), axis=2),
     )
-    return diagnostics, trace
+    return info, info
 
 
 def rows(path, entity_path, column):
@@ -156,8 +136,8 @@ def recording(model, tmp_path_factory):
 
 def concatenated(runs):
     """The runs' Diagnostics and Trace fields joined along K."""
-    diagnostics = Diagnostics(*[np.concatenate(f) for f in zip(*(d for d, _ in runs))])
-    trace = Trace(*[np.concatenate(f) for f in zip(*(t for _, t in runs))])
+    diagnostics = IterationInfo(*[np.concatenate(f) for f in zip(*(d for d, _ in runs))])
+    trace = diagnostics
     return diagnostics, trace
 
 
@@ -262,7 +242,9 @@ def test_scene_geoms_match_model(recording, model):
     # A moving body's geoms sit in its frame; the body is posed at the start state passed in
     # (not at qpos0), on the iteration timeline, not statically (a static pose would win over
     # every later one).
-    np.testing.assert_allclose(rows(path, "scene/car/chassis", "Transform3D:translation")[None], [[0, 0, 0]])
+    np.testing.assert_allclose(
+        rows(path, "scene/car/chassis", "Transform3D:translation")[None], [[0, 0, 0]]
+    )
     car = rows(path, "scene/car", "Transform3D:translation")
     assert list(car) == [0]
     np.testing.assert_allclose(car[0], [[0.5, -0.25, 0.1]], atol=1e-6)
@@ -317,7 +299,9 @@ def test_a_long_executed_path_is_logged_in_parts_of_constant_size(model, tmp_pat
     from mjx_mppi.recording._samples import PART_STATES
 
     path, steps = tmp_path / "long.rrd", 600
-    executed = np.cumsum(np.random.default_rng(0).normal(size=(steps + 1, 3)), axis=0).astype(np.float32)
+    executed = np.cumsum(np.random.default_rng(0).normal(size=(steps + 1, 3)), axis=0).astype(
+        np.float32
+    )
     with Recorder(path, model, mpc_metrics=("cost",)) as recorder:
         for step in range(steps):
             recorder.log_mpc_step(step, executed[: step + 2], np.ones((4, 3)), {"cost": 0.0})
@@ -423,3 +407,22 @@ def test_import_mjx_mppi_does_not_import_rerun():
     code = "import sys, mjx_mppi; sys.exit('rerun' in sys.modules)"
     result = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr or "import mjx_mppi imported rerun"
+
+
+def test_the_recorder_takes_the_planners_typed_results_only(tmp_path):
+    """A stand-in with the right fields is refused by type, naming what to pass instead."""
+    from typing import NamedTuple
+
+    class Diagnostics(NamedTuple):
+        free_energy: np.ndarray
+        mean: np.ndarray
+
+    info, _ = synthetic_run(0, num_iterations=2, num_logged=2, num_samples=4, horizon=3)
+    with Recorder(tmp_path / "run.rrd", mujoco.MjModel.from_xml_string(SCENE)) as recorder:
+        with pytest.raises(
+            TypeError, match=r"takes the planner's IterationInfo as diagnostics .*got Diagnostics"
+        ):
+            recorder.log_iterations(Diagnostics(info.free_energy, info.mean))
+        with pytest.raises(TypeError, match=r"as trace .*got tuple"):
+            recorder.log_iterations(info, tuple(info))
+        assert recorder.log_iterations(info, info) == range(0, 2)

@@ -25,7 +25,7 @@ rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
 from mjx_mppi import make_task  # noqa: E402
-from mjx_mppi.recording._recorder import Recorder, read_summary  # noqa: E402
+from mjx_mppi.recording import Recorder, read_summary  # noqa: E402
 from mjx_mppi.recording._read import executed_path  # noqa: E402
 from mjx_mppi.recording._state import geom_roles  # noqa: E402
 
@@ -87,16 +87,24 @@ PUSHER = """
 
 def chunks_of(path, entity_path):
     """Record batches of one entity's chunks, in file order."""
-    return [chunk.to_record_batch() for chunk in RrdReader(path).stream() if chunk.entity_path == "/" + entity_path]
+    return [
+        chunk.to_record_batch()
+        for chunk in RrdReader(path).stream()
+        if chunk.entity_path == "/" + entity_path
+    ]
 
 
 def column(path, entity_path, name, timeline=None):
     """{timeline value (None if static): value} of one component of one entity."""
     values = {}
     for batch in chunks_of(path, entity_path):
-        if name not in batch.schema.names or (timeline is not None and timeline not in batch.schema.names):
+        if name not in batch.schema.names or (
+            timeline is not None and timeline not in batch.schema.names
+        ):
             continue
-        times = batch.column(timeline).to_pylist() if timeline is not None else [None] * batch.num_rows
+        times = (
+            batch.column(timeline).to_pylist() if timeline is not None else [None] * batch.num_rows
+        )
         for t, value in zip(times, batch.column(name).to_pylist()):
             if value is not None:
                 values[t] = value
@@ -111,7 +119,8 @@ def pose_at(path, entity_path, timeline):
 
 
 def compose(parent, child):
-    """World position of a child frame's origin: parent (translation, xyzw) applied to child's translation."""
+    """World position of a child frame's origin: parent (translation, xyzw) applied to child's
+    translation."""
     (translation, xyzw), (local, _) = parent, child
     rotation = np.empty(9)
     mujoco.mju_quat2Mat(rotation, np.roll(xyzw, 1))
@@ -120,7 +129,9 @@ def compose(parent, child):
 
 def verify(path, *extra):
     rerun = Path(sys.executable).parent / "rerun"
-    return subprocess.run([str(rerun), "rrd", "verify", *extra, str(path)], capture_output=True, text=True)
+    return subprocess.run(
+        [str(rerun), "rrd", "verify", *extra, str(path)], capture_output=True, text=True
+    )
 
 
 def test_geom_roles_and_colours(tmp_path):
@@ -128,15 +139,27 @@ def test_geom_roles_and_colours(tmp_path):
     pillar = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "pillar")
     task = SimpleNamespace(obstacles=SimpleNamespace(obstacle_geoms=(pillar,)))
     roles = dict(zip((model.geom(i).name for i in range(model.ngeom)), geom_roles(model, task)))
-    assert roles == {"floor": "world", "pillar": "obstacle", "upper_link": "robot", "lower_link": "robot",
-                     "target_marker": "target", "ball": "object"}
+    assert roles == {
+        "floor": "world",
+        "pillar": "obstacle",
+        "upper_link": "robot",
+        "lower_link": "robot",
+        "target_marker": "target",
+        "ball": "object",
+    }
 
     path = tmp_path / "roles.rrd"
     Recorder(path, model).close()
-    components = {("world", "floor"): "Mesh3D:albedo_factor", ("upper", "upper_link"): "Capsules3D:colors",
-                  ("ball", "ball"): "Ellipsoids3D:colors", ("world", "pillar"): "Capsules3D:colors"}
-    colours = {name: np.ravel(column(path, f"scene/{body}/{name}", component)[None])[0]
-               for (body, name), component in components.items()}
+    components = {
+        ("world", "floor"): "Mesh3D:albedo_factor",
+        ("upper", "upper_link"): "Capsules3D:colors",
+        ("ball", "ball"): "Ellipsoids3D:colors",
+        ("world", "pillar"): "Capsules3D:colors",
+    }
+    colours = {
+        name: np.ravel(column(path, f"scene/{body}/{name}", component)[None])[0]
+        for (body, name), component in components.items()
+    }
     # Default-grey geoms take their role's colour (robot, world differ); the ball keeps its own.
     assert colours["ball"] == 0xFF00FFFF
     assert len({colours["floor"], colours["upper_link"], colours["ball"]}) == 3
@@ -157,7 +180,12 @@ def pushed_episode(model, steps=60):
 
 
 def test_pushed_ball_pose_matches_the_plant(tmp_path):
-    task = make_task(mujoco.MjModel.from_xml_string(PUSHER), horizon=5, body="pusher", bodies=[dict(name="ball", target=[1.5, 0.0, 0.1])])
+    task = make_task(
+        mujoco.MjModel.from_xml_string(PUSHER),
+        horizon=5,
+        body="pusher",
+        bodies=[dict(name="ball", target=[1.5, 0.0, 0.1])],
+    )
     model = task.mj_model
     states = pushed_episode(model)
     ball = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "ball")
@@ -166,8 +194,13 @@ def test_pushed_ball_pose_matches_the_plant(tmp_path):
     with Recorder.for_task(path, task, mpc_metrics=("cost",)) as recorder:
         for step, qpos in enumerate(states[1:]):
             executed = states[: step + 2, :2]
-            recorder.log_mpc_step(step, np.c_[executed, np.zeros(len(executed))], np.zeros((6, 3)), {"cost": 0.0},
-                                  qpos=qpos)
+            recorder.log_mpc_step(
+                step,
+                np.c_[executed, np.zeros(len(executed))],
+                np.zeros((6, 3)),
+                {"cost": 0.0},
+                qpos=qpos,
+            )
     assert verify(path).returncode == 0, verify(path).stderr
 
     poses = pose_at(path, "scene/ball", "mpc_step")
@@ -183,11 +216,18 @@ def test_pushed_ball_pose_matches_the_plant(tmp_path):
     executed = np.asarray(executed_path(path, len(states) - 2, "mpc/executed/body/ball"))
     np.testing.assert_allclose(executed[-1], poses[len(states) - 2][0], atol=1e-6)
     assert len(executed) == len(states)
-    np.testing.assert_allclose(column(path, "goal/body/ball", "Points3D:positions", "mpc_step")[3], [[1.5, 0, 0.1]])
+    np.testing.assert_allclose(
+        column(path, "goal/body/ball", "Points3D:positions", "mpc_step")[3], [[1.5, 0, 0.1]]
+    )
 
 
 def test_moved_target_moves_the_goal_and_the_mocap_body(tmp_path):
-    task = make_task(mujoco.MjModel.from_xml_string(ARM), horizon=4, body="lower", sites=[dict(name="fingertip", mocap="target", weight=1.0)])
+    task = make_task(
+        mujoco.MjModel.from_xml_string(ARM),
+        horizon=4,
+        body="lower",
+        sites=[dict(name="fingertip", mocap="target", weight=1.0)],
+    )
     path = tmp_path / "moved.rrd"
     moved = task.params["mocap_pos"] + [0.1, -0.3, 0.0]
     with Recorder.for_task(path, task, every=2) as recorder:
@@ -195,7 +235,9 @@ def test_moved_target_moves_the_goal_and_the_mocap_body(tmp_path):
             qpos = task.qpos0.copy()
             qpos[:2] += 0.1 * step
             params = {"mocap_pos": moved} if step >= 2 else None
-            recorder.log_mpc_step(step, np.zeros((1, 3)), np.zeros((5, 3)), {}, qpos=qpos, params=params)
+            recorder.log_mpc_step(
+                step, np.zeros((1, 3)), np.zeros((5, 3)), {}, qpos=qpos, params=params
+            )
     goal = column(path, "goal/site/fingertip", "Points3D:positions", "mpc_step")
     # every=2: steps 0 and 2 logged; the goal follows the mocap body from step 2 on.
     assert sorted(goal) == [0, 2]
@@ -203,8 +245,11 @@ def test_moved_target_moves_the_goal_and_the_mocap_body(tmp_path):
     np.testing.assert_allclose(goal[2], moved, atol=1e-6)
     np.testing.assert_allclose(pose_at(path, "scene/target", "mpc_step")[2][0], moved[0], atol=1e-6)
     # The start state is drawn on the iteration timeline (a plan's view), not statically.
-    np.testing.assert_allclose(column(path, "goal/site/fingertip", "Points3D:positions", "iteration")[0],
-                               task.params["mocap_pos"], atol=1e-6)
+    np.testing.assert_allclose(
+        column(path, "goal/site/fingertip", "Points3D:positions", "iteration")[0],
+        task.params["mocap_pos"],
+        atol=1e-6,
+    )
 
 
 def test_record_every_thins_the_iterations_paths_not_their_diagnostics(tmp_path):
@@ -212,16 +257,30 @@ def test_record_every_thins_the_iterations_paths_not_their_diagnostics(tmp_path)
 
     path = tmp_path / "every.rrd"
     with Recorder(path, mujoco.MjModel.from_xml_string(ARM), every=2) as recorder:
-        recorder.log_iterations(*synthetic_run(0, num_iterations=3, num_logged=4, num_samples=16, horizon=3))
-        recorder.log_iterations(*synthetic_run(1, num_iterations=2, num_logged=4, num_samples=16, horizon=3))
-    assert sorted(column(path, "diagnostics/free_energy", "Scalars:scalars", "iteration")) == [0, 1, 2, 3, 4]
-    for entity_path, component in (("plan/mean", "LineStrips3D:strips"), ("weights/sorted", "BarChart:values"),
-                                   ("plan/controls/0", "BarChart:values")):
+        recorder.log_iterations(
+            *synthetic_run(0, num_iterations=3, num_logged=4, num_samples=16, horizon=3)
+        )
+        recorder.log_iterations(
+            *synthetic_run(1, num_iterations=2, num_logged=4, num_samples=16, horizon=3)
+        )
+    assert sorted(column(path, "diagnostics/free_energy", "Scalars:scalars", "iteration")) == [
+        0,
+        1,
+        2,
+        3,
+        4,
+    ]
+    for entity_path, component in (
+        ("plan/mean", "LineStrips3D:strips"),
+        ("weights/sorted", "BarChart:values"),
+        ("plan/controls/0", "BarChart:values"),
+    ):
         assert sorted(column(path, entity_path, component, "iteration")) == [0, 2, 4], entity_path
 
 
 def c_mujoco_tip_path(model, qpos0, controls):
-    """(T+1, 3) fingertip positions stepping ``controls`` (T, 2) in C MuJoCo from rest at ``qpos0``."""
+    """(T+1, 3) fingertip positions stepping ``controls`` (T, 2) in C MuJoCo from rest at
+    ``qpos0``."""
     data = mujoco.MjData(model)
     data.qpos[:] = qpos0
     mujoco.mj_kinematics(model, data)
@@ -244,12 +303,17 @@ class ViewerServer:
         # SIGINT back to its default in the child: a pytest started in the background (nohup, `&`,
         # CI runners) ignores SIGINT, the server inherits that, and then Ctrl-C never stops it.
         self.log = received.with_suffix(".log").open("wb")
-        self.process = subprocess.Popen([str(rerun), "--port", str(self.port), "--save", str(received)],
-                                        stdout=self.log, stderr=subprocess.STDOUT,
-                                        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        self.process = subprocess.Popen(
+            [str(rerun), "--port", str(self.port), "--save", str(received)],
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        )
         deadline = time.monotonic() + 30
         while socket.socket().connect_ex(("127.0.0.1", self.port)) != 0:
-            assert time.monotonic() < deadline and self.process.poll() is None, "the gRPC server did not start"
+            assert time.monotonic() < deadline and self.process.poll() is None, (
+                "the gRPC server did not start"
+            )
             time.sleep(0.2)
 
     def stop(self) -> None:
@@ -260,7 +324,9 @@ class ViewerServer:
         except subprocess.TimeoutExpired:
             self.process.kill()
             tail = Path(self.log.name).read_text(errors="replace")[-2000:]
-            raise AssertionError(f"rerun --save did not stop within 30 s of SIGINT; its log ends:\n{tail}") from None
+            raise AssertionError(
+                f"rerun --save did not stop within 30 s of SIGINT; its log ends:\n{tail}"
+            ) from None
         finally:
             self.log.close()
 
@@ -279,10 +345,16 @@ def test_stream_to_a_live_viewer_alongside_the_file(tmp_path):
         model = mujoco.MjModel.from_xml_string(ARM)
         with Recorder(tmp_path / "file.rrd", model, connect=server.url) as recorder:
             for call in range(3):
-                recorder.log_iterations(*synthetic_run(call, num_iterations=2, num_logged=4, num_samples=16, horizon=3))
+                recorder.log_iterations(
+                    *synthetic_run(call, num_iterations=2, num_logged=4, num_samples=16, horizon=3)
+                )
     finally:
         server.stop()
-    assert read_summary(server.received).iterations == read_summary(tmp_path / "file.rrd").iterations == tuple(range(6))
+    assert (
+        read_summary(server.received).iterations
+        == read_summary(tmp_path / "file.rrd").iterations
+        == tuple(range(6))
+    )
     with pytest.raises(ConnectionError, match="no Rerun viewer answered"):
         Recorder(None, model, connect=f"rerun+http://127.0.0.1:{free_port()}/proxy")
 
@@ -320,8 +392,18 @@ def _arm_command(out, command, *args):
 
 def _arm_mpc(out, run):
     rrd, summary = out / "arm.rrd", out / "arm.json"
-    command = _arm_command(out, "mpc", "--record", str(rrd), "--max-logged-samples", "4", "--json", str(summary), "--quiet",
-                           "--no-shard-samples")
+    command = _arm_command(
+        out,
+        "mpc",
+        "--record",
+        str(rrd),
+        "--max-logged-samples",
+        "4",
+        "--json",
+        str(summary),
+        "--quiet",
+        "--no-shard-samples",
+    )
     return run(command, env_changes={"MJX_MPPI_CPU_DEVICES": "1"}, text=True)
 
 
@@ -330,7 +412,11 @@ def arm_episode(background):
     """``mjx-mppi mpc`` on the arm, recorded: (recording, JSON summary, model)."""
     result, out = background
     assert result.returncode == 0, result.stderr[-3000:]
-    return out / "arm.rrd", json.loads((out / "arm.json").read_text()), mujoco.MjModel.from_xml_string(ARM)
+    return (
+        out / "arm.rrd",
+        json.loads((out / "arm.json").read_text()),
+        mujoco.MjModel.from_xml_string(ARM),
+    )
 
 
 @pytest.mark.slow
@@ -364,7 +450,9 @@ def test_arm_traced_mean_path_equals_c_mujoco_under_the_logged_controls(arm_epis
     mpc_step = {}
     for batch in chunks_of(rrd, "plan/site/fingertip/mean"):
         if "iteration" in batch.schema.names:  # not the static line style
-            mpc_step.update(zip(batch.column("iteration").to_pylist(), batch.column("mpc_step").to_pylist()))
+            mpc_step.update(
+                zip(batch.column("iteration").to_pylist(), batch.column("mpc_step").to_pylist())
+            )
     controls = [column(rrd, f"plan/controls/{j}", "BarChart:values", "iteration") for j in range(2)]
     data = mujoco.MjData(model)
     assert sorted(mean_paths) == list(range(2 * summary["steps"]))
@@ -382,15 +470,33 @@ def test_arm_traced_mean_path_equals_c_mujoco_under_the_logged_controls(arm_epis
             path = c_mujoco_tip_path(model, executed[0], np.clip(mean, -2, 2))
             np.testing.assert_allclose(np.asarray(strips[0]), path, atol=1e-4)
     summary_paths = read_summary(rrd).entity_paths
-    assert {"goal/site/fingertip", "mpc/executed/site/fingertip/part/0", "mpc/plan/site/fingertip",
-            "plan/site/fingertip/infeasible", "scene/target"} <= summary_paths
+    assert {
+        "goal/site/fingertip",
+        "mpc/executed/site/fingertip/part/0",
+        "mpc/plan/site/fingertip",
+        "plan/site/fingertip/infeasible",
+        "scene/target",
+    } <= summary_paths
 
 
 def _arm_plan_streamed(out, run):
     server = ViewerServer(out / "received.rrd")
     try:
-        command = _arm_command(out, "plan", "--iterations", "4", "--connect", server.url, "--record-every", "2",
-                               "--max-logged-samples", "4", "--json", str(out / "plan.json"), "--quiet")
+        command = _arm_command(
+            out,
+            "plan",
+            "--iterations",
+            "4",
+            "--connect",
+            server.url,
+            "--record-every",
+            "2",
+            "--max-logged-samples",
+            "4",
+            "--json",
+            str(out / "plan.json"),
+            "--quiet",
+        )
         result = run(command, env_changes={"MJX_MPPI_CPU_DEVICES": "1"}, text=True)
     finally:
         server.stop()
@@ -408,12 +514,17 @@ def test_arm_plan_streamed_live_every_second_iteration_moves_along_the_plan(back
     rrd, summary = server.received, json.loads((tmp_path / "plan.json").read_text())
     assert summary["viewer"] == server.url and "recording" not in summary
     assert read_summary(rrd).iterations == (0, 1, 2, 3)
-    assert sorted(column(rrd, "plan/site/fingertip/mean", "LineStrips3D:strips", "iteration")) == [0, 2]
+    assert sorted(column(rrd, "plan/site/fingertip/mean", "LineStrips3D:strips", "iteration")) == [
+        0,
+        2,
+    ]
     model = mujoco.MjModel.from_xml_string(ARM)
     expected = c_mujoco_tip_path(model, model.qpos0, np.array(summary["controls"]))
     lower = pose_at(rrd, "scene/lower", "plan_step")
     site = pose_at(rrd, "scene/lower/sites/fingertip", None)[None]
     assert sorted(lower) == list(range(len(expected)))
-    np.testing.assert_allclose([compose(lower[t], site) for t in sorted(lower)], expected, atol=1e-4)
+    np.testing.assert_allclose(
+        [compose(lower[t], site) for t in sorted(lower)], expected, atol=1e-4
+    )
     chosen = column(rrd, "plan/chosen/site/fingertip", "LineStrips3D:strips", "plan_step")[0][0]
     np.testing.assert_allclose(chosen, expected, atol=1e-4)

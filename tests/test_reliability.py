@@ -13,10 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mjx_mppi import MpcConfig, Planner, Settings, load_settings, make_task, run_mpc
 from mjx_mppi.core._families import GaussianFamily
-from mjx_mppi import MpcConfig, run_mpc
-from mjx_mppi import Planner, Settings, load_settings
-from mjx_mppi import make_task
 from mjx_mppi.tasks import models_dir
 
 DI_XML = models_dir() / "double_integrator.xml"
@@ -29,25 +27,36 @@ def test_samples_with_non_finite_states_are_infeasible_and_controls_stay_finite(
     # finite samples' costs finite.
     xml = DI_XML.read_text().replace('gear="1" ctrllimited="true" ctrlrange="-1 1"', 'gear="1e37"')
     (tmp_path / "unstable.xml").write_text(xml)
-    task = make_task(tmp_path / "unstable.xml", horizon=5, qpos0=[0.0], cost=lambda t: jnp.sum(jnp.log1p(jnp.abs(t.qpos))))
+    task = make_task(
+        tmp_path / "unstable.xml",
+        horizon=5,
+        qpos0=[0.0],
+        cost=lambda t: jnp.sum(jnp.log1p(jnp.abs(t.qpos))),
+    )
     planner = Planner(task, Settings().replace(num_samples=64, iterations=4, sigma=5.0, seed=0))
     result = planner.plan()
     d = result.diagnostics
     assert result.iterations == 4
     # Counted per cause (columns: control bound, state bound, non-finite state, collision, Warp
-    # buffer overflow): the only cause here is the non-finite state, so it alone accounts for
-    # the rejected samples.
-    control, state, non_finite, collision, overflow = d.infeasible_samples.T
+    # buffer overflow, task constraint): the only cause here is the non-finite state, so it
+    # alone accounts for the rejected samples.
+    control, state, non_finite, collision, overflow, constraint = d.infeasible_samples.T
     assert np.all(non_finite > 0) and np.all(d.acceptance < 1) and np.all(d.acceptance > 0)
     assert np.isclose(d.acceptance, 1 - non_finite / 64).all()
-    assert not (control.any() or state.any() or collision.any() or overflow.any())
+    assert not (
+        control.any() or state.any() or collision.any() or overflow.any() or constraint.any()
+    )
     assert np.isfinite(result.controls).all() and result.feasible
-    assert not any(np.isnan(np.asarray(x)).any() for x in d._replace(lipschitz_estimate=0.0))  # L_hat: not computed
+    assert not any(
+        np.isnan(np.asarray(x)).any() for x in d._replace(lipschitz_estimate=0.0)
+    )  # L_hat: not computed
 
 
 def test_planner_state_stays_finite_under_random_hyperparameters(di_task):
     """1000 seeded draws of tau, sigma, eta and start states, one compiled vmapped update."""
-    planner = Planner(di_task, Settings().replace(num_samples=16, iterations=1, step_size="fixed", seed=0))
+    planner = Planner(
+        di_task, Settings().replace(num_samples=16, iterations=1, step_size="fixed", seed=0)
+    )
     rng = np.random.default_rng(1234)
     n = 1000
     tau = 10 ** rng.uniform(-3, 3, n)
@@ -60,7 +69,9 @@ def test_planner_state_stays_finite_under_random_hyperparameters(di_task):
     states = jax.vmap(planner.make_state)(means, keys, eta, qpos0, qvel0)
     f32 = jnp.float32
     states = states._replace(
-        family=GaussianFamily(sigma=jnp.broadcast_to(jnp.asarray(sigma, f32)[:, None, None], (n, 10, 1))),
+        family=GaussianFamily(
+            sigma=jnp.broadcast_to(jnp.asarray(sigma, f32)[:, None, None], (n, 10, 1))
+        ),
         hyper=states.hyper._replace(temperature=jnp.asarray(tau, f32)),
     )
     update = jax.jit(jax.vmap(planner.update))
@@ -71,7 +82,9 @@ def test_planner_state_stays_finite_under_random_hyperparameters(di_task):
             value = np.asarray(getattr(info, name))
             assert not np.isnan(value).any(), name
         # F_hat is +inf exactly when nothing was feasible (the update is then skipped).
-        np.testing.assert_array_equal(np.isinf(np.asarray(info.free_energy)), np.asarray(info.acceptance) == 0)
+        np.testing.assert_array_equal(
+            np.isinf(np.asarray(info.free_energy)), np.asarray(info.acceptance) == 0
+        )
     assert 0 < np.mean(np.asarray(info.acceptance) > 0) < 1  # the draws cover both regimes
 
 
@@ -98,8 +111,28 @@ def _two_seeded_plans(out, run):
     done = []
     for index, env_changes in enumerate(({}, {"MJX_MPPI_COMPILATION_CACHE": "off"})):
         rrd, summary = out / f"run{index}.rrd", out / f"run{index}.json"
-        command = [sys.executable, "-m", "mjx_mppi.cli", "plan", "double_integrator", "--samples", "64", "--iterations", "150",
-                   "--sigma", "0.3", "--seed", "7", "--max-logged-samples", "4", "--record", str(rrd), "--json", str(summary), "--quiet"]
+        command = [
+            sys.executable,
+            "-m",
+            "mjx_mppi.cli",
+            "plan",
+            "double_integrator",
+            "--samples",
+            "64",
+            "--iterations",
+            "150",
+            "--sigma",
+            "0.3",
+            "--seed",
+            "7",
+            "--max-logged-samples",
+            "4",
+            "--record",
+            str(rrd),
+            "--json",
+            str(summary),
+            "--quiet",
+        ]
         done.append((run(command, env_changes=env_changes, text=True, timeout=600), rrd, summary))
     return done
 
@@ -163,16 +196,40 @@ def _verify(path, footers=True):
 # ignores SIGINT, and a child that inherits SIG_IGN never raises KeyboardInterrupt. This shim
 # restores the default disposition and execs the command (no preexec_fn: the job runs in a
 # thread of a multithreaded JAX process, which must not fork Python code).
-_DEFAULT_SIGINT = "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_DFL); os.execv(sys.executable, [sys.executable, *sys.argv[1:]])"
+_DEFAULT_SIGINT = (
+    "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_DFL); "
+    "os.execv(sys.executable, [sys.executable, *sys.argv[1:]])"
+)
 
 
 def _interrupted_run(sig):
     def job(out, run):
         rrd, summary = out / "long.rrd", out / "long.json"
-        command = [sys.executable, "-c", _DEFAULT_SIGINT, "-m", "mjx_mppi.cli", "plan", "double_integrator", "--samples", "64",
-                   "--iterations", "100000", "--sigma", "0.3", "--max-logged-samples", "4", "--record", str(rrd),
-                   "--json", str(summary), "--quiet"]
-        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        command = [
+            sys.executable,
+            "-c",
+            _DEFAULT_SIGINT,
+            "-m",
+            "mjx_mppi.cli",
+            "plan",
+            "double_integrator",
+            "--samples",
+            "64",
+            "--iterations",
+            "100000",
+            "--sigma",
+            "0.3",
+            "--max-logged-samples",
+            "4",
+            "--record",
+            str(rrd),
+            "--json",
+            str(summary),
+            "--quiet",
+        ]
+        process = subprocess.Popen(
+            command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
         try:
             deadline = time.time() + 120
             while time.time() < deadline:  # wait until a few chunks of iterations are in the file
@@ -184,7 +241,14 @@ def _interrupted_run(sig):
         finally:
             process.kill()
         verified = _verify(rrd, footers=sig == signal.SIGINT)
-        return dict(returncode=process.returncode, out=out_text, err=err_text, rrd=rrd, summary=summary, verified=verified)
+        return dict(
+            returncode=process.returncode,
+            out=out_text,
+            err=err_text,
+            rrd=rrd,
+            summary=summary,
+            verified=verified,
+        )
 
     job.__name__ = f"interrupted_run_{signal.Signals(sig).name}"
     return job
@@ -193,10 +257,13 @@ def _interrupted_run(sig):
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "sig",
-    [pytest.param(sig, marks=pytest.mark.background.with_args(_interrupted_run(sig))) for sig in (signal.SIGINT, signal.SIGKILL)],
+    [
+        pytest.param(sig, marks=pytest.mark.background.with_args(_interrupted_run(sig)))
+        for sig in (signal.SIGINT, signal.SIGKILL)
+    ],
 )
 def test_interrupted_or_killed_run_leaves_a_verifiable_recording(sig, background):
-    from mjx_mppi.recording._recorder import read_summary
+    from mjx_mppi.recording import read_summary
 
     done, _ = background
     rrd, summary, result = done["rrd"], done["summary"], done["verified"]
@@ -251,11 +318,20 @@ def test_a_diverged_c_plant_ends_the_episode_with_its_own_outcome(tmp_path, capf
     assert main(["mpc", "task.toml", "--quiet", "--json", "out.json"]) == 3
     out, err = capfd.readouterr()
     lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("mjx-mppi: error: the C MuJoCo plant diverged at MPC step 0: "), err
+    assert len(lines) == 1 and lines[0].startswith(
+        "mjx-mppi: error: the C MuJoCo plant diverged at MPC step 0: "
+    ), err
     assert "mjWARN_BADQACC" in lines[0] and "lower the control range or sigma" in lines[0]
-    assert "result          NONE: the C MuJoCo plant diverged" in out and "FAILED: the C MuJoCo plant diverged" in out
+    assert (
+        "result          NONE: the C MuJoCo plant diverged" in out
+        and "FAILED: the C MuJoCo plant diverged" in out
+    )
     summary = json.loads((tmp_path / "out.json").read_text())
-    assert summary["plant_diverged"] and summary["steps"] == 0 and summary["no_result"].startswith("the C MuJoCo plant")
+    assert (
+        summary["plant_diverged"]
+        and summary["steps"] == 0
+        and summary["no_result"].startswith("the C MuJoCo plant")
+    )
     # The executed path ends at the start, not at MuJoCo's reset state (qpos0 = 0 of the model).
     assert summary["executed_qpos"] == [[1.0]] and summary["success"] is False
     # The same through the Python API, on the same compiled program (the persistent cache).
@@ -272,7 +348,7 @@ def test_a_diverged_c_plant_ends_the_episode_with_its_own_outcome(tmp_path, capf
 def test_a_diverged_mjx_plant_stops_before_the_step_as_the_c_plant_does(tmp_path, capfd):
     """MJX steps on from the huge gear's acceleration (1e11 > 1e10); the MJX plant makes C
     MuJoCo's test itself and ends the episode at the state before, with the same outcome."""
-    from mjx_mppi import MpcConfig, load_task
+    from mjx_mppi import load_task
     from mjx_mppi.cli._main import main
 
     (tmp_path / "huge_gear.xml").write_text(HUGE_GEAR_XML)
@@ -281,16 +357,38 @@ def test_a_diverged_mjx_plant_stops_before_the_step_as_the_c_plant_does(tmp_path
     planner = settings.planner(load_task(tmp_path / "task.toml"))
     episode = run_mpc(planner, settings.mpc)
     assert episode.diverged and episode.steps == 0 and not episode.success, episode.reason
-    assert episode.reason.startswith("the MJX plant diverged at MPC step 0: the acceleration became NaN or above 1e10")
-    assert "mjWARN_BADQACC" in episode.reason and "lower the control range or sigma" in episode.reason
+    assert episode.reason.startswith(
+        "the MJX plant diverged at MPC step 0: the acceleration became NaN or above 1e10"
+    )
+    assert (
+        "mjWARN_BADQACC" in episode.reason and "lower the control range or sigma" in episode.reason
+    )
     np.testing.assert_array_equal(episode.qpos, [[1.0]])
     assert episode.updates_applied == episode.updates_run == 1
-    # The command line: exit 3, one line, the JSON's outcome (the same compiled episode, from the cache).
-    assert main(["mpc", str(tmp_path / "task.toml"), "--plant", "mjx", "--quiet", "--json", str(tmp_path / "o.json")]) == 3
+    # The command line: exit 3, one line, the JSON's outcome (the same compiled episode, from the
+    # cache).
+    assert (
+        main(
+            [
+                "mpc",
+                str(tmp_path / "task.toml"),
+                "--plant",
+                "mjx",
+                "--quiet",
+                "--json",
+                str(tmp_path / "o.json"),
+            ]
+        )
+        == 3
+    )
     err = capfd.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("mjx-mppi: error: the MJX plant diverged at MPC step 0: "), err
+    assert len(err) == 1 and err[0].startswith(
+        "mjx-mppi: error: the MJX plant diverged at MPC step 0: "
+    ), err
     summary = json.loads((tmp_path / "o.json").read_text())
-    assert summary["plant_diverged"] and summary["steps"] == 0 and summary["executed_qpos"] == [[1.0]]
+    assert (
+        summary["plant_diverged"] and summary["steps"] == 0 and summary["executed_qpos"] == [[1.0]]
+    )
 
 
 def test_a_run_whose_every_update_was_skipped_says_so_and_exits_3(tmp_path, capfd):
@@ -299,21 +397,46 @@ def test_a_run_whose_every_update_was_skipped_says_so_and_exits_3(tmp_path, capf
     the plan is the initial mean (zeros, itself feasible)."""
     from mjx_mppi.cli._main import main
 
-    argv = ["plan", "double_integrator", "--samples", "16", "--iterations", "3", "--sigma", "100", "--step-size", "mppi", "--quiet"]
+    argv = [
+        "plan",
+        "double_integrator",
+        "--samples",
+        "16",
+        "--iterations",
+        "3",
+        "--sigma",
+        "100",
+        "--step-size",
+        "mppi",
+        "--quiet",
+    ]
     assert main(argv + ["--json", str(tmp_path / "out.json")]) == 3
     out, err = capfd.readouterr()
     lines = err.strip().splitlines()
     assert lines == [lines[0]] and lines[0].startswith(
-        "mjx-mppi: error: every one of the 3 updates was skipped (no feasible sample 3), so the plan is the initial mean; "
-        "acceptance 0.0%"), err
-    assert "lower --sigma" in lines[0] and "updates         0 of 3 applied (skipped: no feasible sample 3)" in out
+        "mjx-mppi: error: every one of the 3 updates was skipped (no feasible sample 3), so the "
+        "plan is the initial mean; "
+        "acceptance 0.0%"
+    ), err
+    assert (
+        "lower --sigma" in lines[0]
+        and "updates         0 of 3 applied (skipped: no feasible sample 3)" in out
+    )
     summary = json.loads((tmp_path / "out.json").read_text())
-    assert summary["updates_applied"] == 0 and summary["updates_skipped"] == {"no feasible sample": 3, "non-finite update": 0}
-    assert summary["controls"] == [[0.0]] * 10 and summary["no_result"] == lines[0].removeprefix("mjx-mppi: error: ")
+    assert summary["updates_applied"] == 0 and summary["updates_skipped"] == {
+        "no feasible sample": 3,
+        "non-finite update": 0,
+    }
+    assert summary["controls"] == [[0.0]] * 10 and summary["no_result"] == lines[0].removeprefix(
+        "mjx-mppi: error: "
+    )
     # The Python API: the result counts the updates, and an episode of such plans too.
     from mjx_mppi import load_task
 
-    planner = Planner(load_task("double_integrator"), Settings().replace(num_samples=16, iterations=3, sigma=100.0, step_size="mppi"))
+    planner = Planner(
+        load_task("double_integrator"),
+        Settings().replace(num_samples=16, iterations=3, sigma=100.0, step_size="mppi"),
+    )
     result = planner.plan()
     assert result.updates_applied == 0 and result.iterations == 3 and result.feasible
     episode = run_mpc(planner, MpcConfig(max_steps=2, goal_tolerance=0.0))
@@ -328,11 +451,42 @@ def _recordings_that_used_to_crash(out, run):
     (out / "point_mass.xml").write_text(POINT_MASS_XML)
     (out / "task.toml").write_text(POINT_MASS_TOML)
     done = []
-    for name, argv in (("mjx_plant", ["mpc", str(out / "task.toml"), "--plant", "mjx", "--controls", "clip", "--sigma", "0.3"]),
-                       ("no_samples", ["plan", "double_integrator", "--samples", "16", "--iterations", "3", "--sigma", "0.3",
-                                       "--max-logged-samples", "0"])):
+    for name, argv in (
+        (
+            "mjx_plant",
+            [
+                "mpc",
+                str(out / "task.toml"),
+                "--plant",
+                "mjx",
+                "--controls",
+                "clip",
+                "--sigma",
+                "0.3",
+            ],
+        ),
+        (
+            "no_samples",
+            [
+                "plan",
+                "double_integrator",
+                "--samples",
+                "16",
+                "--iterations",
+                "3",
+                "--sigma",
+                "0.3",
+                "--max-logged-samples",
+                "0",
+            ],
+        ),
+    ):
         rrd = out / f"{name}.rrd"
-        result = run([sys.executable, "-m", "mjx_mppi.cli", *argv, "--record", str(rrd), "--quiet"], text=True, timeout=600)
+        result = run(
+            [sys.executable, "-m", "mjx_mppi.cli", *argv, "--record", str(rrd), "--quiet"],
+            text=True,
+            timeout=600,
+        )
         done.append((name, result, rrd, _verify(rrd)))
     return done
 
@@ -349,14 +503,32 @@ def test_no_result_is_none_for_a_run_with_an_applied_update_and_names_why_otherw
     from mjx_mppi.cli._summary import no_result, update_fields
 
     plan = {"iterations": 4, "acceptance_hint": None, **update_fields([0, 1, 2, 1])}
-    assert plan["updates_skipped"] == {"no feasible sample": 2, "non-finite update": 1} and no_result(plan) is None
+    assert (
+        plan["updates_skipped"] == {"no feasible sample": 2, "non-finite update": 1}
+        and no_result(plan) is None
+    )
     plan.update(update_fields([2, 2, 2, 2]))
-    assert no_result(plan) == ("every one of the 4 updates was skipped (non-finite update 4), so the plan is the initial "
-                               "mean; raise --temperature or lower --sigma or --eta")
-    episode = {"plant": "mujoco", "plant_diverged": False, "steps": 5, "reason": "step limit (5) reached",
-               "updates_applied": 1, "updates_run": 5, "acceptance_hint": "acceptance 0.2% (below 1%): ..."}
+    assert no_result(plan) == (
+        "every one of the 4 updates was skipped (non-finite update 4), so the plan is the initial "
+        "mean; raise --temperature or lower --sigma or --eta"
+    )
+    episode = {
+        "plant": "mujoco",
+        "plant_diverged": False,
+        "steps": 5,
+        "reason": "step limit (5) reached",
+        "updates_applied": 1,
+        "updates_run": 5,
+        "acceptance_hint": "acceptance 0.2% (below 1%): ...",
+    }
     assert no_result(episode) is None
-    assert no_result({**episode, "updates_applied": 0}).endswith("warm-started initial mean; acceptance 0.2% (below 1%): ...")
-    assert no_result({**episode, "steps": 0, "reason": "no feasible plan at MPC step 0"}).startswith(
-        "no MPC step was executed: no feasible plan at MPC step 0")
-    assert no_result({**episode, "plant_diverged": True, "reason": "the C MuJoCo plant diverged"}) == "the C MuJoCo plant diverged"
+    assert no_result({**episode, "updates_applied": 0}).endswith(
+        "warm-started initial mean; acceptance 0.2% (below 1%): ..."
+    )
+    assert no_result(
+        {**episode, "steps": 0, "reason": "no feasible plan at MPC step 0"}
+    ).startswith("no MPC step was executed: no feasible plan at MPC step 0")
+    assert (
+        no_result({**episode, "plant_diverged": True, "reason": "the C MuJoCo plant diverged"})
+        == "the C MuJoCo plant diverged"
+    )

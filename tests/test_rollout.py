@@ -5,8 +5,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_mppi.sim._rollout import CONTROL_BOUND, NON_FINITE, STATE_BOUND, make_single_rollout
 from mjx_mppi import make_task
+from mjx_mppi.sim._rollout import CONTROL_BOUND, NON_FINITE, STATE_BOUND, make_single_rollout
 from mjx_mppi.tasks import models_dir
 
 A = np.array([[1.0, 1.0], [0.0, 1.0]])
@@ -72,8 +72,15 @@ def test_vmapped_equals_looped(di_task, di_rollout, random_controls):
     batched = di_rollout(random_controls)
     single = jax.jit(make_single_rollout(di_task))
     for j in range(5):
-        one = single(random_controls[j], di_task.qpos0.astype(np.float32), di_task.qvel0.astype(np.float32), di_task.params)
-        for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(batched), strict=True):  # None fields have no leaves
+        one = single(
+            random_controls[j],
+            di_task.qpos0.astype(np.float32),
+            di_task.qvel0.astype(np.float32),
+            di_task.params,
+        )
+        for a, b in zip(
+            jax.tree.leaves(one), jax.tree.leaves(batched), strict=True
+        ):  # None fields have no leaves
             np.testing.assert_allclose(np.asarray(a), np.asarray(b)[j], rtol=1e-6, atol=1e-6)
 
 
@@ -96,7 +103,9 @@ def test_control_outside_ctrlrange_rejected_or_clipped(di_rollout):
     controls[0, 3] = 1.5
     out = di_rollout(padded(controls[0]))
     assert int(out.violation[0]) & CONTROL_BOUND and not bool(out.feasible[0])
-    clip = make_task(models_dir() / "double_integrator.xml", horizon=10, qpos0=[2.5], control_bounds="clip")
+    clip = make_task(
+        models_dir() / "double_integrator.xml", horizon=10, qpos0=[2.5], control_bounds="clip"
+    )
     from mjx_mppi.sim import make_rollout
 
     clipped = make_rollout(clip)(controls)
@@ -114,4 +123,6 @@ def test_non_finite_state_makes_the_sample_infeasible_not_nan(di_rollout):
 
 def test_rollout_from_another_start_state_does_not_need_a_new_task(di_rollout):
     out = di_rollout(padded(), qpos0=[-1.0], qvel0=[0.5])
-    np.testing.assert_allclose(out.qpos[0, :, 0], recursion([-1.0, 0.5], np.zeros(10))[:, 0], atol=1e-5)
+    np.testing.assert_allclose(
+        out.qpos[0, :, 0], recursion([-1.0, 0.5], np.zeros(10))[:, 0], atol=1e-5
+    )

@@ -48,7 +48,8 @@ import numpy as np
 from mjx_mppi import load_settings, load_task, run_mpc
 task, settings = load_task(sys.argv[1]), load_settings(sys.argv[1])
 result = run_mpc(settings.planner(task), settings.mpc, seed=0)
-np.savez(sys.argv[2], qpos=result.qpos, success=result.success, reason=result.reason, collisions=result.collisions)
+np.savez(sys.argv[2], qpos=result.qpos, success=result.success, reason=result.reason,
+         collisions=result.collisions)
 """
 
 
@@ -60,17 +61,29 @@ def _episode_job(name):
         done = run([sys.executable, "-c", _EPISODE, name, str(out / "episode.npz")], text=True)
         assert done.returncode == 0, done.stderr[-3000:]
         with np.load(out / "episode.npz") as saved:
-            return types.SimpleNamespace(qpos=saved["qpos"], success=bool(saved["success"]),
-                                         reason=str(saved["reason"]), collisions=int(saved["collisions"]))
+            return types.SimpleNamespace(
+                qpos=saved["qpos"],
+                success=bool(saved["success"]),
+                reason=str(saved["reason"]),
+                collisions=int(saved["collisions"]),
+            )
 
     job.__name__ = f"episode_{name}"
     return job
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name, at_goal", [
-    pytest.param(name, at_goal, marks=pytest.mark.background.with_args(_episode_job(name)))
-    for name, at_goal in [("arm_reach", _arm_at_target), ("cartpole_swingup", _pole_upright), ("pusher", _ball_in_goal)]])
+@pytest.mark.parametrize(
+    "name, at_goal",
+    [
+        pytest.param(name, at_goal, marks=pytest.mark.background.with_args(_episode_job(name)))
+        for name, at_goal in [
+            ("arm_reach", _arm_at_target),
+            ("cartpole_swingup", _pole_upright),
+            ("pusher", _ball_in_goal),
+        ]
+    ],
+)
 def test_bundled_scene_reaches_its_goal_without_touching_an_obstacle(name, at_goal, background):
     task = load_task(name)
     result, _ = background

@@ -32,16 +32,29 @@ def _project_imports(path: Path) -> list[tuple[int, str, str | None]]:
             if node.level:
                 module = "benchmarks" + (f".{module}" if module else "")
             if module.split(".")[0] in LOCAL:
-                found += [(node.lineno, module, alias.name) for alias in node.names if alias.name != "*"]
+                found += [
+                    (node.lineno, module, alias.name) for alias in node.names if alias.name != "*"
+                ]
         elif isinstance(node, ast.Import):
-            found += [(node.lineno, alias.name, None) for alias in node.names if alias.name.split(".")[0] in LOCAL]
+            found += [
+                (node.lineno, alias.name, None)
+                for alias in node.names
+                if alias.name.split(".")[0] in LOCAL
+            ]
     return found
 
 
 def test_the_walk_finds_imports_inside_functions():
     imports = {(module, name) for _, module, name in _project_imports(SCRIPTS / "spline_table.py")}
-    assert {("mjx_mppi", "run_mpc"), ("benchmarks.stats", "wilson"), ("benchmarks.machine", "machine_info")} <= imports
-    relative = {(module, name) for _, module, name in _project_imports(SCRIPTS / "benchmarks" / "children.py")}
+    assert {
+        ("mjx_mppi", "run_mpc"),
+        ("benchmarks.stats", "wilson"),
+        ("benchmarks.machine", "machine_info"),
+    } <= imports
+    relative = {
+        (module, name)
+        for _, module, name in _project_imports(SCRIPTS / "benchmarks" / "children.py")
+    }
     assert ("benchmarks.config", "XLA_FLAG_VARIANTS") in relative  # from .config import ...
 
 
@@ -60,7 +73,9 @@ def test_every_name_a_script_imports_from_the_project_exists(path, monkeypatch):
                 importlib.import_module(f"{module}.{name}")
             except ImportError:
                 missing.append(f"line {line}: from {module} import {name}")
-    assert not missing, f"{path.relative_to(ROOT)} imports what the project does not have: {missing}"
+    assert not missing, (
+        f"{path.relative_to(ROOT)} imports what the project does not have: {missing}"
+    )
 
 
 HELP_ALL = """
@@ -83,15 +98,38 @@ print("\\n".join(failed))
 
 
 def test_every_command_line_script_prints_its_usage():
-    assert len(COMMANDS) >= 15, COMMANDS  # the walk found the scripts (each one listed in the ids above)
-    result = subprocess.run([sys.executable, "-c", HELP_ALL, *map(str, COMMANDS)], capture_output=True, text=True,
-                            cwd=ROOT, timeout=300)
-    assert result.returncode == 0 and result.stdout.strip() == "", result.stdout + result.stderr[-2000:]
+    assert len(COMMANDS) >= 15, (
+        COMMANDS
+    )  # the walk found the scripts (each one listed in the ids above)
+    result = subprocess.run(
+        [sys.executable, "-c", HELP_ALL, *map(str, COMMANDS)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+    )
+    assert result.returncode == 0 and result.stdout.strip() == "", (
+        result.stdout + result.stderr[-2000:]
+    )
 
 
 def _algorithm_comparison(out, run):
-    return run([sys.executable, str(SCRIPTS / "compare_algorithms.py"), "--part", "lqr", "--seeds", "2", "--lqr-steps", "2",
-                "--out", str(out)], text=True, timeout=600)
+    return run(
+        [
+            sys.executable,
+            str(SCRIPTS / "compare_algorithms.py"),
+            "--part",
+            "lqr",
+            "--seeds",
+            "2",
+            "--lqr-steps",
+            "2",
+            "--out",
+            str(out),
+        ],
+        text=True,
+        timeout=600,
+    )
 
 
 @pytest.mark.slow
@@ -106,11 +144,17 @@ def test_the_algorithm_comparison_runs_its_lqr_part_end_to_end(background):
     done, out = background
     assert done.returncode == 0, done.stderr[-3000:]
     lqr = json.loads((out / "algorithms_lqr.json").read_text())["lqr"]
-    assert lqr["f_star"] == pytest.approx(8.58375, abs=1e-5) and lqr["control_steps"] == 2 and lqr["seeds"] == 2
+    assert (
+        lqr["f_star"] == pytest.approx(8.58375, abs=1e-5)
+        and lqr["control_steps"] == 2
+        and lqr["seeds"] == 2
+    )
     methods = lqr["methods"]
     assert list(methods) == ["mppi_k1", "mppi_k10", "log_mppi", "cov_adapt", "cem", "predictive"]
     for key, method in methods.items():
         assert method["num_samples"] * method["iterations"] == lqr["budget"], key
-        assert len(method["per_seed_final_gap"]) == 2 and all(0 < g < math.inf for g in method["per_seed_final_gap"]), key
+        assert len(method["per_seed_final_gap"]) == 2 and all(
+            0 < g < math.inf for g in method["per_seed_final_gap"]
+        ), key
     table = (out / "algorithms_results.md").read_text()
     assert all(f"| {method['label']} |" in table for method in methods.values())

@@ -9,6 +9,7 @@ import sys
 import textwrap
 
 import pytest
+
 from conftest import FAST_COMPILE_XLA_FLAGS
 
 SCRIPT = textwrap.dedent(
@@ -25,10 +26,12 @@ SCRIPT = textwrap.dedent(
         task = load_task(name)
         plans = {}
         for shard in (False, True):
-            config = load_settings(task.source, num_samples=64, iterations=5, seed=3, shard_samples=shard, **overrides)
+            config = load_settings(task.source, num_samples=64, iterations=5, seed=3,
+                                   shard_samples=shard, **overrides)
             planner = Planner(task, config)
             state, info = planner.optimize(planner.init())
-            plans[shard] = dict(theta=np.asarray(state.theta).tolist(), free_energy=np.asarray(info.free_energy).tolist(),
+            plans[shard] = dict(theta=np.asarray(state.theta).tolist(),
+                                free_energy=np.asarray(info.free_energy).tolist(),
                                 acceptance=np.asarray(info.acceptance).tolist(),
                                 sharding=str(planner.sample_sharding))
         out[name] = plans
@@ -37,7 +40,10 @@ SCRIPT = textwrap.dedent(
 )
 
 
-FOUR_DEVICES = dict(XLA_FLAGS=f"{FAST_COMPILE_XLA_FLAGS} --xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+FOUR_DEVICES = dict(
+    XLA_FLAGS=f"{FAST_COMPILE_XLA_FLAGS} --xla_force_host_platform_device_count=4",
+    JAX_PLATFORMS="cpu",
+)
 
 
 def _sharded_and_single_device_plans(out, run):
@@ -55,8 +61,12 @@ def test_sharded_plan_equals_single_device_plan_on_four_virtual_devices(backgrou
     for name, plans in out.items():
         single, sharded = plans["false"], plans["true"]
         assert "NamedSharding" in sharded["sharding"] and single["sharding"] == "None"
-        np.testing.assert_allclose(sharded["theta"], single["theta"], rtol=1e-5, atol=1e-5, err_msg=name)
-        np.testing.assert_allclose(sharded["free_energy"], single["free_energy"], rtol=1e-5, err_msg=name)
+        np.testing.assert_allclose(
+            sharded["theta"], single["theta"], rtol=1e-5, atol=1e-5, err_msg=name
+        )
+        np.testing.assert_allclose(
+            sharded["free_energy"], single["free_energy"], rtol=1e-5, err_msg=name
+        )
         np.testing.assert_array_equal(sharded["acceptance"], single["acceptance"], err_msg=name)
 
 
@@ -67,7 +77,8 @@ def _ten_samples_on_four_devices(out, run):
         from mjx_mppi import Planner, Settings, load_settings
         from mjx_mppi import load_task
         try:
-            Planner(load_task("double_integrator"), Settings().replace(num_samples=10, shard_samples=True))
+            settings = Settings().replace(num_samples=10, shard_samples=True)
+            Planner(load_task("double_integrator"), settings)
         except HyperparameterError as e:
             print("REJECTED", e)
         """
@@ -78,4 +89,6 @@ def _ten_samples_on_four_devices(out, run):
 @pytest.mark.background.with_args(_ten_samples_on_four_devices)
 def test_sample_count_must_divide_across_devices(background):
     result, _ = background
-    assert "REJECTED num_samples (10) must be a multiple of the 4 devices" in result.stdout, result.stderr[-2000:]
+    assert "REJECTED num_samples (10) must be a multiple of the 4 devices" in result.stdout, (
+        result.stderr[-2000:]
+    )

@@ -22,10 +22,11 @@ LIMIT_S = {"compiling": 3.0, "planning": 3.0, "running MPC": 4.0, "writing": 4.0
 
 SHIM = """
 import os, signal, sys, time
-signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal: a background pytest ignores SIGINT
-from mjx_mppi.cli._main import _main as cli
-from mjx_mppi.cli._main import _interrupts as interrupts
-from mjx_mppi.cli._main import _summary as summary
+# As in a terminal: a background pytest ignores SIGINT.
+signal.signal(signal.SIGINT, signal.default_int_handler)
+from mjx_mppi.cli import _main as cli
+from mjx_mppi.cli import _interrupts as interrupts
+from mjx_mppi.cli import _summary as summary
 log = open(os.environ["MJX_MPPI_TEST_PHASES"], "a", buffering=1)
 set_phase = interrupts.Interrupts.set_phase
 def logged(self, phase, on_stuck=None):
@@ -47,15 +48,42 @@ sys.exit(cli.console_main())
 
 def _command(phase: str, out) -> tuple[list[str], dict]:
     """The command line and environment changes of one case (small sizes)."""
-    # --step-size mppi (eta = 1): no phase depends on the step size, and it skips the Lipschitz rule's Hessian program.
-    common = ["--samples", "16", "--step-size", "mppi", "--max-logged-samples", "4", "--record", str(out / "run.rrd"),
-              "--json", str(out / "run.json"), "--quiet"]
-    if phase == "running MPC":  # sigma 0.1 keeps the double integrator's plans feasible for thousands of steps
-        return ["mpc", "double_integrator", "--sigma", "0.1", "--iterations", "1", "--max-steps", "100000",
-                "--goal-tolerance", "0", *common], {}
+    # --step-size mppi (eta = 1): no phase depends on the step size, and it skips the Lipschitz
+    # rule's Hessian program.
+    common = [
+        "--samples",
+        "16",
+        "--step-size",
+        "mppi",
+        "--max-logged-samples",
+        "4",
+        "--record",
+        str(out / "run.rrd"),
+        "--json",
+        str(out / "run.json"),
+        "--quiet",
+    ]
+    if (
+        phase == "running MPC"
+    ):  # sigma 0.1 keeps the double integrator's plans feasible for thousands of steps
+        return [
+            "mpc",
+            "double_integrator",
+            "--sigma",
+            "0.1",
+            "--iterations",
+            "1",
+            "--max-steps",
+            "100000",
+            "--goal-tolerance",
+            "0",
+            *common,
+        ], {}
     common += ["--sigma", "0.3"]
     iterations = "200" if phase == "writing" else "100000"
-    env = {"MJX_MPPI_COMPILATION_CACHE": "off"} if phase == "compiling" else {}  # a compilation long enough to hit
+    env = (
+        {"MJX_MPPI_COMPILATION_CACHE": "off"} if phase == "compiling" else {}
+    )  # a compilation long enough to hit
     env.update({"MJX_MPPI_TEST_SLOW_WRITE": "3"} if phase == "writing" else {})
     return ["plan", "double_integrator", "--iterations", iterations, *common], env
 
@@ -72,11 +100,20 @@ def _signalled(phase: str, sig: signal.Signals):
         phases = out / "phases.txt"
         phases.touch()
         env = {**os.environ, "MJX_MPPI_TEST_PHASES": str(phases), **env_changes}
-        process = subprocess.Popen([sys.executable, "-c", SHIM, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                   text=True, env=env)
+        process = subprocess.Popen(
+            [sys.executable, "-c", SHIM, *argv],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
         try:
             deadline = time.monotonic() + 600
-            while phase not in phases.read_text().splitlines() and process.poll() is None and time.monotonic() < deadline:
+            while (
+                phase not in phases.read_text().splitlines()
+                and process.poll() is None
+                and time.monotonic() < deadline
+            ):
                 time.sleep(0.05)
             time.sleep(0.5)
             sent = time.monotonic()
@@ -86,20 +123,34 @@ def _signalled(phase: str, sig: signal.Signals):
         finally:
             process.kill()
         rrd = out / "run.rrd"
-        return dict(returncode=process.returncode, seconds=seconds, out=stdout, err=stderr, phases=phases.read_text(),
-                    json=out / "run.json", verified=_verify(rrd, footers=phase != "compiling") if rrd.exists() else None)
+        return dict(
+            returncode=process.returncode,
+            seconds=seconds,
+            out=stdout,
+            err=stderr,
+            phases=phases.read_text(),
+            json=out / "run.json",
+            verified=_verify(rrd, footers=phase != "compiling") if rrd.exists() else None,
+        )
 
     job.__name__ = f"signalled_{phase.replace(' ', '_')}_{sig.name}"
     return job
 
 
-CASES = [(phase, sig) for phase in ("compiling", "planning", "writing", "running MPC") for sig in (signal.SIGINT, signal.SIGTERM)]
+CASES = [
+    (phase, sig)
+    for phase in ("compiling", "planning", "writing", "running MPC")
+    for sig in (signal.SIGINT, signal.SIGTERM)
+]
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "phase, sig",
-    [pytest.param(phase, sig, marks=pytest.mark.background.with_args(_signalled(phase, sig))) for phase, sig in CASES],
+    [
+        pytest.param(phase, sig, marks=pytest.mark.background.with_args(_signalled(phase, sig)))
+        for phase, sig in CASES
+    ],
     ids=[f"{phase}-{sig.name}" for phase, sig in CASES],
 )
 def test_a_signal_ends_the_run_at_once_with_one_line_and_what_ran(phase, sig, background):
@@ -119,13 +170,24 @@ def test_a_signal_ends_the_run_at_once_with_one_line_and_what_ran(phase, sig, ba
     summary = json.loads(done["json"].read_text())
     assert done["out"].count("task            double_integrator") == 1  # the summary, printed once
     if phase == "planning":
-        assert summary["interrupted"] and summary["iterations"] >= 100 and "(interrupted)" in done["out"]
+        assert (
+            summary["interrupted"]
+            and summary["iterations"] >= 100
+            and "(interrupted)" in done["out"]
+        )
         assert "while planning" in lines[0]
     elif phase == "writing":
-        assert summary["iterations"] == 200 and not summary["interrupted"] and "while writing" in lines[0]
+        assert (
+            summary["iterations"] == 200
+            and not summary["interrupted"]
+            and "while writing" in lines[0]
+        )
     else:
         assert summary["reason"].startswith("interrupted after") and summary["steps"] >= 1
-        assert len(summary["executed_qpos"]) == summary["steps"] + 1 and "while running MPC" in lines[0]
+        assert (
+            len(summary["executed_qpos"]) == summary["steps"] + 1
+            and "while running MPC" in lines[0]
+        )
 
 
 BAR_THEN_END = """

@@ -6,8 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjx_mppi import ConfigError, TaskError
-from mjx_mppi import bundled_tasks, load_settings, load_task, make_task
+from mjx_mppi import ConfigError, TaskError, bundled_tasks, load_settings, load_task, make_task
 from mjx_mppi.tasks import models_dir
 
 MODELS = models_dir()
@@ -29,7 +28,9 @@ def test_bundled_task_loads_by_name_with_the_papers_lqr_problem(di_task):
     np.testing.assert_array_equal(t.qpos0, [2.5])
     np.testing.assert_array_equal(t.qvel0, [0.0])
     np.testing.assert_array_equal([t.ctrl_lower, t.ctrl_upper], [[-1.0], [1.0]])
-    np.testing.assert_array_equal([t.qpos_lower, t.qpos_upper, t.qvel_lower, t.qvel_upper], [[-5], [5], [-1], [1]])
+    np.testing.assert_array_equal(
+        [t.qpos_lower, t.qpos_upper, t.qvel_lower, t.qvel_upper], [[-5], [5], [-1], [1]]
+    )
     assert t.control_bounds == "reject"
     settings = load_settings("double_integrator")
     assert settings.sampling.num_samples == 1000 and settings.algorithm.sigma == 0.01
@@ -49,13 +50,23 @@ def test_python_api_builds_the_same_task(di_task):
         qvel_lower=-1,
         qvel_upper=1,
     )
-    for field in ("qpos0", "qvel0", "qpos_weight", "qvel_weight", "control_weight", "qpos_lower", "qvel_upper", "ctrl_lower"):
+    for field in (
+        "qpos0",
+        "qvel0",
+        "qpos_weight",
+        "qvel_weight",
+        "control_weight",
+        "qpos_lower",
+        "qvel_upper",
+        "ctrl_lower",
+    ):
         np.testing.assert_array_equal(getattr(t, field), getattr(di_task, field), err_msg=field)
 
 
 def test_fixed_control_actuator_is_held_and_not_a_decision(tmp_path):
     xml = DI_XML.read_text().replace(
-        "</actuator>", '<motor name="push" joint="x" gear="1" ctrllimited="true" ctrlrange="0 1"/></actuator>'
+        "</actuator>",
+        '<motor name="push" joint="x" gear="1" ctrllimited="true" ctrlrange="0 1"/></actuator>',
     )
     (tmp_path / "two.xml").write_text(xml)
     t = make_task(tmp_path / "two.xml", horizon=3, fixed_controls={"push": 0.25})
@@ -85,26 +96,58 @@ def test_custom_cost_replaces_the_quadratic_cost(di_task, tmp_path):
     [
         (lambda s: "speed = 3\n" + s, "unknown key 'speed'"),
         (lambda s: s + "\nspeed = 3\n", "unknown key 'speed' in [planner]"),
-        (lambda s: s.replace("temperature = 1.0", "temperature = -1.0"), "[planner] temperature must be"),
-        (lambda s: s.replace("[cost]", "[cost]\nqpos_wieght = [1.0]"), "unknown key 'qpos_wieght' in [cost]"),
-        (lambda s: s.replace("qpos_weight = [1.0]", "qpos_weight = [1.0, 2.0]"), "cost.qpos_weight has length 2, expected 1"),
-        (lambda s: s.replace("control_weight = [1.0]", "control_weight = [1.0, 1.0]"), "cost.control_weight has length 2"),
-        (lambda s: s.replace("qpos_lower = [-5.0]", "qpos_lower = [6.0]"), "bounds.qpos_lower[0] = 6.0 is greater than"),
+        (
+            lambda s: s.replace("temperature = 1.0", "temperature = -1.0"),
+            "[planner] temperature must be",
+        ),
+        (
+            lambda s: s.replace("[cost]", "[cost]\nqpos_wieght = [1.0]"),
+            "unknown key 'qpos_wieght' in [cost]",
+        ),
+        (
+            lambda s: s.replace("qpos_weight = [1.0]", "qpos_weight = [1.0, 2.0]"),
+            "cost.qpos_weight has length 2, expected 1",
+        ),
+        (
+            lambda s: s.replace("control_weight = [1.0]", "control_weight = [1.0, 1.0]"),
+            "cost.control_weight has length 2",
+        ),
+        (
+            lambda s: s.replace("qpos_lower = [-5.0]", "qpos_lower = [6.0]"),
+            "bounds.qpos_lower[0] = 6.0 is greater than",
+        ),
         (lambda s: s.replace("qvel = [0.0]", "qvel = [nan]"), "start.qvel contains"),
-        (lambda s: s.replace("qpos = [2.5]", "qpos = [7.0]"), "start.qpos[0] = 7.0 lies outside the state bounds"),
+        (
+            lambda s: s.replace("qpos = [2.5]", "qpos = [7.0]"),
+            "start.qpos[0] = 7.0 lies outside the state bounds",
+        ),
         (lambda s: s.replace("horizon = 10", "horizon = 0"), "horizon must be a positive integer"),
-        (lambda s: s.replace("horizon = 10", 'horizon = "ten"'), "horizon must be a positive integer"),
-        (lambda s: s.replace('controls = "reject"', 'controls = "bounce"'), "bounds.controls must be one of"),
-        (lambda s: s.replace("qpos_weight = [1.0]", "qpos_weight = [-1.0]"), "cost.qpos_weight has negative"),
+        (
+            lambda s: s.replace("horizon = 10", 'horizon = "ten"'),
+            "horizon must be a positive integer",
+        ),
+        (
+            lambda s: s.replace('controls = "reject"', 'controls = "bounce"'),
+            "bounds.controls must be one of",
+        ),
+        (
+            lambda s: s.replace("qpos_weight = [1.0]", "qpos_weight = [-1.0]"),
+            "cost.qpos_weight has negative",
+        ),
         (lambda s: s.replace('body = "mass"', 'body = "wheel"'), "body 'wheel' does not exist"),
         (lambda s: s.replace("horizon = 10\n", ""), "missing required key 'horizon'"),
         (lambda s: s.replace("[start]", "[start"), "not valid TOML"),
-        (lambda s: s.replace("qpos_weight = [1.0]", 'qpos_weight = "heavy"'), "cost.qpos_weight must be a list"),
+        (
+            lambda s: s.replace("qpos_weight = [1.0]", 'qpos_weight = "heavy"'),
+            "cost.qpos_weight must be a list",
+        ),
     ],
 )
 def test_bad_task_files_raise_a_task_error_naming_the_field(tmp_path, edit, expected):
     path = write_task(tmp_path, edit(DI_TOML))
-    with pytest.raises(TaskError) as info:  # the task's sections, then the [planner] and [mpc] tables
+    with pytest.raises(
+        TaskError
+    ) as info:  # the task's sections, then the [planner] and [mpc] tables
         load_task(path)
         load_settings(path)
     assert expected in str(info.value)
@@ -125,7 +168,9 @@ def test_missing_mjcf_file_is_named(tmp_path):
 
 
 def test_mjcf_rejected_by_mujoco_passes_its_message_with_the_file_name(tmp_path):
-    (tmp_path / "broken.xml").write_text("<mujoco><worldbody><body><joint type='slidee'/></body></worldbody></mujoco>")
+    (tmp_path / "broken.xml").write_text(
+        "<mujoco><worldbody><body><joint type='slidee'/></body></worldbody></mujoco>"
+    )
     path = write_task(tmp_path, DI_TOML, model="broken.xml")
     with pytest.raises(TaskError) as info:
         load_task(path)
@@ -135,7 +180,8 @@ def test_mjcf_rejected_by_mujoco_passes_its_message_with_the_file_name(tmp_path)
 
 def test_model_without_actuators_is_rejected(tmp_path):
     (tmp_path / "passive.xml").write_text(
-        "<mujoco><worldbody><body><joint type='slide'/><geom size='.1'/></body></worldbody></mujoco>"
+        "<mujoco><worldbody><body><joint type='slide'/><geom "
+        "size='.1'/></body></worldbody></mujoco>"
     )
     with pytest.raises(TaskError, match="no actuators"):
         make_task(tmp_path / "passive.xml", horizon=5)

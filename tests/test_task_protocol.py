@@ -51,8 +51,9 @@ def test_a_class_is_a_task_and_its_constraint_gives_zero_weight_feasibility():
 
 def test_functions_give_the_same_task_and_keywords_beside_a_class_win():
     definition = Reach()
-    by_function = make_task(MODEL, horizon=3, cost=definition.cost, feasible=definition.feasible,
-                            params=Reach.params)
+    by_function = make_task(
+        MODEL, horizon=3, cost=definition.cost, feasible=definition.feasible, params=Reach.params
+    )
     controls = [[1.0, 1.0, 1.0], [0.2, 0.2, -0.4]]
     a, b = _rollout(make_task(definition), controls), _rollout(by_function, controls)
     np.testing.assert_array_equal(a.cost, b.cost)
@@ -72,12 +73,15 @@ def test_the_planner_counts_samples_that_break_the_task_constraint():
     assert np.isfinite(np.asarray(info.mean)).all()
 
 
-@pytest.mark.parametrize("feasible, message", [
-    (lambda traj: traj.qpos[:, 0] <= 1.0, "feasible must return a boolean scalar per sample"),
-    (lambda traj: jnp.sum(traj.qpos), "feasible must return a boolean scalar per sample"),
-    (lambda traj: traj.site_xpos["tip"][0] > 0, "the feasible failed when traced"),
-    ("x <= 1", "feasible must be a function of a Trajectory"),
-])
+@pytest.mark.parametrize(
+    "feasible, message",
+    [
+        (lambda traj: traj.qpos[:, 0] <= 1.0, "feasible must return a boolean scalar per sample"),
+        (lambda traj: jnp.sum(traj.qpos), "feasible must return a boolean scalar per sample"),
+        (lambda traj: traj.site_xpos["tip"][0] > 0, "the feasible failed when traced"),
+        ("x <= 1", "feasible must be a function of a Trajectory"),
+    ],
+)
 def test_a_bad_constraint_is_one_task_error_before_anything_compiles(feasible, message):
     with pytest.raises(TaskError, match=message):
         make_task(MODEL, horizon=3, feasible=feasible)

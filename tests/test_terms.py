@@ -8,7 +8,16 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_mppi import MpcConfig, Planner, Settings, TaskError, load_settings, load_task, make_task, run_mpc
+from mjx_mppi import (
+    MpcConfig,
+    Planner,
+    Settings,
+    TaskError,
+    load_settings,
+    load_task,
+    make_task,
+    run_mpc,
+)
 from mjx_mppi.sim._rollout import make_rollout
 from mjx_mppi.tasks._terms import quat_error
 
@@ -46,7 +55,9 @@ def arm_model():
     return mujoco.MjModel.from_xml_string(ARM)
 
 
-def c_mujoco_cost(model, controls, site_weight, terminal_weight, hinge_target, ball_weight, ball_velocity_weight):
+def c_mujoco_cost(
+    model, controls, site_weight, terminal_weight, hinge_target, ball_weight, ball_velocity_weight
+):
     """The terms' cost of each control sequence (N, T, 2), stepped and measured in C MuJoCo."""
     data = mujoco.MjData(model)
     costs = []
@@ -62,16 +73,22 @@ def c_mujoco_cost(model, controls, site_weight, terminal_weight, hinge_target, b
             mujoco.mju_subQuat(rotation, data.qpos[5:9], model.qpos0[5:9])
             free = np.concatenate([data.qpos[2:5] - model.qpos0[2:5], rotation])
             total += np.sum(e**2 * site_weight) + 2.0 * (data.qpos[1] - hinge_target) ** 2
-            total += ball_weight * np.sum(free**2) + ball_velocity_weight * np.sum(data.qvel[2:8] ** 2)
+            total += ball_weight * np.sum(free**2) + ball_velocity_weight * np.sum(
+                data.qvel[2:8] ** 2
+            )
         costs.append(total + terminal_weight * np.sum(e**2))
     return np.array(costs)
 
 
 def arm_task(model, **kwargs):
     return make_task(
-        model, horizon=T,
+        model,
+        horizon=T,
         sites=[dict(name="fingertip", mocap="target", weight=[1.0, 2.0, 3.0], terminal_weight=5.0)],
-        joints=[dict(name="elbow", target=0.3, weight=2.0), dict(name="ball_free", weight=0.5, velocity_weight=0.1)],
+        joints=[
+            dict(name="elbow", target=0.3, weight=2.0),
+            dict(name="ball_free", weight=0.5, velocity_weight=0.1),
+        ],
         **kwargs,
     )
 
@@ -93,7 +110,9 @@ def test_quaternion_difference_is_mujocos_subquat():
         expected = np.zeros(3)
         mujoco.mju_subQuat(expected, q, r)
         np.testing.assert_allclose(np.asarray(quat_error(q, r)), expected, atol=2e-5)
-        np.testing.assert_allclose(np.asarray(quat_error(-q, r)), expected, atol=2e-5)  # q and -q: one rotation
+        np.testing.assert_allclose(
+            np.asarray(quat_error(-q, r)), expected, atol=2e-5
+        )  # q and -q: one rotation
 
 
 def test_a_custom_cost_reads_traced_sensors_and_its_own_params(arm_model):
@@ -101,30 +120,47 @@ def test_a_custom_cost_reads_traced_sensors_and_its_own_params(arm_model):
         # framepos of the fingertip is the site's position: the same cost two ways.
         return ((traj.sensordata["tip_pos"][1:] - params["goal"]) ** 2).sum()
 
-    by_sensor = make_task(arm_model, horizon=T, cost=cost, trace={"sensors": ["tip_pos"]}, params={"goal": [0.3, 0.6, 0.0]})
-    by_site = make_task(arm_model, horizon=T, sites=[dict(name="fingertip", target=[0.3, 0.6, 0.0])])
+    by_sensor = make_task(
+        arm_model,
+        horizon=T,
+        cost=cost,
+        trace={"sensors": ["tip_pos"]},
+        params={"goal": [0.3, 0.6, 0.0]},
+    )
+    by_site = make_task(
+        arm_model, horizon=T, sites=[dict(name="fingertip", target=[0.3, 0.6, 0.0])]
+    )
     controls = np.random.default_rng(2).normal(0.0, 2.0, (3, T, 2))
-    sensor_rollout, site_cost = make_rollout(by_sensor), np.asarray(make_rollout(by_site)(controls).cost)
+    sensor_rollout, site_cost = (
+        make_rollout(by_sensor),
+        np.asarray(make_rollout(by_site)(controls).cost),
+    )
     np.testing.assert_allclose(np.asarray(sensor_rollout(controls).cost), site_cost, rtol=1e-5)
     moved = np.asarray(sensor_rollout(controls, params={"goal": [0.0, 1.0, 0.0]}).cost)
     assert not np.allclose(moved, site_cost, rtol=1e-3)
 
 
-@pytest.mark.parametrize("entry, words", [
-    (dict(sites=[dict(name="nose", target=[0, 0, 0])]), "no site named 'nose'"),
-    (dict(sites=[dict(name="fingertip", target=[0, 0, 0], mocap="target")]), "exactly one of"),
-    (dict(sites=[dict(name="fingertip")]), "exactly one of"),
-    (dict(sites=[dict(name="fingertip", mocap="upper")]), "is not a mocap body"),
-    (dict(sites=[dict(name="fingertip", target=[0, 0])]), "shape (2,), expected (3,)"),
-    (dict(sites=[dict(name="fingertip", target=[0, 0, 0], weight=-1)]), "cost weights must be >= 0"),
-    (dict(sites=[dict(name="fingertip", target=[0, 0, 0], colour=1)]), "unknown key 'colour'"),
-    (dict(bodies=[dict(name="lower", target_site="nowhere")]), "no site named 'nowhere'"),
-    (dict(joints=[dict(name="ball_free", weight=[1, 1, 1])]), "expected (6,)"),
-    (dict(joints=[dict(name="ball_free", target=[0, 0, 0, 0, 0, 0, 0])]), "quaternion is zero"),
-    (dict(joints=[dict(name="elbow"), dict(name="elbow")]), "given twice"),
-    (dict(trace={"sensors": ["nothing"]}), "no sensor named 'nothing'"),
-    (dict(params={"qpos_target": [1.0]}), "taken by the task's own parameters"),
-])
+@pytest.mark.parametrize(
+    "entry, words",
+    [
+        (dict(sites=[dict(name="nose", target=[0, 0, 0])]), "no site named 'nose'"),
+        (dict(sites=[dict(name="fingertip", target=[0, 0, 0], mocap="target")]), "exactly one of"),
+        (dict(sites=[dict(name="fingertip")]), "exactly one of"),
+        (dict(sites=[dict(name="fingertip", mocap="upper")]), "is not a mocap body"),
+        (dict(sites=[dict(name="fingertip", target=[0, 0])]), "shape (2,), expected (3,)"),
+        (
+            dict(sites=[dict(name="fingertip", target=[0, 0, 0], weight=-1)]),
+            "cost weights must be >= 0",
+        ),
+        (dict(sites=[dict(name="fingertip", target=[0, 0, 0], colour=1)]), "unknown key 'colour'"),
+        (dict(bodies=[dict(name="lower", target_site="nowhere")]), "no site named 'nowhere'"),
+        (dict(joints=[dict(name="ball_free", weight=[1, 1, 1])]), "expected (6,)"),
+        (dict(joints=[dict(name="ball_free", target=[0, 0, 0, 0, 0, 0, 0])]), "quaternion is zero"),
+        (dict(joints=[dict(name="elbow"), dict(name="elbow")]), "given twice"),
+        (dict(trace={"sensors": ["nothing"]}), "no sensor named 'nothing'"),
+        (dict(params={"qpos_target": [1.0]}), "taken by the task's own parameters"),
+    ],
+)
 def test_bad_terms_name_the_entry_and_the_fix(arm_model, entry, words):
     with pytest.raises(TaskError, match=None) as info:
         make_task(arm_model, horizon=T, **entry)
@@ -159,18 +195,32 @@ goal = { site = "fingertip", tolerance = 0.05 }
     np.testing.assert_array_equal(task.params["site.fingertip.weight"], [10.0, 10.0, 10.0])
     config = load_settings(task.source).mpc
     assert (config.goal_site, config.goal_tolerance) == ("fingertip", 0.05)
-    (tmp_path / "bad.toml").write_text('model = "arm.xml"\nhorizon = 8\n[mpc]\ngoal = { joint = "elbow" }\n')
+    (tmp_path / "bad.toml").write_text(
+        'model = "arm.xml"\nhorizon = 8\n[mpc]\ngoal = { joint = "elbow" }\n'
+    )
     load_task(tmp_path / "bad.toml")  # the task is fine; its [mpc] table is the settings'
-    with pytest.raises(TaskError, match=r"bad.toml: \[mpc\] goal must be a table with one of site, body or qpos"):
+    with pytest.raises(
+        TaskError, match=r"bad.toml: \[mpc\] goal must be a table with one of site, body or qpos"
+    ):
         load_settings(tmp_path / "bad.toml")
 
 
 @pytest.fixture(scope="module")
 def reach_planner(arm_model):
-    task = make_task(arm_model, horizon=30, control_bounds="clip", control_weight=0.001,
-                     sites=[dict(name="fingertip", mocap="target", weight=10.0, terminal_weight=10.0)],
-                     qvel_weight=[0.01, 0.01, 0, 0, 0, 0, 0, 0])
-    return Planner(task, Settings().replace(num_samples=64, iterations=3, sigma=3.0, temperature=1.0, step_size="mppi"))
+    task = make_task(
+        arm_model,
+        horizon=30,
+        control_bounds="clip",
+        control_weight=0.001,
+        sites=[dict(name="fingertip", mocap="target", weight=10.0, terminal_weight=10.0)],
+        qvel_weight=[0.01, 0.01, 0, 0, 0, 0, 0, 0],
+    )
+    return Planner(
+        task,
+        Settings().replace(
+            num_samples=64, iterations=3, sigma=3.0, temperature=1.0, step_size="mppi"
+        ),
+    )
 
 
 @pytest.mark.slow
@@ -180,7 +230,9 @@ def test_moving_the_goal_between_mpc_steps_compiles_nothing(reach_planner, compi
     qpos, qvel = np.asarray(state.qpos0), np.asarray(state.qvel0)
     controls, state, _ = planner.step(state, qpos, qvel)  # compiles the step
     before = len(compile_counter)
-    moved = planner.with_params(state, {"mocap_pos": [[-0.3, -0.6, 0.0]], "site.fingertip.weight": [20.0, 20.0, 20.0]})
+    moved = planner.with_params(
+        state, {"mocap_pos": [[-0.3, -0.6, 0.0]], "site.fingertip.weight": [20.0, 20.0, 20.0]}
+    )
     controls_moved, _, _ = planner.step(moved, qpos, qvel)
     controls_same, _, _ = planner.step(state, qpos, qvel)
     assert len(compile_counter) == before, "a moved target or a new weight recompiled the step"

@@ -1,10 +1,12 @@
-"""The paper's theory against the code, on problems with closed-form answers (sections 3 to 5, appendix).
+"""The paper's theory against the code, on problems with closed-form answers (sections 3 to 5,
+appendix).
 
 Every check compares the library with something computed another way: numpy float64 weights
 from independently reproduced samples, Gaussian closed forms (completing the square), numerical
 quadrature, or the library's own estimators against their large-N limits. Rollouts are pure JAX
 (``Planner(rollout=...)``), so no MJX program is compiled; five planners are built in all and
-reused through module-scoped fixtures (plus one small jitted estimator), with their continuous hyperparameters (temperature,
+reused through module-scoped fixtures (plus one small jitted estimator), with their continuous
+hyperparameters (temperature,
 step size, tolerance, sigma) changed through the state, which does not recompile.
 
 Problems:
@@ -32,12 +34,16 @@ import numpy as np
 import pytest
 from scipy.special import logsumexp
 
-from mjx_mppi import Planner, Settings, load_settings, load_task, make_task
-from mjx_mppi.core import _free_energy as fe
+from mjx_mppi import Planner, Settings, load_task, make_task
 from mjx_mppi.baselines._baselines import LqrQp, solve_qp
+from mjx_mppi.core import _free_energy as fe
 from mjx_mppi.core._families import GaussianFamily
+from mjx_mppi.core._step_size import (
+    curvature_estimate,
+    diameter_lipschitz_bound,
+    lipschitz_constant,
+)
 from mjx_mppi.sim._rollout import CONTROL_BOUND, Rollout
-from mjx_mppi.core._step_size import curvature_estimate, diameter_lipschitz_bound, lipschitz_constant
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 from lqr_linear_rollout import make_linear_rollout  # noqa: E402 - after sys.path
@@ -59,15 +65,18 @@ N_BIG = 20000
 TWO_SLIDES = """
 <mujoco><option timestep="1" gravity="0 0 0"/>
   <worldbody>
-    <body name="a"><joint name="x" type="slide" axis="1 0 0"/><geom type="sphere" size="0.1" mass="1"/></body>
-    <body name="b"><joint name="y" type="slide" axis="0 1 0"/><geom type="sphere" size="0.1" mass="1"/></body>
+    <body name="a"><joint name="x" type="slide" axis="1 0 0"/>
+    <geom type="sphere" size="0.1" mass="1"/></body>
+    <body name="b"><joint name="y" type="slide" axis="0 1 0"/>
+    <geom type="sphere" size="0.1" mass="1"/></body>
   </worldbody>
   <actuator><motor name="ux" joint="x"/><motor name="uy" joint="y"/></actuator>
 </mujoco>"""
 
 ONE_SLIDE_BOX = """
 <mujoco><option timestep="1" gravity="0 0 0"/>
-  <worldbody><body name="a"><joint name="x" type="slide" axis="1 0 0"/><geom type="sphere" size="0.1" mass="1"/></body></worldbody>
+  <worldbody><body name="a"><joint name="x" type="slide" axis="1 0 0"/>
+  <geom type="sphere" size="0.1" mass="1"/></body></worldbody>
   <actuator><motor name="u" joint="x" ctrllimited="true" ctrlrange="-1 1"/></actuator>
 </mujoco>"""
 
@@ -82,9 +91,16 @@ def _rollout_of(cost_fn, horizon, nu, nq, lower, upper):
         cost = cost_fn(u)
         out = ((u < lower) | (u > upper)).any(axis=1)
         zeros = jnp.zeros((n, horizon + 1, nq), controls.dtype)
-        return Rollout(qpos=zeros, qvel=zeros, controls=controls, body_pos=jnp.zeros((n, horizon + 1, 3), controls.dtype),
-                       obstacle_distance=jnp.full((n,), jnp.inf, controls.dtype), cost=cost,
-                       violation=out.astype(jnp.int32) * CONTROL_BOUND, feasible=~out)
+        return Rollout(
+            qpos=zeros,
+            qvel=zeros,
+            controls=controls,
+            body_pos=jnp.zeros((n, horizon + 1, 3), controls.dtype),
+            obstacle_distance=jnp.full((n,), jnp.inf, controls.dtype),
+            cost=cost,
+            violation=out.astype(jnp.int32) * CONTROL_BOUND,
+            feasible=~out,
+        )
 
     return rollout
 
@@ -138,8 +154,16 @@ def quad_task():
 @pytest.fixture(scope="module")
 def quad_planner(quad_task):
     """N = 20000 antithetic, constant ("fixed") step read from the state, weights in the trace."""
-    config = Settings().replace(num_samples=N_BIG, iterations=8, temperature=1.0, sigma=0.3, step_size="fixed", eta=1.0,
-                           logged_samples=2, seed=0)
+    config = Settings().replace(
+        num_samples=N_BIG,
+        iterations=8,
+        temperature=1.0,
+        sigma=0.3,
+        step_size="fixed",
+        eta=1.0,
+        logged_samples=2,
+        seed=0,
+    )
     return Planner(quad_task, config, rollout=_rollout_of(quad_cost_jax, T, NU, 2, -BOX, BOX))
 
 
@@ -148,8 +172,11 @@ def configure(state, *, sigma=None, **hyper):
     if sigma is not None:
         state = state._replace(family=GaussianFamily.make(sigma, T, NU, antithetic=True))
     if hyper:
-        state = state._replace(hyper=state.hyper._replace(**{k: jnp.asarray(v, state.hyper.temperature.dtype)
-                                                              for k, v in hyper.items()}))
+        state = state._replace(
+            hyper=state.hyper._replace(
+                **{k: jnp.asarray(v, state.hyper.temperature.dtype) for k, v in hyper.items()}
+            )
+        )
     return state
 
 
@@ -157,7 +184,9 @@ def reproduced_samples(state, num_samples):
     """The samples an update draws, rebuilt independently of GaussianFamily.sample: the key split
     of ``Planner._update`` (key, sample_key, log_key), N/2 standard normals, antithetic +-."""
     _, sample_key, _ = jax.random.split(state.key, 3)
-    half = np.asarray(jax.random.normal(sample_key, (num_samples // 2, *state.theta.shape)), np.float64)
+    half = np.asarray(
+        jax.random.normal(sample_key, (num_samples // 2, *state.theta.shape)), np.float64
+    )
     eps = np.concatenate([half, -half])
     mu = np.asarray(state.theta, np.float64)
     sigma = np.sqrt(np.asarray(state.family.covariance(state.theta), np.float64))
@@ -167,15 +196,27 @@ def reproduced_samples(state, num_samples):
 # ---- the MPPI identity ---------------------------------------------------------------------------
 
 
-IDENTITY_LOWER = -0.25  # the identity planner's feasible set: u_i >= -0.25, cutting into the cheap side
+IDENTITY_LOWER = (
+    -0.25
+)  # the identity planner's feasible set: u_i >= -0.25, cutting into the cheap side
 
 
 @pytest.fixture(scope="module")
 def identity_planner(quad_task):
     """N = 4096 antithetic, feasible iff every u_i >= -0.25: about 60 % of the samples around the
     identity test's mean are infeasible, and those are the cheaper ones (toward U_OPT)."""
-    config = Settings().replace(num_samples=4096, iterations=1, temperature=1.0, sigma=0.3, step_size="fixed", eta=1.0, seed=0)
-    return Planner(quad_task, config, rollout=_rollout_of(quad_cost_jax, T, NU, 2, IDENTITY_LOWER, np.inf))
+    config = Settings().replace(
+        num_samples=4096,
+        iterations=1,
+        temperature=1.0,
+        sigma=0.3,
+        step_size="fixed",
+        eta=1.0,
+        seed=0,
+    )
+    return Planner(
+        quad_task, config, rollout=_rollout_of(quad_cost_jax, T, NU, 2, IDENTITY_LOWER, np.inf)
+    )
 
 
 @pytest.mark.parametrize("tau", [0.3, 1.0, 5.0])
@@ -194,7 +235,9 @@ def test_update_is_the_relaxed_mppi_weighted_mean(identity_planner, tau):
     sigma = 1.5 * SIGMA_STEP  # 0.3 .. 0.68
     mu0 = np.full((T, NU), 0.3) + np.linspace(-0.1, 0.1, M).reshape(T, NU)
     for eta in (1.0, 0.4):
-        state = configure(identity_planner.init(mu0, seed=11), sigma=sigma, temperature=tau, step_size=eta)
+        state = configure(
+            identity_planner.init(mu0, seed=11), sigma=sigma, temperature=tau, step_size=eta
+        )
         new_state, info = identity_planner.update(state)
         u = reproduced_samples(state, num).reshape(num, M)
         feasible = np.all(u >= IDENTITY_LOWER, axis=1)
@@ -228,7 +271,8 @@ def test_update_is_the_relaxed_mppi_weighted_mean(identity_planner, tau):
         assert float(info.free_energy) == pytest.approx(f_hat, rel=1e-5, abs=1e-4 * tau)
 
 
-# ---- the sampled update against the Gaussian tilt --------------------------------------------------
+# ---- the sampled update against the Gaussian tilt
+# --------------------------------------------------
 
 
 def test_sampled_update_matches_the_closed_form_gaussian_tilt(quad_planner):
@@ -237,7 +281,8 @@ def test_sampled_update_matches_the_closed_form_gaussian_tilt(quad_planner):
     samples (with the planner's own weights, from the trace) against (Sigma^-1 + Q/tau)^-1.
 
     Errors in the Sigma^-1 metric: mean ||Sigma^-1/2 (mu_1 - E_rho u)||; covariance
-    ||Sigma^-1/2 (Cov_hat - Cov_rho) Sigma^-1/2||_F. Monte Carlo scale (ESS ~ 8300): sqrt(tr(whitened
+    ||Sigma^-1/2 (Cov_hat - Cov_rho) Sigma^-1/2||_F. Monte Carlo scale (ESS ~ 8300):
+    sqrt(tr(whitened
     Cov_rho) / ESS) ~ sqrt(6 / 8300) ~ 0.03 for the mean (measured 0.015 .. 0.025 on seeds 5, 6)
     and ~ sqrt(2 m^2 / ESS) * 0.7 ~ 0.09 for the covariance (measured 0.06 .. 0.08). Thresholds
     0.08 and 0.15. A frozen mean scores ||Sigma^-1/2 (mu_0 - E_rho u)|| = 0.883 (computed below)
@@ -246,7 +291,9 @@ def test_sampled_update_matches_the_closed_form_gaussian_tilt(quad_planner):
     """
     tau = 1.0
     mu0 = np.array([[0.5, -0.5], [0.3, 0.0], [-0.4, 0.2], [0.0, 0.6]])
-    state = configure(quad_planner.init(mu0, seed=5), sigma=SIGMA_STEP, temperature=tau, step_size=1.0)
+    state = configure(
+        quad_planner.init(mu0, seed=5), sigma=SIGMA_STEP, temperature=tau, step_size=1.0
+    )
     new_state, info = quad_planner.update(state)
     assert float(info.acceptance) == 1.0  # unconstrained in effect
     sigma_sq = SIGMA_STEP.reshape(-1) ** 2
@@ -268,8 +315,11 @@ def test_sampled_update_matches_the_closed_form_gaussian_tilt(quad_planner):
     untilted = np.linalg.norm(np.eye(M) - cov * whiten)
     assert cov_error < 0.15 < untilted / 4.4, (cov_error, untilted)
     # The library's own estimate (step_size.curvature_estimate's input) is this same covariance.
-    np.testing.assert_allclose(np.asarray(fe.tilted_covariance(info.weights, jnp.asarray(u, jnp.float32))), cov_hat,
-                               atol=2e-5)
+    np.testing.assert_allclose(
+        np.asarray(fe.tilted_covariance(info.weights, jnp.asarray(u, jnp.float32))),
+        cov_hat,
+        atol=2e-5,
+    )
 
 
 def test_free_energy_estimate_matches_the_closed_form(quad_planner):
@@ -283,18 +333,29 @@ def test_free_energy_estimate_matches_the_closed_form(quad_planner):
     tau log N ~ 10 tau; the flipped weight exponent by O(f).
     """
     for tau, mu in ((0.5, np.full(M, 0.3)), (1.0, np.linspace(-0.6, 0.6, M)), (3.0, -U_OPT)):
-        state = configure(quad_planner.init(mu.reshape(T, NU), seed=7), sigma=SIGMA_STEP, temperature=tau)
+        state = configure(
+            quad_planner.init(mu.reshape(T, NU), seed=7), sigma=SIGMA_STEP, temperature=tau
+        )
         _, info = quad_planner.update(state)
         sigma_sq = SIGMA_STEP.reshape(-1) ** 2
         exact = exact_F(mu, sigma_sq, tau)
         # E[w^2] = E[exp(-f/(tau/2))]: the partition function at half the temperature.
-        chi2 = np.exp(log_partition(mu, sigma_sq, tau / 2) - 2 * log_partition(mu, sigma_sq, tau)) - 1.0
+        chi2 = (
+            np.exp(log_partition(mu, sigma_sq, tau / 2) - 2 * log_partition(mu, sigma_sq, tau))
+            - 1.0
+        )
         tolerance = 5 * tau * np.sqrt(chi2 / N_BIG) + tau * chi2 / (2 * N_BIG)
-        assert abs(float(info.free_energy) - exact) < tolerance, (tau, float(info.free_energy), exact, tolerance)
+        assert abs(float(info.free_energy) - exact) < tolerance, (
+            tau,
+            float(info.free_energy),
+            exact,
+            tolerance,
+        )
         assert tolerance < 0.05 * max(1.0, abs(exact)), tolerance  # the check is not vacuous
 
 
-# ---- Theorem 1 -------------------------------------------------------------------------------------
+# ---- Theorem 1
+# -------------------------------------------------------------------------------------
 
 
 def test_theorem_1_exact_iteration_descends_below_2_over_L_and_diverges_above():
@@ -314,7 +375,12 @@ def test_theorem_1_exact_iteration_descends_below_2_over_L_and_diverges_above():
 
     mu = np.linspace(-1.0, 1.0, M)
     h = 1e-5
-    numeric = np.array([(exact_F(mu + h * e, sigma_sq, tau) - exact_F(mu - h * e, sigma_sq, tau)) / (2 * h) for e in np.eye(M)])
+    numeric = np.array(
+        [
+            (exact_F(mu + h * e, sigma_sq, tau) - exact_F(mu - h * e, sigma_sq, tau)) / (2 * h)
+            for e in np.eye(M)
+        ]
+    )
     np.testing.assert_allclose(exact_grad(mu, sigma_sq, tau), numeric, rtol=1e-5, atol=1e-6)
 
     F_min = exact_F(U_OPT, sigma_sq, tau)  # grad F = 0 iff Q mu = -c: the minimiser of f
@@ -355,10 +421,14 @@ def test_theorem_1_sampled_iteration_descends_and_diverges_beyond_2_over_L(quad_
     sigma_sq = sigma.reshape(-1) ** 2
     L = float(lipschitz_constant(jnp.asarray(Q), jnp.asarray(sigma_sq), tau))
     F_min = exact_F(U_OPT, sigma_sq, tau)
-    assert F_min == pytest.approx(F0_MIN + 0.5 * tau * np.linalg.slogdet(np.eye(M) + sigma_sq[:, None] * Q / tau)[1])
+    assert F_min == pytest.approx(
+        F0_MIN + 0.5 * tau * np.linalg.slogdet(np.eye(M) + sigma_sq[:, None] * Q / tau)[1]
+    )
     mu0 = U_OPT.reshape(T, NU) + 0.6 * np.sign(np.linspace(-1, 1, M)).reshape(T, NU)
     for eta in (1.0 / L, 1.5 / L):
-        state = configure(quad_planner.init(mu0, seed=21), sigma=sigma, temperature=tau, step_size=eta)
+        state = configure(
+            quad_planner.init(mu0, seed=21), sigma=sigma, temperature=tau, step_size=eta
+        )
         values = [exact_F(mu0.reshape(-1), sigma_sq, tau)]
         for _ in range(8):
             state, info = quad_planner.update(state)
@@ -373,7 +443,12 @@ def test_theorem_1_sampled_iteration_descends_and_diverges_beyond_2_over_L(quad_
     root = np.sqrt(sigma_sq)
     _, vectors = np.linalg.eigh(root[:, None] * Q * root[None, :])
     start = U_OPT + 0.02 * root * vectors[:, -1]
-    state = configure(quad_planner.init(start.reshape(T, NU), seed=22), sigma=sigma, temperature=tau, step_size=3.0 / L)
+    state = configure(
+        quad_planner.init(start.reshape(T, NU), seed=22),
+        sigma=sigma,
+        temperature=tau,
+        step_size=3.0 / L,
+    )
     distance = [np.linalg.norm((start - U_OPT) / root)]
     values = [exact_F(start, sigma_sq, tau)]
     for _ in range(6):
@@ -396,11 +471,14 @@ def test_variational_bound_on_the_closed_form():
         tau = float(np.exp(rng.uniform(np.log(0.01), np.log(10))))
         assert exact_F(mu, sigma_sq, tau) >= F0_MIN - 1e-9
     # At the minimiser the gap is (tau/2) logdet(I + Sigma Q / tau) ~ tau log(1/tau) -> 0.
-    gaps = np.array([exact_F(U_OPT, np.full(M, 0.1), tau) - F0_MIN for tau in (1.0, 0.1, 0.01, 0.001)])
+    gaps = np.array(
+        [exact_F(U_OPT, np.full(M, 0.1), tau) - F0_MIN for tau in (1.0, 0.1, 0.01, 0.001)]
+    )
     assert np.all(np.diff(gaps) < 0) and gaps[-1] > 0 and gaps[-1] < 0.03, gaps
 
 
-# ---- curvature estimate -------------------------------------------------------------------------------
+# ---- curvature estimate
+# -------------------------------------------------------------------------------
 
 
 def test_curvature_estimate_matches_the_closed_form_lipschitz_constant(quad_planner):
@@ -411,20 +489,31 @@ def test_curvature_estimate_matches_the_closed_form_lipschitz_constant(quad_plan
     The two settings differ in L by 0.4, so an estimate ignoring sigma or tau fails one; the
     unwhitened covariance would give |1 - sigma^2 e| ~ 1."""
     for sigma, tau in ((0.6, 0.5), (0.3, 1.0)):
-        state = configure(quad_planner.init(U_OPT.reshape(T, NU), seed=9), sigma=np.full((T, NU), sigma), temperature=tau)
+        state = configure(
+            quad_planner.init(U_OPT.reshape(T, NU), seed=9),
+            sigma=np.full((T, NU), sigma),
+            temperature=tau,
+        )
         _, info = quad_planner.update(state)
         assert float(info.acceptance) == 1.0
         closed = 1.0 - tau / (tau + sigma**2 * np.linalg.eigvalsh(Q)[-1])
         u = reproduced_samples(state, N_BIG)
-        estimate = float(curvature_estimate(info.weights, jnp.asarray(u, jnp.float32), jnp.full((T, NU), sigma**2)))
+        estimate = float(
+            curvature_estimate(
+                info.weights, jnp.asarray(u, jnp.float32), jnp.full((T, NU), sigma**2)
+            )
+        )
         assert estimate == pytest.approx(closed, abs=0.04), (sigma, tau, estimate, closed)
         # The planner's diagnostic draws the same batch from the same key.
         assert float(quad_planner.local_lipschitz(state)) == pytest.approx(estimate, abs=1e-4)
-    low, high = (1.0 - t / (t + s**2 * np.linalg.eigvalsh(Q)[-1]) for s, t in ((0.6, 0.5), (0.3, 1.0)))
+    low, high = (
+        1.0 - t / (t + s**2 * np.linalg.eigvalsh(Q)[-1]) for s, t in ((0.6, 0.5), (0.3, 1.0))
+    )
     assert low - high > 0.3
 
 
-# ---- self-normalised gradient bias (Remark 1) ------------------------------------------------------------
+# ---- self-normalised gradient bias (Remark 1)
+# ------------------------------------------------------------
 
 
 def _gaussian_tilt_1d(mu, s2, a, tau):
@@ -445,7 +534,8 @@ def test_self_normalised_gradient_bias_shrinks_like_one_over_n():
     Mean over 2^14 seeds per N. To resolve a bias of 0.003 at N = 256 with that many seeds, the
     first-order (delta-method) term of the ratio, tau [(A - a)/b - a (B - b)/b^2] with A, B the
     sample means of w * score and w and a = E[w score], b = E[w] in closed form, is added to
-    each estimate: it has mean exactly zero, so the mean is unchanged, and it cancels the O(1/sqrt N)
+    each estimate: it has mean exactly zero, so the mean is unchanged, and it cancels the O(1/sqrt
+    N)
     fluctuation, leaving an O(1/N) one (standard error of N * bias ~ 0.01). Asserted: N * bias
     within 5 % of the limit at N = 64 and 256 and 15 % at N = 16 (O(1/N^2) terms; measured
     -0.828, -0.757, -0.753 at N = 16, 64, 256), and bias(16) / bias(256) > 12 (16 for exact
@@ -477,14 +567,17 @@ def test_self_normalised_gradient_bias_shrinks_like_one_over_n():
     run = jax.jit(estimates, static_argnums=1)
     scaled_bias = {}
     for num_samples in (16, 64, 256):
-        values = np.asarray(run(jax.random.split(jax.random.key(100 + num_samples), 2**14), num_samples), np.float64)
+        values = np.asarray(
+            run(jax.random.split(jax.random.key(100 + num_samples), 2**14), num_samples), np.float64
+        )
         scaled_bias[num_samples] = num_samples * (values.mean() - exact)
     for num_samples, tolerance in ((16, 0.15), (64, 0.05), (256, 0.05)):
         assert scaled_bias[num_samples] == pytest.approx(limit, rel=tolerance), scaled_bias
     assert (scaled_bias[16] / 16) / (scaled_bias[256] / 256) > 12, scaled_bias
 
 
-# ---- Theorem 2: the unit step on a bounded set --------------------------------------------------------------
+# ---- Theorem 2: the unit step on a bounded set
+# --------------------------------------------------------------
 
 BOX_SIGMA, BOX_TAU = 0.8, 0.5
 GRID = np.linspace(-1.0, 1.0, 40001)
@@ -508,8 +601,17 @@ def box_F_and_mean(mu):
 
 @pytest.fixture(scope="module")
 def box_planner():
-    task = make_task(mujoco.MjModel.from_xml_string(ONE_SLIDE_BOX), horizon=1, body="a", control_bounds="reject")
-    config = Settings().replace(num_samples=N_BIG, iterations=12, temperature=BOX_TAU, sigma=BOX_SIGMA, step_size="diameter", seed=1)
+    task = make_task(
+        mujoco.MjModel.from_xml_string(ONE_SLIDE_BOX), horizon=1, body="a", control_bounds="reject"
+    )
+    config = Settings().replace(
+        num_samples=N_BIG,
+        iterations=12,
+        temperature=BOX_TAU,
+        sigma=BOX_SIGMA,
+        step_size="diameter",
+        seed=1,
+    )
     rollout = _rollout_of(lambda u: double_well(u[:, 0]), 1, 1, 1, -1.0, 1.0)
     return Planner(task, config, rollout=rollout)
 
@@ -527,7 +629,8 @@ def test_theorem_2_unit_step_descends_when_the_diameter_is_small(box_planner):
     rises by more than 2e-3 (the Monte Carlo error of the mean, ~0.4 / sqrt(ESS) = 0.004, times
     |F'| < 0.3 near the fixed point, plus the curvature term; measured <= 1e-6), falls by over
     0.1 in total (measured 0.95), and the iteration's F_hat matches the quadrature F (over C, i.e.
-    with the feasibility mask) at each iterate within 0.02 (standard error ~0.004; measured <= 0.007).
+    with the feasibility mask) at each iterate within 0.02 (standard error ~0.004; measured <=
+    0.007).
     Dropping the mask or the -1 in the bound fails (c) or (a)."""
     assert box_planner.lipschitz == pytest.approx(1.0)
     assert diameter_lipschitz_bound([-1.0], [1.0], [BOX_SIGMA**2]) == 1.0
@@ -542,7 +645,11 @@ def test_theorem_2_unit_step_descends_when_the_diameter_is_small(box_planner):
             F = F_next
 
     state, d = box_planner.optimize(box_planner.init(np.full((1, 1), -1.5)))
-    assert int(state.iteration) == 12 and np.all(np.asarray(d.step_size) == 1.0) and np.all(np.asarray(d.status) == 0)
+    assert (
+        int(state.iteration) == 12
+        and np.all(np.asarray(d.step_size) == 1.0)
+        and np.all(np.asarray(d.status) == 0)
+    )
     means = np.append(np.asarray(d.mean, np.float64).reshape(-1), float(state.theta[0, 0]))
     values = np.array([box_F_and_mean(mu)[0] for mu in means])
     assert np.all(np.diff(values) <= 2e-3), values
@@ -573,7 +680,8 @@ def test_stopping_rule_stops_at_the_first_iterate_below_the_tolerance(box_planne
     assert np.all(got[ran:] == 0)  # unfilled rows
 
 
-# ---- the adaptive step on the paper's LQR ------------------------------------------------------------------
+# ---- the adaptive step on the paper's LQR
+# ------------------------------------------------------------------
 
 
 def closed_form_lqr_qp(task):
@@ -587,30 +695,53 @@ def closed_form_lqr_qp(task):
         for j in range(t):
             Mx[2 * (t - 1) : 2 * t, j] = np.linalg.matrix_power(A, t - 1 - j) @ B
     Qx = 2.0 * (Mx.T @ Mx + np.eye(horizon))
-    return LqrQp(Mx, b, Qx, 2.0 * Mx.T @ b, float(b @ b), np.full(horizon, -1.0), np.full(horizon, 1.0),
-                 np.tile([-5.0, -1.0], horizon), np.tile([5.0, 1.0], horizon), horizon, 1)
+    return LqrQp(
+        Mx,
+        b,
+        Qx,
+        2.0 * Mx.T @ b,
+        float(b @ b),
+        np.full(horizon, -1.0),
+        np.full(horizon, 1.0),
+        np.tile([-5.0, -1.0], horizon),
+        np.tile([5.0, 1.0], horizon),
+        horizon,
+        1,
+    )
 
 
 def test_adaptive_step_converges_on_the_lqr():
     """step_size='adaptive' (eta = clip(1 / L_hat, 0.1, 20) per iteration) on the paper's
     constrained LQR, N = 256, sigma = 0.1, tau = 0.1, from u = 0, K = 40: the final mean is
     feasible and its QP cost is within 0.3 of the CVXPY optimum f* = 8.584 (measured 0.05 .. 0.07
-    over seeds 0..2; 0.2 at K = 30). A step of 0 stays at u = 0, gap 53.9; the rollout's cost is the QP objective
+    over seeds 0..2; 0.2 at K = 30). A step of 0 stays at u = 0, gap 53.9; the rollout's cost is the
+    QP objective
     (checked). The step reported is the policy's, from the L_hat reported."""
     task = load_task("double_integrator")
     qp = closed_form_lqr_qp(task)
     rollout = make_linear_rollout(task, qp)
     probe = np.random.default_rng(0).uniform(-1, 1, (4, task.horizon, 1))
-    costs = np.asarray(rollout(jnp.asarray(probe, jnp.float32), jnp.asarray(task.qpos0, jnp.float32),
-                               jnp.asarray(task.qvel0, jnp.float32)).cost)
+    costs = np.asarray(
+        rollout(
+            jnp.asarray(probe, jnp.float32),
+            jnp.asarray(task.qpos0, jnp.float32),
+            jnp.asarray(task.qvel0, jnp.float32),
+        ).cost
+    )
     np.testing.assert_allclose(costs, [qp.objective(p) for p in probe], rtol=1e-5)
     _, f_star = solve_qp(qp)
     assert f_star == pytest.approx(8.58375, abs=1e-3)
-    config = Settings().replace(num_samples=256, iterations=40, temperature=0.1, sigma=0.1, step_size="adaptive", seed=0)
+    config = Settings().replace(
+        num_samples=256, iterations=40, temperature=0.1, sigma=0.1, step_size="adaptive", seed=0
+    )
     planner = Planner(task, config, rollout=rollout)
     state, d = planner.optimize(planner.init())
     mu = np.asarray(state.theta, np.float64)
     gap = qp.objective(mu) - f_star
     assert qp.objective(np.zeros(task.horizon)) - f_star > 50
     assert qp.is_feasible(mu, tol=1e-6) and gap < 0.3, gap
-    np.testing.assert_allclose(np.asarray(d.step_size), np.clip(1.0 / np.asarray(d.lipschitz_estimate), 0.1, 20.0), rtol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(d.step_size),
+        np.clip(1.0 / np.asarray(d.lipschitz_estimate), 0.1, 20.0),
+        rtol=1e-5,
+    )

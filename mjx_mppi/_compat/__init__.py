@@ -24,8 +24,12 @@ RELEASE = "0.2"
 
 def deprecated(old: str, new: str, stacklevel: int = 3) -> None:
     """One ``DeprecationWarning``: ``old`` is ``new`` now and goes after one release."""
-    warnings.warn(f"{old} is deprecated since mjx_mppi {RELEASE} and will be removed in the next release; "
-                  f"use {new}", DeprecationWarning, stacklevel=stacklevel)
+    warnings.warn(
+        f"{old} is deprecated since mjx_mppi {RELEASE} and will be removed in the next release; "
+        f"use {new}",
+        DeprecationWarning,
+        stacklevel=stacklevel,
+    )
 
 
 def module_alias(old: str, names: dict[str, str]):
@@ -62,7 +66,11 @@ MOVED = {
 def moved(name: str):
     """The object 0.1 exported as ``mjx_mppi.<name>``, with a warning naming its new home."""
     package, new = MOVED[name]
-    deprecated(f"mjx_mppi.{name}", f"{package}.{new}" + ("()" if name == "ALGORITHMS" else ""), stacklevel=4)
+    deprecated(
+        f"mjx_mppi.{name}",
+        f"{package}.{new}" + ("()" if name == "ALGORITHMS" else ""),
+        stacklevel=4,
+    )
     value = getattr(importlib.import_module(package), new)
     return value() if name == "ALGORITHMS" else value
 
@@ -101,8 +109,12 @@ class PlannerConfig:
 
     def __post_init__(self):
         """Warn, then validate (``HyperparameterError`` as the new configs raise it)."""
-        deprecated("mjx_mppi.PlannerConfig", "MPPI(...) (or another algorithm), SamplingConfig(...) and "
-                   "ExecutionConfig(...), or load_settings(task_file)", stacklevel=4)
+        deprecated(
+            "mjx_mppi.PlannerConfig",
+            "MPPI(...) (or another algorithm), SamplingConfig(...) and "
+            "ExecutionConfig(...), or load_settings(task_file)",
+            stacklevel=4,
+        )
         self.planner_configs()
 
     def planner_configs(self):
@@ -115,9 +127,24 @@ class PlannerConfig:
         from mjx_mppi.core.algorithms._registry import algorithm_class
 
         own = set(algorithm_class(self.algorithm).option_names())
-        others = {n for n in ("family", "elite_fraction", "smoothing", "sigma_min", "sigma_max", "step_size", "eta",
-                              "adaptive_min_step", "adaptive_max_step") if n not in own}
-        return planner_configs({k: v for k, v in values.items() if k not in others or v != defaults[k]})
+        others = {
+            n
+            for n in (
+                "family",
+                "elite_fraction",
+                "smoothing",
+                "sigma_min",
+                "sigma_max",
+                "step_size",
+                "eta",
+                "adaptive_min_step",
+                "adaptive_max_step",
+            )
+            if n not in own
+        }
+        return planner_configs(
+            {k: v for k, v in values.items() if k not in others or v != defaults[k]}
+        )
 
     @classmethod
     def for_task(cls, task, **overrides) -> PlannerConfig:
@@ -135,7 +162,9 @@ class PlannerConfig:
             if key not in fields:
                 from mjx_mppi._errors import HyperparameterError
 
-                raise HyperparameterError(f"unknown planner option {key!r}; options are {sorted(fields)}")
+                raise HyperparameterError(
+                    f"unknown planner option {key!r}; options are {sorted(fields)}"
+                )
         values.update({k: v for k, v in overrides.items() if v is not None})
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DeprecationWarning)

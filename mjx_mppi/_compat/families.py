@@ -2,7 +2,10 @@
 
 from mjx_mppi._compat import module_alias
 
-__getattr__ = module_alias("mjx_mppi.families", {
-    "GaussianFamily": "mjx_mppi.core._families:GaussianFamily",
-    "LogNormalMixtureFamily": "mjx_mppi.core._families:LogNormalMixtureFamily",
-})
+__getattr__ = module_alias(
+    "mjx_mppi.families",
+    {
+        "GaussianFamily": "mjx_mppi.core._families:GaussianFamily",
+        "LogNormalMixtureFamily": "mjx_mppi.core._families:LogNormalMixtureFamily",
+    },
+)

@@ -2,6 +2,9 @@
 
 from mjx_mppi._compat import module_alias
 
-__getattr__ = module_alias("mjx_mppi.randomize", {
-    "variant_models": "mjx_mppi.tasks._randomize:variant_models",
-})
+__getattr__ = module_alias(
+    "mjx_mppi.randomize",
+    {
+        "variant_models": "mjx_mppi.tasks._randomize:variant_models",
+    },
+)

@@ -2,8 +2,11 @@
 
 from mjx_mppi._compat import module_alias
 
-__getattr__ = module_alias("mjx_mppi.record", {
-    "Recorder": "mjx_mppi.recording._recorder:Recorder",
-    "read_summary": "mjx_mppi.recording._read:read_summary",
-    "RecordingSummary": "mjx_mppi.recording._read:RecordingSummary",
-})
+__getattr__ = module_alias(
+    "mjx_mppi.record",
+    {
+        "Recorder": "mjx_mppi.recording._recorder:Recorder",
+        "read_summary": "mjx_mppi.recording._read:read_summary",
+        "RecordingSummary": "mjx_mppi.recording._read:RecordingSummary",
+    },
+)

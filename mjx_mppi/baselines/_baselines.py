@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from mjx_mppi._errors import TaskError
+from mjx_mppi._errors import TaskError, require_extra
 from mjx_mppi.tasks._task import Task
 
 
@@ -74,11 +74,15 @@ def state_responses(task: Task, controls: np.ndarray) -> np.ndarray:
     start = np.empty(mujoco.mj_stateSize(m, spec))
     mujoco.mj_getState(m, data, start, spec)
     states, _ = mj_rollout.rollout(m, data, start[None], task.plant_controls(controls))
-    states = states[:, period - 1 :: period]  # the state after each control step's last simulation step
+    states = states[
+        :, period - 1 :: period
+    ]  # the state after each control step's last simulation step
     # A full-physics state is ordered by mjtState bit: time, qpos, qvel, ...
     qpos_at = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_TIME)
     qvel_at = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_TIME | mujoco.mjtState.mjSTATE_QPOS)
-    return np.concatenate([states[..., qpos_at : qpos_at + m.nq], states[..., qvel_at : qvel_at + m.nv]], axis=2)
+    return np.concatenate(
+        [states[..., qpos_at : qpos_at + m.nq], states[..., qvel_at : qvel_at + m.nv]], axis=2
+    )
 
 
 def lqr_qp(task: Task, *, linearity_tol: float = 1e-3, seed: int = 0) -> LqrQp:
@@ -92,9 +96,14 @@ def lqr_qp(task: Task, *, linearity_tol: float = 1e-3, seed: int = 0) -> LqrQp:
     with ``[randomize]`` gets the QP of its nominal model.
     """
     if not task.is_quadratic:
-        raise TaskError("lqr_qp needs the task's quadratic cost; this task has a custom cost function or named cost terms")
+        raise TaskError(
+            "lqr_qp needs the task's quadratic cost; this task has a custom cost function or named "
+            "cost terms"
+        )
     if task.obstacles is not None:
-        raise TaskError("lqr_qp handles box and state-bound constraints only; this task has obstacles")
+        raise TaskError(
+            "lqr_qp handles box and state-bound constraints only; this task has obstacles"
+        )
     T, nu = task.horizon, task.nu
     m = T * nu
     rng = np.random.default_rng(seed)
@@ -107,7 +116,8 @@ def lqr_qp(task: Task, *, linearity_tol: float = 1e-3, seed: int = 0) -> LqrQp:
     error = np.max(np.abs(predicted - states[m + 1 :]))
     if not np.isfinite(error) or error > linearity_tol * max(1.0, np.max(np.abs(states))):
         raise TaskError(
-            f"lqr_qp needs linear dynamics, but {task.name} deviates from x = M u + b by {error:.3g}; "
+            f"lqr_qp needs linear dynamics, but {task.name} deviates from x = M u + b by "
+            f"{error:.3g}; "
             "the QP reference applies to the double integrator and other linear scenes"
         )
     nq, nv = task.mj_model.nq, task.mj_model.nv
@@ -131,7 +141,8 @@ def lqr_qp(task: Task, *, linearity_tol: float = 1e-3, seed: int = 0) -> LqrQp:
 
 
 def _constraints(qp: LqrQp, u):
-    """The CVXPY constraints of the QP (control box, state bounds through x = M u + b) on ``u`` (m,)."""
+    """The CVXPY constraints of the QP (control box, state bounds through x = M u + b) on ``u``
+    (m,)."""
     constraints = []
     for bound, sign in ((qp.lower, 1), (qp.upper, -1)):
         finite = np.isfinite(bound)
@@ -146,8 +157,9 @@ def _constraints(qp: LqrQp, u):
 
 
 def solve_qp(qp: LqrQp) -> tuple[np.ndarray, float]:
-    """The exact constrained optimum ``(u* (T, nu), f*)`` with CVXPY; f* includes the constant."""
-    import cvxpy as cp
+    """The exact constrained optimum ``(u* (T, nu), f*)`` with CVXPY (the ``qp`` extra); f*
+    includes the constant."""
+    cp = _cvxpy()
 
     u = cp.Variable(qp.Q.shape[0])
     objective = cp.Minimize(0.5 * cp.quad_form(u, cp.psd_wrap(qp.Q)) + qp.c @ u)
@@ -167,16 +179,18 @@ class FeasibleSetProjection:
 
     def __init__(self, qp: LqrQp):
         """The projection problem, parametrised by the point to project."""
-        import cvxpy as cp
+        cp = _cvxpy()
 
         self._point = cp.Parameter(qp.Q.shape[0])
         self._u = cp.Variable(qp.Q.shape[0])
-        self._problem = cp.Problem(cp.Minimize(cp.sum_squares(self._u - self._point)), _constraints(qp, self._u))
+        self._problem = cp.Problem(
+            cp.Minimize(cp.sum_squares(self._u - self._point)), _constraints(qp, self._u)
+        )
         self._shape = (qp.horizon, qp.nu)
 
     def __call__(self, u) -> np.ndarray:
         """The Euclidean projection of u (T, nu) onto C, (T, nu)."""
-        import cvxpy as cp
+        cp = _cvxpy()
 
         self._point.value = np.asarray(u, np.float64).reshape(-1)
         self._problem.solve(solver=cp.CLARABEL)
@@ -211,3 +225,8 @@ def finite_difference_descent(
         if callback is not None:
             callback(k, u)
     return u
+
+
+def _cvxpy():
+    """CVXPY, or a ``MissingExtraError`` naming the ``qp`` extra."""
+    return require_extra("cvxpy", "qp", "the QP reference (mjx_mppi.baselines)")

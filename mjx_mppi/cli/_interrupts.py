@@ -1,4 +1,5 @@
-"""SIGINT and SIGTERM for the command line: the run ends within a second or two, keeping what it has.
+"""SIGINT and SIGTERM for the command line: the run ends within a second or two, keeping what it
+has.
 
 Python runs a signal handler only between bytecodes of the main thread. A handler that raises
 ``KeyboardInterrupt`` (Python's default) therefore waits out an XLA compilation (tens of
@@ -49,7 +50,8 @@ class Interrupts:
     """The command's signal handlers and watchdog, installed in a ``with`` block (main thread only).
 
     Args:
-      grace: seconds the command has to take an interruption up before the watchdog ends the process.
+      grace: seconds the command has to take an interruption up before the watchdog ends the
+      process.
       finish: seconds the command then has to finish (summary, files) before the same.
     """
 
@@ -73,8 +75,14 @@ class Interrupts:
                 self._previous[signum] = signal.signal(signum, self._handle)
         reader, writer = socket.socketpair()
         writer.setblocking(False)
-        self._wakeup = (reader, writer, signal.set_wakeup_fd(writer.fileno(), warn_on_full_buffer=False))
-        threading.Thread(target=self._watch, args=(reader,), name="mjx-mppi-interrupts", daemon=True).start()
+        self._wakeup = (
+            reader,
+            writer,
+            signal.set_wakeup_fd(writer.fileno(), warn_on_full_buffer=False),
+        )
+        threading.Thread(
+            target=self._watch, args=(reader,), name="mjx-mppi-interrupts", daemon=True
+        ).start()
         return self
 
     def __exit__(self, *exc_info: object) -> None:
@@ -108,7 +116,8 @@ class Interrupts:
     def check(self) -> None:
         """Raises `Interrupted` if a signal arrived (except while writing)."""
         if self.signum is not None and self.phase != "writing":
-            self._taken.set()  # the main thread answered, at a point where the command keeps what ran
+            # the main thread answered, at a point where the command keeps what ran
+            self._taken.set()
             raise Interrupted(self.signum)
 
     def taken(self) -> None:
@@ -119,7 +128,10 @@ class Interrupts:
         """The Python-level handler, in the main thread between bytecodes: it only records
         (an exception raised here could land in a callback that swallows it)."""
         if self.signum is not None:
-            self._end(f"second {signal.Signals(signum).name} while {self.phase}: stopped at once", EXIT_STATUS[signum])
+            self._end(
+                f"second {signal.Signals(signum).name} while {self.phase}: stopped at once",
+                EXIT_STATUS[signum],
+            )
         self.signum, self.signal_phase = signum, self.phase
         if self.phase == "writing":
             self._taken.set()
@@ -139,8 +151,12 @@ class Interrupts:
         if self._taken.wait(self.grace) or self._done.is_set():
             if self._done.wait(self.finish):
                 return
-            self._end(f"interrupted by {signal.Signals(signum).name}; the run did not finish writing within "
-                      f"{self.finish:g} s: stopped", EXIT_STATUS[signum])
+            self._end(
+                f"interrupted by {signal.Signals(signum).name}; the run did not finish writing "
+                "within "
+                f"{self.finish:g} s: stopped",
+                EXIT_STATUS[signum],
+            )
         self._stuck(signum)
 
     def _stuck(self, signum: int) -> None:
@@ -150,8 +166,12 @@ class Interrupts:
             worker = threading.Thread(target=on_stuck, daemon=True)
             worker.start()
             worker.join(self.grace)
-        self._end(f"interrupted by {signal.Signals(signum).name} while {self.phase}; no summary (the run was in "
-                  "compiled code)" + ("; the recording is closed" if on_stuck is not None else ""), EXIT_STATUS[signum])
+        self._end(
+            f"interrupted by {signal.Signals(signum).name} while {self.phase}; no summary (the run "
+            "was in "
+            "compiled code)" + ("; the recording is closed" if on_stuck is not None else ""),
+            EXIT_STATUS[signum],
+        )
 
     @staticmethod
     def _end(message: str, status: int) -> None:
@@ -160,7 +180,11 @@ class Interrupts:
         ends its line without a newline."""
         try:
             sys.stdout.flush()
-            print(("\n" if _progress_bar_open() else "") + f"mjx-mppi: {message}", file=sys.stderr, flush=True)
+            print(
+                ("\n" if _progress_bar_open() else "") + f"mjx-mppi: {message}",
+                file=sys.stderr,
+                flush=True,
+            )
         finally:
             os._exit(status)
 

@@ -26,25 +26,40 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_mppi.sim import _devices as devices
-from mjx_mppi.cli._parser import build_parser
-from mjx_mppi.cli._setup import MPC_METRICS, Run, setup
 from mjx_mppi._errors import ConfigError
 from mjx_mppi.cli._interrupts import Interrupts
+from mjx_mppi.cli._parser import build_parser
+from mjx_mppi.cli._setup import MPC_METRICS, Run, setup
 from mjx_mppi.cli._summary import (
-    acceptance_hint, check_viewer_url, device_fields, no_result, print_mpc_summary, print_plan_summary, qp_gap,
-    qp_optimum, setting_fields, update_fields, write_json,
+    acceptance_hint,
+    check_viewer_url,
+    device_fields,
+    no_result,
+    print_mpc_summary,
+    print_plan_summary,
+    qp_gap,
+    qp_optimum,
+    setting_fields,
+    update_fields,
+    write_json,
 )
+from mjx_mppi.sim import _devices as devices
 
-EXIT_BAD_INPUT = 2  # also an output that could not be written; 130 / 143 when interrupted (interrupts.py)
-EXIT_NO_RESULT = 3  # the run finished but left nothing to use (summary.no_result: every update skipped, ...)
+EXIT_BAD_INPUT = (
+    2  # also an output that could not be written; 130 / 143 when interrupted (interrupts.py)
+)
+EXIT_NO_RESULT = (
+    3  # the run finished but left nothing to use (summary.no_result: every update skipped, ...)
+)
 
 
 def _enable_compilation_cache() -> None:
     """JAX's persistent compilation cache for this process (never set at import)."""
     import jax
 
-    location = os.environ.get("MJX_MPPI_COMPILATION_CACHE", str(Path.home() / ".cache" / "mjx_mppi" / "jax"))
+    location = os.environ.get(
+        "MJX_MPPI_COMPILATION_CACHE", str(Path.home() / ".cache" / "mjx_mppi" / "jax")
+    )
     if location.lower() == "off":
         return
     jax.config.update("jax_compilation_cache_dir", location)
@@ -74,11 +89,19 @@ def run_mpc_command(args: argparse.Namespace, run: Run, interrupts: Interrupts) 
                 logged = result.diagnostics if planner.execution.logged_samples else None
                 try:
                     recorder.log_iterations(result.diagnostics, logged, mpc_step=step)
-                    recorder.log_mpc_step(step, info["body_pos"], result.body_pos, {k: info[k] for k in MPC_METRICS},
-                                          qpos=info["qpos"], plan_qpos=result.qpos, params=result.state.params)
+                    recorder.log_mpc_step(
+                        step,
+                        info["body_pos"],
+                        result.body_pos,
+                        {k: info[k] for k in MPC_METRICS},
+                        qpos=info["qpos"],
+                        plan_qpos=result.qpos,
+                        params=result.state.params,
+                    )
                 except RecordingWriteError as exc:
                     run.failure = exc
-                    raise KeyboardInterrupt from None  # ends the episode as Ctrl-C does, keeping the steps done
+                    # ends the episode as Ctrl-C does, keeping the steps done
+                    raise KeyboardInterrupt from None
             bar.update(1)
             bar.set_postfix(cost=f"{info['plan_cost']:.4g}", clearance=f"{info['clearance']:.3g}")
             interrupts.check()
@@ -89,16 +112,24 @@ def run_mpc_command(args: argparse.Namespace, run: Run, interrupts: Interrupts) 
         if recorder is not None and mpc_config.plant == "mjx":
             _record_mjx_episode(run, episode)
             bar.update(episode.steps)
-    summary = {"task": run.task.name, "plant": mpc_config.plant, "iterations_per_step": planner.sampling.iterations,
-               "plan_choice": planner.sampling.plan_choice}
+    summary = {
+        "task": run.task.name,
+        "plant": mpc_config.plant,
+        "iterations_per_step": planner.sampling.iterations,
+        "plan_choice": planner.sampling.plan_choice,
+    }
     summary.update(device_fields(planner))
     summary.update(setting_fields(planner, run.initial_mean))
     summary.update(episode.metrics())
     if run.failure is not None:
-        summary.update(success=False, reason=f"stopped after {episode.steps} MPC steps: the recording could not be written",
-                       recording_error=str(run.failure))
-    summary["acceptance_hint"] = acceptance_hint(summary["mean_acceptance"], summary["infeasible_by_cause"], run.task,
-                                                 planner.algorithm)
+        summary.update(
+            success=False,
+            reason=f"stopped after {episode.steps} MPC steps: the recording could not be written",
+            recording_error=str(run.failure),
+        )
+    summary["acceptance_hint"] = acceptance_hint(
+        summary["mean_acceptance"], summary["infeasible_by_cause"], run.task, planner.algorithm
+    )
     summary["executed_qpos"] = episode.qpos.tolist()
     summary["no_result"] = no_result(summary)
     summary.update(_recording_fields(args))
@@ -111,10 +142,19 @@ def _record_mjx_episode(run: Run, episode) -> None:
 
     try:
         for step in range(episode.steps):
-            metrics = dict(plan_cost=episode.plan_cost[step], acceptance=episode.acceptance[step],
-                           solve_time=episode.step_time[step], clearance=episode.clearance[step])
-            run.recorder.log_mpc_step(step, episode.body_pos[: step + 2], episode.plan_body_pos[step], metrics,
-                                      qpos=episode.qpos[step + 1])
+            metrics = dict(
+                plan_cost=episode.plan_cost[step],
+                acceptance=episode.acceptance[step],
+                solve_time=episode.step_time[step],
+                clearance=episode.clearance[step],
+            )
+            run.recorder.log_mpc_step(
+                step,
+                episode.body_pos[: step + 2],
+                episode.plan_body_pos[step],
+                metrics,
+                qpos=episode.qpos[step + 1],
+            )
     except RecordingWriteError as exc:
         run.failure = exc
 
@@ -142,7 +182,9 @@ def run_plan(args: argparse.Namespace, run: Run, interrupts: Interrupts) -> dict
     f_star = qp_optimum(run.task)
     state, chunks, interrupted = _plan_chunks(run, state, interrupts, args.quiet)
     diagnostics = type(chunks[0])(*(np.concatenate(field) for field in zip(*chunks)))
-    result = planner.result(planner.summarize(state, diagnostics, len(diagnostics.free_energy)), state)
+    result = planner.result(
+        planner.summarize(state, diagnostics, len(diagnostics.free_energy)), state
+    )
     if run.recorder is not None and run.failure is None:
         _log_plan(run, result)
     stopped = {} if run.failure is None else {"recording_error": str(run.failure)}
@@ -158,7 +200,9 @@ def run_plan(args: argparse.Namespace, run: Run, interrupts: Interrupts) -> dict
         "iterations": result.iterations,
         "converged": result.converged,
         "mean_acceptance": float(np.mean(result.diagnostics.acceptance)),
-        "infeasible_by_cause": infeasible_by_cause(result.diagnostics.infeasible_samples / planner.sampling.num_samples),
+        "infeasible_by_cause": infeasible_by_cause(
+            result.diagnostics.infeasible_samples / planner.sampling.num_samples
+        ),
         "final_grad_norm": float(result.diagnostics.grad_norm[-1]),
         "step_size_policy": planner.algorithm.step_policy,
         "step_size": float(result.diagnostics.step_size[-1]),
@@ -173,10 +217,19 @@ def run_plan(args: argparse.Namespace, run: Run, interrupts: Interrupts) -> dict
         **setting_fields(planner, run.initial_mean),
         **stopped,
     }
-    summary["acceptance_hint"] = acceptance_hint(summary["mean_acceptance"], summary["infeasible_by_cause"], run.task,
-                                                 planner.algorithm)
-    summary.update(qp_gap(f_star, {"optimality_gap": result.cost, "mean_gap": result.final_mean_cost,
-                                   "best_sample_gap": result.best_sample_cost}))
+    summary["acceptance_hint"] = acceptance_hint(
+        summary["mean_acceptance"], summary["infeasible_by_cause"], run.task, planner.algorithm
+    )
+    summary.update(
+        qp_gap(
+            f_star,
+            {
+                "optimality_gap": result.cost,
+                "mean_gap": result.final_mean_cost,
+                "best_sample_gap": result.best_sample_cost,
+            },
+        )
+    )
     summary["no_result"] = no_result(summary)
     summary.update(_recording_fields(args))
     return summary
@@ -205,7 +258,9 @@ def _plan_chunks(run: Run, state, interrupts: Interrupts, quiet: bool):
                 interrupts.set_phase("planning", on_stuck=run.on_stuck)
                 chunks.append(diagnostics)
                 if recorder is not None:
-                    recorder.log_iterations(diagnostics, diagnostics if planner.execution.logged_samples else None)
+                    recorder.log_iterations(
+                        diagnostics, diagnostics if planner.execution.logged_samples else None
+                    )
                 bar.update(len(diagnostics.free_energy))
                 bar.set_postfix(cost=f"{float(diagnostics.mean_cost[-1]):.4g}")
                 interrupts.check()
@@ -226,9 +281,15 @@ def _finish(args: argparse.Namespace, run: Run, summary: dict, interrupts: Inter
     interrupts.set_phase("writing")
     (print_mpc_summary if args.command == "mpc" else print_plan_summary)(summary)
     sys.stdout.flush()
-    interrupted = summary["interrupted"] if args.command == "plan" else summary["reason"].startswith("interrupted")
+    interrupted = (
+        summary["interrupted"]
+        if args.command == "plan"
+        else summary["reason"].startswith("interrupted")
+    )
     interrupted = interrupted or interrupts.signum is not None
-    if summary["acceptance_hint"] and not interrupted and not summary["no_result"]:  # no_result says it too
+    if (
+        summary["acceptance_hint"] and not interrupted and not summary["no_result"]
+    ):  # no_result says it too
         print(f"mjx-mppi: warning: {summary['acceptance_hint']}", file=sys.stderr)
     try:
         write_json(run.json_path, summary)
@@ -239,8 +300,11 @@ def _finish(args: argparse.Namespace, run: Run, summary: dict, interrupts: Inter
         print(f"mjx-mppi: error: {' '.join(str(run.failure).split())}", file=sys.stderr)
         return EXIT_BAD_INPUT
     if interrupted or interrupts.signum is not None:  # a signal while writing counts too
-        print(f"mjx-mppi: {interrupts.describe()}: the summary above covers what ran"
-              + ("" if run.json_path is None else f", written to {run.json_path}"), file=sys.stderr)
+        print(
+            f"mjx-mppi: {interrupts.describe()}: the summary above covers what ran"
+            + ("" if run.json_path is None else f", written to {run.json_path}"),
+            file=sys.stderr,
+        )
         return interrupts.exit_status or 130
     if summary["no_result"]:
         print(f"mjx-mppi: error: {summary['no_result']}", file=sys.stderr)
@@ -281,8 +345,11 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_BAD_INPUT
         except KeyboardInterrupt:
             interrupts.taken()
-            print(f"mjx-mppi: {interrupts.describe()}: nothing ran to summarise"
-                  + ("" if args.record is None else "; the recording is closed"), file=sys.stderr)
+            print(
+                f"mjx-mppi: {interrupts.describe()}: nothing ran to summarise"
+                + ("" if args.record is None else "; the recording is closed"),
+                file=sys.stderr,
+            )
             return interrupts.exit_status or 130
 
 
@@ -303,4 +370,3 @@ def console_main() -> int:
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(status)
-

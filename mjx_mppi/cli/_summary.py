@@ -29,9 +29,14 @@ def check_viewer_url(value: str | None, option: str = "--connect") -> str | None
         return None
     if value.isdigit() and 0 < int(value) < 65536:
         return f"rerun+http://127.0.0.1:{int(value)}/proxy"
-    if value.startswith(("rerun://", "rerun+http://", "rerun+https://")) and value.rstrip("/").endswith("/proxy"):
+    if value.startswith(("rerun://", "rerun+http://", "rerun+https://")) and value.rstrip(
+        "/"
+    ).endswith("/proxy"):
         return value
-    raise CliError(f"{option} {value}: expected a viewer URL such as rerun+http://127.0.0.1:9876/proxy, or a port")
+    raise CliError(
+        f"{option} {value}: expected a viewer URL such as rerun+http://127.0.0.1:9876/proxy, or a "
+        "port"
+    )
 
 
 def _strict(value):
@@ -56,22 +61,32 @@ def write_json(path: Path | None, summary: dict, option: str = "--json") -> None
 
 
 def device_fields(planner) -> dict:
-    """The JAX backend, device count, sharding and MJX backend (jax or warp) the planner ran with."""
+    """The JAX backend, device count, sharding and MJX backend (jax or warp) the planner ran
+    with."""
     import jax
 
-    return {"backend": jax.default_backend(), "devices": jax.device_count(), "shard_samples": planner.execution.shard_samples,
-            "mjx_backend": planner.execution.backend}
+    return {
+        "backend": jax.default_backend(),
+        "devices": jax.device_count(),
+        "shard_samples": planner.execution.shard_samples,
+        "mjx_backend": planner.execution.backend,
+    }
 
 
 def setting_fields(planner, initial_mean) -> dict:
     """The task and planner settings a run used that the command line can change: horizon,
     control period, control mode, sampling family, update rule, knots (None: one per control
     step) and spline, and the first mean (T, nu)."""
-    return {"horizon": planner.task.horizon, "control_period": planner.task.control_period,
-            "control_bounds": planner.task.control_bounds,
-            "family": planner.algorithm.family_name,
-            "algorithm": planner.algorithm.name, "knots": planner.sampling.knots, "spline": planner.sampling.spline,
-            "initial_mean": np.asarray(initial_mean).tolist()}
+    return {
+        "horizon": planner.task.horizon,
+        "control_period": planner.task.control_period,
+        "control_bounds": planner.task.control_bounds,
+        "family": planner.algorithm.family_name,
+        "algorithm": planner.algorithm.name,
+        "knots": planner.sampling.knots,
+        "spline": planner.sampling.spline,
+        "initial_mean": np.asarray(initial_mean).tolist(),
+    }
 
 
 # Below this mean acceptance the command line says, in one line, why the samples are infeasible.
@@ -103,23 +118,40 @@ def acceptance_hint(acceptance: float, infeasible: dict[str, float], task, algor
         return None
     cause, fraction = max(infeasible.items(), key=lambda item: item[1])
     sigma = float(np.max(algorithm.sigma))
-    head = f"acceptance {100 * acceptance:.1f}% (below {100 * LOW_ACCEPTANCE:g}%): {_share(fraction)}"
+    head = (
+        f"acceptance {100 * acceptance:.1f}% (below {100 * LOW_ACCEPTANCE:g}%): {_share(fraction)}"
+    )
     if cause == "control bound":
         box = ", ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(task.ctrl_lower, task.ctrl_upper))
-        return (f"{head} left the control box {box} (controls = reject): sigma = {sigma:g} is large against it; "
-                f"lower --sigma{_sigma_for_box(task)} or use --controls clip")
+        return (
+            f"{head} left the control box {box} (controls = reject): sigma = {sigma:g} is large "
+            "against it; "
+            f"lower --sigma{_sigma_for_box(task)} or use --controls clip"
+        )
     if cause == "state bound":
-        return (f"{head} left the state bounds ([bounds] qpos_*/qvel_* of the task file): widen them, lower --sigma "
-                f"(now {sigma:g}), or give a nominal that stays inside with --initial-ctrl")
+        return (
+            f"{head} left the state bounds ([bounds] qpos_*/qvel_* of the task file): widen them, "
+            "lower --sigma "
+            f"(now {sigma:g}), or give a nominal that stays inside with --initial-ctrl"
+        )
     if cause == "collision":
         margin = task.obstacles.margin if task.obstacles is not None else 0.0
-        return (f"{head} hit an obstacle (margin {margin:g}): lower --sigma (now {sigma:g}), raise --samples, or give "
-                "a collision-free nominal with --initial-ctrl")
+        return (
+            f"{head} hit an obstacle (margin {margin:g}): lower --sigma (now {sigma:g}), raise "
+            "--samples, or give "
+            "a collision-free nominal with --initial-ctrl"
+        )
     if cause == "Warp buffer overflow":
-        return (f"{head} overflowed MuJoCo Warp's contact or constraint buffers (backend warp, sized per batch from "
-                "its defaults): use --backend jax")
-    return (f"{head} had a non-finite rollout (the simulation diverged): lower --sigma (now {sigma:g}) or the "
-            "MJCF timestep")
+        return (
+            f"{head} overflowed MuJoCo Warp's contact or constraint buffers (backend warp, sized "
+            "per batch from "
+            "its defaults): use --backend jax"
+        )
+    return (
+        f"{head} had a non-finite rollout (the simulation diverged): lower --sigma (now {sigma:g}) "
+        "or the "
+        "MJCF timestep"
+    )
 
 
 def update_fields(status) -> dict:
@@ -128,14 +160,19 @@ def update_fields(status) -> dict:
     from mjx_mppi.core._types import OK, STATUS_NAMES
 
     status = np.asarray(status)
-    return {"updates_applied": int(np.sum(status == OK)),
-            "updates_skipped": {name: int(np.sum(status == code)) for code, name in STATUS_NAMES.items() if code != OK}}
+    return {
+        "updates_applied": int(np.sum(status == OK)),
+        "updates_skipped": {
+            name: int(np.sum(status == code)) for code, name in STATUS_NAMES.items() if code != OK
+        },
+    }
 
 
 def no_result(summary: dict) -> str | None:
     """Why a finished run left nothing to use (the command line then exits with status 3), in one
     sentence with the fix, or None: every update was skipped (the plan is the initial mean), no
-    MPC step was executed, or the plant (C MuJoCo or MJX) diverged. Stored as the summary's ``no_result``."""
+    MPC step was executed, or the plant (C MuJoCo or MJX) diverged. Stored as the summary's
+    ``no_result``."""
     hint = summary.get("acceptance_hint")
     if "plant" in summary:
         if summary["plant_diverged"]:
@@ -143,28 +180,42 @@ def no_result(summary: dict) -> str | None:
         if summary["steps"] == 0:
             return f"no MPC step was executed: {summary['reason']}" + (f"; {hint}" if hint else "")
         if summary["updates_applied"] == 0:
-            return (f"every one of the {summary['updates_run']} updates of the episode was skipped, so each plan was the "
-                    "warm-started initial mean" + (f"; {hint}" if hint else "; raise --temperature or lower --sigma"))
+            return (
+                f"every one of the {summary['updates_run']} updates of the episode was skipped, so "
+                "each plan was the "
+                "warm-started initial mean"
+                + (f"; {hint}" if hint else "; raise --temperature or lower --sigma")
+            )
         return None
     if summary["updates_applied"]:
         return None
-    causes = ", ".join(f"{name} {count}" for name, count in summary["updates_skipped"].items() if count)
-    return (f"every one of the {summary['iterations']} updates was skipped ({causes}), so the plan is the initial mean"
-            + (f"; {hint}" if hint else "; raise --temperature or lower --sigma or --eta"))
+    causes = ", ".join(
+        f"{name} {count}" for name, count in summary["updates_skipped"].items() if count
+    )
+    return (
+        f"every one of the {summary['iterations']} updates was skipped ({causes}), so the plan is "
+        "the initial mean"
+        + (f"; {hint}" if hint else "; raise --temperature or lower --sigma or --eta")
+    )
 
 
 def _acceptance_line(label: str, summary: dict) -> str:
     """``acceptance  x% <label> (infeasible: cause y%, ...)`` with every cause that occurred."""
-    causes = ", ".join(f"{name} {100 * fraction:.1f}%" for name, fraction in summary["infeasible_by_cause"].items()
-                       if fraction > 0)
-    return f"acceptance      {100 * summary['mean_acceptance']:.1f}% {label}" + (f" (infeasible: {causes})" if causes else "")
+    causes = ", ".join(
+        f"{name} {100 * fraction:.1f}%"
+        for name, fraction in summary["infeasible_by_cause"].items()
+        if fraction > 0
+    )
+    return f"acceptance      {100 * summary['mean_acceptance']:.1f}% {label}" + (
+        f" (infeasible: {causes})" if causes else ""
+    )
 
 
 def qp_optimum(task) -> float | None:
     """The exact QP optimum f* (CVXPY) of a linear-quadratic task; None for any other. CVXPY is
     slow to import: the command computes it before planning."""
-    from mjx_mppi.baselines._baselines import lqr_qp, solve_qp
     from mjx_mppi._errors import TaskError
+    from mjx_mppi.baselines._baselines import lqr_qp, solve_qp
 
     if task.obstacles is not None or not task.is_quadratic:
         return None
@@ -198,8 +249,12 @@ def print_plan_summary(summary: dict) -> None:
         f"task            {summary['task']}",
         f"plan applied    {applied} (plan_choice = {summary['plan_choice']}); "
         f"{'feasible' if summary['feasible'] else 'INFEASIBLE'}",
-        _cost_line("mean cost", summary["mean_cost"], summary["mean_feasible"], summary.get("mean_gap")),
-        _cost_line("best sample", summary["best_sample_cost"], None, summary.get("best_sample_gap")),
+        _cost_line(
+            "mean cost", summary["mean_cost"], summary["mean_feasible"], summary.get("mean_gap")
+        ),
+        _cost_line(
+            "best sample", summary["best_sample_cost"], None, summary.get("best_sample_gap")
+        ),
     ]
     if "qp_optimum" in summary:
         lines.append(f"QP optimum      {summary['qp_optimum']:.6g}  (CVXPY)")
@@ -207,19 +262,32 @@ def print_plan_summary(summary: dict) -> None:
     lines += [
         f"iterations      {summary['iterations']}{'  (converged)' if summary['converged'] else ''}"
         + ("  (interrupted)" if summary["interrupted"] else "")
-        + ("  (stopped: the recording could not be written)" if "recording_error" in summary else ""),
-        f"update rule     {summary['algorithm']} (family {summary['family']}{_knots(summary)}); final sigma {summary['final_sigma']:.4g} "
+        + (
+            "  (stopped: the recording could not be written)"
+            if "recording_error" in summary
+            else ""
+        ),
+        f"update rule     {summary['algorithm']} (family {summary['family']}{_knots(summary)}); "
+        f"final sigma {summary['final_sigma']:.4g} "
         "(root mean square)",
         _acceptance_line("mean over iterations", summary),
         f"step size       {summary['step_size']:.4g} ({summary['step_size_policy']}"
-        + (f", L = {lipschitz:.4g} unconstrained" if lipschitz is not None else "") + ")",
-        f"local L_hat     {summary['lipschitz_local']:.4g} at the final iterate (feasible samples' tilted covariance)",
+        + (f", L = {lipschitz:.4g} unconstrained" if lipschitz is not None else "")
+        + ")",
+        f"local L_hat     {summary['lipschitz_local']:.4g} at the final iterate (feasible samples' "
+        "tilted covariance)",
         f"wall time       {summary['wall_time_s']:.2f} s (compilation included)",
     ]
     if any(summary["updates_skipped"].values()):
-        skipped = ", ".join(f"{name} {count}" for name, count in summary["updates_skipped"].items() if count)
+        skipped = ", ".join(
+            f"{name} {count}" for name, count in summary["updates_skipped"].items() if count
+        )
         after = next(i for i, line in enumerate(lines) if line.startswith("iterations")) + 1
-        lines.insert(after, f"updates         {summary['updates_applied']} of {summary['iterations']} applied (skipped: {skipped})")
+        lines.insert(
+            after,
+            f"updates         {summary['updates_applied']} of {summary['iterations']} applied "
+            f"(skipped: {skipped})",
+        )
     _result_lines(summary, lines)
 
 
@@ -233,28 +301,40 @@ def _result_lines(summary: dict, lines: list[str]) -> None:
 
 
 def _knots(summary: dict) -> str:
-    """", 8 cubic knots" where the plan lives on spline knots; "" for one decision per step."""
-    return f", {summary['knots']} {summary['spline']} knots" if summary.get("knots") is not None else ""
+    """ ", 8 cubic knots" where the plan lives on spline knots; "" for one decision per step."""
+    return (
+        f", {summary['knots']} {summary['spline']} knots"
+        if summary.get("knots") is not None
+        else ""
+    )
 
 
 def print_mpc_summary(summary: dict) -> None:
     """Print the ``mjx-mppi mpc`` summary (one fact a line)."""
     lines = [
-        f"task            {summary['task']} (plant: {summary['plant']}, K = {summary['iterations_per_step']}, "
+        f"task            {summary['task']} (plant: {summary['plant']}, K = "
+        f"{summary['iterations_per_step']}, "
         f"update rule {summary['algorithm']}{_knots(summary)})",
         f"outcome         {'success' if summary['success'] else 'FAILED'}: {summary['reason']}",
         f"steps           {summary['steps']}"
-        + (f" ({summary['updates_applied']} of {summary['updates_run']} updates applied)"
-           if summary["updates_applied"] < summary["updates_run"] else ""),
+        + (
+            f" ({summary['updates_applied']} of {summary['updates_run']} updates applied)"
+            if summary["updates_applied"] < summary["updates_run"]
+            else ""
+        ),
         f"collisions      {summary['collisions']} (min clearance {summary['min_clearance']:.3g})",
         _acceptance_line("mean", summary),
         f"plan applied    plan_choice = {summary['plan_choice']}: the mean at "
-        f"{summary['steps'] - summary['best_sample_steps']} of {summary['steps']} steps, the best sample at "
+        f"{summary['steps'] - summary['best_sample_steps']} of {summary['steps']} steps, the best "
+        "sample at "
         f"{summary['best_sample_steps']}",
-        f"plan cost       {summary['average_plan_cost']:.6g} average over steps (the plan applied; mean "
-        f"{summary['average_mean_cost']:.6g}, best sample {summary['average_best_sample_cost']:.6g})",
+        f"plan cost       {summary['average_plan_cost']:.6g} average over steps (the plan applied; "
+        "mean "
+        f"{summary['average_mean_cost']:.6g}, best sample "
+        f"{summary['average_best_sample_cost']:.6g})",
         f"executed cost   {summary['executed_cost']:.6g}",
-        f"wall time       {summary['wall_time_s']:.2f} s ({1e3 * summary['time_per_step_s']:.1f} ms per step; "
+        f"wall time       {summary['wall_time_s']:.2f} s ({1e3 * summary['time_per_step_s']:.1f} "
+        "ms per step; "
         f"compilation {summary['compile_time_s']:.1f} s excluded)",
     ]
     _result_lines(summary, lines)

@@ -11,7 +11,8 @@ its hyperparameters):
   for recordings).
 
 ``mjx_mppi.core.algorithms._registry.planner_configs`` routes flat option names (a task
-file's ``[planner]`` table, the command line's flags) to the three. Each config raises ``HyperparameterError`` naming the field, the
+file's ``[planner]`` table, the command line's flags) to the three. Each config raises
+``HyperparameterError`` naming the field, the
 value and the fix on construction. Nothing here imports JAX.
 """
 
@@ -20,22 +21,35 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-
 from mjx_mppi import _validate as validate
 from mjx_mppi._errors import HyperparameterError
 from mjx_mppi.tasks._backend import BACKENDS, GRAPH_MODES
 
 # The option vocabulary, here so that the command line's parser reads it without importing JAX.
-STEP_SIZE_POLICIES = ("mppi", "fixed", "lipschitz", "diameter", "adaptive")  # mjx_mppi.core._step_size
+STEP_SIZE_POLICIES = (
+    "mppi",
+    "fixed",
+    "lipschitz",
+    "diameter",
+    "adaptive",
+)  # mjx_mppi.core._step_size
 FAMILIES = ("gaussian", "log-mppi")  # mjx_mppi.core._families.by_name builds each
 PLAN_CHOICES = ("mean", "best")
-SPLINES = ("zero", "linear", "cubic")  # mjx_mppi.core._splines: zero-order hold, linear, Catmull-Rom
-SEED_MAX = 2**32 - 1  # jax.random.key(seed) keeps 32 bits (without jax_enable_x64): larger seeds collide
+SPLINES = (
+    "zero",
+    "linear",
+    "cubic",
+)  # mjx_mppi.core._splines: zero-order hold, linear, Catmull-Rom
+SEED_MAX = (
+    2**32 - 1
+)  # jax.random.key(seed) keeps 32 bits (without jax_enable_x64): larger seeds collide
 
 
 def check_seed(seed: Any, name: str = "seed") -> int:
     """A PRNG seed as an int in [0, SEED_MAX] (``HyperparameterError`` otherwise)."""
-    return validate.integer(name, seed, 0, maximum=SEED_MAX, why="jax.random.key keeps 32 bits of the seed")
+    return validate.integer(
+        name, seed, 0, maximum=SEED_MAX, why="jax.random.key keeps 32 bits of the seed"
+    )
 
 
 @dataclasses.dataclass(frozen=True)

@@ -44,9 +44,36 @@ def _standard_normal(key, num_samples, shape, antithetic):
     return jax.random.normal(key, (num_samples, *shape))
 
 
+class _MeanFamily:
+    """What a family whose theta is its mean (T, nu) shares: the score ``Cov^-1 (u - mu)`` and
+    the preconditioner ``P = Cov / tau`` from its ``covariance``, and the warm start."""
+
+    def init(self, mean):
+        """theta = the mean (T, nu)."""
+        return mean
+
+    def mean(self, theta):
+        """The mean (T, nu) of ``theta``."""
+        return theta
+
+    def score(self, theta, samples):
+        """``Cov^-1 (u - mu)`` for samples (N, T, nu) -> (N, T, nu)."""
+        return (samples - theta) / self.covariance(theta)
+
+    def precondition(self, theta, grad, temperature):
+        """``P grad = Cov / tau * grad``, grad (T, nu) -> (T, nu)."""
+        return self.covariance(theta) / temperature * grad
+
+    def shift(self, theta, along=shift_sequence):
+        """The receding-horizon warm start of the mean, (T, nu) -> (T, nu): ``along`` moves a
+        sequence one control step on (default: drop the first step, repeat the last; a spline's
+        knots: ``ControlMap.shift``)."""
+        return along(theta)
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
-class GaussianFamily:
+class GaussianFamily(_MeanFamily):
     """``N(mu, Sigma)`` with fixed diagonal ``Sigma = diag(sigma^2)`` (section 4); theta = mu.
 
     ``sigma`` has shape (T, nu) (a scalar is broadcast by ``make``). Score
@@ -58,45 +85,24 @@ class GaussianFamily:
     antithetic: bool = dataclasses.field(default=True, metadata=dict(static=True))
 
     @classmethod
-    def make(cls, sigma, horizon: int, nu: int, antithetic: bool = True) -> "GaussianFamily":
-        """The family with ``sigma`` (a scalar, (nu,) or (T, nu); validated by the algorithm) broadcast to (horizon, nu)."""
+    def make(cls, sigma, horizon: int, nu: int, antithetic: bool = True) -> GaussianFamily:
+        """The family with ``sigma`` (a scalar, (nu,) or (T, nu); validated by the algorithm)
+        broadcast to (horizon, nu)."""
         sigma = jnp.broadcast_to(jnp.asarray(sigma, jnp.result_type(float)), (horizon, nu))
         return cls(sigma=sigma, antithetic=antithetic)
-
-    def init(self, mean):
-        """theta = the mean (T, nu)."""
-        return mean
-
-    def mean(self, theta):
-        """The mean (T, nu) of ``theta``."""
-        return theta
 
     def sample(self, theta, key, num_samples: int):
         """(N, T, nu) samples ``mu + sigma * eps`` (antithetic pairs when asked)."""
         return theta + self.sigma * _standard_normal(key, num_samples, theta.shape, self.antithetic)
 
-    def score(self, theta, samples):
-        """``Sigma^-1 (u - mu)`` for samples (N, T, nu) -> (N, T, nu)."""
-        return (samples - theta) / self.sigma**2
-
-    def precondition(self, theta, grad, temperature):
-        """``P grad = Sigma / tau * grad``, grad (T, nu) -> (T, nu)."""
-        return self.sigma**2 / temperature * grad
-
     def covariance(self, theta):
         """The diagonal of Sigma, (T, nu)."""
         return self.sigma**2
 
-    def shift(self, theta, along=shift_sequence):
-        """The receding-horizon warm start of the mean, (T, nu) -> (T, nu): ``along`` moves a
-        sequence one control step on (default: drop the first step, repeat the last; a spline's
-        knots: ``controls.ControlMap.shift``)."""
-        return along(theta)
-
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
-class LogNormalMixtureFamily:
+class LogNormalMixtureFamily(_MeanFamily):
     """Log-MPPI's normal log-normal (NLN) noise around a mean (Mohamed et al. 2022); theta = mu.
 
     A sample is ``u = mu + n * l`` element-wise, with ``n ~ N(0, sigma_n^2)`` and
@@ -121,7 +127,8 @@ class LogNormalMixtureFamily:
     estimate ``L_hat`` are those of that Gaussian surrogate evaluated on NLN samples, not of
     the free energy of this family. ``covariance()`` returns ``Var(n l)``.
 
-    The algorithm's ``sigma`` and the sampling config's ``antithetic`` do not reach this family (its own
+    The algorithm's ``sigma`` and the sampling config's ``antithetic`` do not reach this family (its
+    own
     parameters and ``antithetic`` do); the ``lipschitz`` and ``diameter`` step rules measure
     L_Sigma in this family's ``covariance()``, ``Var(n l)``, the moment-matched Gaussian's.
 
@@ -134,39 +141,49 @@ class LogNormalMixtureFamily:
     antithetic: bool = dataclasses.field(default=True, metadata=dict(static=True))
 
     @classmethod
-    def make(cls, sigma_n, mu_ln, sigma_ln, horizon: int, nu: int, antithetic: bool = True) -> "LogNormalMixtureFamily":
+    def make(
+        cls, sigma_n, mu_ln, sigma_ln, horizon: int, nu: int, antithetic: bool = True
+    ) -> LogNormalMixtureFamily:
         """Validate (``HyperparameterError``) and broadcast the parameters to (horizon, nu)."""
-        rules = (("sigma_n", sigma_n, np.greater, " > 0"), ("mu_ln", mu_ln, None, ""), ("sigma_ln", sigma_ln, np.greater_equal, " >= 0"))
+        rules = (
+            ("sigma_n", sigma_n, np.greater, " > 0"),
+            ("mu_ln", mu_ln, None, ""),
+            ("sigma_ln", sigma_ln, np.greater_equal, " >= 0"),
+        )
         leaves = {}
         for name, value, compare, bound in rules:
             array = validate.real_array(value)
-            if array is None or not np.isfinite(array).all() or (compare is not None and not compare(array, 0).all()):
-                raise HyperparameterError(f"{name} must be a finite number{bound} (or an array of them), got {value!r}")
+            if (
+                array is None
+                or not np.isfinite(array).all()
+                or (compare is not None and not compare(array, 0).all())
+            ):
+                raise HyperparameterError(
+                    f"{name} must be a finite number{bound} (or an array of them), got {value!r}"
+                )
             if array.shape not in ((), (nu,), (horizon, nu), (horizon, 1)):
                 raise HyperparameterError(
-                    f"{name} has shape {array.shape}; expected a scalar, ({nu},) or ({horizon}, {nu}) for "
+                    f"{name} has shape {array.shape}; expected a scalar, ({nu},) or ({horizon}, "
+                    f"{nu}) for "
                     f"horizon {horizon} and {nu} decision actuators"
                 )
-            leaves[name] = jnp.broadcast_to(jnp.asarray(array, jnp.result_type(float)), (horizon, nu))
+            leaves[name] = jnp.broadcast_to(
+                jnp.asarray(array, jnp.result_type(float)), (horizon, nu)
+            )
         return cls(**leaves, antithetic=antithetic)
 
     @classmethod
-    def with_variance(cls, sigma, sigma_ln, horizon: int, nu: int, antithetic: bool = True) -> "LogNormalMixtureFamily":
-        """The NLN family whose perturbation variance is ``sigma^2``, like ``GaussianFamily(sigma)``.
+    def with_variance(
+        cls, sigma, sigma_ln, horizon: int, nu: int, antithetic: bool = True
+    ) -> LogNormalMixtureFamily:
+        """The NLN family whose perturbation variance is ``sigma^2``, like
+        ``GaussianFamily(sigma)``.
 
         ``mu_ln = -sigma_ln^2`` makes ``E[l^2] = 1``, so ``sigma_n = sigma`` and the two families
         differ only in shape: ``sigma_ln`` sets how heavy the NLN's tails are (0: Gaussian).
         """
         sigma_ln = np.asarray(sigma_ln, np.float64)
         return cls.make(sigma, -(sigma_ln**2), sigma_ln, horizon, nu, antithetic)
-
-    def init(self, mean):
-        """theta = the mean (T, nu)."""
-        return mean
-
-    def mean(self, theta):
-        """The mean (T, nu) of ``theta``."""
-        return theta
 
     def sample(self, theta, key, num_samples: int):
         """(N, T, nu) samples ``mu + n * l`` (antithetic pairs share l)."""
@@ -181,24 +198,10 @@ class LogNormalMixtureFamily:
         log_normal = jnp.exp(self.mu_ln + self.sigma_ln * z)
         return theta + self.sigma_n * n * log_normal
 
-    def score(self, theta, samples):
-        """The moment-matched Gaussian's score ``Cov^-1 (u - mu)``, (N, T, nu) -> (N, T, nu)."""
-        # The moment-matched Gaussian's score (see the class docstring), not the NLN's.
-        return (samples - theta) / self.covariance(theta)
-
-    def precondition(self, theta, grad, temperature):
-        """``P grad = Cov / tau * grad``, grad (T, nu) -> (T, nu)."""
-        return self.covariance(theta) / temperature * grad
-
     def covariance(self, theta):
-        """``Var(n l)`` per element, (T, nu)."""
+        """``Var(n l)`` per element, (T, nu). The score and the preconditioner are the
+        moment-matched Gaussian's (see the class docstring), not the NLN's."""
         return self.sigma_n**2 * jnp.exp(2.0 * self.mu_ln + 2.0 * self.sigma_ln**2)
-
-    def shift(self, theta, along=shift_sequence):
-        """The receding-horizon warm start of the mean, (T, nu) -> (T, nu): ``along`` moves a
-        sequence one control step on (default: drop the first step, repeat the last; a spline's
-        knots: ``controls.ControlMap.shift``)."""
-        return along(theta)
 
 
 # Log-MPPI's log-normal spread sigma_ln: the one that the authors' code (log-MPPI_ros) derives
@@ -214,5 +217,7 @@ def by_name(name: str, sigma, horizon: int, nu: int, antithetic: bool = True):
     if name == "gaussian":
         return GaussianFamily.make(sigma, horizon, nu, antithetic)
     if name == "log-mppi":
-        return LogNormalMixtureFamily.with_variance(sigma, LOG_MPPI_SIGMA_LN, horizon, nu, antithetic)
+        return LogNormalMixtureFamily.with_variance(
+            sigma, LOG_MPPI_SIGMA_LN, horizon, nu, antithetic
+        )
     raise HyperparameterError(f"family must be 'gaussian' or 'log-mppi', got {name!r}")

@@ -23,7 +23,8 @@ collapse), and on an unconstrained quadratic the iteration's fixed point is ``mu
 ``sigma = sigma_min`` (docs/algorithms.md derives it; tests/test_algorithms.py checks it).
 
 ``refit`` is the cross-entropy method's moment refit through the same parameters (``CEM``;
-``CovarianceAdaptation`` steps with ``score``/``precondition`` and ``project``). Samples are drawn exactly as ``GaussianFamily`` at the
+``CovarianceAdaptation`` steps with ``score``/``precondition`` and ``project``). Samples are drawn
+exactly as ``GaussianFamily`` at the
 current sigma draws them, so with the same key the two families give the same samples.
 """
 
@@ -36,8 +37,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_mppi.core import _families as families
 from mjx_mppi._errors import HyperparameterError
+from mjx_mppi.core import _families as families
 
 
 class GaussianParams(NamedTuple):
@@ -56,8 +57,10 @@ def _bound(name: str, value, sigma: np.ndarray) -> np.ndarray:
     try:
         return np.broadcast_to(np.asarray(value, np.float64), sigma.shape)
     except ValueError:
-        raise HyperparameterError(f"{name} has shape {np.shape(value)}; expected a scalar or one per step and "
-                                  f"actuator, shape {sigma.shape}") from None
+        raise HyperparameterError(
+            f"{name} has shape {np.shape(value)}; expected a scalar or one per step and "
+            f"actuator, shape {sigma.shape}"
+        ) from None
 
 
 @jax.tree_util.register_dataclass
@@ -76,22 +79,32 @@ class DiagonalGaussianFamily:
     antithetic: bool = dataclasses.field(default=True, metadata=dict(static=True))
 
     @classmethod
-    def make(cls, sigma, horizon: int, nu: int, sigma_min=None, sigma_max=None,
-             antithetic: bool = True) -> "DiagonalGaussianFamily":
+    def make(
+        cls, sigma, horizon: int, nu: int, sigma_min=None, sigma_max=None, antithetic: bool = True
+    ) -> DiagonalGaussianFamily:
         """The family starting at ``sigma`` (scalar, (nu,) or (T, nu)), kept in [sigma_min,
         sigma_max] (default ``SIGMA_MIN_FACTOR`` and ``SIGMA_MAX_FACTOR`` times sigma); a start
         outside the bounds is a ``HyperparameterError``."""
         start = np.broadcast_to(np.asarray(sigma, np.float64), (horizon, nu))
-        low = start * SIGMA_MIN_FACTOR if sigma_min is None else _bound("sigma_min", sigma_min, start)
-        high = start * SIGMA_MAX_FACTOR if sigma_max is None else _bound("sigma_max", sigma_max, start)
+        low = (
+            start * SIGMA_MIN_FACTOR if sigma_min is None else _bound("sigma_min", sigma_min, start)
+        )
+        high = (
+            start * SIGMA_MAX_FACTOR if sigma_max is None else _bound("sigma_max", sigma_max, start)
+        )
         if not (0 < low).all() or not (low <= start).all() or not (start <= high).all():
             raise HyperparameterError(
-                f"sigma_min <= sigma <= sigma_max must hold with sigma_min > 0, got sigma_min={sigma_min!r}, "
+                "sigma_min <= sigma <= sigma_max must hold with sigma_min > 0, got "
+                f"sigma_min={sigma_min!r}, "
                 f"sigma={sigma!r}, sigma_max={sigma_max!r}; widen the bounds or change sigma"
             )
         dtype = jnp.result_type(float)
-        return cls(sigma=jnp.asarray(start, dtype), log_sigma_min=jnp.asarray(np.log(low), dtype),
-                   log_sigma_max=jnp.asarray(np.log(high), dtype), antithetic=antithetic)
+        return cls(
+            sigma=jnp.asarray(start, dtype),
+            log_sigma_min=jnp.asarray(np.log(low), dtype),
+            log_sigma_max=jnp.asarray(np.log(high), dtype),
+            antithetic=antithetic,
+        )
 
     def init(self, mean):
         """theta = (mean (T, nu), log of the initial sigma)."""
@@ -103,24 +116,32 @@ class DiagonalGaussianFamily:
 
     def sample(self, theta, key, num_samples: int):
         """(N, T, nu) samples ``mu + sigma * eps``, drawn as ``GaussianFamily`` at this sigma."""
-        current = families.GaussianFamily(sigma=jnp.exp(theta.log_sigma), antithetic=self.antithetic)
+        current = families.GaussianFamily(
+            sigma=jnp.exp(theta.log_sigma), antithetic=self.antithetic
+        )
         return current.sample(theta.mean, key, num_samples)
 
     def score(self, theta, samples):
-        """``grad_theta log pi_theta(u_j)`` for samples (N, T, nu): ``GaussianParams`` of (N, T, nu)."""
+        """``grad_theta log pi_theta(u_j)`` for samples (N, T, nu): ``GaussianParams`` of (N, T,
+        nu)."""
         offset = samples - theta.mean
         variance = self.covariance(theta)
         return GaussianParams(mean=offset / variance, log_sigma=offset**2 / variance - 1.0)
 
     def precondition(self, theta, grad, temperature):
-        """``P grad`` with P the inverse Fisher over tau: sigma^2 / tau on mu, 1 / (2 tau) on log sigma."""
-        return GaussianParams(mean=self.covariance(theta) / temperature * grad.mean,
-                              log_sigma=grad.log_sigma / (2.0 * temperature))
+        """``P grad`` with P the inverse Fisher over tau: sigma^2 / tau on mu, 1 / (2 tau) on log
+        sigma."""
+        return GaussianParams(
+            mean=self.covariance(theta) / temperature * grad.mean,
+            log_sigma=grad.log_sigma / (2.0 * temperature),
+        )
 
     def project(self, theta):
         """theta with ``log sigma`` clipped to [log sigma_min, log sigma_max] (the P-metric
         projection, P being diagonal)."""
-        return theta._replace(log_sigma=jnp.clip(theta.log_sigma, self.log_sigma_min, self.log_sigma_max))
+        return theta._replace(
+            log_sigma=jnp.clip(theta.log_sigma, self.log_sigma_min, self.log_sigma_max)
+        )
 
     def refit(self, theta, weights, samples, smoothing):
         """CEM's smoothed moment refit: with ``m = sum_j w_j u_j`` and ``v = sum_j w_j (u_j - m)^2``
@@ -130,7 +151,8 @@ class DiagonalGaussianFamily:
         refit_variance = jnp.tensordot(weights, (samples - refit_mean) ** 2, axes=1)
         mean = (1.0 - smoothing) * theta.mean + smoothing * refit_mean
         variance = (1.0 - smoothing) * self.covariance(theta) + smoothing * refit_variance
-        # A zero variance (one elite, a = 1) is log 0 = -inf, which the projection lifts to sigma_min.
+        # A zero variance (one elite, a = 1) is log 0 = -inf, which the projection lifts to
+        # sigma_min.
         return self.project(GaussianParams(mean=mean, log_sigma=0.5 * jnp.log(variance)))
 
     def covariance(self, theta):

@@ -33,7 +33,15 @@ from mjx_mppi.core import _step_size as steps
 from mjx_mppi.core._config import ExecutionConfig, SamplingConfig, check_seed
 from mjx_mppi.core._splines import ControlMap, make_control_map
 from mjx_mppi.core._types import (
-    NO_FEASIBLE_SAMPLE, NON_FINITE_UPDATE, OK, Hyperparams, IterationInfo, PlanChoice, PlannerState, PlanResult, StepInfo,
+    NO_FEASIBLE_SAMPLE,
+    NON_FINITE_UPDATE,
+    OK,
+    Hyperparams,
+    IterationInfo,
+    PlanChoice,
+    PlannerState,
+    PlanResult,
+    StepInfo,
     logged_trace,
 )
 from mjx_mppi.core.algorithms._base import Algorithm, Batch
@@ -56,10 +64,15 @@ def _configs(algorithm, sampling, execution):
     algorithm = MPPI() if algorithm is None else algorithm
     sampling = SamplingConfig() if sampling is None else sampling
     execution = ExecutionConfig() if execution is None else execution
-    for name, value, kind in (("algorithm", algorithm, Algorithm), ("sampling", sampling, SamplingConfig),
-                              ("execution", execution, ExecutionConfig)):
+    for name, value, kind in (
+        ("algorithm", algorithm, Algorithm),
+        ("sampling", sampling, SamplingConfig),
+        ("execution", execution, ExecutionConfig),
+    ):
         if not isinstance(value, kind):
-            raise HyperparameterError(f"{name} must be a {kind.__name__}, got {type(value).__name__}")
+            raise HyperparameterError(
+                f"{name} must be a {kind.__name__}, got {type(value).__name__}"
+            )
     return algorithm, sampling, execution
 
 
@@ -81,15 +94,28 @@ class Planner:
     figure script uses for speed).
     """
 
-    def __init__(self, task: Task, algorithm: Algorithm | None = None, sampling: SamplingConfig | None = None,
-                 execution: ExecutionConfig | None = None, *, family=None, rollout=None):
-        """Validate the configs against ``task`` (``HyperparameterError``) and jit the pure functions."""
+    def __init__(
+        self,
+        task: Task,
+        algorithm: Algorithm | None = None,
+        sampling: SamplingConfig | None = None,
+        execution: ExecutionConfig | None = None,
+        *,
+        family=None,
+        rollout=None,
+    ):
+        """Validate the configs against ``task`` (``HyperparameterError``) and jit the pure
+        functions."""
         if not isinstance(task, Task):
-            raise TaskError(f"Planner needs a Task (from load_task or make_task), got {type(task).__name__}")
+            raise TaskError(
+                f"Planner needs a Task (from load_task or make_task), got {type(task).__name__}"
+            )
         algorithm, sampling, execution = _configs(algorithm, sampling, execution)
         if execution.logged_samples > sampling.num_samples:
-            raise HyperparameterError(f"logged_samples ({execution.logged_samples}) cannot exceed num_samples "
-                                      f"({sampling.num_samples})")
+            raise HyperparameterError(
+                f"logged_samples ({execution.logged_samples}) cannot exceed num_samples "
+                f"({sampling.num_samples})"
+            )
         self._controls = make_control_map(sampling.spline, sampling.knots, task.horizon)
         decision_steps = self._controls.num_knots
         sigma = algorithm.sigma_array(decision_steps, task.nu)
@@ -99,23 +125,41 @@ class Planner:
         algorithm.check_task(task)
         # The rollouts' (and lipschitz's Hessian's) memory, before any array.
         sizes.check_planner(task, sampling, execution, hessian=algorithm.step_policy == "lipschitz")
-        self.task, self.algorithm, self.sampling, self.execution = task, algorithm, sampling, execution
-        self._family = family or algorithm.make_family(sigma, decision_steps, task.nu, sampling.antithetic)
+        self.task, self.algorithm, self.sampling, self.execution = (
+            task,
+            algorithm,
+            sampling,
+            execution,
+        )
+        self._family = family or algorithm.make_family(
+            sigma, decision_steps, task.nu, sampling.antithetic
+        )
         algorithm.check_family(self._family)
         if getattr(self._family, "antithetic", False) and sampling.num_samples % 2:
             raise HyperparameterError(
-                f"num_samples must be even with an antithetic family (pairs mu +- eps), got {sampling.num_samples}"
+                "num_samples must be even with an antithetic family (pairs mu +- eps), got "
+                f"{sampling.num_samples}"
             )
         self._sample_sharding = self._replicated = None
         if execution.shard_samples:
             self._sample_sharding, self._replicated = devices.sample_shardings(sampling.num_samples)
-        if rollout is not None and not validate.accepts(rollout, 4):  # written before run-time parameters
-            rollout = (lambda f: lambda controls, qpos0, qvel0, params: f(controls, qpos0, qvel0))(rollout)
-        self._batched = rollout if rollout is not None else \
-            make_rollout(task, execution.backend, graph_mode=execution.graph_mode).batched
+        if rollout is not None and not validate.accepts(
+            rollout, 4
+        ):  # written before run-time parameters
+            rollout = (lambda f: lambda controls, qpos0, qvel0, params: f(controls, qpos0, qvel0))(
+                rollout
+            )
+        self._batched = (
+            rollout
+            if rollout is not None
+            else make_rollout(task, execution.backend, graph_mode=execution.graph_mode).batched
+        )
         self._rollout = jax.jit(self._batched)
-        self.make_state = jax.jit(self._make_state, out_shardings=self._replicated) if execution.shard_samples \
+        self.make_state = (
+            jax.jit(self._make_state, out_shardings=self._replicated)
+            if execution.shard_samples
             else jax.jit(self._make_state)
+        )
         self.update = jax.jit(self._update)
         self.optimize = jax.jit(self._optimize, static_argnames="num_iterations")
         self.choose = jax.jit(self._choose)
@@ -139,19 +183,26 @@ class Planner:
         (``Algorithm.constant_step``, ``mjx_mppi.core._step_size``)."""
         if self._step_rule is None:
             task = self.task
-            sigma_sq = self._family.covariance(self._family.init(jnp.zeros((self._controls.num_knots, task.nu))))
+            sigma_sq = self._family.covariance(
+                self._family.init(jnp.zeros((self._controls.num_knots, task.nu)))
+            )
             self._step_rule = self.algorithm.constant_step(
-                steps.StepRules(task, sigma_sq, self._rollout, self._controls))
+                steps.StepRules(task, sigma_sq, self._rollout, self._controls)
+            )
         return self._step_rule
 
     def rollout(self, controls, qpos0=None, qvel0=None, params=None):
         """The planner's rollout of ``controls`` (N, T, nu) from ``qpos0``/``qvel0`` (default the
         task's start) with the task's parameters, ``params`` replacing some: a ``Rollout``."""
-        return self._rollout(*checked_inputs(self.task, controls, qpos0, qvel0), self._params(params))
+        return self._rollout(
+            *checked_inputs(self.task, controls, qpos0, qvel0), self._params(params)
+        )
 
     def _params(self, params=None) -> dict:
         """The task's parameters with ``params`` (name -> array, validated) replacing some."""
-        return terms.cast_params({**self.task.params, **self.task.check_params(params or {})}, jnp.result_type(float))
+        return terms.cast_params(
+            {**self.task.params, **self.task.check_params(params or {})}, jnp.result_type(float)
+        )
 
     @property
     def lipschitz(self) -> float | None:
@@ -186,7 +237,9 @@ class Planner:
             converged=jnp.asarray(False),
         )
 
-    def init(self, mean=None, *, seed: int | None = None, qpos0=None, qvel0=None, params=None) -> PlannerState:
+    def init(
+        self, mean=None, *, seed: int | None = None, qpos0=None, qvel0=None, params=None
+    ) -> PlannerState:
         """The planner state at iteration 0 around ``mean`` ((T, nu), or (nu,) held over the
         horizon; default the task's nominal ``ctrl0``, zeros unless its file's ``[start] ctrl``
         says otherwise), its rollouts starting at ``qpos0`` (nq,) / ``qvel0`` (nv,) (default the
@@ -195,12 +248,19 @@ class Planner:
         the mean's values at the knot times. Validated on the host; a
         mean outside the control box is allowed here (experiments start outside C)."""
         task = self.task
-        mean = task.ctrl0 if mean is None else validate.control_sequence(
-            "initial mean", mean, task.horizon, task.ctrl_lower, task.ctrl_upper, reject=False)
+        mean = (
+            task.ctrl0
+            if mean is None
+            else validate.control_sequence(
+                "initial mean", mean, task.horizon, task.ctrl_lower, task.ctrl_upper, reject=False
+            )
+        )
         qpos0 = task.qpos0 if qpos0 is None else validate.vector("qpos0", qpos0, task.mj_model.nq)
         qvel0 = task.qvel0 if qvel0 is None else validate.vector("qvel0", qvel0, task.mj_model.nv)
         key = jax.random.key(self.sampling.seed if seed is None else check_seed(seed))
-        return self.make_state(mean, key, self._constant_step()[0], qpos0, qvel0, self._params(params))
+        return self.make_state(
+            mean, key, self._constant_step()[0], qpos0, qvel0, self._params(params)
+        )
 
     def with_params(self, state: PlannerState, params) -> PlannerState:
         """``state`` with some run-time parameters replaced (name -> array of the same shape,
@@ -210,25 +270,35 @@ class Planner:
         return state._replace(params={**state.params, **changed})
 
     def _rollout_samples(self, state: PlannerState, samples, mean):
-        """Rollouts of the samples (N, K, nu) and the mean (K, nu), as controls ``B k``: (sample Rollout, mean Rollout)."""
+        """Rollouts of the samples (N, K, nu) and the mean (K, nu), as controls ``B k``: (sample
+        Rollout, mean Rollout)."""
         samples, mean = self._controls.to_controls(samples), self._controls.to_controls(mean)
         if self._sample_sharding is None:
-            # The mean rides along as one extra rollout: its cost is a diagnostic and a candidate plan.
-            out = self._batched(jnp.concatenate([samples, mean[None]]), state.qpos0, state.qvel0, state.params)
+            # The mean rides along as one extra rollout: its cost is a diagnostic and a candidate
+            # plan.
+            out = self._batched(
+                jnp.concatenate([samples, mean[None]]), state.qpos0, state.qvel0, state.params
+            )
             return jax.tree.map(lambda x: x[:-1], out), jax.tree.map(lambda x: x[-1], out)
         # Only the rollouts are split across devices along N (N+1 would not divide). Their
         # results are gathered once, and everything after them (weights, gradient,
         # diagnostics: O(N m) work) runs replicated on every device: one all-gather instead
         # of a cross-device reduction per sum.
         split = jax.lax.with_sharding_constraint(samples, self._sample_sharding)
-        sample_out = jax.lax.with_sharding_constraint(self._batched(split, state.qpos0, state.qvel0, state.params), self._replicated)
-        mean_out = jax.tree.map(lambda x: x[0], self._batched(mean[None], state.qpos0, state.qvel0, state.params))
+        sample_out = jax.lax.with_sharding_constraint(
+            self._batched(split, state.qpos0, state.qvel0, state.params), self._replicated
+        )
+        mean_out = jax.tree.map(
+            lambda x: x[0], self._batched(mean[None], state.qpos0, state.qvel0, state.params)
+        )
         return sample_out, mean_out
 
     def _curvature(self, state: PlannerState, weights, samples, dtype):
         """``L_hat`` of this iteration's tilted covariance where the algorithm needs it or the
         curvature diagnostic asks (and the decisions are few enough); NaN otherwise."""
-        wanted = self.execution.curvature_diagnostic and samples[0].size <= _MAX_CURVATURE_DIAGNOSTIC_DIM
+        wanted = (
+            self.execution.curvature_diagnostic and samples[0].size <= _MAX_CURVATURE_DIAGNOSTIC_DIM
+        )
         if self.algorithm.needs_curvature or wanted:
             return steps.curvature_estimate(weights, samples, state.family.covariance(state.theta))
         return jnp.asarray(jnp.nan, dtype)
@@ -245,18 +315,30 @@ class Planner:
         log_w = fe.log_weights(cost, feasible, tau)
         gibbs = fe.normalized_weights(log_w)
         any_feasible = jnp.any(feasible)
-        batch = Batch(samples=samples, cost=cost, feasible=feasible, gibbs=gibbs, mean_cost=mean_out.cost,
-                      mean_feasible=mean_out.feasible,
-                      lipschitz_estimate=self._curvature(state, gibbs, samples, cost.dtype))
-        stepped, weights, grad_norm, step_size = self.algorithm.update(state.theta, family, batch, state.hyper)
+        batch = Batch(
+            samples=samples,
+            cost=cost,
+            feasible=feasible,
+            gibbs=gibbs,
+            mean_cost=mean_out.cost,
+            mean_feasible=mean_out.feasible,
+            lipschitz_estimate=self._curvature(state, gibbs, samples, cost.dtype),
+        )
+        stepped, weights, grad_norm, step_size = self.algorithm.update(
+            state.theta, family, batch, state.hyper
+        )
         finite_step = jnp.all(jnp.array([jnp.isfinite(x).all() for x in jax.tree.leaves(stepped)]))
         accept = any_feasible & finite_step
         theta = jax.tree.map(lambda new, old: jnp.where(accept, new, old), stepped, state.theta)
-        status = jnp.where(any_feasible, jnp.where(finite_step, OK, NON_FINITE_UPDATE), NO_FEASIBLE_SAMPLE)
+        status = jnp.where(
+            any_feasible, jnp.where(finite_step, OK, NON_FINITE_UPDATE), NO_FEASIBLE_SAMPLE
+        )
 
         masked = jnp.where(feasible, cost, jnp.inf)
         best = jnp.argmin(masked)
-        candidates = jnp.stack([masked[best], jnp.where(mean_out.feasible, mean_out.cost, jnp.inf), state.best_cost])
+        candidates = jnp.stack(
+            [masked[best], jnp.where(mean_out.feasible, mean_out.cost, jnp.inf), state.best_cost]
+        )
         which = jnp.argmin(candidates)
         info = IterationInfo(
             free_energy=fe.free_energy(log_w, tau),
@@ -271,7 +353,9 @@ class Planner:
             infeasible_samples=violation_counts(sample_out.violation),
             status=status.astype(jnp.int32),
             mean=self._controls.to_controls(mean),
-            **logged_trace(self.execution.logged_samples, log_key, weights, sample_out, feasible, mean_out),
+            **logged_trace(
+                self.execution.logged_samples, log_key, weights, sample_out, feasible, mean_out
+            ),
         )
         new_state = state._replace(
             theta=theta,
@@ -283,7 +367,9 @@ class Planner:
         )
         return new_state, info
 
-    def _optimize(self, state: PlannerState, num_iterations=None, max_steps=None) -> tuple[PlannerState, IterationInfo]:
+    def _optimize(
+        self, state: PlannerState, num_iterations=None, max_steps=None
+    ) -> tuple[PlannerState, IterationInfo]:
         """Up to ``num_iterations`` (static, default K) updates, stopping once the rule is met.
 
         ``max_steps`` (traced, <= num_iterations) stops earlier without recompiling, so a long
@@ -315,19 +401,24 @@ class Planner:
         """Pick the plan (traceable). ``plan_choice="mean"``: the final mean, flagged
         infeasible when it is (Algorithm 1). ``"best"``: the final mean if feasible and no worse
         than the best feasible sample seen, else that sample; the mean if neither is feasible."""
-        plans = self._controls.to_controls(jnp.stack([state.family.mean(state.theta), state.best_controls]))
+        plans = self._controls.to_controls(
+            jnp.stack([state.family.mean(state.theta), state.best_controls])
+        )
         out = self._batched(plans, state.qpos0, state.qvel0, state.params)
         mean_cost, mean_feasible = out.cost[0], out.feasible[0]
         if self.sampling.plan_choice == "mean":
             use_mean = jnp.asarray(True)
         else:
-            use_mean = (mean_feasible & (mean_cost <= state.best_cost)) | ~jnp.isfinite(state.best_cost)
+            use_mean = (mean_feasible & (mean_cost <= state.best_cost)) | ~jnp.isfinite(
+                state.best_cost
+            )
         return PlanChoice(
             controls=jnp.where(use_mean, plans[0], plans[1]),
             cost=jnp.where(use_mean, mean_cost, state.best_cost),
             feasible=jnp.where(use_mean, mean_feasible, True),
             from_mean=use_mean,
-            body_pos=out.body_pos[jnp.where(use_mean, 0, 1)], qpos=out.qpos[jnp.where(use_mean, 0, 1)],
+            body_pos=out.body_pos[jnp.where(use_mean, 0, 1)],
+            qpos=out.qpos[jnp.where(use_mean, 0, 1)],
             mean=plans[0],
             mean_cost=mean_cost,
             mean_feasible=mean_feasible,
@@ -339,10 +430,14 @@ class Planner:
         fresh batch of N samples weighted with the feasibility mask (the constrained tilt the
         closed-form L_Sigma ignores); a scalar, NaN above 512 decisions or with no feasible
         sample. The state is not changed (the batch uses the key the next update would)."""
-        if self._controls.num_knots * self.task.nu > _MAX_CURVATURE_DIAGNOSTIC_DIM:  # decided before any rollout
+        if (
+            self._controls.num_knots * self.task.nu > _MAX_CURVATURE_DIAGNOSTIC_DIM
+        ):  # decided before any rollout
             return jnp.asarray(jnp.nan, jnp.result_type(float))
         family, tau = state.family, state.hyper.temperature
-        samples = family.sample(state.theta, jax.random.split(state.key, 3)[1], self.sampling.num_samples)
+        samples = family.sample(
+            state.theta, jax.random.split(state.key, 3)[1], self.sampling.num_samples
+        )
         sample_out, _ = self._rollout_samples(state, samples, family.mean(state.theta))
         weights = fe.normalized_weights(fe.log_weights(sample_out.cost, sample_out.feasible, tau))
         estimate = steps.curvature_estimate(weights, samples, family.covariance(state.theta))
@@ -353,7 +448,11 @@ class Planner:
         the new last step repeats the old last; with knots along ``ControlMap.shift``, the
         spline evaluated at the shifted knot times), the old problem's best plan forgotten."""
         controls = self._controls
-        theta = state.family.shift(state.theta) if controls.per_step else state.family.shift(state.theta, controls.shift)
+        theta = (
+            state.family.shift(state.theta)
+            if controls.per_step
+            else state.family.shift(state.theta, controls.shift)
+        )
         return state._replace(
             theta=theta,
             best_controls=state.family.mean(theta),
@@ -365,20 +464,30 @@ class Planner:
         """One receding-horizon step from the plant state qpos (nq,), qvel (nv,): the K-loop,
         the plan choice and the warm start. Returns the chosen controls (T, nu) (apply the
         first row), the warm-started state for the next step and the step's ``StepInfo``."""
-        start = state._replace(qpos0=qpos.astype(state.qpos0.dtype), qvel0=qvel.astype(state.qvel0.dtype))
+        start = state._replace(
+            qpos0=qpos.astype(state.qpos0.dtype), qvel0=qvel.astype(state.qvel0.dtype)
+        )
         solved, diagnostics = self._optimize(start)
         info = self._summary(solved, diagnostics, solved.iteration - start.iteration)
         return info.choice.controls, self._warm_start(solved), info
 
-    def _summary(self, state: PlannerState, diagnostics: IterationInfo, iterations, choose=None) -> StepInfo:
+    def _summary(
+        self, state: PlannerState, diagnostics: IterationInfo, iterations, choose=None
+    ) -> StepInfo:
         """The ``StepInfo`` of a run that ended in ``state``; traceable with the default
         ``choose`` (``_choose``), on the host with the jitted ``choose`` (``summarize``)."""
-        return StepInfo(choice=(choose or self._choose)(state), diagnostics=diagnostics,
-                        iterations=jnp.asarray(iterations, jnp.int32), converged=state.converged)
+        return StepInfo(
+            choice=(choose or self._choose)(state),
+            diagnostics=diagnostics,
+            iterations=jnp.asarray(iterations, jnp.int32),
+            converged=state.converged,
+        )
 
     # -- host convenience ------------------------------------------------------------------
 
-    def summarize(self, state: PlannerState, diagnostics: IterationInfo, iterations: int) -> StepInfo:
+    def summarize(
+        self, state: PlannerState, diagnostics: IterationInfo, iterations: int
+    ) -> StepInfo:
         """The ``StepInfo`` of a run that ended in ``state`` after ``iterations`` updates
         (diagnostics of any length: e.g. chunks of ``run_chunks`` joined on the host)."""
         return self._summary(state, diagnostics, iterations, self.choose)
@@ -400,17 +509,22 @@ class Planner:
         done = 0
         while done < total:
             start = int(state.iteration)
-            state, diagnostics = self.optimize(state, num_iterations=chunk, max_steps=min(chunk, total - done))
+            state, diagnostics = self.optimize(
+                state, num_iterations=chunk, max_steps=min(chunk, total - done)
+            )
             ran = int(state.iteration) - start
             done += ran
             yield state, jax.tree.map(lambda x: np.asarray(x)[:ran], diagnostics)
             if bool(state.converged):
                 return
 
-    def plan(self, mean=None, *, seed: int | None = None, state: PlannerState | None = None) -> PlanResult:
+    def plan(
+        self, mean=None, *, seed: int | None = None, state: PlannerState | None = None
+    ) -> PlanResult:
         """Up to K iterations from ``mean`` (T, nu) (default the task's nominal ``ctrl0``) or from
         a given ``state``: one call of ``step`` (the program an MPC episode on the C plant runs,
-        so a plan and an episode compile once between them). The result's ``state`` is warm-started for the
+        so a plan and an episode compile once between them). The result's ``state`` is warm-started
+        for the
         next receding-horizon step; to keep iterating on the same problem, use ``optimize``."""
         sizes.check_iterations(self.task, self.sampling, self.execution, self.sampling.iterations)
         if state is None:

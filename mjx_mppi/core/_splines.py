@@ -1,7 +1,7 @@
 """The control parametrisation: spline knots, a fixed linear map to the controls ``u = B k``.
 
 The decision variable of the paper is ``u`` (T, nu), one control per control step. With
-``PlannerConfig(knots=K, spline=...)`` it is the knot array ``k`` (K, nu) instead, and the
+``SamplingConfig(knots=K, spline=...)`` it is the knot array ``k`` (K, nu) instead, and the
 controls the rollout receives are ``u = B k``, B (T, K) built once here from the knot times and
 the interpolant. Since the map is fixed and linear, the paper's method carries over as it is
 with ``g(k) = f0(B k)`` and ``C_k = {k : B k in C}``: the sampling family lives on the knots,
@@ -83,15 +83,20 @@ def interpolate(spline: str, times: np.ndarray, values: np.ndarray, at: np.ndarr
         return (1 - s) * left + s * right
     slopes = _parabola_slopes(times, values)
     scale = width.reshape(s.shape)
-    return ((2 * s**3 - 3 * s**2 + 1) * left + (s**3 - 2 * s**2 + s) * scale * slopes[segment]
-            + (-2 * s**3 + 3 * s**2) * right + (s**3 - s**2) * scale * slopes[segment + 1])
+    return (
+        (2 * s**3 - 3 * s**2 + 1) * left
+        + (s**3 - 2 * s**2 + s) * scale * slopes[segment]
+        + (-2 * s**3 + 3 * s**2) * right
+        + (s**3 - s**2) * scale * slopes[segment + 1]
+    )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class ControlMap:
     """``u = B k``: knots (K, nu) to controls (T, nu); ``basis`` None is per-step (B = I).
 
-    spline: one of ``config.SPLINES``; horizon: T control steps; knot_times (K,) int: the control step
+    spline: one of ``config.SPLINES``; horizon: T control steps; knot_times (K,) int: the control
+    step
     of each knot; basis (T, K) float64 or None.
     """
 
@@ -112,7 +117,8 @@ class ControlMap:
 
     @property
     def overshoot(self) -> float:
-        """``o = max_t sum_i max(-B_ti, 0)``: knots in [l, h] give controls in [l - o w, h + o w], w = h - l."""
+        """``o = max_t sum_i max(-B_ti, 0)``: knots in [l, h] give controls in [l - o w, h + o w], w
+        = h - l."""
         return 0.0 if self.per_step else float(np.max(np.sum(np.maximum(-self.basis, 0.0), axis=1)))
 
     def to_controls(self, knots):
@@ -133,7 +139,9 @@ class ControlMap:
         if self.per_step:
             return shift_sequence(knots)
         shifted = self.basis[np.minimum(self.knot_times + 1, self.horizon - 1)]
-        return jnp.tensordot(jnp.asarray(shifted, knots.dtype), knots, axes=1, precision=jax.lax.Precision.HIGHEST)
+        return jnp.tensordot(
+            jnp.asarray(shifted, knots.dtype), knots, axes=1, precision=jax.lax.Precision.HIGHEST
+        )
 
     def knot_hessian(self, hessian, nu: int) -> np.ndarray:
         """``Q_k = B~^T Q B~`` with ``B~ = B kron I_nu``: the Hessian (T nu, T nu) in the flattened
@@ -151,14 +159,17 @@ class ControlMap:
 
 
 def make_control_map(spline: str, knots: int | None, horizon: int) -> ControlMap:
-    """The map for ``PlannerConfig.spline`` / ``knots`` (validated there) over T = ``horizon``
+    """The map for ``SamplingConfig.spline`` / ``knots`` (validated there) over T = ``horizon``
     control steps; ``HyperparameterError`` when there are more knots than control steps."""
     if knots is None:
         return ControlMap("zero", horizon, np.arange(horizon), None)
     if knots > horizon:
         raise HyperparameterError(
-            f"knots ({knots}) cannot exceed the horizon T = {horizon} control steps; use knots <= {horizon} "
+            f"knots ({knots}) cannot exceed the horizon T = {horizon} control steps; use knots <= "
+            f"{horizon} "
             "(knots unset: one decision per control step) or a longer horizon"
         )
     times = knot_times(spline, knots, horizon)
-    return ControlMap(spline, horizon, times, interpolate(spline, times, np.eye(knots), np.arange(horizon)))
+    return ControlMap(
+        spline, horizon, times, interpolate(spline, times, np.eye(knots), np.arange(horizon))
+    )

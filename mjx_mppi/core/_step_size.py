@@ -22,7 +22,8 @@ contains ``C_k = {k : B k in C}`` (the control box at every knot).
 ``L_hat = curvature_estimate(...)`` from the weighted samples, clipped to
 ``[adaptive_min_step, adaptive_max_step]``.
 
-``CEM`` steps by its smoothing instead, ``PredictiveSampling`` by the unit jump to its best candidate.
+``CEM`` steps by its smoothing instead, ``PredictiveSampling`` by the unit jump to its best
+candidate.
 """
 
 from __future__ import annotations
@@ -30,10 +31,10 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_mppi.core import _free_energy as fe
-from mjx_mppi.tasks import _terms as terms
-from mjx_mppi.core._splines import ControlMap, make_control_map
 from mjx_mppi._errors import HyperparameterError
+from mjx_mppi.core import _free_energy as fe
+from mjx_mppi.core._splines import ControlMap, make_control_map
+from mjx_mppi.tasks import _terms as terms
 from mjx_mppi.tasks._task import Task
 
 
@@ -71,8 +72,10 @@ def cost_hessian(task: Task, rollout, mean=None) -> np.ndarray:
     """Hessian (m, m) of the cost in the flattened controls at ``mean`` (T, nu), default zeros,
     for the task's default parameters (a weight changed at run time leaves L_Sigma as it was).
 
-    Central second differences of the batched ``rollout`` ((N, T, nu), qpos0, qvel0, params -> Rollout),
-    ``Q_ij = [f(u+h_i e_i+h_j e_j) - f(u+h_i e_i-h_j e_j) - f(u-h_i e_i+h_j e_j) + f(u-h_i e_i-h_j e_j)] / (4 h_i h_j)``,
+    Central second differences of the batched ``rollout`` ((N, T, nu), qpos0, qvel0, params ->
+    Rollout),
+    ``Q_ij = [f(u+h_i e_i+h_j e_j) - f(u+h_i e_i-h_j e_j) - f(u-h_i e_i+h_j e_j) + f(u-h_i e_i-h_j
+    e_j)] / (4 h_i h_j)``,
     exact (up to rounding) for a cost quadratic in u at any step h, a local average otherwise.
     One batched rollout of 4 m^2 sequences: far cheaper to compile than differentiating
     through the MJX step.
@@ -84,7 +87,10 @@ def cost_hessian(task: Task, rollout, mean=None) -> np.ndarray:
     h = np.where(np.isfinite(width), np.minimum(1.0, 0.25 * width), 1.0)
     eye = np.eye(m) * h
     signs = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], np.float64)
-    offsets = signs[:, 0, None, None, None] * eye[None, :, None, :] + signs[:, 1, None, None, None] * eye[None, None, :, :]
+    offsets = (
+        signs[:, 0, None, None, None] * eye[None, :, None, :]
+        + signs[:, 1, None, None, None] * eye[None, None, :, :]
+    )
     batch = (mean + offsets).reshape(-1, task.horizon, task.nu)
     params = terms.cast_params(task.params, jnp.result_type(float))
     f = np.asarray(rollout(batch, task.qpos0, task.qvel0, params).cost, np.float64).reshape(4, m, m)
@@ -98,7 +104,8 @@ def check_policy(policy: str, task: Task) -> None:
         bounded = np.isfinite(task.ctrl_lower).all() and np.isfinite(task.ctrl_upper).all()
         if task.control_bounds != "reject" or not bounded:
             raise HyperparameterError(
-                "step_size='diameter' needs a bounded feasible set: finite ctrlrange on every decision "
+                "step_size='diameter' needs a bounded feasible set: finite ctrlrange on every "
+                "decision "
                 "actuator and bounds.controls = 'reject'; use 'lipschitz', 'adaptive' or 'mppi'"
             )
 
@@ -110,7 +117,9 @@ class StepRules:
     a custom family need not use), its batched ``rollout`` and ``mean`` (T, nu), the controls at
     which the Hessian is taken (default zeros)."""
 
-    def __init__(self, task: Task, sigma_sq, rollout, control_map: ControlMap | None = None, mean=None):
+    def __init__(
+        self, task: Task, sigma_sq, rollout, control_map: ControlMap | None = None, mean=None
+    ):
         """Keep what the rules read; nothing is computed until a policy asks."""
         self.task, self.rollout, self.mean = task, rollout, mean
         self.control_map = control_map or make_control_map("zero", None, task.horizon)
@@ -123,15 +132,20 @@ class StepRules:
         if policy == "fixed":
             return float(eta), None
         if policy == "lipschitz":
-            hessian = control_map.knot_hessian(cost_hessian(task, self.rollout, self.mean), task.nu)  # Q_k = B~^T Q B~
+            hessian = control_map.knot_hessian(
+                cost_hessian(task, self.rollout, self.mean), task.nu
+            )  # Q_k = B~^T Q B~
             if not np.isfinite(hessian).all() or np.linalg.eigvalsh(hessian)[-1] <= 0:
                 raise HyperparameterError(
-                    "step_size='lipschitz' needs a cost with finite, positive curvature in u at the initial "
+                    "step_size='lipschitz' needs a cost with finite, positive curvature in u at "
+                    "the initial "
                     "mean; use 'adaptive', 'fixed' or 'mppi' for this task"
                 )
             lipschitz = float(lipschitz_constant(hessian, self.sigma_sq, temperature))
             return 1.0 / lipschitz, lipschitz
         if policy == "diameter":
-            lipschitz = diameter_lipschitz_bound(*control_map.knot_box(task.ctrl_lower, task.ctrl_upper), self.sigma_sq)
+            lipschitz = diameter_lipschitz_bound(
+                *control_map.knot_box(task.ctrl_lower, task.ctrl_upper), self.sigma_sq
+            )
             return 1.0 / lipschitz, lipschitz
         return 1.0, None

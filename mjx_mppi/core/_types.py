@@ -18,7 +18,11 @@ import numpy as np
 OK = 0
 NO_FEASIBLE_SAMPLE = 1  # every sample infeasible: update skipped, mean unchanged
 NON_FINITE_UPDATE = 2  # the step produced a non-finite mean: update skipped
-STATUS_NAMES = {OK: "ok", NO_FEASIBLE_SAMPLE: "no feasible sample", NON_FINITE_UPDATE: "non-finite update"}
+STATUS_NAMES = {
+    OK: "ok",
+    NO_FEASIBLE_SAMPLE: "no feasible sample",
+    NON_FINITE_UPDATE: "non-finite update",
+}
 
 
 class Hyperparams(NamedTuple):
@@ -72,7 +76,8 @@ class IterationInfo(NamedTuple):
     L_hat from the tilted covariance (NaN unless the adaptive policy or
     ``curvature_diagnostic`` asks for it); infeasible_samples (6,): samples infeasible for each
     cause, in the order of ``rollout.VIOLATION_NAMES`` (control bound, state bound, non-finite
-    state, collision, Warp buffer overflow, task constraint; a sample may count under several); status: see STATUS_NAMES;
+    state, collision, Warp buffer overflow, task constraint; a sample may count under several);
+    status: see STATUS_NAMES;
     mean (T, nu): the mean before the update. The trace fields are empty arrays unless
     ``logged_samples > 0``: sample_positions (M, T+1, 3), sample_weights (M,),
     sample_feasible (M,), weights (N,), mean_positions (T+1, 3), and the P traced sites' and
@@ -100,10 +105,38 @@ class IterationInfo(NamedTuple):
     mean_traced: jax.Array
 
 
+def iteration_info(**fields) -> IterationInfo:
+    """An ``IterationInfo`` of host arrays from the fields given (K iterations, each field
+    with its leading K axis); the others are filled as the planner leaves them when not
+    computed: NaN ``lipschitz_estimate``, zero ``infeasible_samples``, ``mean_feasible`` True
+    and empty trace fields. For synthetic runs fed to a ``Recorder`` (tests, screenshots)."""
+    import numpy as np
+
+    k = len(np.atleast_1d(fields["free_energy"]))
+    empty = np.zeros((k, 0))
+    defaults = dict(
+        mean_feasible=np.ones(k, bool),
+        lipschitz_estimate=np.full(k, np.nan),
+        infeasible_samples=np.zeros((k, 6), np.int32),
+        sample_positions=empty,
+        sample_weights=empty,
+        sample_feasible=empty,
+        weights=empty,
+        mean_positions=empty,
+        sample_traced=empty,
+        mean_traced=empty,
+    )
+    unknown = set(fields) - set(IterationInfo._fields)
+    if unknown:
+        raise TypeError(f"IterationInfo has no fields {sorted(unknown)}")
+    return IterationInfo(**{**defaults, **{k_: np.asarray(v) for k_, v in fields.items()}})
+
+
 class PlanChoice(NamedTuple):
     """The plan picked from a state (device arrays): controls (T, nu), cost, feasible,
     from_mean, body_pos (T+1, 3), qpos (T+1, nq) its states; the final mean (T, nu) with its
-    cost and feasibility; and best_cost, the cost of the best feasible sample evaluated in the run (inf if none), which
+    cost and feasibility; and best_cost, the cost of the best feasible sample evaluated in the run
+    (inf if none), which
     ``plan_choice="best"`` may apply and every summary reports beside the mean's."""
 
     controls: jax.Array
@@ -164,7 +197,7 @@ class PlanResult(NamedTuple):
         return int(np.sum(np.asarray(self.diagnostics.status) == OK))
 
     @classmethod
-    def from_step(cls, info: StepInfo, state) -> "PlanResult":
+    def from_step(cls, info: StepInfo, state) -> PlanResult:
         """The host form of ``info`` (one device transfer); ``state`` is kept as it is."""
         info = jax.device_get(info)
         choice, iterations = info.choice, int(info.iterations)
@@ -187,7 +220,8 @@ class PlanResult(NamedTuple):
 
 
 def _select_logged(key, weights, num_logged):
-    """Indices (M,) of the logged samples: the top-weighted half plus a random subset of the rest."""
+    """Indices (M,) of the logged samples: the top-weighted half plus a random subset of the
+    rest."""
     order = jnp.argsort(-weights)
     top = num_logged // 2
     rest = jax.random.choice(key, weights.shape[0] - top, (num_logged - top,), replace=False) + top
@@ -196,7 +230,11 @@ def _select_logged(key, weights, num_logged):
 
 def _traced(out, dtype):
     """``out.traced_pos``, or no traced object (P = 0) from a rollout that provides none."""
-    return out.traced_pos if out.traced_pos is not None else jnp.zeros((*out.body_pos.shape[:-1], 0, 3), dtype)
+    return (
+        out.traced_pos
+        if out.traced_pos is not None
+        else jnp.zeros((*out.body_pos.shape[:-1], 0, 3), dtype)
+    )
 
 
 def logged_trace(num_logged: int, key, weights, sample_out, feasible, mean_out) -> dict:
@@ -204,9 +242,22 @@ def logged_trace(num_logged: int, key, weights, sample_out, feasible, mean_out) 
     0): weights (N,), feasible (N,), the samples' ``Rollout`` and the mean's."""
     if num_logged:
         idx = _select_logged(key, weights, num_logged)
-        return dict(sample_positions=sample_out.body_pos[idx], sample_weights=weights[idx],
-                    sample_feasible=feasible[idx], weights=weights, mean_positions=mean_out.body_pos,
-                    sample_traced=_traced(sample_out, weights.dtype)[idx], mean_traced=_traced(mean_out, weights.dtype))
+        return dict(
+            sample_positions=sample_out.body_pos[idx],
+            sample_weights=weights[idx],
+            sample_feasible=feasible[idx],
+            weights=weights,
+            mean_positions=mean_out.body_pos,
+            sample_traced=_traced(sample_out, weights.dtype)[idx],
+            mean_traced=_traced(mean_out, weights.dtype),
+        )
     empty = jnp.zeros((0,), weights.dtype)
-    return dict(sample_positions=empty, sample_weights=empty, sample_feasible=jnp.zeros((0,), bool),
-                weights=empty, mean_positions=empty, sample_traced=empty, mean_traced=empty)
+    return dict(
+        sample_positions=empty,
+        sample_weights=empty,
+        sample_feasible=jnp.zeros((0,), bool),
+        weights=empty,
+        mean_positions=empty,
+        sample_traced=empty,
+        mean_traced=empty,
+    )

@@ -52,21 +52,41 @@ class MpcConfig:
                 isinstance(coords, (str, bytes))
                 or not isinstance(coords, Sequence)
                 or not coords
-                or not all(isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in coords)
+                or not all(
+                    isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in coords
+                )
             ):
-                raise HyperparameterError(f"goal_coordinates must be a non-empty list of qpos indices, got {coords!r}")
+                raise HyperparameterError(
+                    f"goal_coordinates must be a non-empty list of qpos indices, got {coords!r}"
+                )
             object.__setattr__(self, "goal_coordinates", tuple(coords))
         if self.initial_mean is not None:
             mean = validate.real_array(self.initial_mean)
-            if mean is None or mean.ndim not in (1, 2) or not mean.size or not np.isfinite(mean).all():
+            if (
+                mean is None
+                or mean.ndim not in (1, 2)
+                or not mean.size
+                or not np.isfinite(mean).all()
+            ):
                 raise HyperparameterError(
-                    f"initial_mean must be a finite (nu,) vector or (T, nu) array of controls, got {self.initial_mean!r}"
+                    "initial_mean must be a finite (nu,) vector or (T, nu) array of controls, got "
+                    f"{self.initial_mean!r}"
                 )
-            object.__setattr__(self, "initial_mean", tuple(map(tuple, mean.tolist())) if mean.ndim == 2 else tuple(mean.tolist()))
+            object.__setattr__(
+                self,
+                "initial_mean",
+                tuple(map(tuple, mean.tolist())) if mean.ndim == 2 else tuple(mean.tolist()),
+            )
         for name in ("goal_site", "goal_body"):
             value = getattr(self, name)
             if value is not None and (not isinstance(value, str) or not value):
-                raise HyperparameterError(f"{name} must be a site/body name (a string), got {value!r}")
-        given = [n for n in ("goal_coordinates", "goal_site", "goal_body") if getattr(self, n) is not None]
+                raise HyperparameterError(
+                    f"{name} must be a site/body name (a string), got {value!r}"
+                )
+        given = [
+            n
+            for n in ("goal_coordinates", "goal_site", "goal_body")
+            if getattr(self, n) is not None
+        ]
         if len(given) > 1:
             raise HyperparameterError(f"give one goal, not {' and '.join(given)}; drop all but one")

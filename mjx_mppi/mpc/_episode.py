@@ -11,15 +11,14 @@ import math
 from typing import Any, NamedTuple
 
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
-import mujoco
-
-from mjx_mppi.tasks import _terms as terms
 from mjx_mppi import _validate as validate
-from mjx_mppi.mpc._config import MpcConfig
 from mjx_mppi._errors import HyperparameterError
+from mjx_mppi.mpc._config import MpcConfig
 from mjx_mppi.sim._rollout import VIOLATION_NAMES
+from mjx_mppi.tasks import _terms as terms
 from mjx_mppi.tasks._task import Task, Trajectory
 
 # Why an episode stopped, written once for both plants (``stop_reason``).
@@ -32,20 +31,25 @@ STEP_LIMIT, GOAL_REACHED, NO_FEASIBLE_PLAN, PLANT_DIVERGED = 0, 1, 2, 3
 MJX_DIVERGENCE = {
     1: "a position became NaN or above 1e10 in magnitude (C MuJoCo's mjWARN_BADQPOS test)",
     2: "a velocity became NaN or above 1e10 in magnitude (C MuJoCo's mjWARN_BADQVEL test)",
-    3: "the acceleration became NaN or above 1e10 in magnitude, the simulation is unstable (C MuJoCo's "
-       "mjWARN_BADQACC test)",
+    3: "the acceleration became NaN or above 1e10 in magnitude, the simulation is unstable (C "
+    "MuJoCo's "
+    "mjWARN_BADQACC test)",
 }
 
 
-def stop_reason(code: int, step: int, config: MpcConfig, detail: str = "", plant: str = "C MuJoCo") -> str:
+def stop_reason(
+    code: int, step: int, config: MpcConfig, detail: str = "", plant: str = "C MuJoCo"
+) -> str:
     """The sentence for stop ``code`` at MPC step ``step`` (0-based); ``detail`` says how the
     ``plant`` ("C MuJoCo" or "MJX") diverged (``model_check.DIVERGENCE``, ``MJX_DIVERGENCE``)."""
     return {
         STEP_LIMIT: f"step limit ({config.max_steps}) reached",
         GOAL_REACHED: f"goal reached within {config.goal_tolerance} at MPC step {step}",
-        NO_FEASIBLE_PLAN: f"no feasible plan at MPC step {step}: stopped instead of applying an infeasible control",
-        PLANT_DIVERGED: f"the {plant} plant diverged at MPC step {step}: {detail}; the episode ends at the state "
-                        "before that step (lower the control range or sigma, or the MJCF timestep)",
+        NO_FEASIBLE_PLAN: f"no feasible plan at MPC step {step}: stopped instead of applying an "
+        "infeasible control",
+        PLANT_DIVERGED: f"the {plant} plant diverged at MPC step {step}: {detail}; the episode "
+        "ends at the state "
+        "before that step (lower the control range or sigma, or the MJCF timestep)",
     }[code]
 
 
@@ -68,7 +72,8 @@ class MpcResult(NamedTuple):
     executed path; step_time (S,): wall time per step; updates_applied, updates_run: the
     K-loop updates applied (status ok) and run over every planning call of the episode, the
     last one (which may have found no feasible plan) included; diverged: the plant's state failed
-    C MuJoCo's tests (``PLANT_DIVERGED``; ``model_check.DIVERGENCE``, ``MJX_DIVERGENCE``); wall_time: the episode without
+    C MuJoCo's tests (``PLANT_DIVERGED``; ``model_check.DIVERGENCE``, ``MJX_DIVERGENCE``);
+    wall_time: the episode without
     compilation and without the time spent in ``on_step``; compile_time: compilation plus
     one warm-up run of the K-loop (a planner that ran an episode before keeps its compiled
     step or episode and reports only that run, or nothing).
@@ -142,9 +147,23 @@ def _finite_mean(values: np.ndarray) -> float:
 
 
 # Per-step columns of an episode (the rows of MpcResult with a leading S or S+1).
-STEP_COLUMNS = ("qpos", "qvel", "controls", "body_pos", "plan_cost", "plan_feasible", "mean_cost", "best_sample_cost",
-                "plan_from_mean", "plan_body_pos",
-                "acceptance", "infeasible", "iterations", "clearance", "step_time")
+STEP_COLUMNS = (
+    "qpos",
+    "qvel",
+    "controls",
+    "body_pos",
+    "plan_cost",
+    "plan_feasible",
+    "mean_cost",
+    "best_sample_cost",
+    "plan_from_mean",
+    "plan_body_pos",
+    "acceptance",
+    "infeasible",
+    "iterations",
+    "clearance",
+    "step_time",
+)
 
 
 def executed_trajectory(task: Task, qpos, qvel, controls, body_pos, params) -> Trajectory:
@@ -161,13 +180,33 @@ def executed_trajectory(task: Task, qpos, qvel, controls, body_pos, params) -> T
             data.qpos[:], data.qvel[:] = qpos[t], qvel[t]
             data.ctrl[:] = np.asarray(task.full_controls(controls[min(t, len(controls) - 1)]))
             mujoco.mj_forward(model, data)
-            rows.append({k: {n: np.array(v) for n, v in d.items()} for k, d in terms.observe(model, task.trace, data).items()})
-        traced = {k: {n: jnp.asarray(np.stack([r[k][n] for r in rows])) for n in rows[0][k]} for k in rows[0]}
-    return Trajectory(jnp.asarray(qpos), jnp.asarray(qvel), jnp.asarray(controls), jnp.asarray(body_pos), **traced)
+            rows.append(
+                {
+                    k: {n: np.array(v) for n, v in d.items()}
+                    for k, d in terms.observe(model, task.trace, data).items()
+                }
+            )
+        traced = {
+            k: {n: jnp.asarray(np.stack([r[k][n] for r in rows])) for n in rows[0][k]}
+            for k in rows[0]
+        }
+    return Trajectory(
+        jnp.asarray(qpos), jnp.asarray(qvel), jnp.asarray(controls), jnp.asarray(body_pos), **traced
+    )
 
 
-def episode_result(task: Task, columns: dict[str, Any], *, success: bool, reason: str,
-                   wall_time: float, compile_time: float, params=None, updates=(0, 0), diverged=False) -> MpcResult:
+def episode_result(
+    task: Task,
+    columns: dict[str, Any],
+    *,
+    success: bool,
+    reason: str,
+    wall_time: float,
+    compile_time: float,
+    params=None,
+    updates=(0, 0),
+    diverged=False,
+) -> MpcResult:
     """An ``MpcResult`` from its ``STEP_COLUMNS`` (states with the start first, S + 1 rows;
     the rest S rows) and ``updates`` (applied, run), with the executed cost (under ``params``,
     default the task's) and the collision count computed here."""
@@ -177,31 +216,54 @@ def episode_result(task: Task, columns: dict[str, Any], *, success: bool, reason
     clearance = c["clearance"].astype(np.float64)
     executed = 0.0
     if len(controls):
-        executed = float(task.cost(executed_trajectory(task, c["qpos"], c["qvel"], controls, c["body_pos"], params),
-                                   terms.cast_params(params, jnp.result_type(float))))
+        executed = float(
+            task.cost(
+                executed_trajectory(task, c["qpos"], c["qvel"], controls, c["body_pos"], params),
+                terms.cast_params(params, jnp.result_type(float)),
+            )
+        )
     margin = task.obstacles.margin if task.obstacles is not None else 0.0
     return MpcResult(
-        qpos=c["qpos"], qvel=c["qvel"], controls=controls, body_pos=c["body_pos"],
-        plan_cost=c["plan_cost"].astype(np.float64), plan_feasible=c["plan_feasible"].astype(bool),
-        mean_cost=c["mean_cost"].astype(np.float64), best_sample_cost=c["best_sample_cost"].astype(np.float64),
+        qpos=c["qpos"],
+        qvel=c["qvel"],
+        controls=controls,
+        body_pos=c["body_pos"],
+        plan_cost=c["plan_cost"].astype(np.float64),
+        plan_feasible=c["plan_feasible"].astype(bool),
+        mean_cost=c["mean_cost"].astype(np.float64),
+        best_sample_cost=c["best_sample_cost"].astype(np.float64),
         plan_from_mean=c["plan_from_mean"].astype(bool),
         plan_body_pos=c["plan_body_pos"].reshape(-1, task.horizon + 1, 3),
         acceptance=c["acceptance"].astype(np.float64),
-        infeasible=c["infeasible"].reshape(-1, len(VIOLATION_NAMES)).astype(np.float64), iterations=c["iterations"].astype(np.int64),
-        clearance=clearance, collisions=int(np.sum(clearance < margin)), success=success, reason=reason,
-        executed_cost=executed, step_time=c["step_time"].astype(np.float64), wall_time=wall_time,
-        compile_time=compile_time, updates_applied=int(updates[0]), updates_run=int(updates[1]),
+        infeasible=c["infeasible"].reshape(-1, len(VIOLATION_NAMES)).astype(np.float64),
+        iterations=c["iterations"].astype(np.int64),
+        clearance=clearance,
+        collisions=int(np.sum(clearance < margin)),
+        success=success,
+        reason=reason,
+        executed_cost=executed,
+        step_time=c["step_time"].astype(np.float64),
+        wall_time=wall_time,
+        compile_time=compile_time,
+        updates_applied=int(updates[0]),
+        updates_run=int(updates[1]),
         diverged=bool(diverged),
     )
 
 
 def goal_coordinates(task: Task, config: MpcConfig) -> np.ndarray:
     """The qpos indices of the goal test: the config's, else every qpos with a cost weight."""
-    coords = np.flatnonzero(task.qpos_weight > 0) if config.goal_coordinates is None else np.asarray(config.goal_coordinates)
+    coords = (
+        np.flatnonzero(task.qpos_weight > 0)
+        if config.goal_coordinates is None
+        else np.asarray(config.goal_coordinates)
+    )
     if coords.size == 0 or coords.max() >= task.mj_model.nq:
         raise HyperparameterError(
-            f"goal_coordinates {coords.tolist()} must be qpos indices below nq = {task.mj_model.nq}; "
-            "set [mpc] goal_coordinates (or goal = { site = ... }) or give the task a qpos cost weight"
+            f"goal_coordinates {coords.tolist()} must be qpos indices below nq = "
+            f"{task.mj_model.nq}; "
+            "set [mpc] goal_coordinates (or goal = { site = ... }) or give the task a qpos cost "
+            "weight"
         )
     return coords
 
@@ -212,8 +274,14 @@ def first_mean(task: Task, config: MpcConfig) -> np.ndarray:
     box (``HyperparameterError``); else the task's nominal ``ctrl0``."""
     if config.initial_mean is None:
         return task.ctrl0
-    return validate.control_sequence("MpcConfig.initial_mean", config.initial_mean, task.horizon, task.ctrl_lower,
-                                     task.ctrl_upper, reject=task.control_bounds == "reject")
+    return validate.control_sequence(
+        "MpcConfig.initial_mean",
+        config.initial_mean,
+        task.horizon,
+        task.ctrl_lower,
+        task.ctrl_upper,
+        reject=task.control_bounds == "reject",
+    )
 
 
 def make_goal(task: Task, config: MpcConfig):
@@ -221,21 +289,28 @@ def make_goal(task: Task, config: MpcConfig):
     ``mujoco.MjData`` after its kinematics) is from the goal, under the run-time ``params``
     (so a moved target moves the goal). The goal is reached when it is <= ``goal_tolerance``.
     Checked here, before any episode compiles (``HyperparameterError``)."""
-    kind = "site" if config.goal_site is not None else "body" if config.goal_body is not None else None
+    kind = (
+        "site" if config.goal_site is not None else "body" if config.goal_body is not None else None
+    )
     if kind is None:
         coords = goal_coordinates(task, config)
-        return lambda data, params: _xp(data).linalg.norm(data.qpos[coords] - params["qpos_target"][coords])
+        return lambda data, params: _xp(data).linalg.norm(
+            data.qpos[coords] - params["qpos_target"][coords]
+        )
     name = config.goal_site if kind == "site" else config.goal_body
     term = next((t for t in task.terms if t.kind == kind and t.name == name), None)
     if term is None:
         raise HyperparameterError(
-            f"goal_{kind} {name!r} has no cost term to take its target from; add a [[cost.{kind}]] with "
+            f"goal_{kind} {name!r} has no cost term to take its target from; add a [[cost.{kind}]] "
+            "with "
             f"name = {name!r} and a target to the task"
         )
 
     def distance(data, params):
         observed = terms.observe(task.mj_model, task.trace, data)
-        return _xp(data).linalg.norm(terms.point_position(term, observed) - terms.point_target(term, observed, params))
+        return _xp(data).linalg.norm(
+            terms.point_position(term, observed) - terms.point_target(term, observed, params)
+        )
 
     return distance
 

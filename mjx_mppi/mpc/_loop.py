@@ -22,18 +22,27 @@ import jax
 import mujoco
 import numpy as np
 
-from mjx_mppi.tasks import _model_check as model_check
-from mjx_mppi.core import _sizes as sizes
-from mjx_mppi.tasks._collision import host_clearance
-from mjx_mppi.mpc._config import MpcConfig
-from mjx_mppi.core._types import OK
 from mjx_mppi._errors import HyperparameterError
+from mjx_mppi.core import _sizes as sizes
+from mjx_mppi.core._planner import Planner
+from mjx_mppi.core._types import OK
+from mjx_mppi.mpc._config import MpcConfig
 from mjx_mppi.mpc._episode import (
-    GOAL_REACHED, NO_FEASIBLE_PLAN, PLANT_DIVERGED, STEP_COLUMNS, STEP_LIMIT, MpcResult, episode_result,
-    first_mean, make_goal, stop_reason,
+    GOAL_REACHED,
+    NO_FEASIBLE_PLAN,
+    PLANT_DIVERGED,
+    STEP_COLUMNS,
+    STEP_LIMIT,
+    MpcResult,
+    episode_result,
+    first_mean,
+    make_goal,
+    stop_reason,
 )
 from mjx_mppi.mpc._mjx_plant import run_mjx_episode
-from mjx_mppi.core._planner import Planner
+from mjx_mppi.tasks import _model_check as model_check
+from mjx_mppi.tasks._collision import host_clearance
+
 
 def run_mpc(
     planner: Planner,
@@ -56,7 +65,9 @@ def run_mpc(
     robust planner's held-out test); its clearances are measured in its own geometry.
     """
     config = config if config is not None else MpcConfig()
-    sizes.check_episode(planner.task, planner.sampling, planner.execution, config.max_steps, config.plant)
+    sizes.check_episode(
+        planner.task, planner.sampling, planner.execution, config.max_steps, config.plant
+    )
     if plant_model is not None:
         _check_plant_model(planner.task, config, plant_model)
     if config.plant == "mjx":
@@ -67,18 +78,30 @@ def run_mpc(
 def _check_plant_model(task, config: MpcConfig, plant_model) -> None:
     """``HyperparameterError`` unless ``plant_model`` is a C MuJoCo model of the task's shape."""
     if not isinstance(plant_model, mujoco.MjModel) or config.plant == "mjx":
-        raise HyperparameterError(f"plant_model must be a mujoco.MjModel for the C MuJoCo plant (plant = \"mujoco\"), "
-                                  f"got {type(plant_model).__name__} with plant = {config.plant!r}")
+        raise HyperparameterError(
+            f'plant_model must be a mujoco.MjModel for the C MuJoCo plant (plant = "mujoco"), '
+            f"got {type(plant_model).__name__} with plant = {config.plant!r}"
+        )
     dims = ("nq", "nv", "nu", "nbody", "ngeom", "nmocap")
     if any(getattr(plant_model, n) != getattr(task.mj_model, n) for n in dims):
-        raise HyperparameterError(f"plant_model must have the task model's {', '.join(dims)} (a variant of it: "
-                                  "randomize.variant_models), got a model of another shape")
+        raise HyperparameterError(
+            f"plant_model must have the task model's {', '.join(dims)} (a variant of it: "
+            "randomize.variant_models), got a model of another shape"
+        )
 
 
 class _CPlantEpisode:
     """One C MuJoCo episode: the plant on the host, one ``Planner.step`` call per MPC step."""
 
-    def __init__(self, planner: Planner, config: MpcConfig, seed: int | None, params, on_step, plant_model=None):
+    def __init__(
+        self,
+        planner: Planner,
+        config: MpcConfig,
+        seed: int | None,
+        params,
+        on_step,
+        plant_model=None,
+    ):
         """The plant at the task's start, the planner's state and its compiled step warmed up."""
         self.planner, self.config, self.on_step = planner, config, on_step
         self.task = task = planner.task
@@ -91,16 +114,25 @@ class _CPlantEpisode:
         # The plant's mocap bodies (moved targets, obstacles) follow the planner's parameters.
         self.params = {k: np.asarray(v) for k, v in jax.device_get(self.state.params).items()}
         if task.mj_model.nmocap:
-            self.data.mocap_pos[:], self.data.mocap_quat[:] = self.params["mocap_pos"], self.params["mocap_quat"]
+            self.data.mocap_pos[:], self.data.mocap_quat[:] = (
+                self.params["mocap_pos"],
+                self.params["mocap_quat"],
+            )
         mujoco.mj_forward(self.model, self.data)
         # Compile the step (K-loop, plan choice, warm start: one program) outside the timed
         # episode, with host arrays as in the loop (device arrays of another placement would
         # compile again there). A planner that ran an episode before compiles nothing here.
-        jax.block_until_ready(planner.step(self.state, np.asarray(self.state.qpos0), np.asarray(self.state.qvel0)))
+        jax.block_until_ready(
+            planner.step(self.state, np.asarray(self.state.qpos0), np.asarray(self.state.qvel0))
+        )
         self.compile_time = time.perf_counter() - t0
         data = self.data
         self.rows = {k: [] for k in STEP_COLUMNS}
-        for k, v in (("qpos", data.qpos), ("qvel", data.qvel), ("body_pos", data.xpos[task.body_id])):
+        for k, v in (
+            ("qpos", data.qpos),
+            ("qvel", data.qvel),
+            ("body_pos", data.xpos[task.body_id]),
+        ):
             self.rows[k].append(v.copy())
         self.callback_time = 0.0
         self.updates = [0, 0]  # applied, run: over every planning call
@@ -121,11 +153,18 @@ class _CPlantEpisode:
             reason = f"interrupted after {len(self.rows['controls'])} MPC steps"
         wall_time = time.perf_counter() - start - self.callback_time
         steps_done = len(self.rows["controls"])
-        columns = {k: v[: steps_done + (k in ("qpos", "qvel", "body_pos"))] for k, v in self.rows.items()}
+        columns = {
+            k: v[: steps_done + (k in ("qpos", "qvel", "body_pos"))] for k, v in self.rows.items()
+        }
         return episode_result(
-            self.task, columns, success=code == GOAL_REACHED and reason is None,
-            reason=reason or stop_reason(code, step, self.config, self.divergence), wall_time=wall_time,
-            compile_time=self.compile_time, params=self.params, updates=self.updates,
+            self.task,
+            columns,
+            success=code == GOAL_REACHED and reason is None,
+            reason=reason or stop_reason(code, step, self.config, self.divergence),
+            wall_time=wall_time,
+            compile_time=self.compile_time,
+            params=self.params,
+            updates=self.updates,
             diverged=code == PLANT_DIVERGED,
         )
 
@@ -134,7 +173,9 @@ class _CPlantEpisode:
         planner, task, data, model = self.planner, self.task, self.data, self.model
         step_start = time.perf_counter()
         dtype = np.dtype(self.state.qpos0.dtype)
-        _, next_state, info = planner.step(self.state, data.qpos.astype(dtype), data.qvel.astype(dtype))
+        _, next_state, info = planner.step(
+            self.state, data.qpos.astype(dtype), data.qvel.astype(dtype)
+        )
         result = planner.result(info, next_state)
         self.updates[0] += int(np.sum(result.diagnostics.status == OK))
         self.updates[1] += result.iterations
@@ -143,25 +184,43 @@ class _CPlantEpisode:
         data.ctrl[:] = np.asarray(task.full_controls(result.controls[0]))
         # The control held for one control period; a state C MuJoCo gave up on (and reset) ends the
         # episode, the step left out of the executed path.
-        self.divergence = model_check.step_or_divergence(model, data, nstep=task.control_period) or ""
+        self.divergence = (
+            model_check.step_or_divergence(model, data, nstep=task.control_period) or ""
+        )
         if self.divergence:
             return PLANT_DIVERGED
-        mujoco.mj_forward(model, data)  # kinematics of the new state, for its position and clearance
+        mujoco.mj_forward(
+            model, data
+        )  # kinematics of the new state, for its position and clearance
         row = dict(
-            qpos=data.qpos.copy(), qvel=data.qvel.copy(), controls=result.controls[0].copy(),
-            body_pos=data.xpos[task.body_id].copy(), plan_cost=result.cost, plan_feasible=result.feasible,
-            mean_cost=result.final_mean_cost, best_sample_cost=result.best_sample_cost,
+            qpos=data.qpos.copy(),
+            qvel=data.qvel.copy(),
+            controls=result.controls[0].copy(),
+            body_pos=data.xpos[task.body_id].copy(),
+            plan_cost=result.cost,
+            plan_feasible=result.feasible,
+            mean_cost=result.final_mean_cost,
+            best_sample_cost=result.best_sample_cost,
             plan_from_mean=result.source == "mean",
-            plan_body_pos=result.body_pos, acceptance=float(np.mean(result.diagnostics.acceptance)),
-            infeasible=np.mean(result.diagnostics.infeasible_samples, axis=0) / planner.sampling.num_samples,
-            iterations=result.iterations, clearance=host_clearance(model, data, task.obstacles),
+            plan_body_pos=result.body_pos,
+            acceptance=float(np.mean(result.diagnostics.acceptance)),
+            infeasible=np.mean(result.diagnostics.infeasible_samples, axis=0)
+            / planner.sampling.num_samples,
+            iterations=result.iterations,
+            clearance=host_clearance(model, data, task.obstacles),
             step_time=time.perf_counter() - step_start,
         )
         self._append(row)
         if self.on_step is not None:
             callback_start = time.perf_counter()
-            info_row = {"body_pos": np.array(self.rows["body_pos"]), "qpos": row["qpos"], "plan_cost": result.cost,
-                        "acceptance": row["acceptance"], "solve_time": row["step_time"], "clearance": row["clearance"]}
+            info_row = {
+                "body_pos": np.array(self.rows["body_pos"]),
+                "qpos": row["qpos"],
+                "plan_cost": result.cost,
+                "acceptance": row["acceptance"],
+                "solve_time": row["step_time"],
+                "clearance": row["clearance"],
+            }
             self.on_step(step, result, info_row)
             # Progress bars and recordings are the caller's time, not the controller's.
             self.callback_time += time.perf_counter() - callback_start

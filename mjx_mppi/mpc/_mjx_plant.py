@@ -21,15 +21,23 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_mppi.tasks import _backend as backends
-from mjx_mppi.mpc._config import MpcConfig
-from mjx_mppi.core._types import OK
-from mjx_mppi.mpc._episode import (
-    GOAL_REACHED, MJX_DIVERGENCE, NO_FEASIBLE_PLAN, PLANT_DIVERGED, STEP_LIMIT, MpcResult, episode_result, first_mean,
-    make_goal, stop_reason,
-)
 from mjx_mppi.core._planner import Planner
+from mjx_mppi.core._types import OK
+from mjx_mppi.mpc._config import MpcConfig
+from mjx_mppi.mpc._episode import (
+    GOAL_REACHED,
+    MJX_DIVERGENCE,
+    NO_FEASIBLE_PLAN,
+    PLANT_DIVERGED,
+    STEP_LIMIT,
+    MpcResult,
+    episode_result,
+    first_mean,
+    make_goal,
+    stop_reason,
+)
 from mjx_mppi.sim._rollout import VIOLATION_NAMES, make_geometry, mjx_control_step, with_params
+from mjx_mppi.tasks import _backend as backends
 
 _EPISODES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 MAX_VALUE = 1e10  # C MuJoCo's mjMAXVAL: a larger |qpos|, |qvel| or |qacc| is a diverged simulation
@@ -41,7 +49,9 @@ def divergence(data) -> jax.Array:
     acceleration (3) of the state stepped from, which ``mjx.step`` leaves in ``qacc``, then the new
     state's position (1) and velocity (2), which C MuJoCo tests at the start of the next step.
     Applied after every simulation step of a control period, as C MuJoCo tests every one."""
-    bad = [~(jnp.abs(x) <= MAX_VALUE).all() for x in (data.qacc, data.qpos, data.qvel)]  # NaN compares False
+    bad = [
+        ~(jnp.abs(x) <= MAX_VALUE).all() for x in (data.qacc, data.qpos, data.qvel)
+    ]  # NaN compares False
     return jnp.where(bad[0], 3, jnp.where(bad[1], 1, jnp.where(bad[2], 2, 0))).astype(jnp.int32)
 
 
@@ -50,14 +60,20 @@ def _buffers(planner: Planner, max_steps: int) -> dict:
     task, dtype = planner.task, jnp.result_type(float)
     nq, nv, T = task.mj_model.nq, task.mj_model.nv, task.horizon
     return dict(
-        qpos=jnp.zeros((max_steps, nq), dtype), qvel=jnp.zeros((max_steps, nv), dtype),
-        controls=jnp.zeros((max_steps, task.nu), dtype), body_pos=jnp.zeros((max_steps, 3), dtype),
-        plan_cost=jnp.zeros((max_steps,), dtype), plan_feasible=jnp.zeros((max_steps,), bool),
-        mean_cost=jnp.zeros((max_steps,), dtype), best_sample_cost=jnp.zeros((max_steps,), dtype),
+        qpos=jnp.zeros((max_steps, nq), dtype),
+        qvel=jnp.zeros((max_steps, nv), dtype),
+        controls=jnp.zeros((max_steps, task.nu), dtype),
+        body_pos=jnp.zeros((max_steps, 3), dtype),
+        plan_cost=jnp.zeros((max_steps,), dtype),
+        plan_feasible=jnp.zeros((max_steps,), bool),
+        mean_cost=jnp.zeros((max_steps,), dtype),
+        best_sample_cost=jnp.zeros((max_steps,), dtype),
         plan_from_mean=jnp.zeros((max_steps,), bool),
-        plan_body_pos=jnp.zeros((max_steps, T + 1, 3), dtype), acceptance=jnp.zeros((max_steps,), dtype),
+        plan_body_pos=jnp.zeros((max_steps, T + 1, 3), dtype),
+        acceptance=jnp.zeros((max_steps,), dtype),
         infeasible=jnp.zeros((max_steps, len(VIOLATION_NAMES)), dtype),
-        iterations=jnp.zeros((max_steps,), jnp.int32), clearance=jnp.zeros((max_steps,), dtype),
+        iterations=jnp.zeros((max_steps,), jnp.int32),
+        clearance=jnp.zeros((max_steps,), dtype),
     )
 
 
@@ -67,8 +83,10 @@ def _plant_model(planner: Planner):
 
 
 def make_episode(planner: Planner, config: MpcConfig):
-    """``episode(state, plant) -> (steps run, stop code, divergence code, buffers, (updates applied, run), start body
-    position (3,))``, traceable: MPC steps in a ``while_loop`` until the goal, the step limit, no feasible plan or
+    """``episode(state, plant) -> (steps run, stop code, divergence code, buffers, (updates applied,
+    run), start body
+    position (3,))``, traceable: MPC steps in a ``while_loop`` until the goal, the step limit, no
+    feasible plan or
     a diverged plant (``divergence``; the diverged step is not applied)."""
     from mujoco import mjx
 
@@ -87,42 +105,83 @@ def make_episode(planner: Planner, config: MpcConfig):
         kept = infeasible | (diverged > 0)  # the state before: no step is applied
         plant = jax.tree.map(lambda new, old: jnp.where(kept, old, new), stepped, plant)
         rows = jnp.arange(info.diagnostics.acceptance.shape[0]) < ran
-        updates = updates + jnp.stack([jnp.sum(rows & (info.diagnostics.status == OK)), ran]).astype(jnp.int32)
+        updates = updates + jnp.stack(
+            [jnp.sum(rows & (info.diagnostics.status == OK)), ran]
+        ).astype(jnp.int32)
         per_row = jnp.maximum(ran, 1) * planner.sampling.num_samples
         kinematics = mjx.kinematics(model, plant)
         pos, clearance = geometry(kinematics)
         values = dict(
-            qpos=plant.qpos, qvel=plant.qvel, controls=applied, body_pos=pos,
-            plan_cost=choice.cost, plan_feasible=choice.feasible, plan_from_mean=choice.from_mean,
-            mean_cost=choice.mean_cost, best_sample_cost=choice.best_cost,
+            qpos=plant.qpos,
+            qvel=plant.qvel,
+            controls=applied,
+            body_pos=pos,
+            plan_cost=choice.cost,
+            plan_feasible=choice.feasible,
+            plan_from_mean=choice.from_mean,
+            mean_cost=choice.mean_cost,
+            best_sample_cost=choice.best_cost,
             plan_body_pos=choice.body_pos,
-            acceptance=jnp.sum(jnp.where(rows, info.diagnostics.acceptance, 0.0)) / jnp.maximum(ran, 1),
-            infeasible=jnp.sum(jnp.where(rows[:, None], info.diagnostics.infeasible_samples, 0), axis=0) / per_row,
-            iterations=ran.astype(jnp.int32), clearance=clearance,
+            acceptance=jnp.sum(jnp.where(rows, info.diagnostics.acceptance, 0.0))
+            / jnp.maximum(ran, 1),
+            infeasible=jnp.sum(
+                jnp.where(rows[:, None], info.diagnostics.infeasible_samples, 0), axis=0
+            )
+            / per_row,
+            iterations=ran.astype(jnp.int32),
+            clearance=clearance,
         )
         buffers = {k: buffers[k].at[step].set(values[k]) for k in buffers}
         reached = goal(kinematics, state.params) <= config.goal_tolerance
-        stop = jnp.where(infeasible, NO_FEASIBLE_PLAN,
-                         jnp.where(diverged > 0, PLANT_DIVERGED, jnp.where(reached, GOAL_REACHED, STEP_LIMIT)))
-        return step + jnp.where(kept, 0, 1), stop != STEP_LIMIT, stop, diverged, next_state, plant, buffers, updates
+        stop = jnp.where(
+            infeasible,
+            NO_FEASIBLE_PLAN,
+            jnp.where(diverged > 0, PLANT_DIVERGED, jnp.where(reached, GOAL_REACHED, STEP_LIMIT)),
+        )
+        return (
+            step + jnp.where(kept, 0, 1),
+            stop != STEP_LIMIT,
+            stop,
+            diverged,
+            next_state,
+            plant,
+            buffers,
+            updates,
+        )
 
     def episode(state, plant):
-        init = (jnp.asarray(0), jnp.asarray(False), jnp.asarray(STEP_LIMIT), jnp.asarray(0, jnp.int32), state, plant,
-                _buffers(planner, config.max_steps), jnp.zeros(2, jnp.int32))
+        init = (
+            jnp.asarray(0),
+            jnp.asarray(False),
+            jnp.asarray(STEP_LIMIT),
+            jnp.asarray(0, jnp.int32),
+            state,
+            plant,
+            _buffers(planner, config.max_steps),
+            jnp.zeros(2, jnp.int32),
+        )
         steps, _, stop, diverged, _, _, buffers, updates = jax.lax.while_loop(
-            lambda c: (c[0] < config.max_steps) & ~c[1], body, init)
-        start_pos = geometry(mjx.kinematics(model, plant))[0]  # here, not eagerly on the host: ~230 small compilations
+            lambda c: (c[0] < config.max_steps) & ~c[1], body, init
+        )
+        start_pos = geometry(mjx.kinematics(model, plant))[
+            0
+        ]  # here, not eagerly on the host: ~230 small compilations
         return steps, stop, diverged, buffers, updates, start_pos
 
     return episode
 
 
-def run_mjx_episode(planner: Planner, config: MpcConfig, *, seed: int | None = None, params=None) -> MpcResult:
+def run_mjx_episode(
+    planner: Planner, config: MpcConfig, *, seed: int | None = None, params=None
+) -> MpcResult:
     """One episode on the MJX plant (``run_mpc(..., MpcConfig(plant="mjx"))``)."""
     task, model = planner.task, _plant_model(planner)
     state = planner.init(first_mean(task, config), seed=seed, params=params)
     plant = backends.make_data(task.mj_model, model, planner.execution.backend)
-    plant = plant.replace(qpos=jnp.asarray(task.qpos0, plant.qpos.dtype), qvel=jnp.asarray(task.qvel0, plant.qvel.dtype))
+    plant = plant.replace(
+        qpos=jnp.asarray(task.qpos0, plant.qpos.dtype),
+        qvel=jnp.asarray(task.qvel0, plant.qvel.dtype),
+    )
     plant = with_params(task, plant, jax.device_get(state.params))
     # The plant is placed as the planner's state is (replicated over the devices the samples
     # are split across, under shard_samples; else on the default device): one program cannot
@@ -131,7 +190,9 @@ def run_mjx_episode(planner: Planner, config: MpcConfig, *, seed: int | None = N
     plant = jax.device_put(plant, state.qpos0.sharding)
     t0 = time.perf_counter()
     compiled = _EPISODES.setdefault(planner, {})
-    key = dataclasses.replace(config, initial_mean=None)  # the first mean is an input of the program
+    key = dataclasses.replace(
+        config, initial_mean=None
+    )  # the first mean is an input of the program
     if key not in compiled:
         compiled[key] = jax.jit(make_episode(planner, config)).lower(state, plant).compile()
     compile_time = time.perf_counter() - t0
@@ -141,12 +202,25 @@ def run_mjx_episode(planner: Planner, config: MpcConfig, *, seed: int | None = N
     wall_time = time.perf_counter() - t0
     steps, stop, diverged = int(steps), int(stop), int(diverged)
     b = {k: np.asarray(v)[:steps] for k, v in buffers.items()}
-    columns = dict(b, qpos=[task.qpos0, *b["qpos"]], qvel=[task.qvel0, *b["qvel"]], body_pos=[np.asarray(start_pos), *b["body_pos"]],
-                   step_time=np.full(steps, wall_time / max(steps, 1)))
+    columns = dict(
+        b,
+        qpos=[task.qpos0, *b["qpos"]],
+        qvel=[task.qvel0, *b["qvel"]],
+        body_pos=[np.asarray(start_pos), *b["body_pos"]],
+        step_time=np.full(steps, wall_time / max(steps, 1)),
+    )
     # The stop code is set at the step that ended the episode: a goal after applying step
     # `steps - 1`; no feasible plan or a diverged plant instead of applying step `steps`.
     at = steps if stop in (NO_FEASIBLE_PLAN, PLANT_DIVERGED) else steps - 1
     reason = stop_reason(stop, at, config, MJX_DIVERGENCE.get(diverged, ""), plant="MJX")
-    return episode_result(task, columns, success=stop == GOAL_REACHED, reason=reason, wall_time=wall_time,
-                          compile_time=compile_time, params=jax.device_get(state.params), updates=np.asarray(updates),
-                          diverged=stop == PLANT_DIVERGED)
+    return episode_result(
+        task,
+        columns,
+        success=stop == GOAL_REACHED,
+        reason=reason,
+        wall_time=wall_time,
+        compile_time=compile_time,
+        params=jax.device_get(state.params),
+        updates=np.asarray(updates),
+        diverged=stop == PLANT_DIVERGED,
+    )

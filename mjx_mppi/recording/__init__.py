@@ -2,7 +2,14 @@
 
 from mjx_mppi._lazy import lazy_exports
 
-__getattr__, __dir__, __all__ = lazy_exports(__name__, {
-    "Recorder": "._recorder", "RecordingWriteError": "._file",
-    "read_summary": "._read", "RecordingSummary": "._read", "executed_path": "._read",
-})
+__getattr__, __dir__, __all__ = lazy_exports(
+    __name__,
+    {
+        "Recorder": "._recorder",
+        "RecordingWriteError": "._file",
+        "read_summary": "._read",
+        "RecordingSummary": "._read",
+        "executed_path": "._read",
+    },
+    requires=("rerun", "record"),
+)

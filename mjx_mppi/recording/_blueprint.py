@@ -28,8 +28,17 @@ def default_blueprint(mpc_metrics: tuple[str, ...]) -> rrb.Blueprint:
     scene = rrb.Spatial3DView(
         name="scene",
         origin="/",
-        contents=["scene/**", "goal/**", "plan/samples/**", "plan/mean", "plan/site/**", "plan/body/**",
-                  "plan/chosen/**", "mpc/executed/**", "mpc/plan/**"],
+        contents=[
+            "scene/**",
+            "goal/**",
+            "plan/samples/**",
+            "plan/mean",
+            "plan/site/**",
+            "plan/body/**",
+            "plan/chosen/**",
+            "mpc/executed/**",
+            "mpc/plan/**",
+        ],
     )
     # One plot per quantity (their scales differ by orders of magnitude); the view title names
     # it, so the legend would only hide the curve.

@@ -19,10 +19,31 @@ if TYPE_CHECKING:
 def check_arguments(path, connect, every, max_logged_samples, histogram_bins) -> None:
     """``ValueError`` naming the argument for a `Recorder` that could not record."""
     if path is None and connect is None:
-        raise ValueError("Recorder needs a path to write, a viewer to connect to, or both; got neither.")
-    for name, value in (("every", every), ("max_logged_samples", max_logged_samples), ("histogram_bins", histogram_bins)):
+        raise ValueError(
+            "Recorder needs a path to write, a viewer to connect to, or both; got neither."
+        )
+    for name, value in (
+        ("every", every),
+        ("max_logged_samples", max_logged_samples),
+        ("histogram_bins", histogram_bins),
+    ):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value!r}.")
+
+
+def check_types(diagnostics, trace) -> None:
+    """``TypeError`` unless both are the planner's ``IterationInfo`` (``PlanResult.diagnostics``,
+    a chunk of ``Planner.run_chunks``, ``StepInfo.diagnostics``; trace may be None)."""
+    from mjx_mppi.core._types import IterationInfo
+
+    for name, value in (("diagnostics", diagnostics), ("trace", trace)):
+        if value is not None and not isinstance(value, IterationInfo):
+            raise TypeError(
+                f"Recorder.log_iterations takes the planner's IterationInfo as {name} "
+                f"(PlanResult.diagnostics or a chunk of Planner.run_chunks), got "
+                f"{type(value).__name__}; build a synthetic one with "
+                "mjx_mppi.core.iteration_info(...)"
+            )
 
 
 def check_diagnostics(diagnostics: Diagnostics, scalar_fields: Sequence[str]) -> int:
@@ -47,8 +68,11 @@ def check_diagnostics(diagnostics: Diagnostics, scalar_fields: Sequence[str]) ->
     return num_iterations
 
 
-def check_trace(trace: Trace, num_iterations: int, max_logged_samples: int, num_traced: int) -> bool:
-    """``ValueError`` unless ``sample_positions`` is (K, M, T+1, 3) with M <= ``max_logged_samples``,
+def check_trace(
+    trace: Trace, num_iterations: int, max_logged_samples: int, num_traced: int
+) -> bool:
+    """``ValueError`` unless ``sample_positions`` is (K, M, T+1, 3) with M <=
+    ``max_logged_samples``,
     ``sample_weights`` and ``sample_feasible`` (K, M), ``mean_positions`` (K, T+1, 3), ``weights``
     (K, N), and, where the trace has them, ``sample_traced`` (K, M, T+1, P, 3) and
     ``mean_traced`` (K, T+1, P, 3) with P = ``num_traced``. Returns whether it has them."""
@@ -111,5 +135,7 @@ def as_states(qpos: np.ndarray, nq: int, name: str, ndim: int) -> np.ndarray:
     qpos = np.asarray(qpos, dtype=np.float64)
     if qpos.ndim != ndim or qpos.shape[-1] != nq or not np.isfinite(qpos).all():
         expected = "(nq,)" if ndim == 1 else "(S, nq)"
-        raise ValueError(f"{name} has shape {qpos.shape}, expected a finite {expected} array with nq = {nq}.")
+        raise ValueError(
+            f"{name} has shape {qpos.shape}, expected a finite {expected} array with nq = {nq}."
+        )
     return qpos

@@ -68,18 +68,27 @@ class ColumnBuffer:
         """Holds one ``RecordingStream.send_columns`` call (same arguments) until `send`."""
         times = [(index.timeline_name(), index.as_arrow_array()) for index in indexes]
         values = [(column.component_descriptor(), column.as_arrow_array()) for column in columns]
-        key = (entity_path, tuple(name for name, _ in times), tuple(descriptor for descriptor, _ in values))
+        key = (
+            entity_path,
+            tuple(name for name, _ in times),
+            tuple(descriptor for descriptor, _ in values),
+        )
         self._held.setdefault(key, []).append([array for _, array in times + values])
         self.held_bytes += sum(array.nbytes for _, array in times + values)
 
     def send(self) -> None:
         """Sends what is held: per entity, timelines and components, the calls concatenated."""
         for (entity_path, timelines, descriptors), calls in self._held.items():
-            merged = [pa.concat_arrays(arrays) if len(arrays) > 1 else arrays[0] for arrays in zip(*calls)]
+            merged = [
+                pa.concat_arrays(arrays) if len(arrays) > 1 else arrays[0] for arrays in zip(*calls)
+            ]
             self._stream.send_columns(
                 entity_path,
                 indexes=[_Index(name, array) for name, array in zip(timelines, merged)],
-                columns=[_Column(descriptor, array) for descriptor, array in zip(descriptors, merged[len(timelines):])],
+                columns=[
+                    _Column(descriptor, array)
+                    for descriptor, array in zip(descriptors, merged[len(timelines) :])
+                ],
             )
         self._held.clear()
         self.held_bytes = 0

@@ -58,7 +58,9 @@ class FileRelay:
         self._read = os.open(self.sink_path, os.O_RDONLY | os.O_NONBLOCK)
         self._hold = os.open(self.sink_path, os.O_WRONLY | os.O_NONBLOCK)
         self._lock = threading.Lock()
-        self._thread = threading.Thread(target=self._relay, name="mjx-mppi-recording-relay", daemon=True)
+        self._thread = threading.Thread(
+            target=self._relay, name="mjx-mppi-recording-relay", daemon=True
+        )
         self._thread.start()
 
     def _relay(self) -> None:
@@ -79,7 +81,8 @@ class FileRelay:
                 self._write(memoryview(buffer)[:count])
 
     def _write(self, chunk) -> None:
-        """Writes all of ``chunk`` (bytes-like; ``os.write`` may write part), unless an error happened."""
+        """Writes all of ``chunk`` (bytes-like; ``os.write`` may write part), unless an error
+        happened."""
         view = memoryview(chunk)
         while view and self.error is None:
             try:
@@ -91,7 +94,8 @@ class FileRelay:
             view = view[count:]
 
     def drain(self, timeout: float = 10.0) -> None:
-        """Waits until everything in the FIFO has been written (or dropped), at most ``timeout`` s."""
+        """Waits until everything in the FIFO has been written (or dropped), at most ``timeout``
+        s."""
         if self._thread is None:
             return
         deadline = time.monotonic() + timeout

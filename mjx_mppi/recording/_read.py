@@ -56,7 +56,9 @@ def read_summary(path: str | Path) -> RecordingSummary:
     )
 
 
-def executed_path(path: str | Path, mpc_step: int, entity: str = "mpc/executed") -> list[list[float]]:
+def executed_path(
+    path: str | Path, mpc_step: int, entity: str = "mpc/executed"
+) -> list[list[float]]:
     """The executed path an MPC recording shows at ``mpc_step``: the latest parts
     ``<entity>/part/<k>`` logged at or before it, joined (each part starts at the last point of
     the one before); ``entity`` is ``mpc/executed`` or ``mpc/executed/<kind>/<name>``."""
@@ -67,10 +69,12 @@ def executed_path(path: str | Path, mpc_step: int, entity: str = "mpc/executed")
         if tail == chunk.entity_path or "/" in tail or "mpc_step" not in chunk.timeline_names:
             continue
         batch = chunk.to_record_batch()
-        for step, strips in zip(batch.column("mpc_step").to_pylist(), batch.column("LineStrips3D:strips").to_pylist()):
+        for step, strips in zip(
+            batch.column("mpc_step").to_pylist(), batch.column("LineStrips3D:strips").to_pylist()
+        ):
             if step <= mpc_step and strips and step >= parts.get(int(tail), (-1, None))[0]:
                 parts[int(tail)] = (step, strips[0])
     joined: list[list[float]] = []
     for k in sorted(parts):
-        joined += parts[k][1][1 if joined else 0:]
+        joined += parts[k][1][1 if joined else 0 :]
     return joined

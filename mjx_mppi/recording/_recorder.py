@@ -75,7 +75,6 @@ from mjx_mppi.recording import _scene as record_scene
 from mjx_mppi.recording._blueprint import SCALAR_FIELDS, default_blueprint
 from mjx_mppi.recording._columns import ColumnBuffer
 from mjx_mppi.recording._file import FileRelay, RecordingWriteError
-from mjx_mppi.recording._read import RecordingSummary, read_summary  # noqa: F401  (the recording API: here)
 from mjx_mppi.recording._state import SceneKinematics, geom_roles, goal_names, traced_names
 
 if TYPE_CHECKING:
@@ -144,12 +143,19 @@ class Recorder:
         self._params = dict(task.params) if task is not None else {}
         start = mujoco.MjData(model) if data is None else data
         if model.nmocap:
-            self._params.update(mocap_pos=start.mocap_pos.copy(), mocap_quat=start.mocap_quat.copy())
+            self._params.update(
+                mocap_pos=start.mocap_pos.copy(), mocap_quat=start.mocap_quat.copy()
+            )
         start_pose = self._kinematics.poses(start.qpos, self._params)
-        self._executed, self._executed_traced = record_samples.PathParts(), record_samples.PathParts()
+        self._executed, self._executed_traced = (
+            record_samples.PathParts(),
+            record_samples.PathParts(),
+        )
         self._executed_traced.extend([start_pose.traced])
 
-        self.flush_interval = (1.0 if connect is None else 0.2) if flush_interval is None else float(flush_interval)
+        self.flush_interval = (
+            (1.0 if connect is None else 0.2) if flush_interval is None else float(flush_interval)
+        )
         self._stream, self._relay = _open_stream(application_id, path, connect, self.flush_interval)
         self._columns = ColumnBuffer(self._stream)
         self._write_error_raised = False
@@ -206,6 +212,7 @@ class Recorder:
           The ``iteration`` values given to these K iterations.
         """
         self._check_open()
+        checks.check_types(diagnostics, trace)
         num_iterations = checks.check_diagnostics(diagnostics, SCALAR_FIELDS)
         has_traced = trace is not None and checks.check_trace(
             trace, num_iterations, self.max_logged_samples, len(self._traced)
@@ -216,7 +223,9 @@ class Recorder:
         self._mpc_step_with_iterations = mpc_step
 
         record_samples.send_scalars(self._columns, diagnostics, SCALAR_FIELDS, iterations, mpc_step)
-        record_samples.send_events(self._columns, np.asarray(diagnostics.status), iterations, mpc_step)
+        record_samples.send_events(
+            self._columns, np.asarray(diagnostics.status), iterations, mpc_step
+        )
         rows = np.flatnonzero(iterations % self.every == 0)
         if rows.size:
             indexes = record_samples.index_columns(iterations[rows], mpc_step)
@@ -224,7 +233,9 @@ class Recorder:
             if trace is not None:
                 weights = np.asarray(trace.weights, dtype=np.float64)[rows]
                 if weights.shape[1] != self._histogram_size:
-                    record_samples.log_histogram_axis(self._columns, weights.shape[1], self.histogram_bins)
+                    record_samples.log_histogram_axis(
+                        self._columns, weights.shape[1], self.histogram_bins
+                    )
                     self._histogram_size = weights.shape[1]
                 record_samples.send_weights(self._columns, weights, indexes, self.histogram_bins)
                 traced = self._traced if has_traced else ()
@@ -269,16 +280,23 @@ class Recorder:
         pose = None if qpos is None else self._kinematics.poses(qpos, self._params)
         if pose is not None:
             self._executed_traced.extend([pose.traced])
-        self._executed.extend(executed_positions[self._executed.count:])
+        self._executed.extend(executed_positions[self._executed.count :])
         self._set_time(mpc_step=step)
         for name, value in metrics.items():
             if np.isfinite(value):
                 self._stream.log(["mpc", "metrics", name], rr.Scalars(float(value)))
         if step % self.every == 0:
-            plan_traced = None if plan_qpos is None else self._kinematics.traced_path(plan_qpos, self._params)
+            plan_traced = (
+                None if plan_qpos is None else self._kinematics.traced_path(plan_qpos, self._params)
+            )
             executed_traced = None if pose is None else self._executed_traced
             record_samples.log_mpc_paths(
-                self._stream, self._executed, plan_positions, self._traced, executed_traced, plan_traced
+                self._stream,
+                self._executed,
+                plan_positions,
+                self._traced,
+                executed_traced,
+                plan_traced,
             )
             if pose is not None:
                 # Also on the iteration timeline, at the first iteration planned from this state.
@@ -298,7 +316,11 @@ class Recorder:
         poses = [self._kinematics.poses(q, params) for q in qpos]
         self._send_states(poses, [rr.TimeColumn("plan_step", sequence=np.arange(len(qpos)))])
         self._set_time(plan_step=0)
-        paths = {} if self.task is None else {"plan/chosen": np.stack([p.body_pos[self.task.body_id] for p in poses])}
+        paths = (
+            {}
+            if self.task is None
+            else {"plan/chosen": np.stack([p.body_pos[self.task.body_id] for p in poses])}
+        )
         for index, (kind, name) in enumerate(self._traced):
             paths[f"plan/chosen/{kind}/{name}"] = np.stack([p.traced[index] for p in poses])
         for entity_path, path in paths.items():
@@ -341,7 +363,11 @@ class Recorder:
         warned about once, not fatal; a file that could not be written raises (on closing,
         only if not raised before)."""
         now = time.monotonic()
-        if not force and now - self._last_flush < self.flush_interval and self._columns.held_bytes < _FLUSH_BYTES:
+        if (
+            not force
+            and now - self._last_flush < self.flush_interval
+            and self._columns.held_bytes < _FLUSH_BYTES
+        ):
             return
         self._last_flush = now
         self._columns.send()
@@ -350,16 +376,23 @@ class Recorder:
         except RuntimeError as error:
             if self.connect is None:
                 raise
-            warnings.warn(f"the Rerun viewer at {self.connect} stopped answering ({error}); "
-                          "the file (if any) is still written", RuntimeWarning, stacklevel=3)
+            warnings.warn(
+                f"the Rerun viewer at {self.connect} stopped answering ({error}); "
+                "the file (if any) is still written",
+                RuntimeWarning,
+                stacklevel=3,
+            )
         if self._relay is not None:
             self._relay.drain()
             if self._relay.error is not None and not (closing and self._write_error_raised):
                 self._write_error_raised = True
                 raise RecordingWriteError(
-                    f"{self._relay.path}: the recording could not be written ({self._relay.error.strerror}) after "
-                    f"{self._relay.written} bytes; the file holds what was written before (`rerun rrd verify "
-                    "--check-footers false` accepts it)")
+                    f"{self._relay.path}: the recording could not be written "
+                    f"({self._relay.error.strerror}) after "
+                    f"{self._relay.written} bytes; the file holds what was written before (`rerun "
+                    "rrd verify "
+                    "--check-footers false` accepts it)"
+                )
 
     def _check_open(self) -> None:
         """``RuntimeError`` once `close` has run."""
@@ -385,7 +418,9 @@ def _open_stream(application_id: str, path, connect: str | None, flush_interval:
     """(the recording stream, the file's relay or None): the sinks (the file through its
     relay, the live viewer, or both) set, Rerun's batcher ticking every ``flush_interval`` s, and
     its automatic ``log_time`` and ``log_tick`` timelines off."""
-    batching = rr.ChunkBatcherConfig(flush_tick=timedelta(seconds=flush_interval), flush_num_bytes=_FLUSH_BYTES)
+    batching = rr.ChunkBatcherConfig(
+        flush_tick=timedelta(seconds=flush_interval), flush_num_bytes=_FLUSH_BYTES
+    )
     stream = rr.RecordingStream(application_id, batcher_config=batching)
     relay = None if path is None else FileRelay(path)
     sinks = [] if relay is None else [rr.FileSink(relay.sink_path)]
@@ -393,4 +428,3 @@ def _open_stream(application_id: str, path, connect: str | None, flush_interval:
     stream.set_log_tick_enabled(False)
     stream.set_log_time_enabled(False)
     return stream, relay
-

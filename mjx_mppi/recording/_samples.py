@@ -64,13 +64,18 @@ class _ArrowBatch:
 def _bar_charts(rows: Sequence[np.ndarray]) -> list[rr.ComponentColumn]:
     """A ``BarChart:values`` column, one 1-D tensor per row."""
     arrays = [rr.BarChart(values).values.as_arrow_array() for values in rows]
-    return [rr.ComponentColumn(rr.BarChart.descriptor_values(), _ArrowBatch(pa.concat_arrays(arrays)))]
+    return [
+        rr.ComponentColumn(rr.BarChart.descriptor_values(), _ArrowBatch(pa.concat_arrays(arrays)))
+    ]
 
 
 def send_controls(stream: rr.RecordingStream, mean: np.ndarray, indexes: list) -> None:
-    """``plan/controls/<j>``: the mean's control sequence of actuator j, from ``mean`` (R, T, nu)."""
+    """``plan/controls/<j>``: the mean's control sequence of actuator j, from ``mean`` (R, T,
+    nu)."""
     for j in range(mean.shape[2]):
-        stream.send_columns(f"plan/controls/{j}", indexes=indexes, columns=_bar_charts(mean[:, :, j]))
+        stream.send_columns(
+            f"plan/controls/{j}", indexes=indexes, columns=_bar_charts(mean[:, :, j])
+        )
 
 
 def index_columns(iterations: np.ndarray, mpc_step: int | None) -> list[rr.TimeColumn]:
@@ -82,8 +87,13 @@ def index_columns(iterations: np.ndarray, mpc_step: int | None) -> list[rr.TimeC
     return indexes
 
 
-def send_scalars(stream: rr.RecordingStream, diagnostics, fields: Sequence[str], iterations: np.ndarray,
-                 mpc_step: int | None) -> None:
+def send_scalars(
+    stream: rr.RecordingStream,
+    diagnostics,
+    fields: Sequence[str],
+    iterations: np.ndarray,
+    mpc_step: int | None,
+) -> None:
     """``diagnostics/<field>`` for each of ``fields`` of ``diagnostics`` at ``iterations`` (R,),
     (R,) each: one column per field; non-finite values are skipped."""
     for name in fields:
@@ -91,36 +101,57 @@ def send_scalars(stream: rr.RecordingStream, diagnostics, fields: Sequence[str],
         finite = np.isfinite(values)
         if finite.any():
             columns = rr.Scalars.columns(scalars=values[finite])
-            stream.send_columns(f"diagnostics/{name}", indexes=index_columns(iterations[finite], mpc_step), columns=columns)
+            stream.send_columns(
+                f"diagnostics/{name}",
+                indexes=index_columns(iterations[finite], mpc_step),
+                columns=columns,
+            )
 
 
-def send_events(stream: rr.RecordingStream, status: np.ndarray, iterations: np.ndarray, mpc_step: int | None) -> None:
+def send_events(
+    stream: rr.RecordingStream, status: np.ndarray, iterations: np.ndarray, mpc_step: int | None
+) -> None:
     """``diagnostics/events``: a warning for every iteration whose ``status`` (R,) is not 0."""
     bad = np.flatnonzero(status != 0)
     if bad.size:
         text = [_STATUS_MESSAGES.get(int(s), f"status {int(s)}") for s in status[bad]]
         columns = rr.TextLog.columns(text=text, level=[rr.TextLogLevel.WARN] * bad.size)
-        stream.send_columns("diagnostics/events", indexes=index_columns(iterations[bad], mpc_step), columns=columns)
+        stream.send_columns(
+            "diagnostics/events", indexes=index_columns(iterations[bad], mpc_step), columns=columns
+        )
 
 
 def sample_paths(traced: Sequence[tuple[str, str]]) -> dict[str, str]:
     """Entity path of the samples (``<it>/feasible``, ``<it>/infeasible``) -> that of the mean:
     the body's first, then each traced object's."""
-    return {"plan/samples": "plan/mean", **{f"plan/{kind}/{name}": f"plan/{kind}/{name}/mean" for kind, name in traced}}
+    return {
+        "plan/samples": "plan/mean",
+        **{f"plan/{kind}/{name}": f"plan/{kind}/{name}/mean" for kind, name in traced},
+    }
 
 
 def log_path_styles(stream: rr.RecordingStream, traced: Sequence[tuple[str, str]]) -> None:
     """The static line widths (and colours, where fixed) of the sample and mean paths: logged
     once instead of with every iteration's strips."""
     for samples, mean in sample_paths(traced).items():
-        stream.log(f"{samples}/feasible", rr.LineStrips3D.from_fields(radii=[_SAMPLE_RADIUS]), static=True)
+        stream.log(
+            f"{samples}/feasible", rr.LineStrips3D.from_fields(radii=[_SAMPLE_RADIUS]), static=True
+        )
         infeasible = rr.LineStrips3D.from_fields(radii=[_SAMPLE_RADIUS], colors=[_INFEASIBLE_RGBA])
         stream.log(f"{samples}/infeasible", infeasible, static=True)
-        stream.log(mean, rr.LineStrips3D.from_fields(radii=[_PATH_RADIUS], colors=[_MEAN_RGBA]), static=True)
+        stream.log(
+            mean,
+            rr.LineStrips3D.from_fields(radii=[_PATH_RADIUS], colors=[_MEAN_RGBA]),
+            static=True,
+        )
 
 
 def send_samples(
-    stream: rr.RecordingStream, trace: Trace, rows: np.ndarray, indexes: list, traced: Sequence[tuple[str, str]]
+    stream: rr.RecordingStream,
+    trace: Trace,
+    rows: np.ndarray,
+    indexes: list,
+    traced: Sequence[tuple[str, str]],
 ) -> None:
     """The sample and mean paths of iterations ``rows`` of ``trace``: the body's from
     ``sample_positions`` (K, M, T+1, 3) and ``mean_positions`` (K, T+1, 3), each traced
@@ -130,22 +161,39 @@ def send_samples(
     feasible = np.asarray(trace.sample_feasible, dtype=bool)[rows]
     paths = [(np.asarray(trace.sample_positions)[rows], np.asarray(trace.mean_positions)[rows])]
     for p in range(len(traced)):
-        paths.append((np.asarray(trace.sample_traced)[rows][:, :, :, p], np.asarray(trace.mean_traced)[rows][:, :, p]))
+        paths.append(
+            (
+                np.asarray(trace.sample_traced)[rows][:, :, :, p],
+                np.asarray(trace.mean_traced)[rows][:, :, p],
+            )
+        )
     for (samples_path, mean_path), (samples, mean) in zip(sample_paths(traced).items(), paths):
         _send_paths(stream, samples_path, samples.astype(np.float32), weights, feasible, indexes)
-        stream.send_columns(mean_path, indexes=indexes, columns=rr.LineStrips3D.columns(strips=mean.astype(np.float32)))
+        stream.send_columns(
+            mean_path,
+            indexes=indexes,
+            columns=rr.LineStrips3D.columns(strips=mean.astype(np.float32)),
+        )
 
 
-def _send_paths(stream, base: str, samples: np.ndarray, weights: np.ndarray, feasible: np.ndarray, indexes) -> None:
+def _send_paths(
+    stream, base: str, samples: np.ndarray, weights: np.ndarray, feasible: np.ndarray, indexes
+) -> None:
     """``<base>/feasible`` (viridis by weight, ``weight`` their normalised weights) and
     ``<base>/infeasible`` from paths (R, M, T+1, 3), weights and feasibility (R, M)."""
     masked = np.where(feasible, weights, 0.0)
     # Colour relative to the heaviest logged sample of its iteration: weights shrink as 1/N.
     heaviest = masked.max(axis=1, keepdims=True)
     relative = np.divide(masked, heaviest, out=np.zeros_like(masked), where=heaviest > 0)
-    columns = rr.ComponentColumnList([*rr.LineStrips3D.columns(strips=samples[feasible], colors=_viridis(relative[feasible])),
-                                      *rr.AnyValues.columns(weight=weights[feasible])])
-    stream.send_columns(f"{base}/feasible", indexes=indexes, columns=columns.partition(feasible.sum(axis=1)))
+    columns = rr.ComponentColumnList(
+        [
+            *rr.LineStrips3D.columns(strips=samples[feasible], colors=_viridis(relative[feasible])),
+            *rr.AnyValues.columns(weight=weights[feasible]),
+        ]
+    )
+    stream.send_columns(
+        f"{base}/feasible", indexes=indexes, columns=columns.partition(feasible.sum(axis=1))
+    )
     columns = rr.LineStrips3D.columns(strips=samples[~feasible]).partition((~feasible).sum(axis=1))
     stream.send_columns(f"{base}/infeasible", indexes=indexes, columns=columns)
 
@@ -156,12 +204,16 @@ def log_histogram_axis(stream: rr.RecordingStream, num_samples: int, histogram_b
     edges = np.linspace(_LOG_RELATIVE_WEIGHT_FLOOR, np.log10(num_samples), histogram_bins + 1)
     centres = 0.5 * (edges[:-1] + edges[1:])
     chart = rr.BarChart(centres, abscissa=centres, widths=np.diff(edges))
-    axis = [chart.abscissa.described(rr.BarChart.descriptor_abscissa()),
-            chart.widths.described(rr.BarChart.descriptor_widths())]
+    axis = [
+        chart.abscissa.described(rr.BarChart.descriptor_abscissa()),
+        chart.widths.described(rr.BarChart.descriptor_widths()),
+    ]
     stream.log("weights/histogram", axis, static=True)
 
 
-def send_weights(stream: rr.RecordingStream, weights: np.ndarray, indexes: list, histogram_bins: int) -> None:
+def send_weights(
+    stream: rr.RecordingStream, weights: np.ndarray, indexes: list, histogram_bins: int
+) -> None:
     """``weights/histogram`` (counts of log10(N wbar), summing to N) and ``weights/sorted``
     (largest first) from all N normalised weights of each row, (R, N)."""
     num_samples = weights.shape[1]
@@ -171,7 +223,9 @@ def send_weights(stream: rr.RecordingStream, weights: np.ndarray, indexes: list,
     edges = np.linspace(floor, ceiling, histogram_bins + 1)
     counts = [np.histogram(row, bins=edges)[0] for row in relative]
     stream.send_columns("weights/histogram", indexes=indexes, columns=_bar_charts(counts))
-    stream.send_columns("weights/sorted", indexes=indexes, columns=_bar_charts(-np.sort(-weights, axis=1)))
+    stream.send_columns(
+        "weights/sorted", indexes=indexes, columns=_bar_charts(-np.sort(-weights, axis=1))
+    )
 
 
 PART_STATES = 256
@@ -205,9 +259,11 @@ class PathParts:
         last = max(0, (self.count - 2) // PART_STATES)  # the newest part with a segment
         offset = self._first_part * PART_STATES
         points = np.stack(self._kept)
-        out = [(k, points[k * PART_STATES - offset:(k + 1) * PART_STATES + 1 - offset])
-               for k in range(self._first_part, last + 1)]
-        self._kept = self._kept[(last - self._first_part) * PART_STATES:]
+        out = [
+            (k, points[k * PART_STATES - offset : (k + 1) * PART_STATES + 1 - offset])
+            for k in range(self._first_part, last + 1)
+        ]
+        self._kept = self._kept[(last - self._first_part) * PART_STATES :]
         self._first_part = last
         return out
 
@@ -225,20 +281,31 @@ def log_mpc_paths(
     traced object p, ``mpc/executed/<kind>/<name>/part/<k>`` from ``executed_traced`` (points
     (P, 3)) and ``mpc/plan/<kind>/<name>`` from ``plan_traced`` (T+1, P, 3) where given."""
     paths = {"mpc/plan": (plan, _MPC_PLAN_RGBA)}
-    paths.update({f"mpc/executed/part/{k}": (points, _EXECUTED_RGBA) for k, points in executed.parts()})
+    paths.update(
+        {f"mpc/executed/part/{k}": (points, _EXECUTED_RGBA) for k, points in executed.parts()}
+    )
     traced_parts = [] if executed_traced is None else executed_traced.parts()
     for p, (kind, name) in enumerate(traced):
-        paths.update({f"mpc/executed/{kind}/{name}/part/{k}": (points[:, p], _EXECUTED_RGBA) for k, points in traced_parts})
+        paths.update(
+            {
+                f"mpc/executed/{kind}/{name}/part/{k}": (points[:, p], _EXECUTED_RGBA)
+                for k, points in traced_parts
+            }
+        )
         if plan_traced is not None:
             paths[f"mpc/plan/{kind}/{name}"] = (plan_traced[:, p], _MPC_PLAN_RGBA)
     for entity_path, (path, colour) in paths.items():
-        strips = rr.LineStrips3D([np.asarray(path, dtype=np.float32)], colors=colour, radii=_PATH_RADIUS)
+        strips = rr.LineStrips3D(
+            [np.asarray(path, dtype=np.float32)], colors=colour, radii=_PATH_RADIUS
+        )
         stream.log(entity_path, strips)
 
 
 def chosen_path(path: np.ndarray) -> rr.LineStrips3D:
     """The chosen plan's path (T+1, 3), drawn like ``mpc/plan``."""
-    return rr.LineStrips3D([np.asarray(path, dtype=np.float32)], colors=_MPC_PLAN_RGBA, radii=_PATH_RADIUS)
+    return rr.LineStrips3D(
+        [np.asarray(path, dtype=np.float32)], colors=_MPC_PLAN_RGBA, radii=_PATH_RADIUS
+    )
 
 
 def _viridis(fraction: np.ndarray) -> np.ndarray:

@@ -8,7 +8,8 @@ Bodies that cannot move (the world and what is welded to it) get a static pose; 
 get one pose per logged state (``send_states``). Traced sites (``Task.trace``: what the cost
 names, the end effector) are marked as ``scene/<body>/sites/<site>``, and each goal point as
 ``goal/<kind>/<name>`` or ``goal/qpos_target`` (``mjx_mppi.recording._state.goal_names``).
-``mjx_mppi.recording._recorder`` owns the stream and the timelines; this module only turns a model and
+``mjx_mppi.recording._recorder`` owns the stream and the timelines; this module only turns a model
+and
 poses into Rerun archetypes. Height fields and SDF geoms are not drawn.
 """
 
@@ -65,7 +66,9 @@ def log_scene(
     mujoco.mj_forward(model, start)
     for body in np.flatnonzero(~moving_bodies(model)):
         if body != 0:  # the world frame is the identity
-            stream.log(body_path(model, body), _pose(start.xpos[body], start.xquat[body]), static=True)
+            stream.log(
+                body_path(model, body), _pose(start.xpos[body], start.xquat[body]), static=True
+            )
     for geom in range(model.ngeom):
         rgba = _geom_rgba(model, geom, roles[geom])
         if model.geom_group[geom] >= _NUM_VISIBLE_GEOM_GROUPS or rgba[3] == 0:
@@ -79,9 +82,13 @@ def log_scene(
         stream.log(entity_path, local, shape, rr.AnyValues(role=roles[geom]), static=True)
     for site_name in traced_sites:
         site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, site_name)
-        marker = rr.Points3D([[0.0, 0.0, 0.0]], colors=_SITE_RGBA, radii=_SITE_RADIUS, labels=site_name)
+        marker = rr.Points3D(
+            [[0.0, 0.0, 0.0]], colors=_SITE_RGBA, radii=_SITE_RADIUS, labels=site_name
+        )
         entity_path = f"{body_path(model, model.site_bodyid[site])}/sites/{site_name}"
-        stream.log(entity_path, _pose(model.site_pos[site], model.site_quat[site]), marker, static=True)
+        stream.log(
+            entity_path, _pose(model.site_pos[site], model.site_quat[site]), marker, static=True
+        )
 
 
 def send_states(
@@ -97,18 +104,25 @@ def send_states(
     body_pos = np.stack([p.body_pos for p in poses])
     body_quat = np.stack([p.body_quat for p in poses])
     for body in np.flatnonzero(moving_bodies(model)):
-        columns = rr.Transform3D.columns(translation=body_pos[:, body], quaternion=np.roll(body_quat[:, body], -1, axis=1))
+        columns = rr.Transform3D.columns(
+            translation=body_pos[:, body], quaternion=np.roll(body_quat[:, body], -1, axis=1)
+        )
         stream.send_columns(body_path(model, body), indexes=indexes, columns=columns)
     goals = np.stack([p.goals for p in poses])
     for g, name in enumerate(goal_names):
-        columns = rr.Points3D.columns(positions=goals[:, g], colors=np.tile(_GOAL_RGBA, (len(poses), 1)),
-                                      radii=np.full(len(poses), _MARKER_RADIUS))
+        columns = rr.Points3D.columns(
+            positions=goals[:, g],
+            colors=np.tile(_GOAL_RGBA, (len(poses), 1)),
+            radii=np.full(len(poses), _MARKER_RADIUS),
+        )
         stream.send_columns(f"goal/{name}", indexes=indexes, columns=columns)
 
 
 def _pose(translation: np.ndarray, quaternion_wxyz: np.ndarray) -> rr.Transform3D:
     """A ``Transform3D`` from a position and a MuJoCo (w first) quaternion."""
-    return rr.Transform3D(translation=translation, quaternion=rr.Quaternion(xyzw=np.roll(quaternion_wxyz, -1)))
+    return rr.Transform3D(
+        translation=translation, quaternion=rr.Quaternion(xyzw=np.roll(quaternion_wxyz, -1))
+    )
 
 
 def _geom_rgba(model: mujoco.MjModel, geom: int, role: str) -> np.ndarray:
@@ -117,11 +131,15 @@ def _geom_rgba(model: mujoco.MjModel, geom: int, role: str) -> np.ndarray:
     material = model.geom_matid[geom]
     rgba = model.geom_rgba[geom]
     if np.array_equal(rgba, _DEFAULT_GEOM_RGBA):
-        return model.mat_rgba[material] if material >= 0 else np.asarray(ROLE_RGBA[role], dtype=np.float32)
+        return (
+            model.mat_rgba[material]
+            if material >= 0
+            else np.asarray(ROLE_RGBA[role], dtype=np.float32)
+        )
     return rgba
 
 
-def _geom_shape(
+def _geom_shape(  # noqa: PLR0911 - one return per MuJoCo geom type
     model: mujoco.MjModel, start: mujoco.MjData, geom: int, colour: np.ndarray
 ) -> rr.AsComponents | None:
     """The geom's shape in its own frame (MuJoCo's axis conventions), or None if not drawn."""
@@ -195,5 +213,3 @@ def _mesh(model: mujoco.MjModel, mesh: int, colour: np.ndarray) -> rr.Mesh3D:
         vertex_normals=normals,
         albedo_factor=colour,
     )
-
-

@@ -52,7 +52,9 @@ def traced_names(task: Task | None) -> tuple[tuple[str, str], ...]:
     """(kind, name) of the P traced objects, sites first: the order of ``Rollout.traced_pos``."""
     if task is None:
         return ()
-    return tuple(("site", n) for n in task.trace.sites) + tuple(("body", n) for n in task.trace.bodies)
+    return tuple(("site", n) for n in task.trace.sites) + tuple(
+        ("body", n) for n in task.trace.bodies
+    )
 
 
 def goal_names(task: Task | None) -> tuple[str, ...]:
@@ -78,7 +80,9 @@ def _actuated(model: mujoco.MjModel) -> set[int]:
         if kind in _TRANSMISSION_BODY:
             bodies.add(int(_TRANSMISSION_BODY[kind](model, target)))
             continue
-        for wrap in range(model.tendon_adr[target], model.tendon_adr[target] + model.tendon_num[target]):
+        for wrap in range(
+            model.tendon_adr[target], model.tendon_adr[target] + model.tendon_num[target]
+        ):
             if model.wrap_type[wrap] == mujoco.mjtWrap.mjWRAP_JOINT:
                 bodies.add(int(model.jnt_bodyid[model.wrap_objid[wrap]]))
             elif model.wrap_type[wrap] == mujoco.mjtWrap.mjWRAP_SITE:
@@ -88,7 +92,9 @@ def _actuated(model: mujoco.MjModel) -> set[int]:
 
 def geom_roles(model: mujoco.MjModel, task: Task | None) -> list[str]:
     """The role (``ROLES``) of each geom: obstacle, then target, robot, object, world."""
-    obstacles = set() if task is None or task.obstacles is None else set(task.obstacles.obstacle_geoms)
+    obstacles = (
+        set() if task is None or task.obstacles is None else set(task.obstacles.obstacle_geoms)
+    )
     robot_trees = {int(model.body_rootid[b]) for b in _actuated(model) if b != 0}
     moving = moving_bodies(model)
     roles = []
@@ -113,22 +119,31 @@ class SceneKinematics:
         self.model, self.task = model, task
         self.data = mujoco.MjData(model)
         self.trace = task.trace if task is not None else terms.Trace()
-        self._point_terms = () if task is None else tuple(t for t in task.terms if t.kind in ("site", "body"))
+        self._point_terms = (
+            () if task is None else tuple(t for t in task.terms if t.kind in ("site", "body"))
+        )
         self._qpos_goal = "qpos_target" in goal_names(task)
 
     def poses(self, qpos: np.ndarray, params=None) -> StatePoses:
         """The ``StatePoses`` of ``qpos`` (nq,) under ``params`` (name -> array; default the
         task's), the mocap bodies placed by ``params["mocap_pos"]``/``["mocap_quat"]``."""
         model, data = self.model, self.data
-        params = {k: np.asarray(v, dtype=np.float64) for k, v in (params or self._defaults()).items()}
+        params = {
+            k: np.asarray(v, dtype=np.float64) for k, v in (params or self._defaults()).items()
+        }
         data.qpos[:] = qpos
         if model.nmocap and "mocap_pos" in params:
             data.mocap_pos[:], data.mocap_quat[:] = params["mocap_pos"], params["mocap_quat"]
         mujoco.mj_kinematics(model, data)
         observed = terms.observe(model, self.trace, data)
         # Copies: observe returns views of data, which the qpos goal's pass below reuses.
-        traced = [observed["site_xpos"][n] for n in self.trace.sites] + [observed["xpos"][n] for n in self.trace.bodies]
-        goals = [np.broadcast_to(terms.point_target(t, observed, params), (3,)) for t in self._point_terms]
+        traced = [observed["site_xpos"][n] for n in self.trace.sites] + [
+            observed["xpos"][n] for n in self.trace.bodies
+        ]
+        goals = [
+            np.broadcast_to(terms.point_target(t, observed, params), (3,))
+            for t in self._point_terms
+        ]
         pose = StatePoses(
             body_pos=data.xpos.copy(),
             body_quat=data.xquat.copy(),
@@ -136,7 +151,9 @@ class SceneKinematics:
             goals=np.array(goals, dtype=np.float64).reshape(-1, 3),
         )
         if self._qpos_goal:
-            pose = pose._replace(goals=np.vstack([pose.goals, self._qpos_goal_position(qpos, params)]))
+            pose = pose._replace(
+                goals=np.vstack([pose.goals, self._qpos_goal_position(qpos, params)])
+            )
         return pose
 
     def traced_path(self, qpos: np.ndarray, params=None) -> np.ndarray:

@@ -37,7 +37,9 @@ def use_every_cpu_core() -> None:
     requested = os.environ.get("MJX_MPPI_CPU_DEVICES", "")
     if requested:
         if not requested.isdigit() or int(requested) < 1:
-            raise ConfigError(f"MJX_MPPI_CPU_DEVICES must be a whole number >= 1, got {requested!r}")
+            raise ConfigError(
+                f"MJX_MPPI_CPU_DEVICES must be a whole number >= 1, got {requested!r}"
+            )
         count = int(requested)
     else:
         count = cpu_cores()

@@ -5,12 +5,14 @@ batch shape, with no host synchronisation inside. Feasibility is the paper's har
 set C (eq. weight_sample): a sample is infeasible if it leaves a control bound (under
 ``controls = "reject"``), a state bound at any step 1..T, produces a non-finite state, or
 penetrates an obstacle (or, with the Warp backend, overflowed Warp's contact or constraint
-buffers: ``mjx_mppi.tasks._backend``). Why a sample is infeasible is kept as a bit mask for diagnostics.
+buffers: ``mjx_mppi.tasks._backend``). Why a sample is infeasible is kept as a bit mask for
+diagnostics.
 With ``Task.control_period`` p > 1 each control is held for p simulation steps: the state
 bounds, finiteness and obstacles are checked at every simulation state, the cost sees the states
 at the control steps.
 
-A task with a ``[randomize]`` section (``mjx_mppi.tasks._randomize``) rolls every sample out in each of
+A task with a ``[randomize]`` section (``mjx_mppi.tasks._randomize``) rolls every sample out in each
+of
 its R model variants, in the same program (the variants' fields vmapped with ``in_axes`` on
 the model): the sample's cost is the risk measure of its R costs, and it is feasible only if it
 is feasible in every variant (``combine_variants``).
@@ -26,11 +28,11 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from mjx_mppi import _validate as validate
+from mjx_mppi._errors import HyperparameterError
 from mjx_mppi.tasks import _backend as backends
 from mjx_mppi.tasks import _randomize as randomize
 from mjx_mppi.tasks import _terms as terms
-from mjx_mppi import _validate as validate
-from mjx_mppi._errors import HyperparameterError
 from mjx_mppi.tasks._task import Task, Trajectory
 
 CONTROL_BOUND = 1
@@ -39,8 +41,14 @@ NON_FINITE = 4
 COLLISION = 8
 OVERFLOW = 16  # the Warp backend only (mjx_mppi.tasks._backend.capacity_overflow)
 CONSTRAINT = 32  # the task's own feasible(traj, params) is False
-VIOLATION_NAMES = {CONTROL_BOUND: "control bound", STATE_BOUND: "state bound", NON_FINITE: "non-finite state",
-                   COLLISION: "collision", OVERFLOW: "Warp buffer overflow", CONSTRAINT: "task constraint"}
+VIOLATION_NAMES = {
+    CONTROL_BOUND: "control bound",
+    STATE_BOUND: "state bound",
+    NON_FINITE: "non-finite state",
+    COLLISION: "collision",
+    OVERFLOW: "Warp buffer overflow",
+    CONSTRAINT: "task constraint",
+}
 
 
 def violation_counts(violation):
@@ -58,7 +66,8 @@ class Rollout(NamedTuple):
     obstacle_distance (N,): smallest robot-obstacle signed distance over steps 1..T (inf if the
     task has no obstacles).
     cost (N,): total cost; +inf where the rollout is not finite.
-    violation (N,) int32: bit mask of ``CONTROL_BOUND | STATE_BOUND | NON_FINITE | COLLISION | OVERFLOW``.
+    violation (N,) int32: bit mask of ``CONTROL_BOUND | STATE_BOUND | NON_FINITE | COLLISION |
+    OVERFLOW``.
     feasible (N,) bool: ``violation == 0``.
     traced_pos (N, T+1, P, 3): world positions of the traced sites, then bodies (``Task.trace``
     order, P of them; recordings draw their sample paths). ``None`` from a hand-written
@@ -85,7 +94,9 @@ class Rollout(NamedTuple):
 def traced_positions(trace, observed, num_states: int, dtype):
     """(T+1, P, 3) world positions of the traced sites, then bodies, from ``terms.observe``
     output stacked over the T+1 states ((T+1, 3) per name)."""
-    paths = [observed["site_xpos"][n] for n in trace.sites] + [observed["xpos"][n] for n in trace.bodies]
+    paths = [observed["site_xpos"][n] for n in trace.sites] + [
+        observed["xpos"][n] for n in trace.bodies
+    ]
     return jnp.stack(paths, axis=1) if paths else jnp.zeros((num_states, 0, 3), dtype)
 
 
@@ -107,7 +118,8 @@ def _jitted_step():
     """``mjx.step`` under one process-wide ``jax.jit``, for the JAX backend: JAX then traces MJX's
     step once per model layout and argument shapes, not once per program that steps it (a
     planner compiles several: the update, the plan choice, the report's rollouts, the local
-    L_hat), so the later ones skip MJX's Python. XLA inlines the call: the programs compute the same.
+    L_hat), so the later ones skip MJX's Python. XLA inlines the call: the programs compute the
+    same.
     The Warp backend's step stays as MJX gives it."""
     from mujoco import mjx
 
@@ -122,6 +134,7 @@ def mjx_control_step(task: Task, model, data, controls, watch):
     data, applied = mjx_step(task, model, data, controls)
     code = watch(data)
     if task.control_period > 1:
+
         def substep(_, carry):
             d, c = carry
             d = mjx_step(task, model, d, controls)[0]
@@ -148,8 +161,10 @@ def with_params(task: Task, data, params):
     """``data`` with the mocap poses of ``params`` (unchanged for a model without mocap bodies)."""
     if task.mj_model.nmocap == 0:
         return data
-    return data.replace(mocap_pos=params["mocap_pos"].astype(data.mocap_pos.dtype),
-                        mocap_quat=params["mocap_quat"].astype(data.mocap_quat.dtype))
+    return data.replace(
+        mocap_pos=params["mocap_pos"].astype(data.mocap_pos.dtype),
+        mocap_quat=params["mocap_quat"].astype(data.mocap_quat.dtype),
+    )
 
 
 def _violation(task: Task, qpos, qvel, controls, cost, obstacle_distance, overflow):
@@ -161,7 +176,10 @@ def _violation(task: Task, qpos, qvel, controls, cost, obstacle_distance, overfl
     lower, upper = jnp.asarray(task.ctrl_lower, dtype), jnp.asarray(task.ctrl_upper, dtype)
     finite = jnp.isfinite(qpos).all() & jnp.isfinite(qvel).all() & jnp.isfinite(cost)
     out_of_bounds = (
-        (qpos[1:] < q_lo).any() | (qpos[1:] > q_hi).any() | (qvel[1:] < v_lo).any() | (qvel[1:] > v_hi).any()
+        (qpos[1:] < q_lo).any()
+        | (qpos[1:] > q_hi).any()
+        | (qvel[1:] < v_lo).any()
+        | (qvel[1:] > v_hi).any()
     )
     if task.control_bounds == "clip":
         control_violation = jnp.asarray(False)
@@ -188,7 +206,9 @@ def _held(substep, period: int, first: bool):
         return substep
 
     def step(data, u):
-        data, (qpos, qvel, applied, pos, dist, obs) = jax.lax.scan(lambda d, _: substep(d, u), data, None, length=period)
+        data, (qpos, qvel, applied, pos, dist, obs) = jax.lax.scan(
+            lambda d, _: substep(d, u), data, None, length=period
+        )
         at = 0 if first else -1
         return data, (qpos, qvel, applied[0], pos[at], dist, jax.tree.map(lambda x: x[at], obs))
 
@@ -205,18 +225,29 @@ def _states(start, period: int, qpos, qvel, dist):
     else:
         sim_qpos, sim_qvel = (x.reshape(-1, x.shape[-1]) for x in (qpos, qvel))
         qpos, qvel, dist = qpos[:, -1], qvel[:, -1], dist.reshape(-1)
-    states = [jnp.concatenate([x0[None], x]) for x0, x in ((start.qpos, qpos), (start.qvel, qvel),
-                                                            (start.qpos, sim_qpos), (start.qvel, sim_qvel))]
+    states = [
+        jnp.concatenate([x0[None], x])
+        for x0, x in (
+            (start.qpos, qpos),
+            (start.qvel, qvel),
+            (start.qpos, sim_qpos),
+            (start.qvel, sim_qvel),
+        )
+    ]
     return (*states, dist)
 
 
-def make_single_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = None, worlds: int = 1):
+def make_single_rollout(
+    task: Task, backend: str = "jax", *, graph_mode: str | None = None, worlds: int = 1
+):
     """Roll out one control sequence: ``(T, nu) controls, qpos0 (nq,), qvel0 (nv,), params,
     variant=None -> Rollout`` (``params``: the task's run-time parameters, ``Task.params``).
     Fields of the returned ``Rollout`` have no leading batch axis. ``backend``
-    (``mjx_mppi.tasks._backend``) steps it; with Warp, ``worlds`` is the size of the batch it will be
+    (``mjx_mppi.tasks._backend``) steps it; with Warp, ``worlds`` is the size of the batch it will
+    be
     vmapped over. ``variant`` (an ``(mjx.Model, randomize.GeomVariant)`` pair, one model
-    variant of ``mjx_mppi.tasks._randomize``) replaces the task's MJX model and obstacle geometry."""
+    variant of ``mjx_mppi.tasks._randomize``) replaces the task's MJX model and obstacle
+    geometry."""
     from mujoco import mjx
 
     model = task.mjx_model_for(backend, graph_mode)
@@ -241,31 +272,61 @@ def make_single_rollout(task: Task, backend: str = "jax", *, graph_mode: str | N
 
         def substep(data, u):
             data, applied = mjx_step(task, m, data, u)
-            return data, (data.qpos, data.qvel, applied, *(seen(data) if pre_step_valid else seen(refresh(m, data))))
+            return data, (
+                data.qpos,
+                data.qvel,
+                applied,
+                *(seen(data) if pre_step_valid else seen(refresh(m, data))),
+            )
 
-        data = with_params(task, template.replace(qpos=qpos0.astype(dtype), qvel=qvel0.astype(dtype)), params)
+        data = with_params(
+            task, template.replace(qpos=qpos0.astype(dtype), qvel=qvel0.astype(dtype)), params
+        )
         step = _held(substep, task.control_period, pre_step_valid)  # one control step
         final, (qpos, qvel, applied, pos, dist, obs) = jax.lax.scan(step, data, controls)
         qpos, qvel, sim_qpos, sim_qvel, dist = _states(data, task.control_period, qpos, qvel, dist)
         # pos[t], obs[t] describe state t (t = 0..T-1) with Euler, state t+1 with RK4 (dist[j]:
         # simulation state j); the missing end (the last state, or the start) gets its own pass.
         end = seen(refresh(m, final if pre_step_valid else data))
-        join = (lambda seq, x: jnp.concatenate([seq, x[None]])) if pre_step_valid else \
-            (lambda seq, x: jnp.concatenate([x[None], seq]))
+        join = (
+            (lambda seq, x: jnp.concatenate([seq, x[None]]))
+            if pre_step_valid
+            else (lambda seq, x: jnp.concatenate([x[None], seq]))
+        )
         pos = join(pos, end[0])
         obs = jax.tree.map(join, obs, end[2])
         dist = jnp.concatenate([dist[1:], end[1][None]]) if pre_step_valid else dist
         # dist covers simulation states 1..T period: the start state is not a decision.
-        obstacle_distance = jnp.min(dist) if task.obstacles is not None else jnp.asarray(jnp.inf, dtype)
+        obstacle_distance = (
+            jnp.min(dist) if task.obstacles is not None else jnp.asarray(jnp.inf, dtype)
+        )
         traj = Trajectory(qpos, qvel, applied, pos, **obs)
         cost = task.cost(traj, params)
-        violation, finite = _violation(task, sim_qpos, sim_qvel, controls, cost, obstacle_distance,
-                                       backends.capacity_overflow(final))
+        violation, finite = _violation(
+            task,
+            sim_qpos,
+            sim_qvel,
+            controls,
+            cost,
+            obstacle_distance,
+            backends.capacity_overflow(final),
+        )
         if task.custom_feasible is not None:
-            violation = violation + (~jnp.asarray(task.feasible(traj, params), bool)).astype(jnp.int32) * CONSTRAINT
-        return Rollout(qpos=qpos, qvel=qvel, controls=applied, body_pos=pos, obstacle_distance=obstacle_distance,
-                       cost=jnp.where(finite, cost, jnp.inf), violation=violation, feasible=violation == 0,
-                       traced_pos=traced_positions(task.trace, obs, qpos.shape[0], dtype))
+            violation = (
+                violation
+                + (~jnp.asarray(task.feasible(traj, params), bool)).astype(jnp.int32) * CONSTRAINT
+            )
+        return Rollout(
+            qpos=qpos,
+            qvel=qvel,
+            controls=applied,
+            body_pos=pos,
+            obstacle_distance=obstacle_distance,
+            cost=jnp.where(finite, cost, jnp.inf),
+            violation=violation,
+            feasible=violation == 0,
+            traced_pos=traced_positions(task.trace, obs, qpos.shape[0], dtype),
+        )
 
     return rollout
 
@@ -275,8 +336,10 @@ def _start_vector(name: str, value, length: int):
     dtype can be checked, so a traced value passes through after that check."""
     if isinstance(value, jax.core.Tracer):
         if value.shape != (length,) or not jnp.issubdtype(value.dtype, jnp.floating):
-            raise HyperparameterError(f"{name} must be a real vector of {length} numbers, got a traced "
-                                      f"{value.dtype} array of shape {value.shape}; pass one value per coordinate")
+            raise HyperparameterError(
+                f"{name} must be a real vector of {length} numbers, got a traced "
+                f"{value.dtype} array of shape {value.shape}; pass one value per coordinate"
+            )
         return value
     return validate.vector(name, value, length)
 
@@ -294,9 +357,11 @@ def checked_inputs(task: Task, controls, qpos0=None, qvel0=None) -> tuple:
     shape, dtype_in = (task.horizon, task.nu), np.dtype(controls.dtype)
     real = np.issubdtype(dtype_in, np.floating) or np.issubdtype(dtype_in, np.integer)
     if np.ndim(controls) != 3 or np.shape(controls)[1:] != shape or not real:
-        raise HyperparameterError(f"controls must be a real (N, {shape[0]}, {shape[1]}) array (N sequences of the "
-                                  f"horizon's {shape[0]} steps by {shape[1]} decision actuators), got shape "
-                                  f"{np.shape(controls)}")
+        raise HyperparameterError(
+            f"controls must be a real (N, {shape[0]}, {shape[1]}) array (N sequences of the "
+            f"horizon's {shape[0]} steps by {shape[1]} decision actuators), got shape "
+            f"{np.shape(controls)}"
+        )
     return jnp.asarray(controls, dtype), jnp.asarray(qpos0, dtype), jnp.asarray(qvel0, dtype)
 
 
@@ -312,9 +377,13 @@ def make_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = N
     vmapped = {}
     spec = task.randomization
     if spec is not None and backend != "jax":
-        raise HyperparameterError(f"{task.source}: [randomize] needs backend = \"jax\" (the model variants are "
-                                  f"vmapped fields of one MJX model), got backend = {backend!r}; use the JAX backend")
-    task.mjx_model_for(backend, graph_mode)  # a backend that cannot step the model fails here, before tracing
+        raise HyperparameterError(
+            f'{task.source}: [randomize] needs backend = "jax" (the model variants are '
+            f"vmapped fields of one MJX model), got backend = {backend!r}; use the JAX backend"
+        )
+    task.mjx_model_for(
+        backend, graph_mode
+    )  # a backend that cannot step the model fails here, before tracing
     variants = None if spec is None else variant_batch(task)
 
     def batched(controls, qpos0, qvel0, params):
@@ -325,7 +394,9 @@ def make_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = N
         if worlds not in vmapped:
             with jax.ensure_compile_time_eval():
                 single = make_single_rollout(task, backend, graph_mode=graph_mode, worlds=worlds)
-            if variants is not None:  # every sample in every variant: (N, R) rollouts, then one per sample
+            if (
+                variants is not None
+            ):  # every sample in every variant: (N, R) rollouts, then one per sample
                 single = robust_rollout(single, variants, spec)
             # jit: the per-sample rollout is traced once per rollout object, not once per program
             # that rolls out through it (a planner's update, plan choice, Lipschitz Hessian, local
@@ -339,7 +410,9 @@ def make_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = N
 
     def rollout(controls, qpos0=None, qvel0=None, params=None) -> Rollout:
         changed = {} if params is None else terms.cast_params(task.check_params(params), dtype)
-        return compiled(*checked_inputs(task, controls, qpos0, qvel0), {**default_params, **changed})
+        return compiled(
+            *checked_inputs(task, controls, qpos0, qvel0), {**default_params, **changed}
+        )
 
     rollout.batched = batched
     return rollout
@@ -361,7 +434,9 @@ def robust_rollout(single, variants, spec):
     pair of arrays and axes), the R rollouts combined by ``combine_variants``."""
     arrays, axes = variants
     over_variants = jax.vmap(single, in_axes=(None, None, None, None, axes))
-    return lambda controls, qpos0, qvel0, params: combine_variants(over_variants(controls, qpos0, qvel0, params, arrays), spec)
+    return lambda controls, qpos0, qvel0, params: combine_variants(
+        over_variants(controls, qpos0, qvel0, params, arrays), spec
+    )
 
 
 def combine_variants(out: Rollout, spec) -> Rollout:
@@ -371,6 +446,11 @@ def combine_variants(out: Rollout, spec) -> Rollout:
     positions are the first variant's; ``variant_cost``/``variant_feasible`` (R,) keep each."""
     violation = jax.lax.reduce(out.violation, jnp.int32(0), jax.lax.bitwise_or, (0,))
     first = jax.tree.map(lambda x: x[0], out)
-    return first._replace(cost=randomize.risk(out.cost, spec), violation=violation, feasible=violation == 0,
-                          obstacle_distance=jnp.min(out.obstacle_distance), variant_cost=out.cost,
-                          variant_feasible=out.feasible)
+    return first._replace(
+        cost=randomize.risk(out.cost, spec),
+        violation=violation,
+        feasible=violation == 0,
+        obstacle_distance=jnp.min(out.obstacle_distance),
+        variant_cost=out.cost,
+        variant_feasible=out.feasible,
+    )

@@ -3,15 +3,26 @@
 ``mjx_mppi.make_task`` and ``mjx_mppi.load_task`` (exported from ``mjx_mppi``) build a
 ``Task`` from an MJCF path and keywords, a task file, or a ``TaskDefinition`` (a class with
 ``model``, ``horizon``, ``cost`` and optionally ``feasible`` and ``params``: the task protocol,
-``mjx_mppi.tasks._protocol``); this package adds what a task is made of and checked with: the bundled models, the
+``mjx_mppi.tasks._protocol``); this package adds what a task is made of and checked with: the
+bundled models, the
 model checks' warnings and what MuJoCo Warp simulates, and the model variants of a
 ``[randomize]`` task.
 """
 
 from mjx_mppi._lazy import lazy_exports
 
-__getattr__, __dir__, __all__ = lazy_exports(__name__, {
-    "models_dir": "._file", "BACKENDS": "._backend", "TaskDefinition": "._protocol",
-    "ModelWarning": "._model_check", "MjxFlagWarning": "._model_check", "WARP_SIMULATES": "._model_check",
-    "variant_models": "._randomize", "Randomization": "._randomize",
-})
+__getattr__, __dir__, __all__ = lazy_exports(
+    __name__,
+    {
+        "models_dir": "._file",
+        "BACKENDS": "._backend",
+        "TaskDefinition": "._protocol",
+        "ModelWarning": "._model_check",
+        "MjxFlagWarning": "._model_check",
+        "WARP_SIMULATES": "._model_check",
+        "variant_models": "._randomize",
+        "Randomization": "._randomize",
+        "respecify": "._randomize",
+        "risk": "._randomize",
+    },
+)

@@ -25,7 +25,8 @@ import mujoco
 from mjx_mppi._errors import HyperparameterError, TaskError
 
 BACKENDS = ("jax", "warp")
-# warp.JaxCallableGraphMode by lower-case name; None leaves MJX's default (JAX on a CPU, WARP on a GPU).
+# warp.JaxCallableGraphMode by lower-case name; None leaves MJX's default (JAX on a CPU, WARP on a
+# GPU).
 GRAPH_MODES = ("none", "jax", "warp", "warp_staged", "warp_staged_ex")
 WARP_PIN = "warp-lang==1.18.0"  # what mujoco-mjx 3.17.0 pins (pyproject's `warp` extra)
 # MuJoCo Warp's OverflowType bits for buffers too small (contacts, constraint rows, CCD, ...);
@@ -71,7 +72,8 @@ def warp_accepts(mj_model: mujoco.MjModel) -> bool:
     try:
         with _native_stderr_silenced():
             mjx.put_model(mj_model, impl="warp")
-    except Exception:  # noqa: BLE001 - NotImplementedError for a feature, anything else Warp raises: no
+    # NotImplementedError for a feature, or anything else Warp raises: no.
+    except Exception:
         return False
     finally:
         config.log_level = level
@@ -106,14 +108,18 @@ def put_warp_model(mj_model: mujoco.MjModel, graph_mode: str | None = None, wher
     from mujoco.mjx import warp as mjx_warp
 
     if jax.config.jax_enable_x64:
-        raise HyperparameterError("backend 'warp' steps in float32 and jax_enable_x64 is on; turn it off "
-                                  "or use backend='jax'")
+        raise HyperparameterError(
+            "backend 'warp' steps in float32 and jax_enable_x64 is on; turn it off "
+            "or use backend='jax'"
+        )
     mode = None if graph_mode is None else getattr(mjx_warp.types.GraphMode, graph_mode.upper())
     try:
         return mjx.put_model(mj_model, impl="warp", graph_mode=mode)
     except NotImplementedError as exc:
         reason = " ".join(str(exc).split()) or type(exc).__name__
-        raise TaskError(f"{where}: MJX backend 'warp' cannot step this model ({reason}); try backend='jax'") from None
+        raise TaskError(
+            f"{where}: MJX backend 'warp' cannot step this model ({reason}); try backend='jax'"
+        ) from None
 
 
 def make_data(mj_model: mujoco.MjModel, model, backend: str = "jax", worlds: int = 1):
@@ -128,8 +134,9 @@ def make_data(mj_model: mujoco.MjModel, model, backend: str = "jax", worlds: int
     # MuJoCo Warp's own per-world defaults (what its make_data picks for one world).
     # No room where no geom pair passes MuJoCo Warp's collision filter (e.g. the Dubins scene).
     per_world = warp_io._default_nconmax(mj_model) if len(model._impl.nxn_geom_pair_filtered) else 0
-    return mjx.make_data(mj_model, impl="warp", naconmax=per_world * worlds,
-                         njmax=warp_io._default_njmax(mj_model))
+    return mjx.make_data(
+        mj_model, impl="warp", naconmax=per_world * worlds, njmax=warp_io._default_njmax(mj_model)
+    )
 
 
 def capacity_overflow(data):

@@ -33,8 +33,8 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
-from mjx_mppi.tasks import _distance as distance
 from mjx_mppi._errors import TaskError
+from mjx_mppi.tasks import _distance as distance
 
 _G = mujoco.mjtGeom
 
@@ -119,11 +119,14 @@ def _check_fields(names: Sequence[str], prefixes: Sequence[str], margin: float) 
     """``TaskError`` if there are neither names nor prefixes, or the margin is not finite >= 0."""
     if not names and not prefixes:
         raise TaskError(
-            "obstacles: got no geom names and no prefixes; list the obstacle geoms in obstacles.geoms "
+            "obstacles: got no geom names and no prefixes; list the obstacle geoms in "
+            "obstacles.geoms "
             "or obstacles.prefixes, or leave the task without obstacles"
         )
     if not (math.isfinite(margin) and margin >= 0):
-        raise TaskError(f"obstacles.margin: must be a finite clearance >= 0 in metres, got {margin!r}")
+        raise TaskError(
+            f"obstacles.margin: must be a finite clearance >= 0 in metres, got {margin!r}"
+        )
 
 
 def _select_obstacles(
@@ -136,20 +139,23 @@ def _select_obstacles(
         geom = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_GEOM, name)
         if geom < 0:
             raise TaskError(
-                f"obstacles.geoms: no geom named {name!r} in the model{_did_you_mean(name, geom_names)}; "
+                f"obstacles.geoms: no geom named {name!r} in the "
+                f"model{_did_you_mean(name, geom_names)}; "
                 "use the name of a <geom> in the MJCF"
             )
         selected_by.setdefault(geom, "obstacles.geoms")
     for prefix in prefixes:
         if not prefix:
             raise TaskError(
-                "obstacles.prefixes: got the empty prefix '', which matches every geom including the "
+                "obstacles.prefixes: got the empty prefix '', which matches every geom including "
+                "the "
                 "robot's; use a prefix shared by the obstacle geoms only, e.g. 'pillar_'"
             )
         matched = [geom for geom, name in enumerate(geom_names) if name.startswith(prefix)]
         if not matched:
             raise TaskError(
-                f"obstacles.prefixes: no geom name starts with {prefix!r}{_did_you_mean(prefix, geom_names)}; "
+                "obstacles.prefixes: no geom name starts with "
+                f"{prefix!r}{_did_you_mean(prefix, geom_names)}; "
                 "fix the prefix or name the obstacle geoms in the MJCF with it"
             )
         for geom in matched:
@@ -169,36 +175,53 @@ def _check_contacts_can_be_excluded(
         g1, g2 = int(mj_model.pair_geom1[i]), int(mj_model.pair_geom2[i])
         if {g1, g2} & robot_set and {g1, g2} & set(obstacles):
             raise TaskError(
-                f"model: the <pair> of geoms {_geom_label(g1, geom_names)} and {_geom_label(g2, geom_names)} "
-                "makes a robot-obstacle contact, whose force would push the robot out of an obstacle that the "
-                "task treats as a hard constraint (a penetrating sample is infeasible by distance); remove "
+                f"model: the <pair> of geoms {_geom_label(g1, geom_names)} and "
+                f"{_geom_label(g2, geom_names)} "
+                "makes a robot-obstacle contact, whose force would push the robot out of an "
+                "obstacle that the "
+                "task treats as a hard constraint (a penetrating sample is infeasible by "
+                "distance); remove "
                 "that <pair> from the MJCF's <contact>"
             )
-    used, shared = _used_contact_bits(mj_model), _shared_contact_bits(mj_model, robot, list(obstacles))
+    used, shared = (
+        _used_contact_bits(mj_model),
+        _shared_contact_bits(mj_model, robot, list(obstacles)),
+    )
     if len(used) + 2 * len(shared) > _CONTACT_BITS:
         raise TaskError(
-            f"model: the geoms use {len(used)} distinct contype/conaffinity bits, {len(shared)} of them between "
-            f"robot and obstacle geoms; excluding those contacts needs two spare bits for each of these, "
-            f"more than the {_CONTACT_BITS} usable; give the geoms fewer distinct contype/conaffinity bits"
+            f"model: the geoms use {len(used)} distinct contype/conaffinity bits, {len(shared)} of "
+            "them between "
+            "robot and obstacle geoms; excluding those contacts needs two spare bits for each of "
+            "these, "
+            f"more than the {_CONTACT_BITS} usable; give the geoms fewer distinct "
+            "contype/conaffinity bits"
         )
 
 
 def _used_contact_bits(mj_model: mujoco.MjModel) -> list[int]:
     """The contype/conaffinity bits set on any geom, ascending."""
-    bits = np.bitwise_or.reduce((mj_model.geom_contype | mj_model.geom_conaffinity).astype(np.int64))
+    bits = np.bitwise_or.reduce(
+        (mj_model.geom_contype | mj_model.geom_conaffinity).astype(np.int64)
+    )
     return [bit for bit in range(32) if int(bits) >> bit & 1]
 
 
-def _shared_contact_bits(mj_model: mujoco.MjModel, robot: Sequence[int], obstacles: Sequence[int]) -> list[int]:
+def _shared_contact_bits(
+    mj_model: mujoco.MjModel, robot: Sequence[int], obstacles: Sequence[int]
+) -> list[int]:
     """The bits through which some robot geom and some obstacle geom pass MuJoCo's contact
     filter (one's contype meets the other's conaffinity), ascending."""
-    contype, conaffinity = mj_model.geom_contype.astype(np.int64), mj_model.geom_conaffinity.astype(np.int64)
+    contype, conaffinity = (
+        mj_model.geom_contype.astype(np.int64),
+        mj_model.geom_conaffinity.astype(np.int64),
+    )
 
     def any_bits(values, geoms):
         return int(np.bitwise_or.reduce(values[list(geoms)])) if len(geoms) else 0
 
     shared = (any_bits(contype, robot) & any_bits(conaffinity, obstacles)) | (
-        any_bits(contype, obstacles) & any_bits(conaffinity, robot))
+        any_bits(contype, obstacles) & any_bits(conaffinity, robot)
+    )
     return [bit for bit in range(32) if shared >> bit & 1]
 
 
@@ -213,8 +236,10 @@ def _check_obstacles_against_robot(
     for geom, field in sorted(selected_by.items()):
         if int(weld[geom]) in robot_welds:
             raise TaskError(
-                f"{field}: obstacle geom {_geom_label(geom, geom_names)} is rigidly attached to the robot "
-                f"(body {robot_body_name!r}), so its distance to the robot never changes; select only "
+                f"{field}: obstacle geom {_geom_label(geom, geom_names)} is rigidly attached to "
+                "the robot "
+                f"(body {robot_body_name!r}), so its distance to the robot never changes; select "
+                "only "
                 "geoms that are not part of the robot"
             )
         for robot_geom in robot:
@@ -223,9 +248,12 @@ def _check_obstacles_against_robot(
                 raise TaskError(
                     f"{field}: robot geom {_geom_label(robot_geom, geom_names)} "
                     f"({_type_name(mj_model.geom_type[robot_geom])}) vs obstacle geom "
-                    f"{_geom_label(geom, geom_names)} ({_type_name(mj_model.geom_type[geom])}) is not a pair "
-                    f"with a closed-form distance here: {_why_unsupported(pair)}. Supported pairs: sphere, capsule, "
-                    "box or cylinder vs sphere, capsule, box, cylinder or plane, and ellipsoid vs plane; model "
+                    f"{_geom_label(geom, geom_names)} ({_type_name(mj_model.geom_type[geom])}) is "
+                    "not a pair "
+                    f"with a closed-form distance here: {_why_unsupported(pair)}. Supported pairs: "
+                    "sphere, capsule, "
+                    "box or cylinder vs sphere, capsule, box, cylinder or plane, and ellipsoid vs "
+                    "plane; model "
                     "the robot and the obstacles with these primitives"
                 )
 
@@ -250,7 +278,10 @@ def prepare_collision_model(mj_model: mujoco.MjModel, spec: ObstacleSpec) -> muj
     model.
     """
     model = copy.deepcopy(mj_model)
-    contype, conaffinity = model.geom_contype.astype(np.int64), model.geom_conaffinity.astype(np.int64)
+    contype, conaffinity = (
+        model.geom_contype.astype(np.int64),
+        model.geom_conaffinity.astype(np.int64),
+    )
     robot = np.isin(np.arange(model.ngeom), spec.robot_geoms)
     obstacle = np.isin(np.arange(model.ngeom), spec.obstacle_geoms)
     spare = iter(sorted(set(range(_CONTACT_BITS)) - set(_used_contact_bits(model))))
@@ -259,8 +290,12 @@ def prepare_collision_model(mj_model: mujoco.MjModel, spec: ObstacleSpec) -> muj
         robot_bit, obstacle_bit = 1 << next(spare), 1 << next(spare)
         gives, accepts = (contype >> bit & 1).astype(bool), (conaffinity >> bit & 1).astype(bool)
         new_contype &= np.where(robot | obstacle, ~(1 << bit), -1)
-        new_contype |= np.where(gives & robot, robot_bit, 0) | np.where(gives & obstacle, obstacle_bit, 0)
-        new_conaffinity |= np.where(accepts & ~obstacle, robot_bit, 0) | np.where(accepts & ~robot, obstacle_bit, 0)
+        new_contype |= np.where(gives & robot, robot_bit, 0) | np.where(
+            gives & obstacle, obstacle_bit, 0
+        )
+        new_conaffinity |= np.where(accepts & ~obstacle, robot_bit, 0) | np.where(
+            accepts & ~robot, obstacle_bit, 0
+        )
     model.geom_contype[:], model.geom_conaffinity[:] = new_contype, new_conaffinity
     if model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT:
         model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
@@ -276,7 +311,8 @@ def pairs(spec: ObstacleSpec) -> list[tuple[int, int]]:
 def _robot_geoms(
     mj_model: mujoco.MjModel, body: str | None, obstacles: dict[int, str], geom_names: list[str]
 ) -> list[int]:
-    """Sorted ids of the robot's collidable geoms; ``TaskError`` if there are none or one is an obstacle."""
+    """Sorted ids of the robot's collidable geoms; ``TaskError`` if there are none or one is an
+    obstacle."""
     if body is None:
         in_robot = [mj_model.body_weldid[b] != 0 for b in range(mj_model.nbody)]
         where = "the bodies that can move"
@@ -297,27 +333,37 @@ def _robot_geoms(
     robot = [
         g
         for g in range(mj_model.ngeom)
-        if in_robot[mj_model.geom_bodyid[g]] and collidable[g] and (body is not None or g not in obstacles)
+        if in_robot[mj_model.geom_bodyid[g]]
+        and collidable[g]
+        and (body is not None or g not in obstacles)
     ]
     if not robot:
         raise TaskError(
-            f"body: {where} have no collidable geom (geoms with contype = conaffinity = 0 are visual "
-            f"only), got body = {body!r}; give the robot a sphere or capsule geom that collides, or name "
+            f"body: {where} have no collidable geom (geoms with contype = conaffinity = 0 are "
+            "visual "
+            f"only), got body = {body!r}; give the robot a sphere or capsule geom that collides, "
+            "or name "
             "the robot's body"
         )
     for g in robot:
         if g in obstacles:
             raise TaskError(
-                f"{obstacles[g]}: geom {_geom_label(g, geom_names)} is both an obstacle and part of "
+                f"{obstacles[g]}: geom {_geom_label(g, geom_names)} is both an obstacle and part "
+                "of "
                 f"{where} (the robot); select only geoms that are not part of the robot"
             )
     return robot
 
 
 def _why_unsupported(pair: frozenset) -> str:
-    """Why a geom-type pair outside ``distance.PAIR_TYPES`` is not supported, for the error message."""
+    """Why a geom-type pair outside ``distance.PAIR_TYPES`` is not supported, for the error
+    message."""
     if pair & {_G.mjGEOM_MESH, _G.mjGEOM_HFIELD, _G.mjGEOM_SDF}:
-        return "meshes, height fields and SDF geoms need an iterative convex search, which MJX gets wrong when the geoms are apart (errors of centimetres to 1 m) and which is slow"
+        return (
+            "meshes, height fields and SDF geoms need an iterative convex search, which MJX "
+            "gets wrong when the geoms are apart (errors of centimetres to 1 m) and which is "
+            "slow"
+        )
     if _G.mjGEOM_ELLIPSOID in pair:
         return "ellipsoids have a closed-form distance only to planes"
     return "it has no closed-form distance"
@@ -345,9 +391,14 @@ def host_clearance(model: mujoco.MjModel, data: mujoco.MjData, spec: ObstacleSpe
     return math.inf if spec is None else closest_pair(model, data, spec)[0]
 
 
-def closest_pair(model: mujoco.MjModel, data: mujoco.MjData, spec: ObstacleSpec) -> tuple[float, int, int]:
+def closest_pair(
+    model: mujoco.MjModel, data: mujoco.MjData, spec: ObstacleSpec
+) -> tuple[float, int, int]:
     """(smallest signed distance, robot geom, obstacle geom) of the closest pair in C MuJoCo
     (``mj_geomDistance``, capped at 1e3), for the kinematics in ``data``."""
     fromto = np.zeros(6)
-    return min((mujoco.mj_geomDistance(model, data, g1, g2, 1e3, fromto), g1, g2)
-               for g1 in spec.robot_geoms for g2 in spec.obstacle_geoms)
+    return min(
+        (mujoco.mj_geomDistance(model, data, g1, g2, 1e3, fromto), g1, g2)
+        for g1 in spec.robot_geoms
+        for g2 in spec.obstacle_geoms
+    )

@@ -63,7 +63,8 @@ class GeomPairs(Protocol):
 
 
 def make_pair_distances(mj_model: mujoco.MjModel, spec: GeomPairs) -> Callable[..., jax.Array]:
-    """``distances(data, variant=None) -> (len(robot_geoms) * len(obstacle_geoms),)``: the signed distance
+    """``distances(data, variant=None) -> (len(robot_geoms) * len(obstacle_geoms),)``: the signed
+    distance
     of every robot x obstacle geom pair (metres, negative when penetrating), in robot-major
     order (each robot geom against every obstacle geom, as ``collision.pairs`` lists them), for
     the geom poses in ``data``.
@@ -96,13 +97,21 @@ def make_pair_distances(mj_model: mujoco.MjModel, spec: GeomPairs) -> Callable[.
         """(P,) signed distances of the P robot x obstacle pairs for the body poses in ``d``."""
         posed = {g: _pose(frames[g], d) for g in frames}  # each geom once, whatever groups it is in
         if variant is not None:
-            posed = {g: (pos + variant.shift[g] if frames[g][0] == "static" else pos, mat) for g, (pos, mat) in posed.items()}
+            posed = {
+                g: (pos + variant.shift[g] if frames[g][0] == "static" else pos, mat)
+                for g, (pos, mat) in posed.items()
+            }
         out = []
         for kinds, geoms, sizes in groups:
             if variant is not None:
                 sizes = tuple(variant.size[np.asarray(g)] for g in geoms)
             a, b = (
-                _Geom(kind, jnp.stack([posed[x][0] for x in g]), jnp.stack([posed[x][1] for x in g]), size)
+                _Geom(
+                    kind,
+                    jnp.stack([posed[x][0] for x in g]),
+                    jnp.stack([posed[x][1] for x in g]),
+                    size,
+                )
                 for kind, g, size in zip(kinds, geoms, sizes)
             )
             out.append(_DISTANCE[kinds](a, b))
@@ -129,15 +138,21 @@ def _geom_frames(mj_model: mujoco.MjModel, spec: GeomPairs, dtype) -> dict[int, 
     frames = {}
     for g in dict.fromkeys(spec.robot_geoms + spec.obstacle_geoms):
         if mj_model.body_weldid[mj_model.geom_bodyid[g]] == 0:
-            frames[g] = ("static", jnp.asarray(data.geom_xpos[g], dtype), jnp.asarray(data.geom_xmat[g].reshape(3, 3), dtype))
+            frames[g] = (
+                "static",
+                jnp.asarray(data.geom_xpos[g], dtype),
+                jnp.asarray(data.geom_xmat[g].reshape(3, 3), dtype),
+            )
             continue
         local_mat = np.zeros(9)
         mujoco.mju_quat2Mat(local_mat, mj_model.geom_quat[g])
         local_mat = local_mat.reshape(3, 3)
         local_pos = np.asarray(mj_model.geom_pos[g], np.float64)
-        frames[g] = (int(mj_model.geom_bodyid[g]),
-                     jnp.asarray(local_pos, dtype) if np.any(local_pos != 0) else None,
-                     None if np.array_equal(local_mat, np.eye(3)) else jnp.asarray(local_mat, dtype))
+        frames[g] = (
+            int(mj_model.geom_bodyid[g]),
+            jnp.asarray(local_pos, dtype) if np.any(local_pos != 0) else None,
+            None if np.array_equal(local_mat, np.eye(3)) else jnp.asarray(local_mat, dtype),
+        )
     return frames
 
 
@@ -155,7 +170,8 @@ def _pose(frame: tuple, d: mjx.Data) -> tuple[jax.Array, jax.Array]:
     return pos, mat
 
 
-# -- closed-form distances --------------------------------------------------------------------------
+# -- closed-form distances
+# --------------------------------------------------------------------------
 # Each function takes two batches of geoms of fixed kinds (pos (k, 3), mat (k, 3, 3) row-major as
 # MJX stores geom_xmat, size (k, 3)) and returns (k,) signed distances. Sphere: radius size[0].
 # Capsule: radius size[0], half-length size[1] along the local z axis. Plane: infinite, normal
@@ -191,7 +207,11 @@ def _point_segment(p, s0, s1):
     """(k, 3) closest points to p (k, 3) on segments [s0, s1] (k, 3 each)."""
     d = s1 - s0
     length2 = jnp.sum(d * d, axis=-1, keepdims=True)
-    t = jnp.clip(jnp.sum((p - s0) * d, axis=-1, keepdims=True) / jnp.where(length2 > 0, length2, 1.0), 0.0, 1.0)
+    t = jnp.clip(
+        jnp.sum((p - s0) * d, axis=-1, keepdims=True) / jnp.where(length2 > 0, length2, 1.0),
+        0.0,
+        1.0,
+    )
     return s0 + t * d
 
 
@@ -208,10 +228,16 @@ def _segment_segment(p1, q1, p2, q2):
     safe_a = jnp.where(a > eps, a, 1.0)
     safe_e = jnp.where(e > eps, e, 1.0)
     denom = a * e - b * b
-    s = jnp.where(denom > eps * jnp.maximum(a * e, eps), jnp.clip((b * f - c * e) / jnp.where(denom > 0, denom, 1.0), 0, 1), 0.0)
+    s = jnp.where(
+        denom > eps * jnp.maximum(a * e, eps),
+        jnp.clip((b * f - c * e) / jnp.where(denom > 0, denom, 1.0), 0, 1),
+        0.0,
+    )
     t = (b * s + f) / safe_e
     # t outside [0, 1]: clamp it and recompute s for the clamped t.
-    s = jnp.where(t < 0, jnp.clip(-c / safe_a, 0, 1), jnp.where(t > 1, jnp.clip((b - c) / safe_a, 0, 1), s))
+    s = jnp.where(
+        t < 0, jnp.clip(-c / safe_a, 0, 1), jnp.where(t > 1, jnp.clip((b - c) / safe_a, 0, 1), s)
+    )
     t = jnp.clip(t, 0, 1)
     # Degenerate segments (points): the other parameter comes from the point-segment case.
     s = jnp.where(a > eps, s, 0.0)
@@ -310,11 +336,15 @@ def _grouped(spec: GeomPairs):
     geoms b, positions of these pairs in the robot-major pair order)}. Host-side, static numpy
     indices."""
     groups: dict[tuple, tuple[list, list, list]] = {}
-    types = dict(zip(spec.robot_geoms, spec.robot_types)) | dict(zip(spec.obstacle_geoms, spec.obstacle_types))
+    types = dict(zip(spec.robot_geoms, spec.robot_types)) | dict(
+        zip(spec.obstacle_geoms, spec.obstacle_types)
+    )
     robot_major = ((r, o) for r in spec.robot_geoms for o in spec.obstacle_geoms)
     for index, (r, o) in enumerate(robot_major):
         kr, ko = _G(types[r]), _G(types[o])
-        (first, kf), (second, ks) = ((r, kr), (o, ko)) if (kr, ko) in _DISTANCE else ((o, ko), (r, kr))
+        (first, kf), (second, ks) = (
+            ((r, kr), (o, ko)) if (kr, ko) in _DISTANCE else ((o, ko), (r, kr))
+        )
         ga, gb, idx = groups.setdefault((kf, ks), ([], [], []))
         ga.append(first)
         gb.append(second)

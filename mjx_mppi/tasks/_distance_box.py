@@ -51,9 +51,13 @@ _SEARCH_STEPS = 16
 
 # The 12 edges of the box [-1, 1]^3: start corner (12, 3) and direction (12, 3), scaled by the
 # half-sizes. Edge along axis i: that coordinate runs from -1 to 1, the other two take every sign.
-_EDGE_START = np.array([
-    np.insert(np.array(signs, float), axis, -1.0) for axis in range(3) for signs in [(-1, -1), (-1, 1), (1, -1), (1, 1)]
-])
+_EDGE_START = np.array(
+    [
+        np.insert(np.array(signs, float), axis, -1.0)
+        for axis in range(3)
+        for signs in [(-1, -1), (-1, 1), (1, -1), (1, 1)]
+    ]
+)
 _EDGE_DIRECTION = np.repeat(2.0 * np.eye(3), 4, axis=0)
 
 
@@ -101,15 +105,33 @@ def _cylinder_sdf(size, q):
     w_out = jnp.maximum(w, 0.0)
     out = jnp.sqrt(jnp.sum(w_out * w_out, axis=-1))
     sign_z = jnp.where(q[..., 2] >= 0, 1.0, -1.0)
-    weights = jnp.where((out > _TINY)[..., None], w_out / jnp.where(out > _TINY, out, 1.0)[..., None],
-                        jnp.where((w[..., :1] > w[..., 1:]), jnp.array([1.0, 0.0]), jnp.array([0.0, 1.0])))
-    normal = jnp.concatenate([weights[..., :1] * radial, (weights[..., 1] * sign_z)[..., None]], axis=-1)
+    weights = jnp.where(
+        (out > _TINY)[..., None],
+        w_out / jnp.where(out > _TINY, out, 1.0)[..., None],
+        jnp.where((w[..., :1] > w[..., 1:]), jnp.array([1.0, 0.0]), jnp.array([0.0, 1.0])),
+    )
+    normal = jnp.concatenate(
+        [weights[..., :1] * radial, (weights[..., 1] * sign_z)[..., None]], axis=-1
+    )
     return out + jnp.minimum(jnp.max(w, axis=-1), 0.0), normal
 
 
 # An optimal sorting network for 6 values (12 compare-exchanges; sorts every 0/1 input, hence
 # every input): on a CPU far cheaper than a batched sort of many short rows.
-_SORT6 = ((0, 5), (1, 3), (2, 4), (1, 2), (3, 4), (0, 3), (2, 5), (0, 1), (2, 3), (4, 5), (1, 2), (3, 4))
+_SORT6 = (
+    (0, 5),
+    (1, 3),
+    (2, 4),
+    (1, 2),
+    (3, 4),
+    (0, 3),
+    (2, 5),
+    (0, 1),
+    (2, 3),
+    (4, 5),
+    (1, 2),
+    (3, 4),
+)
 
 
 def _sorted6(x):
@@ -132,8 +154,11 @@ def _segment_box_gap(p0, d, half_sizes):
     h = half_sizes
     moving = jnp.abs(d) > _TINY
     safe_d = jnp.where(moving, d, 1.0)
-    knots = jnp.where(jnp.concatenate([moving, moving], -1),
-                      jnp.concatenate([(h - p0) / safe_d, (-h - p0) / safe_d], -1), 0.0)
+    knots = jnp.where(
+        jnp.concatenate([moving, moving], -1),
+        jnp.concatenate([(h - p0) / safe_d, (-h - p0) / safe_d], -1),
+        0.0,
+    )
     zeros = jnp.zeros(p0.shape[:-1] + (1,), p0.dtype)
     knots = jnp.concatenate([zeros, _sorted6(jnp.clip(knots, 0.0, 1.0)), zeros + 1.0], -1)  # (k, 8)
     lo, hi = knots[..., :-1], knots[..., 1:]
@@ -204,7 +229,9 @@ def _edges_to_box(edges_of, box):
 def _corners_to_box(corners_of, box):
     """(k,) smallest distance from the 8 corners of boxes ``corners_of`` to boxes ``box``."""
     start, direction = _edges(corners_of, box)
-    corners = jnp.concatenate([start[:, :4], start[:, :4] + direction[:, :4]], axis=1)  # the x edges' ends
+    corners = jnp.concatenate(
+        [start[:, :4], start[:, :4] + direction[:, :4]], axis=1
+    )  # the x edges' ends
     excess = jnp.maximum(jnp.abs(corners) - box.size[:, None], 0.0)
     return jnp.min(jnp.sqrt(jnp.sum(excess * excess, -1)), axis=-1)
 
@@ -215,11 +242,15 @@ def box_box(a, b):
     point on an edge of b or a corner of a, or an equally close one that does); when they
     overlap, minus the separating-axis overlap over the 15 axes (3 + 3 face normals, 9 edge
     cross products), which is the penetration depth."""
-    axes_b = _rotate_to_local(a, jnp.swapaxes(b.mat, 1, 2))  # (k, 3, 3), rows = b's axes in a's frame
+    axes_b = _rotate_to_local(
+        a, jnp.swapaxes(b.mat, 1, 2)
+    )  # (k, 3, 3), rows = b's axes in a's frame
     eye = jnp.broadcast_to(jnp.eye(3, dtype=axes_b.dtype), axes_b.shape)
     cross = jnp.cross(eye[:, :, None], axes_b[:, None, :]).reshape(-1, 9, 3)
     u, ok = _unit(jnp.concatenate([eye, axes_b, cross], axis=1))  # (k, 15, 3) in a's frame
-    widths = box_half_width(a.size, u) + box_half_width(b.size, jnp.einsum("kni,kji->knj", u, axes_b))
+    widths = box_half_width(a.size, u) + box_half_width(
+        b.size, jnp.einsum("kni,kji->knj", u, axes_b)
+    )
     overlap = _best_gap(_to_local(a, b.pos), u, ok, widths)
     gap = jnp.minimum(_edges_to_box(b, a), _corners_to_box(a, b))
     return jnp.where(overlap > 0, gap, overlap)
@@ -268,19 +299,27 @@ def _largest_gap(gap, candidates):
     u, ok = _unit(candidates)
     gaps = jnp.where(ok, gap(u), -jnp.inf)
     best = jnp.take_along_axis(u, jnp.argmax(gaps, -1)[:, None, None], axis=1)[:, 0]
-    other = jnp.where(jnp.abs(best[:, :1]) < 0.6, jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0]))
+    other = jnp.where(
+        jnp.abs(best[:, :1]) < 0.6, jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0])
+    )
 
     def search(_, state):
         u, value, step, other = state
         t1 = _unit(jnp.cross(u, other))[0]
         t2 = jnp.cross(u, t1)
-        moves = jnp.stack([t1, -t1, t2, -t2, t1 + t2, t1 - t2, t2 - t1, -t1 - t2], axis=1)  # 8 compass points
+        moves = jnp.stack(
+            [t1, -t1, t2, -t2, t1 + t2, t1 - t2, t2 - t1, -t1 - t2], axis=1
+        )  # 8 compass points
         trial = _unit(u[:, None] + step[:, None, None] * moves)[0]
         trial_gaps = gap(trial)
         better = jnp.max(trial_gaps, -1) > value
         moved = jnp.take_along_axis(trial, jnp.argmax(trial_gaps, -1)[:, None, None], axis=1)[:, 0]
-        return (jnp.where(better[:, None], moved, u), jnp.maximum(value, jnp.max(trial_gaps, -1)),
-                jnp.where(better, step, 0.5 * step), jnp.where(better[:, None], t1, other))
+        return (
+            jnp.where(better[:, None], moved, u),
+            jnp.maximum(value, jnp.max(trial_gaps, -1)),
+            jnp.where(better, step, 0.5 * step),
+            jnp.where(better[:, None], t1, other),
+        )
 
     state = (best, jnp.max(gaps, -1), jnp.full(best.shape[:1], 0.25, best.dtype), other)
     return jax.lax.fori_loop(0, _SEARCH_STEPS, search, state)[1]
@@ -295,10 +334,15 @@ def capsule_cylinder(a, b):
     centre = p0[:, 0] + 0.5 * d[:, 0]
 
     def gap(u):
-        return (jnp.abs(jnp.einsum("kni,ki->kn", u, centre)) - cylinder_half_width(b.size, u)
-                - 0.5 * jnp.abs(jnp.einsum("kni,ki->kn", u, d[:, 0])))
+        return (
+            jnp.abs(jnp.einsum("kni,ki->kn", u, centre))
+            - cylinder_half_width(b.size, u)
+            - 0.5 * jnp.abs(jnp.einsum("kni,ki->kn", u, d[:, 0]))
+        )
 
-    candidates = jnp.concatenate([_deepest_normal(b.size, p0, d), _cylinder_candidates(p0, d)], axis=1)
+    candidates = jnp.concatenate(
+        [_deepest_normal(b.size, p0, d), _cylinder_candidates(p0, d)], axis=1
+    )
     return _largest_gap(gap, candidates) - a.size[:, 0]
 
 
@@ -307,12 +351,17 @@ def cylinder_box(a, b):
     candidates are the box's face normals and edge-deepest cylinder normals (one of which is the
     separating direction when apart), the cylinder axis and its cross products with the box axes."""
     p0, d = _edges(b, a)  # (k, 12, 3) in the cylinder's frame
-    axes_b = _rotate_to_local(a, jnp.swapaxes(b.mat, 1, 2))  # (k, 3, 3), rows = box axes in a's frame
+    axes_b = _rotate_to_local(
+        a, jnp.swapaxes(b.mat, 1, 2)
+    )  # (k, 3, 3), rows = box axes in a's frame
     centre = _to_local(a, b.pos)
 
     def gap(u):
-        return (jnp.abs(jnp.einsum("kni,ki->kn", u, centre)) - cylinder_half_width(a.size, u)
-                - box_half_width(b.size, jnp.einsum("kni,kji->knj", u, axes_b)))
+        return (
+            jnp.abs(jnp.einsum("kni,ki->kn", u, centre))
+            - cylinder_half_width(a.size, u)
+            - box_half_width(b.size, jnp.einsum("kni,kji->knj", u, axes_b))
+        )
 
     candidates = [_deepest_normal(a.size, p0, d), axes_b, _cylinder_candidates(p0, d)]
     return _largest_gap(gap, jnp.concatenate(candidates, axis=1))
@@ -322,7 +371,9 @@ def cylinder_cylinder(a, b):
     """(k,) conservative signed distances between cylinders a and b (module docstring):
     candidates are both axes, their cross product, the centre line and, for each cylinder's
     axis segment, the other cylinder's normal where that segment is deepest in it."""
-    axes_b = _rotate_to_local(a, jnp.swapaxes(b.mat, 1, 2))  # (k, 3, 3), rows = b's axes in a's frame
+    axes_b = _rotate_to_local(
+        a, jnp.swapaxes(b.mat, 1, 2)
+    )  # (k, 3, 3), rows = b's axes in a's frame
     centre = _to_local(a, b.pos)
     seg_b0, seg_bd = centre - axes_b[:, 2] * b.size[:, 1:2], 2.0 * axes_b[:, 2] * b.size[:, 1:2]
     seg_a0 = _to_local(b, a.pos - a.mat[:, :, 2] * a.size[:, 1:2])[:, None]
@@ -330,9 +381,17 @@ def cylinder_cylinder(a, b):
     normal_in_b = jnp.einsum("kni,kij->knj", _deepest_normal(b.size, seg_a0, seg_ad), axes_b)
 
     def gap(u):
-        return (jnp.abs(jnp.einsum("kni,ki->kn", u, centre)) - cylinder_half_width(a.size, u)
-                - cylinder_half_width(b.size, jnp.einsum("kni,kji->knj", u, axes_b)))
+        return (
+            jnp.abs(jnp.einsum("kni,ki->kn", u, centre))
+            - cylinder_half_width(a.size, u)
+            - cylinder_half_width(b.size, jnp.einsum("kni,kji->knj", u, axes_b))
+        )
 
-    candidates = [_deepest_normal(a.size, seg_b0[:, None], seg_bd[:, None]), normal_in_b,
-                  _cylinder_candidates(seg_b0[:, None], seg_bd[:, None]), axes_b[:, 2:], centre[:, None]]
+    candidates = [
+        _deepest_normal(a.size, seg_b0[:, None], seg_bd[:, None]),
+        normal_in_b,
+        _cylinder_candidates(seg_b0[:, None], seg_bd[:, None]),
+        axes_b[:, 2:],
+        centre[:, None],
+    ]
     return _largest_gap(gap, jnp.concatenate(candidates, axis=1))

@@ -3,7 +3,8 @@
 Schema (every key optional unless marked; unknown keys are errors)::
 
     model = "scene.xml"          # required: MJCF path, relative to the task file
-    horizon = 10                 # required (or [controls] horizon_seconds): T, number of control steps
+    horizon = 10                 # required (or [controls] horizon_seconds): T, number of control
+    steps
     body = "car"                 # body whose path is drawn and whose geoms meet obstacles
     [fixed_controls]  forward = 4.0      # actuators held at a value: not decision variables
     [start]     qpos = [...], qvel = [...]                  # default: the model's qpos0, zeros
@@ -22,7 +23,8 @@ Schema (every key optional unless marked; unknown keys are errors)::
     [controls]  period = 1       # simulation steps (MJCF timesteps) each control is held for
                 horizon_seconds = 1.0  # instead of horizon: a whole number of control periods
                 spline = "zero" | "linear" | "cubic", knots = 8   # the planner's decision knots
-                                 # (SamplingConfig.spline / knots; knots unset: one per control step)
+                                 # (SamplingConfig.spline / knots; knots unset: one per control
+                                 step)
     [planner]   how to plan it: the algorithm, its hyperparameters, what to sample, how to execute
     [mpc]       the receding-horizon loop; goal = { site = "fingertip", tolerance = 0.02 } (or
                 body = ..., or qpos = [indices])
@@ -46,12 +48,26 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from mjx_mppi import _validate as validate
 from mjx_mppi._errors import TaskError
 from mjx_mppi.tasks._task import BOUND_VECTORS, COST_VECTORS, CostFn, Task, make_task
 
 SCHEMA: dict[str | None, set[str]] = {
-    None: {"model", "horizon", "body", "fixed_controls", "start", "cost", "bounds", "obstacles", "planner", "mpc",
-           "trace", "controls", "randomize"},
+    None: {
+        "model",
+        "horizon",
+        "body",
+        "fixed_controls",
+        "start",
+        "cost",
+        "bounds",
+        "obstacles",
+        "planner",
+        "mpc",
+        "trace",
+        "controls",
+        "randomize",
+    },
     "controls": {"period", "horizon_seconds", "spline", "knots"},
     "start": {"qpos", "qvel", "ctrl"},
     "cost": {*COST_VECTORS, "site", "body", "joint"},
@@ -132,18 +148,26 @@ def load_task(name_or_path: str | Path, *, cost: CostFn | None = None, **overrid
     """
     unknown = sorted(set(overrides) - set(_OVERRIDABLE))
     if unknown:
-        raise TaskError(f"load_task: cannot override {unknown[0]!r}; overridable are {list(_OVERRIDABLE)}")
+        raise TaskError(
+            f"load_task: cannot override {unknown[0]!r}; overridable are {list(_OVERRIDABLE)}"
+        )
     path, raw = read_task_file(name_or_path)
     where = str(path)
     _check_keys(raw, where)
     if "model" not in raw:
-        raise TaskError(f"{where}: missing required key 'model' (the MJCF file, relative to the task file)")
+        raise TaskError(
+            f"{where}: missing required key 'model' (the MJCF file, relative to the task file)"
+        )
     if not isinstance(raw["model"], str):
-        raise TaskError(f"{where}: 'model' must be a string path to an MJCF file, got {raw['model']!r}")
+        raise TaskError(
+            f"{where}: 'model' must be a string path to an MJCF file, got {raw['model']!r}"
+        )
     controls = raw.get("controls", {})
     if "horizon" not in raw and "horizon_seconds" not in controls:
-        raise TaskError(f"{where}: missing required key 'horizon' (number of control steps T; or [controls] "
-                        "horizon_seconds)")
+        raise TaskError(
+            f"{where}: missing required key 'horizon' (number of control steps T; or [controls] "
+            "horizon_seconds)"
+        )
     arguments: dict[str, Any] = {"backend": raw.get("planner", {}).get("backend")}
     for section in ("start", "cost", "bounds", "obstacles"):
         for key, value in raw.get(section, {}).items():
@@ -156,7 +180,9 @@ def load_task(name_or_path: str | Path, *, cost: CostFn | None = None, **overrid
     return make_task(
         path.parent / raw["model"],
         horizon=horizon,
-        horizon_seconds=None if overrides.get("horizon") is not None else controls.get("horizon_seconds"),
+        horizon_seconds=None
+        if overrides.get("horizon") is not None
+        else controls.get("horizon_seconds"),
         control_period=arguments.pop("control_period", controls.get("period", 1)),
         body=raw.get("body"),
         fixed_controls=raw.get("fixed_controls"),
@@ -173,14 +199,25 @@ def _check_keys(raw: Mapping[str, Any], where: str) -> None:
     """Unknown keys and non-table sections, named with the allowed keys."""
     for key in raw:
         if key not in SCHEMA[None]:
-            raise TaskError(f"{where}: unknown key {key!r}; allowed top-level keys are {sorted(SCHEMA[None])}")
-    for section in ("start", "cost", "bounds", "obstacles", "planner", "mpc", "fixed_controls", "trace", "controls"):
+            raise TaskError(
+                f"{where}: unknown key {key!r}; allowed top-level keys are {sorted(SCHEMA[None])}"
+            )
+    for section in (
+        "start",
+        "cost",
+        "bounds",
+        "obstacles",
+        "planner",
+        "mpc",
+        "fixed_controls",
+        "trace",
+        "controls",
+    ):
         if section in raw and not isinstance(raw[section], dict):
             raise TaskError(f"{where}: [{section}] must be a table, got {raw[section]!r}")
     for section, allowed in SCHEMA.items():
-        for key in raw.get(section, {}) if section is not None else ():
-            if key not in allowed:
-                raise TaskError(f"{where}: unknown key {key!r} in [{section}]; allowed keys are {sorted(allowed)}")
+        if section is not None:
+            validate.known_keys(raw.get(section, {}), allowed, where, f"[{section}]")
 
 
 def read_task_file(name_or_path) -> tuple[Path, dict]:
@@ -191,4 +228,6 @@ def read_task_file(name_or_path) -> tuple[Path, dict]:
         with open(path, "rb") as f:
             return path, tomllib.load(f)
     except tomllib.TOMLDecodeError as exc:
-        raise TaskError(f"{path}: not valid TOML ({exc}); fix the syntax of the task file") from None
+        raise TaskError(
+            f"{path}: not valid TOML ({exc}); fix the syntax of the task file"
+        ) from None

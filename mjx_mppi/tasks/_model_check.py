@@ -21,7 +21,8 @@ refusal of a model the Warp backend takes says so.
 Models MuJoCo compiles but no planner can use are refused too: ``check_numbers`` (a timestep
 that is not positive, a NaN anywhere; a NaN the compiler dropped is caught in ``load_model``),
 ``noslip_iterations`` (MJX's JAX step ignores it; Warp's backend does not), and
-``check_nominal``: the nominal controls diverge in C MuJoCo from the start. C MuJoCo gives up on a diverged state by resetting it (or zeroing
+``check_nominal``: the nominal controls diverge in C MuJoCo from the start. C MuJoCo gives up on a
+diverged state by resetting it (or zeroing
 a huge control) with a warning; ``step_or_divergence`` reads that from the data's warning
 counters, inside ``quiet_mujoco_warnings`` (no stderr, no MUJOCO_LOG.TXT), for this check and
 for the C plant of an MPC episode.
@@ -37,11 +38,12 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from mjx_mppi._errors import TaskError
 from mjx_mppi.tasks import _backend as backends
 from mjx_mppi.tasks._backend import BACKENDS
-from mjx_mppi._errors import TaskError
 
-# Enable flags that only compute diagnostics (mjData.energy, mjData.solver_fwdinv): harmless to clear.
+# Enable flags that only compute diagnostics (mjData.energy, mjData.solver_fwdinv): harmless to
+# clear.
 DIAGNOSTIC_FLAGS = (mujoco.mjtEnableBit.mjENBL_ENERGY, mujoco.mjtEnableBit.mjENBL_FWDINV)
 _LISTED = 3  # geom pairs named in a message before "and N more"
 
@@ -73,19 +75,29 @@ def load_model(model: str | Path | mujoco.MjModel, where: str) -> tuple[mujoco.M
     for message in messages:
         # MuJoCo's compiler drops a NaN attribute (a mass, say) for its default: never silently.
         if "NaN" in message:
-            raise TaskError(f"{path}: the MJCF contains a NaN, which MuJoCo's compiler replaces by a default "
-                            f"({' '.join(message.split())}); give every attribute a number")
-        warnings.warn(f"{path}: MuJoCo warned while compiling: {' '.join(message.split())}", ModelWarning, stacklevel=2)
+            raise TaskError(
+                f"{path}: the MJCF contains a NaN, which MuJoCo's compiler replaces by a default "
+                f"({' '.join(message.split())}); give every attribute a number"
+            )
+        warnings.warn(
+            f"{path}: MuJoCo warned while compiling: {' '.join(message.split())}",
+            ModelWarning,
+            stacklevel=2,
+        )
     check_numbers(compiled, str(path))
     return compiled, str(path)
 
 
 # The MjModel field prefixes whose rows are named MJCF elements (for NaN messages).
 _FIELD_OBJECTS = {
-    "body": ("body", mujoco.mjtObj.mjOBJ_BODY), "jnt": ("joint", mujoco.mjtObj.mjOBJ_JOINT),
-    "geom": ("geom", mujoco.mjtObj.mjOBJ_GEOM), "site": ("site", mujoco.mjtObj.mjOBJ_SITE),
-    "actuator": ("actuator", mujoco.mjtObj.mjOBJ_ACTUATOR), "tendon": ("tendon", mujoco.mjtObj.mjOBJ_TENDON),
-    "sensor": ("sensor", mujoco.mjtObj.mjOBJ_SENSOR), "eq": ("equality", mujoco.mjtObj.mjOBJ_EQUALITY),
+    "body": ("body", mujoco.mjtObj.mjOBJ_BODY),
+    "jnt": ("joint", mujoco.mjtObj.mjOBJ_JOINT),
+    "geom": ("geom", mujoco.mjtObj.mjOBJ_GEOM),
+    "site": ("site", mujoco.mjtObj.mjOBJ_SITE),
+    "actuator": ("actuator", mujoco.mjtObj.mjOBJ_ACTUATOR),
+    "tendon": ("tendon", mujoco.mjtObj.mjOBJ_TENDON),
+    "sensor": ("sensor", mujoco.mjtObj.mjOBJ_SENSOR),
+    "eq": ("equality", mujoco.mjtObj.mjOBJ_EQUALITY),
 }
 
 
@@ -107,21 +119,38 @@ def check_numbers(m: mujoco.MjModel, where: str) -> None:
     never moves, a negative one runs backwards), or a NaN anywhere in the model (a mass, a gain,
     the gravity), named by field and element. ``TaskError``, one line."""
     if not (np.isfinite(m.opt.timestep) and m.opt.timestep > 0):
-        raise TaskError(f'{where}: <option timestep="{m.opt.timestep:g}">: the timestep must be a positive number of '
-                        'seconds; set e.g. <option timestep="0.01"/>')
+        raise TaskError(
+            f'{where}: <option timestep="{m.opt.timestep:g}">: the timestep must be a positive '
+            "number of "
+            'seconds; set e.g. <option timestep="0.01"/>'
+        )
     found = []
     for prefix, obj in (("opt.", m.opt), ("", m)):
         for name, value in _float_fields(obj).items():
-            rows = np.flatnonzero(np.isnan(value.reshape(len(value), -1)).any(axis=1)) if value.ndim and value.size else []
+            rows = (
+                np.flatnonzero(np.isnan(value.reshape(len(value), -1)).any(axis=1))
+                if value.ndim and value.size
+                else []
+            )
             if value.ndim == 0 and np.isnan(value):
                 found.append(f"{prefix}{name}")
             elif len(rows):
-                label, kind = _FIELD_OBJECTS.get(name.split("_")[0], (None, None)) if not prefix else (None, None)
-                found.append(f"{prefix}{name}[{rows[0]}]" + (f" ({label} {_name(m, kind, rows[0])})" if kind is not None else ""))
+                label, kind = (
+                    _FIELD_OBJECTS.get(name.split("_")[0], (None, None))
+                    if not prefix
+                    else (None, None)
+                )
+                found.append(
+                    f"{prefix}{name}[{rows[0]}]"
+                    + (f" ({label} {_name(m, kind, rows[0])})" if kind is not None else "")
+                )
     if found:
         more = f" and {len(found) - _LISTED} more fields" if len(found) > _LISTED else ""
-        raise TaskError(f"{where}: the compiled model has NaN in {', '.join(found[:_LISTED])}{more}; give the MJCF "
-                        "attribute behind it a number")
+        raise TaskError(
+            f"{where}: the compiled model has NaN in {', '.join(found[:_LISTED])}{more}; give the "
+            "MJCF "
+            "attribute behind it a number"
+        )
 
 
 def _name(m: mujoco.MjModel, obj: mujoco.mjtObj, index: int) -> str:
@@ -146,38 +175,100 @@ def _option_problems(m: mujoco.MjModel, mjx, warp: bool) -> list[str]:
     ``WARP_SIMULATES``)."""
     o, problems = m.opt, []
     if o.integrator not in set(mjx.IntegratorType):
-        problems.append(f'<option integrator="{mujoco.mjtIntegrator(o.integrator).name[6:].lower()}">: '
-                        'use integrator="implicitfast" (or "Euler", "RK4")')
+        problems.append(
+            f'<option integrator="{mujoco.mjtIntegrator(o.integrator).name[6:].lower()}">: '
+            'use integrator="implicitfast" (or "Euler", "RK4")'
+        )
     if o.solver not in set(mjx.SolverType):
-        problems.append(f'<option solver="{mujoco.mjtSolver(o.solver).name[6:]}">: use solver="Newton" (or "CG")')
+        problems.append(
+            f'<option solver="{mujoco.mjtSolver(o.solver).name[6:]}">: use solver="Newton" (or '
+            '"CG")'
+        )
     for bit in _enable_bits(o.enableflags):
         if bit not in set(mjx.EnableBit) and bit not in DIAGNOSTIC_FLAGS:
             problems.append(f'<flag {_flag(bit)}="enable"/>: remove it (MJX does not implement it)')
     if o.noslip_iterations > 0 and not warp:
-        problems.append(f'<option noslip_iterations="{o.noslip_iterations}">: remove it (MJX has no noslip solver, '
-                        "so its rollouts would not match C MuJoCo's)")
+        problems.append(
+            f'<option noslip_iterations="{o.noslip_iterations}">: remove it (MJX has no noslip '
+            "solver, "
+            "so its rollouts would not match C MuJoCo's)"
+        )
     fluid = o.density > 0 or o.viscosity > 0 or np.any(o.wind)
     if fluid and o.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST and not warp:
-        problems.append('fluid drag (<option density/viscosity/wind>) with integrator="implicitfast": '
-                        'use integrator="Euler" or "RK4", or remove density, viscosity and wind')
+        problems.append(
+            'fluid drag (<option density/viscosity/wind>) with integrator="implicitfast": '
+            'use integrator="Euler" or "RK4", or remove density, viscosity and wind'
+        )
     return problems
 
 
 # (model field, MJX enum name, MuJoCo enum, element kind, object type, attribute, fix)
 _ENUM_RULES = (
-    ("actuator_trntype", "TrnType", mujoco.mjtTrn, "actuator", mujoco.mjtObj.mjOBJ_ACTUATOR, "transmission",
-     "use a joint, tendon or site transmission (MJX has no adhesion, i.e. body, or slider-crank transmission)"),
-    ("actuator_dyntype", "DynType", mujoco.mjtDyn, "actuator", mujoco.mjtObj.mjOBJ_ACTUATOR, "dyntype",
-     'use dyntype "none", "integrator", "filter", "filterexact" or "muscle" (MJX calls no user callbacks)'),
-    ("actuator_gaintype", "GainType", mujoco.mjtGain, "actuator", mujoco.mjtObj.mjOBJ_ACTUATOR, "gaintype",
-     'use gaintype "fixed", "affine" or "muscle" (MJX calls no user callbacks)'),
-    ("actuator_biastype", "BiasType", mujoco.mjtBias, "actuator", mujoco.mjtObj.mjOBJ_ACTUATOR, "biastype",
-     'use biastype "none", "affine" or "muscle" (MJX calls no user callbacks)'),
-    ("eq_type", "EqType", mujoco.mjtEq, "equality", mujoco.mjtObj.mjOBJ_EQUALITY, "type",
-     "use a connect, weld, joint or tendon equality"),
-    ("sensor_type", "SensorType", mujoco.mjtSensor, "sensor", mujoco.mjtObj.mjOBJ_SENSOR, "type",
-     "remove the sensor (MJX cannot compute it)"),
-    ("wrap_type", "WrapType", mujoco.mjtWrap, "tendon wrap", None, "type", "use site, sphere or cylinder wrapping"),
+    (
+        "actuator_trntype",
+        "TrnType",
+        mujoco.mjtTrn,
+        "actuator",
+        mujoco.mjtObj.mjOBJ_ACTUATOR,
+        "transmission",
+        "use a joint, tendon or site transmission (MJX has no adhesion, i.e. body, or slider-crank "
+        "transmission)",
+    ),
+    (
+        "actuator_dyntype",
+        "DynType",
+        mujoco.mjtDyn,
+        "actuator",
+        mujoco.mjtObj.mjOBJ_ACTUATOR,
+        "dyntype",
+        'use dyntype "none", "integrator", "filter", "filterexact" or "muscle" (MJX calls no user '
+        "callbacks)",
+    ),
+    (
+        "actuator_gaintype",
+        "GainType",
+        mujoco.mjtGain,
+        "actuator",
+        mujoco.mjtObj.mjOBJ_ACTUATOR,
+        "gaintype",
+        'use gaintype "fixed", "affine" or "muscle" (MJX calls no user callbacks)',
+    ),
+    (
+        "actuator_biastype",
+        "BiasType",
+        mujoco.mjtBias,
+        "actuator",
+        mujoco.mjtObj.mjOBJ_ACTUATOR,
+        "biastype",
+        'use biastype "none", "affine" or "muscle" (MJX calls no user callbacks)',
+    ),
+    (
+        "eq_type",
+        "EqType",
+        mujoco.mjtEq,
+        "equality",
+        mujoco.mjtObj.mjOBJ_EQUALITY,
+        "type",
+        "use a connect, weld, joint or tendon equality",
+    ),
+    (
+        "sensor_type",
+        "SensorType",
+        mujoco.mjtSensor,
+        "sensor",
+        mujoco.mjtObj.mjOBJ_SENSOR,
+        "type",
+        "remove the sensor (MJX cannot compute it)",
+    ),
+    (
+        "wrap_type",
+        "WrapType",
+        mujoco.mjtWrap,
+        "tendon wrap",
+        None,
+        "type",
+        "use site, sphere or cylinder wrapping",
+    ),
 )
 
 
@@ -187,8 +278,12 @@ _ENUM_RULES = (
 # read by a cost gives C MuJoCo's cost within 1e-5. The rest of the JAX step's list stands for
 # Warp too: not measured, refused by Warp's put_model, or measured wrong (an adhesion actuator:
 # Warp's box sinks 0.001 in its first step, C MuJoCo's 0.004).
-WARP_SIMULATES = ("noslip", "fluid drag under implicitfast", "condim 1 under the elliptic cone",
-                  "distance sensors (geomdist)")
+WARP_SIMULATES = (
+    "noslip",
+    "fluid drag under implicitfast",
+    "condim 1 under the elliptic cone",
+    "distance sensors (geomdist)",
+)
 _WARP_ENUM_VALUES = {"sensor_type": {int(mujoco.mjtSensor.mjSENS_GEOMDIST)}}
 
 
@@ -197,15 +292,25 @@ def _element_problems(m: mujoco.MjModel, mjx, warp: bool) -> list[str]:
     (``warp``: less what ``WARP_SIMULATES``)."""
     problems = []
     for field, mjx_enum, mj_enum, kind, obj, attribute, fix in _ENUM_RULES:
-        supported = set(getattr(mjx, mjx_enum)) | (_WARP_ENUM_VALUES.get(field, set()) if warp else set())
+        supported = set(getattr(mjx, mjx_enum)) | (
+            _WARP_ENUM_VALUES.get(field, set()) if warp else set()
+        )
         for i, value in enumerate(getattr(m, field)):
             if int(value) not in supported:
                 where = f"{kind} {_name(m, obj, i)}" if obj is not None else f"{kind} #{i}"
-                problems.append(f"{where} has {attribute} {mj_enum(value).name.split('_', 1)[1].lower()}: {fix}")
+                problems.append(
+                    f"{where} has {attribute} {mj_enum(value).name.split('_', 1)[1].lower()}: {fix}"
+                )
     for i in range(m.nflex):
-        problems.append(f"flex {_name(m, mujoco.mjtObj.mjOBJ_FLEX, i)}: remove it (MJX has no deformable bodies)")
+        problems.append(
+            f"flex {_name(m, mujoco.mjtObj.mjOBJ_FLEX, i)}: remove it (MJX has no deformable "
+            "bodies)"
+        )
     for i in range(m.nplugin):
-        problems.append(f"plugin instance {_name(m, mujoco.mjtObj.mjOBJ_PLUGIN, i)}: remove it (MJX runs no engine plugins)")
+        problems.append(
+            f"plugin instance {_name(m, mujoco.mjtObj.mjOBJ_PLUGIN, i)}: remove it (MJX runs no "
+            "engine plugins)"
+        )
     return problems
 
 
@@ -214,19 +319,34 @@ def _contact_sensor_problems(m: mujoco.MjModel) -> list[str]:
     problems = []
     for i in np.flatnonzero(m.sensor_type == mujoco.mjtSensor.mjSENS_CONTACT):
         objects = {int(m.sensor_objtype[i]), int(m.sensor_reftype[i])}
-        semantics = [kind for kind, obj in (("site", mujoco.mjtObj.mjOBJ_SITE), ("body", mujoco.mjtObj.mjOBJ_BODY),
-                                            ("subtree", mujoco.mjtObj.mjOBJ_XBODY)) if int(obj) in objects]
+        semantics = [
+            kind
+            for kind, obj in (
+                ("site", mujoco.mjtObj.mjOBJ_SITE),
+                ("body", mujoco.mjtObj.mjOBJ_BODY),
+                ("subtree", mujoco.mjtObj.mjOBJ_XBODY),
+            )
+            if int(obj) in objects
+        ]
         name = _name(m, mujoco.mjtObj.mjOBJ_SENSOR, i)
         if semantics:
-            problems.append(f"contact sensor {name} matches a {semantics[0]}: match geoms instead (geom1=, geom2=)")
+            problems.append(
+                f"contact sensor {name} matches a {semantics[0]}: match geoms instead (geom1=, "
+                "geom2=)"
+            )
         if m.sensor_intprm[i, 1] == 3:
-            problems.append(f'contact sensor {name} with reduce="netforce": use reduce="mindist" or "maxforce"')
+            problems.append(
+                f'contact sensor {name} with reduce="netforce": use reduce="mindist" or "maxforce"'
+            )
     return problems
 
 
 def _geom_label(m: mujoco.MjModel, g: int) -> str:
     """``type geom 'name'`` for a message."""
-    return f"{mujoco.mjtGeom(m.geom_type[g]).name[7:].lower()} geom {_name(m, mujoco.mjtObj.mjOBJ_GEOM, g)}"
+    return (
+        f"{mujoco.mjtGeom(m.geom_type[g]).name[7:].lower()} geom "
+        f"{_name(m, mujoco.mjtObj.mjOBJ_GEOM, g)}"
+    )
 
 
 def _collision_problems(m: mujoco.MjModel, warp: bool) -> list[str]:
@@ -249,10 +369,22 @@ def _collision_problems(m: mujoco.MjModel, warp: bool) -> list[str]:
             elliptic.append(pair)
     problems = []
     for pairs, what, fix in (
-        (unsupported, "contacts MJX cannot detect between",
-         'give one geom of each pair contype="0" conaffinity="0", add an <exclude>, or use another shape'),
-        (margins, "a margin on mesh or height-field contacts between", 'set margin="0" on those geoms (or the <pair>)'),
-        (elliptic, 'condim="1" contacts under cone="elliptic" between', 'use cone="pyramidal" or condim="3"'),
+        (
+            unsupported,
+            "contacts MJX cannot detect between",
+            'give one geom of each pair contype="0" conaffinity="0", add an <exclude>, or use '
+            "another shape",
+        ),
+        (
+            margins,
+            "a margin on mesh or height-field contacts between",
+            'set margin="0" on those geoms (or the <pair>)',
+        ),
+        (
+            elliptic,
+            'condim="1" contacts under cone="elliptic" between',
+            'use cone="pyramidal" or condim="3"',
+        ),
     ):
         if pairs:
             more = f" and {len(pairs) - _LISTED} more pairs" if len(pairs) > _LISTED else ""
@@ -275,17 +407,32 @@ def mjx_problems(mj_model: mujoco.MjModel, backend: str = "jax") -> list[str]:
     from mujoco import mjx
 
     warp = backend == "warp"
-    return (_option_problems(mj_model, mjx, warp) + _element_problems(mj_model, mjx, warp)
-            + _contact_sensor_problems(mj_model) + _collision_problems(mj_model, warp))
+    return (
+        _option_problems(mj_model, mjx, warp)
+        + _element_problems(mj_model, mjx, warp)
+        + _contact_sensor_problems(mj_model)
+        + _collision_problems(mj_model, warp)
+    )
 
 
-def refusal(mj_model: mujoco.MjModel, where: str, problems: list[str], backend: str = "jax") -> TaskError:
+def refusal(
+    mj_model: mujoco.MjModel, where: str, problems: list[str], backend: str = "jax"
+) -> TaskError:
     """The one-line ``TaskError`` for ``problems`` (``mjx_problems`` with ``backend``); for the
     JAX backend it points at the Warp backend where that simulates the model (only features of
     ``WARP_SIMULATES``, and MuJoCo Warp takes it: ``backend.warp_accepts``)."""
-    warp_takes = backend == "jax" and not mjx_problems(mj_model, "warp") and backends.warp_accepts(mj_model)
-    hint = ('; or plan with MJX\'s Warp backend, which simulates this as C MuJoCo does (backend = "warp" in the '
-            'task file\'s [planner], --backend warp, load_task(..., backend="warp"))') if warp_takes else ""
+    warp_takes = (
+        backend == "jax" and not mjx_problems(mj_model, "warp") and backends.warp_accepts(mj_model)
+    )
+    hint = (
+        (
+            "; or plan with MJX's Warp backend, which simulates this as C MuJoCo does (backend = "
+            '"warp" in the '
+            'task file\'s [planner], --backend warp, load_task(..., backend="warp"))'
+        )
+        if warp_takes
+        else ""
+    )
     return TaskError(f"{where}: MJX cannot simulate this model: {'; '.join(problems)}{hint}")
 
 
@@ -317,19 +464,28 @@ def check_mjx_support(mj_model: mujoco.MjModel, where: str, backend: str = "jax"
     for bit in cleared:
         model.opt.enableflags &= ~int(bit)
     flags = ", ".join(f'<flag {_flag(bit)}="enable"/>' for bit in cleared)
-    warnings.warn(f"{where}: {flags} cleared: MJX cannot compute it and it changes no trajectory "
-                  "(remove it from the MJCF to silence this)", MjxFlagWarning, stacklevel=2)
+    warnings.warn(
+        f"{where}: {flags} cleared: MJX cannot compute it and it changes no trajectory "
+        "(remove it from the MJCF to silence this)",
+        MjxFlagWarning,
+        stacklevel=2,
+    )
     return model
 
 
 # C MuJoCo's warnings that it has given up on the state: it zeroes a huge control (BADCTRL) or
 # resets the whole state to the model's qpos0 (BADQPOS, BADQVEL, BADQACC) and carries on.
 DIVERGENCE = {
-    mujoco.mjtWarning.mjWARN_BADCTRL: "a control was NaN or above 1e10 and C MuJoCo zeroed it (mjWARN_BADCTRL)",
-    mujoco.mjtWarning.mjWARN_BADQPOS: "a position became NaN or huge and C MuJoCo reset the state to qpos0 (mjWARN_BADQPOS)",
-    mujoco.mjtWarning.mjWARN_BADQVEL: "a velocity became NaN or huge and C MuJoCo reset the state to qpos0 (mjWARN_BADQVEL)",
-    mujoco.mjtWarning.mjWARN_BADQACC: ("the acceleration became NaN or huge (the simulation is unstable) and C MuJoCo "
-                                       "reset the state to qpos0 (mjWARN_BADQACC)"),
+    mujoco.mjtWarning.mjWARN_BADCTRL: "a control was NaN or above 1e10 and C MuJoCo zeroed it "
+    "(mjWARN_BADCTRL)",
+    mujoco.mjtWarning.mjWARN_BADQPOS: "a position became NaN or huge and C MuJoCo reset the state "
+    "to qpos0 (mjWARN_BADQPOS)",
+    mujoco.mjtWarning.mjWARN_BADQVEL: "a velocity became NaN or huge and C MuJoCo reset the state "
+    "to qpos0 (mjWARN_BADQVEL)",
+    mujoco.mjtWarning.mjWARN_BADQACC: (
+        "the acceleration became NaN or huge (the simulation is unstable) and C MuJoCo "
+        "reset the state to qpos0 (mjWARN_BADQACC)"
+    ),
 }
 
 
@@ -362,10 +518,14 @@ def step_or_divergence(m: mujoco.MjModel, data: mujoco.MjData, nstep: int = 1) -
     return None
 
 
-NOMINAL_CHECK_STEPS = 1000  # the simulation steps check_nominal takes at most (a divergence shows early)
+NOMINAL_CHECK_STEPS = (
+    1000  # the simulation steps check_nominal takes at most (a divergence shows early)
+)
 
 
-def check_nominal(m: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray, where: str, fix: str) -> None:
+def check_nominal(
+    m: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray, where: str, fix: str
+) -> None:
     """Step C MuJoCo from (qpos (nq,), qvel (nv,)) under the full controls ``ctrl`` (S, nu), one
     row a step (the first ``NOMINAL_CHECK_STEPS``), and refuse (``TaskError`` ending in ``fix``)
     a model that diverges there: a model no rollout around the nominal can simulate (a fixed
@@ -377,8 +537,11 @@ def check_nominal(m: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, ctrl: n
             data.ctrl[:] = row
             problem = step_or_divergence(m, data)
             if problem is not None:
-                raise TaskError(f"{where}: the model diverges from the start under the nominal controls at step "
-                                f"{step + 1}: {problem}; {fix}")
+                raise TaskError(
+                    f"{where}: the model diverges from the start under the nominal controls at "
+                    "step "
+                    f"{step + 1}: {problem}; {fix}"
+                )
 
 
 def put_model(mj_model: mujoco.MjModel, where: str):
@@ -393,4 +556,6 @@ def put_model(mj_model: mujoco.MjModel, where: str):
     try:
         return mjx.put_model(mj_model)
     except NotImplementedError as exc:
-        raise TaskError(f"{where}: MJX cannot simulate this model: {' '.join(str(exc).split())}") from None
+        raise TaskError(
+            f"{where}: MJX cannot simulate this model: {' '.join(str(exc).split())}"
+        ) from None

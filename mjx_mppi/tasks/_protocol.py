@@ -49,7 +49,9 @@ def is_definition(value: Any) -> bool:
     return not isinstance(value, (str, Path)) and hasattr(value, "model") and hasattr(value, "cost")
 
 
-def definition_arguments(definition: Any, keywords: Mapping[str, Any], allowed: Mapping[str, Any]) -> dict:
+def definition_arguments(
+    definition: Any, keywords: Mapping[str, Any], allowed: Mapping[str, Any]
+) -> dict:
     """``make_task``'s arguments from a task definition: its attributes named as ``make_task``'s
     keywords (``allowed``: the keywords and their defaults), under ``keywords`` given beside it.
     ``TaskError`` naming the class when ``horizon`` (or ``horizon_seconds``) is missing."""
@@ -62,11 +64,19 @@ def definition_arguments(definition: Any, keywords: Mapping[str, Any], allowed: 
         if value is None:
             continue
         found[name] = getattr(definition, name)  # bound methods for cost and feasible
-    vectors = {name: getattr(definition, name) for name in COST_VECTORS + BOUND_VECTORS if hasattr(definition, name)}
+    vectors = {
+        name: getattr(definition, name)
+        for name in COST_VECTORS + BOUND_VECTORS
+        if hasattr(definition, name)
+    }
     arguments = {**found, **vectors, **{k: v for k, v in keywords.items() if v is not None}}
     if arguments.get("horizon") is None and arguments.get("horizon_seconds") is None:
-        raise TaskError(f"{kind}: a task definition needs a horizon (control steps) or horizon_seconds attribute")
+        raise TaskError(
+            f"{kind}: a task definition needs a horizon (control steps) or horizon_seconds "
+            "attribute"
+        )
     arguments.setdefault("name", kind)
-    arguments["source"] = keywords.get("source") if keywords.get("source") not in (None, "make_task") else kind
+    arguments["source"] = (
+        keywords.get("source") if keywords.get("source") not in (None, "make_task") else kind
+    )
     return arguments
-

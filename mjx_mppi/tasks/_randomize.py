@@ -8,7 +8,8 @@ sizes (a scale) and the positions of static geoms, obstacles included (a world-f
 gives the same variants); ``batch_model`` stacks the randomised fields of those models on a
 leading axis of one ``mjx.Model``, with the ``in_axes`` tree that maps only those fields, so the
 rollout vmaps over the variants in one compiled program (``mjx_mppi.sim._rollout``), whatever R;
-``geometry`` gives the closed-form obstacle distances (``mjx_mppi.tasks._distance``) the same sizes and
+``geometry`` gives the closed-form obstacle distances (``mjx_mppi.tasks._distance``) the same sizes
+and
 shifts, so an obstacle moves in the MJX scene and in the feasibility test alike.
 
 Robust planning (``mjx_mppi.sim._rollout``): every sample is rolled out in every variant; its cost
@@ -44,8 +45,18 @@ KINDS = {
 # subtree centre of mass; the bounding sphere and box of a resized geom). Checked field by
 # field against ``mjx.put_model`` of the host variant (tests/test_randomize.py).
 FIELDS = {
-    "mass": ("body_mass", "body_inertia", "body_subtreemass", "body_invweight0", "dof_invweight0",
-             "tendon_invweight0", "actuator_acc0", "dof_M0", "cam_poscom0", "light_poscom0"),
+    "mass": (
+        "body_mass",
+        "body_inertia",
+        "body_subtreemass",
+        "body_invweight0",
+        "dof_invweight0",
+        "tendon_invweight0",
+        "actuator_acc0",
+        "dof_M0",
+        "cam_poscom0",
+        "light_poscom0",
+    ),
     "friction": ("geom_friction",),
     "size": ("geom_size", "geom_rbound", "geom_aabb"),
     "position": ("geom_pos",),
@@ -77,9 +88,16 @@ class Randomization(NamedTuple):
     entries: tuple[Entry, ...]
 
     def describe(self) -> str:
-        """One line, e.g. ``8 variants (seed 0), risk cvar (alpha = 0.25): position of 10 geoms``."""
-        parameter = {"cvar": f" (alpha = {self.alpha:g})", "entropic": f" (beta = {self.beta:g})"}.get(self.risk, "")
-        what = ", ".join(f"{e.kind} of {len(e.ids)} {KINDS[e.kind][0]}{'s' * (len(e.ids) != 1)}" for e in self.entries)
+        """One line, e.g. ``8 variants (seed 0), risk cvar (alpha = 0.25): position of 10
+        geoms``."""
+        parameter = {
+            "cvar": f" (alpha = {self.alpha:g})",
+            "entropic": f" (beta = {self.beta:g})",
+        }.get(self.risk, "")
+        what = ", ".join(
+            f"{e.kind} of {len(e.ids)} {KINDS[e.kind][0]}{'s' * (len(e.ids) != 1)}"
+            for e in self.entries
+        )
         return f"{self.variants} variants (seed {self.seed}), risk {self.risk}{parameter}: {what}"
 
 
@@ -96,47 +114,69 @@ class Variants(NamedTuple):
 
 
 class GeomVariant(NamedTuple):
-    """Per-variant geometry for ``mjx_mppi.tasks._distance``: ``size (ngeom, 3)``, ``shift (ngeom, 3)``
+    """Per-variant geometry for ``mjx_mppi.tasks._distance``: ``size (ngeom, 3)``, ``shift (ngeom,
+    3)``
     (a leading R axis where batched)."""
 
     size: Any
     shift: Any
 
 
-def parse(mj_model: mujoco.MjModel, raw: Mapping[str, Any] | None, where: str) -> Randomization | None:
+def parse(
+    mj_model: mujoco.MjModel, raw: Mapping[str, Any] | None, where: str
+) -> Randomization | None:
     """The ``[randomize]`` section (or ``make_task``'s ``randomize`` dict) checked against the
     model: ``TaskError`` naming ``randomize.<key>`` and the fix. None stays None (no variants)."""
     if raw is None:
         return None
     if not isinstance(raw, Mapping):
         raise TaskError(f"{where}: [randomize] must be a table, got {raw!r}")
-    unknown = sorted(set(raw) - set(_SECTION_KEYS))
-    if unknown:
-        raise TaskError(f"{where}: unknown key {unknown[0]!r} in [randomize]; allowed keys are {sorted(_SECTION_KEYS)}")
-    entries = tuple(entry for kind in KINDS for entry in _entries(mj_model, kind, raw.get(kind, []), where))
+    validate.known_keys(raw, _SECTION_KEYS, where, "[randomize]")
+    entries = tuple(
+        entry for kind in KINDS for entry in _entries(mj_model, kind, raw.get(kind, []), where)
+    )
     if not entries:
-        raise TaskError(f"{where}: [randomize] randomises nothing; add a [[randomize.mass]], [[randomize.friction]], "
-                        "[[randomize.size]] or [[randomize.position]] entry, or remove [randomize]")
+        raise TaskError(
+            f"{where}: [randomize] randomises nothing; add a [[randomize.mass]], "
+            "[[randomize.friction]], "
+            "[[randomize.size]] or [[randomize.position]] entry, or remove [randomize]"
+        )
     return Randomization(**settings(raw, where), entries=entries)
 
 
 def settings(raw: Mapping[str, Any], where: str) -> dict[str, Any]:
     """``variants``, ``seed``, ``risk``, ``alpha``, ``beta`` of a ``[randomize]`` mapping, checked:
     R >= 1, seed >= 0, alpha in (0, 1] for ``cvar`` only, beta > 0 for ``entropic`` only."""
-    variants = validate.integer(f"{where}: randomize.variants", raw.get("variants", 8), 1, TaskError)
+    variants = validate.integer(
+        f"{where}: randomize.variants", raw.get("variants", 8), 1, TaskError
+    )
     seed = validate.integer(f"{where}: randomize.seed", raw.get("seed", 0), 0, TaskError)
     risk = validate.one_of(f"{where}: randomize.risk", raw.get("risk", "mean"), RISKS, TaskError)
     values = {"alpha": math.nan, "beta": math.nan}
-    for key, owner, meaning in (("alpha", "cvar", "the fraction of worst variants CVaR averages, in (0, 1]"),
-                                ("beta", "entropic", "the risk aversion of the entropic risk, > 0, in 1 / cost units")):
+    for key, owner, meaning in (
+        ("alpha", "cvar", "the fraction of worst variants CVaR averages, in (0, 1]"),
+        ("beta", "entropic", "the risk aversion of the entropic risk, > 0, in 1 / cost units"),
+    ):
         if (key in raw) != (risk == owner):
-            fix = f"add {key} ({meaning})" if risk == owner else f"remove {key} or set risk = {owner!r}"
-            raise TaskError(f"{where}: randomize.{key} goes with risk = {owner!r} only, got risk = {risk!r}; {fix}")
+            fix = (
+                f"add {key} ({meaning})"
+                if risk == owner
+                else f"remove {key} or set risk = {owner!r}"
+            )
+            raise TaskError(
+                f"{where}: randomize.{key} goes with risk = {owner!r} only, got risk = {risk!r}; "
+                f"{fix}"
+            )
         if key in raw:
-            values[key] = validate.finite(f"{where}: randomize.{key}", raw[key], positive=True, error=TaskError)
+            values[key] = validate.finite(
+                f"{where}: randomize.{key}", raw[key], positive=True, error=TaskError
+            )
     if risk == "cvar" and values["alpha"] > 1:
-        raise TaskError(f"{where}: randomize.alpha must lie in (0, 1] (the fraction of worst variants CVaR averages; "
-                        f"1 is the mean), got {values['alpha']!r}")
+        raise TaskError(
+            f"{where}: randomize.alpha must lie in (0, 1] (the fraction of worst variants CVaR "
+            "averages; "
+            f"1 is the mean), got {values['alpha']!r}"
+        )
     return dict(variants=variants, seed=seed, risk=risk, **values)
 
 
@@ -151,14 +191,14 @@ def _entries(mj_model: mujoco.MjModel, kind: str, raw: Any, where: str) -> list[
     entries, seen = [], {}
     for i, entry in enumerate(raw):
         label = f"{field}[{i}]"
-        unknown = sorted(set(entry) - {target, "prefix", "lower", "upper"})
-        if unknown:
-            raise TaskError(f"{label}: unknown key {unknown[0]!r}; allowed keys are {[target, 'prefix', 'lower', 'upper']}")
+        validate.known_keys(entry, {target, "prefix", "lower", "upper"}, label)
         ids = _select(mj_model, target, entry, label)
         for i_obj in ids:
             if i_obj in seen:
-                raise TaskError(f"{label}: {target} {_name(mj_model, target, i_obj)} is already randomised by "
-                                f"{seen[i_obj]}; name each {target} once per kind")
+                raise TaskError(
+                    f"{label}: {target} {_name(mj_model, target, i_obj)} is already randomised by "
+                    f"{seen[i_obj]}; name each {target} once per kind"
+                )
             seen[i_obj] = label
             if kind == "position":
                 _check_static(mj_model, i_obj, label)
@@ -167,25 +207,40 @@ def _entries(mj_model: mujoco.MjModel, kind: str, raw: Any, where: str) -> list[
     return entries
 
 
-def _select(mj_model: mujoco.MjModel, target: str, entry: Mapping[str, Any], label: str) -> tuple[int, ...]:
+def _select(
+    mj_model: mujoco.MjModel, target: str, entry: Mapping[str, Any], label: str
+) -> tuple[int, ...]:
     """The ids an entry names: its ``body``/``geom`` name or every name starting with ``prefix``."""
     if (target in entry) == ("prefix" in entry):
-        raise TaskError(f"{label}: give either {target} = \"name\" or prefix = \"...\" (exactly one)")
+        raise TaskError(f'{label}: give either {target} = "name" or prefix = "..." (exactly one)')
     count = mj_model.nbody if target == "body" else mj_model.ngeom
     names = [mujoco.mj_id2name(mj_model, _OBJECT[target], i) or "" for i in range(count)]
     value = entry.get(target, entry.get("prefix"))
     if not isinstance(value, str) or not value:
-        raise TaskError(f"{label}: {target if target in entry else 'prefix'} must be a non-empty string, got {value!r}")
-    ids = [i for i, n in enumerate(names) if (n == value if target in entry else n.startswith(value))]
+        raise TaskError(
+            f"{label}: {target if target in entry else 'prefix'} must be a non-empty string, got "
+            f"{value!r}"
+        )
+    ids = [
+        i for i, n in enumerate(names) if (n == value if target in entry else n.startswith(value))
+    ]
     if not ids:
         close = difflib.get_close_matches(value, [n for n in names if n], n=3)
         hint = f" (did you mean {', '.join(map(repr, close))}?)" if close else ""
-        what = f"no {target} named {value!r}" if target in entry else f"no {target} name starts with {value!r}"
-        raise TaskError(f"{label}: {what} in the model{hint}; use the name of a <{target}> in the MJCF")
+        what = (
+            f"no {target} named {value!r}"
+            if target in entry
+            else f"no {target} name starts with {value!r}"
+        )
+        raise TaskError(
+            f"{label}: {what} in the model{hint}; use the name of a <{target}> in the MJCF"
+        )
     return tuple(ids)
 
 
-def _range(entry: Mapping[str, Any], kind: str, label: str, meaning: str) -> tuple[np.ndarray, np.ndarray]:
+def _range(
+    entry: Mapping[str, Any], kind: str, label: str, meaning: str
+) -> tuple[np.ndarray, np.ndarray]:
     """(lower, upper) of an entry: finite, of the kind's shape, lower <= upper, in its domain."""
     shape = (3,) if kind == "position" else ()
     bounds = []
@@ -197,10 +252,14 @@ def _range(entry: Mapping[str, Any], kind: str, label: str, meaning: str) -> tup
         bounds.append(array)
     lower, upper = bounds
     if (lower > upper).any():
-        raise TaskError(f"{label}: the range is reversed, lower {lower.tolist()} > upper {upper.tolist()}; "
-                        "swap lower and upper")
+        raise TaskError(
+            f"{label}: the range is reversed, lower {lower.tolist()} > upper {upper.tolist()}; "
+            "swap lower and upper"
+        )
     if (kind in ("mass", "size") and lower <= 0) or (kind == "friction" and lower < 0):
-        raise TaskError(f"{label}: lower must be {meaning.rsplit(', ', 1)[1]} ({meaning}), got {lower.tolist()}")
+        raise TaskError(
+            f"{label}: lower must be {meaning.rsplit(', ', 1)[1]} ({meaning}), got {lower.tolist()}"
+        )
     return lower, upper
 
 
@@ -208,9 +267,12 @@ def _check_static(mj_model: mujoco.MjModel, geom: int, label: str) -> None:
     """``TaskError`` unless the geom's body is welded to the world (and not a mocap body)."""
     body = int(mj_model.geom_bodyid[geom])
     if mj_model.body_weldid[body] != 0 or mj_model.body_mocapid[body] >= 0:
-        raise TaskError(f"{label}: geom {_name(mj_model, 'geom', geom)} moves with body "
-                        f"{_name(mj_model, 'body', body)}; only geoms of static bodies (welded to the world, not mocap) "
-                        "can be shifted: randomise a moving object through its start state instead")
+        raise TaskError(
+            f"{label}: geom {_name(mj_model, 'geom', geom)} moves with body "
+            f"{_name(mj_model, 'body', body)}; only geoms of static bodies (welded to the world, "
+            "not mocap) "
+            "can be shifted: randomise a moving object through its start state instead"
+        )
 
 
 def _name(mj_model: mujoco.MjModel, target: str, i: int) -> str:
@@ -228,21 +290,38 @@ def respecify(task, **changes):
         raise TaskError(f"{task.source}: the task has no [randomize] section to change; add one")
     risk = changes.get("risk", spec.risk)
     current = {k: getattr(spec, k) for k in ("variants", "seed", "risk")}
-    current.update({k: getattr(spec, k) for k, owner in (("alpha", "cvar"), ("beta", "entropic")) if risk == owner
-                    and not math.isnan(getattr(spec, k))})
-    return dataclasses.replace(task, randomization=spec._replace(**settings({**current, **changes}, task.source)))
+    current.update(
+        {
+            k: getattr(spec, k)
+            for k, owner in (("alpha", "cvar"), ("beta", "entropic"))
+            if risk == owner and not math.isnan(getattr(spec, k))
+        }
+    )
+    return dataclasses.replace(
+        task, randomization=spec._replace(**settings({**current, **changes}, task.source))
+    )
 
 
-def draw(spec: Randomization, *, seed: int | None = None, variants: int | None = None) -> tuple[np.ndarray, ...]:
+def draw(
+    spec: Randomization, *, seed: int | None = None, variants: int | None = None
+) -> tuple[np.ndarray, ...]:
     """The values of every entry for R variants (default ``spec.variants``) from ``seed`` (default
     ``spec.seed``): (R, len(ids)) per entry, (R, len(ids), 3) for position; entries in order."""
     rng = np.random.default_rng(spec.seed if seed is None else seed)
     count = spec.variants if variants is None else variants
-    return tuple(rng.uniform(e.lower, e.upper, size=(count, len(e.ids), *e.lower.shape)) for e in spec.entries)
+    return tuple(
+        rng.uniform(e.lower, e.upper, size=(count, len(e.ids), *e.lower.shape))
+        for e in spec.entries
+    )
 
 
-def variant_models(mj_model: mujoco.MjModel, spec: Randomization, *, seed: int | None = None,
-                   variants: int | None = None) -> Variants:
+def variant_models(
+    mj_model: mujoco.MjModel,
+    spec: Randomization,
+    *,
+    seed: int | None = None,
+    variants: int | None = None,
+) -> Variants:
     """R host copies of ``mj_model`` with the values ``draw`` gives. After a mass change the
     constants C MuJoCo derives from masses are recomputed (``mj_setConst``); with sizes or
     positions randomised C MuJoCo's midphase is switched off in the copies (its bounding-volume
@@ -297,7 +376,9 @@ def batch_model(model, variants: Variants, spec: Randomization):
     for f in fields:
         nominal = getattr(model, f)
         stacked = np.stack([np.asarray(getattr(m, f)) for m in variants.models])
-        values[f] = jnp.asarray(stacked.reshape(len(variants.models), *nominal.shape), nominal.dtype)
+        values[f] = jnp.asarray(
+            stacked.reshape(len(variants.models), *nominal.shape), nominal.dtype
+        )
     axes = jax.tree.map(lambda _: None, model).replace(**{f: 0 for f in fields})
     return model.replace(**values), axes
 
@@ -306,7 +387,9 @@ def geometry(variants: Variants, dtype) -> GeomVariant:
     """The (R, ngeom, 3) sizes and world-frame shifts of ``variants`` as JAX arrays of ``dtype``."""
     import jax.numpy as jnp
 
-    return GeomVariant(jnp.asarray(variants.geom_size, dtype), jnp.asarray(variants.geom_shift, dtype))
+    return GeomVariant(
+        jnp.asarray(variants.geom_size, dtype), jnp.asarray(variants.geom_shift, dtype)
+    )
 
 
 def risk(costs, spec: Randomization):

@@ -31,16 +31,16 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mjx_mppi.tasks import _backend as backends
-from mjx_mppi.tasks import _model_check as model_check
-from mjx_mppi.tasks import _checks as checks
-from mjx_mppi.tasks import _terms as cost_terms
 from mjx_mppi import _validate as validate
 from mjx_mppi._errors import TaskError
+from mjx_mppi.tasks import _backend as backends
+from mjx_mppi.tasks import _checks as checks
+from mjx_mppi.tasks import _model_check as model_check
 from mjx_mppi.tasks import _protocol as protocol
+from mjx_mppi.tasks import _terms as cost_terms
+from mjx_mppi.tasks._checks import BOUND_VECTORS, COST_VECTORS
 from mjx_mppi.tasks._randomize import Randomization
 from mjx_mppi.tasks._randomize import parse as parse_randomization
-from mjx_mppi.tasks._checks import BOUND_VECTORS, COST_VECTORS
 
 if TYPE_CHECKING:
     from mjx_mppi.tasks._collision import ObstacleSpec
@@ -75,6 +75,11 @@ class Trajectory(NamedTuple):
 CostFn = Callable[..., Any]
 # ``feasible(traj)`` or ``feasible(traj, params)``: a JAX function returning a boolean scalar.
 FeasibleFn = Callable[..., Any]
+
+
+def _default_param(name: str, what: str) -> property:
+    """A read-only view of run-time parameter ``name``'s default (``Task.params``)."""
+    return property(lambda self: self.params[name], doc=f"{what}: ``params[{name!r}]``'s default.")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -112,20 +117,22 @@ class Task:
     custom_cost: CostFn | None
     terms: tuple[cost_terms.CostTerm, ...]  # one per named term
     trace: cost_terms.Trace  # what a rollout records for the cost
-    params: Mapping[str, np.ndarray]  # default run-time parameters (targets, weights, mocap poses, custom)
+    params: Mapping[
+        str, np.ndarray
+    ]  # default run-time parameters (targets, weights, mocap poses, custom)
     source: str
     control_period: int = 1  # simulation steps each control is held for (rollouts and plants)
     randomization: Randomization | None = None
     custom_feasible: FeasibleFn | None = None
 
     # The quadratic cost's vectors are run-time parameters (``params``); these read their defaults.
-    qpos_target = property(lambda self: self.params["qpos_target"], doc="q* (nq,), params' default.")
-    qvel_target = property(lambda self: self.params["qvel_target"], doc="v* (nv,), params' default.")
-    qpos_weight = property(lambda self: self.params["qpos_weight"], doc="W_q (nq,), params' default.")
-    qvel_weight = property(lambda self: self.params["qvel_weight"], doc="W_v (nv,), params' default.")
-    terminal_qpos_weight = property(lambda self: self.params["terminal_qpos_weight"], doc="W_qT (nq,).")
-    terminal_qvel_weight = property(lambda self: self.params["terminal_qvel_weight"], doc="W_vT (nv,).")
-    control_weight = property(lambda self: self.params["control_weight"], doc="R (nu,), params' default.")
+    qpos_target = _default_param("qpos_target", "q* (nq,)")
+    qvel_target = _default_param("qvel_target", "v* (nv,)")
+    qpos_weight = _default_param("qpos_weight", "W_q (nq,)")
+    qvel_weight = _default_param("qvel_weight", "W_v (nv,)")
+    terminal_qpos_weight = _default_param("terminal_qpos_weight", "W_qT (nq,)")
+    terminal_qvel_weight = _default_param("terminal_qvel_weight", "W_vT (nv,)")
+    control_weight = _default_param("control_weight", "R (nu,)")
 
     @property
     def nu(self) -> int:
@@ -149,8 +156,11 @@ class Task:
         one-line ``TaskError`` (``model_check`` checked the JAX backend's rules at load)."""
         key = (backend, graph_mode)
         if key not in self._mjx_models:
-            self._mjx_models[key] = (model_check.put_model(self.mj_model, self.source) if backend == "jax"
-                                     else backends.put_warp_model(self.mj_model, graph_mode, self.source))
+            self._mjx_models[key] = (
+                model_check.put_model(self.mj_model, self.source)
+                if backend == "jax"
+                else backends.put_warp_model(self.mj_model, graph_mode, self.source)
+            )
         return self._mjx_models[key]
 
     @functools.cached_property
@@ -195,13 +205,17 @@ class Task:
         out = {}
         for name, value in values.items():
             if name not in self.params:
-                raise TaskError(f"unknown task parameter {name!r}; the task's parameters are "
-                                f"{cost_terms.describe(self.params)}")
+                raise TaskError(
+                    f"unknown task parameter {name!r}; the task's parameters are "
+                    f"{cost_terms.describe(self.params)}"
+                )
             array = validate.real_array(value)
             shape = np.shape(self.params[name])
             if array is None or array.shape != shape or not np.isfinite(array).all():
                 got = "not numeric" if array is None else f"shape {array.shape}"
-                raise TaskError(f"task parameter {name!r} must be a finite array of shape {shape}, got {got}")
+                raise TaskError(
+                    f"task parameter {name!r} must be a finite array of shape {shape}, got {got}"
+                )
             out[name] = array
         return out
 
@@ -215,7 +229,9 @@ class Task:
         fixed actuators at ``ctrl_fixed``. Traceable (a JAX array out)."""
         controls = jnp.asarray(controls)
         dtype = jnp.result_type(controls.dtype, float)
-        full = jnp.broadcast_to(jnp.asarray(self.ctrl_fixed, dtype), (*controls.shape[:-1], self.mj_model.nu))
+        full = jnp.broadcast_to(
+            jnp.asarray(self.ctrl_fixed, dtype), (*controls.shape[:-1], self.mj_model.nu)
+        )
         return full.at[..., jnp.asarray(self.decision_actuators)].set(controls.astype(dtype))
 
     def applied_controls(self, controls):
@@ -225,15 +241,24 @@ class Task:
         if self.control_bounds != "clip":
             return controls
         dtype = jnp.result_type(float)
-        return jnp.clip(controls, jnp.asarray(self.ctrl_lower, dtype), jnp.asarray(self.ctrl_upper, dtype))
+        return jnp.clip(
+            controls, jnp.asarray(self.ctrl_lower, dtype), jnp.asarray(self.ctrl_upper, dtype)
+        )
 
     def plant_controls(self, controls) -> np.ndarray:
-        """Decision controls ``(..., T, nu)`` -> C MuJoCo's ``ctrl`` rows ``(..., T * control_period, model.nu)``, float64
-        on the host, as the rollout applies them (``applied_controls``, ``full_controls``), each held for a control period."""
+        """Decision controls ``(..., T, nu)`` -> C MuJoCo's ``ctrl`` rows ``(..., T *
+        control_period, model.nu)``, float64
+        on the host, as the rollout applies them (``applied_controls``, ``full_controls``), each
+        held for a control period."""
         decision = np.asarray(controls, np.float64)
-        full = np.broadcast_to(np.asarray(self.ctrl_fixed, np.float64), (*decision.shape[:-1], self.mj_model.nu)).copy()
-        full[..., self.decision_actuators] = np.clip(decision, self.ctrl_lower, self.ctrl_upper) \
-            if self.control_bounds == "clip" else decision
+        full = np.broadcast_to(
+            np.asarray(self.ctrl_fixed, np.float64), (*decision.shape[:-1], self.mj_model.nu)
+        ).copy()
+        full[..., self.decision_actuators] = (
+            np.clip(decision, self.ctrl_lower, self.ctrl_upper)
+            if self.control_bounds == "clip"
+            else decision
+        )
         return np.repeat(full, self.control_period, axis=-2)
 
     def __repr__(self) -> str:
@@ -246,12 +271,14 @@ class Task:
 
 
 def quadratic_cost(traj: Trajectory, params):
-    """The quadratic cost (module docstring) of a ``Trajectory``, its vectors read from ``params``."""
+    """The quadratic cost (module docstring) of a ``Trajectory``, its vectors read from
+    ``params``."""
     dq = traj.qpos[1:] - params["qpos_target"]
     dv = traj.qvel[1:] - params["qvel_target"]
     running = jnp.sum(dq**2 * params["qpos_weight"]) + jnp.sum(dv**2 * params["qvel_weight"])
-    terminal = (jnp.sum(dq[-1] ** 2 * params["terminal_qpos_weight"])
-                + jnp.sum(dv[-1] ** 2 * params["terminal_qvel_weight"]))
+    terminal = jnp.sum(dq[-1] ** 2 * params["terminal_qpos_weight"]) + jnp.sum(
+        dv[-1] ** 2 * params["terminal_qvel_weight"]
+    )
     return running + terminal + jnp.sum(traj.controls**2 * params["control_weight"])
 
 
@@ -278,26 +305,32 @@ def _obstacles(mj_model, body, geoms, prefixes, margin, start_qpos, where: str):
     distance, robot, obstacle = collision.closest_pair(model, data, spec)
     if distance < spec.margin:
         geom = lambda g: mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or f"#{g}"
-        raise TaskError(f"{where}: the start state is infeasible: robot geom {geom(robot)!r} is {distance:.3g} from "
-                        f"obstacle {geom(obstacle)!r} ({'inside it' if distance < 0 else 'within the margin'}; "
-                        f"obstacles.margin = {spec.margin:g}); move start.qpos clear of the obstacles")
+        raise TaskError(
+            f"{where}: the start state is infeasible: robot geom {geom(robot)!r} is {distance:.3g} "
+            "from "
+            f"obstacle {geom(obstacle)!r} ({'inside it' if distance < 0 else 'within the margin'}; "
+            f"obstacles.margin = {spec.margin:g}); move start.qpos clear of the obstacles"
+        )
     return model, spec
-
-
 
 
 def _check_arguments(mj_model, control_bounds, cost, vectors, where: str, where_model: str) -> None:
     """The scalar arguments of ``make_task`` and the model's actuators."""
     unknown = sorted(set(vectors) - set(COST_VECTORS) - set(BOUND_VECTORS))
     if unknown:
-        raise TaskError(f"{where}: unknown argument {unknown[0]!r}; cost and bound vectors are "
-                        f"{list(COST_VECTORS + BOUND_VECTORS)}")
+        raise TaskError(
+            f"{where}: unknown argument {unknown[0]!r}; cost and bound vectors are "
+            f"{list(COST_VECTORS + BOUND_VECTORS)}"
+        )
     if control_bounds not in CONTROL_BOUND_MODES:
         raise TaskError(
-            f"{where}: bounds.controls must be one of {list(CONTROL_BOUND_MODES)}, got {control_bounds!r}"
+            f"{where}: bounds.controls must be one of {list(CONTROL_BOUND_MODES)}, got "
+            f"{control_bounds!r}"
         )
     if cost is not None and not callable(cost):
-        raise TaskError(f"{where}: cost must be a function of a Trajectory returning a scalar, got {cost!r}")
+        raise TaskError(
+            f"{where}: cost must be a function of a Trajectory returning a scalar, got {cost!r}"
+        )
     if mj_model.nu == 0:
         raise TaskError(
             f"{where_model}: the model has no actuators, so there is nothing to plan; add an "
@@ -308,21 +341,39 @@ def _check_arguments(mj_model, control_bounds, cost, vectors, where: str, where_
 def _cost_terms(mj_model, costs, sites, bodies, joints, params, where: str):
     """(the named terms, every run-time parameter): the ``[cost]`` vectors, the terms' targets
     and weights, the mocap poses and a custom cost's own ``params``."""
-    terms, term_params = cost_terms.parse_terms(mj_model, {"site": sites, "body": bodies, "joint": joints}, where)
+    terms, term_params = cost_terms.parse_terms(
+        mj_model, {"site": sites, "body": bodies, "joint": joints}, where
+    )
     builtin = {**costs, **term_params, **cost_terms.mocap_params(mj_model)}
     return terms, {**builtin, **cost_terms.check_user_params(params, builtin, where)}
 
 
 def make_task(
-    model: str | Path | mujoco.MjModel, *, horizon: int | None = None, horizon_seconds: float | None = None,
-    control_period: int = 1, body: str | None = None, backend: str | None = None,
-    fixed_controls: Mapping[str, float] | None = None, qpos0: Sequence[float] | None = None,
-    qvel0: Sequence[float] | None = None, ctrl0: Sequence[float] | None = None, control_bounds: str = "reject",
-    obstacle_geoms: Sequence[str] | None = None, obstacle_prefixes: Sequence[str] | None = None,
-    obstacle_margin: float = 0.0, cost: CostFn | None = None, feasible: FeasibleFn | None = None, sites: Sequence[Mapping[str, Any]] | None = None,
-    bodies: Sequence[Mapping[str, Any]] | None = None, joints: Sequence[Mapping[str, Any]] | None = None,
-    trace: Mapping[str, Sequence[str]] | None = None, params: Mapping[str, Any] | None = None,
-    name: str | None = None, source: str = "make_task", randomize: Mapping[str, Any] | None = None,
+    model: str | Path | mujoco.MjModel,
+    *,
+    horizon: int | None = None,
+    horizon_seconds: float | None = None,
+    control_period: int = 1,
+    body: str | None = None,
+    backend: str | None = None,
+    fixed_controls: Mapping[str, float] | None = None,
+    qpos0: Sequence[float] | None = None,
+    qvel0: Sequence[float] | None = None,
+    ctrl0: Sequence[float] | None = None,
+    control_bounds: str = "reject",
+    obstacle_geoms: Sequence[str] | None = None,
+    obstacle_prefixes: Sequence[str] | None = None,
+    obstacle_margin: float = 0.0,
+    cost: CostFn | None = None,
+    feasible: FeasibleFn | None = None,
+    sites: Sequence[Mapping[str, Any]] | None = None,
+    bodies: Sequence[Mapping[str, Any]] | None = None,
+    joints: Sequence[Mapping[str, Any]] | None = None,
+    trace: Mapping[str, Sequence[str]] | None = None,
+    params: Mapping[str, Any] | None = None,
+    name: str | None = None,
+    source: str = "make_task",
+    randomize: Mapping[str, Any] | None = None,
     **vectors: Sequence[float] | float | None,
 ) -> Task:
     """Build a task from an MJCF path (or a compiled ``mujoco.MjModel``) and Python values, or
@@ -335,54 +386,95 @@ def make_task(
     (e.g. a constant forward speed); the other actuators are the decision variables. (MuJoCo
     rejects a zero-width ctrlrange, so a fixed actuator is declared here, not in the MJCF.)
     ``ctrl0`` is the nominal control sequence ((nu,) held over the horizon, or (T, nu); inside
-    the ctrlrange under ``"reject"``). Defaults: start at the model's ``qpos0`` at rest, nominal controls
-    zero (moved into the ctrlrange), targets and weights zero, bounds infinite, ``control_bounds="reject"``.
+    the ctrlrange under ``"reject"``). Defaults: start at the model's ``qpos0`` at rest, nominal
+    controls
+    zero (moved into the ctrlrange), targets and weights zero, bounds infinite,
+    ``control_bounds="reject"``.
     ``sites``/``bodies``/``joints`` are named cost terms, lists of dicts as in a task file's
-    ``[[cost.site]]`` (``mjx_mppi.tasks._terms``). ``cost`` replaces the whole cost with a JAX function
+    ``[[cost.site]]`` (``mjx_mppi.tasks._terms``). ``cost`` replaces the whole cost with a JAX
+    function
     ``cost(traj)`` or ``cost(traj, params)`` of a ``Trajectory`` returning a scalar; ``trace``
-    (``{"sites": [...], "bodies": [...], "sensors": [...]}``) names what else it reads, ``params`` its
+    (``{"sites": [...], "bodies": [...], "sensors": [...]}``) names what else it reads, ``params``
+    its
     own run-time arrays. ``feasible(traj)`` or ``feasible(traj, params)`` (a JAX function returning
     a boolean scalar) adds a constraint: a sample for which it is False is infeasible (weight
-    zero, counted as ``"task constraint"``). ``horizon`` is T in control steps, or ``horizon_seconds`` a whole number of
+    zero, counted as ``"task constraint"``). ``horizon`` is T in control steps, or
+    ``horizon_seconds`` a whole number of
     control periods; ``control_period`` (>= 1) the simulation steps each control is held for.
-    ``randomize`` is a task file's ``[randomize]`` section as a dict (``mjx_mppi.tasks._randomize``): plan
+    ``randomize`` is a task file's ``[randomize]`` section as a dict
+    (``mjx_mppi.tasks._randomize``): plan
     over R model variants. ``backend`` (default ``"jax"``; a task file's ``[planner] backend``) is
     the MJX backend the model is checked for (``model_check.check_mjx_support``; MuJoCo Warp steps
-    models MJX's JAX step cannot). Raises ``TaskError`` naming the field (``_checked``: what else is refused).
+    models MJX's JAX step cannot). Raises ``TaskError`` naming the field (``_checked``: what else is
+    refused).
     """
     if protocol.is_definition(model):
         given = {k: v for k, v in locals().items() if k not in ("model", "vectors")}
         defaults = {k: p.default for k, p in inspect.signature(make_task).parameters.items()}
         changed = {k: v for k, v in given.items() if v is not defaults[k]}
-        return make_task(model.model, **protocol.definition_arguments(model, {**changed, **vectors}, defaults))
+        return make_task(
+            model.model, **protocol.definition_arguments(model, {**changed, **vectors}, defaults)
+        )
     mj_model, where_model = model_check.load_model(model, source)
     where = source
     _check_arguments(mj_model, control_bounds, cost, vectors, where, where_model)
     if feasible is not None and not callable(feasible):
-        raise TaskError(f"{where}: feasible must be a function of a Trajectory returning a boolean scalar, "
-                        f"got {feasible!r}")
+        raise TaskError(
+            f"{where}: feasible must be a function of a Trajectory returning a boolean scalar, "
+            f"got {feasible!r}"
+        )
     horizon = checks.horizon(mj_model, horizon, horizon_seconds, control_period, where)
     controls = checks.controls(mj_model, fixed_controls, where)
     nq, nv, nu = mj_model.nq, mj_model.nv, controls["decision_actuators"].size
-    start_qpos = mj_model.qpos0.copy() if qpos0 is None else checks.start_quaternions(
-        mj_model, checks.vector(qpos0, nq, "qpos0", where, default=None), f"{where}: start.qpos")
+    start_qpos = (
+        mj_model.qpos0.copy()
+        if qpos0 is None
+        else checks.start_quaternions(
+            mj_model, checks.vector(qpos0, nq, "qpos0", where, default=None), f"{where}: start.qpos"
+        )
+    )
     start_qvel = checks.vector(qvel0, nv, "qvel0", where, default=0.0)
     costs = checks.cost_vectors(vectors, nq, nv, nu, where)
     bounds = checks.bounds(vectors, start_qpos, start_qvel, where)
     body_id = checks.body_id(mj_model, body, where)
     terms, task_params = _cost_terms(mj_model, costs, sites, bodies, joints, params, where)
-    mj_model, obstacles = _obstacles(mj_model, body, obstacle_geoms, obstacle_prefixes, obstacle_margin, start_qpos, where)
-    mj_model = model_check.check_mjx_support(mj_model, where_model, model_check.model_backend(backend, where))
-    return _checked(Task(
-        name=name or (Path(where_model).stem if isinstance(model, (str, Path)) else "task"), mj_model=mj_model,
-        horizon=horizon, control_period=int(control_period), qpos0=start_qpos, qvel0=start_qvel, control_bounds=control_bounds,
-        ctrl0=validate.control_sequence(f"{where}: start.ctrl", ctrl0, horizon, controls["ctrl_lower"],
-                                        controls["ctrl_upper"], reject=control_bounds == "reject", error=TaskError),
-        **controls, **bounds, body_id=body_id, obstacles=obstacles, custom_cost=cost, terms=terms,
-        trace=cost_terms.make_trace(mj_model, terms, trace, where), params=task_params,
-        source=where, custom_feasible=feasible,
-        randomization=parse_randomization(mj_model, randomize, where),
-    ))
+    mj_model, obstacles = _obstacles(
+        mj_model, body, obstacle_geoms, obstacle_prefixes, obstacle_margin, start_qpos, where
+    )
+    mj_model = model_check.check_mjx_support(
+        mj_model, where_model, model_check.model_backend(backend, where)
+    )
+    return _checked(
+        Task(
+            name=name or (Path(where_model).stem if isinstance(model, (str, Path)) else "task"),
+            mj_model=mj_model,
+            horizon=horizon,
+            control_period=int(control_period),
+            qpos0=start_qpos,
+            qvel0=start_qvel,
+            control_bounds=control_bounds,
+            ctrl0=validate.control_sequence(
+                f"{where}: start.ctrl",
+                ctrl0,
+                horizon,
+                controls["ctrl_lower"],
+                controls["ctrl_upper"],
+                reject=control_bounds == "reject",
+                error=TaskError,
+            ),
+            **controls,
+            **bounds,
+            body_id=body_id,
+            obstacles=obstacles,
+            custom_cost=cost,
+            terms=terms,
+            trace=cost_terms.make_trace(mj_model, terms, trace, where),
+            params=task_params,
+            source=where,
+            custom_feasible=feasible,
+            randomization=parse_randomization(mj_model, randomize, where),
+        )
+    )
 
 
 def _checked(task: Task) -> Task:
@@ -391,11 +483,19 @@ def _checked(task: Task) -> Task:
     refused a start inside an obstacle (``_obstacles``) and a free or ball joint's start
     quaternion of norm 0 (a non-zero one is scaled to unit length, as MuJoCo does when it
     steps: ``task_checks.start_quaternions``)."""
-    fixed = [task.mj_model.actuator(int(i)).name for i in np.setdiff1d(np.arange(task.mj_model.nu), task.decision_actuators)]
+    fixed = [
+        task.mj_model.actuator(int(i)).name
+        for i in np.setdiff1d(np.arange(task.mj_model.nu), task.decision_actuators)
+    ]
     held = ", ".join(f"{n} = {task.ctrl_fixed[task.mj_model.actuator(n).id]:g}" for n in fixed)
-    fix = (f"lower fixed_controls ({held}), the timestep or the actuator gains" if fixed
-           else "lower the timestep or the actuator gains, or change start.ctrl or the start state")
-    model_check.check_nominal(task.mj_model, task.qpos0, task.qvel0, task.plant_controls(task.ctrl0), task.source, fix)
+    fix = (
+        f"lower fixed_controls ({held}), the timestep or the actuator gains"
+        if fixed
+        else "lower the timestep or the actuator gains, or change start.ctrl or the start state"
+    )
+    model_check.check_nominal(
+        task.mj_model, task.qpos0, task.qvel0, task.plant_controls(task.ctrl0), task.source, fix
+    )
     check_cost(task)
     check_feasible(task)
     return task
@@ -409,10 +509,18 @@ def check_cost(task: Task) -> None:
         return
     out = _traced(task, task.cost, "cost")
     kind = np.dtype(out.dtype) if isinstance(out, jax.ShapeDtypeStruct) else None
-    if kind is None or out.shape != () or not (np.issubdtype(kind, np.floating) or np.issubdtype(kind, np.integer)):
+    if (
+        kind is None
+        or out.shape != ()
+        or not (np.issubdtype(kind, np.floating) or np.issubdtype(kind, np.integer))
+    ):
         got = f"shape {out.shape} {kind}" if kind is not None else f"a {type(out).__name__}"
-        raise TaskError(f"{task.source}: the cost must return a real scalar per sample (one Trajectory in, a float of "
-                        f"shape () out), got {got}; reduce it over the horizon (e.g. jnp.sum) and return a real number")
+        raise TaskError(
+            f"{task.source}: the cost must return a real scalar per sample (one Trajectory in, a "
+            "float of "
+            f"shape () out), got {got}; reduce it over the horizon (e.g. jnp.sum) and return a "
+            "real number"
+        )
 
 
 def check_feasible(task: Task) -> None:
@@ -421,9 +529,17 @@ def check_feasible(task: Task) -> None:
         return
     out = _traced(task, task.feasible, "feasible")
     if not isinstance(out, jax.ShapeDtypeStruct) or out.shape != () or out.dtype != np.bool_:
-        got = f"shape {out.shape} {out.dtype}" if isinstance(out, jax.ShapeDtypeStruct) else f"a {type(out).__name__}"
-        raise TaskError(f"{task.source}: feasible must return a boolean scalar per sample (one Trajectory in, a bool "
-                        f"of shape () out), got {got}; reduce it over the horizon (e.g. jnp.all(traj.qpos[:, 0] > 0))")
+        got = (
+            f"shape {out.shape} {out.dtype}"
+            if isinstance(out, jax.ShapeDtypeStruct)
+            else f"a {type(out).__name__}"
+        )
+        raise TaskError(
+            f"{task.source}: feasible must return a boolean scalar per sample (one Trajectory in, "
+            "a bool "
+            f"of shape () out), got {got}; reduce it over the horizon (e.g. jnp.all(traj.qpos[:, "
+            "0] > 0))"
+        )
 
 
 def _traced(task: Task, fn, what: str):
@@ -434,12 +550,20 @@ def _traced(task: Task, fn, what: str):
     mujoco.mj_forward(task.mj_model, data)
     observed = cost_terms.observe(task.mj_model, task.trace, data)
     spec = lambda *shape: jax.ShapeDtypeStruct(shape, dtype)
-    traj = Trajectory(spec(states, task.mj_model.nq), spec(states, task.mj_model.nv), spec(task.horizon, task.nu),
-                      spec(states, 3), **{k: {n: spec(states, *np.shape(v)) for n, v in d.items()} for k, d in observed.items()})
+    traj = Trajectory(
+        spec(states, task.mj_model.nq),
+        spec(states, task.mj_model.nv),
+        spec(task.horizon, task.nu),
+        spec(states, 3),
+        **{k: {n: spec(states, *np.shape(v)) for n, v in d.items()} for k, d in observed.items()},
+    )
     params = {k: spec(*np.shape(v)) for k, v in task.params.items()}
     try:
         return jax.eval_shape(fn, traj, params)
     except Exception as exc:  # the user's function: any error it raises becomes one line naming it
         message = " ".join(str(exc).split())[:300]
-        raise TaskError(f"{task.source}: the {what} failed when traced on a Trajectory of the rollout's shapes "
-                        f"({type(exc).__name__}: {message}); fix the {what} function (traced names go in trace=)") from None
+        raise TaskError(
+            f"{task.source}: the {what} failed when traced on a Trajectory of the rollout's shapes "
+            f"({type(exc).__name__}: {message}); fix the {what} function (traced names go in "
+            "trace=)"
+        ) from None

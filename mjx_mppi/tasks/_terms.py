@@ -29,13 +29,21 @@ import numpy as np
 from mjx_mppi import _validate as validate
 from mjx_mppi._errors import TaskError
 
-_OBJ = {"site": mujoco.mjtObj.mjOBJ_SITE, "body": mujoco.mjtObj.mjOBJ_BODY, "joint": mujoco.mjtObj.mjOBJ_JOINT,
-        "sensor": mujoco.mjtObj.mjOBJ_SENSOR}
+_OBJ = {
+    "site": mujoco.mjtObj.mjOBJ_SITE,
+    "body": mujoco.mjtObj.mjOBJ_BODY,
+    "joint": mujoco.mjtObj.mjOBJ_JOINT,
+    "sensor": mujoco.mjtObj.mjOBJ_SENSOR,
+}
 _POINT_KEYS = {"name", "target", "target_site", "target_body", "mocap", "weight", "terminal_weight"}
 _JOINT_KEYS = {"name", "target", "weight", "terminal_weight", "velocity_target", "velocity_weight"}
 # (qpos size, dof count) of each joint type.
-_JOINT_SIZES = {mujoco.mjtJoint.mjJNT_FREE: (7, 6), mujoco.mjtJoint.mjJNT_BALL: (4, 3),
-                mujoco.mjtJoint.mjJNT_SLIDE: (1, 1), mujoco.mjtJoint.mjJNT_HINGE: (1, 1)}
+_JOINT_SIZES = {
+    mujoco.mjtJoint.mjJNT_FREE: (7, 6),
+    mujoco.mjtJoint.mjJNT_BALL: (4, 3),
+    mujoco.mjtJoint.mjJNT_SLIDE: (1, 1),
+    mujoco.mjtJoint.mjJNT_HINGE: (1, 1),
+}
 
 
 class CostTerm(NamedTuple):
@@ -77,13 +85,20 @@ def object_id(mj_model: mujoco.MjModel, kind: str, name: Any, where: str) -> int
         raise TaskError(f"{where}: a {kind} name must be a string, got {name!r}")
     index = mujoco.mj_name2id(mj_model, _OBJ[kind], name)
     if index < 0:
-        count = {"site": mj_model.nsite, "body": mj_model.nbody, "joint": mj_model.njnt, "sensor": mj_model.nsensor}[kind]
+        count = {
+            "site": mj_model.nsite,
+            "body": mj_model.nbody,
+            "joint": mj_model.njnt,
+            "sensor": mj_model.nsensor,
+        }[kind]
         names = [mujoco.mj_id2name(mj_model, _OBJ[kind], i) for i in range(count)]
         raise TaskError(f"{where}: no {kind} named {name!r} in the model; its {kind}s are {names}")
     return int(index)
 
 
-def _array(value: Any, shape: tuple[int, ...], label: str, where: str, *, nonnegative: bool = False) -> np.ndarray:
+def _array(
+    value: Any, shape: tuple[int, ...], label: str, where: str, *, nonnegative: bool = False
+) -> np.ndarray:
     """A finite float64 array of ``shape`` (a scalar is broadcast)."""
     array = validate.real_array(value)
     if array is None:
@@ -91,11 +106,15 @@ def _array(value: Any, shape: tuple[int, ...], label: str, where: str, *, nonneg
     if array.ndim == 0:
         array = np.full(shape, float(array))
     if array.shape != shape:
-        raise TaskError(f"{where}: {label} has shape {array.shape}, expected {shape}; fix its length")
+        raise TaskError(
+            f"{where}: {label} has shape {array.shape}, expected {shape}; fix its length"
+        )
     if not np.isfinite(array).all():
         raise TaskError(f"{where}: {label} contains NaN or infinite values; use finite numbers")
     if nonnegative and (array < 0).any():
-        raise TaskError(f"{where}: {label} has negative entries {array.tolist()}; cost weights must be >= 0")
+        raise TaskError(
+            f"{where}: {label} has negative entries {array.tolist()}; cost weights must be >= 0"
+        )
     return array
 
 
@@ -103,11 +122,11 @@ def _entry(kind: str, entry: Any, position: int, where: str) -> tuple[Mapping[st
     """(the entry as a mapping, its label for messages), keys checked."""
     label = f"cost.{kind}[{position}]"
     if not isinstance(entry, Mapping):
-        raise TaskError(f"{where}: {label} must be a table (name = ..., weight = ...), got {entry!r}")
+        raise TaskError(
+            f"{where}: {label} must be a table (name = ..., weight = ...), got {entry!r}"
+        )
     allowed = _JOINT_KEYS if kind == "joint" else _POINT_KEYS
-    unknown = sorted(set(entry) - allowed)
-    if unknown:
-        raise TaskError(f"{where}: unknown key {unknown[0]!r} in {label}; allowed keys are {sorted(allowed)}")
+    validate.known_keys(entry, allowed, where, label)
     if "name" not in entry:
         raise TaskError(f"{where}: {label} needs a name (the {kind} the term is about)")
     return entry, f"cost.{kind}.{entry['name']}"
@@ -119,22 +138,37 @@ def _point_term(mj_model, kind: str, entry: Mapping[str, Any], label: str, where
     sources = [k for k in ("target", "target_site", "target_body", "mocap") if k in entry]
     if len(sources) != 1:
         raise TaskError(
-            f"{where}: {label} needs exactly one of target = [x, y, z], target_site, target_body or mocap, "
+            f"{where}: {label} needs exactly one of target = [x, y, z], target_site, target_body "
+            "or mocap, "
             f"got {sources or 'none'}"
         )
-    params = {f"{kind}.{entry['name']}.weight": _array(entry.get("weight", 1.0), (3,), f"{label}.weight", where, nonnegative=True),
-              f"{kind}.{entry['name']}.terminal_weight": _array(entry.get("terminal_weight", 0.0), (3,),
-                                                               f"{label}.terminal_weight", where, nonnegative=True)}
+    params = {
+        f"{kind}.{entry['name']}.weight": _array(
+            entry.get("weight", 1.0), (3,), f"{label}.weight", where, nonnegative=True
+        ),
+        f"{kind}.{entry['name']}.terminal_weight": _array(
+            entry.get("terminal_weight", 0.0),
+            (3,),
+            f"{label}.terminal_weight",
+            where,
+            nonnegative=True,
+        ),
+    }
     source = sources[0]
     if source == "target":
-        params[f"{kind}.{entry['name']}.target"] = _array(entry["target"], (3,), f"{label}.target", where)
+        params[f"{kind}.{entry['name']}.target"] = _array(
+            entry["target"], (3,), f"{label}.target", where
+        )
         return CostTerm(kind, entry["name"], index), params
     if source == "mocap":
         body = object_id(mj_model, "body", entry["mocap"], f"{where}: {label}.mocap")
         mocap = int(mj_model.body_mocapid[body])
         if mocap < 0:
-            raise TaskError(f"{where}: {label}.mocap: body {entry['mocap']!r} is not a mocap body; add mocap=\"true\" "
-                            "to it in the MJCF, or use target_body to follow it")
+            raise TaskError(
+                f"{where}: {label}.mocap: body {entry['mocap']!r} is not a mocap body; add "
+                'mocap="true" '
+                "to it in the MJCF, or use target_body to follow it"
+            )
         return CostTerm(kind, entry["name"], index, "mocap", entry["mocap"], mocap), params
     other = "site" if source == "target_site" else "body"
     source_id = object_id(mj_model, other, entry[source], f"{where}: {label}.{source}")
@@ -147,23 +181,50 @@ def _joint_term(mj_model, entry: Mapping[str, Any], label: str, where: str):
     joint_type = int(mj_model.jnt_type[index])
     nq, ndof = _JOINT_SIZES[joint_type]
     qadr, dadr = int(mj_model.jnt_qposadr[index]), int(mj_model.jnt_dofadr[index])
-    target = _array(entry.get("target", mj_model.qpos0[qadr:qadr + nq]), (nq,), f"{label}.target", where)
+    target = _array(
+        entry.get("target", mj_model.qpos0[qadr : qadr + nq]), (nq,), f"{label}.target", where
+    )
     if nq == 7 or nq == 4:
         quat = target[-4:]
         if np.linalg.norm(quat) < 1e-9:
-            raise TaskError(f"{where}: {label}.target's quaternion is zero; give a unit quaternion (w, x, y, z)")
+            raise TaskError(
+                f"{where}: {label}.target's quaternion is zero; give a unit quaternion (w, x, y, z)"
+            )
         target = np.concatenate([target[:-4], quat / np.linalg.norm(quat)])
     name = entry["name"]
     params = {
         f"joint.{name}.target": target,
-        f"joint.{name}.weight": _array(entry.get("weight", 1.0), (ndof,), f"{label}.weight", where, nonnegative=True),
-        f"joint.{name}.terminal_weight": _array(entry.get("terminal_weight", 0.0), (ndof,), f"{label}.terminal_weight",
-                                                where, nonnegative=True),
-        f"joint.{name}.velocity_target": _array(entry.get("velocity_target", 0.0), (ndof,), f"{label}.velocity_target", where),
-        f"joint.{name}.velocity_weight": _array(entry.get("velocity_weight", 0.0), (ndof,), f"{label}.velocity_weight",
-                                                where, nonnegative=True),
+        f"joint.{name}.weight": _array(
+            entry.get("weight", 1.0), (ndof,), f"{label}.weight", where, nonnegative=True
+        ),
+        f"joint.{name}.terminal_weight": _array(
+            entry.get("terminal_weight", 0.0),
+            (ndof,),
+            f"{label}.terminal_weight",
+            where,
+            nonnegative=True,
+        ),
+        f"joint.{name}.velocity_target": _array(
+            entry.get("velocity_target", 0.0), (ndof,), f"{label}.velocity_target", where
+        ),
+        f"joint.{name}.velocity_weight": _array(
+            entry.get("velocity_weight", 0.0),
+            (ndof,),
+            f"{label}.velocity_weight",
+            where,
+            nonnegative=True,
+        ),
     }
-    term = CostTerm("joint", name, index, joint_type=joint_type, qpos_adr=qadr, qpos_size=nq, dof_adr=dadr, dof_size=ndof)
+    term = CostTerm(
+        "joint",
+        name,
+        index,
+        joint_type=joint_type,
+        qpos_adr=qadr,
+        qpos_size=nq,
+        dof_adr=dadr,
+        dof_size=ndof,
+    )
     return term, params
 
 
@@ -173,12 +234,22 @@ def parse_terms(mj_model: mujoco.MjModel, sections: Mapping[str, Any], where: st
     terms, params = [], {}
     for kind in ("site", "body", "joint"):
         entries = sections.get(kind) or []
-        if isinstance(entries, Mapping) or not isinstance(entries, Sequence) or isinstance(entries, str):
-            raise TaskError(f"{where}: cost.{kind} must be a list of tables ([[cost.{kind}]] in a task file), got {entries!r}")
+        if (
+            isinstance(entries, Mapping)
+            or not isinstance(entries, Sequence)
+            or isinstance(entries, str)
+        ):
+            raise TaskError(
+                f"{where}: cost.{kind} must be a list of tables ([[cost.{kind}]] in a task file), "
+                f"got {entries!r}"
+            )
         for position, raw in enumerate(entries):
             entry, label = _entry(kind, raw, position, where)
-            term, values = _joint_term(mj_model, entry, label, where) if kind == "joint" else \
-                _point_term(mj_model, kind, entry, label, where)
+            term, values = (
+                _joint_term(mj_model, entry, label, where)
+                if kind == "joint"
+                else _point_term(mj_model, kind, entry, label, where)
+            )
             if any(t.prefix == term.prefix for t in terms):
                 raise TaskError(f"{where}: {label} is given twice; merge the two entries into one")
             terms.append(term)
@@ -186,13 +257,13 @@ def parse_terms(mj_model: mujoco.MjModel, sections: Mapping[str, Any], where: st
     return tuple(terms), params
 
 
-def make_trace(mj_model: mujoco.MjModel, terms: Sequence[CostTerm], extra: Mapping[str, Any] | None, where: str) -> Trace:
+def make_trace(
+    mj_model: mujoco.MjModel, terms: Sequence[CostTerm], extra: Mapping[str, Any] | None, where: str
+) -> Trace:
     """The sites, bodies and sensors a rollout records: those the terms read plus ``extra``
     (``{"sites": [...], "bodies": [...], "sensors": [...]}``, for a custom cost)."""
     extra = dict(extra or {})
-    unknown = sorted(set(extra) - {"sites", "bodies", "sensors"})
-    if unknown:
-        raise TaskError(f"{where}: unknown key {unknown[0]!r} in trace; allowed keys are ['bodies', 'sensors', 'sites']")
+    validate.known_keys(extra, {"sites", "bodies", "sensors"}, where, "trace")
     names = {}
     for key, kind in (("sites", "site"), ("bodies", "body"), ("sensors", "sensor")):
         listed = extra.get(key) or []
@@ -200,7 +271,9 @@ def make_trace(mj_model: mujoco.MjModel, terms: Sequence[CostTerm], extra: Mappi
             raise TaskError(f"{where}: trace.{key} must be a list of {kind} names, got {listed!r}")
         for name in listed:
             object_id(mj_model, kind, name, f"{where}: trace.{key}")
-        from_terms = [t.name for t in terms if t.kind == kind] + [t.source_name for t in terms if t.source == kind]
+        from_terms = [t.name for t in terms if t.kind == kind] + [
+            t.source_name for t in terms if t.source == kind
+        ]
         names[key] = tuple(dict.fromkeys([*from_terms, *listed]))
     return Trace(**names)
 
@@ -210,20 +283,29 @@ def mocap_params(mj_model: mujoco.MjModel) -> dict[str, np.ndarray]:
     if mj_model.nmocap == 0:
         return {}
     bodies = [int(np.flatnonzero(mj_model.body_mocapid == i)[0]) for i in range(mj_model.nmocap)]
-    return {"mocap_pos": mj_model.body_pos[bodies].copy(), "mocap_quat": mj_model.body_quat[bodies].copy()}
+    return {
+        "mocap_pos": mj_model.body_pos[bodies].copy(),
+        "mocap_quat": mj_model.body_quat[bodies].copy(),
+    }
 
 
-def check_user_params(values: Mapping[str, Any] | None, reserved: Mapping[str, Any], where: str) -> dict[str, np.ndarray]:
+def check_user_params(
+    values: Mapping[str, Any] | None, reserved: Mapping[str, Any], where: str
+) -> dict[str, np.ndarray]:
     """A custom cost's own parameters: finite real arrays under names the task does not use."""
     out = {}
     if values is not None and not isinstance(values, Mapping):
         raise TaskError(f"{where}: params must map names to arrays, got {values!r}")
     for name, value in (values or {}).items():
         if not isinstance(name, str) or name in reserved:
-            raise TaskError(f"{where}: params name {name!r} is taken by the task's own parameters; rename it")
+            raise TaskError(
+                f"{where}: params name {name!r} is taken by the task's own parameters; rename it"
+            )
         array = validate.real_array(value)
         if array is None or not np.isfinite(array).all():
-            raise TaskError(f"{where}: params[{name!r}] must be a finite number or array, got {value!r}")
+            raise TaskError(
+                f"{where}: params[{name!r}] must be a finite number or array, got {value!r}"
+            )
         out[name] = array
     return out
 
@@ -244,7 +326,7 @@ def observe(model: mujoco.MjModel, trace: Trace, data) -> dict[str, dict[str, An
         "site_xmat": {n: data.site_xmat[i].reshape(3, 3) for n, i in site.items()},
         "xpos": {n: data.xpos[i] for n, i in body.items()},
         "xquat": {n: data.xquat[i] for n, i in body.items()},
-        "sensordata": {n: data.sensordata[a:a + d] for n, (a, d) in sensors.items()},
+        "sensordata": {n: data.sensordata[a : a + d] for n, (a, d) in sensors.items()},
     }
 
 
@@ -265,7 +347,7 @@ def quat_error(q, target):
 
 def joint_error(term: CostTerm, qpos, target):
     """``q (-) q*`` (..., dof) of a joint term for qpos (..., nq). Traceable."""
-    q = qpos[..., term.qpos_adr:term.qpos_adr + term.qpos_size]
+    q = qpos[..., term.qpos_adr : term.qpos_adr + term.qpos_size]
     if term.qpos_size == 1:
         return q - target
     rotation = quat_error(q[..., -4:], target[-4:])
@@ -274,7 +356,9 @@ def joint_error(term: CostTerm, qpos, target):
     return jnp.concatenate([q[..., :3] - target[:3], rotation], axis=-1)
 
 
-def point_target(term: CostTerm, observed: Mapping[str, Mapping[str, Any]], params: Mapping[str, Any]):
+def point_target(
+    term: CostTerm, observed: Mapping[str, Mapping[str, Any]], params: Mapping[str, Any]
+):
     """The target point of a site/body term: (3,) or, when it follows a site/body, (..., 3)."""
     if term.source == "param":
         return params[f"{term.prefix}.target"]
@@ -296,7 +380,10 @@ def terms_cost(terms: Sequence[CostTerm], traj, params: Mapping[str, Any]):
         p = term.prefix
         if term.kind == "joint":
             error = joint_error(term, traj.qpos, params[f"{p}.target"])
-            dv = traj.qvel[..., term.dof_adr:term.dof_adr + term.dof_size] - params[f"{p}.velocity_target"]
+            dv = (
+                traj.qvel[..., term.dof_adr : term.dof_adr + term.dof_size]
+                - params[f"{p}.velocity_target"]
+            )
             total = total + jnp.sum(dv[1:] ** 2 * params[f"{p}.velocity_weight"])
         else:
             error = point_position(term, observed) - point_target(term, observed, params)

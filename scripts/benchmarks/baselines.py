@@ -36,7 +36,9 @@ def sample_controls(task, n: int, seed: int = 0):
     from .planning import task_settings
 
     sigma = float(np.mean(task_settings(task).algorithm.sigma))
-    return sigma * jax.random.normal(jax.random.key(seed), (n, task.horizon, task.nu), jnp.result_type(float))
+    return sigma * jax.random.normal(
+        jax.random.key(seed), (n, task.horizon, task.nu), jnp.result_type(float)
+    )
 
 
 def scored_rollout(batched, task):
@@ -82,18 +84,25 @@ class NativeRollout:
         return np.asarray(self.task.full_controls(controls), np.float64)
 
     def states(self, full_controls: np.ndarray) -> np.ndarray:
-        """Full-physics states (N, T, state size) after each step of the controls (N, T, model.nu)."""
+        """Full-physics states (N, T, state size) after each step of the controls (N, T,
+        model.nu)."""
         x0 = np.tile(self.state0, (full_controls.shape[0], 1))
-        state, _ = self.rollout.rollout(self.model, self.datas, x0, full_controls, persistent_pool=True)
+        state, _ = self.rollout.rollout(
+            self.model, self.datas, x0, full_controls, persistent_pool=True
+        )
         return state
 
-    def score(self, states: np.ndarray, controls: np.ndarray, floor) -> tuple[np.ndarray, np.ndarray]:
+    def score(
+        self, states: np.ndarray, controls: np.ndarray, floor
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Cost (N,) and feasibility (N,) of the C states (N, T, state size) under the decision
         controls (N, T, nu), with the floor's numpy arithmetic."""
         task, nq, nv = self.task, self.model.nq, self.model.nv
         n, at = states.shape[0], self.qpos_at
         qpos = np.concatenate([np.tile(task.qpos0, (n, 1, 1)), states[..., at : at + nq]], axis=1)
-        qvel = np.concatenate([np.tile(task.qvel0, (n, 1, 1)), states[..., at + nq : at + nq + nv]], axis=1)
+        qvel = np.concatenate(
+            [np.tile(task.qvel0, (n, 1, 1)), states[..., at + nq : at + nq + nv]], axis=1
+        )
         discs = floor.pillars(task)
         if discs is None:
             clearance = np.full(n, np.inf)

@@ -9,8 +9,9 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from mjx_mppi.sim._devices import cpu_cores
 
@@ -22,9 +23,24 @@ BENCH_SCRIPT = Path(__file__).resolve().parent.parent / "bench.py"
 
 def child_argv(config, levers: str, out: Path) -> list[str]:
     """The command line of one XLA_FLAGS child: the levers section only, JSON to ``out``."""
-    return [sys.executable, str(BENCH_SCRIPT), "--sections", "levers", "--levers", levers,
-            "--lever-rollout-size", str(config.lever_rollout_size), "--iterations", str(config.iterations),
-            "--planner-sizes", ",".join(map(str, config.planner_sizes)), "--json", str(out), "--quiet", "--no-xla-flags"]
+    return [
+        sys.executable,
+        str(BENCH_SCRIPT),
+        "--sections",
+        "levers",
+        "--levers",
+        levers,
+        "--lever-rollout-size",
+        str(config.lever_rollout_size),
+        "--iterations",
+        str(config.iterations),
+        "--planner-sizes",
+        ",".join(map(str, config.planner_sizes)),
+        "--json",
+        str(out),
+        "--quiet",
+        "--no-xla-flags",
+    ]
 
 
 def run_variant(name: str, config, log) -> dict:
@@ -35,8 +51,14 @@ def run_variant(name: str, config, log) -> dict:
         out = Path(tmp) / "child.json"
         env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {flags}".strip()}
         t0 = time.perf_counter()
-        proc = subprocess.run(child_argv(config, levers, out), env=env, capture_output=True, text=True)
-        row: dict[str, Any] = {"variant": name, "xla_flags": flags, "process_s": time.perf_counter() - t0}
+        proc = subprocess.run(
+            child_argv(config, levers, out), env=env, capture_output=True, text=True
+        )
+        row: dict[str, Any] = {
+            "variant": name,
+            "xla_flags": flags,
+            "process_s": time.perf_counter() - t0,
+        }
         if proc.returncode == 0 and out.is_file():
             row["levers"] = json.loads(out.read_text()).get("levers", [])
         else:
@@ -45,12 +67,17 @@ def run_variant(name: str, config, log) -> dict:
             return row
     for lever in row["levers"]:
         if "iteration" in lever:
-            log(f"  XLA_FLAGS {name:36s} {lever['lever']:8s} rollout {lever['rollout']['median_s'] * 1e3:8.3f} ms"
-                f"  iteration {lever['iteration']['median_s'] * 1e3:8.3f} ms")
+            log(
+                f"  XLA_FLAGS {name:36s} {lever['lever']:8s} rollout "
+                f"{lever['rollout']['median_s'] * 1e3:8.3f} ms"
+                f"  iteration {lever['iteration']['median_s'] * 1e3:8.3f} ms"
+            )
     return row
 
 
-def bench_xla_flags(config, log, on_row: Callable[[list[dict]], None] = lambda rows: None) -> list[dict]:
+def bench_xla_flags(
+    config, log, on_row: Callable[[list[dict]], None] = lambda rows: None
+) -> list[dict]:
     """The levers of each XLA_FLAGS variant of ``config.xla_flag_variants`` in a child process
     each; ``on_row(rows)`` after each child, so a run cut short keeps the children done."""
     rows = []
@@ -77,7 +104,12 @@ def cache_entry(task: str, cache: str | None, summary: Path) -> dict:
     # without this, every row would read the user's warm cache.
     env["MJX_MPPI_COMPILATION_CACHE"] = "off" if cache is None else cache
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", CACHE_CHILD, task, str(summary)], env=env, capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-c", CACHE_CHILD, task, str(summary)],
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     entry: dict[str, Any] = {"wall_s": time.perf_counter() - t0}
     if proc.returncode == 0 and summary.is_file():
         entry["plan_wall_time_s"] = json.loads(summary.read_text())["wall_time_s"]
@@ -94,6 +126,8 @@ def bench_cache(log, task: str = "dubins_car") -> dict:
         for label, cache in (("no_cache", None), ("cold_cache", tmp), ("warm_cache", tmp)):
             entry = cache_entry(task, cache, Path(tmp) / f"{label}.json")
             result[label] = entry
-            log(f"  cache {label:10s} {entry.get('process_s', float('nan')):6.2f} s in process,"
-                f" plan (compile + run) {entry.get('plan_wall_time_s', float('nan')):6.2f} s")
+            log(
+                f"  cache {label:10s} {entry.get('process_s', float('nan')):6.2f} s in process,"
+                f" plan (compile + run) {entry.get('plan_wall_time_s', float('nan')):6.2f} s"
+            )
     return result

@@ -16,8 +16,9 @@ import dataclasses
 import json
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import jax
 
@@ -45,15 +46,28 @@ def guarded(fn, *args):
         return {"error": error_text(exc)}
 
 
-def section_steps(config: BenchConfig, floor, results: dict, save, log) -> list[tuple[str, Callable[[], Any]]]:
+def section_steps(
+    config: BenchConfig, floor, results: dict, save, log
+) -> list[tuple[str, Callable[[], Any]]]:
     """(section name, the call that measures it), in the order a run goes through them."""
     tasks = {name: load_task(name) for name in config.tasks}
     dubins = load_task("dubins_car")
     planner_rows = lambda: results.get("planner", {}).get("dubins_car") or []  # noqa: E731
     on_row = lambda rows: (results.__setitem__("xla_flags", rows), save())  # noqa: E731
     return [
-        ("rollouts", lambda: {name: guarded(bench_rollouts, task, config, floor, log) for name, task in tasks.items()}),
-        ("planner", lambda: {name: guarded(bench_planner, task, config, log) for name, task in tasks.items()}),
+        (
+            "rollouts",
+            lambda: {
+                name: guarded(bench_rollouts, task, config, floor, log)
+                for name, task in tasks.items()
+            },
+        ),
+        (
+            "planner",
+            lambda: {
+                name: guarded(bench_planner, task, config, log) for name, task in tasks.items()
+            },
+        ),
         ("mpc", lambda: bench_mpc(dubins, config, log)),
         ("scaling", lambda: bench_scaling(dubins, config, planner_rows(), log)),
         ("levers", lambda: bench_levers(dubins, config, log)),
@@ -65,7 +79,9 @@ def section_steps(config: BenchConfig, floor, results: dict, save, log) -> list[
 
 def wanted(name: str, config: BenchConfig) -> bool:
     """Whether a run of ``config`` measures section ``name`` (xla_flags rides on levers)."""
-    return name in config.sections or (name == "xla_flags" and "levers" in config.sections and bool(config.xla_flag_variants))
+    return name in config.sections or (
+        name == "xla_flags" and "levers" in config.sections and bool(config.xla_flag_variants)
+    )
 
 
 def run(config: BenchConfig, *, floor=None, json_path: Path | None = None, log=print) -> dict:
@@ -80,7 +96,10 @@ def run(config: BenchConfig, *, floor=None, json_path: Path | None = None, log=p
         if json_path is not None:
             json_path.write_text(json.dumps(results, indent=1, default=float))
 
-    log(f"device {results['machine']['device']} ({results['machine']['backend']}), host {results['machine']['cpu']}")
+    log(
+        f"device {results['machine']['device']} ({results['machine']['backend']}), host "
+        f"{results['machine']['cpu']}"
+    )
     for name, step in section_steps(config, floor, results, save, log):
         if not wanted(name, config):
             continue
@@ -105,21 +124,40 @@ def build_parser() -> argparse.ArgumentParser:
     """The options of ``python scripts/bench.py`` (those of the former ``mjx-mppi bench``)."""
     p = argparse.ArgumentParser(prog="scripts/bench.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--json", metavar="PATH", help="write the results here (JSON)")
-    p.add_argument("--markdown", metavar="PATH", help="write the tables into this markdown file's bench block")
+    p.add_argument(
+        "--markdown", metavar="PATH", help="write the tables into this markdown file's bench block"
+    )
     p.add_argument("--label", help="markdown block label (default: cpu or gpu)")
     p.add_argument("--plot", metavar="PATH", help="write the log-log scaling figure (PNG) here")
-    p.add_argument("--from-json", metavar="PATH", nargs="+", help="render --markdown/--plot from earlier results; run nothing")
-    p.add_argument("--quick", action="store_true", help="tiny sizes: checks the benchmark runs (smoke test)")
+    p.add_argument(
+        "--from-json",
+        metavar="PATH",
+        nargs="+",
+        help="render --markdown/--plot from earlier results; run nothing",
+    )
+    p.add_argument(
+        "--quick", action="store_true", help="tiny sizes: checks the benchmark runs (smoke test)"
+    )
     p.add_argument("--sections", help=f"comma-separated subset of {','.join(SECTIONS)}")
-    p.add_argument("--tasks", help="comma-separated bundled tasks of the rollouts and planner sections")
+    p.add_argument(
+        "--tasks", help="comma-separated bundled tasks of the rollouts and planner sections"
+    )
     p.add_argument("--sizes", type=ints, help="rollout batch sizes N, comma-separated")
     p.add_argument("--planner-sizes", type=ints, help="planner N, comma-separated")
     p.add_argument("--iterations", type=int, help="K of the timed plan")
     p.add_argument("--levers", help=f"comma-separated subset of {','.join(LEVERS)}")
     p.add_argument("--lever-rollout-size", type=int, help="rollout N of the levers table")
     p.add_argument("--no-xla-flags", action="store_true", help="skip the XLA_FLAGS child processes")
-    p.add_argument("--xla-flag-variants", help=f"comma-separated subset of the XLA_FLAGS variants: {' | '.join(XLA_FLAG_VARIANTS)}")
-    p.add_argument("--floor", metavar="PATH", help=f"the floor module (default: {FLOOR_PATH.parent.name}/{FLOOR_PATH.name} beside the bench)")
+    p.add_argument(
+        "--xla-flag-variants",
+        help=f"comma-separated subset of the XLA_FLAGS variants: {' | '.join(XLA_FLAG_VARIANTS)}",
+    )
+    p.add_argument(
+        "--floor",
+        metavar="PATH",
+        help=f"the floor module (default: {FLOOR_PATH.parent.name}/{FLOOR_PATH.name} beside the "
+        "bench)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p
 
@@ -133,9 +171,13 @@ def config_from_args(args: argparse.Namespace) -> BenchConfig:
     """The backend's ``BenchConfig`` with the command line's overrides."""
     config = BenchConfig.for_backend(jax.default_backend(), quick=args.quick)
     overrides = {
-        "sections": split(args.sections), "tasks": split(args.tasks),
-        "sizes": args.sizes, "planner_sizes": args.planner_sizes, "iterations": args.iterations,
-        "levers": split(args.levers), "lever_rollout_size": args.lever_rollout_size,
+        "sections": split(args.sections),
+        "tasks": split(args.tasks),
+        "sizes": args.sizes,
+        "planner_sizes": args.planner_sizes,
+        "iterations": args.iterations,
+        "levers": split(args.levers),
+        "lever_rollout_size": args.lever_rollout_size,
         "xla_flag_variants": () if args.no_xla_flags else split(args.xla_flag_variants),
     }
     return dataclasses.replace(config, **{k: v for k, v in overrides.items() if v is not None})
@@ -150,9 +192,17 @@ def main(argv: list[str] | None = None, *, floor=None) -> int:
         runs = [json.loads(Path(p).read_text()) for p in args.from_json]
     else:
         config = config_from_args(args)
-        unknown = set(config.sections) - set(SECTIONS) | set(config.levers) - set(LEVERS) | set(config.xla_flag_variants) - set(XLA_FLAG_VARIANTS)
+        unknown = (
+            set(config.sections) - set(SECTIONS)
+            | set(config.levers) - set(LEVERS)
+            | set(config.xla_flag_variants) - set(XLA_FLAG_VARIANTS)
+        )
         if unknown:
-            print(f"scripts/bench.py: error: unknown section, lever or XLA_FLAGS variant {sorted(unknown)}", file=sys.stderr)
+            print(
+                "scripts/bench.py: error: unknown section, lever or XLA_FLAGS variant "
+                f"{sorted(unknown)}",
+                file=sys.stderr,
+            )
             return 2
         floor = floor if floor is not None else load_floor(args.floor)
         runs = [run(config, floor=floor, json_path=Path(args.json) if args.json else None, log=log)]
@@ -160,7 +210,9 @@ def main(argv: list[str] | None = None, *, floor=None) -> int:
             print(markdown(runs[0]))
     if args.markdown:
         for results in runs:
-            write_markdown_block(Path(args.markdown), args.label or results["machine"]["backend"], markdown(results))
+            write_markdown_block(
+                Path(args.markdown), args.label or results["machine"]["backend"], markdown(results)
+            )
     if args.plot:
         from .figure import plot_scaling
 

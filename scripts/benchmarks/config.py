@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 
-PAPER_RUNTIME_S = {"MPPI (K=1)": 16.8, "Log-MPPI": 17.1, "M-MPPI (K=5)": 34.4, "M-MPPI (K=10)": 47.8}
+PAPER_RUNTIME_S = {
+    "MPPI (K=1)": 16.8,
+    "Log-MPPI": 17.1,
+    "M-MPPI (K=5)": 34.4,
+    "M-MPPI (K=10)": 47.8,
+}
 """The paper's Table 1 runtimes, seconds per closed-loop run (its hardware)."""
 
 SECTIONS = ("rollouts", "planner", "mpc", "scaling", "levers", "profile", "cache")
@@ -14,10 +19,19 @@ GPU_SIZES = (256, 1024, 4096, 16384, 65536, 131072)
 CPU_SIZES = (256, 1024, 4096)
 XLA_FLAG_VARIANTS = {
     "command buffers off": ("--xla_gpu_enable_command_buffer=", "baseline"),
-    "command buffers + WHILE/CONDITIONAL": ("--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL", "baseline"),
+    "command buffers + WHILE/CONDITIONAL": (
+        "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL",
+        "baseline",
+    ),
     "command buffers + WHILE/CONDITIONAL + loop unroll": (
-        "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL --xla_gpu_command_buffer_unroll_loops=true", "baseline"),
-    "one host device per core": ("--xla_force_host_platform_device_count={cores}", "baseline,shard_batch"),
+        "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL "
+        "--xla_gpu_command_buffer_unroll_loops=true",
+        "baseline",
+    ),
+    "one host device per core": (
+        "--xla_force_host_platform_device_count={cores}",
+        "baseline,shard_batch",
+    ),
 }
 """Flag sets tried against the default by ``levers`` (flags, levers run under them): the GPU's
 command buffers (CUDA graphs), and on the CPU one XLA device per core so the batch can be
@@ -54,7 +68,7 @@ class BenchConfig:
     native_threads: int = 0  # 0: all CPU cores of this process
 
     @classmethod
-    def for_backend(cls, backend: str, quick: bool = False) -> "BenchConfig":
+    def for_backend(cls, backend: str, quick: bool = False) -> BenchConfig:
         """The defaults for ``backend`` ("cpu" or "gpu"); ``quick``: tiny sizes (smoke test)."""
         if quick:
             return cls(

@@ -16,16 +16,21 @@ import mujoco
 from mjx_mppi import make_task
 
 _OBJECT = {
-    "sphere": '<body name="{name}" pos="{x} 0 0.1"><freejoint/><geom name="{name}" type="sphere" size="0.1" mass="0.2"/></body>',
-    "box": '<body name="{name}" pos="{x} 0 0.08"><freejoint/><geom name="{name}" type="box" size="0.08 0.08 0.08" mass="0.2"/></body>',
+    "sphere": '<body name="{name}" pos="{x} 0 0.1"><freejoint/><geom name="{name}" type="sphere" '
+    'size="0.1" mass="0.2"/></body>',
+    "box": '<body name="{name}" pos="{x} 0 0.08"><freejoint/><geom name="{name}" type="box" '
+    'size="0.08 0.08 0.08" mass="0.2"/></body>',
 }
 
 
 def push_scene(objects: int = 1) -> str:
     """The MJCF of the scene with ``objects`` free objects ("ball" first, then "object_<i>")."""
     bodies = "\n    ".join(
-        _OBJECT["sphere" if i % 2 == 0 else "box"].format(name="ball" if i == 0 else f"object_{i}", x=round(0.2 + 0.22 * i, 2))
-        for i in range(objects))
+        _OBJECT["sphere" if i % 2 == 0 else "box"].format(
+            name="ball" if i == 0 else f"object_{i}", x=round(0.2 + 0.22 * i, 2)
+        )
+        for i in range(objects)
+    )
     return f"""
 <mujoco>
   <option timestep="0.02"/>
@@ -55,6 +60,13 @@ def push_task(objects: int = 1, horizon: int = 15):
     """The task on ``push_scene(objects)``: ball to (1, 0, 0.1), weight 10; control weight 0.01;
     the post an obstacle (planned with ``PUSH_SETTINGS``: N = 1024, sigma = 0.3)."""
     model = mujoco.MjModel.from_xml_string(push_scene(objects))
-    return make_task(model, horizon=horizon, body="pusher", obstacle_geoms=["post"], control_weight=0.01,
-                     bodies=[dict(name="ball", target=[1.0, 0.0, 0.1], weight=10.0)], name=f"push_{objects}",
-                     source="benchmarks.contact_scene")
+    return make_task(
+        model,
+        horizon=horizon,
+        body="pusher",
+        obstacle_geoms=["post"],
+        control_weight=0.01,
+        bodies=[dict(name="ball", target=[1.0, 0.0, 0.1], weight=10.0)],
+        name=f"push_{objects}",
+        source="benchmarks.contact_scene",
+    )

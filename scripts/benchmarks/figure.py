@@ -12,15 +12,30 @@ def plot_run(ax_n, ax_t, results: dict) -> None:
     device = results["machine"]["device"]
     rows = [r for r in scaling.get("by_N", []) if "median_s" in r]
     if rows:
-        ax_n.loglog([r["N"] for r in rows], [r["median_s"] * 1e3 for r in rows], "o-", label=f"iteration, {device}")
+        ax_n.loglog(
+            [r["N"] for r in rows],
+            [r["median_s"] * 1e3 for r in rows],
+            "o-",
+            label=f"iteration, {device}",
+        )
     rollouts = results.get("rollouts", {}).get("dubins_car", {})
     for key, style, name in (("mjx", "s:", "MJX rollout"), ("floor", "x--", "JAX floor rollout")):
         pts = [r for r in rollouts.get(key, []) if "median_s" in r]
         if pts:
-            ax_n.loglog([r["N"] for r in pts], [r["median_s"] * 1e3 for r in pts], style, label=f"{name}, {device}")
+            ax_n.loglog(
+                [r["N"] for r in pts],
+                [r["median_s"] * 1e3 for r in pts],
+                style,
+                label=f"{name}, {device}",
+            )
     for n in sorted({r["N"] for r in scaling.get("by_T", [])}):
         pts = [r for r in scaling["by_T"] if r["N"] == n and "median_s" in r]
-        ax_t.loglog([r["horizon"] for r in pts], [r["median_s"] * 1e3 for r in pts], "o-", label=f"N = {n}, {device}")
+        ax_t.loglog(
+            [r["horizon"] for r in pts],
+            [r["median_s"] * 1e3 for r in pts],
+            "o-",
+            label=f"N = {n}, {device}",
+        )
 
 
 def plot_scaling(results_list: list[dict], path: Path) -> None:

@@ -47,7 +47,10 @@ def pillars(task) -> Pillars | None:
     data = mujoco.MjData(m)
     data.qpos[:] = task.qpos0
     mujoco.mj_kinematics(m, data)
-    if len(spec.robot_geoms) != 1 or m.geom_type[spec.robot_geoms[0]] != mujoco.mjtGeom.mjGEOM_SPHERE:
+    if (
+        len(spec.robot_geoms) != 1
+        or m.geom_type[spec.robot_geoms[0]] != mujoco.mjtGeom.mjGEOM_SPHERE
+    ):
         raise ValueError("the floor rollout models the robot as one sphere")
     robot = spec.robot_geoms[0]
     car_z, car_r = data.geom_xpos[robot, 2], m.geom_size[robot, 0]
@@ -56,8 +59,14 @@ def pillars(task) -> Pillars | None:
         axis = data.geom_xmat[g].reshape(3, 3)[:, 2]
         half = m.geom_size[g, 1]
         z = data.geom_xpos[g, 2]
-        if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_CAPSULE or abs(abs(axis[2]) - 1) > 1e-9 or not z - half <= car_z <= z + half:
-            raise ValueError(f"obstacle geom {g} is not a vertical capsule spanning the car's height")
+        if (
+            m.geom_type[g] != mujoco.mjtGeom.mjGEOM_CAPSULE
+            or abs(abs(axis[2]) - 1) > 1e-9
+            or not z - half <= car_z <= z + half
+        ):
+            raise ValueError(
+                f"obstacle geom {g} is not a vertical capsule spanning the car's height"
+            )
         centres.append(data.geom_xpos[g, :2].copy())
         radii.append(m.geom_size[g, 0] + car_r)
     return Pillars(np.array(centres), np.array(radii))
@@ -70,9 +79,18 @@ def evaluate(task, qpos, qvel, controls, clearance, xp=jnp):
     controls; clearance (N,) the smallest obstacle distance over states 1..T (inf without
     obstacles). ``xp`` is numpy or jax.numpy.
     """
-    f = {k: xp.asarray(getattr(task, k), qpos.dtype) for k in (
-        "qpos_target", "qvel_target", "qpos_weight", "qvel_weight",
-        "terminal_qpos_weight", "terminal_qvel_weight", "control_weight")}
+    f = {
+        k: xp.asarray(getattr(task, k), qpos.dtype)
+        for k in (
+            "qpos_target",
+            "qvel_target",
+            "qpos_weight",
+            "qvel_weight",
+            "terminal_qpos_weight",
+            "terminal_qvel_weight",
+            "control_weight",
+        )
+    }
     dq = qpos[:, 1:] - f["qpos_target"]
     dv = qvel[:, 1:] - f["qvel_target"]
     cost = (
@@ -84,11 +102,23 @@ def evaluate(task, qpos, qvel, controls, clearance, xp=jnp):
     )
     lo, hi = xp.asarray(task.ctrl_lower, qpos.dtype), xp.asarray(task.ctrl_upper, qpos.dtype)
     in_bounds = (
-        xp.all((qpos[:, 1:] >= xp.asarray(task.qpos_lower, qpos.dtype)) & (qpos[:, 1:] <= xp.asarray(task.qpos_upper, qpos.dtype)), axis=(1, 2))
-        & xp.all((qvel[:, 1:] >= xp.asarray(task.qvel_lower, qpos.dtype)) & (qvel[:, 1:] <= xp.asarray(task.qvel_upper, qpos.dtype)), axis=(1, 2))
+        xp.all(
+            (qpos[:, 1:] >= xp.asarray(task.qpos_lower, qpos.dtype))
+            & (qpos[:, 1:] <= xp.asarray(task.qpos_upper, qpos.dtype)),
+            axis=(1, 2),
+        )
+        & xp.all(
+            (qvel[:, 1:] >= xp.asarray(task.qvel_lower, qpos.dtype))
+            & (qvel[:, 1:] <= xp.asarray(task.qvel_upper, qpos.dtype)),
+            axis=(1, 2),
+        )
         & xp.all((controls >= lo) & (controls <= hi), axis=(1, 2))
     )
-    finite = xp.all(xp.isfinite(qpos), axis=(1, 2)) & xp.all(xp.isfinite(qvel), axis=(1, 2)) & xp.isfinite(cost)
+    finite = (
+        xp.all(xp.isfinite(qpos), axis=(1, 2))
+        & xp.all(xp.isfinite(qvel), axis=(1, 2))
+        & xp.isfinite(cost)
+    )
     margin = task.obstacles.margin if task.obstacles is not None else 0.0
     feasible = in_bounds & finite & (clearance >= margin)
     return xp.where(finite, cost, xp.inf), feasible
@@ -104,7 +134,9 @@ def _check_controls(task, names):
     """``ValueError`` unless the task's decision actuators are ``names``, in that order."""
     decision = [task.mj_model.actuator(int(i)).name for i in task.decision_actuators]
     if decision != names:
-        raise ValueError(f"floor for {task.name}: expected decision actuators {names}, got {decision}")
+        raise ValueError(
+            f"floor for {task.name}: expected decision actuators {names}, got {decision}"
+        )
 
 
 def dubins_floor(task):
@@ -126,7 +158,8 @@ def dubins_floor(task):
         w = jnp.clip(controls[:, 0], lo, hi)  # MuJoCo clamps ctrl to ctrlrange before acting
 
         def step(x, w_t):
-            """One Euler step of the state x (3,) under yaw rate w_t (): (x', (x', velocity (3,)))."""
+            """One Euler step of the state x (3,) under yaw rate w_t (): (x', (x', velocity
+            (3,)))."""
             vel = jnp.stack([speed * jnp.cos(x[2]), speed * jnp.sin(x[2]), w_t])
             x = x + vel * dt
             return x, (x, vel)
@@ -139,7 +172,11 @@ def dubins_floor(task):
         task's default parameters are compiled in (``params`` is accepted and ignored)."""
         controls = controls.astype(dtype)
         qpos, qvel = jax.vmap(single, in_axes=(0, None, None))(controls, qpos0, qvel0)
-        clearance = planar_clearance(discs, qpos[..., :2]).min(axis=1) if discs is not None else jnp.full(controls.shape[0], jnp.inf, dtype)
+        clearance = (
+            planar_clearance(discs, qpos[..., :2]).min(axis=1)
+            if discs is not None
+            else jnp.full(controls.shape[0], jnp.inf, dtype)
+        )
         n = controls.shape[0]
         qpos = jnp.concatenate([jnp.broadcast_to(qpos0, (n, 1, qpos0.shape[0])), qpos], axis=1)
         qvel = jnp.concatenate([jnp.broadcast_to(qvel0, (n, 1, qvel0.shape[0])), qvel], axis=1)

@@ -33,7 +33,12 @@ def versions() -> dict:
     """Versions of Python, jax, jaxlib, numpy, mujoco and mujoco-mjx (None where not installed)."""
     import mujoco
 
-    out = {"python": platform.python_version(), "jax": jax.__version__, "numpy": np.__version__, "mujoco": mujoco.__version__}
+    out = {
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "numpy": np.__version__,
+        "mujoco": mujoco.__version__,
+    }
     for dist in ("jaxlib", "mujoco-mjx"):
         try:
             out[dist] = version(dist)
@@ -46,7 +51,7 @@ def machine_info() -> dict:
     """Date, CPU, device and versions of this run (the ``machine`` record of every result)."""
     device = jax.devices()[0]
     return {
-        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "backend": jax.default_backend(),
         "device": getattr(device, "device_kind", str(device)),
         "device_count": jax.device_count(),
@@ -59,5 +64,10 @@ def machine_info() -> dict:
 
 
 def device_label(machine: dict) -> str:
-    """The device a ``machine_info()`` record ran on, in words: the GPU's kind, or the CPU's model and cores."""
-    return machine["device"] if machine["backend"] != "cpu" else f"CPU {machine['cpu']} ({machine['cpu_cores']} cores)"
+    """The device a ``machine_info()`` record ran on, in words: the GPU's kind, or the CPU's model
+    and cores."""
+    return (
+        machine["device"]
+        if machine["backend"] != "cpu"
+        else f"CPU {machine['cpu']} ({machine['cpu_cores']} cores)"
+    )

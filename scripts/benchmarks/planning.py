@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import dataclasses
+from pathlib import Path
 
 import jax
 
@@ -20,7 +19,9 @@ def task_settings(task, **options) -> Settings:
 
     if Path(task.source).suffix == ".toml":
         return load_settings(task.source, **options)
-    return Settings().replace(**{**(PUSH_SETTINGS if task.name.startswith("push_") else {}), **options})
+    return Settings().replace(
+        **{**(PUSH_SETTINGS if task.name.startswith("push_") else {}), **options}
+    )
 
 
 def make_planner(task, n: int, iterations: int, *, family=None, **overrides) -> Planner:
@@ -30,7 +31,9 @@ def make_planner(task, n: int, iterations: int, *, family=None, **overrides) -> 
     state); "mppi" skips the Hessian rollout that "lipschitz" needs before the first plan.
     ``overrides`` are further planner options by their ``[planner]`` names (e.g. ``shard_samples``).
     """
-    settings = task_settings(task, num_samples=n, iterations=iterations, tolerance=0.0, step_size="mppi", **overrides)
+    settings = task_settings(
+        task, num_samples=n, iterations=iterations, tolerance=0.0, step_size="mppi", **overrides
+    )
     return Planner(task, settings, family=family)
 
 
@@ -52,7 +55,8 @@ def time_update(planner: Planner, config, donate: bool = False) -> dict:
 
 
 def time_plan(planner: Planner, config) -> dict:
-    """One K-iteration plan (``planner.optimize``: the K-loop in one program) from the same start."""
+    """One K-iteration plan (``planner.optimize``: the K-loop in one program) from the same
+    start."""
     state = planner.init()
     compiled, compile_s = compile_timed(planner.optimize, state)
     return {**time_calls(lambda: compiled(state), config), "compile_s": compile_s}
@@ -65,9 +69,21 @@ def bench_planner(task, config, log) -> list[dict]:
         planner = make_planner(task, n, config.iterations)
         update = time_update(planner, config)
         plan = time_plan(planner, config)
-        rows.append({"N": n, "horizon": task.horizon, "K": config.iterations, "iteration": update, "plan": plan})
-        log(f"  {task.name:18s} N={n:6d} iteration {update['median_s'] * 1e3:8.3f} ms (compile {update['compile_s']:.1f} s)"
-            f"  K={config.iterations} plan {plan['median_s'] * 1e3:8.3f} ms (compile {plan['compile_s']:.1f} s)")
+        rows.append(
+            {
+                "N": n,
+                "horizon": task.horizon,
+                "K": config.iterations,
+                "iteration": update,
+                "plan": plan,
+            }
+        )
+        log(
+            f"  {task.name:18s} N={n:6d} iteration {update['median_s'] * 1e3:8.3f} ms (compile "
+            f"{update['compile_s']:.1f} s)"
+            f"  K={config.iterations} plan {plan['median_s'] * 1e3:8.3f} ms (compile "
+            f"{plan['compile_s']:.1f} s)"
+        )
     return rows
 
 
@@ -101,7 +117,9 @@ def bench_scaling(task, config, planner_rows: list[dict], log) -> dict:
         for horizon in config.scaling_horizons:
             timing = known.get((n, horizon))
             if timing is None:
-                timing = time_update(make_planner(dataclasses.replace(task, horizon=horizon), n, 1), config)
+                timing = time_update(
+                    make_planner(dataclasses.replace(task, horizon=horizon), n, 1), config
+                )
             by_t.append({"N": n, "horizon": horizon, **timing})
             log(f"  scaling N={n:7d} T={horizon:3d} {timing['median_s'] * 1e3:9.3f} ms")
     return {"by_N": by_n, "by_T": by_t, "latency_bound": latency_knee(by_n)}
@@ -119,4 +137,8 @@ def latency_knee(rows: list[dict]) -> dict | None:
     per_sample = [r["median_s"] / r["N"] for r in rows]
     best = min(per_sample)
     saturated = next(r["N"] for r, p in zip(rows, per_sample) if p <= 2 * best)
-    return {"flat_until_N": flat, "throughput_within_2x_from_N": saturated, "best_per_sample_s": best}
+    return {
+        "flat_until_N": flat,
+        "throughput_within_2x_from_N": saturated,
+        "best_per_sample_s": best,
+    }

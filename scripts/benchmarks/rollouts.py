@@ -17,7 +17,9 @@ def time_jitted(fn, controls, horizon: int, config) -> tuple[dict, Any]:
     """Compile and time ``fn(controls (N, T, nu)) -> (cost (N,), feasible (N,))``; returns the
     row (timing, sample-steps per second, compile seconds, kernels) and the compiled program."""
     compiled, compile_s = compile_timed(fn, controls)
-    row = throughput_row(controls.shape[0], horizon, time_calls(lambda: compiled(controls), config), compile_s)
+    row = throughput_row(
+        controls.shape[0], horizon, time_calls(lambda: compiled(controls), config), compile_s
+    )
     row["kernels"] = kernel_count(compiled)
     return row, compiled
 
@@ -38,7 +40,10 @@ def time_native(native: NativeRollout, controls, floor, config) -> dict:
 
 def log_row(log, task, name: str, row: dict) -> None:
     """One progress line of a throughput row."""
-    log(f"  {task.name:18s} {name:6s} N={row['N']:7d} {row['median_s'] * 1e3:9.3f} ms  {row['sample_steps_per_s']:.3g} steps/s")
+    log(
+        f"  {task.name:18s} {name:6s} N={row['N']:7d} {row['median_s'] * 1e3:9.3f} ms  "
+        f"{row['sample_steps_per_s']:.3g} steps/s"
+    )
 
 
 def bench_rollouts(task, config, floor, log) -> dict:
@@ -49,7 +54,14 @@ def bench_rollouts(task, config, floor, log) -> dict:
     if floor is not None:
         fns["floor"] = scored_rollout(floor.make_floor(task), task)
     native = NativeRollout(task, config.native_threads)
-    out = {"horizon": task.horizon, "mjx": [], "floor": [], "native": [], "native_threads": native.threads, "agreement": None}
+    out = {
+        "horizon": task.horizon,
+        "mjx": [],
+        "floor": [],
+        "native": [],
+        "native_threads": native.threads,
+        "agreement": None,
+    }
     stopped: dict[str, str] = {}
     first: dict[str, Any] = {}  # compiled programs at the smallest N, reused by the agreement check
     try:
@@ -100,9 +112,14 @@ def agreement(first: dict, native: NativeRollout, floor) -> dict:
     controls (N, T, nu) (``first[name] = (controls, compiled)`` at the smallest N)."""
     controls, mjx_compiled = first["mjx"]
     cost, feasible = (np.asarray(x) for x in mjx_compiled(controls))
-    result: dict[str, Any] = {"N": int(controls.shape[0]), "mjx_feasible_fraction": float(feasible.mean())}
+    result: dict[str, Any] = {
+        "N": int(controls.shape[0]),
+        "mjx_feasible_fraction": float(feasible.mean()),
+    }
     if floor is not None and "floor" in first:
         result["floor"] = compare(cost, feasible, *first["floor"][1](controls))
         u = np.asarray(controls, np.float64)
-        result["native"] = compare(cost, feasible, *native.score(native.states(native.full_controls(u)), u, floor))
+        result["native"] = compare(
+            cost, feasible, *native.score(native.states(native.full_controls(u)), u, floor)
+        )
     return result

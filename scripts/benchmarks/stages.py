@@ -14,8 +14,18 @@ from .baselines import sample_controls, scored_rollout
 from .timing import bytes_accessed, compile_timed, error_text, kernel_count, time_calls
 
 PROFILE_STAGES = (
-    "kinematics", "com_pos", "crb", "factor_m", "transmission", "fwd_position",
-    "fwd_velocity", "fwd_actuation", "fwd_acceleration", "implicit", "forward", "step",
+    "kinematics",
+    "com_pos",
+    "crb",
+    "factor_m",
+    "transmission",
+    "fwd_position",
+    "fwd_velocity",
+    "fwd_actuation",
+    "fwd_acceleration",
+    "implicit",
+    "forward",
+    "step",
     "obstacle_distance",
 )
 """The pieces of ``mjx.step`` (implicitfast: forward = fwd_position, fwd_velocity, fwd_actuation,
@@ -30,7 +40,11 @@ def written_fields(stage, data):
     ``data``: the batched ``mjx.Data`` (leaves with a leading N axis) it is traced on."""
     jaxpr = jax.make_jaxpr(stage)(data).jaxpr
     inputs = set(jaxpr.invars)
-    keep = [i for i, var in enumerate(jaxpr.outvars) if not (hasattr(var, "aval") and not hasattr(var, "val") and var in inputs)]
+    keep = [
+        i
+        for i, var in enumerate(jaxpr.outvars)
+        if not (hasattr(var, "aval") and not hasattr(var, "val") and var in inputs)
+    ]
     return lambda d: [jax.tree.leaves(stage(d))[i] for i in keep]
 
 
@@ -41,10 +55,14 @@ def profile_states(task, n: int):
 
     model = task.mjx_model
     dtype = jnp.result_type(float)
-    qpos = jnp.asarray(task.qpos0, dtype) + 0.1 * jax.random.normal(jax.random.key(2), (n, task.mj_model.nq), dtype)
+    qpos = jnp.asarray(task.qpos0, dtype) + 0.1 * jax.random.normal(
+        jax.random.key(2), (n, task.mj_model.nq), dtype
+    )
     template = mjx.make_data(model)
     ctrl = jnp.broadcast_to(jnp.asarray(task.ctrl_fixed, dtype), (n, task.mj_model.nu))
-    return jax.jit(jax.vmap(lambda q, u: mjx.forward(model, template.replace(qpos=q, ctrl=u))))(qpos, ctrl)
+    return jax.jit(jax.vmap(lambda q, u: mjx.forward(model, template.replace(qpos=q, ctrl=u))))(
+        qpos, ctrl
+    )
 
 
 def stage_function(task, stage: str, data):
@@ -64,7 +82,12 @@ def time_stage(task, stage: str, data, config) -> dict:
     """Time, compile seconds, kernels and bytes of one stage on the N states in ``data``."""
     compiled, compile_s = compile_timed(stage_function(task, stage, data), data)
     timing = time_calls(lambda: compiled(data), config)
-    return {**timing, "compile_s": compile_s, "kernels": kernel_count(compiled), "bytes_accessed": bytes_accessed(compiled)}
+    return {
+        **timing,
+        "compile_s": compile_s,
+        "kernels": kernel_count(compiled),
+        "bytes_accessed": bytes_accessed(compiled),
+    }
 
 
 def floor_one_step(task, n: int, floor, config) -> dict:
@@ -88,11 +111,14 @@ def bench_profile(task, config, floor, log) -> list[dict]:
                 continue
             try:
                 row["stages"][stage] = time_stage(task, stage, data, config)
-            except Exception as exc:  # noqa: BLE001 - a stage that fails is recorded, the others go on
+            # A stage that fails is recorded; the others go on.
+            except Exception as exc:
                 row["stages"][stage] = {"error": error_text(exc)}
         if floor is not None:
             row["floor_one_step"] = floor_one_step(task, n, floor, config)
         rows.append(row)
-        stages = "  ".join(f"{k} {v['median_s'] * 1e6:.0f}" for k, v in row["stages"].items() if "median_s" in v)
+        stages = "  ".join(
+            f"{k} {v['median_s'] * 1e6:.0f}" for k, v in row["stages"].items() if "median_s" in v
+        )
         log(f"  profile N={n}: (us) {stages}")
     return rows

@@ -27,10 +27,13 @@ def header(results: dict) -> list[str]:
     m = results["machine"]
     v = m["versions"]
     return [
-        f"Run {m['date']} on **{m['device']}** ({m['backend']}, {m['device_count']} device(s)); host CPU {m['cpu']}, "
-        f"{m['cpu_cores']} cores. {m['dtype']}; jax {v.get('jax')}, jaxlib {v.get('jaxlib')}, mujoco {v.get('mujoco')}, "
+        f"Run {m['date']} on **{m['device']}** ({m['backend']}, {m['device_count']} device(s)); "
+        f"host CPU {m['cpu']}, "
+        f"{m['cpu_cores']} cores. {m['dtype']}; jax {v.get('jax')}, jaxlib {v.get('jaxlib')}, "
+        f"mujoco {v.get('mujoco')}, "
         f"mujoco-mjx {v.get('mujoco-mjx')}, numpy {v.get('numpy')}, Python {v.get('python')}. "
-        f"XLA_FLAGS: `{m['xla_flags'] or '(none)'}`. Median of repeated calls after a warm-up call, device synchronised.",
+        f"XLA_FLAGS: `{m['xla_flags'] or '(none)'}`. Median of repeated calls after a warm-up "
+        "call, device synchronised.",
         "",
     ]
 
@@ -38,22 +41,39 @@ def header(results: dict) -> list[str]:
 def throughput_cells(r: dict, n: int) -> list[str]:
     """The cells of one N of a task's rollout table (MJX, floor, native)."""
     a, f, c = find(r["mjx"], N=n), find(r.get("floor"), N=n), find(r.get("native"), N=n)
-    err = next((row["error"][:60] for key in ("mjx", "floor") for row in r.get(key, []) if row["N"] == n and "error" in row), "")
+    err = next(
+        (
+            row["error"][:60]
+            for key in ("mjx", "floor")
+            for row in r.get(key, [])
+            if row["N"] == n and "error" in row
+        ),
+        "",
+    )
     return [
-        str(n), ms(a and a["median_s"]) or err, rate(a and a["sample_steps_per_s"]),
-        ms(f and f["median_s"]), rate(f and f["sample_steps_per_s"]),
+        str(n),
+        ms(a and a["median_s"]) or err,
+        rate(a and a["sample_steps_per_s"]),
+        ms(f and f["median_s"]),
+        rate(f and f["sample_steps_per_s"]),
         f"{a['median_s'] / f['median_s']:.1f}x" if a and f else "",
-        ms(c and c["median_s"]), rate(c and c["sample_steps_per_s"]), ms(c and c.get("score_s")),
+        ms(c and c["median_s"]),
+        rate(c and c["sample_steps_per_s"]),
+        ms(c and c.get("score_s")),
         f"{a['compile_s']:.1f}" if a else "",
     ]
 
 
 def agreement_line(r: dict) -> list[str]:
-    """"Same function?": how closely floor and native agree with the MJX rollout."""
+    """ "Same function?": how closely floor and native agree with the MJX rollout."""
     ag = r.get("agreement") or {}
-    parts = [f"{k}: feasibility agrees on {100 * ag[k]['feasibility_agreement']:.1f}% of {ag['N']} samples, cost within "
-             f"{ag[k]['max_relative_cost_difference']:.1e} (relative)"
-             for k in ("floor", "native") if k in ag and ag[k]["max_relative_cost_difference"] is not None]
+    parts = [
+        f"{k}: feasibility agrees on {100 * ag[k]['feasibility_agreement']:.1f}% of {ag['N']} "
+        "samples, cost within "
+        f"{ag[k]['max_relative_cost_difference']:.1e} (relative)"
+        for k in ("floor", "native")
+        if k in ag and ag[k]["max_relative_cost_difference"] is not None
+    ]
     return ["", "Same function? " + "; ".join(parts) + "."] if parts else []
 
 
@@ -65,10 +85,12 @@ def rollouts_table(results: dict) -> list[str]:
             lines += [f"Rollouts, {name}: failed: {r['error']}", ""]
             continue
         lines += [
-            f"**Rollout throughput, {name}** (T = {r['horizon']}; cost + feasibility per sample; native = C MuJoCo on "
+            f"**Rollout throughput, {name}** (T = {r['horizon']}; cost + feasibility per sample; "
+            "native = C MuJoCo on "
             f"{r['native_threads']} threads, states only, numpy scoring timed once beside it)",
             "",
-            "| N | MJX ms | MJX Msteps/s | floor ms | floor Msteps/s | MJX / floor | native ms | native Msteps/s | native scoring ms | MJX compile s |",
+            "| N | MJX ms | MJX Msteps/s | floor ms | floor Msteps/s | MJX / floor | native ms | "
+            "native Msteps/s | native scoring ms | MJX compile s |",
             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
         ]
         for n in sorted({row["N"] for key in ("mjx", "floor", "native") for row in r.get(key, [])}):
@@ -85,15 +107,19 @@ def planner_table(results: dict) -> list[str]:
             lines += [f"Planner, {name}: failed: {rows['error']}", ""]
             continue
         lines += [
-            f"**Planner latency, {name}** (one iteration = sample, N + 1 rollouts, weights, update; chained calls)",
+            f"**Planner latency, {name}** (one iteration = sample, N + 1 rollouts, weights, "
+            "update; chained calls)",
             "",
             "| N | T | iteration ms | compile s | K | K-plan ms | plans/s | compile s |",
             "|---:|---:|---:|---:|---:|---:|---:|---:|",
         ]
         for row in rows:
             it, plan = row["iteration"], row["plan"]
-            lines.append(f"| {row['N']} | {row['horizon']} | {ms(it['median_s'])} | {it['compile_s']:.1f} | {row['K']} | "
-                         f"{ms(plan['median_s'])} | {1 / plan['median_s']:.0f} | {plan['compile_s']:.1f} |")
+            lines.append(
+                f"| {row['N']} | {row['horizon']} | {ms(it['median_s'])} | {it['compile_s']:.1f} | "
+                f"{row['K']} | "
+                f"{ms(plan['median_s'])} | {1 / plan['median_s']:.0f} | {plan['compile_s']:.1f} |"
+            )
         lines.append("")
     return lines
 
@@ -114,17 +140,25 @@ def mpc_table(results: dict) -> list[str]:
     lines = [
         "**Dubins closed loop** (N = 1024; median over seeds; episode time excludes compilation)",
         "",
-        "| method | plant | steps | reached goal | episode s | ms / MPC step | first compile s | paper s | paper / ours |",
+        "| method | plant | steps | reached goal | episode s | ms / MPC step | first compile s | "
+        "paper s | paper / ours |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for row in results["mpc"]:
         if "error" in row:
-            lines.append(f"| {row['method']} | {row.get('plant', '')} | failed: {row['error'][:120]} | | | | | | |")
+            lines.append(
+                f"| {row['method']} | {row.get('plant', '')} | failed: {row['error'][:120]} | | | "
+                "| | | |"
+            )
             continue
         paper = row.get("paper_runtime_s")
         ratio = f"{paper / row['wall_time_s']:.0f}x" if paper else ""
-        lines.append(f"| {row['method']} | {row['plant']} | {row['steps']:.0f} | {row['successes']}/{len(row['runs'])} | "
-                     f"{row['wall_time_s']:.3f} | {ms(row['time_per_step_s'])} | {row['first_compile_s']:.1f} | {paper or ''} | {ratio} |")
+        lines.append(
+            f"| {row['method']} | {row['plant']} | {row['steps']:.0f} | "
+            f"{row['successes']}/{len(row['runs'])} | "
+            f"{row['wall_time_s']:.3f} | {ms(row['time_per_step_s'])} | "
+            f"{row['first_compile_s']:.1f} | {paper or ''} | {ratio} |"
+        )
     return lines + [""]
 
 
@@ -133,14 +167,26 @@ def scaling_table(results: dict) -> list[str]:
     scaling = results.get("scaling")
     if not scaling or "by_N" not in scaling:
         return []
-    lines = ["**Scaling of one Dubins iteration**", "", "| N | T | iteration ms | per sample-step ns |", "|---:|---:|---:|---:|"]
+    lines = [
+        "**Scaling of one Dubins iteration**",
+        "",
+        "| N | T | iteration ms | per sample-step ns |",
+        "|---:|---:|---:|---:|",
+    ]
     for row in scaling["by_N"] + scaling["by_T"]:
         if "median_s" in row:
-            lines.append(f"| {row['N']} | {row['horizon']} | {ms(row['median_s'])} | {row['median_s'] / (row['N'] * row['horizon']) * 1e9:.2f} |")
+            lines.append(
+                f"| {row['N']} | {row['horizon']} | {ms(row['median_s'])} | "
+                f"{row['median_s'] / (row['N'] * row['horizon']) * 1e9:.2f} |"
+            )
     knee = scaling.get("latency_bound")
     if knee:
-        lines += ["", f"Latency-bound (iteration under 2x the smallest N's) up to N = {knee['flat_until_N']}; per-sample "
-                  f"time within 2x of its best from N = {knee['throughput_within_2x_from_N']}."]
+        lines += [
+            "",
+            "Latency-bound (iteration under 2x the smallest N's) up to N = "
+            f"{knee['flat_until_N']}; per-sample "
+            f"time within 2x of its best from N = {knee['throughput_within_2x_from_N']}.",
+        ]
     return lines + [""]
 
 
@@ -150,9 +196,11 @@ def levers_table(results: dict) -> list[str]:
     if not isinstance(levers, list) or not levers:
         return []
     lines = [
-        "**Levers** (Dubins; each row alone against the baseline; outputs compared with the first row)",
+        "**Levers** (Dubins; each row alone against the baseline; outputs compared with the first "
+        "row)",
         "",
-        "| lever | rollout N | rollout ms | kernels | iteration ms (N = 1024) | K-plan ms | rollout compile s | max cost diff | feasible agree |",
+        "| lever | rollout N | rollout ms | kernels | iteration ms (N = 1024) | K-plan ms | "
+        "rollout compile s | max cost diff | feasible agree |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for row in levers:
@@ -160,9 +208,13 @@ def levers_table(results: dict) -> list[str]:
             lines.append(f"| {row['lever']} | failed: {row['error'][:120]} | | | | | | | |")
             continue
         ro, it, plan = row["rollout"], row["iteration"], row.get("plan")
-        lines.append(f"| {row['lever']}: {row['description']} | {ro['N']} | {ms(ro['median_s'])} | {ro.get('kernels') or ''} | "
-                     f"{ms(it['median_s'])} | {ms(plan and plan['median_s'])} | {ro['compile_s']:.1f} | "
-                     f"{row['max_cost_difference_vs_first']:.1e} | {100 * row['feasibility_agreement_vs_first']:.1f}% |")
+        lines.append(
+            f"| {row['lever']}: {row['description']} | {ro['N']} | {ms(ro['median_s'])} | "
+            f"{ro.get('kernels') or ''} | "
+            f"{ms(it['median_s'])} | {ms(plan and plan['median_s'])} | {ro['compile_s']:.1f} | "
+            f"{row['max_cost_difference_vs_first']:.1e} | "
+            f"{100 * row['feasibility_agreement_vs_first']:.1f}% |"
+        )
     return lines + [""]
 
 
@@ -172,17 +224,26 @@ def profile_table(results: dict) -> list[str]:
     if not isinstance(profile, list) or not profile:
         return []
     sizes = [row["N"] for row in profile]
-    lines = ["**Where an MJX step's time goes** (Dubins; each stage alone, one jitted call on N states of "
-             "mjx.Data: us per call, an upper bound, since a lone call costs more than the same work inside the rollout's "
-             "loop; kernels = static count; MB = XLA's estimate of bytes read + written)", "",
-             "| stage | " + " | ".join(f"N = {n} us | kernels | MB" for n in sizes) + " |", "|---|" + "---:|---:|---:|" * len(sizes)]
+    lines = [
+        "**Where an MJX step's time goes** (Dubins; each stage alone, one jitted call on N states "
+        "of "
+        "mjx.Data: us per call, an upper bound, since a lone call costs more than the same work "
+        "inside the rollout's "
+        "loop; kernels = static count; MB = XLA's estimate of bytes read + written)",
+        "",
+        "| stage | " + " | ".join(f"N = {n} us | kernels | MB" for n in sizes) + " |",
+        "|---|" + "---:|---:|---:|" * len(sizes),
+    ]
     for stage in PROFILE_STAGES:
         cells = []
         for row in profile:
             st = row["stages"].get(stage, {})
             mb = st.get("bytes_accessed")
-            cells += [f"{st['median_s'] * 1e6:.0f}" if "median_s" in st else "failed", str(st.get("kernels") or ""),
-                      f"{mb / 1e6:.1f}" if mb else ""]
+            cells += [
+                f"{st['median_s'] * 1e6:.0f}" if "median_s" in st else "failed",
+                str(st.get("kernels") or ""),
+                f"{mb / 1e6:.1f}" if mb else "",
+            ]
         lines.append(f"| {stage} | " + " | ".join(cells) + " |")
     cells = []
     for row in profile:
@@ -196,9 +257,13 @@ def xla_flags_table(results: dict) -> list[str]:
     flags = results.get("xla_flags")
     if not isinstance(flags, list) or not flags:
         return []
-    lines = ["**XLA_FLAGS variants** (child process each; native = `mujoco.rollout` of the iteration's N rollouts, timed in the same child)", "",
-             "| flags | lever | rollout ms | iteration ms | K-plan ms | native ms | rollout compile s |",
-             "|---|---|---:|---:|---:|---:|---:|"]
+    lines = [
+        "**XLA_FLAGS variants** (child process each; native = `mujoco.rollout` of the iteration's "
+        "N rollouts, timed in the same child)",
+        "",
+        "| flags | lever | rollout ms | iteration ms | K-plan ms | native ms | rollout compile s |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
     for row in flags:
         if "error" in row:
             lines.append(f"| `{row['xla_flags']}` | failed | | | | | |")
@@ -206,9 +271,12 @@ def xla_flags_table(results: dict) -> list[str]:
         for lever in row["levers"] if isinstance(row["levers"], list) else []:
             if "rollout" in lever:
                 plan, native = lever.get("plan"), lever.get("native_rollout")
-                lines.append(f"| `{row['xla_flags']}` | {lever['lever']} | {ms(lever['rollout']['median_s'])} | "
-                             f"{ms(lever['iteration']['median_s'])} | {ms(plan and plan['median_s'])} | "
-                             f"{ms(native and native['median_s'])} | {lever['rollout']['compile_s']:.1f} |")
+                lines.append(
+                    f"| `{row['xla_flags']}` | {lever['lever']} | "
+                    f"{ms(lever['rollout']['median_s'])} | "
+                    f"{ms(lever['iteration']['median_s'])} | {ms(plan and plan['median_s'])} | "
+                    f"{ms(native and native['median_s'])} | {lever['rollout']['compile_s']:.1f} |"
+                )
     return lines + [""]
 
 
@@ -217,12 +285,20 @@ def cache_table(results: dict) -> list[str]:
     cache = results.get("cache")
     if not cache or "task" not in cache:
         return []
-    lines = [f"**First plan from the CLI** (`mjx-mppi plan {cache['task']}` in a fresh process; persistent compilation cache via "
-             "MJX_MPPI_COMPILATION_CACHE: off, then a new empty folder, then the same folder again)", "",
-             "| cache | process s | plan s (compile + run) |", "|---|---:|---:|"]
+    lines = [
+        f"**First plan from the CLI** (`mjx-mppi plan {cache['task']}` in a fresh process; "
+        "persistent compilation cache via "
+        "MJX_MPPI_COMPILATION_CACHE: off, then a new empty folder, then the same folder again)",
+        "",
+        "| cache | process s | plan s (compile + run) |",
+        "|---|---:|---:|",
+    ]
     for label in ("no_cache", "cold_cache", "warm_cache"):
         e = cache.get(label, {})
-        lines.append(f"| {label.replace('_', ' ')} | {e.get('process_s', float('nan')):.2f} | {e.get('plan_wall_time_s', float('nan')):.2f} |")
+        lines.append(
+            f"| {label.replace('_', ' ')} | {e.get('process_s', float('nan')):.2f} | "
+            f"{e.get('plan_wall_time_s', float('nan')):.2f} |"
+        )
     return lines + [""]
 
 
@@ -233,13 +309,28 @@ def targets_table(results: dict) -> list[str]:
         return []
     lines = ["**Targets**", "", "| target | this run | met |", "|---|---:|---|"]
     for g in goals:
-        verdict = ("yes" if g["met"] else "**no**") if g["applies"] else ("(yes)" if g["met"] else "(no)") + " not this machine's target"
+        verdict = (
+            ("yes" if g["met"] else "**no**")
+            if g["applies"]
+            else ("(yes)" if g["met"] else "(no)") + " not this machine's target"
+        )
         lines.append(f"| {g['target']} | {g['value']} | {verdict} |")
     return lines + [""]
 
 
-TABLES = (header, rollouts_table, planner_table, failed_sections, mpc_table, scaling_table, levers_table,
-          profile_table, xla_flags_table, cache_table, targets_table)
+TABLES = (
+    header,
+    rollouts_table,
+    planner_table,
+    failed_sections,
+    mpc_table,
+    scaling_table,
+    levers_table,
+    profile_table,
+    xla_flags_table,
+    cache_table,
+    targets_table,
+)
 """The parts of a run's markdown, in order."""
 
 
@@ -254,7 +345,7 @@ def write_markdown_block(path: Path, label: str, text: str) -> None:
     body = f"{begin}\n{text.rstrip()}\n{end}"
     old = path.read_text() if path.is_file() else "# Benchmarks\n"
     if begin in old and end in old:
-        new = old[: old.index(begin)] + body + old[old.index(end) + len(end):]
+        new = old[: old.index(begin)] + body + old[old.index(end) + len(end) :]
     else:
         new = old.rstrip() + "\n\n" + body + "\n"
     path.write_text(new)

@@ -5,7 +5,14 @@ from __future__ import annotations
 
 def find(rows, **match) -> dict | None:
     """The first row of ``rows`` without an error whose fields equal ``match``."""
-    return next((r for r in (rows if isinstance(rows, list) else []) if all(r.get(k) == v for k, v in match.items()) and "error" not in r), None)
+    return next(
+        (
+            r
+            for r in (rows if isinstance(rows, list) else [])
+            if all(r.get(k) == v for k, v in match.items()) and "error" not in r
+        ),
+        None,
+    )
 
 
 def target(name: str, value: str, met: bool, applies: bool) -> dict:
@@ -20,8 +27,14 @@ def rollout_target(rollouts: dict, gpu: bool) -> list[dict]:
     if not floor_row:
         return []
     ratio = find(rollouts["mjx"], N=n_big)["median_s"] / floor_row["median_s"]
-    return [target(f"Dubins rollouts at N = {n_big} within 5x of the JAX floor", f"{ratio:.1f}x", ratio <= 5,
-                   gpu and n_big == 131072)]
+    return [
+        target(
+            f"Dubins rollouts at N = {n_big} within 5x of the JAX floor",
+            f"{ratio:.1f}x",
+            ratio <= 5,
+            gpu and n_big == 131072,
+        )
+    ]
 
 
 def cpu_target(results: dict, iteration_s: float, native: dict, gpu: bool) -> dict:
@@ -34,9 +47,16 @@ def cpu_target(results: dict, iteration_s: float, native: dict, gpu: bool) -> di
         lever = find(variant.get("levers", []), lever="shard_batch")
         if lever and "iteration" in lever and "native_rollout" in lever:
             t, reference = lever["iteration"]["median_s"], lever["native_rollout"]["median_s"]
-            how = f"{variant['xla_flags'].split('=')[-1]} host devices, samples sharded, native timed beside it"
-    return target("CPU: iteration no slower than native mujoco.rollout of the same rollouts",
-                  f"{t * 1e3:.1f} ms ({how}) vs {reference * 1e3:.1f} ms", t <= reference, not gpu)
+            how = (
+                f"{variant['xla_flags'].split('=')[-1]} host devices, samples sharded, native "
+                "timed beside it"
+            )
+    return target(
+        "CPU: iteration no slower than native mujoco.rollout of the same rollouts",
+        f"{t * 1e3:.1f} ms ({how}) vs {reference * 1e3:.1f} ms",
+        t <= reference,
+        not gpu,
+    )
 
 
 def planner_targets(results: dict, rollouts: dict, gpu: bool) -> list[dict]:
@@ -48,7 +68,12 @@ def planner_targets(results: dict, rollouts: dict, gpu: bool) -> list[dict]:
     t, p = row["iteration"]["median_s"], row["plan"]["median_s"]
     out = [
         target("one iteration at N = 1024, T = 20 under 1 ms", f"{t * 1e3:.3f} ms", t < 1e-3, gpu),
-        target(f"K = {row['K']} plan at 100 Hz (under 10 ms)", f"{p * 1e3:.2f} ms ({1 / p:.0f} Hz)", p < 1e-2, gpu),
+        target(
+            f"K = {row['K']} plan at 100 Hz (under 10 ms)",
+            f"{p * 1e3:.2f} ms ({1 / p:.0f} Hz)",
+            p < 1e-2,
+            gpu,
+        ),
     ]
     native = find(rollouts.get("native"), N=1024)
     if native:
@@ -64,6 +89,13 @@ def targets(results: dict) -> list[dict]:
     mpc = results.get("mpc")
     for row in mpc if isinstance(mpc, list) else []:
         if "wall_time_s" in row and row.get("paper_runtime_s"):
-            out.append(target(f"{row['method']} episode ({row['plant']} plant) under a tenth of the paper's {row['paper_runtime_s']} s",
-                              f"{row['wall_time_s']:.3f} s", row["wall_time_s"] < row["paper_runtime_s"] / 10, gpu))
+            out.append(
+                target(
+                    f"{row['method']} episode ({row['plant']} plant) under a tenth of the paper's "
+                    f"{row['paper_runtime_s']} s",
+                    f"{row['wall_time_s']:.3f} s",
+                    row["wall_time_s"] < row["paper_runtime_s"] / 10,
+                    gpu,
+                )
+            )
     return out

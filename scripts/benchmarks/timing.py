@@ -5,7 +5,8 @@ from __future__ import annotations
 import re
 import statistics
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 
@@ -26,7 +27,12 @@ def time_calls(call: Callable[[], Any], config) -> dict:
         t0 = time.perf_counter()
         jax.block_until_ready(call())
         times.append(time.perf_counter() - t0)
-    return {"median_s": statistics.median(times), "min_s": min(times), "max_s": max(times), "repeats": len(times)}
+    return {
+        "median_s": statistics.median(times),
+        "min_s": min(times),
+        "max_s": max(times),
+        "repeats": len(times),
+    }
 
 
 def compile_timed(jitted, *args) -> tuple[Any, float]:

@@ -98,7 +98,8 @@ class Algorithm:
 
     @property
     def family_name(self) -> str:
-        """The family it samples (``FAMILIES``): a Gaussian unless the rule has a ``family`` option."""
+        """The family it samples (``FAMILIES``): a Gaussian unless the rule has a ``family``
+        option."""
         return "gaussian"
 
     def options(self) -> dict[str, Any]:
@@ -112,7 +113,9 @@ class Algorithm:
         for name in self.option_names():
             value = getattr(self, name)
             if name == "sigma" or name.startswith("sigma_"):
-                for element in np.unique(np.asarray(value if value is not None else [], np.float64)):
+                for element in np.unique(
+                    np.asarray(value if value is not None else [], np.float64)
+                ):
                     validate.representable(name, element, dtype, power=2)
             elif validate.is_number(value):
                 validate.representable(name, value, dtype)
@@ -124,7 +127,8 @@ class Algorithm:
         if sigma.ndim and sigma.shape not in ((steps, nu), (nu,), (steps, 1)):
             raise HyperparameterError(
                 f"sigma has shape {sigma.shape}; expected a scalar, ({nu},) or ({steps}, {nu}) "
-                f"for {steps} decision steps (the horizon, or the knots) and {nu} decision actuators"
+                f"for {steps} decision steps (the horizon, or the knots) and {nu} decision "
+                "actuators"
             )
         return sigma
 

@@ -64,7 +64,15 @@ class CEM(LearnedSigma):
 
     def update(self, theta, family, batch: Batch, hyper: Any) -> RuleStep:
         """Elite weights and the smoothed refit; ``grad_norm`` of the elites' direction."""
-        weights = elite_weights(batch.cost, batch.feasible, num_elites(self.elite_fraction, batch.cost.shape[0]))
-        _, grad_norm = preconditioned_step(family, theta, batch.samples, weights, hyper.temperature, hyper.step_size)
-        return RuleStep(family.refit(theta, weights, batch.samples, hyper.step_size), weights, grad_norm,
-                        hyper.step_size)
+        weights = elite_weights(
+            batch.cost, batch.feasible, num_elites(self.elite_fraction, batch.cost.shape[0])
+        )
+        _, grad_norm = preconditioned_step(
+            family, theta, batch.samples, weights, hyper.temperature, hyper.step_size
+        )
+        return RuleStep(
+            family.refit(theta, weights, batch.samples, hyper.step_size),
+            weights,
+            grad_norm,
+            hyper.step_size,
+        )

@@ -12,8 +12,8 @@ import dataclasses
 from typing import Any
 
 from mjx_mppi.core.algorithms._base import Batch, RuleStep
-from mjx_mppi.core.algorithms._mppi import GradientStep, preconditioned_step
 from mjx_mppi.core.algorithms._learned import LearnedSigma
+from mjx_mppi.core.algorithms._mppi import GradientStep, preconditioned_step
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,6 +37,7 @@ class CovarianceAdaptation(GradientStep, LearnedSigma):
     def update(self, theta, family, batch: Batch, hyper: Any) -> RuleStep:
         """The natural-gradient step, then the projection onto the sigma box."""
         step_size = self.iteration_step(hyper, batch)
-        stepped, grad_norm = preconditioned_step(family, theta, batch.samples, batch.gibbs, hyper.temperature,
-                                                 step_size)
+        stepped, grad_norm = preconditioned_step(
+            family, theta, batch.samples, batch.gibbs, hyper.temperature, step_size
+        )
         return RuleStep(family.project(stepped), batch.gibbs, grad_norm, step_size)

@@ -28,12 +28,16 @@ class LearnedSigma(Algorithm):
 
     def make_family(self, sigma, steps: int, nu: int, antithetic: bool) -> DiagonalGaussianFamily:
         """The Gaussian with learned diagonal sigma over (steps, nu), starting at ``sigma``."""
-        return DiagonalGaussianFamily.make(sigma, steps, nu, self.sigma_min, self.sigma_max, antithetic)
+        return DiagonalGaussianFamily.make(
+            sigma, steps, nu, self.sigma_min, self.sigma_max, antithetic
+        )
 
     def check_family(self, family) -> None:
         """The family must learn sigma (have the rule's ``family_method``)."""
         if not hasattr(family, self.family_method):
             raise HyperparameterError(
-                f"algorithm={self.name!r} needs a family with a '{self.family_method}' method (learned sigma, e.g. "
-                f"DiagonalGaussianFamily); {type(family).__name__} has none: pass no family or use algorithm='mppi'"
+                f"algorithm={self.name!r} needs a family with a '{self.family_method}' method "
+                "(learned sigma, e.g. "
+                f"DiagonalGaussianFamily); {type(family).__name__} has none: pass no family or use "
+                "algorithm='mppi'"
             )

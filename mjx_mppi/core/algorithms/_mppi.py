@@ -91,12 +91,16 @@ class GradientStep(Algorithm):
 
     def hyperparams(self, dtype) -> AdaptiveStep:
         """The adaptive bounds as arrays (sweepable)."""
-        return AdaptiveStep(jnp.asarray(self.adaptive_min_step, dtype), jnp.asarray(self.adaptive_max_step, dtype))
+        return AdaptiveStep(
+            jnp.asarray(self.adaptive_min_step, dtype), jnp.asarray(self.adaptive_max_step, dtype)
+        )
 
     def iteration_step(self, hyper, batch: Batch):
         """This iteration's eta: ``1 / L_hat`` clipped for ``adaptive``, else the state's."""
         if self.step_size == "adaptive":
-            return jnp.clip(1.0 / batch.lipschitz_estimate, hyper.rule.min_step, hyper.rule.max_step)
+            return jnp.clip(
+                1.0 / batch.lipschitz_estimate, hyper.rule.min_step, hyper.rule.max_step
+            )
         return hyper.step_size
 
 
@@ -133,6 +137,7 @@ class MPPI(GradientStep):
     def update(self, theta, family, batch: Batch, hyper: Any) -> RuleStep:
         """The preconditioned step along the Gibbs weights (eq. pgd_sampled)."""
         step_size = self.iteration_step(hyper, batch)
-        stepped, grad_norm = preconditioned_step(family, theta, batch.samples, batch.gibbs, hyper.temperature,
-                                                 step_size)
+        stepped, grad_norm = preconditioned_step(
+            family, theta, batch.samples, batch.gibbs, hyper.temperature, step_size
+        )
         return RuleStep(stepped, batch.gibbs, grad_norm, step_size)

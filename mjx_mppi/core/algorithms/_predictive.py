@@ -19,7 +19,8 @@ from mjx_mppi.core.algorithms._mppi import preconditioned_step
 
 
 def best_weights(cost, feasible):
-    """One-hot weights on the cheapest feasible sample; all zero when none is feasible. (N,) -> (N,)."""
+    """One-hot weights on the cheapest feasible sample; all zero when none is feasible. (N,) ->
+    (N,)."""
     masked = jnp.where(feasible, cost, jnp.inf)
     best = jnp.zeros(masked.shape, cost.dtype).at[jnp.argmin(masked)].set(1.0)
     return jnp.where(jnp.any(feasible), best, 0.0)
@@ -41,7 +42,8 @@ class PredictiveSampling(Algorithm):
         weights = best_weights(batch.cost, batch.feasible)
         best = jnp.min(jnp.where(batch.feasible, batch.cost, jnp.inf))
         keep_mean = batch.mean_feasible & (batch.mean_cost <= best)
-        stepped, grad_norm = preconditioned_step(family, theta, batch.samples, weights, hyper.temperature,
-                                                 hyper.step_size)
+        stepped, grad_norm = preconditioned_step(
+            family, theta, batch.samples, weights, hyper.temperature, hyper.step_size
+        )
         stepped = jax.tree.map(lambda old, new: jnp.where(keep_mean, old, new), theta, stepped)
         return RuleStep(stepped, weights, jnp.where(keep_mean, 0.0, grad_norm), hyper.step_size)

@@ -15,7 +15,13 @@ from collections.abc import Mapping
 from typing import Any
 
 from mjx_mppi._errors import HyperparameterError
-from mjx_mppi.core._config import EXECUTION_OPTIONS, SAMPLING_OPTIONS, ExecutionConfig, SamplingConfig
+from mjx_mppi.core._config import (
+    EXECUTION_OPTIONS,
+    SAMPLING_OPTIONS,
+    ExecutionConfig,
+    SamplingConfig,
+)
+from mjx_mppi.core.algorithms._base import check_step_policy
 
 _BUILTIN = {
     "mppi": "mjx_mppi.core.algorithms._mppi:MPPI",
@@ -36,7 +42,9 @@ def algorithm_class(name) -> type:
     if name in _registered:
         return _registered[name]
     if not isinstance(name, str) or name not in _BUILTIN:
-        raise HyperparameterError(f"algorithm must be one of {list(algorithm_names())}, got {name!r}")
+        raise HyperparameterError(
+            f"algorithm must be one of {list(algorithm_names())}, got {name!r}"
+        )
     module, _, attribute = _BUILTIN[name].partition(":")
     return getattr(importlib.import_module(module), attribute)
 
@@ -47,9 +55,13 @@ def register_algorithm(cls: type) -> type:
     from mjx_mppi.core.algorithms._base import Algorithm
 
     if not (isinstance(cls, type) and issubclass(cls, Algorithm)) or cls.name == Algorithm.name:
-        raise HyperparameterError(f"register_algorithm needs a subclass of Algorithm with its own name, got {cls!r}")
+        raise HyperparameterError(
+            f"register_algorithm needs a subclass of Algorithm with its own name, got {cls!r}"
+        )
     if cls.name in _BUILTIN or _registered.get(cls.name, cls) is not cls:
-        raise HyperparameterError(f"an algorithm called {cls.name!r} exists already; give the rule another name")
+        raise HyperparameterError(
+            f"an algorithm called {cls.name!r} exists already; give the rule another name"
+        )
     _registered[cls.name] = cls
     return cls
 
@@ -58,7 +70,9 @@ def planner_configs(values: Mapping[str, Any]) -> tuple[Any, SamplingConfig, Exe
     """``(algorithm, SamplingConfig, ExecutionConfig)`` from flat option names (a task file's
     ``[planner]`` table, the command line's flags): ``algorithm`` names the update rule
     (default ``"mppi"``), each other option goes to the config that owns it. An option no config
-    has, or one that belongs to another algorithm, is a ``HyperparameterError`` naming it."""
+    has, or one that belongs to another algorithm, is a ``HyperparameterError`` naming it.
+    ``step_size`` names a policy every rule has (``Algorithm.step_size_policies``): for a rule
+    without the option it is accepted when it names the rule's own (the unit step)."""
     values = dict(values)
     rule = algorithm_class(values.pop("algorithm", "mppi"))
     own = rule.option_names()
@@ -66,6 +80,8 @@ def planner_configs(values: Mapping[str, Any]) -> tuple[Any, SamplingConfig, Exe
     for key, value in values.items():
         if key in own:
             algorithm[key] = value
+        elif key == "step_size":
+            check_step_policy(rule, value)
         elif key in SAMPLING_OPTIONS:
             sampling[key] = value
         elif key in EXECUTION_OPTIONS:
@@ -81,7 +97,8 @@ def _misplaced(key: str, rule) -> HyperparameterError:
     if owners:
         which = " or ".join(repr(name) for name in owners)
         return HyperparameterError(
-            f"{key} applies to algorithm {which} only, not {rule.name!r}; drop it or set the algorithm"
+            f"{key} applies to algorithm {which} only, not {rule.name!r}; drop it or set the "
+            "algorithm"
         )
     options = sorted({*rule.option_names(), *SAMPLING_OPTIONS, *EXECUTION_OPTIONS, "algorithm"})
     return HyperparameterError(f"unknown planner option {key!r}; options are {options}")
