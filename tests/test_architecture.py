@@ -25,6 +25,7 @@ that defines it.
 from __future__ import annotations
 
 import ast
+import functools
 import importlib
 from pathlib import Path
 
@@ -126,7 +127,9 @@ def _name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
+@functools.cache
 def _sources() -> dict[str, ast.Module]:
+    """Every module's syntax tree, parsed once per session (the parametrized tests share it)."""
     return {_name(p): ast.parse(p.read_text(), str(p)) for p in sorted(PACKAGE.rglob("*.py"))}
 
 

@@ -88,21 +88,24 @@ def run_mpc_command(args: argparse.Namespace, run: Run, interrupts: Interrupts) 
             if recorder is not None and run.failure is None:
                 logged = result.diagnostics if planner.execution.logged_samples else None
                 try:
+                    # The step that stopped the episode (nothing applied) keeps its
+                    # diagnostics in the recording; the executed path ends before it.
                     recorder.log_iterations(result.diagnostics, logged, mpc_step=step)
-                    recorder.log_mpc_step(
-                        step,
-                        info["body_pos"],
-                        result.body_pos,
-                        {k: info[k] for k in MPC_METRICS},
-                        qpos=info["qpos"],
-                        plan_qpos=result.qpos,
-                        params=result.state.params,
-                    )
+                    if info["applied"]:
+                        recorder.log_mpc_step(
+                            step,
+                            info["body_pos"],
+                            result.body_pos,
+                            {k: info[k] for k in MPC_METRICS},
+                            qpos=info["qpos"],
+                            plan_qpos=result.qpos,
+                            params=result.state.params,
+                        )
                 except RecordingWriteError as exc:
                     run.failure = exc
                     # ends the episode as Ctrl-C does, keeping the steps done
                     raise KeyboardInterrupt from None
-            bar.update(1)
+            bar.update(int(info["applied"]))
             bar.set_postfix(cost=f"{info['plan_cost']:.4g}", clearance=f"{info['clearance']:.3g}")
             interrupts.check()
 
@@ -117,6 +120,9 @@ def run_mpc_command(args: argparse.Namespace, run: Run, interrupts: Interrupts) 
         "plant": mpc_config.plant,
         "iterations_per_step": planner.sampling.iterations,
         "plan_choice": planner.sampling.plan_choice,
+        "on_infeasible": mpc_config.on_infeasible,
+        "hold_steps": mpc_config.hold_steps,
+        "stop_at_goal": mpc_config.stop_at_goal,
     }
     summary.update(device_fields(planner))
     summary.update(setting_fields(planner, run.initial_mean))
@@ -131,6 +137,8 @@ def run_mpc_command(args: argparse.Namespace, run: Run, interrupts: Interrupts) 
         summary["mean_acceptance"], summary["infeasible_by_cause"], run.task, planner.algorithm
     )
     summary["executed_qpos"] = episode.qpos.tolist()
+    # The decision controls the plant received, one row per MPC step (clipped under "clip").
+    summary["executed_controls"] = np.asarray(episode.controls).tolist()
     summary["no_result"] = no_result(summary)
     summary.update(_recording_fields(args))
     return summary
@@ -147,6 +155,7 @@ def _record_mjx_episode(run: Run, episode) -> None:
                 acceptance=episode.acceptance[step],
                 solve_time=episode.step_time[step],
                 clearance=episode.clearance[step],
+                fallback=float(episode.plan_fallback[step]),
             )
             run.recorder.log_mpc_step(
                 step,

@@ -19,7 +19,7 @@ from mjx_mppi.core._config import (
     SamplingConfig,
 )
 from mjx_mppi.core.algorithms._registry import algorithm_class, algorithm_names
-from mjx_mppi.mpc._config import MpcConfig
+from mjx_mppi.mpc._config import ON_INFEASIBLE, MpcConfig
 from mjx_mppi.tasks._backend import BACKENDS
 
 RULE_DEFAULT = (
@@ -252,6 +252,26 @@ def _mpc_options(parser: argparse.ArgumentParser) -> None:
         metavar="D",
         help="goal reached when the goal coordinates are within D of the target "
         f"{default('goal_tolerance')}",
+    )
+    g.add_argument(
+        "--on-infeasible",
+        choices=ON_INFEASIBLE,
+        help="where a step's plan is infeasible: apply the best feasible candidate of the step "
+        "(best_feasible), end the episode (stop), or apply the plan anyway (mean) "
+        f"{default('on_infeasible')}",
+    )
+    g.add_argument(
+        "--hold-steps",
+        type=int,
+        metavar="H",
+        help="success needs the goal test to hold for H consecutive MPC steps "
+        f"{default('hold_steps')}",
+    )
+    g.add_argument(
+        "--stop-at-goal",
+        action=argparse.BooleanOptionalAction,
+        help="end the episode once the goal is reached (and held); --no-stop-at-goal runs every "
+        f"step {default('stop_at_goal')}",
     )
     g.add_argument(
         "--plant",

@@ -22,7 +22,7 @@ from mjx_mppi.mpc._config import MpcConfig
 from mjx_mppi.sim import _devices as devices
 from mjx_mppi.tasks import _backend as backend
 
-MPC_METRICS = ("plan_cost", "acceptance", "solve_time", "clearance")
+MPC_METRICS = ("plan_cost", "acceptance", "solve_time", "clearance", "fallback")
 """The per-step metrics an MPC recording plots."""
 
 
@@ -209,6 +209,9 @@ def _settings(args: argparse.Namespace, initial_mean: np.ndarray):
             goal_tolerance=args.goal_tolerance,
             plant=args.plant,
             initial_mean=initial_mean,
+            on_infeasible=args.on_infeasible,
+            hold_steps=args.hold_steps,
+            stop_at_goal=args.stop_at_goal,
         )
     settings = load_settings(args.task, **options, shard_samples=bool(args.shard_samples))
     if (

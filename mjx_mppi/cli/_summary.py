@@ -171,11 +171,12 @@ def update_fields(status) -> dict:
 def no_result(summary: dict) -> str | None:
     """Why a finished run left nothing to use (the command line then exits with status 3), in one
     sentence with the fix, or None: every update was skipped (the plan is the initial mean), no
-    MPC step was executed, or the plant (C MuJoCo or MJX) diverged. Stored as the summary's
+    MPC step was executed, the plant (C MuJoCo or MJX) diverged, or the episode stopped for want
+    of a feasible plan (the reason names the constraints). Stored as the summary's
     ``no_result``."""
     hint = summary.get("acceptance_hint")
     if "plant" in summary:
-        if summary["plant_diverged"]:
+        if summary["plant_diverged"] or summary.get("no_feasible_plan"):
             return summary["reason"]
         if summary["steps"] == 0:
             return f"no MPC step was executed: {summary['reason']}" + (f"; {hint}" if hint else "")
@@ -239,6 +240,23 @@ def _cost_line(label: str, cost: float, feasible: bool | None, gap: float | None
     if gap is not None:
         notes.append(f"gap {gap:.3g}")
     return f"{label:<16}{cost:.6g}" + (f"  ({'; '.join(notes)})" if notes else "")
+
+
+def _applied_line(summary: dict) -> str:
+    """Which plan the episode applied: the mean, the best sample, the fallback candidate."""
+    steps, best, fallback = (
+        summary["steps"],
+        summary["best_sample_steps"],
+        summary["fallback_steps"],
+    )
+    infeasible = summary["infeasible_steps_applied"]
+    return (
+        f"plan applied    plan_choice = {summary['plan_choice']}, on_infeasible = "
+        f"{summary['on_infeasible']}: the mean at {steps - best - fallback} of {steps} steps"
+        + (f" ({infeasible} of them infeasible)" if infeasible else "")
+        + f", the best sample at {best}, the best feasible candidate (mean infeasible) at "
+        f"{fallback}"
+    )
 
 
 def print_plan_summary(summary: dict) -> None:
@@ -324,10 +342,7 @@ def print_mpc_summary(summary: dict) -> None:
         ),
         f"collisions      {summary['collisions']} (min clearance {summary['min_clearance']:.3g})",
         _acceptance_line("mean", summary),
-        f"plan applied    plan_choice = {summary['plan_choice']}: the mean at "
-        f"{summary['steps'] - summary['best_sample_steps']} of {summary['steps']} steps, the best "
-        "sample at "
-        f"{summary['best_sample_steps']}",
+        _applied_line(summary),
         f"plan cost       {summary['average_plan_cost']:.6g} average over steps (the plan applied; "
         "mean "
         f"{summary['average_mean_cost']:.6g}, best sample "

@@ -56,6 +56,11 @@ class _MeanFamily:
         """The mean (T, nu) of ``theta``."""
         return theta
 
+    def with_mean(self, theta, mean):
+        """``theta`` with its mean replaced by ``mean`` (T, nu): the planner's projection of the
+        mean into the control box under ``controls = "clip"``."""
+        return mean
+
     def score(self, theta, samples):
         """``Cov^-1 (u - mu)`` for samples (N, T, nu) -> (N, T, nu)."""
         return (samples - theta) / self.covariance(theta)

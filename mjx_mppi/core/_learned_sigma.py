@@ -114,6 +114,11 @@ class DiagonalGaussianFamily:
         """The mean (T, nu) of ``theta``."""
         return theta.mean
 
+    def with_mean(self, theta, mean):
+        """``theta`` with its mean replaced by ``mean`` (T, nu), sigma kept (the planner's
+        projection into the control box under ``controls = "clip"``)."""
+        return theta._replace(mean=mean)
+
     def sample(self, theta, key, num_samples: int):
         """(N, T, nu) samples ``mu + sigma * eps``, drawn as ``GaussianFamily`` at this sigma."""
         current = families.GaussianFamily(

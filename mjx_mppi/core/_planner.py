@@ -17,6 +17,16 @@ Each update samples, rolls out, weights and hands the evaluated ``Batch`` to the
 (eq. pgd_sampled). With spline knots (``SamplingConfig.knots``) theta lives on the knots and
 every rollout, plan and reported mean is the controls ``u = B k`` (``mjx_mppi.core._splines``);
 per-step (default) B = I.
+
+Control bounds. Under ``controls = "reject"`` (the paper's indicator) a sample outside the
+control box is infeasible: zero weight. Under ``"clip"`` each sample (each knot, with knots) is
+clipped to the box before it is rolled out, scored or handed to the update, the mean is
+projected back into the box after every move (the P-metric projection: a clip per element, P
+being diagonal) and at init and warm start, and every plan, mean and applied control reported
+is ``clip(B k)``: a cubic spline's overshoot between knots in the box is clipped where it is
+applied. So the mean and the applied controls never leave the box. This is projected descent
+on the clipped samples' free energy, not the paper's: the score is evaluated at the clipped
+sample, as the MJX planners hydrax and judo average clipped samples.
 """
 
 from __future__ import annotations
@@ -135,6 +145,19 @@ class Planner:
             sigma, decision_steps, task.nu, sampling.antithetic
         )
         algorithm.check_family(self._family)
+        # controls = "clip": every sample is clipped to the control box before it is scored or
+        # enters the update, and the mean is projected back after every move (module docstring).
+        self._box = (
+            (np.asarray(task.ctrl_lower), np.asarray(task.ctrl_upper))
+            if task.control_bounds == "clip"
+            else None
+        )
+        if self._box is not None and not hasattr(self._family, "with_mean"):
+            raise HyperparameterError(
+                f"the family {type(self._family).__name__} has no with_mean(theta, mean) method, "
+                'which controls = "clip" needs to keep the mean in the control box; add one (it '
+                'returns theta with the mean replaced) or use controls = "reject"'
+            )
         if getattr(self._family, "antithetic", False) and sampling.num_samples % 2:
             raise HyperparameterError(
                 "num_samples must be even with an antithetic family (pairs mu +- eps), got "
@@ -167,6 +190,26 @@ class Planner:
         self.step = jax.jit(self._step)
         self.local_lipschitz = jax.jit(self._local_lipschitz)
         self._step_rule: tuple[float, float | None] | None = None
+
+    def _in_box(self, decisions):
+        """Decisions (..., K, nu) clipped to the control box under ``controls = "clip"`` (each
+        knot is a control); unchanged under ``"reject"``. Traceable."""
+        if self._box is None:
+            return decisions
+        lower, upper = (jnp.asarray(b, decisions.dtype) for b in self._box)
+        return jnp.clip(decisions, lower, upper)
+
+    def _project(self, family, theta):
+        """``theta`` with its mean in the control box under ``controls = "clip"`` (the P-metric
+        projection: P is diagonal, so it is a clip per element); unchanged under ``"reject"``."""
+        if self._box is None:
+            return theta
+        return family.with_mean(theta, self._in_box(family.mean(theta)))
+
+    def _applied(self, decisions):
+        """Decisions (..., K, nu) -> the controls (..., T, nu) the plant receives: ``B k``, then
+        clipped under ``controls = "clip"`` (a cubic spline's overshoot between in-box knots)."""
+        return self.task.applied_controls(self._controls.to_controls(decisions))
 
     @property
     def control_map(self) -> ControlMap:
@@ -222,7 +265,8 @@ class Planner:
             tolerance=jnp.asarray(self.sampling.tolerance, dtype),
             rule=self.algorithm.hyperparams(dtype),
         )
-        mean = self._controls.fit(jnp.asarray(mean, dtype))  # the knots: the mean at the knot times
+        # The knots (the mean at the knot times), in the control box under controls = "clip".
+        mean = self._in_box(self._controls.fit(jnp.asarray(mean, dtype)))
         return PlannerState(
             theta=self._family.init(mean),
             family=self._family,
@@ -245,8 +289,9 @@ class Planner:
         says otherwise), its rollouts starting at ``qpos0`` (nq,) / ``qvel0`` (nv,) (default the
         task's start), the PRNG seeded with ``seed`` (default the config's), the task's
         parameters with ``params`` (name -> array) replacing some. With knots, theta starts at
-        the mean's values at the knot times. Validated on the host; a
-        mean outside the control box is allowed here (experiments start outside C)."""
+        the mean's values at the knot times. Validated on the host; under ``controls = "reject"``
+        a mean outside the control box is allowed (experiments start outside C), under
+        ``"clip"`` it is projected into the box."""
         task = self.task
         mean = (
             task.ctrl0
@@ -308,7 +353,7 @@ class Planner:
         family, tau = state.family, state.hyper.temperature
         key, sample_key, log_key = jax.random.split(state.key, 3)
         mean = family.mean(state.theta)
-        samples = family.sample(state.theta, sample_key, self.sampling.num_samples)
+        samples = self._in_box(family.sample(state.theta, sample_key, self.sampling.num_samples))
         sample_out, mean_out = self._rollout_samples(state, samples, mean)
         cost, feasible = sample_out.cost, sample_out.feasible
 
@@ -327,6 +372,7 @@ class Planner:
         stepped, weights, grad_norm, step_size = self.algorithm.update(
             state.theta, family, batch, state.hyper
         )
+        stepped = self._project(family, stepped)
         finite_step = jnp.all(jnp.array([jnp.isfinite(x).all() for x in jax.tree.leaves(stepped)]))
         accept = any_feasible & finite_step
         theta = jax.tree.map(lambda new, old: jnp.where(accept, new, old), stepped, state.theta)
@@ -352,7 +398,7 @@ class Planner:
             lipschitz_estimate=batch.lipschitz_estimate,
             infeasible_samples=violation_counts(sample_out.violation),
             status=status.astype(jnp.int32),
-            mean=self._controls.to_controls(mean),
+            mean=self._applied(mean),
             **logged_trace(
                 self.execution.logged_samples, log_key, weights, sample_out, feasible, mean_out
             ),
@@ -401,9 +447,7 @@ class Planner:
         """Pick the plan (traceable). ``plan_choice="mean"``: the final mean, flagged
         infeasible when it is (Algorithm 1). ``"best"``: the final mean if feasible and no worse
         than the best feasible sample seen, else that sample; the mean if neither is feasible."""
-        plans = self._controls.to_controls(
-            jnp.stack([state.family.mean(state.theta), state.best_controls])
-        )
+        plans = self._applied(jnp.stack([state.family.mean(state.theta), state.best_controls]))
         out = self._batched(plans, state.qpos0, state.qvel0, state.params)
         mean_cost, mean_feasible = out.cost[0], out.feasible[0]
         if self.sampling.plan_choice == "mean":
@@ -423,6 +467,10 @@ class Planner:
             mean_cost=mean_cost,
             mean_feasible=mean_feasible,
             best_cost=state.best_cost,
+            best_controls=plans[1],
+            best_body_pos=out.body_pos[1],
+            best_qpos=out.qpos[1],
+            mean_violation=out.violation[0].astype(jnp.int32),
         )
 
     def _local_lipschitz(self, state: PlannerState) -> jax.Array:
@@ -448,10 +496,11 @@ class Planner:
         the new last step repeats the old last; with knots along ``ControlMap.shift``, the
         spline evaluated at the shifted knot times), the old problem's best plan forgotten."""
         controls = self._controls
-        theta = (
+        theta = self._project(
+            state.family,
             state.family.shift(state.theta)
             if controls.per_step
-            else state.family.shift(state.theta, controls.shift)
+            else state.family.shift(state.theta, controls.shift),
         )
         return state._replace(
             theta=theta,

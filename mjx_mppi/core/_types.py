@@ -137,7 +137,11 @@ class PlanChoice(NamedTuple):
     from_mean, body_pos (T+1, 3), qpos (T+1, nq) its states; the final mean (T, nu) with its
     cost and feasibility; and best_cost, the cost of the best feasible sample evaluated in the run
     (inf if none), which
-    ``plan_choice="best"`` may apply and every summary reports beside the mean's."""
+    ``plan_choice="best"`` may apply and every summary reports beside the mean's. best_controls
+    (T, nu), best_body_pos, best_qpos: that candidate's plan and path (the best feasible of the
+    run: a sample or the mean; the initial mean with best_cost inf where none was feasible), the
+    fallback an MPC loop may apply where the plan is infeasible (``MpcConfig.on_infeasible``).
+    mean_violation: the final mean's violation bits (``sim.VIOLATION_NAMES``; 0 if feasible)."""
 
     controls: jax.Array
     cost: jax.Array
@@ -149,6 +153,10 @@ class PlanChoice(NamedTuple):
     mean_cost: jax.Array
     mean_feasible: jax.Array
     best_cost: jax.Array
+    best_controls: jax.Array
+    best_body_pos: jax.Array
+    best_qpos: jax.Array
+    mean_violation: jax.Array
 
 
 class StepInfo(NamedTuple):
@@ -172,7 +180,8 @@ class PlanResult(NamedTuple):
     final_mean_cost; final_mean_feasible; body_pos (T+1, 3): the body's path under the plan;
     qpos (T+1, nq): the plan's states (as rolled out); diagnostics: ``IterationInfo`` trimmed
     to ``iterations`` rows; state: the ``PlannerState`` after the run (to continue, or
-    warm-started after an MPC step).
+    warm-started after an MPC step). best_controls, best_body_pos, best_qpos: the best feasible
+    candidate of the run (``PlanChoice``); mean_violation: the final mean's violation bits.
     """
 
     controls: np.ndarray
@@ -189,6 +198,10 @@ class PlanResult(NamedTuple):
     best_sample_cost: float
     diagnostics: IterationInfo
     state: Any
+    best_controls: np.ndarray | None = None
+    best_body_pos: np.ndarray | None = None
+    best_qpos: np.ndarray | None = None
+    mean_violation: int = 0
 
     @property
     def updates_applied(self) -> int:
@@ -216,6 +229,10 @@ class PlanResult(NamedTuple):
             best_sample_cost=float(choice.best_cost),
             diagnostics=jax.tree.map(lambda x: np.asarray(x)[:iterations], info.diagnostics),
             state=state,
+            best_controls=np.asarray(choice.best_controls),
+            best_body_pos=np.asarray(choice.best_body_pos),
+            best_qpos=np.asarray(choice.best_qpos),
+            mean_violation=int(choice.mean_violation),
         )
 
 

@@ -12,6 +12,8 @@ from mjx_mppi import _validate as validate
 from mjx_mppi._errors import HyperparameterError
 
 PLANTS = ("mujoco", "mjx")
+# What an MPC step does where the plan is infeasible (MpcConfig.on_infeasible).
+ON_INFEASIBLE = ("best_feasible", "stop", "mean")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,6 +32,15 @@ class MpcConfig:
     initial_mean: the first mean of the episode, (nu,) held over the horizon or (T, nu)
     (default: the task's nominal ``ctrl0``, its file's ``[start] ctrl``); warm starts follow.
     Its shape and control box are checked against the task when the episode starts.
+    on_infeasible: where the plan of a step is infeasible, ``"best_feasible"`` (default) applies
+    the best feasible candidate of that step (the plan stays the mean at every step where the
+    mean is feasible; the step counts as a fallback), ``"stop"`` ends the episode there, and
+    ``"mean"`` applies the infeasible plan anyway. With no feasible candidate at all,
+    ``"best_feasible"`` stops too; the reason names the constraints that rejected the mean and
+    the samples.
+    hold_steps: success needs the goal test to hold for this many consecutive MPC steps (1: the
+    first touch). stop_at_goal: end the episode once the hold is met (default); False runs all
+    ``max_steps`` (success: the hold was met at some point and the episode did not fail).
     """
 
     max_steps: int = 100
@@ -39,6 +50,9 @@ class MpcConfig:
     goal_body: str | None = None
     plant: str = "mujoco"
     initial_mean: Any = None
+    on_infeasible: str = "best_feasible"
+    hold_steps: int = 1
+    stop_at_goal: bool = True
 
     def __post_init__(self):
         """Validate every field; ``goal_coordinates`` and ``initial_mean`` become tuples, so the
@@ -46,6 +60,17 @@ class MpcConfig:
         validate.integer("max_steps", self.max_steps, 1)
         validate.finite("goal_tolerance", self.goal_tolerance, positive=True, allow_zero=True)
         validate.one_of("plant", self.plant, PLANTS)
+        validate.one_of("on_infeasible", self.on_infeasible, ON_INFEASIBLE)
+        validate.integer("hold_steps", self.hold_steps, 1)
+        if self.hold_steps > self.max_steps:
+            raise HyperparameterError(
+                f"hold_steps ({self.hold_steps}) cannot exceed max_steps ({self.max_steps}): the "
+                "goal could never be held that long; raise max_steps or lower hold_steps"
+            )
+        if not isinstance(self.stop_at_goal, bool):
+            raise HyperparameterError(
+                f"stop_at_goal must be true or false, got {self.stop_at_goal!r}"
+            )
         coords = self.goal_coordinates
         if coords is not None:
             if (

@@ -41,16 +41,55 @@ def stop_reason(
     code: int, step: int, config: MpcConfig, detail: str = "", plant: str = "C MuJoCo"
 ) -> str:
     """The sentence for stop ``code`` at MPC step ``step`` (0-based); ``detail`` says how the
-    ``plant`` ("C MuJoCo" or "MJX") diverged (``model_check.DIVERGENCE``, ``MJX_DIVERGENCE``)."""
+    ``plant`` ("C MuJoCo" or "MJX") diverged (``model_check.DIVERGENCE``, ``MJX_DIVERGENCE``),
+    or which constraints rejected the plan (``infeasible_detail``)."""
+    held = "" if config.hold_steps == 1 else f" and held for {config.hold_steps} steps"
+    fix = (
+        'apply the best feasible candidate instead with on_infeasible = "best_feasible", or '
+        if config.on_infeasible == "stop"
+        else ""
+    )
     return {
         STEP_LIMIT: f"step limit ({config.max_steps}) reached",
-        GOAL_REACHED: f"goal reached within {config.goal_tolerance} at MPC step {step}",
-        NO_FEASIBLE_PLAN: f"no feasible plan at MPC step {step}: stopped instead of applying an "
-        "infeasible control",
+        GOAL_REACHED: f"goal reached within {config.goal_tolerance}{held} at MPC step {step}",
+        NO_FEASIBLE_PLAN: f"no feasible plan at MPC step {step}: {detail}; stopped instead of "
+        f"applying an infeasible control ({fix}lower sigma, raise the sample count, or apply the "
+        'mean anyway with on_infeasible = "mean")',
         PLANT_DIVERGED: f"the {plant} plant diverged at MPC step {step}: {detail}; the episode "
         "ends at the state "
         "before that step (lower the control range or sigma, or the MJCF timestep)",
     }[code]
+
+
+def infeasible_detail(
+    mean_violation: int, fractions, has_candidate: bool, on_infeasible: str
+) -> str:
+    """What rejected the plan of a stopped step: the mean's violated constraints (its
+    violation bits) and the samples' causes (per-cause fractions, ``VIOLATION_NAMES`` order,
+    mean over the step's iterations)."""
+    mean_causes = [name for bit, name in VIOLATION_NAMES.items() if int(mean_violation) & bit]
+    causes = ", ".join(
+        f"{name} {100 * f:.0f}%" for name, f in zip(VIOLATION_NAMES.values(), fractions) if f > 0
+    )
+    mean = f"the mean's plan violates: {', '.join(mean_causes) or 'none'}"
+    if has_candidate and on_infeasible == "stop":
+        return f'{mean} (on_infeasible = "stop"; samples rejected: {causes or "none"})'
+    return f"{mean}, and no sample of the step was feasible (rejected: {causes or 'none'})"
+
+
+def fallback(feasible, best_cost, on_infeasible: str, xp=np):
+    """Whether a step applies the best feasible candidate (``on_infeasible="best_feasible"``, the
+    plan infeasible, a feasible candidate found: ``best_cost`` finite). Traceable (xp=jnp)."""
+    if on_infeasible != "best_feasible":
+        return xp.zeros_like(feasible, dtype=bool)
+    return ~feasible & xp.isfinite(best_cost)
+
+
+def stops(feasible, fell_back, on_infeasible: str, xp=np):
+    """Whether a step ends the episode for want of a feasible plan (never under ``"mean"``)."""
+    if on_infeasible == "mean":
+        return xp.zeros_like(feasible, dtype=bool)
+    return ~feasible & ~fell_back
 
 
 class MpcResult(NamedTuple):
@@ -61,18 +100,24 @@ class MpcResult(NamedTuple):
     cost of the chosen plan at each step; plan_feasible (S,); mean_cost (S,), best_sample_cost
     (S,): the final mean's cost and the best feasible sample's (inf if none) at each step,
     whichever was applied; plan_from_mean (S,): the plan
-    applied was the family's mean (False: the best sample, only under plan_choice="best");
-    plan_body_pos (S, T+1, 3);
+    applied was the family's mean (False: the best sample, under plan_choice="best" or as a
+    fallback); plan_fallback (S,): the step applied the best feasible candidate because the plan
+    was infeasible (``MpcConfig.on_infeasible``); plan_body_pos (S, T+1, 3): the path of the plan
+    applied;
     acceptance (S,): mean sample acceptance over the step's iterations; infeasible (S, 4): the
     fraction of samples infeasible for each cause (``rollout.VIOLATION_NAMES``), mean over the
     step's iterations; iterations (S,);
     clearance (S,): robot-obstacle distance of each executed state 1..S (inf without
-    obstacles); collisions: executed states with clearance below the margin; success: goal
-    reached; reason: why the loop stopped; executed_cost: the task cost summed along the
-    executed path; step_time (S,): wall time per step; updates_applied, updates_run: the
-    K-loop updates applied (status ok) and run over every planning call of the episode, the
+    obstacles); at_goal (S,): the goal test held after the step; collisions: executed states
+    with clearance below the margin; success: goal reached (and held for hold_steps);
+    reason: why the loop stopped; executed_cost: the task cost summed along the executed path;
+    step_time (S,): wall time per step; updates_applied, updates_run: the K-loop updates
+    applied (status ok) and run over every planning call of the episode, the
     last one (which may have found no feasible plan) included; diverged: the plant's state failed
     C MuJoCo's tests (``PLANT_DIVERGED``; ``model_check.DIVERGENCE``, ``MJX_DIVERGENCE``);
+    goal_steps, first_goal_step, held_from: steps at the goal, the first, and the first step of
+    the first run of ``MpcConfig.hold_steps`` consecutive ones (None: not reached, not held);
+    no_feasible_plan: the episode stopped for want of a feasible plan (``on_infeasible``);
     wall_time: the episode without
     compilation and without the time spent in ``on_step``; compile_time: compilation plus
     one warm-up run of the K-loop (a planner that ran an episode before keeps its compiled
@@ -88,11 +133,13 @@ class MpcResult(NamedTuple):
     mean_cost: np.ndarray
     best_sample_cost: np.ndarray
     plan_from_mean: np.ndarray
+    plan_fallback: np.ndarray
     plan_body_pos: np.ndarray
     acceptance: np.ndarray
     infeasible: np.ndarray
     iterations: np.ndarray
     clearance: np.ndarray
+    at_goal: np.ndarray
     collisions: int
     success: bool
     reason: str
@@ -103,6 +150,10 @@ class MpcResult(NamedTuple):
     updates_applied: int = 0
     updates_run: int = 0
     diverged: bool = False
+    goal_steps: int = 0
+    first_goal_step: int | None = None
+    held_from: int | None = None
+    no_feasible_plan: bool = False
 
     @property
     def steps(self) -> int:
@@ -123,13 +174,19 @@ class MpcResult(NamedTuple):
             "average_plan_cost": float(np.mean(self.plan_cost)) if self.steps else math.nan,
             "average_mean_cost": _finite_mean(self.mean_cost),
             "average_best_sample_cost": _finite_mean(self.best_sample_cost),
-            "best_sample_steps": int(np.sum(~self.plan_from_mean)),
+            "best_sample_steps": int(np.sum(~self.plan_from_mean & ~self.plan_fallback)),
+            "fallback_steps": int(np.sum(self.plan_fallback)),
+            "infeasible_steps_applied": int(np.sum(~self.plan_feasible & ~self.plan_fallback)),
+            "goal_steps": self.goal_steps,
+            "first_goal_step": self.first_goal_step,
+            "held_from": self.held_from,
             "executed_cost": self.executed_cost,
             "collisions": self.collisions,
             "min_clearance": float(np.min(self.clearance)) if self.steps else math.inf,
             "updates_applied": self.updates_applied,
             "updates_run": self.updates_run,
             "plant_diverged": self.diverged,
+            "no_feasible_plan": self.no_feasible_plan,
         }
 
 
@@ -157,11 +214,13 @@ STEP_COLUMNS = (
     "mean_cost",
     "best_sample_cost",
     "plan_from_mean",
+    "plan_fallback",
     "plan_body_pos",
     "acceptance",
     "infeasible",
     "iterations",
     "clearance",
+    "at_goal",
     "step_time",
 )
 
@@ -206,10 +265,13 @@ def episode_result(
     params=None,
     updates=(0, 0),
     diverged=False,
+    hold_steps: int = 1,
+    no_feasible_plan: bool = False,
 ) -> MpcResult:
     """An ``MpcResult`` from its ``STEP_COLUMNS`` (states with the start first, S + 1 rows;
     the rest S rows) and ``updates`` (applied, run), with the executed cost (under ``params``,
-    default the task's) and the collision count computed here."""
+    default the task's) and the collision count computed here, and the goal counts of the
+    ``at_goal`` column under ``hold_steps`` (``goal_fields``)."""
     params = task.params if params is None else {k: np.asarray(v) for k, v in params.items()}
     c = {k: np.asarray(columns[k]) for k in STEP_COLUMNS}
     controls = c["controls"].reshape(-1, task.nu)
@@ -233,6 +295,7 @@ def episode_result(
         mean_cost=c["mean_cost"].astype(np.float64),
         best_sample_cost=c["best_sample_cost"].astype(np.float64),
         plan_from_mean=c["plan_from_mean"].astype(bool),
+        plan_fallback=c["plan_fallback"].astype(bool),
         plan_body_pos=c["plan_body_pos"].reshape(-1, task.horizon + 1, 3),
         acceptance=c["acceptance"].astype(np.float64),
         infeasible=c["infeasible"].reshape(-1, len(VIOLATION_NAMES)).astype(np.float64),
@@ -248,7 +311,38 @@ def episode_result(
         updates_applied=int(updates[0]),
         updates_run=int(updates[1]),
         diverged=bool(diverged),
+        at_goal=c["at_goal"].astype(bool),
+        **goal_fields(c["at_goal"], hold_steps),
+        no_feasible_plan=bool(no_feasible_plan),
     )
+
+
+def goal_fields(at_goal, hold_steps: int) -> dict:
+    """``goal_steps`` (how many), ``first_goal_step`` and ``held_from`` of a (S,) bool column of
+    goal tests (None where there is none)."""
+    inside = np.asarray(at_goal, bool).reshape(-1)
+    hits = np.flatnonzero(inside)
+    return dict(
+        goal_steps=int(inside.sum()),
+        first_goal_step=int(hits[0]) if hits.size else None,
+        held_from=held_from(inside, hold_steps),
+    )
+
+
+def advance_hold(hold, inside, xp=np):
+    """The count of consecutive steps at the goal after a step: one more where the goal test
+    holds, else zero (a gap starts the count again). Both plants count with it (xp=jnp)."""
+    return xp.where(inside, hold + 1, 0)
+
+
+def held_from(goal, hold_steps: int) -> int | None:
+    """The first step of the first run of ``hold_steps`` consecutive goal tests, else None."""
+    run = 0
+    for step, inside in enumerate(np.asarray(goal, bool)):
+        run = int(advance_hold(run, inside))
+        if run >= hold_steps:
+            return step - hold_steps + 1
+    return None
 
 
 def goal_coordinates(task: Task, config: MpcConfig) -> np.ndarray:

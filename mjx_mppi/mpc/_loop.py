@@ -34,10 +34,14 @@ from mjx_mppi.mpc._episode import (
     STEP_COLUMNS,
     STEP_LIMIT,
     MpcResult,
+    advance_hold,
     episode_result,
+    fallback,
     first_mean,
+    infeasible_detail,
     make_goal,
     stop_reason,
+    stops,
 )
 from mjx_mppi.mpc._mjx_plant import run_mjx_episode
 from mjx_mppi.tasks import _model_check as model_check
@@ -59,10 +63,14 @@ def run_mpc(
     episode (a moved target or mocap body, another weight): nothing is recompiled for it.
     ``on_step(step, plan_result, info)`` is called on the host after each MPC step of the C
     MuJoCo plant (progress bars, recordings); ``info`` holds the executed path so far, the
-    plant's ``qpos`` after the step and the step's metrics. The MJX plant runs as one program
-    and calls nothing. ``plant_model`` replaces the task's model as the C MuJoCo plant (a model
-    variant the planner has not seen, e.g. ``randomize.variant_models``' with another seed: the
-    robust planner's held-out test); its clearances are measured in its own geometry.
+    plant's ``qpos`` after the step and the step's metrics, ``info["fallback"]`` whether the
+    step applied the best feasible candidate (``plan_result`` is then that plan), and
+    ``info["applied"]``: False for the step that ended the episode without a feasible plan
+    (nothing was applied; its diagnostics are in ``plan_result``), True otherwise. The MJX
+    plant runs as one program and calls nothing. ``plant_model`` replaces the task's model as
+    the C MuJoCo plant (a model variant the planner has not seen, e.g.
+    ``randomize.variant_models``' with another seed: the robust planner's held-out test); its
+    clearances are measured in its own geometry.
     """
     config = config if config is not None else MpcConfig()
     sizes.check_episode(
@@ -137,6 +145,9 @@ class _CPlantEpisode:
         self.callback_time = 0.0
         self.updates = [0, 0]  # applied, run: over every planning call
         self.divergence = ""  # how the plant diverged (model_check.DIVERGENCE), if it did
+        self.infeasible = ""  # what rejected the plan of the step that stopped the episode
+        self.hold = 0  # consecutive steps at the goal
+        self.held = False  # the hold of config.hold_steps was met
 
     def run(self) -> MpcResult:
         """Step until a stop code or the step limit (Ctrl-C ends it cleanly); the episode."""
@@ -156,16 +167,27 @@ class _CPlantEpisode:
         columns = {
             k: v[: steps_done + (k in ("qpos", "qvel", "body_pos"))] for k, v in self.rows.items()
         }
+        config = self.config
+        success = reason is None and (
+            code == GOAL_REACHED or (code == STEP_LIMIT and self.held and not config.stop_at_goal)
+        )
+        if reason is None and code == STEP_LIMIT and self.held:
+            reason = (
+                f"step limit ({config.max_steps}) reached; the goal was held for "
+                f"{config.hold_steps} steps"
+            )
         return episode_result(
             self.task,
             columns,
-            success=code == GOAL_REACHED and reason is None,
-            reason=reason or stop_reason(code, step, self.config, self.divergence),
+            success=success,
+            reason=reason or stop_reason(code, step, config, self.divergence or self.infeasible),
             wall_time=wall_time,
             compile_time=self.compile_time,
             params=self.params,
             updates=self.updates,
             diverged=code == PLANT_DIVERGED,
+            hold_steps=config.hold_steps,
+            no_feasible_plan=code == NO_FEASIBLE_PLAN and reason is None,
         )
 
     def _step(self, step: int) -> int:
@@ -179,8 +201,29 @@ class _CPlantEpisode:
         result = planner.result(info, next_state)
         self.updates[0] += int(np.sum(result.diagnostics.status == OK))
         self.updates[1] += result.iterations
-        if not result.feasible:
+        on_infeasible = self.config.on_infeasible
+        fell_back = bool(
+            fallback(np.bool_(result.feasible), result.best_sample_cost, on_infeasible)
+        )
+        if stops(np.bool_(result.feasible), fell_back, on_infeasible):
+            self.infeasible = infeasible_detail(
+                result.mean_violation,
+                np.mean(result.diagnostics.infeasible_samples, axis=0)
+                / planner.sampling.num_samples,
+                np.isfinite(result.best_sample_cost),
+                on_infeasible,
+            )
+            self._report(step, result, self._info(result, False, False, step_start))
             return NO_FEASIBLE_PLAN
+        if fell_back:  # the best feasible candidate of the step, in the mean's place
+            result = result._replace(
+                controls=result.best_controls,
+                cost=result.best_sample_cost,
+                feasible=True,
+                source="best_feasible",
+                body_pos=result.best_body_pos,
+                qpos=result.best_qpos,
+            )
         data.ctrl[:] = np.asarray(task.full_controls(result.controls[0]))
         # The control held for one control period; a state C MuJoCo gave up on (and reset) ends the
         # episode, the step left out of the executed path.
@@ -202,32 +245,47 @@ class _CPlantEpisode:
             mean_cost=result.final_mean_cost,
             best_sample_cost=result.best_sample_cost,
             plan_from_mean=result.source == "mean",
+            plan_fallback=fell_back,
             plan_body_pos=result.body_pos,
             acceptance=float(np.mean(result.diagnostics.acceptance)),
             infeasible=np.mean(result.diagnostics.infeasible_samples, axis=0)
             / planner.sampling.num_samples,
             iterations=result.iterations,
             clearance=host_clearance(model, data, task.obstacles),
+            at_goal=float(self.goal(data, self.params)) <= self.config.goal_tolerance,
             step_time=time.perf_counter() - step_start,
         )
         self._append(row)
-        if self.on_step is not None:
-            callback_start = time.perf_counter()
-            info_row = {
-                "body_pos": np.array(self.rows["body_pos"]),
-                "qpos": row["qpos"],
-                "plan_cost": result.cost,
-                "acceptance": row["acceptance"],
-                "solve_time": row["step_time"],
-                "clearance": row["clearance"],
-            }
-            self.on_step(step, result, info_row)
-            # Progress bars and recordings are the caller's time, not the controller's.
-            self.callback_time += time.perf_counter() - callback_start
+        info = self._info(result, True, fell_back, step_start)
+        info.update(clearance=row["clearance"], solve_time=row["step_time"])
+        self._report(step, result, info)
         self.state = next_state
-        if float(self.goal(data, self.params)) <= self.config.goal_tolerance:
+        self.hold = int(advance_hold(self.hold, row["at_goal"]))
+        self.held = self.held or self.hold >= self.config.hold_steps
+        if self.held and self.config.stop_at_goal:
             return GOAL_REACHED
         return STEP_LIMIT
+
+    def _info(self, result, applied: bool, fell_back: bool, step_start: float) -> dict:
+        """``on_step``'s ``info`` for a step (``run_mpc``): the executed path so far, the plant's
+        qpos and the step's metrics."""
+        return {
+            "body_pos": np.array(self.rows["body_pos"]),
+            "qpos": self.data.qpos.copy(),
+            "plan_cost": result.cost,
+            "acceptance": float(np.mean(result.diagnostics.acceptance)),
+            "solve_time": time.perf_counter() - step_start,
+            "clearance": self.rows["clearance"][-1] if self.rows["clearance"] else np.inf,
+            "fallback": float(fell_back),
+            "applied": applied,
+        }
+
+    def _report(self, step: int, result, info: dict) -> None:
+        """Call ``on_step`` (its time is the caller's, not the controller's)."""
+        if self.on_step is not None:
+            callback_start = time.perf_counter()
+            self.on_step(step, result, info)
+            self.callback_time += time.perf_counter() - callback_start
 
     def _append(self, row: dict) -> None:
         """Add one step's values (``STEP_COLUMNS``) to the episode's columns."""

@@ -31,10 +31,14 @@ from mjx_mppi.mpc._episode import (
     PLANT_DIVERGED,
     STEP_LIMIT,
     MpcResult,
+    advance_hold,
     episode_result,
+    fallback,
     first_mean,
+    infeasible_detail,
     make_goal,
     stop_reason,
+    stops,
 )
 from mjx_mppi.sim._rollout import VIOLATION_NAMES, make_geometry, mjx_control_step, with_params
 from mjx_mppi.tasks import _backend as backends
@@ -69,6 +73,10 @@ def _buffers(planner: Planner, max_steps: int) -> dict:
         mean_cost=jnp.zeros((max_steps,), dtype),
         best_sample_cost=jnp.zeros((max_steps,), dtype),
         plan_from_mean=jnp.zeros((max_steps,), bool),
+        plan_fallback=jnp.zeros((max_steps,), bool),
+        at_goal=jnp.zeros((max_steps,), bool),
+        mean_violation=jnp.zeros((max_steps,), jnp.int32),
+        has_candidate=jnp.zeros((max_steps,), bool),
         plan_body_pos=jnp.zeros((max_steps, T + 1, 3), dtype),
         acceptance=jnp.zeros((max_steps,), dtype),
         infeasible=jnp.zeros((max_steps, len(VIOLATION_NAMES)), dtype),
@@ -96,10 +104,14 @@ def make_episode(planner: Planner, config: MpcConfig):
     geometry = make_geometry(task)
 
     def body(carry):
-        step, _, stop, _, state, plant, buffers, updates = carry
+        step, _, stop, _, state, plant, buffers, updates, hold, held = carry
         controls, next_state, info = planner.step(state, plant.qpos, plant.qvel)
         choice, ran = info.choice, info.iterations
-        infeasible = ~choice.feasible
+        # The best feasible candidate where the plan is infeasible (on_infeasible), as the C
+        # MuJoCo loop decides it.
+        fell_back = fallback(choice.feasible, choice.best_cost, config.on_infeasible, jnp)
+        infeasible = stops(choice.feasible, fell_back, config.on_infeasible, jnp)
+        controls = jnp.where(fell_back, choice.best_controls, controls)
         stepped, applied, diverged = mjx_control_step(task, model, plant, controls[0], divergence)
         diverged = jnp.where(infeasible, 0, diverged)
         kept = infeasible | (diverged > 0)  # the state before: no step is applied
@@ -116,12 +128,15 @@ def make_episode(planner: Planner, config: MpcConfig):
             qvel=plant.qvel,
             controls=applied,
             body_pos=pos,
-            plan_cost=choice.cost,
-            plan_feasible=choice.feasible,
-            plan_from_mean=choice.from_mean,
+            plan_cost=jnp.where(fell_back, choice.best_cost, choice.cost),
+            plan_feasible=choice.feasible | fell_back,
+            plan_from_mean=choice.from_mean & ~fell_back,
+            plan_fallback=fell_back,
             mean_cost=choice.mean_cost,
             best_sample_cost=choice.best_cost,
-            plan_body_pos=choice.body_pos,
+            plan_body_pos=jnp.where(fell_back, choice.best_body_pos, choice.body_pos),
+            mean_violation=choice.mean_violation,
+            has_candidate=jnp.isfinite(choice.best_cost),
             acceptance=jnp.sum(jnp.where(rows, info.diagnostics.acceptance, 0.0))
             / jnp.maximum(ran, 1),
             infeasible=jnp.sum(
@@ -131,12 +146,19 @@ def make_episode(planner: Planner, config: MpcConfig):
             iterations=ran.astype(jnp.int32),
             clearance=clearance,
         )
-        buffers = {k: buffers[k].at[step].set(values[k]) for k in buffers}
         reached = goal(kinematics, state.params) <= config.goal_tolerance
+        values["at_goal"] = reached
+        buffers = {k: buffers[k].at[step].set(values[k]) for k in buffers}
+        hold = jnp.where(kept, hold, advance_hold(hold, reached, jnp))
+        held = held | (hold >= config.hold_steps)
         stop = jnp.where(
             infeasible,
             NO_FEASIBLE_PLAN,
-            jnp.where(diverged > 0, PLANT_DIVERGED, jnp.where(reached, GOAL_REACHED, STEP_LIMIT)),
+            jnp.where(
+                diverged > 0,
+                PLANT_DIVERGED,
+                jnp.where(held & config.stop_at_goal, GOAL_REACHED, STEP_LIMIT),
+            ),
         )
         return (
             step + jnp.where(kept, 0, 1),
@@ -147,6 +169,8 @@ def make_episode(planner: Planner, config: MpcConfig):
             plant,
             buffers,
             updates,
+            hold,
+            held,
         )
 
     def episode(state, plant):
@@ -159,14 +183,16 @@ def make_episode(planner: Planner, config: MpcConfig):
             plant,
             _buffers(planner, config.max_steps),
             jnp.zeros(2, jnp.int32),
+            jnp.asarray(0, jnp.int32),
+            jnp.asarray(False),
         )
-        steps, _, stop, diverged, _, _, buffers, updates = jax.lax.while_loop(
+        steps, _, stop, diverged, _, _, buffers, updates, _, held = jax.lax.while_loop(
             lambda c: (c[0] < config.max_steps) & ~c[1], body, init
         )
         start_pos = geometry(mjx.kinematics(model, plant))[
             0
         ]  # here, not eagerly on the host: ~230 small compilations
-        return steps, stop, diverged, buffers, updates, start_pos
+        return steps, stop, diverged, buffers, updates, start_pos, held
 
     return episode
 
@@ -197,10 +223,16 @@ def run_mjx_episode(
         compiled[key] = jax.jit(make_episode(planner, config)).lower(state, plant).compile()
     compile_time = time.perf_counter() - t0
     t0 = time.perf_counter()
-    steps, stop, diverged, buffers, updates, start_pos = compiled[key](state, plant)
+    steps, stop, diverged, buffers, updates, start_pos, held = compiled[key](state, plant)
     jax.block_until_ready(buffers)
     wall_time = time.perf_counter() - t0
-    steps, stop, diverged = int(steps), int(stop), int(diverged)
+    steps, stop, diverged, held = int(steps), int(stop), int(diverged), bool(held)
+    detail = MJX_DIVERGENCE.get(diverged, "")
+    if stop == NO_FEASIBLE_PLAN:  # the stopped step's row, written but not counted
+        row = {k: np.asarray(v)[steps] for k, v in buffers.items()}
+        detail = infeasible_detail(
+            row["mean_violation"], row["infeasible"], row["has_candidate"], config.on_infeasible
+        )
     b = {k: np.asarray(v)[:steps] for k, v in buffers.items()}
     columns = dict(
         b,
@@ -212,15 +244,19 @@ def run_mjx_episode(
     # The stop code is set at the step that ended the episode: a goal after applying step
     # `steps - 1`; no feasible plan or a diverged plant instead of applying step `steps`.
     at = steps if stop in (NO_FEASIBLE_PLAN, PLANT_DIVERGED) else steps - 1
-    reason = stop_reason(stop, at, config, MJX_DIVERGENCE.get(diverged, ""), plant="MJX")
+    reason = stop_reason(stop, at, config, detail, plant="MJX")
+    if stop == STEP_LIMIT and held:
+        reason += f"; the goal was held for {config.hold_steps} steps"
     return episode_result(
         task,
         columns,
-        success=stop == GOAL_REACHED,
+        success=stop == GOAL_REACHED or (stop == STEP_LIMIT and held and not config.stop_at_goal),
         reason=reason,
         wall_time=wall_time,
         compile_time=compile_time,
         params=jax.device_get(state.params),
         updates=np.asarray(updates),
         diverged=stop == PLANT_DIVERGED,
+        hold_steps=config.hold_steps,
+        no_feasible_plan=stop == NO_FEASIBLE_PLAN,
     )
