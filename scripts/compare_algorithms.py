@@ -249,7 +249,9 @@ def episode(planner: Planner, mpc_config: MpcConfig, seed: int) -> dict:
 def closed_loop_method(method: Method, task, seeds: list[int], max_steps: int | None) -> dict:
     """Every seed of one method on one scene (one planner: its compiled step is reused)."""
     config = method.config(task, load_settings(task.source).sampling.num_samples)
-    planner, mpc_config = Planner(task, config), load_settings(task.source, max_steps=max_steps).mpc
+    # on_infeasible = "stop": the rule the published table ran under (before the fallback).
+    mpc_config = load_settings(task.source, max_steps=max_steps, on_infeasible="stop").mpc
+    planner = Planner(task, config)
     episodes = [episode(planner, mpc_config, seed) for seed in seeds]
     summary = {
         name: t_interval([e[name] for e in episodes])

@@ -74,7 +74,9 @@ def arm_task(arm: str, nominal, variants: int):
 def episode(planner: Planner, plant, seed: int) -> dict:
     """One closed-loop episode of ``planner`` on the C MuJoCo ``plant``; its outcome."""
     task = planner.task
-    result = run_mpc(planner, load_settings(task.source).mpc, seed=seed, plant_model=plant)
+    # on_infeasible = "stop": the rule the published table ran under (it counts those stops).
+    config = load_settings(task.source, on_infeasible="stop").mpc
+    result = run_mpc(planner, config, seed=seed, plant_model=plant)
     clearance = np.asarray(
         result.clearance
     )  # the plant's own geometry; a margin changes only the planner

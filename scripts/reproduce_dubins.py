@@ -903,8 +903,13 @@ def main(argv: list[str] | None = None) -> dict:  # noqa: PLR0915 - the experime
         jax.config.update("jax_disable_most_optimizations", True)
 
     task = load_task("dubins_car")
+    # The paper's closed loop: an infeasible mean stops the episode (on_infeasible = "stop"),
+    # the rule of the published table (the default fallback is beside the paper's method).
     mpc_config = load_settings(
-        task.source, plant="mujoco", max_steps=QUICK["max_steps"] if args.quick else None
+        task.source,
+        plant="mujoco",
+        max_steps=QUICK["max_steps"] if args.quick else None,
+        on_infeasible="stop",
     ).mpc
     num_samples = (
         QUICK["num_samples"] if args.quick else load_settings(task.source).sampling.num_samples

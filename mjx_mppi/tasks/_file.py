@@ -12,7 +12,8 @@ Schema (every key optional unless marked; unknown keys are errors)::
     [cost]      qpos_target, qvel_target, qpos_weight, qvel_weight,
                 terminal_qpos_weight, terminal_qvel_weight  # length nq / nv
                 control_weight                              # length = number of decision actuators
-    [[cost.site]]   name = "fingertip", target = [x, y, z] | target_site | target_body | mocap,
+    [[cost.site]]   name = "fingertip", target = [x, y, z] | target_site | target_body | mocap
+                    | target = { geom | site | body = "name" }  # read from the scene,
                     weight = w or [wx, wy, wz], terminal_weight     # also [[cost.body]]; several
     [[cost.joint]]  name = "hinge", target (the joint's qpos), weight (per dof), terminal_weight,
                     velocity_target, velocity_weight                # any joint type

@@ -30,6 +30,7 @@ from mjx_mppi import _validate as validate
 from mjx_mppi._errors import TaskError
 
 _OBJ = {
+    "geom": mujoco.mjtObj.mjOBJ_GEOM,
     "site": mujoco.mjtObj.mjOBJ_SITE,
     "body": mujoco.mjtObj.mjOBJ_BODY,
     "joint": mujoco.mjtObj.mjOBJ_JOINT,
@@ -49,8 +50,9 @@ _JOINT_SIZES = {
 class CostTerm(NamedTuple):
     """One named term. kind: "site" | "body" | "joint"; name and id of the object;
     source: where a point term's target comes from ("param" | "site" | "body" | "mocap"), with
-    ``source_name``/``source_id`` (mocap: the mocap index); for joints the joint type and its
-    qpos and dof address and size."""
+    ``source_name``/``source_id`` (mocap: the mocap index) and ``offset`` (mocap: the target's
+    position in the mocap body's frame, a geom or site on it); for joints the joint type and
+    its qpos and dof address and size."""
 
     kind: str
     name: str
@@ -63,6 +65,7 @@ class CostTerm(NamedTuple):
     qpos_size: int = 0
     dof_adr: int = 0
     dof_size: int = 0
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @property
     def prefix(self) -> str:
@@ -86,6 +89,7 @@ def object_id(mj_model: mujoco.MjModel, kind: str, name: Any, where: str) -> int
     index = mujoco.mj_name2id(mj_model, _OBJ[kind], name)
     if index < 0:
         count = {
+            "geom": mj_model.ngeom,
             "site": mj_model.nsite,
             "body": mj_model.nbody,
             "joint": mj_model.njnt,
@@ -155,6 +159,8 @@ def _point_term(mj_model, kind: str, entry: Mapping[str, Any], label: str, where
         ),
     }
     source = sources[0]
+    if source == "target" and isinstance(entry["target"], Mapping):
+        return _scene_target(mj_model, kind, entry, index, params, label, where)
     if source == "target":
         params[f"{kind}.{entry['name']}.target"] = _array(
             entry["target"], (3,), f"{label}.target", where
@@ -173,6 +179,48 @@ def _point_term(mj_model, kind: str, entry: Mapping[str, Any], label: str, where
     other = "site" if source == "target_site" else "body"
     source_id = object_id(mj_model, other, entry[source], f"{where}: {label}.{source}")
     return CostTerm(kind, entry["name"], index, other, entry[source], source_id), params
+
+
+def _scene_target(mj_model, kind: str, entry, index: int, params: dict, label: str, where: str):
+    """(CostTerm, its parameters) of a term whose target is an object of the scene, ``target =
+    { geom | site | body = "name" }``: on a static body, its world position read from the model
+    at load time (the term's ``target`` parameter, which ``params`` may move); on a mocap body,
+    the mocap pose at run time (with the object's offset in that body's frame); a site or body
+    that moves with joints is followed as it moves; a geom on such a body is refused."""
+    given = entry["target"]
+    names = [k for k in ("geom", "site", "body") if k in given]
+    if len(names) != 1 or set(given) - {"geom", "site", "body"}:
+        raise TaskError(
+            f"{where}: {label}.target must be [x, y, z] or a table naming one object of the scene, "
+            f'e.g. target = {{ geom = "target" }} (or site = ..., body = ...); got {given!r}'
+        )
+    obj = names[0]
+    obj_id = object_id(mj_model, obj, given[obj], f"{where}: {label}.target.{obj}")
+    body = {
+        "geom": lambda: int(mj_model.geom_bodyid[obj_id]),
+        "site": lambda: int(mj_model.site_bodyid[obj_id]),
+        "body": lambda: obj_id,
+    }[obj]()
+    data = mujoco.MjData(mj_model)
+    mujoco.mj_kinematics(mj_model, data)
+    position = {"geom": data.geom_xpos, "site": data.site_xpos, "body": data.xpos}[obj][obj_id]
+    mocap = int(mj_model.body_mocapid[body])
+    name = entry["name"]
+    if mocap >= 0:
+        # The object's position in the mocap body's frame (constant: nothing moves inside it).
+        rotation = data.xmat[body].reshape(3, 3)
+        offset = tuple(float(x) for x in rotation.T @ (position - data.xpos[body]))
+        return CostTerm(kind, name, index, "mocap", given[obj], mocap, offset=offset), params
+    if int(mj_model.body_weldid[body]) == 0:  # welded to the world: fixed, read now
+        params[f"{kind}.{name}.target"] = np.array(position, np.float64)
+        return CostTerm(kind, name, index), params
+    if obj == "geom":
+        raise TaskError(
+            f"{where}: {label}.target: geom {given[obj]!r} is on body "
+            f"{mujoco.mj_id2name(mj_model, _OBJ['body'], body)!r}, which moves with its joints; "
+            "add a site at the geom and use target = { site = ... }, or target = { body = ... }"
+        )
+    return CostTerm(kind, name, index, obj, given[obj], obj_id), params
 
 
 def _joint_term(mj_model, entry: Mapping[str, Any], label: str, where: str):
@@ -363,8 +411,20 @@ def point_target(
     if term.source == "param":
         return params[f"{term.prefix}.target"]
     if term.source == "mocap":
-        return params["mocap_pos"][term.source_id]
+        position = params["mocap_pos"][term.source_id]
+        if any(term.offset):  # a geom or site on the mocap body, moved and turned with it
+            position = position + _rotate(params["mocap_quat"][term.source_id], term.offset)
+        return position
     return observed["site_xpos" if term.source == "site" else "xpos"][term.source_name]
+
+
+def _rotate(quat, vector):
+    """``vector`` (3,) turned by the unit quaternion ``quat`` (w, x, y, z). Traceable."""
+    quat = quat / jnp.linalg.norm(quat)
+    w, axis = quat[0], quat[1:]
+    vector = jnp.asarray(vector, quat.dtype)
+    inner = jnp.cross(axis, vector) + w * vector
+    return vector + 2.0 * jnp.cross(axis, inner)
 
 
 def point_position(term: CostTerm, observed: Mapping[str, Mapping[str, Any]]):
