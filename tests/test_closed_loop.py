@@ -5,6 +5,7 @@ makes the mean of feasible samples infeasible at some steps, so the fallback is 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 
 import jax.numpy as jnp
@@ -46,24 +47,32 @@ def _task(feasible=None, qpos0=(0.0, 0.0)):
     )
 
 
-def _planner(task):
+@functools.cache
+def _planner_of(feasible, qpos0):
+    """One planner per task of this file (its compiled step is reused by every episode)."""
     return Planner(
-        task, MPPI(sigma=0.5, temperature=1.0), SamplingConfig(num_samples=32, iterations=2)
+        _task(feasible, qpos0),
+        MPPI(sigma=0.5, temperature=1.0),
+        SamplingConfig(num_samples=32, iterations=2),
     )
 
 
-def _episode(task, **mpc):
+def _planner(feasible=None, qpos0=(0.0, 0.0)):
+    return _planner_of(feasible, tuple(qpos0))
+
+
+def _episode(feasible, **mpc):
     seen = []
 
     def on_step(step, result, info):
         seen.append((result, info))
 
     config = MpcConfig(max_steps=8, goal_tolerance=0.0, **mpc)
-    return run_mpc(_planner(task), config, on_step=on_step), seen
+    return run_mpc(_planner(feasible), config, on_step=on_step), seen
 
 
 def test_best_feasible_falls_back_only_where_the_mean_is_infeasible():
-    episode, seen = _episode(_task(_away_from_zero))
+    episode, seen = _episode(_away_from_zero)
     assert episode.steps == 8 and episode.plan_feasible.all()
     assert episode.metrics()["fallback_steps"] == int(episode.plan_fallback.sum()) > 0
     for step, (result, info) in enumerate(seen):
@@ -81,25 +90,25 @@ def test_best_feasible_falls_back_only_where_the_mean_is_infeasible():
 
 
 def test_a_feasible_mean_is_always_the_plan_applied():
-    episode, seen = _episode(_task())
+    episode, seen = _episode(None)
     assert episode.metrics()["fallback_steps"] == 0 and episode.plan_from_mean.all()
     for step, (result, _) in enumerate(seen):
         np.testing.assert_array_equal(episode.controls[step], result.final_mean[0])
 
 
 def test_stop_ends_the_episode_and_mean_applies_the_infeasible_plan():
-    stopped, seen = _episode(_task(_away_from_zero), on_infeasible="stop")
+    stopped, seen = _episode(_away_from_zero, on_infeasible="stop")
     assert stopped.no_feasible_plan and not stopped.success
     assert stopped.steps < 8 and len(seen) == stopped.steps + 1 and not seen[-1][1]["applied"]
     assert "no feasible plan at MPC step" in stopped.reason and "task constraint" in stopped.reason
-    anyway, _ = _episode(_task(_away_from_zero), on_infeasible="mean")
+    anyway, _ = _episode(_away_from_zero, on_infeasible="mean")
     assert anyway.steps == 8 and not anyway.no_feasible_plan
     assert anyway.metrics()["infeasible_steps_applied"] == int((~anyway.plan_feasible).sum()) > 0
     assert anyway.metrics()["fallback_steps"] == 0
 
 
 def test_with_no_feasible_candidate_the_stop_names_the_constraint():
-    episode, seen = _episode(_task(_never))
+    episode, seen = _episode(_never)
     assert episode.steps == 0 and episode.no_feasible_plan and len(seen) == 1
     result, info = seen[0]
     assert not info["applied"] and len(result.diagnostics.acceptance) == 2
@@ -110,7 +119,7 @@ def test_with_no_feasible_candidate_the_stop_names_the_constraint():
 @pytest.mark.slow
 def test_the_mjx_plant_falls_back_and_stops_as_the_c_plant_does():
     for feasible, mode in ((_away_from_zero, "best_feasible"), (_never, "best_feasible")):
-        planner = _planner(_task(feasible))
+        planner = _planner(feasible)
         c = run_mpc(planner, MpcConfig(max_steps=6, goal_tolerance=0.0, on_infeasible=mode))
         m = run_mpc(
             planner, MpcConfig(max_steps=6, goal_tolerance=0.0, on_infeasible=mode, plant="mjx")
@@ -119,7 +128,7 @@ def test_the_mjx_plant_falls_back_and_stops_as_the_c_plant_does():
         np.testing.assert_array_equal(c.plan_fallback, m.plan_fallback)
         np.testing.assert_allclose(c.controls, m.controls, atol=1e-5)
         assert c.reason.split(";")[0] == m.reason.split(";")[0]
-    planner = _planner(_task(qpos0=(0.5, 0.5)))
+    planner = _planner(qpos0=(0.5, 0.5))
     for stop in (True, False):
         config = MpcConfig(max_steps=50, goal_tolerance=0.3, hold_steps=5, stop_at_goal=stop)
         c = run_mpc(planner, config)
@@ -135,8 +144,7 @@ def test_held_from_needs_consecutive_steps():
 
 
 def test_a_goal_must_hold_for_hold_steps():
-    task = _task(qpos0=(0.5, 0.5))
-    planner = _planner(task)
+    planner = _planner(qpos0=(0.5, 0.5))
     touch = run_mpc(planner, MpcConfig(max_steps=60, goal_tolerance=0.3))
     assert touch.success and touch.steps == touch.first_goal_step + 1
     held = run_mpc(planner, MpcConfig(max_steps=60, goal_tolerance=0.3, hold_steps=5))

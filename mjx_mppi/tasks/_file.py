@@ -17,6 +17,8 @@ Schema (every key optional unless marked; unknown keys are errors)::
                     weight = w or [wx, wy, wz], terminal_weight     # also [[cost.body]]; several
     [[cost.joint]]  name = "hinge", target (the joint's qpos), weight (per dof), terminal_weight,
                     velocity_target, velocity_weight                # any joint type
+    [[cost.distance]] name = "clear", geoms | prefixes = [...], others | other_prefixes = [...],
+                    margin = 0.05, weight = 100.0    # w sum_t max(0, margin - d_t)^2, soft
     [trace]     sites = [...], bodies = [...], sensors = [...]  # more for a custom cost to read
     [bounds]    qpos_lower, qpos_upper, qvel_lower, qvel_upper  (inf allowed)
                 controls = "reject" | "clip"
@@ -71,7 +73,7 @@ SCHEMA: dict[str | None, set[str]] = {
     },
     "controls": {"period", "horizon_seconds", "spline", "knots"},
     "start": {"qpos", "qvel", "ctrl"},
-    "cost": {*COST_VECTORS, "site", "body", "joint"},
+    "cost": {*COST_VECTORS, "site", "body", "joint", "distance"},
     "trace": {"sites", "bodies", "sensors"},
     "bounds": {*BOUND_VECTORS, "controls"},
     "obstacles": {"geoms", "prefixes", "margin"},
@@ -173,7 +175,12 @@ def load_task(name_or_path: str | Path, *, cost: CostFn | None = None, **overrid
     for section in ("start", "cost", "bounds", "obstacles"):
         for key, value in raw.get(section, {}).items():
             arguments[_ARGUMENT.get((section, key), key)] = value
-    for key, argument in (("site", "sites"), ("body", "bodies"), ("joint", "joints")):
+    for key, argument in (
+        ("site", "sites"),
+        ("body", "bodies"),
+        ("joint", "joints"),
+        ("distance", "distances"),
+    ):
         if key in arguments:
             arguments[argument] = arguments.pop(key)
     arguments.update({k: v for k, v in overrides.items() if v is not None})

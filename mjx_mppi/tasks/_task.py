@@ -57,7 +57,8 @@ class Trajectory(NamedTuple):
     state t is the one after t control steps (t * ``Task.control_period`` simulation steps).
     The traced objects (``Task.trace``: the sites, bodies and sensors the cost names), keyed
     by name as in ``mjx.Data``: ``site_xpos[name] (T+1, 3)``, ``site_xmat[name] (T+1, 3, 3)``,
-    ``xpos[name] (T+1, 3)``, ``xquat[name] (T+1, 4)``, ``sensordata[name] (T+1, dim)``.
+    ``xpos[name] (T+1, 3)``, ``xquat[name] (T+1, 4)``, ``sensordata[name] (T+1, dim)``, and
+    each distance term's smallest signed distance ``distance[name] (T+1,)``.
     """
 
     qpos: Any
@@ -69,6 +70,7 @@ class Trajectory(NamedTuple):
     xpos: Mapping[str, Any] = {}
     xquat: Mapping[str, Any] = {}
     sensordata: Mapping[str, Any] = {}
+    distance: Mapping[str, Any] = {}
 
 
 # ``cost(traj)`` or ``cost(traj, params)``: a JAX function of a Trajectory returning a scalar.
@@ -338,11 +340,11 @@ def _check_arguments(mj_model, control_bounds, cost, vectors, where: str, where_
         )
 
 
-def _cost_terms(mj_model, costs, sites, bodies, joints, params, where: str):
+def _cost_terms(mj_model, costs, sites, bodies, joints, distances, params, where: str):
     """(the named terms, every run-time parameter): the ``[cost]`` vectors, the terms' targets
     and weights, the mocap poses and a custom cost's own ``params``."""
     terms, term_params = cost_terms.parse_terms(
-        mj_model, {"site": sites, "body": bodies, "joint": joints}, where
+        mj_model, {"site": sites, "body": bodies, "joint": joints, "distance": distances}, where
     )
     builtin = {**costs, **term_params, **cost_terms.mocap_params(mj_model)}
     return terms, {**builtin, **cost_terms.check_user_params(params, builtin, where)}
@@ -369,6 +371,7 @@ def make_task(
     sites: Sequence[Mapping[str, Any]] | None = None,
     bodies: Sequence[Mapping[str, Any]] | None = None,
     joints: Sequence[Mapping[str, Any]] | None = None,
+    distances: Sequence[Mapping[str, Any]] | None = None,
     trace: Mapping[str, Sequence[str]] | None = None,
     params: Mapping[str, Any] | None = None,
     name: str | None = None,
@@ -390,9 +393,9 @@ def make_task(
     controls
     zero (moved into the ctrlrange), targets and weights zero, bounds infinite,
     ``control_bounds="reject"``.
-    ``sites``/``bodies``/``joints`` are named cost terms, lists of dicts as in a task file's
-    ``[[cost.site]]`` (``mjx_mppi.tasks._terms``). ``cost`` replaces the whole cost with a JAX
-    function
+    ``sites``/``bodies``/``joints``/``distances`` are named cost terms, lists of dicts as in a
+    task file's ``[[cost.site]]`` / ``[[cost.distance]]`` (``mjx_mppi.tasks._terms``).
+    ``cost`` replaces the whole cost with a JAX function
     ``cost(traj)`` or ``cost(traj, params)`` of a ``Trajectory`` returning a scalar; ``trace``
     (``{"sites": [...], "bodies": [...], "sensors": [...]}``) names what else it reads, ``params``
     its
@@ -437,7 +440,9 @@ def make_task(
     costs = checks.cost_vectors(vectors, nq, nv, nu, where)
     bounds = checks.bounds(vectors, start_qpos, start_qvel, where)
     body_id = checks.body_id(mj_model, body, where)
-    terms, task_params = _cost_terms(mj_model, costs, sites, bodies, joints, params, where)
+    terms, task_params = _cost_terms(
+        mj_model, costs, sites, bodies, joints, distances, params, where
+    )
     mj_model, obstacles = _obstacles(
         mj_model, body, obstacle_geoms, obstacle_prefixes, obstacle_margin, start_qpos, where
     )

@@ -9,7 +9,12 @@ A task's cost may name the things a robotics user thinks in (MJPC's and hydrax's
 * a **joint** term (any joint type): ``sum_t |q_t (-) q*|^2_W + |qd_t - qd*|^2_Wv`` on the
   joint's own coordinates, where ``(-)`` is the difference on the joint's manifold: plain for
   hinge and slide, the rotation vector of ``q*^-1 q`` for a ball joint's quaternion, both
-  (position, then rotation) for a free joint; weights are per degree of freedom (1, 3 or 6).
+  (position, then rotation) for a free joint; weights are per degree of freedom (1, 3 or 6);
+* a **distance** term, a soft obstacle beside the hard ``[obstacles]``:
+  ``w sum_{t=1..T} max(0, m - d_t)^2`` with d_t the smallest signed distance at state t between
+  two groups of geoms (named, or by name prefix), from the same closed-form distances the
+  obstacle check uses (``mjx_mppi.tasks._distance``; C MuJoCo's ``mj_geomDistance`` on the
+  host); margin m and weight w are run-time parameters.
 
 Targets and weights live in the task's ``params`` (a flat dict of arrays, e.g.
 ``"site.fingertip.target"``), which the planner keeps in its state: changing one between MPC
@@ -28,6 +33,7 @@ import numpy as np
 
 from mjx_mppi import _validate as validate
 from mjx_mppi._errors import TaskError
+from mjx_mppi.tasks import _distance as distance
 
 _OBJ = {
     "geom": mujoco.mjtObj.mjOBJ_GEOM,
@@ -37,6 +43,9 @@ _OBJ = {
     "sensor": mujoco.mjtObj.mjOBJ_SENSOR,
 }
 _POINT_KEYS = {"name", "target", "target_site", "target_body", "mocap", "weight", "terminal_weight"}
+_DISTANCE_KEYS = {"name", "geoms", "prefixes", "others", "other_prefixes", "margin", "weight"}
+# mj_geomDistance reports min(distance, distmax): far enough that no margin reaches it.
+HOST_DISTANCE_MAX = 1e3
 _JOINT_KEYS = {"name", "target", "weight", "terminal_weight", "velocity_target", "velocity_weight"}
 # (qpos size, dof count) of each joint type.
 _JOINT_SIZES = {
@@ -73,13 +82,33 @@ class CostTerm(NamedTuple):
         return f"{self.kind}.{self.name}"
 
 
+class DistanceTerm(NamedTuple):
+    """A soft distance term: its name and the two geom groups (``distance.GeomPairs``: every
+    robot geom against every obstacle geom, with their ``mjtGeom`` types)."""
+
+    name: str
+    robot_geoms: tuple[int, ...]
+    obstacle_geoms: tuple[int, ...]
+    robot_types: tuple[int, ...]
+    obstacle_types: tuple[int, ...]
+    kind: str = "distance"
+    source: str = "param"
+
+    @property
+    def prefix(self) -> str:
+        """The prefix of this term's parameter names, ``"distance.<name>"``."""
+        return f"distance.{self.name}"
+
+
 class Trace(NamedTuple):
     """What a rollout records per state besides qpos/qvel: site and body names (their world
-    position and orientation) and sensor names (their ``sensordata`` slice)."""
+    position and orientation), sensor names (their ``sensordata`` slice) and the distance
+    terms (their smallest signed distance)."""
 
     sites: tuple[str, ...] = ()
     bodies: tuple[str, ...] = ()
     sensors: tuple[str, ...] = ()
+    distances: tuple[DistanceTerm, ...] = ()
 
 
 def object_id(mj_model: mujoco.MjModel, kind: str, name: Any, where: str) -> int:
@@ -129,7 +158,7 @@ def _entry(kind: str, entry: Any, position: int, where: str) -> tuple[Mapping[st
         raise TaskError(
             f"{where}: {label} must be a table (name = ..., weight = ...), got {entry!r}"
         )
-    allowed = _JOINT_KEYS if kind == "joint" else _POINT_KEYS
+    allowed = {"joint": _JOINT_KEYS, "distance": _DISTANCE_KEYS}.get(kind, _POINT_KEYS)
     validate.known_keys(entry, allowed, where, label)
     if "name" not in entry:
         raise TaskError(f"{where}: {label} needs a name (the {kind} the term is about)")
@@ -223,6 +252,68 @@ def _scene_target(mj_model, kind: str, entry, index: int, params: dict, label: s
     return CostTerm(kind, name, index, obj, given[obj], obj_id), params
 
 
+def _geom_group(mj_model, entry, names_key: str, prefixes_key: str, label: str, where: str):
+    """Sorted geom ids named by ``entry[names_key]`` or matching ``entry[prefixes_key]``."""
+    chosen = set()
+    geom_names = [mujoco.mj_id2name(mj_model, _OBJ["geom"], i) or "" for i in range(mj_model.ngeom)]
+    for key in (names_key, prefixes_key):
+        listed = entry.get(key) or []
+        if isinstance(listed, str) or not isinstance(listed, Sequence):
+            raise TaskError(f"{where}: {label}.{key} must be a list of strings, got {listed!r}")
+        for item in listed:
+            if key == names_key:
+                chosen.add(object_id(mj_model, "geom", item, f"{where}: {label}.{key}"))
+                continue
+            matched = [g for g, n in enumerate(geom_names) if item and n.startswith(item)]
+            if not matched:
+                raise TaskError(
+                    f"{where}: {label}.{key}: no geom name starts with {item!r}; its geoms are "
+                    f"{geom_names}"
+                )
+            chosen.update(matched)
+    if not chosen:
+        raise TaskError(
+            f"{where}: {label} needs geoms in {names_key} or {prefixes_key} (names, or name "
+            "prefixes); got none"
+        )
+    return tuple(sorted(chosen))
+
+
+def _distance_term(mj_model, entry: Mapping[str, Any], label: str, where: str):
+    """(DistanceTerm, its parameters) of a ``[[cost.distance]]`` entry."""
+    robot = _geom_group(mj_model, entry, "geoms", "prefixes", label, where)
+    others = _geom_group(mj_model, entry, "others", "other_prefixes", label, where)
+    if set(robot) & set(others):
+        raise TaskError(
+            f"{where}: {label}: geoms {sorted(set(robot) & set(others))} are in both groups; "
+            "the distance is between two disjoint groups"
+        )
+    kinds = [int(t) for t in mj_model.geom_type]
+    for a in robot:
+        for b in others:
+            if frozenset((kinds[a], kinds[b])) not in distance.PAIR_TYPES:
+                raise TaskError(
+                    f"{where}: {label}: no closed-form distance between geom "
+                    f"{mujoco.mj_id2name(mj_model, _OBJ['geom'], a)!r} and "
+                    f"{mujoco.mj_id2name(mj_model, _OBJ['geom'], b)!r} (types "
+                    f"{mujoco.mjtGeom(kinds[a]).name}, {mujoco.mjtGeom(kinds[b]).name}); use "
+                    "spheres, capsules, boxes, cylinders or planes"
+                )
+    name = entry["name"]
+    params = {
+        f"distance.{name}.margin": _array(
+            entry.get("margin", 0.05), (), f"{label}.margin", where, nonnegative=True
+        ),
+        f"distance.{name}.weight": _array(
+            entry.get("weight", 1.0), (), f"{label}.weight", where, nonnegative=True
+        ),
+    }
+    term = DistanceTerm(
+        name, robot, others, tuple(kinds[g] for g in robot), tuple(kinds[g] for g in others)
+    )
+    return term, params
+
+
 def _joint_term(mj_model, entry: Mapping[str, Any], label: str, where: str):
     """(CostTerm, its parameters) of a joint term."""
     index = object_id(mj_model, "joint", entry["name"], f"{where}: {label}")
@@ -280,7 +371,7 @@ def parse_terms(mj_model: mujoco.MjModel, sections: Mapping[str, Any], where: st
     """(terms, their default parameters) from ``{"site": [...], "body": [...], "joint": [...]}``
     (lists of tables as in a task file's ``[[cost.site]]``); ``TaskError`` naming the entry."""
     terms, params = [], {}
-    for kind in ("site", "body", "joint"):
+    for kind in ("site", "body", "joint", "distance"):
         entries = sections.get(kind) or []
         if (
             isinstance(entries, Mapping)
@@ -293,11 +384,12 @@ def parse_terms(mj_model: mujoco.MjModel, sections: Mapping[str, Any], where: st
             )
         for position, raw in enumerate(entries):
             entry, label = _entry(kind, raw, position, where)
-            term, values = (
-                _joint_term(mj_model, entry, label, where)
-                if kind == "joint"
-                else _point_term(mj_model, kind, entry, label, where)
-            )
+            if kind == "distance":
+                term, values = _distance_term(mj_model, entry, label, where)
+            elif kind == "joint":
+                term, values = _joint_term(mj_model, entry, label, where)
+            else:
+                term, values = _point_term(mj_model, kind, entry, label, where)
             if any(t.prefix == term.prefix for t in terms):
                 raise TaskError(f"{where}: {label} is given twice; merge the two entries into one")
             terms.append(term)
@@ -323,7 +415,7 @@ def make_trace(
             t.source_name for t in terms if t.source == kind
         ]
         names[key] = tuple(dict.fromkeys([*from_terms, *listed]))
-    return Trace(**names)
+    return Trace(**names, distances=tuple(t for t in terms if t.kind == "distance"))
 
 
 def mocap_params(mj_model: mujoco.MjModel) -> dict[str, np.ndarray]:
@@ -369,13 +461,29 @@ def observe(model: mujoco.MjModel, trace: Trace, data) -> dict[str, dict[str, An
     body = {n: mujoco.mj_name2id(model, _OBJ["body"], n) for n in trace.bodies}
     sensor = {n: mujoco.mj_name2id(model, _OBJ["sensor"], n) for n in trace.sensors}
     sensors = {n: (int(model.sensor_adr[i]), int(model.sensor_dim[i])) for n, i in sensor.items()}
-    return {
+    observed = {
         "site_xpos": {n: data.site_xpos[i] for n, i in site.items()},
         "site_xmat": {n: data.site_xmat[i].reshape(3, 3) for n, i in site.items()},
         "xpos": {n: data.xpos[i] for n, i in body.items()},
         "xquat": {n: data.xquat[i] for n, i in body.items()},
         "sensordata": {n: data.sensordata[a : a + d] for n, (a, d) in sensors.items()},
     }
+    if trace.distances:
+        observed["distance"] = {t.name: _smallest_distance(model, t, data) for t in trace.distances}
+    return observed
+
+
+def _smallest_distance(model: mujoco.MjModel, term: DistanceTerm, data):
+    """The smallest signed distance between the term's two geom groups in ``data``: C MuJoCo's
+    ``mj_geomDistance`` for an ``MjData`` (capped at ``HOST_DISTANCE_MAX``), else the closed
+    form of ``mjx_mppi.tasks._distance`` (traceable; ``data`` after its kinematics)."""
+    if isinstance(data, mujoco.MjData):
+        return min(
+            mujoco.mj_geomDistance(model, data, a, b, HOST_DISTANCE_MAX, None)
+            for a in term.robot_geoms
+            for b in term.obstacle_geoms
+        )
+    return jnp.minimum(jnp.min(distance.make_pair_distances(model, term)(data)), HOST_DISTANCE_MAX)
 
 
 def quat_error(q, target):
@@ -438,6 +546,10 @@ def terms_cost(terms: Sequence[CostTerm], traj, params: Mapping[str, Any]):
     total = 0.0
     for term in terms:
         p = term.prefix
+        if term.kind == "distance":
+            gap = jnp.maximum(params[f"{p}.margin"] - traj.distance[term.name][1:], 0.0)
+            total = total + params[f"{p}.weight"] * jnp.sum(gap**2)
+            continue
         if term.kind == "joint":
             error = joint_error(term, traj.qpos, params[f"{p}.target"])
             dv = (
