@@ -61,6 +61,19 @@ def stop_reason(
     }[code]
 
 
+def outcome(
+    code: int, step: int, config: MpcConfig, at_goal, detail: str = "", plant: str = "C MuJoCo"
+) -> tuple[bool, str]:
+    """(success, reason) of an episode that stopped with ``code`` at ``step``: success is the
+    goal held for ``hold_steps`` consecutive steps of the ``at_goal`` column (S,), in an episode
+    that ended at the goal or at the step limit (not for want of a plan, nor diverged)."""
+    held = held_from(at_goal, config.hold_steps) is not None
+    reason = stop_reason(code, step, config, detail, plant)
+    if code == STEP_LIMIT and held:
+        reason += f"; the goal was held for {config.hold_steps} steps"
+    return held and code in (GOAL_REACHED, STEP_LIMIT), reason
+
+
 def infeasible_detail(
     mean_violation: int, fractions, has_candidate: bool, on_infeasible: str
 ) -> str:

@@ -40,7 +40,7 @@ from mjx_mppi.mpc._episode import (
     first_mean,
     infeasible_detail,
     make_goal,
-    stop_reason,
+    outcome,
     stops,
 )
 from mjx_mppi.mpc._mjx_plant import run_mjx_episode
@@ -168,19 +168,14 @@ class _CPlantEpisode:
             k: v[: steps_done + (k in ("qpos", "qvel", "body_pos"))] for k, v in self.rows.items()
         }
         config = self.config
-        success = reason is None and (
-            code == GOAL_REACHED or (code == STEP_LIMIT and self.held and not config.stop_at_goal)
+        success, stopped = outcome(
+            code, step, config, columns["at_goal"], self.divergence or self.infeasible
         )
-        if reason is None and code == STEP_LIMIT and self.held:
-            reason = (
-                f"step limit ({config.max_steps}) reached; the goal was held for "
-                f"{config.hold_steps} steps"
-            )
         return episode_result(
             self.task,
             columns,
-            success=success,
-            reason=reason or stop_reason(code, step, config, self.divergence or self.infeasible),
+            success=success and reason is None,
+            reason=reason or stopped,
             wall_time=wall_time,
             compile_time=self.compile_time,
             params=self.params,

@@ -37,7 +37,7 @@ from mjx_mppi.mpc._episode import (
     first_mean,
     infeasible_detail,
     make_goal,
-    stop_reason,
+    outcome,
     stops,
 )
 from mjx_mppi.sim._rollout import VIOLATION_NAMES, make_geometry, mjx_control_step, with_params
@@ -186,13 +186,13 @@ def make_episode(planner: Planner, config: MpcConfig):
             jnp.asarray(0, jnp.int32),
             jnp.asarray(False),
         )
-        steps, _, stop, diverged, _, _, buffers, updates, _, held = jax.lax.while_loop(
+        steps, _, stop, diverged, _, _, buffers, updates, _, _ = jax.lax.while_loop(
             lambda c: (c[0] < config.max_steps) & ~c[1], body, init
         )
         start_pos = geometry(mjx.kinematics(model, plant))[
             0
         ]  # here, not eagerly on the host: ~230 small compilations
-        return steps, stop, diverged, buffers, updates, start_pos, held
+        return steps, stop, diverged, buffers, updates, start_pos
 
     return episode
 
@@ -223,10 +223,10 @@ def run_mjx_episode(
         compiled[key] = jax.jit(make_episode(planner, config)).lower(state, plant).compile()
     compile_time = time.perf_counter() - t0
     t0 = time.perf_counter()
-    steps, stop, diverged, buffers, updates, start_pos, held = compiled[key](state, plant)
+    steps, stop, diverged, buffers, updates, start_pos = compiled[key](state, plant)
     jax.block_until_ready(buffers)
     wall_time = time.perf_counter() - t0
-    steps, stop, diverged, held = int(steps), int(stop), int(diverged), bool(held)
+    steps, stop, diverged = int(steps), int(stop), int(diverged)
     detail = MJX_DIVERGENCE.get(diverged, "")
     if stop == NO_FEASIBLE_PLAN:  # the stopped step's row, written but not counted
         row = {k: np.asarray(v)[steps] for k, v in buffers.items()}
@@ -244,13 +244,11 @@ def run_mjx_episode(
     # The stop code is set at the step that ended the episode: a goal after applying step
     # `steps - 1`; no feasible plan or a diverged plant instead of applying step `steps`.
     at = steps if stop in (NO_FEASIBLE_PLAN, PLANT_DIVERGED) else steps - 1
-    reason = stop_reason(stop, at, config, detail, plant="MJX")
-    if stop == STEP_LIMIT and held:
-        reason += f"; the goal was held for {config.hold_steps} steps"
+    success, reason = outcome(stop, at, config, b["at_goal"], detail, plant="MJX")
     return episode_result(
         task,
         columns,
-        success=stop == GOAL_REACHED or (stop == STEP_LIMIT and held and not config.stop_at_goal),
+        success=success,
         reason=reason,
         wall_time=wall_time,
         compile_time=compile_time,
