@@ -147,7 +147,6 @@ class _CPlantEpisode:
         self.divergence = ""  # how the plant diverged (model_check.DIVERGENCE), if it did
         self.infeasible = ""  # what rejected the plan of the step that stopped the episode
         self.hold = 0  # consecutive steps at the goal
-        self.held = False  # the hold of config.hold_steps was met
 
     def run(self) -> MpcResult:
         """Step until a stop code or the step limit (Ctrl-C ends it cleanly); the episode."""
@@ -200,15 +199,18 @@ class _CPlantEpisode:
         fell_back = bool(
             fallback(np.bool_(result.feasible), result.best_sample_cost, on_infeasible)
         )
+        # The fraction of samples infeasible for each cause, mean over the step's iterations.
+        infeasible = (
+            np.mean(result.diagnostics.infeasible_samples, axis=0) / planner.sampling.num_samples
+        )
         if stops(np.bool_(result.feasible), fell_back, on_infeasible):
             self.infeasible = infeasible_detail(
                 result.mean_violation,
-                np.mean(result.diagnostics.infeasible_samples, axis=0)
-                / planner.sampling.num_samples,
+                infeasible,
                 np.isfinite(result.best_sample_cost),
                 on_infeasible,
             )
-            self._report(step, result, self._info(result, False, False, step_start))
+            self._report(step, result, applied=False, fell_back=False, step_start=step_start)
             return NO_FEASIBLE_PLAN
         if fell_back:  # the best feasible candidate of the step, in the mean's place
             result = result._replace(
@@ -243,44 +245,43 @@ class _CPlantEpisode:
             plan_fallback=fell_back,
             plan_body_pos=result.body_pos,
             acceptance=float(np.mean(result.diagnostics.acceptance)),
-            infeasible=np.mean(result.diagnostics.infeasible_samples, axis=0)
-            / planner.sampling.num_samples,
+            infeasible=infeasible,
             iterations=result.iterations,
             clearance=host_clearance(model, data, task.obstacles),
             at_goal=float(self.goal(data, self.params)) <= self.config.goal_tolerance,
             step_time=time.perf_counter() - step_start,
         )
         self._append(row)
-        info = self._info(result, True, fell_back, step_start)
-        info.update(clearance=row["clearance"], solve_time=row["step_time"])
-        self._report(step, result, info)
+        self._report(step, result, applied=True, fell_back=fell_back, row=row)
         self.state = next_state
         self.hold = int(advance_hold(self.hold, row["at_goal"]))
-        self.held = self.held or self.hold >= self.config.hold_steps
-        if self.held and self.config.stop_at_goal:
+        # The first time the hold is met (with stop_at_goal the episode ends there).
+        if self.hold >= self.config.hold_steps and self.config.stop_at_goal:
             return GOAL_REACHED
         return STEP_LIMIT
 
-    def _info(self, result, applied: bool, fell_back: bool, step_start: float) -> dict:
-        """``on_step``'s ``info`` for a step (``run_mpc``): the executed path so far, the plant's
-        qpos and the step's metrics."""
-        return {
+    def _report(
+        self, step: int, result, *, applied: bool, fell_back: bool, row=None, step_start=0.0
+    ) -> None:
+        """Call ``on_step`` with its ``info`` (``run_mpc``): the executed path so far, the plant's
+        qpos and the step's metrics, from the step's ``row`` when it was applied. Built only
+        when there is a callback; its time is the caller's, not the controller's."""
+        if self.on_step is None:
+            return
+        callback_start = time.perf_counter()
+        clearance = self.rows["clearance"]
+        info = {
             "body_pos": np.array(self.rows["body_pos"]),
             "qpos": self.data.qpos.copy(),
             "plan_cost": result.cost,
             "acceptance": float(np.mean(result.diagnostics.acceptance)),
-            "solve_time": time.perf_counter() - step_start,
-            "clearance": self.rows["clearance"][-1] if self.rows["clearance"] else np.inf,
+            "solve_time": row["step_time"] if row else callback_start - step_start,
+            "clearance": row["clearance"] if row else (clearance[-1] if clearance else np.inf),
             "fallback": float(fell_back),
             "applied": applied,
         }
-
-    def _report(self, step: int, result, info: dict) -> None:
-        """Call ``on_step`` (its time is the caller's, not the controller's)."""
-        if self.on_step is not None:
-            callback_start = time.perf_counter()
-            self.on_step(step, result, info)
-            self.callback_time += time.perf_counter() - callback_start
+        self.on_step(step, result, info)
+        self.callback_time += time.perf_counter() - callback_start
 
     def _append(self, row: dict) -> None:
         """Add one step's values (``STEP_COLUMNS``) to the episode's columns."""

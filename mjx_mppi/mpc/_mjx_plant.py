@@ -104,7 +104,7 @@ def make_episode(planner: Planner, config: MpcConfig):
     geometry = make_geometry(task)
 
     def body(carry):
-        step, _, stop, _, state, plant, buffers, updates, hold, held = carry
+        step, _, stop, _, state, plant, buffers, updates, hold = carry
         controls, next_state, info = planner.step(state, plant.qpos, plant.qvel)
         choice, ran = info.choice, info.iterations
         # The best feasible candidate where the plan is infeasible (on_infeasible), as the C
@@ -150,7 +150,8 @@ def make_episode(planner: Planner, config: MpcConfig):
         values["at_goal"] = reached
         buffers = {k: buffers[k].at[step].set(values[k]) for k in buffers}
         hold = jnp.where(kept, hold, advance_hold(hold, reached, jnp))
-        held = held | (hold >= config.hold_steps)
+        # The first time the hold is met (with stop_at_goal the episode ends there).
+        held = hold >= config.hold_steps
         stop = jnp.where(
             infeasible,
             NO_FEASIBLE_PLAN,
@@ -170,7 +171,6 @@ def make_episode(planner: Planner, config: MpcConfig):
             buffers,
             updates,
             hold,
-            held,
         )
 
     def episode(state, plant):
@@ -184,9 +184,8 @@ def make_episode(planner: Planner, config: MpcConfig):
             _buffers(planner, config.max_steps),
             jnp.zeros(2, jnp.int32),
             jnp.asarray(0, jnp.int32),
-            jnp.asarray(False),
         )
-        steps, _, stop, diverged, _, _, buffers, updates, _, _ = jax.lax.while_loop(
+        steps, _, stop, diverged, _, _, buffers, updates, _ = jax.lax.while_loop(
             lambda c: (c[0] < config.max_steps) & ~c[1], body, init
         )
         start_pos = geometry(mjx.kinematics(model, plant))[
