@@ -6,23 +6,15 @@ session-scoped and tests reuse their shapes.
 
 import os
 import subprocess
-import threading
-import time
-from pathlib import Path
 
-# XLA's CPU backend without LLVM's optimisation passes, for this process and the command-line
-# subprocesses (they inherit the environment): compiling, not running, dominates the tests
-# (programs of N = 16-256 samples), and level 0 compiles a planner step about 30 % faster
-# (Dubins, N = 64, K = 2: 7.0 -> 4.8 s). It changes code generation, not the program; the tests
-# that compare two programs bit for bit compile both the same way (one of them, a zero-width
-# robust variant against the nominal task, differs in one diagnostic by one float32 ulp at the
-# default level), and the rest compare with tolerances. Set before JAX starts its backend; a
-# user's own XLA_FLAGS are kept in front.
-# Without XLA's new CPU fusion emitters a planner step compiles in 0.63-0.88 of the time and
-# runs about as fast (docs/BENCHMARKS.md, "XLA CPU flags", from scripts/xla_cpu_flags.py).
-# Subprocess jobs that set XLA_FLAGS themselves (device counts) or run long programs (the paper's
-# LQR run, the Dubins K = 10 / K = 1 episodes) take this flag alone, not level 0, which runs a
-# step 2.7-4.4 times slower.
+# XLA's CPU backend without LLVM's optimisation passes and without the new fusion emitters, for
+# this process and the command-line subprocesses (they inherit the environment): compiling, not
+# running, dominates the tests (docs/BENCHMARKS.md, "XLA CPU flags"). It changes code
+# generation, not the program; the tests that compare two programs bit for bit compile both the
+# same way, and the rest compare with tolerances. Set before JAX starts its backend; a user's own
+# XLA_FLAGS are kept in front. Subprocess jobs that set XLA_FLAGS themselves (device counts) or
+# run long programs (the paper's LQR run, the Dubins episodes) take the second flag alone: level
+# 0 runs a step several times slower.
 FAST_COMPILE_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
 if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (
@@ -73,150 +65,55 @@ def compilation_cache(tmp_path_factory):
         os.environ["MJX_MPPI_COMPILATION_CACHE"] = old_env
 
 
-# Set in each worker of ``pytest -n 2`` (pytest-xdist): a worker cannot know in advance which
-# tests it will be handed, so it starts a background job only when a test of it asks.
+# Set in each worker of ``pytest -n 2`` (pytest-xdist).
 XDIST_WORKER = os.environ.get("PYTEST_XDIST_WORKER")
 
+# The environment of the session's start: tests that change ``os.environ`` meanwhile do not leak
+# into the subprocesses of ``run_process``.
+SESSION_ENV = dict(os.environ)
 
-class BackgroundRuns:
-    """Jobs of subprocess tests, run in worker threads from the start of the session, so that
-    they overlap with the in-process tests: XLA compiles on one core, the machine has two.
-    One worker runs the jobs in order while the in-process tests run; once those are done (the
-    first test that waits for a job), a second worker takes the jobs not started yet, so both
-    cores work through the rest. A test marked ``@pytest.mark.background.with_args(job)``
-    (``with_args``: a lone callable would be taken for the decorated test) has
-    ``job(out, run)`` called there, once for all the tests marked with the same job (``out``: a
-    fresh directory; ``run``: ``BackgroundRuns.run``, whose processes the session kills when it
-    ends), and reads ``(return value, out)`` from the ``background`` fixture (a job's exception
-    is re-raised). The assertions stay in the tests, on the returned values. Under pytest-xdist
-    (``-n 2``) no job is queued at the start: each worker runs the jobs of the tests it is given,
-    when the first of them asks, and the workers are the two cores."""
 
-    def __init__(self):
-        self._jobs, self._pending, self._current, self._stopped = {}, [], set(), False
-        self._lock = threading.Lock()
-        self._workers = []
+def run_process(command, *, env_changes=None, drop_env=(), timeout=600, **kwargs):
+    """``subprocess.run(command, capture_output=True)`` in the environment of the session's
+    start, less the variables in ``drop_env``, plus ``env_changes``."""
+    env = {k: v for k, v in SESSION_ENV.items() if k not in drop_env}
+    kwargs["env"] = {**env, **(env_changes or {})}
+    kwargs.setdefault("stdout", subprocess.PIPE)
+    kwargs.setdefault("stderr", subprocess.PIPE)
+    return subprocess.run(command, timeout=timeout, **kwargs)
 
-    def add(self, job, out):
-        """Queue ``job`` (once, however many tests share it); ``out`` a directory or a callable
-        that makes one."""
-        if job not in self._jobs:
-            out = out() if callable(out) else out
-            with self._lock:
-                self._jobs[job] = dict(
-                    job=job, out=out, done=threading.Event(), value=None, error=None
-                )
-                self._pending.append(self._jobs[job])
 
-    def start(self):
-        self._env = dict(os.environ)
-        self._add_worker()
-
-    def _add_worker(self):
-        with self._lock:
-            if not self._pending or len(self._workers) >= 2:
-                return
-            worker = threading.Thread(target=self._work, daemon=True)
-            self._workers.append(worker)
-        worker.start()
-
-    def run(self, command, *, env_changes=None, drop_env=(), timeout=600, **kwargs):
-        """``subprocess.run(command, capture_output=True)`` in the environment of the session's
-        start (tests that change ``os.environ`` meanwhile do not leak into it), less the
-        variables in ``drop_env``, plus ``env_changes``."""
-        if self._stopped:
-            raise RuntimeError("the test session ended")
-        env = {k: v for k, v in self._env.items() if k not in drop_env}
-        kwargs["env"] = {**env, **(env_changes or {})}
-        kwargs.setdefault("stdout", subprocess.PIPE)
-        kwargs.setdefault("stderr", subprocess.PIPE)
-        with subprocess.Popen(command, **kwargs) as process:
-            self._current.add(process)
-            try:
-                stdout, stderr = process.communicate(timeout=timeout)
-            finally:
-                process.kill()
-                self._current.discard(process)
-        return subprocess.CompletedProcess(command, process.returncode, stdout, stderr)
-
-    def _work(self):
-        while True:
-            # a worker leaves the list as it decides to end: _add_worker never counts a finished one
-            with self._lock:
-                if self._stopped or not self._pending:
-                    self._workers.remove(threading.current_thread())
-                    return
-                entry = self._pending.pop(0)
-            entry["started"] = time.monotonic()
-            try:
-                entry["value"] = entry["job"](entry["out"], self.run)
-            except BaseException as error:  # handed to the test
-                entry["error"] = error
-            entry["seconds"] = time.monotonic() - entry["started"]
-            entry["done"].set()
-
-    def result(self, job):
-        self._add_worker()  # the in-process tests are done: a second core for the jobs left
-        entry = self._jobs[job]
-        entry["done"].wait()
-        if entry["error"] is not None:
-            raise entry["error"]
-        return entry["value"], entry["out"]
-
-    def timings(self) -> dict:
-        """Wall seconds of each finished job, by its output folder's name, in the order they ran."""
-        done = sorted(
-            (e for e in self._jobs.values() if "seconds" in e), key=lambda e: e["started"]
-        )
-        return {Path(e["out"]).name: round(e["seconds"], 1) for e in done}
-
-    def stop(self):
-        self._stopped = True
-        for process in list(self._current):
-            process.kill()
+_JOBS = {}
 
 
 def pytest_collection_modifyitems(config, items):
-    """Tests of background jobs run last, when their jobs are done: the in-process tests
-    never wait for them (the order of the others is kept; no test depends on another)."""
-    items[:] = [i for i in items if i.get_closest_marker("background") is None] + [
-        i for i in items if i.get_closest_marker("background") is not None
-    ]
-
-
-@pytest.fixture(scope="session", autouse=True)
-def background_runs(request, tmp_path_factory, compilation_cache):
-    runs = BackgroundRuns()
-    # The jobs of slow tests first, so that the last one to finish is a short one.
-    for item in sorted(
-        request.session.items, key=lambda item: item.get_closest_marker("slow") is None
-    ):
-        marker = item.get_closest_marker("background")
-        if marker is not None and not XDIST_WORKER:
-            runs.add(marker.args[0], _job_folder(tmp_path_factory, marker.args[0]))
-    runs.start()
-    yield runs
-    runs.stop()
+    """Tests that share a job (``@pytest.mark.job.with_args(job)``) run in one pytest-xdist
+    worker (``--dist loadgroup``), so the job runs once."""
+    for item in items:
+        marker = item.get_closest_marker("job")
+        if marker is not None:
+            item.add_marker(pytest.mark.xdist_group(marker.args[0].__qualname__))
 
 
 @pytest.fixture
-def background(request, background_runs):
-    """(value, out) of this test's background job (see ``BackgroundRuns``)."""
-    marker = request.node.get_closest_marker("background")
+def job(request, tmp_path_factory):
+    """``(value, out)`` of the test's job: ``job(out, run_process)`` called once per session for
+    every test marked with the same job (``out``: a fresh directory); a job's exception is
+    re-raised in each of its tests. The assertions stay in the tests."""
+    marker = request.node.get_closest_marker("job")
     if marker is None:
-        raise pytest.UsageError(
-            f"{request.node.nodeid} uses the background fixture without a background marker"
-        )
-    background_runs.add(
-        marker.args[0],
-        lambda: _job_folder(request.getfixturevalue("tmp_path_factory"), marker.args[0]),
-    )
-    return background_runs.result(marker.args[0])
-
-
-def _job_folder(tmp_path_factory, job):
-    """A fresh output folder named after ``job``."""
-    return tmp_path_factory.mktemp(job.__name__.strip("_")[:40])
+        raise pytest.UsageError(f"{request.node.nodeid} uses the job fixture without a job marker")
+    function = marker.args[0]
+    if function not in _JOBS:
+        out = tmp_path_factory.mktemp(function.__name__.strip("_")[:40])
+        try:
+            _JOBS[function] = (function(out, run_process), out, None)
+        except Exception as error:  # handed to every test of the job
+            _JOBS[function] = (None, out, error)
+    value, out, error = _JOBS[function]
+    if error is not None:
+        raise error
+    return value, out
 
 
 def pytest_addoption(parser):
@@ -230,7 +127,7 @@ def pytest_addoption(parser):
 
 
 @pytest.fixture(scope="session", autouse=True)
-def compile_report(request, background_runs):
+def compile_report(request):
     """With ``--compile-report PATH``: which tests spend the session's compile time (where to
     share programs). Each of JAX's duration events is charged to the test running when it fires."""
     path = request.config.getoption("--compile-report")
@@ -261,9 +158,7 @@ def compile_report(request, background_runs):
         per_test.items(), key=lambda kv: -(kv[1]["trace_s"] + kv[1]["lower_s"] + kv[1]["compile_s"])
     )
     with open(path, "w") as f:
-        json.dump(
-            {"tests": dict(rows), "background_jobs_s": background_runs.timings()}, f, indent=1
-        )
+        json.dump({"tests": dict(rows)}, f, indent=1)
 
 
 @pytest.fixture(scope="session")

@@ -138,7 +138,7 @@ def test_the_suggested_sigma_keeps_half_the_samples_inside_the_box(half_width, h
     assert np.mean(np.all(np.abs(samples) <= half_width, axis=1)) == pytest.approx(0.5, abs=0.03)
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_zero_acceptance_is_reported_in_one_line_and_the_suggested_options_fix_it(
     point_mass_file, tmp_path, capsys
 ):

@@ -138,8 +138,8 @@ def test_cov_adapt_step_matches_the_closed_form_tilt(quad_task):
     from the tilt's mean and covariance.
 
     Monte Carlo scale (ESS ~ 53000; antithetic pairs share (u - mu)^2, so about half that for
-    log sigma): mean error ||Sigma^-1/2 (mu_1 - m)|| measured 0.007 .. 0.009 and log sigma's
-    largest per-element error 0.004 .. 0.008 on seeds 5..7; thresholds 0.03 and 0.02. The checks
+    log sigma): thresholds 0.03 on the mean error ||Sigma^-1/2 (mu_1 - m)|| and
+    0.02 on log sigma's largest per-element error. The checks
     can fail: a frozen log sigma, the step with P = 1/tau on log sigma (not the inverse Fisher's
     1/(2 tau)) and moment matching (log sigma + 1/2 log r instead of + 1/2 (r - 1)) each land more
     than 2.5 thresholds away (asserted).
@@ -183,7 +183,7 @@ def test_cov_adapt_fixed_point_is_the_optimum_at_sigma_min(quad_task):
     sigma_min = 0.05 in 60 steps (F falls as sigma falls at u*: no interior minimiser in sigma);
     without the bound its sigma keeps falling (asserted), so the bound is what stops it. The
     sampled planner (N = 4096, 60 iterations) ends with every sigma exactly at sigma_min, its mean
-    within 1e-3 of u* (measured 5e-6 .. 4e-5 on seeds 0..2) and its last F_hat within 2 % of the
+    within 1e-3 of u* and its last F_hat within 2 % of the
     closed-form F(u*, sigma_min) = f* + tau/2 log det(I + sigma_min^2 Q / tau)."""
     tau, low, sigma0 = 0.01, 0.05, 0.3
     mu, sigma = np.zeros(M), np.full(M, sigma0)

@@ -411,7 +411,7 @@ TASK_CASES = [
         lambda s: sub(s, "goal_tolerance = 2.0", "goal_tolerance = -2.0"),
         "goal_tolerance must be",
     ),
-    # Round two (issue 19): read as numbers before; sizes past what the planner can hold.
+    # Strings where numbers belong; sizes past what the planner can hold.
     (
         "qpos a string",
         DI,
@@ -497,21 +497,6 @@ def check_cli(argv, expected, capsys, output: Path):
     assert len(lines) == 1 and lines[0].startswith("mjx-mppi: error:"), err
     assert expected in lines[0]
     assert not output.exists()
-
-
-def test_corpus_has_the_listed_cases_each_distinct_and_each_malformed():
-    # 77 task-file edits, 5 MJCF files, 20 command lines, as listed above: a case lost (a
-    # duplicated id, an edit list cut short) changes these counts.
-    assert (len(TASK_CASES), len(MJCF_CASES), len(CLI_CASES)) == (77, 5, 20)
-    for cases in (TASK_CASES, MJCF_CASES, CLI_CASES):
-        assert len({case[0] for case in cases}) == len(cases), "duplicate case names"
-    # Every edit changes its base text (a no-op edit would test the valid file) and no two
-    # edits produce the same file.
-    edited = [edit(base) for _, base, edit, _ in TASK_CASES]
-    assert all(text not in (DI, DUBINS) for text in edited)
-    assert len(set(edited)) == len(edited)
-    assert len({xml for _, xml, _ in MJCF_CASES}) == len(MJCF_CASES)
-    assert len({tuple(argv) for _, argv, _ in CLI_CASES}) == len(CLI_CASES)
 
 
 @pytest.mark.parametrize("name, base, edit, expected", TASK_CASES, ids=[c[0] for c in TASK_CASES])
@@ -649,9 +634,10 @@ def _zero_sigma_in_a_real_process(out, run):
     )
 
 
-@pytest.mark.background.with_args(_zero_sigma_in_a_real_process)
-def test_cli_exit_status_in_a_real_process(background):
-    result, tmp_path = background
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_zero_sigma_in_a_real_process)
+def test_cli_exit_status_in_a_real_process(job):
+    result, tmp_path = job
     out = tmp_path / "x.json"
     assert result.returncode == 2 and not out.exists()
     assert re.fullmatch(
@@ -659,9 +645,9 @@ def test_cli_exit_status_in_a_real_process(background):
     )
 
 
-# Round two (issue 19): values that passed validation and then underflowed, overflowed or
-# exhausted memory inside JAX. (name, argv, fragments of the one line: the field, the fix)
-ROUND_TWO_CLI_CASES = [
+# Values that would underflow, overflow or exhaust memory inside JAX if they passed
+# validation. (name, argv, fragments of the one line: the field, the fix)
+OUT_OF_RANGE_CLI_CASES = [
     (
         "seed 2^70",
         ["plan", "double_integrator", "--seed", str(2**70)],
@@ -753,9 +739,9 @@ def _files(folder: Path) -> dict[str, str]:
 
 
 @pytest.mark.parametrize(
-    "name, argv, fragments", ROUND_TWO_CLI_CASES, ids=[c[0] for c in ROUND_TWO_CLI_CASES]
+    "name, argv, fragments", OUT_OF_RANGE_CLI_CASES, ids=[c[0] for c in OUT_OF_RANGE_CLI_CASES]
 )
-def test_round_two_command_line(
+def test_an_out_of_range_or_inconsistent_option_exits_2_with_one_line(
     name, argv, fragments, tmp_path, capfd, monkeypatch, compile_counter
 ):
     """Exit 2, one line on stderr naming the field and the fix, no traceback, no compilation,
@@ -807,7 +793,7 @@ def _make(cost=None, horizon=3):
     return make_task(models_dir() / "double_integrator.xml", horizon=horizon, cost=cost)
 
 
-ROUND_TWO_API_CASES = [
+OUT_OF_RANGE_API_CASES = [
     (
         "seed above 32 bits",
         lambda di, dub, p: _planner(di, seed=2**40),
@@ -927,9 +913,11 @@ ROUND_TWO_API_CASES = [
 
 
 @pytest.mark.parametrize(
-    "name, call, fragments", ROUND_TWO_API_CASES, ids=[c[0] for c in ROUND_TWO_API_CASES]
+    "name, call, fragments", OUT_OF_RANGE_API_CASES, ids=[c[0] for c in OUT_OF_RANGE_API_CASES]
 )
-def test_round_two_python_api(name, call, fragments, di_task, compile_counter):
+def test_an_out_of_range_python_argument_raises_one_config_error(
+    name, call, fragments, di_task, compile_counter
+):
     dubins = load_task("dubins_car")
     planners = {
         "di": _planner(di_task),

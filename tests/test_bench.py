@@ -38,6 +38,7 @@ def quick_results(tmp_path_factory):
     return out
 
 
+@pytest.mark.e2e
 def test_quick_run_writes_json_with_every_baseline(quick_results):
     results = json.loads((quick_results / "bench.json").read_text())
     assert results["machine"]["backend"] == "cpu"
@@ -47,6 +48,7 @@ def test_quick_run_writes_json_with_every_baseline(quick_results):
             assert rows[method] and rows[method][0]["sample_steps_per_s"] > 0, (task, method)
 
 
+@pytest.mark.e2e
 def test_floor_and_native_compute_the_mjx_rollout(quick_results):
     results = json.loads((quick_results / "bench.json").read_text())
     for task in ("dubins_car", "double_integrator"):
@@ -56,6 +58,7 @@ def test_floor_and_native_compute_the_mjx_rollout(quick_results):
             assert agreement[baseline]["max_relative_cost_difference"] < 1e-4, (task, baseline)
 
 
+@pytest.mark.e2e
 def test_markdown_block_is_replaced_not_duplicated(quick_results, tmp_path):
     text = (quick_results / "BENCHMARKS.md").read_text()
     assert (
@@ -74,6 +77,7 @@ def test_markdown_block_is_replaced_not_duplicated(quick_results, tmp_path):
     )
 
 
+@pytest.mark.e2e
 def test_from_json_renders_plot(quick_results, tmp_path):
     pytest.importorskip("matplotlib")
     png = tmp_path / "scaling.png"
@@ -126,6 +130,7 @@ def test_latency_knee_and_targets_from_known_numbers():
     }
 
 
+@pytest.mark.e2e
 def test_entry_script_help_and_unknown_lever():
     script = SCRIPTS / "bench.py"
     proc = subprocess.run(
@@ -179,14 +184,15 @@ def _backend_benchmark(out, run):
     return run([sys.executable, "-c", code], text=True, timeout=600)
 
 
-@pytest.mark.background.with_args(_backend_benchmark)
-def test_the_backend_benchmark_runs_without_rerun_or_cvxpy_and_records_what_fails(background):
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_backend_benchmark)
+def test_the_backend_benchmark_runs_without_rerun_or_cvxpy_and_records_what_fails(job):
     """scripts/bench_backends.py at tiny sizes, rerun-sdk and cvxpy made unimportable: the JAX and
     Warp rollouts and the floor are timed and agree, and Warp's CUDA graph capture, which a
     CPU cannot do, is recorded as a failed row instead of ending the run. (A subprocess, run
-    as a background job: tests/conftest.py.)"""
+    as a job job: tests/conftest.py.)"""
     pytest.importorskip("warp", reason="warp-lang is not installed: pip install 'mjx-mppi[warp]'")
-    result, tmp_path = background
+    result, tmp_path = job
     assert result.returncode == 0, result.stderr[-2000:]
     data = json.loads((tmp_path / "rollouts.json").read_text())
     rows = data["rollouts"]["double_integrator"]

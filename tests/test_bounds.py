@@ -1,4 +1,4 @@
-"""Control bounds under ``controls = "clip"`` (issue 28): the samples are clipped before they are
+"""Control bounds under ``controls = "clip"``: the samples are clipped before they are
 scored and before they enter the update, the mean is projected into the box, so the mean, every
 plan and every applied control stay in the box; ``"reject"`` keeps the paper's indicator."""
 
@@ -127,6 +127,7 @@ def test_clip_with_cubic_knots_keeps_the_applied_controls_in_the_box(tight_file)
     assert _in_box(planner.choose(state).controls)
 
 
+@pytest.mark.e2e
 def test_clip_keeps_the_episodes_applied_controls_and_json_in_the_box(
     tight_file, point_mass_file, tmp_path
 ):

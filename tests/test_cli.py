@@ -9,7 +9,7 @@ from conftest import FAST_COMPILE_XLA_FLAGS
 from mjx_mppi.cli._main import main
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_plan_writes_summary_and_a_recording_read_back_by_rerun(tmp_path, capsys):
     from mjx_mppi.recording import read_summary
 
@@ -96,9 +96,10 @@ def _import_the_planner(out, run):
     )
 
 
-@pytest.mark.background.with_args(_import_the_planner)
-def test_importing_the_planner_does_not_import_rerun(background):
-    result, _ = background
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_import_the_planner)
+def test_importing_the_planner_does_not_import_rerun(job):
+    result, _ = job
     assert result.returncode == 0, result.stderr[-2000:]
 
 
@@ -106,9 +107,10 @@ def _plan_help(out, run):
     return run([sys.executable, "-m", "mjx_mppi.cli", "plan", "--help"], text=True)
 
 
-@pytest.mark.background.with_args(_plan_help)
-def test_help_lists_options_with_defaults(background):
-    result, _ = background
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_plan_help)
+def test_help_lists_options_with_defaults(job):
+    result, _ = job
     assert result.returncode == 0
     for option in (
         "--samples",
@@ -160,12 +162,13 @@ def _build_the_wheel(out, run):
     )
 
 
-@pytest.mark.background.with_args(_build_the_wheel)
-def test_the_wheel_installs_the_bundled_models_with_the_package(background):
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_build_the_wheel)
+def test_the_wheel_installs_the_bundled_models_with_the_package(job):
     """`pip install .` must carry models/ along, so bundled tasks load outside the repository."""
     import zipfile
 
-    result, tmp_path = background
+    result, tmp_path = job
     assert result.returncode == 0, result.stderr[-2000:]
     (wheel,) = tmp_path.glob("mjx_mppi-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
@@ -221,13 +224,13 @@ def _four_device_settings(out, run):
     ]
 
 
-@pytest.mark.slow
-@pytest.mark.background.with_args(_four_device_settings)
-def test_the_command_uses_every_cpu_core_unless_told_otherwise(background):
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_four_device_settings)
+def test_the_command_uses_every_cpu_core_unless_told_otherwise(job):
     import os
 
     cores = len(os.sched_getaffinity(0))
-    (default, four, explicit, bad), _ = background
+    (default, four, explicit, bad), _ = job
     result, summary = default
     assert result.returncode == 0, result.stderr[-2000:]
     assert summary["backend"] == "cpu" and summary["devices"] == cores
@@ -272,7 +275,7 @@ def test_json_summaries_are_strict_json(tmp_path):
     }
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_horizon_and_family_options_rebuild_the_task_and_the_family(tmp_path, di_task):
     """--horizon 4 plans 4 steps; --family log-mppi plans exactly what Python's Log-MPPI planner
     of the same settings plans (the family ``Settings().replace(family="log-mppi")`` names; a
@@ -320,7 +323,7 @@ def test_horizon_and_family_options_rebuild_the_task_and_the_family(tmp_path, di
     np.testing.assert_allclose(summary["controls"], expected.controls, rtol=1e-5, atol=1e-7)
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_algorithm_option_plans_what_the_python_planner_of_that_rule_plans(tmp_path):
     """--algorithm cov-adapt --sigma-min/--sigma-max reach the planner: the command's plan equals
     Python's cov-adapt planner of the same settings (a Gaussian with fixed sigma moves differently
@@ -426,15 +429,15 @@ def _mjx_plant_on_two_cpu_devices(out, run):
     return results
 
 
-@pytest.mark.slow
-@pytest.mark.background.with_args(_mjx_plant_on_two_cpu_devices)
-def test_the_mjx_plant_runs_with_samples_sharded_over_cpu_devices(background):
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_mjx_plant_on_two_cpu_devices)
+def test_the_mjx_plant_runs_with_samples_sharded_over_cpu_devices(job):
     """The compiled episode used to mix devices (the planner's state replicated over the sample
     mesh, the plant on device 0) and crash; now the plant is placed as the state is, and the
     sharded episode executes exactly the unsharded one's path."""
     import numpy as np
 
-    ((sharded, a), (single, b)), _ = background
+    ((sharded, a), (single, b)), _ = job
     assert sharded.returncode == 0, sharded.stderr[-3000:]
     assert single.returncode == 0, single.stderr[-3000:]
     assert (

@@ -1,4 +1,4 @@
-"""The controller keeps controlling (issue 28): ``MpcConfig.on_infeasible`` and goals that must
+"""The controller keeps controlling: ``MpcConfig.on_infeasible`` and goals that must
 hold. A task whose feasible set is not convex (the first control away from zero, |u_0| >= 0.3)
 makes the mean of feasible samples infeasible at some steps, so the fallback is exercised."""
 
@@ -116,7 +116,7 @@ def test_with_no_feasible_candidate_the_stop_names_the_constraint():
     assert "the mean's plan violates: task constraint" in episode.reason
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_the_mjx_plant_falls_back_and_stops_as_the_c_plant_does():
     for feasible, mode in ((_away_from_zero, "best_feasible"), (_never, "best_feasible")):
         planner = _planner(feasible)

@@ -1,4 +1,4 @@
-"""The soft distance term (issue 28): ``[[cost.distance]]``, ``w sum_{t=1..T} max(0, m - d_t)^2``
+"""The soft distance term: ``[[cost.distance]]``, ``w sum_{t=1..T} max(0, m - d_t)^2``
 with d_t the smallest signed distance between two geom groups, from the closed-form distances
 of the obstacle check; checked against C MuJoCo's ``mj_geomDistance`` along a rollout."""
 

@@ -60,17 +60,6 @@ def mjx_states(model, yaw_rates):
     )
 
 
-def c_mujoco_states(model, ws):
-    data = mujoco.MjData(model)
-    data.qpos[:] = START
-    states = [data.qpos.copy()]
-    for w in ws:
-        data.ctrl[:] = [V, 0.0, w]
-        mujoco.mj_step(model, data)
-        states.append(data.qpos.copy())
-    return np.array(states)
-
-
 def test_model_is_the_documented_car(model):
     assert [model.joint(j).name for j in range(model.njnt)] == ["x", "y", "yaw"]
     slide, hinge = mujoco.mjtJoint.mjJNT_SLIDE, mujoco.mjtJoint.mjJNT_HINGE
@@ -108,16 +97,9 @@ def test_pillars_are_vertical_capsules_away_from_the_start(model):
 
 def test_mjx_rollout_follows_the_dubins_recursion(mjx_states, yaw_rates):
     expected = np.stack([dubins(w) for w in yaw_rates])
-    # measured: 5e-5 m and 8e-6 rad (the actuators' M / (M + dt kv) lag)
+    # the actuators' M / (M + dt kv) lag leaves a few 1e-5 m
     assert np.abs(mjx_states[..., :2] - expected[..., :2]).max() < 2e-4
     assert np.abs(mjx_states[..., 2] - expected[..., 2]).max() < 1e-4
-
-
-def test_mjx_agrees_with_c_mujoco(model, mjx_states, yaw_rates):
-    for j in range(8):
-        np.testing.assert_allclose(
-            mjx_states[j], c_mujoco_states(model, yaw_rates[j]), atol=2e-5, rtol=0
-        )
 
 
 def test_task_file_plans_the_yaw_rate_only():

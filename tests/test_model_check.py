@@ -291,7 +291,7 @@ def test_put_model_applies_the_rules_and_turns_what_they_miss_into_one_task_erro
         model_check.put_model(model, "scene.xml")
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_the_command_line_prints_the_cleared_flag_once_and_plans(tmp_path, capsys):
     path = _task_file(
         tmp_path,

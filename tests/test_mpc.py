@@ -40,16 +40,25 @@ def test_warm_start_shifts_the_mean_and_forgets_the_best_plan(small_planner):
     assert float(shifted.best_cost) == np.inf
 
 
+class _FirstEpisodes(dict):
+    """The first episode on each plant of a planner that has compiled nothing yet, run when a
+    test first asks for that plant's."""
+
+    def __init__(self, planner):
+        super().__init__()
+        self.planner = planner
+
+    def __missing__(self, plant):
+        self[plant] = run_mpc(self.planner, MpcConfig(**EPISODE, plant=plant))
+        return self[plant]
+
+
 @pytest.fixture(scope="module")
 def first_episodes(dubins_planner):
-    """The first episode on each plant of a planner that has compiled nothing yet."""
-    return {
-        plant: run_mpc(dubins_planner, MpcConfig(**EPISODE, plant=plant))
-        for plant in ("mujoco", "mjx")
-    }
+    return _FirstEpisodes(dubins_planner)
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_c_mujoco_and_mjx_plants_run_the_same_episode(first_episodes):
     a, b = first_episodes["mujoco"], first_episodes["mjx"]
     assert a.steps == b.steps == 6 and a.reason == b.reason == "step limit (6) reached"
@@ -60,7 +69,7 @@ def test_c_mujoco_and_mjx_plants_run_the_same_episode(first_episodes):
     np.testing.assert_allclose(a.plan_body_pos[:, 1, :2], a.body_pos[1:, :2], atol=1e-3)
     assert a.collisions == 0 and np.all(a.clearance >= 0)
     # Compilation is timed apart from the episode: the steps fit in the wall time, and six
-    # steps of N = 64, K = 2 take far less than compiling them (measured: ~0.1 s against > 5 s).
+    # steps of N = 64, K = 2 take far less than compiling them.
     for episode in (a, b):
         assert episode.step_time.sum() <= episode.wall_time * (1 + 1e-9) < episode.compile_time
 
@@ -69,16 +78,15 @@ def test_c_mujoco_and_mjx_plants_run_the_same_episode(first_episodes):
 def test_a_second_episode_of_a_planner_compiles_nothing_and_repeats_the_first(
     first_episodes, dubins_planner, plant, compile_counter
 ):
-    config = MpcConfig(
-        **EPISODE, plant=plant
-    )  # compiled by the first episodes: this test compiles nothing new
+    reference = first_episodes[plant]  # compiles the plant's episode, if no test did yet
+    config = MpcConfig(**EPISODE, plant=plant)
     first = run_mpc(dubins_planner, config, seed=4)
     before = len(compile_counter)
     second = run_mpc(dubins_planner, config, seed=4)
     assert len(compile_counter) == before, f"the second {plant} episode compiled again"
     # ... and reports (almost) no compile time: a warm-up step at most, against the compilation
     # that the planner's first episode on this plant reported.
-    assert second.compile_time < 0.5 * first_episodes[plant].compile_time
+    assert second.compile_time < 0.5 * reference.compile_time
     np.testing.assert_array_equal(first.qpos, second.qpos)
     np.testing.assert_array_equal(first.plan_cost, second.plan_cost)
     other = run_mpc(dubins_planner, config, seed=5)  # the seed is an input, not a constant

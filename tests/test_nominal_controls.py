@@ -112,7 +112,7 @@ def test_run_mpc_starts_from_the_initial_mean_and_checks_it_first(point_mass_fil
     assert len(compile_counter) == before
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_another_initial_mean_on_the_mjx_plant_compiles_nothing(point_mass_file, compile_counter):
     task = load_task(point_mass_file, control_bounds="clip")
     planner = Planner(task, load_settings(task.source, sigma=0.3))
@@ -126,7 +126,7 @@ def test_another_initial_mean_on_the_mjx_plant_compiles_nothing(point_mass_file,
     assert np.all(first.controls[0] > 0.3) and np.all(second.controls[0] < -0.3)
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_initial_ctrl_on_the_command_line_is_the_first_mean(tmp_path, capsys):
     """With a tiny fixed step the mean barely moves from --initial-ctrl: the plan applied (the
     mean) is the nominal to 1e-5, after both updates were applied (a nominal whose samples all

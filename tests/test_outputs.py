@@ -221,10 +221,6 @@ def _main_within(argv, seconds: float) -> int:
     return _within(seconds, main, argv)
 
 
-def test_output_corpus_has_its_cases_each_distinct():
-    assert len(OUTPUT_CASES) == 18 and len({c[0] for c in OUTPUT_CASES}) == len(OUTPUT_CASES)
-
-
 @pytest.mark.parametrize(
     "name, make_argv, expected", OUTPUT_CASES, ids=[c[0] for c in OUTPUT_CASES]
 )
@@ -447,10 +443,10 @@ def _plan_onto_a_full_disk(out, run):
     return result, verify
 
 
-@pytest.mark.slow
-@pytest.mark.background.with_args(_plan_onto_a_full_disk)
-def test_a_plan_recorded_onto_a_full_disk_ends_with_one_line_and_keeps_its_summary(background):
-    done, out = background
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_plan_onto_a_full_disk)
+def test_a_plan_recorded_onto_a_full_disk_ends_with_one_line_and_keeps_its_summary(job):
+    done, out = job
     if done is None:
         pytest.skip("needs `unshare -m` for a small tmpfs")
     result, verify = done

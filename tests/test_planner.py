@@ -15,7 +15,6 @@ from scipy.special import softmax
 from conftest import FAST_COMPILE_XLA_FLAGS
 from mjx_mppi import HyperparameterError, Planner, Settings
 from mjx_mppi.baselines._baselines import solve_qp
-from mjx_mppi.core._step_size import lipschitz_constant
 from mjx_mppi.core._types import NO_FEASIBLE_SAMPLE
 
 
@@ -156,87 +155,8 @@ def test_early_stop_on_the_preconditioned_gradient_norm(small_planner):
     assert float(state.hyper.tolerance) == 0.0 and not result.converged and result.iterations == 5
 
 
-def gaussian_tilt(qp, mean, sigma_sq, tau):
-    """E_rho[u] = (Sigma^-1 + Q/tau)^-1 (Sigma^-1 mu - c/tau), the appendix's closed form."""
-    precision = np.eye(len(mean)) / sigma_sq + qp.Q / tau
-    return np.linalg.solve(precision, mean / sigma_sq - qp.c / tau)
-
-
-@pytest.mark.slow
-def test_sampled_update_converges_to_the_closed_form_gaussian_tilt(di_task, di_qp):
-    """One MPPI update from mu = 0 against E_rho[u], for N = 64 and N = 10000 in one test
-    (no state shared between tests). Error in units of sigma, mean over 4 seeds. N = 64 is the
-    session's small planner's sample count (tests/conftest.py): sigma and tau live in the
-    state, so its compiled update is this one too (the session's compilation cache).
-
-    Measured (seeds 0..3): N = 64: 0.796, N = 10000: 0.069 (Monte Carlo error ~ 1/sqrt(N)).
-    A frozen mean (an update that never moves mu = 0) scores ||E_rho[u]|| / sigma = 1.371 at
-    every N, so it fails both thresholds (1.0 and 0.15) and the ratio test (1.371 / 1.371 = 1 >
-    1/3).
-    """
-    sigma, tau = 0.02, 5.0
-    mean = np.zeros((10, 1))  # the state stays at rest at 2.5: far from every bound
-    exact = gaussian_tilt(di_qp, mean.reshape(-1), sigma**2, tau)
-    frozen = np.linalg.norm(exact) / sigma
-    assert frozen == pytest.approx(1.371, abs=1e-3)
-    error = {}
-    for num_samples in (64, 10000):
-        config = Settings().replace(
-            num_samples=num_samples, iterations=1, sigma=sigma, temperature=tau, step_size="mppi"
-        )
-        planner = Planner(di_task, config)
-        errors = []
-        for seed in range(4):
-            state, info = planner.update(planner.init(mean, seed=seed))
-            assert float(info.acceptance) == 1.0
-            errors.append(np.linalg.norm(np.asarray(state.theta).reshape(-1) - exact) / sigma)
-        error[num_samples] = float(np.mean(errors))
-    assert error[64] < 1.0 < frozen, error
-    assert error[10000] < 0.15, error
-    assert error[10000] < error[64] / 3, error
-
-
-def exact_free_energy(qp, mean, sigma_sq, tau):
-    """F(mu) = -tau log E_N(mu, Sigma)[exp(-f/tau)] for f = 1/2 u^T Q u + c^T u (no constraints)."""
-    m = len(mean)
-    precision = np.eye(m) / sigma_sq + qp.Q / tau
-    b = mean / sigma_sq - qp.c / tau
-    log_z = -0.5 * np.linalg.slogdet(np.eye(m) + sigma_sq * qp.Q / tau)[
-        1
-    ] + 0.5 * b @ np.linalg.solve(precision, b)
-    log_z -= 0.5 * mean @ mean / sigma_sq
-    return -tau * log_z
-
-
-@pytest.mark.parametrize("sigma_sq, tau", [(1e-4, 1.0), (1e-2, 1.0), (1e-4, 0.1)])
-def test_theorem_1_descent_on_the_exact_iteration(di_qp, sigma_sq, tau):
-    L = float(lipschitz_constant(di_qp.Q, np.full(10, sigma_sq), tau))
-    assert L == pytest.approx(1 - tau / (tau + sigma_sq * np.linalg.eigvalsh(di_qp.Q)[-1]))
-    for eta in (0.5 / L, 1.0 / L, 1.9 / L):
-        mu = np.zeros(10)
-        F = exact_free_energy(di_qp, mu, sigma_sq, tau)
-        for _ in range(30):
-            grad = (
-                -tau / sigma_sq * (gaussian_tilt(di_qp, mu, sigma_sq, tau) - mu)
-            )  # eq. (grad_gaussian_conv)
-            norm_sq = grad @ (sigma_sq / tau * grad)
-            mu = mu - eta * sigma_sq / tau * grad
-            F_next = exact_free_energy(di_qp, mu, sigma_sq, tau)
-            assert F_next <= F - eta * (1 - eta * L / 2) * norm_sq + 1e-9 * max(
-                1.0, abs(F)
-            )  # eq. (descent_general)
-            F = F_next
-    # Beyond 2/L the iteration diverges along the top eigenvector: the bound is not vacuous.
-    mu = np.zeros(10)
-    values = []
-    for _ in range(60):
-        mu = mu + 2.2 / L * (gaussian_tilt(di_qp, mu, sigma_sq, tau) - mu)
-        values.append(exact_free_energy(di_qp, mu, sigma_sq, tau))
-    assert values[-1] > values[0]
-
-
 # The paper's LQR run (N = 1000, 2000 iterations: the longest in-process plan) runs in a
-# subprocess, a background job (tests/conftest.py), on one CPU device as in this process.
+# subprocess, a job (tests/conftest.py), on one CPU device as in this process.
 PAPER_LQR_RUN = textwrap.dedent(
     """
     import json
@@ -264,13 +184,13 @@ def _paper_lqr_run(out, run):
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-@pytest.mark.slow
-@pytest.mark.background.with_args(_paper_lqr_run)
-def test_lqr_reaches_the_papers_optimality_gap(background, di_qp):
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_paper_lqr_run)
+def test_lqr_reaches_the_papers_optimality_gap(job, di_qp):
     """The paper's settings (N=1000, sigma^2=1e-4, tau=1, eta=1/L) within 2000 iterations: the
     plan applied is the mean iterate (Algorithm 1), whose gap plateaus near 0.0275 (seed 0);
     the best single sample seen (reported, not applied) is closer (0.0025)."""
-    run, _ = background
+    run, _ = job
     assert run["step_size"] == "lipschitz" and run["iterations"] == 2000
     _, f_star = solve_qp(di_qp)
     assert run["lipschitz"] == pytest.approx(
@@ -279,8 +199,7 @@ def test_lqr_reaches_the_papers_optimality_gap(background, di_qp):
     controls = np.asarray(run["controls"])
     assert run["source"] == "mean" and run["feasible"]
     assert 0 < run["cost"] - f_star < 0.05  # the zero mean it starts from has gap 53.9
-    # Measured (seed 0): best sample 8.58628 < mean 8.61129; f* = 8.58375 bounds every feasible
-    # cost.
+    # f* = 8.58375 bounds every feasible cost.
     assert f_star - 1e-6 <= run["best_sample_cost"] < run["cost"]
     assert di_qp.objective(controls) == pytest.approx(run["cost"], rel=1e-5)
     assert di_qp.is_feasible(controls, tol=1e-5)

@@ -386,7 +386,7 @@ def test_shifted_obstacles_move_the_mjx_geometry_and_the_closed_form_distances()
     assert len(set(np.round(distances, 4))) == 3
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 @pytest.mark.parametrize(
     "name, raw",
     [
@@ -416,6 +416,7 @@ def test_one_variant_of_zero_width_plans_bit_for_bit_as_the_nominal_task(name, r
     assert a.cost == b.cost and math.isfinite(a.cost)
 
 
+@pytest.mark.e2e
 def test_a_held_out_plant_model_is_the_plant(di_task):
     """run_mpc(plant_model=) steps the given variant: the double integrator with twice the mass
     moves by B u / 2 under the first control the planner applied."""

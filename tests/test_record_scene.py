@@ -300,7 +300,7 @@ class ViewerServer:
         self.port, self.received = free_port(), received
         rerun = Path(sys.executable).parent / "rerun"
         self.url = f"rerun+http://127.0.0.1:{self.port}/proxy"
-        # SIGINT back to its default in the child: a pytest started in the background (nohup, `&`,
+        # SIGINT back to its default in the child: a pytest started in the job (nohup, `&`,
         # CI runners) ignores SIGINT, the server inherits that, and then Ctrl-C never stops it.
         self.log = received.with_suffix(".log").open("wb")
         self.process = subprocess.Popen(
@@ -337,6 +337,7 @@ def free_port():
         return probe.getsockname()[1]
 
 
+@pytest.mark.e2e
 def test_stream_to_a_live_viewer_alongside_the_file(tmp_path):
     from test_record import synthetic_run  # the planner-shaped output of tests/test_record.py
 
@@ -384,7 +385,7 @@ goal = { site = "fingertip", tolerance = 0.01 }
 
 def _arm_command(out, command, *args):
     """``mjx-mppi COMMAND arm.toml ARGS`` on one XLA device as in this process (the task
-    written to ``out``), for a background job (tests/conftest.py)."""
+    written to ``out``), for a job job (tests/conftest.py)."""
     (out / "arm.xml").write_text(ARM)
     (out / "arm.toml").write_text(ARM_TASK)
     return [sys.executable, "-m", "mjx_mppi.cli", command, str(out / "arm.toml"), *args]
@@ -408,9 +409,9 @@ def _arm_mpc(out, run):
 
 
 @pytest.fixture
-def arm_episode(background):
+def arm_episode(job):
     """``mjx-mppi mpc`` on the arm, recorded: (recording, JSON summary, model)."""
-    result, out = background
+    result, out = job
     assert result.returncode == 0, result.stderr[-3000:]
     return (
         out / "arm.rrd",
@@ -419,8 +420,8 @@ def arm_episode(background):
     )
 
 
-@pytest.mark.slow
-@pytest.mark.background.with_args(_arm_mpc)
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_arm_mpc)
 def test_arm_end_effector_pose_equals_site_xpos_at_each_mpc_step(arm_episode):
     rrd, summary, model = arm_episode
     assert verify(rrd).returncode == 0, verify(rrd).stderr
@@ -440,8 +441,8 @@ def test_arm_end_effector_pose_equals_site_xpos_at_each_mpc_step(arm_episode):
     assert np.ptp(np.array(tips), axis=0).max() > 1e-3, "the arm did not move"
 
 
-@pytest.mark.slow
-@pytest.mark.background.with_args(_arm_mpc)
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_arm_mpc)
 def test_arm_traced_mean_path_equals_c_mujoco_under_the_logged_controls(arm_episode):
     rrd, summary, model = arm_episode
     executed = np.array(summary["executed_qpos"])
@@ -503,13 +504,13 @@ def _arm_plan_streamed(out, run):
     return result, server
 
 
-@pytest.mark.slow
-@pytest.mark.background.with_args(_arm_plan_streamed)
-def test_arm_plan_streamed_live_every_second_iteration_moves_along_the_plan(background):
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_arm_plan_streamed)
+def test_arm_plan_streamed_live_every_second_iteration_moves_along_the_plan(job):
     """``mjx-mppi plan --connect URL --record-every 2``, no file: the viewer receives every
     iteration's diagnostics, every second one's paths, and the arm posed along the chosen plan
     where C MuJoCo puts it under the plan's controls."""
-    (result, server), tmp_path = background
+    (result, server), tmp_path = job
     assert result.returncode == 0, result.stderr[-3000:]
     rrd, summary = server.received, json.loads((tmp_path / "plan.json").read_text())
     assert summary["viewer"] == server.url and "recording" not in summary

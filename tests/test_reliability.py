@@ -52,6 +52,7 @@ def test_samples_with_non_finite_states_are_infeasible_and_controls_stay_finite(
     )  # L_hat: not computed
 
 
+@pytest.mark.e2e
 def test_planner_state_stays_finite_under_random_hyperparameters(di_task):
     """1000 seeded draws of tau, sigma, eta and start states, one compiled vmapped update."""
     planner = Planner(
@@ -137,11 +138,11 @@ def _two_seeded_plans(out, run):
     return done
 
 
-@pytest.mark.slow
-@pytest.mark.background.with_args(_two_seeded_plans)
-def test_same_seed_gives_bitwise_the_same_plan_and_recording_in_separate_processes(background):
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_two_seeded_plans)
+def test_same_seed_gives_bitwise_the_same_plan_and_recording_in_separate_processes(job):
     outputs = []
-    for result, rrd, summary in background[0]:
+    for result, rrd, summary in job[0]:
         assert result.returncode == 0, result.stderr[-3000:]
         outputs.append((json.loads(summary.read_text()), _recording_content(rrd)))
     (a, rec_a), (b, rec_b) = outputs
@@ -156,6 +157,7 @@ def _rss_bytes():
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
+@pytest.mark.e2e
 def test_long_mpc_soak_does_not_recompile_or_grow_memory(di_task):
     # sigma = 0.1 keeps sampled velocities (a random walk over 10 steps) inside |v| <= 1.
     planner = Planner(di_task, Settings().replace(num_samples=32, iterations=1, sigma=0.1, seed=0))
@@ -192,7 +194,7 @@ def _verify(path, footers=True):
     return subprocess.run(command, capture_output=True, text=True)
 
 
-# SIGINT as in a terminal: a pytest started in the background of a non-interactive shell
+# SIGINT as in a terminal: a pytest started in the job of a non-interactive shell
 # ignores SIGINT, and a child that inherits SIG_IGN never raises KeyboardInterrupt. This shim
 # restores the default disposition and execs the command (no preexec_fn: the job runs in a
 # thread of a multithreaded JAX process, which must not fork Python code).
@@ -254,18 +256,18 @@ def _interrupted_run(sig):
     return job
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 @pytest.mark.parametrize(
     "sig",
     [
-        pytest.param(sig, marks=pytest.mark.background.with_args(_interrupted_run(sig)))
+        pytest.param(sig, marks=pytest.mark.job.with_args(_interrupted_run(sig)))
         for sig in (signal.SIGINT, signal.SIGKILL)
     ],
 )
-def test_interrupted_or_killed_run_leaves_a_verifiable_recording(sig, background):
+def test_interrupted_or_killed_run_leaves_a_verifiable_recording(sig, job):
     from mjx_mppi.recording import read_summary
 
-    done, _ = background
+    done, _ = job
     rrd, summary, result = done["rrd"], done["summary"], done["verified"]
     if sig == signal.SIGINT:
         assert done["returncode"] == 130, done["err"]
@@ -278,7 +280,7 @@ def test_interrupted_or_killed_run_leaves_a_verifiable_recording(sig, background
         assert result.returncode == 0, result.stderr
 
 
-# Round two (issue 19): runs that used to end as if nothing had happened.
+# Runs that end with nothing to use say so.
 
 # A 1 kg mass on a slide joint driven through a gear of 1e12 with no control range: a control
 # of 0.1 gives a force of 1e11 N, an acceleration above C MuJoCo's 1e10 limit (mjWARN_BADQACC),
@@ -345,6 +347,7 @@ def test_a_diverged_c_plant_ends_the_episode_with_its_own_outcome(tmp_path, capf
     assert capfd.readouterr().err == ""
 
 
+@pytest.mark.e2e
 def test_a_diverged_mjx_plant_stops_before_the_step_as_the_c_plant_does(tmp_path, capfd):
     """MJX steps on from the huge gear's acceleration (1e11 > 1e10); the MJX plant makes C
     MuJoCo's test itself and ends the episode at the state before, with the same outcome."""
@@ -391,6 +394,7 @@ def test_a_diverged_mjx_plant_stops_before_the_step_as_the_c_plant_does(tmp_path
     )
 
 
+@pytest.mark.e2e
 def test_a_run_whose_every_update_was_skipped_says_so_and_exits_3(tmp_path, capfd):
     """sigma = 100 against the control box [-1, 1] under controls = "reject": a sample of the 10
     steps lies inside with probability 0.008^10, so every update finds no feasible sample and
@@ -443,7 +447,7 @@ def test_a_run_whose_every_update_was_skipped_says_so_and_exits_3(tmp_path, capf
     assert (episode.updates_applied, episode.updates_run, episode.steps) == (0, 6, 2)
 
 
-def _recordings_that_used_to_crash(out, run):
+def _recordings_of_the_mjx_plant_and_of_no_logged_samples(out, run):
     """``mpc --plant mjx --record`` and ``plan --max-logged-samples 0 --record``: each recording
     and its ``rerun rrd verify``."""
     from conftest import POINT_MASS_TOML, POINT_MASS_XML
@@ -491,10 +495,10 @@ def _recordings_that_used_to_crash(out, run):
     return done
 
 
-@pytest.mark.slow
-@pytest.mark.background.with_args(_recordings_that_used_to_crash)
-def test_recordings_of_the_mjx_plant_and_of_no_logged_samples_are_written(background):
-    for name, result, rrd, verified in background[0]:
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_recordings_of_the_mjx_plant_and_of_no_logged_samples)
+def test_recordings_of_the_mjx_plant_and_of_no_logged_samples_are_written(job):
+    for name, result, rrd, verified in job[0]:
         assert result.returncode == 0, (name, result.stderr[-3000:])
         assert rrd.stat().st_size > 1000 and verified.returncode == 0, (name, verified.stderr)
 

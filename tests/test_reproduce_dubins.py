@@ -3,7 +3,7 @@ closed-loop regression of the Dubins task with the C MuJoCo plant.
 
 The regression is seed 0 of docs/dubins_table.md's rows MPPI (K = 1, mean) and M-MPPI (K = 10,
 mean) at the task file's settings (N = 1024, sigma = 2, tau = 1: the tuning rule's choice),
-measured on this repository's two-core CPU: K = 1 route A, 18 steps, executed cost 509.21;
+regression values: K = 1 route A, 18 steps, executed cost 509.21;
 K = 10 route B, 25 steps, executed cost 792.29; both reach the goal without a collision. Over
 the table's 20 seeds K = 10 is NOT cheaper than K = 1 for the paper's plan (the mean):
 K = 1 minus K = 10 = +17.9 [-47.6, +83.4]; the test pins the seed, it claims no ordering.
@@ -23,7 +23,7 @@ from conftest import FAST_COMPILE_XLA_FLAGS
 
 REPO = Path(__file__).resolve().parents[1]
 SEED = 0
-# Seed 0, executed cost measured by scripts/reproduce_dubins.py (docs/dubins_table.json).
+# Seed 0's executed cost from scripts/reproduce_dubins.py (its table's JSON).
 # Route A costs 500-515, route B over 700, so 1 % tells the routes apart with room for float32.
 MEASURED_EXECUTED_COST = {1: 509.2128, 10: 792.2875}
 
@@ -42,10 +42,10 @@ def _quick_run(out, run):
     )
 
 
-@pytest.mark.slow
-@pytest.mark.background.with_args(_quick_run)
-def test_quick_run_writes_the_table_the_record_and_the_figure(background):
-    done, tmp_path = background
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_quick_run)
+def test_quick_run_writes_the_table_the_record_and_the_figure(job):
+    done, tmp_path = job
     assert done.returncode == 0, done.stderr[-3000:]
     record = json.loads((tmp_path / "dubins_table.json").read_text())
     assert {
@@ -186,7 +186,7 @@ def test_quick_run_writes_the_table_the_record_and_the_figure(background):
     assert "| method | plan | N | success |" in table and "M-MPPI (K = 10)" in table
 
 
-# The two closed-loop episodes run in one subprocess (a background job, tests/conftest.py) at
+# The two closed-loop episodes run in one subprocess (a job job, tests/conftest.py) at
 # the task file's settings, on one CPU device as in this process; the tests read its JSON.
 EPISODES = textwrap.dedent(
     """
@@ -219,13 +219,13 @@ def _k10_and_k1_episodes(out, run):
 
 
 @pytest.fixture
-def episodes(background):
-    by_iterations, _ = background
+def episodes(job):
+    by_iterations, _ = job
     return {int(k): SimpleNamespace(**v) for k, v in by_iterations.items()}
 
 
-@pytest.mark.slow
-@pytest.mark.background.with_args(_k10_and_k1_episodes)
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_k10_and_k1_episodes)
 @pytest.mark.parametrize("iterations", [1, 10])
 def test_seed_zero_episode_reaches_the_goal_without_collision_at_the_measured_cost(
     episodes, iterations

@@ -70,10 +70,10 @@ def _quick_run(out, run):
     )
 
 
-@pytest.mark.slow
-@pytest.mark.background.with_args(_quick_run)
-def test_quick_run_writes_the_figure_and_a_complete_record(background):
-    done, tmp_path = background
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_quick_run)
+def test_quick_run_writes_the_figure_and_a_complete_record(job):
+    done, tmp_path = job
     assert done.returncode == 0, done.stderr[-3000:]
     record = json.loads((tmp_path / "lqr_figure.json").read_text())
     assert record["iterations"] == 50 and record["checkpoints"] == [50]

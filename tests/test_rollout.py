@@ -1,7 +1,7 @@
-"""Batched MJX rollouts of the double integrator: dynamics, agreement with C MuJoCo, feasibility."""
+"""Batched MJX rollouts of the double integrator: dynamics and feasibility (agreement with C
+MuJoCo: tests/test_parity.py)."""
 
 import jax
-import mujoco
 import numpy as np
 import pytest
 
@@ -46,20 +46,6 @@ def test_mjx_rollout_equals_the_papers_linear_recursion(di_rollout, random_contr
     np.testing.assert_array_equal(out.body_pos[..., 0], out.qpos[..., 0])
 
 
-def test_mjx_rollout_agrees_with_c_mujoco(di_task, di_rollout, random_controls):
-    out = di_rollout(random_controls)
-    model = di_task.mj_model
-    for j in range(4):
-        data = mujoco.MjData(model)
-        data.qpos[:], data.qvel[:] = di_task.qpos0, di_task.qvel0
-        for t in range(di_task.horizon):
-            data.ctrl[:] = random_controls[j, t]
-            mujoco.mj_step(model, data)
-            # float32 MJX against float64 C MuJoCo: a few ulps of values up to ~10.
-            np.testing.assert_allclose(out.qpos[j, t + 1], data.qpos, atol=1e-6, rtol=1e-6)
-            np.testing.assert_allclose(out.qvel[j, t + 1], data.qvel, atol=1e-6, rtol=1e-6)
-
-
 def test_cost_is_the_papers_lqr_cost(di_rollout, random_controls):
     out = di_rollout(random_controls)
     for j in range(3):
@@ -97,7 +83,7 @@ def test_state_bound_violated_at_one_step_is_infeasible_touching_is_feasible(di_
     assert not bool(out.feasible[1]) and int(out.violation[1]) == STATE_BOUND
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_control_outside_ctrlrange_rejected_or_clipped(di_rollout):
     controls = np.zeros((1, 10, 1))
     controls[0, 3] = 1.5

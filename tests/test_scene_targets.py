@@ -1,4 +1,4 @@
-"""Targets read from the scene (issue 28): ``target = { geom | site | body = "name" }`` on a cost
+"""Targets read from the scene: ``target = { geom | site | body = "name" }`` on a cost
 term, read from the model at load time (a static object) or from a mocap body at run time, in
 agreement with C MuJoCo's own positions; the goal test follows the term's target."""
 

@@ -4,7 +4,7 @@ Each scene runs its own task file (its [planner] and [mpc] settings, the MPPI me
 the C MuJoCo plant with seed 0, and the goal is checked again here from the executed final
 state with C MuJoCo's kinematics, not by trusting the loop's own goal test: the arm's
 fingertip at the target, the cartpole's pole upright, the pusher's ball in the goal region,
-and no executed state touching an obstacle (measured by ``mj_geomDistance``).
+and no executed state touching an obstacle.
 """
 
 import math
@@ -54,7 +54,7 @@ np.savez(sys.argv[2], qpos=result.qpos, success=result.success, reason=result.re
 
 
 def _episode_job(name):
-    """A background job (tests/conftest.py): seed 0's episode of scene ``name`` in a subprocess,
+    """A job job (tests/conftest.py): seed 0's episode of scene ``name`` in a subprocess,
     so the three full-size episodes overlap with the in-process tests."""
 
     def job(out, run):
@@ -72,11 +72,11 @@ def _episode_job(name):
     return job
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 @pytest.mark.parametrize(
     "name, at_goal",
     [
-        pytest.param(name, at_goal, marks=pytest.mark.background.with_args(_episode_job(name)))
+        pytest.param(name, at_goal, marks=pytest.mark.job.with_args(_episode_job(name)))
         for name, at_goal in [
             ("arm_reach", _arm_at_target),
             ("cartpole_swingup", _pole_upright),
@@ -84,9 +84,9 @@ def _episode_job(name):
         ]
     ],
 )
-def test_bundled_scene_reaches_its_goal_without_touching_an_obstacle(name, at_goal, background):
+def test_bundled_scene_reaches_its_goal_without_touching_an_obstacle(name, at_goal, job):
     task = load_task(name)
-    result, _ = background
+    result, _ = job
     assert result.success, result.reason
     assert at_goal(task, _final(task, result)), "the loop's goal test and C MuJoCo disagree"
     assert result.collisions == 0

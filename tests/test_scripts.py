@@ -97,6 +97,7 @@ print("\\n".join(failed))
 """
 
 
+@pytest.mark.e2e
 def test_every_command_line_script_prints_its_usage():
     assert len(COMMANDS) >= 15, (
         COMMANDS
@@ -132,16 +133,16 @@ def _algorithm_comparison(out, run):
     )
 
 
-@pytest.mark.slow
-@pytest.mark.background.with_args(_algorithm_comparison)
-def test_the_algorithm_comparison_runs_its_lqr_part_end_to_end(background):
-    """scripts/compare_algorithms.py (issue 16's published comparison), its LQR part at 2 seeds
-    and 2 control steps (about 20 s): the record holds every method at the budget's split, each
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_algorithm_comparison)
+def test_the_algorithm_comparison_runs_its_lqr_part_end_to_end(job):
+    """scripts/compare_algorithms.py (the published comparison), its LQR part at 2 seeds
+    and 2 control steps: the record holds every method at the budget's split, each
     a finite gap above zero against the CVXPY optimum f* = 8.58375, and the markdown its table."""
     import json
     import math
 
-    done, out = background
+    done, out = job
     assert done.returncode == 0, done.stderr[-3000:]
     lqr = json.loads((out / "algorithms_lqr.json").read_text())["lqr"]
     assert (

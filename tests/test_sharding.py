@@ -50,10 +50,10 @@ def _sharded_and_single_device_plans(out, run):
     return run([sys.executable, "-c", SCRIPT], env_changes=FOUR_DEVICES, text=True, timeout=600)
 
 
-@pytest.mark.slow
-@pytest.mark.background.with_args(_sharded_and_single_device_plans)
-def test_sharded_plan_equals_single_device_plan_on_four_virtual_devices(background):
-    result, _ = background
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_sharded_and_single_device_plans)
+def test_sharded_plan_equals_single_device_plan_on_four_virtual_devices(job):
+    result, _ = job
     assert result.returncode == 0, result.stderr[-3000:]
     import numpy as np
 
@@ -86,9 +86,10 @@ def _ten_samples_on_four_devices(out, run):
     return run([sys.executable, "-c", code], env_changes=FOUR_DEVICES, text=True, timeout=300)
 
 
-@pytest.mark.background.with_args(_ten_samples_on_four_devices)
-def test_sample_count_must_divide_across_devices(background):
-    result, _ = background
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_ten_samples_on_four_devices)
+def test_sample_count_must_divide_across_devices(job):
+    result, _ = job
     assert "REJECTED num_samples (10) must be a multiple of the 4 devices" in result.stdout, (
         result.stderr[-2000:]
     )

@@ -22,7 +22,7 @@ LIMIT_S = {"compiling": 3.0, "planning": 3.0, "running MPC": 4.0, "writing": 4.0
 
 SHIM = """
 import os, signal, sys, time
-# As in a terminal: a background pytest ignores SIGINT.
+# As in a terminal: a job pytest ignores SIGINT.
 signal.signal(signal.SIGINT, signal.default_int_handler)
 from mjx_mppi.cli import _main as cli
 from mjx_mppi.cli import _interrupts as interrupts
@@ -144,17 +144,17 @@ CASES = [
 ]
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 @pytest.mark.parametrize(
     "phase, sig",
     [
-        pytest.param(phase, sig, marks=pytest.mark.background.with_args(_signalled(phase, sig)))
+        pytest.param(phase, sig, marks=pytest.mark.job.with_args(_signalled(phase, sig)))
         for phase, sig in CASES
     ],
     ids=[f"{phase}-{sig.name}" for phase, sig in CASES],
 )
-def test_a_signal_ends_the_run_at_once_with_one_line_and_what_ran(phase, sig, background):
-    done, _ = background
+def test_a_signal_ends_the_run_at_once_with_one_line_and_what_ran(phase, sig, job):
+    done, _ = job
     err = done["err"]
     assert phase in done["phases"].splitlines(), (done["phases"], err[-3000:])
     assert done["returncode"] == {signal.SIGINT: 130, signal.SIGTERM: 143}[sig], err[-3000:]

@@ -249,7 +249,7 @@ def test_the_planner_lives_on_the_knots_and_warm_starts_along_the_spline(lqr):
 # --------------------------------
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_zero_order_hold_with_a_knot_per_step_plans_exactly_as_per_step(di_task):
     """Two receding-horizon steps (K-loop, plan choice of the best sample, warm start) from the
     same seed: every output of ``knots = T, spline = "zero"`` (B = I, a matrix product) equals
@@ -287,7 +287,7 @@ def test_zero_order_hold_with_a_knot_per_step_plans_exactly_as_per_step(di_task)
 # ---------------------------------------------------------------------------------------
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_a_control_period_holds_each_control_and_checks_every_simulation_state(di_task):
     """T = 5 controls held for 2 steps against the per-step rollout (T = 10) of the repeated
     controls: the states at the control steps agree, the cost is the task's over those states,

@@ -223,7 +223,7 @@ def reach_planner(arm_model):
     )
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_moving_the_goal_between_mpc_steps_compiles_nothing(reach_planner, compile_counter):
     planner = reach_planner
     state = planner.init(seed=0)
@@ -253,7 +253,7 @@ def test_plan_and_mpc_share_one_compiled_step(reach_planner, compile_counter):
     assert planner.step._cache_size() == programs == 1
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 @pytest.mark.parametrize("plant", ["mujoco", "mjx"])
 def test_mpc_reaches_a_moved_mocap_target_by_its_site_goal(reach_planner, plant):
     config = MpcConfig(max_steps=80, goal_site="fingertip", goal_tolerance=0.08, plant=plant)

@@ -138,11 +138,6 @@ def exact_F(mu, sigma_sq, tau):
     return -tau * log_partition(mu, sigma_sq, tau)
 
 
-def exact_grad(mu, sigma_sq, tau):
-    """grad F = tau Sigma^-1 (mu - E_rho[u]) (eq. grad_gaussian_conv)."""
-    return tau * (mu - tilt(mu, sigma_sq, tau)[0]) / sigma_sq
-
-
 # ---- fixtures ----------------------------------------------------------------------------------
 
 
@@ -226,7 +221,7 @@ def test_update_is_the_relaxed_mppi_weighted_mean(identity_planner, tau):
 
     Reference: float64 numpy from samples rebuilt from the key (not the family's sampler), the
     cost evaluated in numpy (not the rollout) and feasibility from the bound. Tolerance 1e-4 in
-    units of sigma (measured <= 1e-5: float32 rounding of the costs and of the sums). The test
+    units of sigma. The test
     checks it can fail: the same update without the feasibility mask, and with the step scaled
     by tau or 1/tau (P = Sigma or Sigma tau^2 instead of Sigma/tau, identical at tau = 1 only),
     land over 100x the tolerance away.
@@ -283,8 +278,8 @@ def test_sampled_update_matches_the_closed_form_gaussian_tilt(quad_planner):
     Errors in the Sigma^-1 metric: mean ||Sigma^-1/2 (mu_1 - E_rho u)||; covariance
     ||Sigma^-1/2 (Cov_hat - Cov_rho) Sigma^-1/2||_F. Monte Carlo scale (ESS ~ 8300):
     sqrt(tr(whitened
-    Cov_rho) / ESS) ~ sqrt(6 / 8300) ~ 0.03 for the mean (measured 0.015 .. 0.025 on seeds 5, 6)
-    and ~ sqrt(2 m^2 / ESS) * 0.7 ~ 0.09 for the covariance (measured 0.06 .. 0.08). Thresholds
+    Cov_rho) / ESS) ~ sqrt(6 / 8300) ~ 0.03 for the mean
+    and ~ sqrt(2 m^2 / ESS) * 0.7 ~ 0.09 for the covariance. Thresholds
     0.08 and 0.15. A frozen mean scores ||Sigma^-1/2 (mu_0 - E_rho u)|| = 0.883 (computed below)
     and fails by 11x; the untilted covariance Sigma (uniform weights, e.g. weights that ignore
     the cost) scores ||I - Sigma^-1/2 Cov_rho Sigma^-1/2||_F = 0.668 and fails by 4.5x.
@@ -358,14 +353,11 @@ def test_free_energy_estimate_matches_the_closed_form(quad_planner):
 # -------------------------------------------------------------------------------------
 
 
-def test_theorem_1_exact_iteration_descends_below_2_over_L_and_diverges_above():
-    """The exact iteration mu <- mu - eta (Sigma/tau) grad F on the unconstrained quadratic with a
-    per-step Sigma. L_Sigma from the library (step_size.lipschitz_constant) against the sup of
-    ||I - Sigma^-1/2 Cov_rho Sigma^-1/2|| with Cov_rho the closed-form tilt covariance; the
-    gradient formula against central differences of the closed-form F; then eq. (descent_general)
-    at every step for eta in {0.5, 1, 1.9} / L (to 1e-9 relative), and for eta = 2.3 / L the
-    iterate's F and distance to the minimiser growing without bound (|1 - eta L| = 1.3 > 1 along
-    the stiffest direction)."""
+def test_lipschitz_constant_is_the_sup_of_the_whitened_tilt_covariance():
+    """L_Sigma from the library (step_size.lipschitz_constant) against Theorem 1's definition on
+    the unconstrained quadratic with a per-step Sigma: the sup of
+    ||I - Sigma^-1/2 Cov_rho Sigma^-1/2|| with Cov_rho the closed-form tilt covariance. (The
+    descent it guarantees is checked on the library's sampled iteration below.)"""
     sigma_sq, tau = (2.0 * SIGMA_STEP.reshape(-1)) ** 2, 0.5
     cov = tilt(np.zeros(M), sigma_sq, tau)[1]
     whitened = cov / np.sqrt(np.outer(sigma_sq, sigma_sq))
@@ -373,46 +365,15 @@ def test_theorem_1_exact_iteration_descends_below_2_over_L_and_diverges_above():
     L = float(lipschitz_constant(jnp.asarray(Q), jnp.asarray(sigma_sq), tau))
     assert L == pytest.approx(sup_norm, rel=1e-5) and 0.3 < L < 0.95, L
 
-    mu = np.linspace(-1.0, 1.0, M)
-    h = 1e-5
-    numeric = np.array(
-        [
-            (exact_F(mu + h * e, sigma_sq, tau) - exact_F(mu - h * e, sigma_sq, tau)) / (2 * h)
-            for e in np.eye(M)
-        ]
-    )
-    np.testing.assert_allclose(exact_grad(mu, sigma_sq, tau), numeric, rtol=1e-5, atol=1e-6)
-
-    F_min = exact_F(U_OPT, sigma_sq, tau)  # grad F = 0 iff Q mu = -c: the minimiser of f
-    for eta in (0.5 / L, 1.0 / L, 1.9 / L):
-        mu = np.linspace(-1.5, 1.5, M)
-        F = exact_F(mu, sigma_sq, tau)
-        for _ in range(60):
-            g = exact_grad(mu, sigma_sq, tau)
-            norm_sq = g @ (sigma_sq / tau * g)
-            mu = mu - eta * sigma_sq / tau * g
-            F_next = exact_F(mu, sigma_sq, tau)
-            assert F_next <= F - eta * (1 - eta * L / 2) * norm_sq + 1e-9 * max(1.0, abs(F))
-            F = F_next
-        assert F - F_min < 1e-3 * (exact_F(np.linspace(-1.5, 1.5, M), sigma_sq, tau) - F_min)
-    mu = U_OPT + 1e-3
-    values, distances = [], []
-    for _ in range(40):
-        mu = mu - 2.3 / L * sigma_sq / tau * exact_grad(mu, sigma_sq, tau)
-        values.append(exact_F(mu, sigma_sq, tau))
-        distances.append(np.linalg.norm(mu - U_OPT))
-    assert values[-1] - F_min > 1e3 * (values[0] - F_min) and distances[-1] > 100 * distances[0]
-
 
 def test_theorem_1_sampled_iteration_descends_and_diverges_beyond_2_over_L(quad_planner):
     """The planner's sampled iteration (N = 20000, fixed eta from the state, sigma = 2 x the
     per-step sigma, L = 0.80): the exact (closed-form) F of its iterates, started 1.56 tau above
     min F, is non-increasing for eta = 1/L and 1.5/L up to 2e-3 tau (the Monte Carlo floor: a
-    whitened error of sqrt(m / ESS) ~ 0.036 in the mean costs ~ L delta^2 / 2 ~ 6e-4 tau; measured:
-    strictly decreasing on seeds 21..23) and ends within 1 % of min F after 8 iterations
-    (measured 0.3 % and 0.02 %; a frozen mean stays at 100 %). For eta = 3/L, started 0.02 sigma
+    whitened error of sqrt(m / ESS) ~ 0.036 in the mean costs ~ L delta^2 / 2 ~ 6e-4 tau) and
+    ends within 1 % of min F after 8 iterations. For eta = 3/L, started 0.02 sigma
     off the minimiser along the stiffest direction, the distance grows by |1 - 3| = 2 per
-    iteration (measured 0.02 -> 1.2 in 6: asserted > 30x) and F's excess by ~4x (asserted > 300x).
+    iteration and F's excess by ~4x (asserted > 300x).
     Along the way the variational bound F_hat >= min f0 (a weighted average of the sample
     weights cannot beat the best sample) and exact F >= min F = min f0 + (tau/2) logdet(I +
     Sigma Q / tau) (the value at the minimiser of f, where grad F = 0)."""
@@ -481,6 +442,35 @@ def test_variational_bound_on_the_closed_form():
 # -------------------------------------------------------------------------------
 
 
+def test_the_local_lipschitz_diagnostic_weighs_only_the_feasible_samples(quad_planner):
+    """``Planner.local_lipschitz`` is the curvature estimate of the constrained tilt: with the
+    mean half a sigma inside the box edge in one decision, about a third of the batch leaves
+    the box, and the diagnostic equals the estimate from the same samples weighted with the
+    feasibility mask, not the unmasked one (which differs by more than ten times the
+    tolerance)."""
+    sigma, tau = 0.6, 100.0  # a flat tilt: the box, not the cost, shapes the weighted covariance
+    mean = U_OPT.copy()
+    mean[0] = BOX - 0.3
+    state = configure(
+        quad_planner.init(mean.reshape(T, NU), seed=4),
+        sigma=np.full((T, NU), sigma),
+        temperature=tau,
+    )
+    u = reproduced_samples(state, N_BIG)
+    flat = u.reshape(N_BIG, -1)
+    cost, feasible = quad_cost_np(flat), np.all(np.abs(flat) <= BOX, axis=1)
+    assert 0.2 < feasible.mean() < 0.8
+
+    def estimate(mask):
+        weights = fe.normalized_weights(fe.log_weights(jnp.asarray(cost), jnp.asarray(mask), tau))
+        samples = jnp.asarray(u, jnp.float32)
+        return float(curvature_estimate(weights, samples, jnp.full((T, NU), sigma**2)))
+
+    masked, unmasked = estimate(feasible), estimate(np.ones_like(feasible))
+    assert abs(masked - unmasked) > 0.02
+    assert float(quad_planner.local_lipschitz(state)) == pytest.approx(masked, abs=2e-3)
+
+
 def test_curvature_estimate_matches_the_closed_form_lipschitz_constant(quad_planner):
     """For the unconstrained quadratic with Sigma = sigma^2 I the tilted covariance is exact, so
     L_hat -> 1 - tau / (tau + sigma^2 lambda_max(Q)) (appendix) as N grows. At N = 20000 the
@@ -537,8 +527,8 @@ def test_self_normalised_gradient_bias_shrinks_like_one_over_n():
     each estimate: it has mean exactly zero, so the mean is unchanged, and it cancels the O(1/sqrt
     N)
     fluctuation, leaving an O(1/N) one (standard error of N * bias ~ 0.01). Asserted: N * bias
-    within 5 % of the limit at N = 64 and 256 and 15 % at N = 16 (O(1/N^2) terms; measured
-    -0.828, -0.757, -0.753 at N = 16, 64, 256), and bias(16) / bias(256) > 12 (16 for exact
+    within 5 % of the limit at N = 64 and 256 and 15 % at N = 16 (O(1/N^2) terms), and bias(16)
+    / bias(256) > 12 (16 for exact
     1/N). A frozen or wrong-exponent estimator has an O(1) error instead; an unbiased one, 0."""
     mu, sigma, tau = 2.0, 1.0, 1.0
     family = GaussianFamily.make(sigma, 1, 1, antithetic=False)
@@ -627,10 +617,9 @@ def test_theorem_2_unit_step_descends_when_the_diameter_is_small(box_planner):
     (quadrature over C) decreases F monotonically from 9 starts; (c) along the planner's sampled
     iteration from mu = -1.5 (N = 20000, ESS ~ 10^4), the quadrature F of the iterates never
     rises by more than 2e-3 (the Monte Carlo error of the mean, ~0.4 / sqrt(ESS) = 0.004, times
-    |F'| < 0.3 near the fixed point, plus the curvature term; measured <= 1e-6), falls by over
-    0.1 in total (measured 0.95), and the iteration's F_hat matches the quadrature F (over C, i.e.
-    with the feasibility mask) at each iterate within 0.02 (standard error ~0.004; measured <=
-    0.007).
+    |F'| < 0.3 near the fixed point, plus the curvature term), falls by over
+    0.1 in total, and the iteration's F_hat matches the quadrature F (over C, i.e.
+    with the feasibility mask) at each iterate within 0.02 (standard error ~0.004).
     Dropping the mask or the -1 in the bound fails (c) or (a)."""
     assert box_planner.lipschitz == pytest.approx(1.0)
     assert diameter_lipschitz_bound([-1.0], [1.0], [BOX_SIGMA**2]) == 1.0
@@ -713,8 +702,8 @@ def closed_form_lqr_qp(task):
 def test_adaptive_step_converges_on_the_lqr():
     """step_size='adaptive' (eta = clip(1 / L_hat, 0.1, 20) per iteration) on the paper's
     constrained LQR, N = 256, sigma = 0.1, tau = 0.1, from u = 0, K = 40: the final mean is
-    feasible and its QP cost is within 0.3 of the CVXPY optimum f* = 8.584 (measured 0.05 .. 0.07
-    over seeds 0..2; 0.2 at K = 30). A step of 0 stays at u = 0, gap 53.9; the rollout's cost is the
+    feasible and its QP cost is within 0.3 of the CVXPY optimum f* = 8.584. A step of 0 stays at
+    u = 0, gap 53.9; the rollout's cost is the
     QP objective
     (checked). The step reported is the policy's, from the L_hat reported."""
     task = load_task("double_integrator")

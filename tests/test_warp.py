@@ -3,11 +3,11 @@ MJX's JAX step gives, on both bundled tasks and a scene with contacts (the bench
 scene, scripts/benchmarks/contact_scene.py, with one ball), and its MJX plant runs the episode
 the C MuJoCo plant runs; where Warp cannot be used, the error is one line naming the other.
 
-Tolerances (float32 on both sides, measured on the 2-core CPU): states and obstacle distances
-within 2e-5 absolute (measured at most 3e-6 over 20 steps), costs within 2e-5 relative
-(measured 2e-7), feasibility and the violation bits exactly; plans from the same seed (the
+Tolerances (float32 on both sides): states and obstacle distances
+within 2e-5 absolute, costs within 2e-5 relative,
+feasibility and the violation bits exactly; plans from the same seed (the
 same samples, weights within float32) within 1e-4 absolute in the controls. Sizes are small:
-Warp on a CPU costs about 10 ms per step whatever N, and every program compiles once here.
+Warp on a CPU launches its kernels one by one, and every program compiles once here.
 """
 
 import sys
@@ -93,7 +93,7 @@ def scene(request):
     return request.param, task, controls, rollouts, plans
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_both_backends_roll_out_the_same_states_costs_and_feasibility(scene):
     name, _, _, rollouts, _ = scene
     jax_out, warp_out = rollouts["jax"], rollouts["warp"]
@@ -124,6 +124,7 @@ def test_both_backends_roll_out_the_same_states_costs_and_feasibility(scene):
         assert (out.violation & CONTROL_BOUND).any()
 
 
+@pytest.mark.e2e
 def test_both_backends_plan_the_same_from_the_same_seed(scene):
     name, _, _, _, plans = scene
     (jax_mean, jax_info, jax_calls_warp), (warp_mean, warp_info, warp_calls_warp) = (
@@ -143,10 +144,10 @@ def test_both_backends_plan_the_same_from_the_same_seed(scene):
     ).max() > 10 * PLAN_ATOL  # it moved from the zero mean
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_the_warp_mjx_plant_runs_the_episode_the_c_mujoco_plant_runs():
     """The same Warp planner in closed loop on the MJX (Warp) plant and on C MuJoCo (float64):
-    the same executed states and controls. (The JAX plant's episode is another 35 s compile.)"""
+    the same executed states and controls."""
     planner = Planner(
         load_task("double_integrator"),
         Settings().replace(num_samples=16, iterations=2, sigma=0.3, seed=2, backend="warp"),
@@ -325,7 +326,7 @@ def test_a_feature_only_warp_simulates_plans_on_warp_as_c_mujoco_steps_it(featur
     assert set(model_check.WARP_SIMULATES) == {
         *WARP_FEATURES,
         "distance sensors (geomdist)",
-    }  # each measured here
+    }
     with_it, arguments, without_it, arguments_without, pushes = WARP_FEATURES[feature]
     (tmp_path / "on.xml").write_text(with_it)
     (tmp_path / "off.xml").write_text(without_it)
@@ -444,6 +445,7 @@ def test_warps_adhesion_actuator_differs_from_c_mujoco_so_it_stays_refused():
         make_task(model, horizon=2, backend="warp", fixed_controls={"grip": 1.0})
 
 
+@pytest.mark.e2e
 def test_the_command_line_plans_a_noslip_scene_with_warp_and_refuses_it_in_one_line_without(
     tmp_path,
 ):
