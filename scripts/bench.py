@@ -1,6 +1,7 @@
 """Benchmark the rollouts, the planner and the closed loop (the harness is scripts/benchmarks/).
 
-    python scripts/bench.py --json docs/bench_cpu.json --markdown docs/BENCHMARKS.md --plot
+    python scripts/bench.py --json benchmarks/results/bench_cpu.json \
+        --markdown docs/BENCHMARKS.md --plot
     docs/scaling.png
     python scripts/bench.py --quick --json /tmp/bench.json      # smoke run, tiny sizes
 

@@ -42,7 +42,7 @@ def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--max-logged-samples", type=int, default=64)
-    parser.add_argument("--out", default="docs")
+    parser.add_argument("--out", default="benchmarks/results")
     args = parser.parse_args(argv)
     task = load_task("dubins_car")
     base = load_settings(task.source, iterations=10, num_samples=1024)

@@ -11,7 +11,8 @@ nominal task without ``[randomize]``, the baseline. Scenes:
 - ``pusher``: the ball's mass (x0.5..2) and sliding friction (0.3..1.0) and the post's position
   (+-0.02 m in x and y): contacts on, the ball's dynamics change with the variant.
 
-Writes ``--out`` (default docs/robust_bench.json) after every row, and prints the markdown table.
+Writes ``--out`` (default benchmarks/results/robust_bench.json) after every row, and prints the
+markdown table.
 """
 
 from __future__ import annotations
@@ -137,7 +138,7 @@ def main(argv=None) -> int:
     parser.add_argument("--variants", nargs="+", type=int, default=[0, 1, 2, 4, 8, 16])
     parser.add_argument("--num-samples", type=int, default=256)
     parser.add_argument("--repeats", type=int, default=10)
-    parser.add_argument("--out", default="docs/robust_bench.json")
+    parser.add_argument("--out", default="benchmarks/results/robust_bench.json")
     parser.add_argument(
         "--table", default=None, help="print the markdown table of this JSON file and exit"
     )

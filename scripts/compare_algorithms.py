@@ -30,15 +30,17 @@ Rules, fixed before any run (also at the top of the generated docs/algorithms_re
    or below it; "never" within P).
 5. Closed loop (Dubins and ``--scenes``): C MuJoCo plant, the task file's MPC settings.
    Success, executed cost, collision episodes, acceptance, ESS, ms per MPC step.
-6. Statistics: seeds 0..S-1 (``--seeds``, the same for every method); mean and 95 % t-interval
-   over seeds; rates k/n with the 95 % Wilson interval; a method "wins" a metric when the 95 %
+6. Statistics: seeds 0..S-1 (``--seeds``, the same for every method); mean and 95 % percentile
+   bootstrap interval over seeds (it stays inside the quantity's range); rates k/n with the
+   95 % Wilson interval; a method "wins" a metric when the 95 %
    paired t-interval of its difference to every other method excludes 0 in its favour
    (success: the Wilson intervals do not overlap), else it ties with those it does not beat.
    Added after the runs, on seeing episodes stop at MPC step 0 with cost 0: executed costs are
    compared over the seeds every method solved (a failed episode's cost covers however many
    steps it ran), and the table gives the cost over the successful episodes beside the raw one.
 
-Outputs (``--out``, default docs/): algorithms_<part>.json per part (rewritten after every
+Outputs (``--out``, default docs/; the JSON in ``--results``, default benchmarks/results/):
+algorithms_<part>.json per part (rewritten after every
 method) and algorithms_results.md from all parts found. ``--part lqr|dubins|scenes`` runs one
 part (the LQR part sets ``jax_enable_x64``, so parts run as separate processes). Usage:
 ``python scripts/compare_algorithms.py --part lqr --seeds 20 [--lqr-steps 300]``,
@@ -65,7 +67,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks.machine import machine_info
-from benchmarks.stats import t_interval, wilson
+from benchmarks.stats import mean_interval, t_interval, wilson
 from mjx_mppi import MpcConfig, Planner, Settings, load_settings, load_task, run_mpc
 
 REPO = Path(__file__).resolve().parents[1]
@@ -155,19 +157,19 @@ def lqr_method(
         seconds=time.perf_counter() - start,
         gap_curve_mean=np.mean(gaps, axis=0).tolist(),
         gap_at={
-            str(p): t_interval(gaps[:, p - 1])
+            str(p): mean_interval(gaps[:, p - 1])
             for p in sorted({max(1, steps // 10), steps // 2, steps})
         },
         per_seed_final_gap=gaps[:, -1].tolist(),
         steps_to_target=reached,
         reached=wilson(sum(r is not None for r in reached), len(reached)),
-        steps_to_target_reached=t_interval([r for r in reached if r is not None])
+        steps_to_target_reached=mean_interval([r for r in reached if r is not None])
         if any(reached)
         else None,
         final_feasible=int(np.sum(feasible[-1])),
-        ess=t_interval(np.mean(ess, axis=0)),
-        acceptance=t_interval(np.mean(acceptance, axis=0)),
-        final_sigma=t_interval(sigma_mean(state)),
+        ess=mean_interval(np.mean(ess, axis=0)),
+        acceptance=mean_interval(np.mean(acceptance, axis=0)),
+        final_sigma=mean_interval(sigma_mean(state)),
     )
 
 
@@ -246,15 +248,13 @@ def episode(planner: Planner, mpc_config: MpcConfig, seed: int) -> dict:
     )
 
 
-def closed_loop_method(method: Method, task, seeds: list[int], max_steps: int | None) -> dict:
-    """Every seed of one method on one scene (one planner: its compiled step is reused)."""
-    config = method.config(task, load_settings(task.source).sampling.num_samples)
-    # on_infeasible = "stop": the rule the published table ran under (before the fallback).
-    mpc_config = load_settings(task.source, max_steps=max_steps, on_infeasible="stop").mpc
-    planner = Planner(task, config)
-    episodes = [episode(planner, mpc_config, seed) for seed in seeds]
+def closed_loop_summary(episodes: list[dict]) -> dict:
+    """Each per-episode quantity's mean with its bootstrap interval (episodes that stopped
+    before their first step have no mean ESS or sigma: left out and counted as ``missing``),
+    and the success and collision rates with Wilson intervals. The markdown recomputes it from
+    the episodes, so a table written from an older JSON uses these intervals too."""
     summary = {
-        name: t_interval([e[name] for e in episodes])
+        name: mean_interval([e[name] for e in episodes])
         for name in (
             "executed_cost",
             "mean_acceptance",
@@ -267,11 +267,21 @@ def closed_loop_method(method: Method, task, seeds: list[int], max_steps: int | 
     }
     summary["success"] = wilson(sum(e["success"] for e in episodes), len(episodes))
     summary["collision"] = wilson(sum(e["collided"] for e in episodes), len(episodes))
+    return summary
+
+
+def closed_loop_method(method: Method, task, seeds: list[int], max_steps: int | None) -> dict:
+    """Every seed of one method on one scene (one planner: its compiled step is reused)."""
+    config = method.config(task, load_settings(task.source).sampling.num_samples)
+    # on_infeasible = "stop": the rule the published table ran under (before the fallback).
+    mpc_config = load_settings(task.source, max_steps=max_steps, on_infeasible="stop").mpc
+    planner = Planner(task, config)
+    episodes = [episode(planner, mpc_config, seed) for seed in seeds]
     return dict(
         label=method.label,
         num_samples=config.sampling.num_samples,
         iterations=method.iterations,
-        summary=summary,
+        summary=closed_loop_summary(episodes),
         episodes=episodes,
         ran=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
     )
@@ -348,16 +358,20 @@ def success_winner(summaries: dict[str, dict]) -> str:
 
 
 def ci(entry: dict | None, fmt: str = ".3g") -> str:
-    """``mean [lo, hi]`` of a t_interval (``-`` when absent)."""
+    """``mean [lo, hi]`` of an interval (``-`` when absent, ``n/a`` with no value to average;
+    ``(k missing)`` where some episodes had none)."""
     if entry is None:
         return "-"
+    if entry.get("mean") is None or not math.isfinite(entry["mean"]):
+        return "n/a"
+    missing = f" ({entry['missing']} missing)" if entry.get("missing") else ""
     if entry.get("lo") is None:
-        return f"{entry['mean']:{fmt}}"
-    return f"{entry['mean']:{fmt}} [{entry['lo']:{fmt}}, {entry['hi']:{fmt}}]"
+        return f"{entry['mean']:{fmt}}{missing}"
+    return f"{entry['mean']:{fmt}} [{entry['lo']:{fmt}}, {entry['hi']:{fmt}}]{missing}"
 
 
 def percent(entry: dict, scale: float = 100.0) -> dict:
-    """A t_interval with its mean and bounds times ``scale`` (fractions as percent, s as ms)."""
+    """An interval with its mean and bounds times ``scale`` (fractions as percent, s as ms)."""
     return {
         k: (scale * v if isinstance(v, float) and k in ("mean", "lo", "hi") else v)
         for k, v in entry.items()
@@ -378,9 +392,9 @@ def iterations_text(method: dict) -> str:
 
 
 def successful_cost(method: dict) -> dict | None:
-    """The t_interval of the executed cost over the successful episodes (None if none)."""
+    """The interval of the executed cost over the successful episodes (None if none)."""
     costs = [e["executed_cost"] for e in method["episodes"] if e["success"]]
-    return t_interval(costs) if costs else None
+    return mean_interval(costs) if costs else None
 
 
 def lqr_markdown(part: dict) -> list[str]:
@@ -433,7 +447,7 @@ def closed_loop_markdown(scene: str, part: dict) -> list[str]:
         "|---" * 11 + "|",
     ]
     for key, m in part["methods"].items():
-        s = m["summary"]
+        s = closed_loop_summary(m["episodes"])
         lines.append(
             f"| {m['label']} | {m['num_samples']} x {m['iterations']} | {rate(s['success'])} | "
             f"{rate(s['collision'])} | {ci(s['executed_cost'], '.1f')} | "
@@ -469,11 +483,17 @@ def markdown(record: dict, machine_lines: list[str]) -> str:
         "## Rules, fixed before the run",
         "",
         f"- Hyperparameters: {HYPERPARAMETER_RULE}",
-        "- Statistics: mean [95 % t-interval] over seeds; rates k/n (% [95 % Wilson]); a method "
+        "- Statistics: mean [95 % bootstrap interval] over seeds (episodes without a value, e.g. "
+        "stopped before their first step, left out and counted as missing); rates k/n "
+        "(% [95 % Wilson]); a method "
         "wins a metric when "
         "its 95 % paired t-interval against every other method excludes 0 in its favour (success: "
         "Wilson "
         "intervals that do not overlap), else it is best and ties with those it does not beat.",
+        "- Changed after the runs, in presentation only: the closed-loop means' intervals are "
+        "recomputed from the stored episodes as bootstrap intervals (the runs used t-intervals, "
+        "which left the range of bounded quantities); the LQR part's stored intervals are shown "
+        "as stored.",
         "- Added after the runs (episodes stopped at MPC step 0 with cost 0): executed costs are "
         "compared over the "
         "seeds every method solved; the tables give the cost over successful episodes beside the "
@@ -506,17 +526,26 @@ def main(argv: list[str] | None = None) -> dict:
         help="closed-loop step limit (default: the task file's; smaller "
         "only for smoke tests, the results then mean nothing)",
     )
-    parser.add_argument("--out", type=Path, default=REPO / "docs")
+    parser.add_argument("--out", type=Path, default=REPO / "docs", help="folder of the markdown")
+    parser.add_argument(
+        "--results",
+        type=Path,
+        default=None,
+        help="folder of the JSON (default: benchmarks/results/, or --out when --out is given)",
+    )
     parser.add_argument(
         "--resume",
         action="store_true",
         help="keep the part's JSON and run only the methods it lacks (same seeds and step limit)",
     )
     args = parser.parse_args(argv)
+    if args.results is None:
+        args.results = REPO / "benchmarks" / "results" if args.out == REPO / "docs" else args.out
     args.out.mkdir(parents=True, exist_ok=True)
+    args.results.mkdir(parents=True, exist_ok=True)
     # One JSON per part, so parts can run as parallel processes; the markdown joins them.
     record = {"machine": {k: str(v) for k, v in machine_info().items()}, "seeds": args.seeds}
-    previous = args.out / f"algorithms_{args.part}.json"
+    previous = args.results / f"algorithms_{args.part}.json"
     if args.resume and args.part and previous.exists():
         record = json.loads(previous.read_text())
         if record.get("seeds") != args.seeds:
@@ -525,14 +554,14 @@ def main(argv: list[str] | None = None) -> dict:
 
     def write():
         if args.part:
-            path = args.out / f"algorithms_{args.part}.json"
+            path = args.results / f"algorithms_{args.part}.json"
             path.write_text(json.dumps(record, indent=1, default=float))
         parts = {}
         for name in ("lqr", "dubins", "scenes"):
-            path = args.out / f"algorithms_{name}.json"
+            path = args.results / f"algorithms_{name}.json"
             if path.exists():
                 parts.update(json.loads(path.read_text()))
-        (args.out / "algorithms_results.md").write_text(markdown(parts, machines(args.out)))
+        (args.out / "algorithms_results.md").write_text(markdown(parts, machines(args.results)))
 
     if args.part == "lqr":
         run_lqr(args, record, write)

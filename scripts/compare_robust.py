@@ -25,7 +25,8 @@ Scene and rule, fixed before any result was seen (also at the top of docs/robust
   Rates: k/n with the 95 % Wilson score interval; continuous metrics (executed cost of the
   successful episodes, time per MPC step): mean and 95 % Student t-interval over seeds.
 
-Writes ``--out`` (default docs/robust_compare.json) after every episode, so a run cut short
+Writes ``--out`` (default benchmarks/results/robust_compare.json) after every episode, so a run
+cut short
 keeps what finished; ``--table`` prints the markdown table of a JSON file.
 """
 
@@ -41,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.machine import machine_info
-from benchmarks.stats import t_interval, wilson
+from benchmarks.stats import mean_interval, wilson
 from mjx_mppi import Planner, load_settings, load_task, run_mpc
 from mjx_mppi.tasks import _randomize as randomize
 
@@ -98,16 +99,16 @@ def episode(planner: Planner, plant, seed: int) -> dict:
 
 
 def summarise(episodes: list[dict]) -> dict:
-    """Rates with Wilson intervals, costs and times with t-intervals."""
+    """Rates with Wilson intervals, costs and times with bootstrap intervals of the mean."""
     n = len(episodes)
     out = {
         k: wilson(sum(e[k] for e in episodes), n)
         for k in ("success", "reached", "collided", "stopped")
     }
-    out["executed_cost_successes"] = t_interval(
-        [e["executed_cost"] for e in episodes if e["success"]] or [float("nan")]
+    out["executed_cost_successes"] = mean_interval(
+        [e["executed_cost"] for e in episodes if e["success"]]
     )
-    out["time_per_step_s"] = t_interval([e["time_per_step_s"] for e in episodes])
+    out["time_per_step_s"] = mean_interval([e["time_per_step_s"] for e in episodes])
     out["episodes"] = n
     return out
 
@@ -182,7 +183,7 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--variants", type=int, default=RANDOMIZE["variants"], help="R of the robust arms"
     )
-    parser.add_argument("--out", default="docs/robust_compare.json")
+    parser.add_argument("--out", default="benchmarks/results/robust_compare.json")
     parser.add_argument(
         "--table", default=None, help="print the markdown table of this JSON file and exit"
     )

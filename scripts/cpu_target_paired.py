@@ -1,6 +1,7 @@
 """The CPU target of docs/BENCHMARKS.md, measured in interleaved pairs on a noisy machine.
 
-    python scripts/cpu_target_paired.py [--json docs/cpu_target_paired.json] [--pairs 7]
+    python scripts/cpu_target_paired.py [--json benchmarks/results/cpu_target_paired.json] \
+        [--pairs 7]
 
 One sharded planner iteration (Dubins car, N = 1024, T = 20, one XLA host device per core, as
 ``mjx-mppi plan|mpc`` run on a CPU) against native ``mujoco.rollout`` of the same 1024

@@ -2,7 +2,7 @@
 
 Each picture is MuJoCo's own offscreen render (``mujoco.Renderer``, headless through EGL: run
 with ``MUJOCO_GL=egl``) from the scene's first camera, at the task file's start state. If
-docs/scenes/tuning.json holds the seed-0 episode of the chosen settings
+benchmarks/results/scenes/tuning.json holds the seed-0 episode of the chosen settings
 (``scripts/tune_scenes.py seeds``), its executed path is drawn over it: dots for the tracked
 points (fingertip; pole tip; pusher and ball), and the final state as a translucent ghost of
 the moving geoms.

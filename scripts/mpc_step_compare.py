@@ -9,7 +9,8 @@ sys.path, ahead of PYTHONPATH, so running it from inside one checkout imports th
 For K in {1, 10} and each plant (C MuJoCo by default; ``--plants mujoco,mjx``), three episodes
 (seeds 0-2) of N = 1024 samples; writes the median milliseconds per MPC step (episode wall time
 over steps, compilation excluded), the compile time of each episode and the steps, and prints
-which ``mjx_mppi`` it imported. docs/mpc_step_h100.json holds the run that measured the
+which ``mjx_mppi`` it imported. benchmarks/results/mpc_step_h100.json holds the run that
+measured the
 one-call MPC step (commit e0d61b9 against 6ddad54, one H100).
 """
 

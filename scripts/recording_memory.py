@@ -97,7 +97,7 @@ def main(argv=None) -> dict:
     parser.add_argument(
         "--before", help="a checkout of the code before, run with the default setting as well"
     )
-    parser.add_argument("--out", default="docs")
+    parser.add_argument("--out", default="benchmarks/results")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--flush-interval", type=float, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--workdir", help=argparse.SUPPRESS)

@@ -53,7 +53,8 @@ hyperparameters) are arrays of the planner state (mjx_mppi/core/_planner.py), so
 sets them per cell in ``init`` without recompiling; likewise the tolerance row reuses the K = 10
 planner. Runs every row on one JAX device (``jax.devices()[0]``: the GPU if there is one).
 
-Outputs (``--out``, default docs/): dubins_table.md (rules, grid, table, generated verdicts),
+Outputs (``--out``, default docs/; the JSON in ``--results``, default benchmarks/results/):
+dubins_table.md (rules, grid, table, generated verdicts),
 dubins_table.json (everything, with machine, device, versions and date), dubins_grid.json (the
 grid alone, written as soon as it is done) and dubins_trajectories.png (the paper's figure:
 executed paths of MPPI (K = 1) and M-MPPI (K = 10), plan_choice="mean", first seed; blue where
@@ -85,7 +86,7 @@ from tqdm import tqdm
 
 import draw_dubins_scene as scene
 from benchmarks.machine import machine_info
-from benchmarks.stats import t_interval, wilson
+from benchmarks.stats import mean_interval, t_interval, wilson
 from mjx_mppi import MpcResult, Planner, load_settings, load_task, run_mpc
 from mjx_mppi.core._families import LOG_MPPI_SIGMA_LN, GaussianFamily, LogNormalMixtureFamily
 
@@ -301,7 +302,7 @@ def run_episode(
 
 def summarise(episodes: list[dict]) -> dict:
     n = len(episodes)
-    out = {name: t_interval([e[name] for e in episodes]) for name in CONTINUOUS}
+    out = {name: mean_interval([e[name] for e in episodes]) for name in CONTINUOUS}
     out["success"] = wilson(sum(e["success"] for e in episodes), n)
     out["collision"] = wilson(sum(e["collided"] for e in episodes), n)
     out["collisions_total"] = sum(e["collisions"] for e in episodes)
@@ -888,6 +889,12 @@ def main(argv: list[str] | None = None) -> dict:  # noqa: PLR0915 - the experime
     parser.add_argument(
         "--out", type=Path, default=REPO / "docs", help="output folder (default docs/)"
     )
+    parser.add_argument(
+        "--results",
+        type=Path,
+        default=None,
+        help="folder of the JSON (default: benchmarks/results/, or --out when --out is given)",
+    )
     args = parser.parse_args(argv)
     num_seeds = QUICK["seeds"] if args.quick else args.seeds
     num_tuning = QUICK["tuning_seeds"] if args.quick else args.tuning_seeds
@@ -895,7 +902,10 @@ def main(argv: list[str] | None = None) -> dict:  # noqa: PLR0915 - the experime
         parser.error("--seeds and --tuning-seeds must be >= 1")
     if args.table_only and args.grid_json is None and (args.sigma is None or args.tau is None):
         parser.error("--table-only needs --grid-json or both --sigma and --tau")
+    if args.results is None:
+        args.results = REPO / "benchmarks" / "results" if args.out == REPO / "docs" else args.out
     args.out.mkdir(parents=True, exist_ok=True)
+    args.results.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     if args.quick:
         # A smoke test: compile fast (about ten planners are compiled); its numbers mean nothing
@@ -928,7 +938,7 @@ def main(argv: list[str] | None = None) -> dict:  # noqa: PLR0915 - the experime
             list(range(TUNING_SEED0, TUNING_SEED0 + num_tuning)),
             centres,
         )
-        (args.out / "dubins_grid.json").write_text(json.dumps(grid, indent=1) + "\n")
+        (args.results / "dubins_grid.json").write_text(json.dumps(grid, indent=1) + "\n")
         for c in grid["cells"]:
             m = c["summary"]
             print(
@@ -1021,7 +1031,7 @@ def main(argv: list[str] | None = None) -> dict:  # noqa: PLR0915 - the experime
     )
     record["verdicts"] = verdicts(rows, comp, machine["device"])
     record["runtime_s"] = time.perf_counter() - started
-    (args.out / "dubins_table.json").write_text(json.dumps(record, indent=1) + "\n")
+    (args.results / "dubins_table.json").write_text(json.dumps(record, indent=1) + "\n")
     (args.out / "dubins_table.md").write_text(markdown(record))
     for row in rows.values():
         m = row["summary"]

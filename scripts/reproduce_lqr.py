@@ -59,7 +59,8 @@ the check in the JSON.
 Precision: float64 (``jax_enable_x64``, set here and not by the library), so that small gaps
 are not float32 rounding.
 
-Outputs (``--out``, default docs/): lqr_figure.png, lqr_figure.json, lqr_results.md; every
+Outputs (``--out``, default docs/; the JSON in ``--results``, default benchmarks/results/):
+lqr_figure.png, lqr_figure.json, lqr_results.md; every
 number there says whether it is the iterate or the best sample, over how many seeds, and on
 which machine. The verdicts in lqr_results.md are computed from the numbers (see ``verdicts``).
 ``--quick`` (50 iterations) is a smoke test of the whole pipeline.
@@ -948,6 +949,12 @@ def main(argv: list[str] | None = None) -> dict:  # noqa: PLR0915 - the experime
     parser.add_argument(
         "--out", type=Path, default=REPO / "docs", help="output folder (default docs/)"
     )
+    parser.add_argument(
+        "--results",
+        type=Path,
+        default=None,
+        help="folder of the JSON (default: benchmarks/results/, or --out when --out is given)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="first PRNG seed (default 0)")
     parser.add_argument(
         "--seeds",
@@ -975,7 +982,10 @@ def main(argv: list[str] | None = None) -> dict:  # noqa: PLR0915 - the experime
     )
     workers = max(1, min(workers, jobs))
     jax.config.update("jax_enable_x64", True)
+    if args.results is None:
+        args.results = REPO / "benchmarks" / "results" if args.out == REPO / "docs" else args.out
     args.out.mkdir(parents=True, exist_ok=True)
+    args.results.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
 
     task = load_task("double_integrator")
@@ -1155,11 +1165,11 @@ def main(argv: list[str] | None = None) -> dict:  # noqa: PLR0915 - the experime
         total=time.perf_counter() - started,
     )
     (args.out / "lqr_results.md").write_text(markdown(curves, fd_runs, marks, sentences, record))
-    (args.out / "lqr_figure.json").write_text(json.dumps(record, indent=1))
+    (args.results / "lqr_figure.json").write_text(json.dumps(record, indent=1))
     for panel in ("left", "middle", "right"):
         print(sentences[panel])
     print(
-        f"wrote lqr_figure.png, lqr_figure.json, lqr_results.md to {args.out} in "
+        f"wrote lqr_figure.png, lqr_results.md to {args.out}, lqr_figure.json to {args.results} in "
         f"{record['runtime_s']['total']:.1f} s"
     )
     return record

@@ -90,7 +90,7 @@ def main():
     parser.add_argument("--scenes", nargs="+", default=list(SCENES))
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--plant", default="mujoco", choices=["mujoco", "mjx"])
-    parser.add_argument("--out", default=str(ROOT / "docs" / "scenes.json"))
+    parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "scenes.json"))
     args = parser.parse_args()
     from benchmarks.machine import device_label, machine_info
 

@@ -13,12 +13,10 @@ to compare) and the compile time (the first episode's: compilation plus one warm
 (``--out``) is rewritten after every variant, so an
 interrupted run keeps what finished; the markdown table goes to ``--markdown`` and stdout.
 
-    python scripts/spline_table.py [--tasks cartpole_swingup dubins_car] [--knots 4 8 16] [--seeds
-    20]
-    python scripts/spline_table.py --quick     # smoke test: 1 seed, 3 MPC steps, K = 4, N <= 64, 2
-    iterations
-    python scripts/spline_table.py --render docs/spline_table.json   # the markdown of a finished
-    run
+    python scripts/spline_table.py [--tasks cartpole_swingup dubins_car] [--knots 4 8 16] \
+        [--seeds 20]
+    python scripts/spline_table.py --quick   # smoke test: 1 seed, 3 MPC steps, K = 4, N <= 64
+    python scripts/spline_table.py --render benchmarks/results/spline_table.json  # the markdown
 """
 
 from __future__ import annotations
@@ -152,7 +150,7 @@ def paired(rows: list[dict]) -> list[dict]:
     """Each knot row against its task's per-step row, seed by seed over the seeds where both
     reached the goal: the mean difference (knots - per-step) of the executed cost and of the
     MPC steps, with 95 % t-intervals."""
-    from benchmarks.stats import t_interval
+    from benchmarks.stats import difference_verdict, t_interval
 
     base = {r["task"]: r for r in rows if r["knots"] is None}
     out = []
@@ -174,6 +172,11 @@ def paired(rows: list[dict]) -> list[dict]:
                 "steps": t_interval([e["steps"] - b["steps"] for e, b in pairs]),
             }
         )
+    for p in out:
+        p["verdict"] = {
+            metric: difference_verdict(p[metric], f"{word} with knots", f"{other} with knots")
+            for metric, word, other in (("cost", "cheaper", "dearer"), ("steps", "sooner", "later"))
+        }
     return out
 
 
@@ -192,12 +195,12 @@ def paired_table(pairs: list[dict]) -> str:
         "per-step, "
         "mean [95 % t-interval]):",
         "",
-        "| task | controls | seeds | executed cost | MPC steps |",
-        "| --- | --- | ---: | ---: | ---: |",
+        "| task | controls | seeds | executed cost | MPC steps | verdict (from the intervals) |",
+        "| --- | --- | ---: | ---: | ---: | --- |",
     ]
     lines += [
         f"| {p['task']} | {p['knots']} knots, {p['spline']} | {p['seeds']} | {cell(p['cost'])} | "
-        f"{cell(p['steps'])} |"
+        f"{cell(p['steps'])} | cost: {p['verdict']['cost']}; steps: {p['verdict']['steps']} |"
         for p in pairs
     ]
     return "\n".join(lines)
@@ -243,7 +246,9 @@ def main():
         help="smoke test: 1 seed, 3 MPC steps, 4 knots, 2 rounds, N <= 64, 2 iterations; "
         "writes --out/--markdown only where given (not docs/)",
     )
-    parser.add_argument("--out", default=None, help="JSON record (default docs/spline_table.json)")
+    parser.add_argument(
+        "--out", default=None, help="JSON record (default benchmarks/results/spline_table.json)"
+    )
     parser.add_argument(
         "--markdown", default=None, help="markdown tables (default docs/spline_table.md)"
     )
@@ -254,7 +259,7 @@ def main():
     if args.quick:  # a smoke test's numbers mean nothing: never over the published table
         args.out = args.out or os.devnull
         args.markdown = args.markdown or os.devnull
-    args.out = args.out or str(ROOT / "docs" / "spline_table.json")
+    args.out = args.out or str(ROOT / "benchmarks" / "results" / "spline_table.json")
     args.markdown = args.markdown or str(ROOT / "docs" / "spline_table.md")
     if args.render:
         record = json.loads(Path(args.render).read_text())

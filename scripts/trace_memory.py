@@ -5,7 +5,7 @@ same rollout (the arm scene of tests/test_terms.py, N samples, horizon T) three 
 quadratic cost alone (nothing traced), one site term (one site's pose traced), and a custom
 cost that also traces a sensor, and reports XLA's own memory analysis of each program
 (argument, output, temporary bytes) beside what storing the whole ``mjx.Data`` per state
-would take. Writes docs/trace_memory.json and prints a table.
+would take. Writes benchmarks/results/trace_memory.json and prints a table.
 
     python scripts/trace_memory.py [--samples 1024] [--horizon 30]
 """
@@ -82,7 +82,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=1024)
     parser.add_argument("--horizon", type=int, default=30)
-    parser.add_argument("--out", default=str(ROOT / "docs" / "trace_memory.json"))
+    parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "trace_memory.json"))
     args = parser.parse_args()
     from mujoco import mjx
 

@@ -8,7 +8,7 @@ disjoint from the table's seeds 0..19. The winner has the most successes; ties g
 fewer MPC steps over the successful episodes. The weight and margin are run-time parameters,
 so one compiled planner runs the whole grid. Writes the whole grid as JSON and prints a table.
 
-    python scripts/tune_distance.py [--seeds 5] [--out docs/scenes/distance_grid.json]
+    python scripts/tune_distance.py [--seeds 5] [--out benchmarks/results/scenes/distance_grid.json]
 """
 
 from __future__ import annotations
@@ -31,7 +31,9 @@ FIRST_SEED = 100
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5)
-    parser.add_argument("--out", default=str(ROOT / "docs" / "scenes" / "distance_grid.json"))
+    parser.add_argument(
+        "--out", default=str(ROOT / "benchmarks" / "results" / "scenes" / "distance_grid.json")
+    )
     args = parser.parse_args()
     from benchmarks.machine import device_label, machine_info
     from mjx_mppi import load_settings, load_task, run_mpc

@@ -5,7 +5,8 @@
     python scripts/tune_scenes.py grid [SCENE ...]    # the grid below on seeds 0-2
     python scripts/tune_scenes.py seeds [SCENE ...]   # the chosen cell on seeds 0-9
 
-Results go to docs/scenes/tuning.json (each command replaces its own entries). Closed loop on
+Results go to benchmarks/results/scenes/tuning.json (each command replaces its own entries).
+Closed loop on
 the C MuJoCo plant: each MPC step runs ``Planner.step`` (K inner iterations, the mean applied,
 warm start) from the plant's state and applies the first control with ``mj_step``. The loop is
 written out here rather than ``mjx_mppi.run_mpc`` because, when it was written, the goal test
@@ -25,7 +26,7 @@ Rules, fixed before any grid run (after the pilots listed in PILOTS):
   scene's commands saturate at |u| = 1 in the motor (forcerange), so sigma is in those units.
 - Chosen cell: the most successes (goal reached) over the 3 seeds; ties broken by the most
   held, then the fewest mean MPC steps to the goal, then the smaller horizon (cheaper), then
-  the smaller sigma. Every cell is published in docs/scenes/tuning.json.
+  the smaller sigma. Every cell is published in benchmarks/results/scenes/tuning.json.
 - Then the chosen cell on seeds 0-9, reported whole (success, held, steps, collisions, ms per
   MPC step, compile time). Seeds 0-2 are reused, so the 10-seed rate is not independent of
   the choice; seeds 3-9 are.
@@ -51,7 +52,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 import scene_costs as sc  # noqa: E402
 
-RESULTS = ROOT / "docs" / "scenes" / "tuning.json"
+RESULTS = ROOT / "benchmarks" / "results" / "scenes" / "tuning.json"
 NUM_SAMPLES, ITERATIONS, TEMPERATURE = 256, 1, 1.0
 SIGMAS = (0.3, 0.6, 1.0)
 HORIZONS = {"arm_reach": (15, 25), "cartpole_swingup": (25, 40), "pusher": (15, 25)}
@@ -424,7 +425,7 @@ def choose(rows: list[dict[str, Any]]) -> tuple[float, int]:
 
 
 def _save(section: str, scene: str, value) -> None:
-    """Replace results[section][scene] in docs/scenes/tuning.json."""
+    """Replace results[section][scene] in benchmarks/results/scenes/tuning.json."""
     results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
     results.setdefault(section, {})[scene] = value
     RESULTS.parent.mkdir(parents=True, exist_ok=True)

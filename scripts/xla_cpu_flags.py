@@ -97,7 +97,7 @@ def main(argv=None) -> dict:
     parser.add_argument(
         "--repeats", type=int, default=5, help="timed steps after the first (default 5)"
     )
-    parser.add_argument("--out", default="docs", help="folder of xla_cpu_flags.json (default docs)")
+    parser.add_argument("--out", default="benchmarks/results", help="folder of xla_cpu_flags.json")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
