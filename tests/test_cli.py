@@ -8,6 +8,8 @@ import pytest
 from conftest import FAST_COMPILE_XLA_FLAGS
 from mjx_mppi.cli._main import main
 
+TINY_RUN_XLA_FLAGS = f"--xla_backend_optimization_level=0 {FAST_COMPILE_XLA_FLAGS}"
+
 
 @pytest.mark.e2e
 def test_plan_writes_summary_and_a_recording_read_back_by_rerun(tmp_path, capsys):
@@ -182,8 +184,8 @@ def _cli_process(run, tmp_path, env_changes, *args):
     out.unlink(missing_ok=True)
     result = run(
         # The double integrator: the device count does not depend on the task, and it compiles
-        # fastest
-        # (the step size neither: eta = 1 skips the Lipschitz rule's Hessian program).
+        # fastest (the step size neither: eta = 1 skips the Lipschitz rule's Hessian program);
+        # a tiny run, so XLA's level-0 code generation as in this process.
         [
             sys.executable,
             "-m",
@@ -203,7 +205,7 @@ def _cli_process(run, tmp_path, env_changes, *args):
             str(out),
             *args,
         ],
-        env_changes={"XLA_FLAGS": FAST_COMPILE_XLA_FLAGS, "JAX_PLATFORMS": "cpu", **env_changes},
+        env_changes={"XLA_FLAGS": TINY_RUN_XLA_FLAGS, "JAX_PLATFORMS": "cpu", **env_changes},
         text=True,
         timeout=600,
     )
@@ -218,7 +220,7 @@ def _four_device_settings(out, run):
         _cli_process(
             run,
             out,
-            {"XLA_FLAGS": f"{FAST_COMPILE_XLA_FLAGS} --xla_force_host_platform_device_count=1"},
+            {"XLA_FLAGS": f"{TINY_RUN_XLA_FLAGS} --xla_force_host_platform_device_count=1"},
         ),
         _cli_process(run, out, {"MJX_MPPI_CPU_DEVICES": "two"}),
     ]

@@ -1,5 +1,7 @@
-"""The preconditioned-gradient planner: MPPI identity, determinism, the Gaussian tilt, Theorem 1,
-the paper's LQR optimality gap, and hyperparameter validation."""
+"""The preconditioned-gradient planner on MJX rollouts: K iterations in one loop, diagnostics,
+infeasible iterations, the stopping rule, the paper's LQR optimality gap and hyperparameter
+validation (the MPPI identity, the Gaussian tilt and Theorem 1 against closed forms:
+tests/test_theory.py)."""
 
 import dataclasses
 import json
@@ -10,33 +12,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from scipy.special import softmax
 
 from conftest import FAST_COMPILE_XLA_FLAGS
 from mjx_mppi import HyperparameterError, Planner, Settings
 from mjx_mppi.baselines._baselines import solve_qp
 from mjx_mppi.core._types import NO_FEASIBLE_SAMPLE
-
-
-def samples_of(planner, state):
-    """The samples an update draws from `state` (same key split as Planner._update)."""
-    _, sample_key, _ = jax.random.split(state.key, 3)
-    return np.asarray(
-        state.family.sample(state.theta, sample_key, planner.sampling.num_samples), np.float64
-    )
-
-
-def test_unit_step_with_sigma_over_tau_is_classical_mppi(small_planner, di_task):
-    state = small_planner.init(np.full((10, 1), -0.1))
-    new_state, info = small_planner.update(state)
-    u = samples_of(small_planner, state)
-    out = small_planner.rollout(u, di_task.qpos0, di_task.qvel0)
-    cost, feasible = np.asarray(out.cost, np.float64), np.asarray(out.feasible)
-    assert 0 < feasible.sum() < len(feasible)
-    w = np.where(feasible, softmax(np.where(feasible, -cost, -np.inf)), 0.0)
-    classical = np.tensordot(w, u, axes=1)  # eq. (mppi_exact_update)
-    np.testing.assert_allclose(np.asarray(new_state.theta), classical, rtol=1e-5, atol=1e-6)
-    assert float(info.step_size) == 1.0
 
 
 def test_k_iterations_equal_k_single_updates_bitwise(small_planner):
@@ -53,6 +33,20 @@ def test_k_iterations_equal_k_single_updates_bitwise(small_planner):
     np.testing.assert_array_equal(
         np.asarray(looped.best_controls), np.asarray(single.best_controls)
     )
+
+
+def test_chunks_sized_by_a_time_budget_run_the_same_iterations_bitwise(small_planner):
+    """``run_chunks(seconds=...)``: the first two chunks run 10 iterations, then as many as fit
+    the budget (a microsecond: one), and the iterates are those of fixed chunks, bit for bit
+    (the same compiled loop, the count of steps an input)."""
+    state = small_planner.init()
+    fixed = list(small_planner.run_chunks(state, chunk=20, iterations=24))
+    timed = list(small_planner.run_chunks(state, chunk=20, iterations=24, seconds=1e-6))
+    assert [len(d.free_energy) for _, d in fixed] == [20, 4]
+    assert [len(d.free_energy) for _, d in timed] == [10, 10, 1, 1, 1, 1]
+    np.testing.assert_array_equal(np.asarray(fixed[-1][0].theta), np.asarray(timed[-1][0].theta))
+    joined = np.concatenate([d.free_energy for _, d in timed])
+    np.testing.assert_array_equal(np.concatenate([d.free_energy for _, d in fixed]), joined)
 
 
 def test_diagnostics_are_consistent(small_planner):

@@ -263,7 +263,9 @@ def _plan_chunks(run: Run, state, interrupts: Interrupts, quiet: bool):
     planner, recorder, chunks = run.planner, run.recorder, []
     try:
         with _progress(planner.sampling.iterations, quiet) as bar:
-            for state, diagnostics in planner.run_chunks(state):
+            # Chunks of about half a second, so a signal is answered within the watchdog's
+            # grace however slow an iteration of the scene is.
+            for state, diagnostics in planner.run_chunks(state, seconds=0.5):
                 interrupts.set_phase("planning", on_stuck=run.on_stuck)
                 chunks.append(diagnostics)
                 if recorder is not None:

@@ -31,6 +31,8 @@ sample, as the MJX planners hydrax and judo average clipped samples.
 
 from __future__ import annotations
 
+import time
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -545,24 +547,38 @@ class Planner:
         """The host ``PlanResult`` of ``info`` (one device transfer), carrying ``state``."""
         return PlanResult.from_step(info, state)
 
-    def run_chunks(self, state: PlannerState, *, chunk: int = 100, iterations: int | None = None):
+    def run_chunks(
+        self,
+        state: PlannerState,
+        *,
+        chunk: int = 100,
+        iterations: int | None = None,
+        seconds: float | None = None,
+    ):
         """Generator over ``optimize`` in chunks of at most ``chunk`` iterations (one compile).
 
         Yields ``(state, diagnostics)`` per chunk with diagnostics trimmed to the rows run;
         stops at ``iterations`` (default K) total or when the stopping rule is met. The result
-        is bitwise that of one ``optimize`` call: the PRNG key lives in the state.
+        is bitwise that of one ``optimize`` call: the PRNG key lives in the state. With
+        ``seconds``, the host gets control back about that often however slow an iteration is
+        (a caller that must answer a signal): the first chunk runs at most 10 iterations, and
+        each later one as many as the last took ``seconds`` for (the count is an input of the
+        compiled loop, so nothing recompiles).
         """
         total = self.sampling.iterations if iterations is None else iterations
         chunk = max(1, min(chunk, total))
         sizes.check_iterations(self.task, self.sampling, self.execution, chunk)
-        done = 0
+        done, steps_next = 0, chunk if seconds is None else min(chunk, 10)
         while done < total:
-            start = int(state.iteration)
+            start, started = int(state.iteration), time.perf_counter()
             state, diagnostics = self.optimize(
-                state, num_iterations=chunk, max_steps=min(chunk, total - done)
+                state, num_iterations=chunk, max_steps=min(steps_next, total - done)
             )
             ran = int(state.iteration) - start
             done += ran
+            if seconds is not None and ran > 0 and done > ran:  # the first chunk compiled
+                per_iteration = (time.perf_counter() - started) / ran
+                steps_next = max(1, min(chunk, int(seconds / max(per_iteration, 1e-9))))
             yield state, jax.tree.map(lambda x: np.asarray(x)[:ran], diagnostics)
             if bool(state.converged):
                 return
