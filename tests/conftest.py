@@ -88,7 +88,9 @@ _JOBS = {}
 
 def pytest_collection_modifyitems(config, items):
     """Tests that share a job (``@pytest.mark.job.with_args(job)``) run in one pytest-xdist
-    worker (``--dist loadgroup``), so the job runs once."""
+    worker (``--dist loadgroup``), so the job runs once; they come first (the order of the
+    others kept), so that the long subprocess jobs do not end the run with one worker idle."""
+    items.sort(key=lambda item: item.get_closest_marker("job") is None)
     for item in items:
         marker = item.get_closest_marker("job")
         if marker is not None:

@@ -156,8 +156,10 @@ PAPER_LQR_RUN = textwrap.dedent(
     import json
     from mjx_mppi import load_settings, load_task
 
-    # The task file's settings: the paper's.
-    planner = load_settings("double_integrator").planner(load_task("double_integrator"))
+    # The task file's settings (the paper's), 1000 of its 2000 iterations: the iterate's gap
+    # has reached its plateau by then (docs/lqr_results.md: gap@1000 = gap@20000 within 2 %).
+    settings = load_settings("double_integrator", iterations=1000)
+    planner = settings.planner(load_task("double_integrator"))
     result = planner.plan()
     print(json.dumps(dict(step_size=planner.algorithm.step_size,
                           iterations=planner.sampling.iterations,
@@ -181,11 +183,12 @@ def _paper_lqr_run(out, run):
 @pytest.mark.e2e
 @pytest.mark.job.with_args(_paper_lqr_run)
 def test_lqr_reaches_the_papers_optimality_gap(job, di_qp):
-    """The paper's settings (N=1000, sigma^2=1e-4, tau=1, eta=1/L) within 2000 iterations: the
-    plan applied is the mean iterate (Algorithm 1), whose gap plateaus near 0.0275 (seed 0);
-    the best single sample seen (reported, not applied) is closer (0.0025)."""
+    """The paper's settings (N=1000, sigma^2=1e-4, tau=1, eta=1/L), 1000 iterations: the plan
+    applied is the mean iterate (Algorithm 1), on the plateau of its gap (below 0.05, the
+    figure's seed mean being 0.028); the best single sample seen (reported, not applied) is
+    closer."""
     run, _ = job
-    assert run["step_size"] == "lipschitz" and run["iterations"] == 2000
+    assert run["step_size"] == "lipschitz" and run["iterations"] == 1000
     _, f_star = solve_qp(di_qp)
     assert run["lipschitz"] == pytest.approx(
         1 - 1 / (1 + 1e-4 * np.linalg.eigvalsh(di_qp.Q)[-1]), rel=1e-4
