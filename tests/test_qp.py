@@ -17,14 +17,6 @@ def test_qp_objective_equals_rollout_cost(di_qp, di_rollout):
         assert di_qp.objective(u) == pytest.approx(float(cost), rel=1e-5)
 
 
-def test_qp_matrices_are_the_double_integrator_ones(di_qp):
-    # x_1 = A x_0 + B u_0: the first state rows of M hold B on u_0 only.
-    np.testing.assert_allclose(di_qp.M[:2, 0], [0.5, 1.0], atol=1e-6)
-    np.testing.assert_allclose(di_qp.M[:2, 1:], 0.0, atol=1e-6)
-    np.testing.assert_allclose(di_qp.b[:4], [2.5, 0.0, 2.5, 0.0], atol=1e-6)
-    assert np.linalg.eigvalsh(di_qp.Q)[0] > 0
-
-
 def test_optimum_satisfies_constraints_with_the_control_bound_active_at_u0(di_qp):
     u_star, f_star = solve_qp(di_qp)
     assert di_qp.is_feasible(u_star, tol=1e-6)
@@ -69,7 +61,7 @@ def test_qp_refuses_nonlinear_dynamics(tmp_path):
 
 
 def test_qp_is_the_closed_form_double_integrator_qp(di_task, di_qp):
-    """Every matrix of the measured QP equals the one built from A and B by hand
+    """Every matrix of the QP built from rollouts equals the one built from A and B by hand
     (tests/test_theory.py), to float64 rounding."""
     from test_theory import closed_form_lqr_qp
 

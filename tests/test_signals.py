@@ -16,7 +16,7 @@ import time
 
 import pytest
 
-# Most seconds from the signal to the process's end (the issue asks for "a second or two"; the
+# Most seconds from the signal to the process's end (the docs promise "a second or two"; the
 # MPC case evaluates the executed cost, an eager JAX computation of a new length, first).
 LIMIT_S = {"compiling": 3.0, "planning": 3.0, "running MPC": 4.0, "writing": 4.0}
 
