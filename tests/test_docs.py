@@ -134,6 +134,7 @@ def test_the_bash_check_catches_an_unknown_option():
 
 
 TINY = [
+    (r'load_settings\("(\w+)"\)', r'load_settings("\1", num_samples=16, iterations=2)'),
     (r"num_samples=\d+", "num_samples=16"),
     (r"iterations=\d+", "iterations=2"),
     (r"max_steps=\d+", "max_steps=2"),
@@ -151,6 +152,9 @@ def tiny(code: str) -> str:
 def test_tiny_sizes_replace_what_sets_the_cost_of_a_run():
     code = "SamplingConfig(num_samples=1024, iterations=500)\nfor _ in range(30): pass"
     assert tiny(code) == "SamplingConfig(num_samples=16, iterations=2)\nfor _ in range(2): pass"
+    assert tiny('load_settings("dubins_car")') == (
+        'load_settings("dubins_car", num_samples=16, iterations=2)'
+    )
 
 
 @pytest.mark.e2e
@@ -165,3 +169,22 @@ def test_the_python_blocks_of_a_page_run_at_tiny_sizes(page, monkeypatch):
     for m in FENCE.finditer(page.read_text()):
         if m["lang"] == "python":
             exec(compile(tiny(m["code"]), f"{page.name}:python", "exec"), namespace)
+
+
+def test_the_api_reference_lists_every_public_name():
+    """docs/api.md has one ``::: module.Name`` entry for each name of ``__all__`` of mjx_mppi
+    and its subpackages, each entry in the module the name resolves from (so the page follows
+    the code)."""
+    import importlib
+
+    entries = re.findall(r"^::: ([\w.]+)$", (REPO / "docs" / "api.md").read_text(), re.M)
+    listed = {entry.rsplit(".", 1)[1]: entry.rsplit(".", 1)[0] for entry in entries}
+    assert len(listed) == len(entries), "a name is listed twice"
+    expected = {}
+    for package in ("", ".tasks", ".sim", ".core", ".mpc", ".recording", ".baselines"):
+        module = importlib.import_module(f"mjx_mppi{package}")
+        for name in getattr(module, "__all__", []):
+            expected[name] = getattr(module, name)
+    assert set(listed) == set(expected)
+    for name, module in listed.items():
+        assert getattr(importlib.import_module(module), name) is expected[name], name
