@@ -561,8 +561,9 @@ class Planner:
         stops at ``iterations`` (default K) total or when the stopping rule is met. The result
         is bitwise that of one ``optimize`` call: the PRNG key lives in the state. With
         ``seconds``, the host gets control back about that often however slow an iteration is
-        (a caller that must answer a signal): the first chunk runs at most 10 iterations, and
-        each later one as many as the last took ``seconds`` for (the count is an input of the
+        (a caller that must answer a signal): the first two chunks run at most 10 iterations
+        (the first includes the compilation, so the second is the one timed), and each later
+        one as many as the last timed chunk ran in ``seconds`` (the count is an input of the
         compiled loop, so nothing recompiles).
         """
         total = self.sampling.iterations if iterations is None else iterations
