@@ -94,7 +94,8 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         marker = item.get_closest_marker("job")
         if marker is not None:
-            item.add_marker(pytest.mark.xdist_group(marker.args[0].__qualname__))
+            job = marker.args[0]  # a job factory names each job it makes (``__name__``)
+            item.add_marker(pytest.mark.xdist_group(f"{job.__module__}.{job.__name__}"))
 
 
 @pytest.fixture
