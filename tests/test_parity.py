@@ -32,12 +32,12 @@ def c_mujoco_path(task, controls):
     data.qpos[:], data.qvel[:] = task.qpos0, task.qvel0
     mujoco.mj_forward(model, data)
     qpos, qvel = [data.qpos.copy()], [data.qvel.copy()]
-    for u in controls:
-        data.ctrl[:] = np.asarray(task.full_controls(task.applied_controls(u)), np.float64)
-        for _ in range(task.control_period):
-            mujoco.mj_step(model, data)
-        qpos.append(data.qpos.copy())
-        qvel.append(data.qvel.copy())
+    for step, ctrl in enumerate(task.plant_controls(controls), start=1):
+        data.ctrl[:] = ctrl
+        mujoco.mj_step(model, data)
+        if step % task.control_period == 0:
+            qpos.append(data.qpos.copy())
+            qvel.append(data.qvel.copy())
     return np.array(qpos), np.array(qvel)
 
 
