@@ -74,6 +74,7 @@ LAYERS = [
     "core.algorithms._registry",
     "core.algorithms",
     "core._sizes",
+    "core._arguments",
     "core._planner",
     "core",
     # mpc: the closed loop

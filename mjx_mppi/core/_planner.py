@@ -39,6 +39,7 @@ import numpy as np
 
 from mjx_mppi import _validate as validate
 from mjx_mppi._errors import HyperparameterError, TaskError
+from mjx_mppi.core import _arguments as arguments
 from mjx_mppi.core import _free_energy as fe
 from mjx_mppi.core import _sizes as sizes
 from mjx_mppi.core import _step_size as steps
@@ -180,18 +181,139 @@ class Planner:
             else make_rollout(task, execution.backend, graph_mode=execution.graph_mode).batched
         )
         self._rollout = jax.jit(self._batched)
-        self.make_state = (
+        # Each public compiled call checks its arguments on the host first (core._arguments):
+        # a state of another task, a plant state of the wrong shape or a NaN is one line,
+        # never an exception from inside MJX or a recompilation.
+        self._template: PlannerState | None = None
+        checked_state = {"state": self._checked_state}
+        plant = {"qpos": self._plant_check("qpos"), "qvel": self._plant_check("qvel")}
+        self.make_state = arguments.Checked(
+            self._make_state,
             jax.jit(self._make_state, out_shardings=self._replicated)
             if execution.shard_samples
-            else jax.jit(self._make_state)
+            else jax.jit(self._make_state),
+            self._make_state_checks(),
         )
-        self.update = jax.jit(self._update)
-        self.optimize = jax.jit(self._optimize, static_argnames="num_iterations")
-        self.choose = jax.jit(self._choose)
-        self.warm_start = jax.jit(self._warm_start)
-        self.step = jax.jit(self._step)
-        self.local_lipschitz = jax.jit(self._local_lipschitz)
+        self.update = arguments.Checked(self._update, jax.jit(self._update), checked_state)
+        self.optimize = arguments.Checked(
+            self._optimize,
+            jax.jit(self._optimize, static_argnames="num_iterations"),
+            {
+                **checked_state,
+                "num_iterations": self._checked_iterations,
+                "max_steps": lambda value: arguments.count("max_steps", value, 0),
+            },
+        )
+        self.choose = arguments.Checked(self._choose, jax.jit(self._choose), checked_state)
+        self.warm_start = arguments.Checked(
+            self._warm_start, jax.jit(self._warm_start), checked_state
+        )
+        self.step = arguments.Checked(self._step, jax.jit(self._step), {**checked_state, **plant})
+        self.local_lipschitz = arguments.Checked(
+            self._local_lipschitz, jax.jit(self._local_lipschitz), checked_state
+        )
         self._step_rule: tuple[float, float | None] | None = None
+
+    # -- argument checks (core._arguments) --------------------------------------------------
+
+    def _state_template(self) -> PlannerState:
+        """The shapes and dtypes of a state of this planner (``jax.eval_shape`` of init: traced
+        once, nothing compiled)."""
+        if self._template is None:
+            task, dtype = self.task, jnp.result_type(float)
+            self._template = jax.eval_shape(
+                self._make_state,
+                jax.ShapeDtypeStruct((task.horizon, task.nu), dtype),
+                jax.eval_shape(jax.random.key, 0),
+                jax.ShapeDtypeStruct((), dtype),
+                jax.ShapeDtypeStruct((task.mj_model.nq,), dtype),
+                jax.ShapeDtypeStruct((task.mj_model.nv,), dtype),
+                self._params(),
+            )
+        return self._template
+
+    def _checked_state(self, value, name: str = "state") -> PlannerState:
+        """``value`` if it is a state of this planner (``arguments.state``)."""
+        arguments.state(self._state_template(), value, self.task.name, name)
+        return value
+
+    def _plant_check(self, name: str):
+        """The check of the plant's ``qpos`` or ``qvel`` handed to ``step``."""
+        model = self.task.mj_model
+        length, size = (model.nq, "nq") if name == "qpos" else (model.nv, "nv")
+        what = f"the plant's {name}: {size} = {length} for task {self.task.name!r}"
+        return lambda value: arguments.plant_vector(
+            name, value, length, what, jnp.result_type(float)
+        )
+
+    def _checked_iterations(self, value):
+        """``num_iterations`` of ``optimize``: None (K) or an integer >= 1 whose diagnostics
+        buffer fits in memory."""
+        value = arguments.count("num_iterations", value, 1)
+        if value is not None:
+            sizes.check_iterations(self.task, self.sampling, self.execution, value)
+        return value
+
+    def _make_state_checks(self) -> dict:
+        """The checks of ``make_state``'s arguments (shapes and dtypes; values where known)."""
+        task, model = self.task, self.task.mj_model
+
+        def mean(value):
+            shape = (task.horizon, task.nu)
+            ok = hasattr(value, "shape") and tuple(value.shape) == shape
+            if not ok or not np.issubdtype(value.dtype, np.number):
+                raise HyperparameterError(
+                    f"mean must be a real array of shape {shape} (the horizon by the decision "
+                    f"actuators; init() also takes (nu,) or a list), got "
+                    f"{arguments.describe(value)}"
+                )
+            return value
+
+        def key(value):
+            dtype = getattr(value, "dtype", None)
+            if dtype is None or not jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key):
+                raise HyperparameterError(
+                    "key must be a PRNG key (jax.random.key(seed)), got "
+                    f"{arguments.describe(value)}"
+                )
+            return value
+
+        def step_size(value):
+            if arguments.traced(value):
+                return value
+            if not (validate.is_number(value) or np.shape(value) == ()) or not np.isfinite(
+                np.asarray(value, float)
+            ):
+                raise HyperparameterError(
+                    f"step_size must be a finite scalar (eta), got {arguments.describe(value)}"
+                )
+            return value
+
+        def params(value):
+            if value is None:
+                return value
+            names = set(task.params)
+            if not isinstance(value, dict) or set(value) != names:
+                got = sorted(value) if isinstance(value, dict) else arguments.describe(value)
+                raise HyperparameterError(
+                    "params must be None (the task's) or a dict of every task parameter "
+                    f"{sorted(names)}, got {got}"
+                )
+            return value
+
+        dtype = jnp.result_type(float)
+        return {
+            "mean": mean,
+            "key": key,
+            "step_size": step_size,
+            "qpos0": lambda v: arguments.plant_vector(
+                "qpos0", v, model.nq, f"nq = {model.nq}", dtype
+            ),
+            "qvel0": lambda v: arguments.plant_vector(
+                "qvel0", v, model.nv, f"nv = {model.nv}", dtype
+            ),
+            "params": params,
+        }
 
     def _in_box(self, decisions):
         """Decisions (..., K, nu) clipped to the control box under ``controls = "clip"`` (each
@@ -313,7 +435,12 @@ class Planner:
         """``state`` with some run-time parameters replaced (name -> array of the same shape,
         e.g. ``{"site.fingertip.target": [0.1, 0.2, 0.0]}`` or ``{"mocap_pos": ...}``): a moved
         goal or a new weight, with nothing recompiled. Validated on the host (``TaskError``)."""
+        self._checked_state(state)
         changed = terms.cast_params(self.task.check_params(params), jnp.result_type(float))
+        if self._replicated is not None:
+            # The state's other arrays are replicated over the devices (make_state's
+            # out_shardings); a parameter of another sharding would recompile the step.
+            changed = jax.device_put(changed, self._replicated)
         return state._replace(params={**state.params, **changed})
 
     def _rollout_samples(self, state: PlannerState, samples, mean):
@@ -541,10 +668,15 @@ class Planner:
     ) -> StepInfo:
         """The ``StepInfo`` of a run that ended in ``state`` after ``iterations`` updates
         (diagnostics of any length: e.g. chunks of ``run_chunks`` joined on the host)."""
+        self._checked_state(state)
+        arguments.diagnostics(diagnostics)
+        iterations = arguments.count("iterations", iterations, 0, optional=False)
         return self._summary(state, diagnostics, iterations, self.choose)
 
     def result(self, info: StepInfo, state: PlannerState) -> PlanResult:
         """The host ``PlanResult`` of ``info`` (one device transfer), carrying ``state``."""
+        arguments.step_info(info)
+        self._checked_state(state)
         return PlanResult.from_step(info, state)
 
     def run_chunks(
@@ -566,9 +698,18 @@ class Planner:
         one as many as the last timed chunk ran in ``seconds`` (the count is an input of the
         compiled loop, so nothing recompiles).
         """
+        self._checked_state(state)
+        chunk = arguments.count("chunk", chunk, 1, optional=False)
+        iterations = arguments.count("iterations", iterations, 1)
+        if seconds is not None:
+            seconds = validate.finite("seconds", seconds, positive=True)
         total = self.sampling.iterations if iterations is None else iterations
         chunk = max(1, min(chunk, total))
         sizes.check_iterations(self.task, self.sampling, self.execution, chunk)
+        return self._chunks(state, chunk, total, seconds)
+
+    def _chunks(self, state: PlannerState, chunk: int, total: int, seconds: float | None):
+        """The generator of ``run_chunks`` (its arguments checked)."""
         done, steps_next = 0, chunk if seconds is None else min(chunk, 10)
         while done < total:
             start, started = int(state.iteration), time.perf_counter()
@@ -595,5 +736,10 @@ class Planner:
         sizes.check_iterations(self.task, self.sampling, self.execution, self.sampling.iterations)
         if state is None:
             state = self.init(mean, seed=seed)
+        elif mean is not None or seed is not None:
+            raise HyperparameterError(
+                "plan takes a mean and seed or a state, not both: the state already holds its "
+                "mean and PRNG key; drop mean/seed, or make the state with init(mean, seed=...)"
+            )
         _, next_state, info = self.step(state, np.asarray(state.qpos0), np.asarray(state.qvel0))
         return self.result(info, next_state)

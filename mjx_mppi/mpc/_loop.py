@@ -24,6 +24,7 @@ import numpy as np
 
 from mjx_mppi._errors import HyperparameterError
 from mjx_mppi.core import _sizes as sizes
+from mjx_mppi.core._config import check_seed
 from mjx_mppi.core._planner import Planner
 from mjx_mppi.core._types import OK
 from mjx_mppi.mpc._config import MpcConfig
@@ -72,6 +73,7 @@ def run_mpc(
     ``randomize.variant_models``' with another seed: the robust planner's held-out test); its
     clearances are measured in its own geometry.
     """
+    _check_arguments(planner, config, seed, on_step)
     config = config if config is not None else MpcConfig()
     sizes.check_episode(
         planner.task, planner.sampling, planner.execution, config.max_steps, config.plant
@@ -81,6 +83,26 @@ def run_mpc(
     if config.plant == "mjx":
         return run_mjx_episode(planner, config, seed=seed, params=params)
     return _CPlantEpisode(planner, config, seed, params, on_step, plant_model).run()
+
+
+def _check_arguments(planner, config, seed, on_step) -> None:
+    """``HyperparameterError`` naming the first argument of ``run_mpc`` of the wrong kind."""
+    if not isinstance(planner, Planner):
+        raise HyperparameterError(
+            f"planner must be a Planner (Planner(task, settings)), got {type(planner).__name__}"
+        )
+    if config is not None and not isinstance(config, MpcConfig):
+        raise HyperparameterError(
+            "config must be an MpcConfig (e.g. MpcConfig(max_steps=200), or a task file's: "
+            f"load_settings(path).mpc), got {config!r}"
+        )
+    if seed is not None:
+        check_seed(seed)
+    if on_step is not None and not callable(on_step):
+        raise HyperparameterError(
+            "on_step must be a function (step, plan_result, info) -> None, got "
+            f"{type(on_step).__name__}"
+        )
 
 
 def _check_plant_model(task, config: MpcConfig, plant_model) -> None:

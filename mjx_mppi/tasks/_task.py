@@ -214,7 +214,13 @@ class Task:
             array = validate.real_array(value)
             shape = np.shape(self.params[name])
             if array is None or array.shape != shape or not np.isfinite(array).all():
-                got = "not numeric" if array is None else f"shape {array.shape}"
+                got = (
+                    "not numeric"
+                    if array is None
+                    else f"shape {array.shape}"
+                    if array.shape != shape
+                    else f"non-finite values {array.reshape(-1).tolist()}"
+                )
                 raise TaskError(
                     f"task parameter {name!r} must be a finite array of shape {shape}, got {got}"
                 )
