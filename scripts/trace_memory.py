@@ -84,7 +84,9 @@ def main():
     parser.add_argument("--horizon", type=int, default=30)
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "trace_memory.json"))
     args = parser.parse_args()
-    from mujoco import mjx
+    from mjx_mppi._mjx import import_mjx
+
+    mjx = import_mjx()
 
     model = mujoco.MjModel.from_xml_string(ARM)
     data = mjx.make_data(mjx.put_model(model))

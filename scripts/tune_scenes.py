@@ -178,7 +178,10 @@ def _agreement(task, qpos0, controls) -> dict[str, float]:
     qpos0, and how many of those steps had constraints (contacts, limits) active in C MuJoCo."""
     import jax
     import mujoco
-    from mujoco import mjx
+
+    from mjx_mppi._mjx import import_mjx
+
+    mjx = import_mjx()
 
     model = task.mj_model
     data = mujoco.MjData(model)
@@ -211,7 +214,10 @@ def _step_timing(task, num_samples: int = NUM_SAMPLES, calls: int = 20) -> dict[
     """Compile time and ms per ``jit(vmap(mjx.step))`` call at the task's start, N samples."""
     import jax
     import jax.numpy as jnp
-    from mujoco import mjx
+
+    from mjx_mppi._mjx import import_mjx
+
+    mjx = import_mjx()
 
     mx = task.mjx_model
     one = mjx.make_data(mx).replace(
@@ -255,7 +261,10 @@ def check(scene: Scene) -> dict[str, Any]:
     """Loads in C MuJoCo and ``mjx.put_model``; MJX vs C over 20 steps (random controls, and a
     contact case); ms per vmapped step at N = 256; the closed-form distances against C MuJoCo."""
     import mujoco
-    from mujoco import mjx
+
+    from mjx_mppi._mjx import import_mjx
+
+    mjx = import_mjx()
 
     task = load(scene)
     model = task.mj_model

@@ -37,6 +37,7 @@ LAYERS = [
     # the foundation
     "_errors",
     "_lazy",
+    "_mjx",
     "_validate",
     "_memory",
     "_outputs",
@@ -268,6 +269,44 @@ def test_the_library_never_imports_an_application_dependency(name):
     assert not used, (
         f"mjx_mppi.{name} imports {sorted(used)}: only recording, baselines and the cli may"
     )
+
+
+def _direct_mjx_imports(tree: ast.Module) -> list[int]:
+    """Lines that import mujoco.mjx (or a module in it) in a scope where no ``import_mjx()``
+    call comes first: there the first import of MJX could print its warp lines on stdout."""
+    bad = []
+    scopes = [tree] + [n for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)]
+    for scope in scopes:
+        quiet = [
+            n.lineno
+            for n in ast.walk(scope)
+            if isinstance(n, ast.Call) and getattr(n.func, "id", None) == "import_mjx"
+        ]
+        for node in ast.walk(scope):
+            if isinstance(node, ast.ImportFrom):
+                direct = (node.module or "").startswith("mujoco.mjx") or (
+                    node.module == "mujoco" and any(a.name == "mjx" for a in node.names)
+                )
+            elif isinstance(node, ast.Import):
+                direct = any(a.name.startswith("mujoco.mjx") for a in node.names)
+            else:
+                continue
+            if direct and not any(line < node.lineno for line in quiet):
+                bad.append(node.lineno)
+    return sorted(set(bad))
+
+
+@pytest.mark.parametrize("name", [n for n in LAYERS if n != "_mjx"])
+def test_mjx_is_imported_only_through_the_quiet_import(name):
+    lines = _direct_mjx_imports(ast.parse(_sources()[name]))
+    assert not lines, f"mjx_mppi.{name}:{lines} imports mujoco.mjx before _mjx.import_mjx()"
+
+
+def test_the_mjx_import_check_flags_a_direct_import():
+    assert _direct_mjx_imports(ast.parse("def f():\n    from mujoco import mjx\n")) == [2]
+    assert _direct_mjx_imports(ast.parse("import mujoco.mjx\n")) == [1]
+    fine = "def f():\n    mjx = import_mjx()\n    from mujoco.mjx import warp\n"
+    assert _direct_mjx_imports(ast.parse(fine)) == []
 
 
 def _lazy_table(tree: ast.Module) -> dict[str, str]:

@@ -105,6 +105,43 @@ def test_importing_the_planner_does_not_import_rerun(job):
     assert result.returncode == 0, result.stderr[-2000:]
 
 
+# warp-lang made absent in a process that has it (the venv's [warp] extra): the import fails as
+# it does where the package is not installed.
+WITHOUT_WARP = """
+import importlib.abc, sys
+class Absent(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name.split(".")[0] == "warp":
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+sys.meta_path.insert(0, Absent())
+"""
+
+
+def _plan_without_warp(out, run):
+    code = WITHOUT_WARP + (
+        "from mjx_mppi.cli._main import main\n"
+        "sys.exit(main(['plan', 'double_integrator', '--samples', '8', '--iterations', '1', "
+        "'--step-size', 'mppi', '--quiet']))\n"
+    )
+    return run(
+        [sys.executable, "-c", code],
+        env_changes={"XLA_FLAGS": TINY_RUN_XLA_FLAGS, "JAX_PLATFORMS": "cpu"},
+        text=True,
+    )
+
+
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_plan_without_warp)
+def test_without_warp_stdout_holds_the_summary_alone(job):
+    """mujoco.mjx prints two "Failed to import warp" lines on stdout where warp-lang is absent:
+    the command's stdout is its summary, and stderr has nothing of them either."""
+    result, _ = job
+    assert result.returncode == 0, result.stderr[-2000:]
+    lines = result.stdout.splitlines()
+    assert lines and "Failed to import" not in result.stdout + result.stderr, result.stdout
+    assert lines[0].startswith("task "), lines[:3]
+
+
 def _plan_help(out, run):
     return run([sys.executable, "-m", "mjx_mppi.cli", "plan", "--help"], text=True)
 

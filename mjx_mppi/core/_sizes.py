@@ -49,7 +49,10 @@ def _itemsize() -> int:
 def data_bytes(task: Task) -> int:
     """Bytes of one ``mjx.Data`` of the task's model (from its shapes alone)."""
     import jax
-    from mujoco import mjx
+
+    from mjx_mppi._mjx import import_mjx
+
+    mjx = import_mjx()
 
     shapes = jax.eval_shape(lambda: mjx.make_data(task.mj_model))
     return int(sum(np.prod(x.shape) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(shapes)))

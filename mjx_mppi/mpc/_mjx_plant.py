@@ -96,7 +96,9 @@ def make_episode(planner: Planner, config: MpcConfig):
     position (3,))``, traceable: MPC steps in a ``while_loop`` until the goal, the step limit, no
     feasible plan or
     a diverged plant (``divergence``; the diverged step is not applied)."""
-    from mujoco import mjx
+    from mjx_mppi._mjx import import_mjx
+
+    mjx = import_mjx()
 
     task = planner.task
     model = _plant_model(planner)

@@ -106,7 +106,9 @@ def mjx_step(task: Task, model, data, controls):
     The controls are applied as the task says (``Task.applied_controls``) and assembled into
     the full ``ctrl`` (``Task.full_controls``); the rollout and the MJX plant both step here.
     """
-    from mujoco import mjx
+    from mjx_mppi._mjx import import_mjx
+
+    mjx = import_mjx()
 
     applied = task.applied_controls(controls)
     step = _jitted_step() if getattr(model, "impl", mjx.Impl.JAX) == mjx.Impl.JAX else mjx.step
@@ -121,7 +123,9 @@ def _jitted_step():
     L_hat), so the later ones skip MJX's Python. XLA inlines the call: the programs compute the
     same.
     The Warp backend's step stays as MJX gives it."""
-    from mujoco import mjx
+    from mjx_mppi._mjx import import_mjx
+
+    mjx = import_mjx()
 
     return jax.jit(mjx.step)
 
@@ -248,7 +252,9 @@ def make_single_rollout(
     vmapped over. ``variant`` (an ``(mjx.Model, randomize.GeomVariant)`` pair, one model
     variant of ``mjx_mppi.tasks._randomize``) replaces the task's MJX model and obstacle
     geometry."""
-    from mujoco import mjx
+    from mjx_mppi._mjx import import_mjx
+
+    mjx = import_mjx()
 
     model = task.mjx_model_for(backend, graph_mode)
     template = backends.make_data(task.mj_model, model, backend, worlds)

@@ -23,6 +23,7 @@ import sys
 import mujoco
 
 from mjx_mppi._errors import HyperparameterError, TaskError
+from mjx_mppi._mjx import import_mjx
 
 BACKENDS = ("jax", "warp")
 # warp.JaxCallableGraphMode by lower-case name; None leaves MJX's default (JAX on a CPU, WARP on a
@@ -37,6 +38,7 @@ CAPACITY_OVERFLOW_BITS = (1 << 9) - 1 | (1 << 11)
 
 def require_warp() -> None:
     """``HyperparameterError`` unless MJX can use Warp (warp-lang importable)."""
+    import_mjx()
     from mujoco.mjx import warp as mjx_warp
 
     if not mjx_warp.WARP_INSTALLED:
@@ -49,6 +51,7 @@ def require_warp() -> None:
 def quiet_warp() -> None:
     """Silence Warp's start-up banner and its line per kernel module loaded (on stdout), for
     programs whose stdout is their result (the command line, the benchmarks). No-op without Warp."""
+    import_mjx()
     from mujoco.mjx import warp as mjx_warp
 
     if mjx_warp.WARP_INSTALLED:
@@ -61,7 +64,8 @@ def warp_accepts(mj_model: mujoco.MjModel) -> bool:
     and native notices stay off meanwhile. For the JAX backend's refusal to point at the
     backend that would take the model: a probe, so any error of Warp's only means no."""
     import jax
-    from mujoco import mjx
+
+    mjx = import_mjx()
     from mujoco.mjx import warp as mjx_warp
 
     if not mjx_warp.WARP_INSTALLED or jax.config.jax_enable_x64:
@@ -102,7 +106,8 @@ def put_warp_model(mj_model: mujoco.MjModel, graph_mode: str | None = None, wher
     ``HyperparameterError`` for a missing warp-lang or float64 JAX, a ``TaskError`` (prefixed
     with ``where``) for a model feature MuJoCo Warp lacks."""
     import jax
-    from mujoco import mjx
+
+    mjx = import_mjx()
 
     require_warp()
     from mujoco.mjx import warp as mjx_warp
@@ -125,7 +130,7 @@ def put_warp_model(mj_model: mujoco.MjModel, graph_mode: str | None = None, wher
 def make_data(mj_model: mujoco.MjModel, model, backend: str = "jax", worlds: int = 1):
     """A zeroed ``mjx.Data`` template for ``model`` (``Task.mjx_model_for``), sized for a batch of
     ``worlds`` rollouts vmapped together (Warp's contact pool; ignored by JAX)."""
-    from mujoco import mjx
+    mjx = import_mjx()
 
     if backend == "jax":
         return mjx.make_data(model)

@@ -45,9 +45,11 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
+from mjx_mppi._mjx import import_mjx
 from mjx_mppi.tasks import _distance_box as distance_box
+
+mjx = import_mjx()
 
 _G = mujoco.mjtGeom
 

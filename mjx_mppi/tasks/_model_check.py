@@ -352,6 +352,9 @@ def _geom_label(m: mujoco.MjModel, g: int) -> str:
 def _collision_problems(m: mujoco.MjModel, warp: bool) -> list[str]:
     """Colliding geom pairs MJX has no collision function for, mesh/hfield pairs with a margin,
     and (not for ``warp``) condim-1 contacts under the elliptic cone."""
+    from mjx_mppi._mjx import import_mjx
+
+    import_mjx()
     from mujoco.mjx._src import collision_driver
 
     unsupported, margins, elliptic = [], [], []
@@ -404,7 +407,9 @@ def mjx_problems(mj_model: mujoco.MjModel, backend: str = "jax") -> list[str]:
     """Every feature of ``mj_model`` MJX cannot simulate with ``backend``, each as ``what: fix``:
     for ``"warp"`` the JAX step's list less what ``WARP_SIMULATES`` (MuJoCo Warp's own
     ``put_model`` refuses the rest it lacks)."""
-    from mujoco import mjx
+    from mjx_mppi._mjx import import_mjx
+
+    mjx = import_mjx()
 
     warp = backend == "warp"
     return (
@@ -548,7 +553,9 @@ def put_model(mj_model: mujoco.MjModel, where: str):
     """``mjx.put_model(mj_model)`` for the JAX backend: the rules above first (a task loaded
     for the Warp backend was not checked against them), and any ``NotImplementedError`` they
     missed turned into a one-line ``TaskError`` naming the model."""
-    from mujoco import mjx
+    from mjx_mppi._mjx import import_mjx
+
+    mjx = import_mjx()
 
     problems = mjx_problems(mj_model)
     if problems:

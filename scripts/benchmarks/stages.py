@@ -51,7 +51,9 @@ def written_fields(stage, data):
 def profile_states(task, n: int):
     """N states of ``mjx.Data`` (leaves (N, ...)) after one forward pass, qpos (N, nq) the start
     plus noise: the stages read what the stages before them wrote."""
-    from mujoco import mjx
+    from mjx_mppi._mjx import import_mjx
+
+    mjx = import_mjx()
 
     model = task.mjx_model
     dtype = jnp.result_type(float)
@@ -68,7 +70,9 @@ def profile_states(task, n: int):
 def stage_function(task, stage: str, data):
     """The jitted stage, batched over the N states of ``data``: ``mjx.<stage>`` (written
     fields only) or the obstacle distance ``data -> (N,)``."""
-    from mujoco import mjx
+    from mjx_mppi._mjx import import_mjx
+
+    mjx = import_mjx()
 
     if stage == "obstacle_distance":
         geometry = make_geometry(task)
