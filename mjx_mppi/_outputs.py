@@ -10,10 +10,10 @@ option and the fix:
 - an output that is one of the run's inputs (the task file, its MJCF, files the MJCF includes
   or loads), ``--force`` or not;
 - two outputs that are the same file (``--record x --json x``: the recording would be lost);
-- an existing non-empty file that is not ours, unless ``--force``: for ``--record`` a Rerun
-  recording (its first bytes are ``RRF`` and a format digit), for ``--json`` a summary of
-  mjx-mppi (a JSON object whose ``schema`` is `SCHEMA`, or, written before that key existed,
-  one with ``task`` and ``plan_choice``).
+- an existing non-empty file that is not ours, unless ``--force``: for ``--record`` a
+  complete recording of this tool (`is_recording`: header, application id, footer), for
+  ``--json`` a summary of mjx-mppi (a JSON object whose ``schema`` is `SCHEMA`, or, written
+  before that key existed, one with ``task`` and ``plan_choice``).
 
 Once the task is validated, `probe_directory` creates and deletes a temporary file beside each
 output: a write probe, since
@@ -24,6 +24,7 @@ sees half a summary. Nothing here imports JAX.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import stat
@@ -37,8 +38,15 @@ from mjx_mppi._errors import ConfigError
 SCHEMA = "mjx_mppi.summary/1"
 """The ``schema`` value of the JSON summaries the command line writes."""
 
-RRD_MAGIC = (b"RRF0", b"RRF1", b"RRF2")
-"""The first four bytes of a Rerun ``.rrd`` file (one per format generation)."""
+RRD_MAGIC = b"RRF2"
+"""The first four bytes of a Rerun ``.rrd`` file of the format rerun-sdk 0.41 writes."""
+
+RRD_FOOTER = b"RRF2FOOT"
+"""What a finished ``.rrd`` file of that format ends with (before a 4-byte footer version):
+a recording cut short (a killed run, a full disk) has no footer."""
+
+APPLICATION_ID = "mjx_mppi"
+"""The Rerun application id of the recordings this tool writes (``Recorder``'s default)."""
 
 # A JSON file larger than this is not read to decide whether it is ours (it is not).
 _MAX_JSON_BYTES = 256 * 2**20
@@ -61,6 +69,31 @@ def _kind(mode: int) -> str | None:
         if test(mode):
             return name
     return None if stat.S_ISREG(mode) else "not a regular file"
+
+
+def path_kind(path) -> str:
+    """What ``path`` is, by ``os.stat`` (never opened): ``"a regular file"``, ``"missing"``,
+    ``"a directory"``, ``"a FIFO (named pipe)"``, a device, ``"a symbolic link loop"``, ``"too
+    long (...)"`` or ``"not readable (...)"``, for one-line messages about input files."""
+    try:
+        return _kind(os.stat(path).st_mode) or "a regular file"
+    except (FileNotFoundError, NotADirectoryError):
+        return "missing"
+    except OSError as exc:
+        if exc.errno == errno.ENAMETOOLONG:
+            longest = max((len(part.encode()) for part in Path(path).parts), default=0)
+            kind = f"too long (a name of {longest} bytes; the file system holds 255)"
+        elif exc.errno == errno.ELOOP:
+            kind = "a symbolic link loop"
+        else:
+            kind = f"not readable ({exc.strerror})"
+        return kind
+
+
+def shorten(path, limit: int = 80) -> str:
+    """``path`` as text, its middle elided beyond ``limit`` characters (for one-line messages)."""
+    text = str(path)
+    return text if len(text) <= limit else f"{text[: limit // 2]}...{text[-limit // 2 :]}"
 
 
 def _refuse_kind(option: str, given, mode: int) -> None:
@@ -89,9 +122,20 @@ def check_file_kind(name: str, path) -> None:
 
 
 def is_recording(path: Path) -> bool:
-    """Whether the regular file ``path`` starts like a Rerun recording."""
+    """Whether the regular file ``path`` is a complete recording written by this tool: the
+    RRD stream header, this tool's application id in the stream's first message (its store
+    info, never compressed) and the footer at its end. Four bytes that happen to read ``RRF2``
+    are not enough; a recording without footer (cut short) is not replaced without --force."""
+    size = os.stat(path).st_size
+    if size < 64:
+        return False
     with open(path, "rb") as f:
-        return f.read(4) in RRD_MAGIC
+        head = f.read(4096)
+        f.seek(size - 16)
+        tail = f.read(16)
+    return (
+        head.startswith(RRD_MAGIC) and APPLICATION_ID.encode() in head[12:] and RRD_FOOTER in tail
+    )
 
 
 def is_summary(path: Path) -> bool:
@@ -108,7 +152,7 @@ def is_summary(path: Path) -> bool:
 
 
 _OURS = {
-    "--record": (is_recording, "a Rerun recording"),
+    "--record": (is_recording, "a Rerun recording of mjx-mppi"),
     "--json": (is_summary, "a JSON summary of mjx-mppi"),
 }
 
@@ -198,7 +242,7 @@ def mjcf_files(model: Path) -> list[Path]:
     found, queue = [], [Path(model)]
     while queue and len(found) < 10_000:
         current = queue.pop()
-        if current in found or not current.is_file():
+        if current in found or path_kind(current) != "a regular file":
             continue
         found.append(current)
         try:

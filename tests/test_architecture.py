@@ -103,6 +103,7 @@ LAYERS = [
     "cli._interrupts",
     "cli._parser",
     "cli._summary",
+    "cli._reproduce",
     "cli._setup",
     "cli._main",
     "cli.__main__",

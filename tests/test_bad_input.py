@@ -5,6 +5,7 @@ subclass, naming the field) and the CLI (exit status 2, one line on stderr, noth
 to the output path). No XLA compilation may happen while the corpus runs.
 """
 
+import os
 import re
 import shutil
 from pathlib import Path
@@ -612,6 +613,88 @@ def test_malformed_command_line(name, argv, expected, tmp_path, capsys, compile_
     before = len(compile_counter)
     check_cli(argv, expected, capsys, tmp_path / "out.json")
     assert len(compile_counter) == before
+
+
+def _loop(t: Path) -> Path:
+    (t / "loop.toml").symlink_to(t / "loop.toml")
+    return t / "loop.toml"
+
+
+def _fifo(t: Path) -> Path:
+    os.mkfifo(t / "task.toml")
+    return t / "task.toml"
+
+
+def _folder(t: Path) -> Path:
+    (t / "tasks.toml").mkdir()
+    (t / "tasks.toml" / "a.toml").touch()
+    return t / "tasks.toml"
+
+
+# A task path that is not a readable regular file: (name, path from tmp_path, fragment). Decided
+# by os.stat, never by opening it (a FIFO would block the run).
+TASK_PATH_CASES = [
+    ("a name too long", lambda t: t / ("a" * 300 + ".toml"), "is too long (a name of 305 bytes"),
+    ("a bare name too long", lambda t: Path("b" * 300), "is too long (a name of 300 bytes"),
+    (
+        "a directory",
+        _folder,
+        "is a directory, not a task file; pass the .toml file in it (it holds a",
+    ),
+    ("a symbolic link loop", _loop, "is a symbolic link loop, not a regular file"),
+    ("a FIFO", _fifo, "is a FIFO (named pipe), not a regular file"),
+    ("a character device", lambda t: Path("/dev/zero"), "is a character device"),
+    ("a missing file", lambda t: t / "none.toml", "does not exist"),
+]
+
+
+@pytest.mark.parametrize(
+    "name, make, expected", TASK_PATH_CASES, ids=[c[0] for c in TASK_PATH_CASES]
+)
+def test_a_task_path_that_is_not_a_file_is_named_for_what_it_is(
+    name, make, expected, tmp_path, capsys, compile_counter
+):
+    path = make(tmp_path)
+    with pytest.raises(ConfigError, match=re.escape(expected)):
+        load_task(path)
+    check_cli(["plan", str(path)], expected, capsys, tmp_path / "out.json")
+    assert not compile_counter
+
+
+def test_a_folder_named_like_a_bundled_task_does_not_shadow_it(tmp_path, monkeypatch):
+    from mjx_mppi.tasks._file import resolve_task_path
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "double_integrator").mkdir()
+    assert resolve_task_path("double_integrator") == models_dir() / "double_integrator.toml"
+    (tmp_path / "dubins_car").write_text(DI)  # a regular file of the name is the user's
+    assert resolve_task_path("dubins_car") == Path("dubins_car")
+
+
+PARSER_CASES = [
+    ("an option before the command", ["--bogus"], "unrecognized option --bogus: options go after"),
+    ("no command", [], "the following arguments are required: command; see `mjx-mppi --help`"),
+    ("an unknown command", ["frob"], "invalid choice: 'frob'"),
+    (
+        "an unknown plan option",
+        ["plan", "double_integrator", "--goal", "1"],
+        "unrecognized arguments: --goal 1; see `mjx-mppi plan --help`",
+    ),
+    (
+        "a word for a count",
+        ["mpc", "dubins_car", "--samples", "x"],
+        "argument --samples: invalid int value: 'x'; see `mjx-mppi mpc --help`",
+    ),
+    ("no task", ["plan"], "the following arguments are required: TASK"),
+]
+
+
+@pytest.mark.parametrize("name, argv, expected", PARSER_CASES, ids=[c[0] for c in PARSER_CASES])
+def test_a_command_line_the_parser_refuses_is_one_line(name, argv, expected, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and err.count("\n") == 1 and expected in err, err
 
 
 def _zero_sigma_in_a_real_process(out, run):

@@ -486,3 +486,43 @@ def test_the_mjx_plant_runs_with_samples_sharded_over_cpu_devices(job):
     )
     assert a["plant"] == "mjx" and a["steps"] == b["steps"] == 3
     np.testing.assert_allclose(a["executed_qpos"], b["executed_qpos"], atol=1e-6)
+
+
+def _without_times(summary: dict) -> dict:
+    return {k: v for k, v in summary.items() if "time" not in k and k != "recording"}
+
+
+def test_a_summary_holds_its_configuration_and_rerun_reproduces_it(tmp_path, capsys):
+    """The JSON holds the resolved settings (seed, N, tau among them), the stack's versions and
+    the device; `mjx-mppi rerun` runs it again to the same JSON apart from the times; a task file
+    edited since is refused, as is a file that is not a summary."""
+    import shutil
+
+    from mjx_mppi.tasks import models_dir
+
+    for name in ("double_integrator.toml", "double_integrator.xml"):
+        shutil.copy(models_dir() / name, tmp_path / name)
+    task, first, second = (
+        tmp_path / "double_integrator.toml",
+        tmp_path / "a.json",
+        tmp_path / "b.json",
+    )
+    argv = ["plan", str(task), "--samples", "16", "--iterations", "3", "--seed", "7", "--quiet"]
+    assert main([*argv, "--json", str(first)]) == 0
+    summary = json.loads(first.read_text())
+    config = summary["config"]
+    assert config["planner"]["seed"] == 7 and config["planner"]["num_samples"] == 16
+    assert config["planner"]["temperature"] == 1.0 and config["task_settings"]["horizon"] == 10
+    assert config["options"] == ["--samples", "16", "--iterations", "3", "--seed", "7"]
+    assert summary["versions"]["mujoco"] and summary["versions"]["jax"]
+    assert summary["device"]["backend"] == "cpu" and summary["device"]["device_count"] >= 1
+    assert main(["rerun", str(first), "--json", str(second), "--quiet"]) == 0
+    assert _without_times(json.loads(second.read_text())) == _without_times(summary)
+    capsys.readouterr()
+    task.write_text(task.read_text().replace("horizon = 10", "horizon = 9"))
+    assert main(["rerun", str(first), "--json", str(tmp_path / "c.json")]) == 2
+    err = capsys.readouterr().err
+    assert "the task file of" in err and "changed since the run" in err and err.count("\n") == 1
+    (tmp_path / "notes.json").write_text('{"task": 1}')
+    assert main(["rerun", str(tmp_path / "notes.json")]) == 2
+    assert "not a JSON summary with its configuration" in capsys.readouterr().err

@@ -18,7 +18,13 @@ from pathlib import Path
 import mujoco
 import pytest
 
-from mjx_mppi._outputs import OutputError, check_targets, is_summary, write_atomic
+from mjx_mppi._outputs import (
+    OutputError,
+    check_targets,
+    is_recording,
+    is_summary,
+    write_atomic,
+)
 from mjx_mppi.cli._main import main
 from mjx_mppi.tasks import models_dir
 
@@ -100,7 +106,7 @@ OUTPUT_CASES = [
     (
         "record over a text file",
         lambda t: ["plan", "double_integrator", "--record", str(_notes(t))],
-        "exists and is not a Rerun recording; choose another path, or pass --force",
+        "exists and is not a Rerun recording of mjx-mppi; choose another path, or pass --force",
     ),
     (
         "json over a text file",
@@ -250,6 +256,20 @@ def test_ours_are_recognised_and_force_replaces_only_foreign_files(tmp_path):
     (tmp_path / "empty").touch()
     assert is_summary(ours) and is_summary(legacy) and not is_summary(notes)
     rrd = _recording(tmp_path / "run.rrd")
+    assert is_recording(rrd)
+    # Not ours: a user file that begins like a recording, a recording cut short (no footer),
+    # another application's recording.
+    data = rrd.read_bytes()
+    lookalikes = {
+        "magic": b"RRF2" + b"my own notes, 46 bytes of them.............",
+        "cut short": data[: len(data) // 2],
+        "other application": data.replace(b"mjx_mppi", b"someapp_"),
+    }
+    for name, content in lookalikes.items():
+        (tmp_path / f"{name}.rrd").write_bytes(content)
+        assert not is_recording(tmp_path / f"{name}.rrd"), name
+        with pytest.raises(OutputError, match="is not a Rerun recording of mjx-mppi"):
+            check_targets({"--record": str(tmp_path / f"{name}.rrd")})
     targets = check_targets({"--record": str(rrd), "--json": str(legacy)})
     assert targets == {"--record": rrd.resolve(), "--json": legacy.resolve()}
     assert (
@@ -464,3 +484,37 @@ def test_a_plan_recorded_onto_a_full_disk_ends_with_one_line_and_keeps_its_summa
     assert summary["schema"] == "mjx_mppi.summary/1" and 0 < summary["iterations"] < 3000
     assert "No space left" in summary["recording_error"]
     assert verify.returncode == 0, verify.stderr
+
+
+@pytest.mark.parametrize(
+    "name, edit, command, expected",
+    [
+        (
+            "a goal coordinate beyond nq",
+            lambda text: text + "\n[mpc]\ngoal_coordinates = [5]\n",
+            "mpc",
+            "goal_coordinates [5] must be qpos indices below nq = 1",
+        ),
+        (
+            "the Lipschitz rule on a flat cost",
+            lambda text: text.replace("weight = [1.0]", "weight = [0.0]"),
+            "plan",
+            "step_size='lipschitz' needs a cost with finite, positive curvature",
+        ),
+    ],
+)
+def test_a_run_refused_after_setup_leaves_no_recording(
+    name, edit, command, expected, tmp_path, capsys
+):
+    """Refusals that need the model or a compiled rollout (a goal test, the constant step's
+    rule) come before the recording's file is created: exit 2, one line, no file, and an old
+    recording of ours at the path is kept."""
+    task = _task(tmp_path)
+    task.write_text(edit(task.read_text()))
+    for target in (tmp_path / "new.rrd", _recording(tmp_path / "old.rrd")):
+        before = target.read_bytes() if target.exists() else None
+        argv = [command, str(task), "--record", str(target), "--step-size", "lipschitz", "--quiet"]
+        assert main(argv) == 2, name
+        err = capsys.readouterr().err.strip()
+        assert expected in err and "\n" not in err, err
+        assert (target.read_bytes() if target.exists() else None) == before

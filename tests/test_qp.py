@@ -124,3 +124,68 @@ def test_state_responses_clip_fill_the_fixed_actuators_and_hold_each_control_per
             data.ctrl[:] = [np.clip(u[0], -1.0, 1.0), 0.5]
             mujoco.mj_step(m, data, nstep=3)
             np.testing.assert_array_equal(row, [data.qpos[0], data.qvel[0]])
+
+
+# A pusher on two slide joints and a ball on two slide joints, contacts on: linear until the
+# pusher touches the ball (1 m away), which the QP's unit-size probes never reach.
+PUSHER_BALL = """<mujoco><option timestep="0.1" gravity="0 0 0"/>
+  <worldbody>
+    <body name="pusher"><joint name="px" type="slide" axis="1 0 0"/>
+      <joint name="py" type="slide" axis="0 1 0"/><geom name="tip" size=".05" mass="1"/></body>
+    <body name="ball" pos="1 0 0"><joint name="bx" type="slide" axis="1 0 0"/>
+      <joint name="by" type="slide" axis="0 1 0"/><geom name="ball" size=".1" mass=".5"/></body>
+  </worldbody>
+  <actuator><motor joint="px" ctrlrange="-1 1" ctrllimited="true"/>
+    <motor joint="py" ctrlrange="-1 1" ctrllimited="true"/></actuator></mujoco>"""
+
+
+NO_CONTACT = ('gravity="0 0 0"/>', 'gravity="0 0 0"><flag contact="disable"/></option>')
+
+
+def _scene(tmp_path, xml):
+    (tmp_path / "scene.xml").write_text(xml)
+    return make_task(tmp_path / "scene.xml", horizon=5, qpos_weight=1.0)
+
+
+@pytest.mark.parametrize(
+    "name, edit, reason",
+    [
+        ("contacts", lambda x: x, "geoms 'tip' and 'ball' can collide"),
+        (
+            "a hinge",
+            lambda x: x.replace('name="by" type="slide"', 'name="by" type="hinge"'),
+            "joint 'by' is a hinge joint",
+        ),
+        (
+            "a joint range",
+            lambda x: x.replace(*NO_CONTACT).replace(
+                '<joint name="px" type="slide" axis="1 0 0"/>',
+                '<joint name="px" type="slide" axis="1 0 0" range="-1 1"/>',
+            ),
+            "joint 'px' has a range",
+        ),
+    ],
+)
+def test_the_qp_reference_needs_dynamics_proven_linear(name, edit, reason, tmp_path):
+    """The pusher-and-ball scene passes the numeric probe (the probes never reach the ball) but
+    is not linear: lqr_qp refuses it, naming why, and the command prints no QP line."""
+    from mjx_mppi.baselines._baselines import nonlinearity
+    from mjx_mppi.cli._summary import qp_optimum
+
+    task = _scene(tmp_path, edit(PUSHER_BALL))
+    assert reason in nonlinearity(task.mj_model)
+    with pytest.raises(TaskError, match="not proven linear"):
+        lqr_qp(task)
+    assert qp_optimum(task) is None
+
+
+def test_the_pusher_and_ball_scene_is_linear_without_contacts(tmp_path):
+    """With contacts off the same scene is proven linear and gets its QP."""
+    from mjx_mppi.baselines._baselines import nonlinearity
+
+    task = _scene(
+        tmp_path,
+        PUSHER_BALL.replace(*NO_CONTACT),
+    )
+    assert nonlinearity(task.mj_model) is None
+    assert np.isfinite(solve_qp(lqr_qp(task))[1])

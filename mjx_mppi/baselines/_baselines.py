@@ -85,6 +85,68 @@ def state_responses(task: Task, controls: np.ndarray) -> np.ndarray:
     )
 
 
+def nonlinearity(model: mujoco.MjModel) -> str | None:
+    """Why MuJoCo's dynamics of ``model`` may not be affine in (state, control), or None where
+    they provably are: slide joints only (a constant mass matrix), no contact that can happen
+    (disabled, or no geom pair passes the contype/conaffinity filter, no explicit pair), no
+    constraint (disabled, or no joint limit, equality, tendon limit or dry friction), joint
+    transmissions with fixed gain and affine bias, no activation clamp and no fluid forces.
+    The QP reference's numeric probe tests only the controls it tries; this is the proof."""
+    return next(_nonlinearities(model), None)
+
+
+def _nonlinearities(model: mujoco.MjModel):
+    """Each reason ``nonlinearity`` finds, in its order (a generator: the first is enough)."""
+    obj, disabled = mujoco.mjtObj, model.opt.disableflags
+
+    def name(kind, i):
+        return mujoco.mj_id2name(model, kind, i) or f"#{i}"
+
+    for j in np.flatnonzero(model.jnt_type != int(mujoco.mjtJoint.mjJNT_SLIDE)):
+        kind = mujoco.mjtJoint(model.jnt_type[j]).name[6:].lower()
+        yield f"joint {name(obj.mjOBJ_JOINT, j)!r} is a {kind} joint (rotations are nonlinear)"
+    if not disabled & int(mujoco.mjtDisableBit.mjDSBL_CONTACT):
+        if model.npair:
+            yield "the model has explicit contact pairs"
+        can = (model.geom_contype[:, None] & model.geom_conaffinity[None, :]) != 0
+        can = (can | can.T) & (model.geom_bodyid[:, None] != model.geom_bodyid[None, :])
+        for a, b in np.argwhere(np.triu(can)):
+            yield (
+                f"geoms {name(obj.mjOBJ_GEOM, a)!r} and {name(obj.mjOBJ_GEOM, b)!r} can collide "
+                "(contacts are nonlinear)"
+            )
+    if not disabled & int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT):
+        for j in np.flatnonzero(model.jnt_limited):
+            yield f"joint {name(obj.mjOBJ_JOINT, j)!r} has a range (a limit constraint)"
+        if model.neq:
+            yield "the model has equality constraints"
+        if np.any(model.tendon_limited):
+            yield "a tendon has a range (a limit constraint)"
+        if np.any(model.dof_frictionloss > 0):
+            yield "a joint has dry friction (frictionloss)"
+    yield from _actuator_nonlinearities(model)
+    if model.opt.density > 0 or model.opt.viscosity > 0:
+        yield "the medium's density or viscosity adds fluid forces"
+
+
+def _actuator_nonlinearities(model: mujoco.MjModel):
+    """The actuators ``nonlinearity`` refuses: not on a joint, a nonlinear gain or bias, muscle
+    dynamics or a clamped activation."""
+    affine = (int(mujoco.mjtBias.mjBIAS_NONE), int(mujoco.mjtBias.mjBIAS_AFFINE))
+    for i in range(model.nu):
+        actuator = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i) or f"#{i}"
+        if int(model.actuator_trntype[i]) != int(mujoco.mjtTrn.mjTRN_JOINT):
+            yield f"actuator {actuator!r} does not act on a joint"
+        if int(model.actuator_gaintype[i]) != int(mujoco.mjtGain.mjGAIN_FIXED) or (
+            int(model.actuator_biastype[i]) not in affine
+        ):
+            yield f"actuator {actuator!r} has a nonlinear gain or bias"
+        if int(model.actuator_dyntype[i]) == int(mujoco.mjtDyn.mjDYN_MUSCLE) or bool(
+            model.actuator_actlimited[i]
+        ):
+            yield f"actuator {actuator!r} has nonlinear activation dynamics"
+
+
 def lqr_qp(task: Task, *, linearity_tol: float = 1e-3, seed: int = 0) -> LqrQp:
     """Build the stacked QP from rollouts of the task (appendix, "LQR Details").
 
@@ -103,6 +165,12 @@ def lqr_qp(task: Task, *, linearity_tol: float = 1e-3, seed: int = 0) -> LqrQp:
     if task.obstacles is not None:
         raise TaskError(
             "lqr_qp handles box and state-bound constraints only; this task has obstacles"
+        )
+    reason = nonlinearity(task.mj_model)
+    if reason is not None:
+        raise TaskError(
+            f"lqr_qp needs linear dynamics, and {task.name}'s are not proven linear: {reason}; "
+            "the QP reference applies to the double integrator and other linear scenes"
         )
     T, nu = task.horizon, task.nu
     m = T * nu

@@ -29,6 +29,7 @@ import numpy as np
 from mjx_mppi._errors import ConfigError
 from mjx_mppi.cli._interrupts import Interrupts
 from mjx_mppi.cli._parser import build_parser
+from mjx_mppi.cli._reproduce import config_fields
 from mjx_mppi.cli._setup import MPC_METRICS, Run, setup
 from mjx_mppi.cli._summary import (
     acceptance_hint,
@@ -141,6 +142,7 @@ def run_mpc_command(args: argparse.Namespace, run: Run, interrupts: Interrupts) 
     summary["executed_controls"] = np.asarray(episode.controls).tolist()
     summary["no_result"] = no_result(summary)
     summary.update(_recording_fields(args))
+    summary.update(_configuration(args, run))
     return summary
 
 
@@ -166,6 +168,20 @@ def _record_mjx_episode(run: Run, episode) -> None:
             )
     except RecordingWriteError as exc:
         run.failure = exc
+
+
+def _configuration(args: argparse.Namespace, run: Run) -> dict:
+    """The summary's ``config``, ``versions`` and ``device`` (``cli._reproduce``), also sent to
+    the recording as its properties."""
+    from mjx_mppi.recording._file import RecordingWriteError
+
+    fields = config_fields(args, run)
+    if run.recorder is not None and run.failure is None:
+        try:
+            run.recorder.log_properties(fields)
+        except RecordingWriteError as exc:
+            run.failure = exc
+    return fields
 
 
 def _recording_fields(args: argparse.Namespace) -> dict:
@@ -241,6 +257,7 @@ def run_plan(args: argparse.Namespace, run: Run, interrupts: Interrupts) -> dict
     )
     summary["no_result"] = no_result(summary)
     summary.update(_recording_fields(args))
+    summary.update(_configuration(args, run))
     return summary
 
 
@@ -330,6 +347,9 @@ def _run(args: argparse.Namespace, interrupts: Interrupts) -> int:
     try:
         interrupts.check()
         summary = (run_mpc_command if args.command == "mpc" else run_plan)(args, run, interrupts)
+    except ConfigError:
+        run.discard_recording()  # a refused run leaves no output file
+        raise
     except BaseException:
         run.close_recording()
         raise
@@ -342,6 +362,18 @@ def main(argv: list[str] | None = None) -> int:
     SIGTERM)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
+    if args.command == "rerun":
+        from mjx_mppi.cli._reproduce import rerun_argv
+
+        try:
+            return main(rerun_argv(args))
+        except ConfigError as exc:
+            print(f"mjx-mppi: error: {' '.join(str(exc).split())}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+    if args.command in ("plan", "mpc"):
+        # The command line's own options (the command and the task left out), for the summary.
+        rest = argv[argv.index(args.command) + 1 :]
+        args.options = rest[: rest.index(args.task)] + rest[rest.index(args.task) + 1 :]
     if args.command == "tasks":
         from mjx_mppi.tasks._file import bundled_tasks
 
@@ -368,7 +400,7 @@ def console_main() -> int:
     """The ``mjx-mppi`` console script: ``main`` with every CPU core in use for ``plan`` and
     ``mpc`` (``devices.use_every_cpu_core``), then ``os._exit`` with its status."""
     argv = sys.argv[1:]
-    if argv[:1] in (["plan"], ["mpc"]):
+    if argv[:1] in (["plan"], ["mpc"], ["rerun"]):
         try:
             devices.use_every_cpu_core()
         except ConfigError as exc:

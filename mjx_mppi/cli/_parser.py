@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 
 from mjx_mppi.core._config import (
     FAMILIES,
@@ -330,15 +331,39 @@ def _output_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--quiet", action="store_true", help="no progress bar (default: show it)")
 
 
+class _Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line on stderr (status 2) naming the fault and
+    where the options are listed, as every other refusal of the command is; an option given
+    before the command (``mjx-mppi --bogus``) is named, not reported as a missing command."""
+
+    _command = ""
+
+    def error(self, message: str):
+        # The top-level parser reports a subcommand's unknown options: point at its help.
+        where = f"{self.prog} {self._command}" if self._command else self.prog
+        self.exit(2, f"{self.prog}: error: {message}; see `{where} --help`\n")
+
+    def parse_args(self, args=None, namespace=None):
+        args = list(sys.argv[1:] if args is None else args)
+        first = (args or [""])[0]
+        self._command = first if first in ("plan", "mpc", "tasks", "rerun") else ""
+        if self.prog == "mjx-mppi" and first.startswith("-") and first not in ("-h", "--help"):
+            self.error(
+                f"unrecognized option {first}: options go after the command "
+                f"(mjx-mppi plan TASK {first} ...); commands are plan, mpc, tasks and rerun"
+            )
+        return super().parse_args(args, namespace)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``mjx-mppi`` parser: ``plan``, ``mpc`` and ``tasks``."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="mjx-mppi",
         formatter_class=_HelpFormatter,
         description="Sampling-based trajectory planning on MuJoCo scenes: MPPI as preconditioned "
         "gradient descent on the free energy, rolled out with MJX.",
     )
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     plan = sub.add_parser(
         "plan",
         formatter_class=_HelpFormatter,
@@ -379,4 +404,18 @@ def build_parser() -> argparse.ArgumentParser:
     _mpc_options(mpc)
     _output_options(mpc)
     sub.add_parser("tasks", help="list the bundled tasks")
+    rerun = sub.add_parser(
+        "rerun",
+        formatter_class=_HelpFormatter,
+        help="run the command of a JSON summary again",
+        description="Run the plan or mpc command that wrote SUMMARY (its --json file) again: the "
+        "same task file (refused if it or its MJCF changed since), the same options, these "
+        "outputs. On the same stack and device the new summary equals the old one apart from the "
+        "times and the output paths.",
+    )
+    rerun.add_argument("summary", metavar="SUMMARY", help="a JSON summary written by --json")
+    rerun.add_argument("--json", metavar="PATH", help="write the new summary here")
+    rerun.add_argument("--record", metavar="PATH", help="write a Rerun recording here")
+    rerun.add_argument("--force", action="store_true", help="replace files that are not ours")
+    rerun.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser

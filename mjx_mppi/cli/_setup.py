@@ -96,6 +96,7 @@ class Run:
     json_path: Path | None
     initial_mean: np.ndarray
     failure: Exception | None = None
+    recording_path: Path | None = None
 
     @property
     def on_stuck(self):
@@ -112,6 +113,13 @@ class Run:
                 self.recorder.close()
         except RecordingWriteError as exc:
             self.failure = self.failure or exc
+
+    def discard_recording(self) -> None:
+        """Closes the recording and removes its file: a run refused after the file was created
+        (a check that needs the compiled planner) leaves no output behind."""
+        self.close_recording()
+        if self.recording_path is not None:
+            self.recording_path.unlink(missing_ok=True)
 
 
 def _input_files(task: str) -> list[Path]:
@@ -162,6 +170,13 @@ def setup(args: argparse.Namespace) -> Run:
         if path is not None:
             probe_directory(option, path)
     planner = settings.planner(task)
+    if mpc_config is not None:  # the goal test's names and coordinates against the model
+        from mjx_mppi.mpc._episode import make_goal
+
+        make_goal(task, mpc_config)
+    # The constant step's rule (lipschitz, diameter: a refusal such as zero weights) runs
+    # before the recording's file exists.
+    planner.lipschitz  # noqa: B018
     return Run(
         task,
         planner,
@@ -169,6 +184,7 @@ def setup(args: argparse.Namespace) -> Run:
         _recorder(args, targets["--record"], viewer_url, task, planner, mpc_config),
         targets["--json"],
         initial_mean,
+        recording_path=targets["--record"],
     )
 
 

@@ -254,15 +254,19 @@ def _applied_line(summary: dict) -> str:
         f"plan applied    plan_choice = {summary['plan_choice']}, on_infeasible = "
         f"{summary['on_infeasible']}: the mean at {steps - best - fallback} of {steps} steps"
         + (f" ({infeasible} of them infeasible)" if infeasible else "")
-        + f", the best sample at {best}, the best feasible candidate (mean infeasible) at "
-        f"{fallback}"
+        + f", the best feasible candidate (a sample or an earlier iteration's mean) at {best}, "
+        f"and, the mean being infeasible, at {fallback}"
     )
 
 
 def print_plan_summary(summary: dict) -> None:
     """Print the ``mjx-mppi plan`` summary (one fact a line): the plan applied, and the mean's
     and the best sample's cost and gap side by side, whichever was applied."""
-    applied = "the mean" if summary["applied"] == "mean" else "the best sample"
+    applied = {
+        "mean": "the mean",
+        "best_sample": "the best sample",
+        "earlier_mean": "the best candidate: the mean of an earlier iteration",
+    }[summary["applied"]]
     lines = [
         f"task            {summary['task']}",
         f"plan applied    {applied} (plan_choice = {summary['plan_choice']}); "
@@ -270,9 +274,8 @@ def print_plan_summary(summary: dict) -> None:
         _cost_line(
             "mean cost", summary["mean_cost"], summary["mean_feasible"], summary.get("mean_gap")
         ),
-        _cost_line(
-            "best sample", summary["best_sample_cost"], None, summary.get("best_sample_gap")
-        ),
+        _cost_line("best sample", summary["best_sample_cost"], None, summary.get("best_sample_gap"))
+        + ("" if np.isfinite(summary["best_sample_cost"]) else "  (no sample was feasible)"),
     ]
     if "qp_optimum" in summary:
         lines.append(f"QP optimum      {summary['qp_optimum']:.6g}  (CVXPY)")

@@ -174,8 +174,11 @@ class PlanResult(NamedTuple):
     """A finished run on the host, as numpy (``Planner.result``).
 
     controls (T, nu): the plan (the decision actuators' controls); cost: its cost; feasible;
-    source: ``"mean"`` (the final mean) or ``"best_sample"`` (the best feasible sample seen,
-    only under ``plan_choice="best"``); best_sample_cost: that sample's cost (inf if none);
+    source: ``"mean"`` (the final mean), or under ``plan_choice="best"`` the best feasible
+    candidate evaluated: ``"best_sample"`` (a sample) or ``"earlier_mean"`` (the mean of an
+    earlier iteration, which the planner also evaluates); best_cost: that candidate's cost (inf
+    if none); best_sample_cost: the best feasible sample's cost over the run (inf if none; a
+    sample, never a mean);
     iterations: updates run; converged: the stopping rule was met; final_mean (T, nu);
     final_mean_cost; final_mean_feasible; body_pos (T+1, 3): the body's path under the plan;
     qpos (T+1, nq): the plan's states (as rolled out); diagnostics: ``IterationInfo`` trimmed
@@ -198,6 +201,7 @@ class PlanResult(NamedTuple):
     best_sample_cost: float
     diagnostics: IterationInfo
     state: Any
+    best_cost: float = np.inf
     best_controls: np.ndarray | None = None
     best_body_pos: np.ndarray | None = None
     best_qpos: np.ndarray | None = None
@@ -214,11 +218,21 @@ class PlanResult(NamedTuple):
         """The host form of ``info`` (one device transfer); ``state`` is kept as it is."""
         info = jax.device_get(info)
         choice, iterations = info.choice, int(info.iterations)
+        samples = np.asarray(info.diagnostics.best_sample_cost)[:iterations]
+        best_sample = float(np.min(samples)) if iterations else float("inf")
+        best = float(choice.best_cost)
+        source = (
+            "mean"
+            if bool(choice.from_mean)
+            else "best_sample"
+            if best == best_sample
+            else "earlier_mean"
+        )
         return cls(
             controls=np.asarray(choice.controls),
             cost=float(choice.cost),
             feasible=bool(choice.feasible),
-            source="mean" if bool(choice.from_mean) else "best_sample",
+            source=source,
             iterations=iterations,
             converged=bool(info.converged),
             final_mean=np.asarray(choice.mean),
@@ -226,7 +240,8 @@ class PlanResult(NamedTuple):
             final_mean_feasible=bool(choice.mean_feasible),
             body_pos=np.asarray(choice.body_pos),
             qpos=np.asarray(choice.qpos),
-            best_sample_cost=float(choice.best_cost),
+            best_sample_cost=best_sample,
+            best_cost=best,
             diagnostics=jax.tree.map(lambda x: np.asarray(x)[:iterations], info.diagnostics),
             state=state,
             best_controls=np.asarray(choice.best_controls),

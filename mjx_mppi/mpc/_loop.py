@@ -218,9 +218,7 @@ class _CPlantEpisode:
         self.updates[0] += int(np.sum(result.diagnostics.status == OK))
         self.updates[1] += result.iterations
         on_infeasible = self.config.on_infeasible
-        fell_back = bool(
-            fallback(np.bool_(result.feasible), result.best_sample_cost, on_infeasible)
-        )
+        fell_back = bool(fallback(np.bool_(result.feasible), result.best_cost, on_infeasible))
         # The fraction of samples infeasible for each cause, mean over the step's iterations.
         infeasible = (
             np.mean(result.diagnostics.infeasible_samples, axis=0) / planner.sampling.num_samples
@@ -229,7 +227,7 @@ class _CPlantEpisode:
             self.infeasible = infeasible_detail(
                 result.mean_violation,
                 infeasible,
-                np.isfinite(result.best_sample_cost),
+                np.isfinite(result.best_cost),
                 on_infeasible,
             )
             self._report(step, result, applied=False, fell_back=False, step_start=step_start)
@@ -237,7 +235,7 @@ class _CPlantEpisode:
         if fell_back:  # the best feasible candidate of the step, in the mean's place
             result = result._replace(
                 controls=result.best_controls,
-                cost=result.best_sample_cost,
+                cost=result.best_cost,
                 feasible=True,
                 source="best_feasible",
                 body_pos=result.best_body_pos,

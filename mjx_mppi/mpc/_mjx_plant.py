@@ -135,7 +135,7 @@ def make_episode(planner: Planner, config: MpcConfig):
             plan_from_mean=choice.from_mean & ~fell_back,
             plan_fallback=fell_back,
             mean_cost=choice.mean_cost,
-            best_sample_cost=choice.best_cost,
+            best_sample_cost=jnp.min(jnp.where(rows, info.diagnostics.best_sample_cost, jnp.inf)),
             plan_body_pos=jnp.where(fell_back, choice.best_body_pos, choice.body_pos),
             mean_violation=choice.mean_violation,
             has_candidate=jnp.isfinite(choice.best_cost),

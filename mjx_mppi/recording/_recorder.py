@@ -327,6 +327,16 @@ class Recorder:
             self._stream.log(entity_path, record_samples.chosen_path(path))
         self._flush()
 
+    def log_properties(self, properties: Mapping[str, object]) -> None:
+        """Sends each of ``properties`` (name -> JSON data: the run's resolved configuration, the
+        stack's versions, the device) as a recording property, its value one JSON string."""
+        import json
+
+        self._check_open()
+        for name, value in properties.items():
+            self._stream.send_property(name, rr.AnyValues(json=json.dumps(value)))
+        self._flush()
+
     def flush(self) -> None:
         """Sends and flushes everything logged so far: a process killed after this keeps it."""
         self._check_open()

@@ -46,6 +46,7 @@ Every field of the task is validated by ``make_task``, whose ``TaskError`` names
 
 from __future__ import annotations
 
+import os
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -53,6 +54,7 @@ from typing import Any
 
 from mjx_mppi import _validate as validate
 from mjx_mppi._errors import TaskError
+from mjx_mppi._outputs import path_kind, shorten
 from mjx_mppi.tasks._task import BOUND_VECTORS, COST_VECTORS, CostFn, Task, make_task
 
 SCHEMA: dict[str | None, set[str]] = {
@@ -111,22 +113,42 @@ def bundled_tasks() -> list[str]:
 
 
 def resolve_task_path(name_or_path: str | Path) -> Path:
-    """Map a bundled task name or a path to a task file, raising ``TaskError`` if missing."""
+    """Map a bundled task name or a path to a task file, raising ``TaskError`` (one line: what
+    the path is, and what to pass instead) for anything that is not a readable regular file.
+
+    A bare name (no ``.toml``, no directory part) is a bundled task unless a regular file of
+    that name exists here; a directory of that name does not shadow the bundled task. The
+    path's kind is read with ``os.stat``, never by opening it (a FIFO would block)."""
     path = Path(name_or_path)
-    if path.suffix == ".toml" or path.exists() or path.parent != Path("."):
-        if not path.is_file():
+    bare = path.suffix != ".toml" and path.parent == Path(".")
+    bundled = models_dir() / f"{path.name}.toml"
+    kind = path_kind(path)
+    if bare and kind != "a regular file":
+        if path_kind(bundled) == "a regular file":
+            return bundled
+        if kind == "missing":
             raise TaskError(
-                f"task file {str(path)!r} does not exist; pass an existing .toml task file or "
-                f"one of the bundled task names {bundled_tasks()}"
+                f"unknown task {str(name_or_path)!r}: not a file and not a bundled task; "
+                f"bundled tasks are {bundled_tasks()}"
+            )
+    if kind == "a regular file":
+        if not os.access(path, os.R_OK):
+            raise TaskError(
+                f"task file {str(path)!r} cannot be read (permission denied); make it readable"
             )
         return path
-    bundled = models_dir() / f"{path.name}.toml"
-    if not bundled.is_file():
+    fix = f"pass an existing .toml task file or one of the bundled task names {bundled_tasks()}"
+    if kind == "missing":
+        raise TaskError(f"task file {str(path)!r} does not exist; {fix}")
+    if kind == "a directory":
+        inside = sorted(p.name for p in path.glob("*.toml"))[:5]
         raise TaskError(
-            f"unknown task {str(name_or_path)!r}: not a file and not a bundled task; "
-            f"bundled tasks are {bundled_tasks()}"
+            f"task file {str(path)!r} is a directory, not a task file; pass the .toml file in it"
+            + (f" (it holds {', '.join(inside)})" if inside else "")
         )
-    return bundled
+    if kind.startswith("too long"):
+        raise TaskError(f"task file path {shorten(path)!r} is {kind}; use a shorter path")
+    raise TaskError(f"task file {shorten(path)!r} is {kind}, not a regular file; {fix}")
 
 
 def task_files(name_or_path: str | Path) -> tuple[Path, Path]:

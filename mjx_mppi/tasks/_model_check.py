@@ -39,6 +39,7 @@ import mujoco
 import numpy as np
 
 from mjx_mppi._errors import TaskError
+from mjx_mppi._outputs import path_kind, shorten
 from mjx_mppi.tasks import _backend as backends
 from mjx_mppi.tasks._backend import BACKENDS
 
@@ -64,8 +65,14 @@ def load_model(model: str | Path | mujoco.MjModel, where: str) -> tuple[mujoco.M
         check_numbers(model, where)
         return model, where
     path = Path(model)
-    if not path.is_file():
+    kind = path_kind(path)
+    if kind == "missing":
         raise TaskError(f"{where}: MJCF file {str(path)!r} does not exist; fix the 'model' path")
+    if kind != "a regular file":
+        raise TaskError(
+            f"{where}: MJCF file {shorten(path)!r} is {kind}, not a readable file; fix the "
+            "'model' path"
+        )
     try:
         with quiet_mujoco_warnings() as messages:
             compiled = mujoco.MjModel.from_xml_path(str(path))
