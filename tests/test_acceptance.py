@@ -27,6 +27,7 @@ from mjx_mppi.sim._rollout import (
     VIOLATION_NAMES,
     violation_counts,
 )
+from mjx_mppi.tasks import models_dir
 
 
 def test_violation_counts_count_each_cause_once_per_sample():
@@ -101,7 +102,7 @@ def test_the_hint_names_the_dominant_cause_and_the_option_to_change():
         0.005, {**causes, "control bound": 0.1, "state bound": 0.9}, _task([-1], [1]), config
     )
     assert (
-        "90% of the samples left the state bounds" in state
+        "90.0% of the samples left the state bounds" in state
         and "widen them" in state
         and "--initial-ctrl" in state
     )
@@ -173,3 +174,53 @@ def test_zero_acceptance_is_reported_in_one_line_and_the_suggested_options_fix_i
     assert summary["control_bounds"] == "clip" and summary["mean_acceptance"] == 1.0
     assert summary["acceptance_hint"] is None and "warning" not in captured.err
     assert set(summary["infeasible_by_cause"].values()) == {0.0}
+
+
+def test_a_hint_never_repeats_the_sigma_given_nor_rounds_to_every_sample():
+    """At the sigma the box hint would suggest, the hint says why that is not enough instead of
+    suggesting it again; 99.8% infeasible is "99.8%", not "100%"."""
+    task = _task([-1], [1], horizon=10)
+    suggested = acceptance_hint(0.0, {"control bound": 1.0}, task, SimpleNamespace(sigma=10.0))
+    sigma = float(suggested.split("(about ")[1].split(" ")[0])
+    again = acceptance_hint(0.002, {"control bound": 0.998}, task, SimpleNamespace(sigma=sigma))
+    assert "about" not in again and f"at sigma = {sigma:g}" in again and "box's edge" in again
+    assert "99.8% of the samples" in again
+
+
+def test_overlapping_causes_are_labelled_so():
+    from mjx_mppi.cli._summary import _acceptance_line
+
+    line = _acceptance_line(
+        "mean", {"mean_acceptance": 0.2, "infeasible_by_cause": {"a": 0.8, "b": 0.8}}
+    )
+    assert "(infeasible, overlapping causes: a 80.0%, b 80.0%)" in line
+    single = _acceptance_line("mean", {"mean_acceptance": 0.2, "infeasible_by_cause": {"a": 0.8}})
+    assert "(infeasible: a 80.0%)" in single
+
+
+def _planner_like(policy, eta=1.0, sigma=0.3):
+    return SimpleNamespace(algorithm=SimpleNamespace(step_policy=policy, eta=eta, sigma=sigma))
+
+
+def test_the_hint_names_a_step_size_or_a_timestep_that_is_the_cause(tmp_path):
+    from mjx_mppi import make_task
+    from mjx_mppi.cli._summary import cause_hint
+
+    task = load_task("double_integrator")
+    collapse = [0.2, 0.0, 0.0]
+    hint = cause_hint(task, _planner_like("fixed", eta=1e30), collapse, {"state bound": 0.8})
+    assert "the step size is the likely cause" in hint and "eta = 1e+30" in hint
+    assert "--step-size lipschitz" in hint
+    # eta = 1 (MPPI's own step), or an acceptance that never collapsed: not the step size.
+    assert cause_hint(task, _planner_like("fixed", eta=1.0), collapse, {}) is None
+    assert cause_hint(task, _planner_like("fixed", eta=5.0), [0.2, 0.3], {}) is None
+    # A timestep of 1e6 s: tiny controls fly out of the state bounds; at 1 s they do not.
+    xml = (models_dir() / "double_integrator.xml").read_text()
+    (tmp_path / "huge.xml").write_text(xml.replace('timestep="1"', 'timestep="1e6"'))
+    bounds = dict(qpos_lower=[-10.0], qpos_upper=[10.0])
+    huge = make_task(tmp_path / "huge.xml", horizon=10, **bounds)
+    fine = make_task(models_dir() / "double_integrator.xml", horizon=10, **bounds)
+    stuck = [0.0, 0.0]
+    hint = cause_hint(huge, _planner_like("mppi"), stuck, {"state bound": 1.0})
+    assert "the timestep is the likely cause" in hint and "(now 1e+06 s)" in hint
+    assert cause_hint(fine, _planner_like("mppi"), stuck, {"state bound": 1.0}) is None

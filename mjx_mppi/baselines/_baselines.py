@@ -19,6 +19,7 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from mjx_mppi._errors import TaskError, require_extra
+from mjx_mppi.tasks._model_check import quiet_mujoco_warnings
 from mjx_mppi.tasks._task import Task
 
 
@@ -177,7 +178,13 @@ def lqr_qp(task: Task, *, linearity_tol: float = 1e-3, seed: int = 0) -> LqrQp:
     rng = np.random.default_rng(seed)
     probes = rng.uniform(-1.0, 1.0, (4, m))
     batch = np.concatenate([np.zeros((1, m)), np.eye(m), probes]).reshape(-1, T, nu)
-    states = state_responses(task, batch).reshape(len(batch), -1)
+    with quiet_mujoco_warnings() as warnings:
+        states = state_responses(task, batch).reshape(len(batch), -1)
+    if warnings:
+        raise TaskError(
+            f"lqr_qp: C MuJoCo's rollouts of {task.name} diverge "
+            f"({' '.join(warnings[0].split())}); the QP reference needs a stable simulation"
+        )
     b = states[0]
     M = (states[1 : m + 1] - b).T
     predicted = probes @ M.T + b

@@ -33,6 +33,7 @@ from mjx_mppi.cli._reproduce import config_fields
 from mjx_mppi.cli._setup import MPC_METRICS, Run, setup
 from mjx_mppi.cli._summary import (
     acceptance_hint,
+    cause_hint,
     check_viewer_url,
     device_fields,
     no_result,
@@ -134,7 +135,9 @@ def run_mpc_command(args: argparse.Namespace, run: Run, interrupts: Interrupts) 
             reason=f"stopped after {episode.steps} MPC steps: the recording could not be written",
             recording_error=str(run.failure),
         )
-    summary["acceptance_hint"] = acceptance_hint(
+    summary["acceptance_hint"] = cause_hint(
+        run.task, planner, episode.acceptance, summary["infeasible_by_cause"]
+    ) or acceptance_hint(
         summary["mean_acceptance"], summary["infeasible_by_cause"], run.task, planner.algorithm
     )
     summary["executed_qpos"] = episode.qpos.tolist()
@@ -242,7 +245,9 @@ def run_plan(args: argparse.Namespace, run: Run, interrupts: Interrupts) -> dict
         **setting_fields(planner, run.initial_mean),
         **stopped,
     }
-    summary["acceptance_hint"] = acceptance_hint(
+    summary["acceptance_hint"] = cause_hint(
+        run.task, planner, result.diagnostics.acceptance, summary["infeasible_by_cause"]
+    ) or acceptance_hint(
         summary["mean_acceptance"], summary["infeasible_by_cause"], run.task, planner.algorithm
     )
     summary.update(

@@ -94,20 +94,41 @@ LOW_ACCEPTANCE = 0.01
 
 
 def _share(fraction: float) -> str:
-    """``every sample`` or ``37% of the samples``."""
-    return "every sample" if fraction >= 0.9995 else f"{100 * fraction:.0f}% of the samples"
+    """``every sample`` or ``37.0% of the samples`` (``99.8%``, never a rounded 100%)."""
+    return "every sample" if fraction >= 1 else f"{_percent(fraction)} of the samples"
 
 
-def _sigma_for_box(task) -> str:
-    """``, e.g. --sigma S,`` with S the sigma at which half the samples around the centre of the
-    control box stay inside (each of the m = T nu elements inside with probability 0.5^(1/m));
-    empty for an unbounded box."""
+def _sigma_for_box(task, current: float) -> str:
+    """`` (about S keeps half the samples ... inside)``, S the sigma at which half the samples
+    around the centre of the control box stay inside (each of the m = T nu elements inside with
+    probability 0.5^(1/m)); empty for an unbounded box or where ``current`` is already within
+    10% of S or below it (the hint would repeat the value given)."""
     half = (task.ctrl_upper - task.ctrl_lower) / 2
     if not np.isfinite(half).all():
         return ""
     inside = 0.5 ** (1.0 / task.num_decisions)
     sigma = float(np.min(half)) / statistics.NormalDist().inv_cdf((1 + inside) / 2)
+    if current <= 1.1 * sigma:
+        return ""
     return f" (about {sigma:.3g} keeps half the samples around the box centre inside)"
+
+
+def _control_box_hint(head: str, task, sigma: float) -> str:
+    """The hint for samples outside the control box: a lower sigma, unless sigma already keeps
+    half the samples around the box centre inside (then the mean sits at the box's edge, or the
+    decisions are many for reject), and clip."""
+    box = ", ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(task.ctrl_lower, task.ctrl_upper))
+    lower = _sigma_for_box(task, sigma)
+    if not lower and np.isfinite(task.ctrl_upper - task.ctrl_lower).all():
+        return (
+            f"{head} left the control box {box} (controls = reject) at sigma = {sigma:g}, "
+            "which keeps half of them inside around the box centre: the mean sits at the "
+            "box's edge or the decisions are many; use --controls clip, or fewer --knots"
+        )
+    return (
+        f"{head} left the control box {box} (controls = reject): sigma = {sigma:g} is large "
+        f"against it; lower --sigma{lower} or use --controls clip"
+    )
 
 
 def acceptance_hint(acceptance: float, infeasible: dict[str, float], task, algorithm) -> str | None:
@@ -122,12 +143,7 @@ def acceptance_hint(acceptance: float, infeasible: dict[str, float], task, algor
         f"acceptance {100 * acceptance:.1f}% (below {100 * LOW_ACCEPTANCE:g}%): {_share(fraction)}"
     )
     if cause == "control bound":
-        box = ", ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(task.ctrl_lower, task.ctrl_upper))
-        return (
-            f"{head} left the control box {box} (controls = reject): sigma = {sigma:g} is large "
-            "against it; "
-            f"lower --sigma{_sigma_for_box(task)} or use --controls clip"
-        )
+        return _control_box_hint(head, task, sigma)
     if cause == "state bound":
         return (
             f"{head} left the state bounds ([bounds] qpos_*/qvel_* of the task file): widen them, "
@@ -152,6 +168,62 @@ def acceptance_hint(acceptance: float, infeasible: dict[str, float], task, algor
         "or the "
         "MJCF timestep"
     )
+
+
+def cause_hint(task, planner, acceptance, infeasible: dict[str, float]) -> str | None:
+    """One line naming a cause that is not sigma, where the run shows it, else None:
+
+    - the step size: a fixed or adaptive step eta > 1 (eta = 1 moves the mean to the samples'
+      weighted average, MPPI's own step), after whose first update the acceptance fell below
+      ``LOW_ACCEPTANCE`` from at least that at the first iteration (``acceptance``: per
+      iteration);
+    - the timestep: the samples leave the state bounds or diverge, and C MuJoCo's rollouts of
+      the nominal controls moved by a thousandth of sigma do so too (no sigma would help).
+    """
+    acceptance = np.asarray(acceptance, float)
+    policy = planner.algorithm.step_policy
+    eta = float(getattr(planner.algorithm, "eta", 1.0))
+    if (
+        policy in ("fixed", "adaptive")
+        and eta > 1
+        and len(acceptance) > 1
+        and acceptance[0] >= LOW_ACCEPTANCE
+        and np.min(acceptance[1:]) < LOW_ACCEPTANCE
+    ):
+        return (
+            f"the step size is the likely cause: after the first update with eta = {eta:g} "
+            f"({policy}) the acceptance fell from {_percent(acceptance[0])} to "
+            f"{_percent(np.min(acceptance[1:]))}; lower --eta (1 moves the mean to the samples' "
+            "weighted average, MPPI's own step) or use --step-size lipschitz (the paper's rule)"
+        )
+    if np.mean(acceptance) >= LOW_ACCEPTANCE or not any(infeasible.values()):
+        return None
+    cause = max(infeasible.items(), key=lambda item: item[1])[0]
+    if cause in ("state bound", "non-finite state") and _tiny_controls_fail(task, planner):
+        dt = task.mj_model.opt.timestep
+        return (
+            f"the timestep is the likely cause: C MuJoCo's rollouts of the nominal controls moved "
+            f"by a thousandth of sigma already leave the state bounds or diverge within the "
+            f"horizon ({task.horizon} steps of {dt * task.control_period:g} s), which no sigma "
+            f"fixes; lower the MJCF's <option timestep> (now {dt:g} s)"
+        )
+    return None
+
+
+def _tiny_controls_fail(task, planner) -> bool:
+    """Whether C MuJoCo's rollouts of the nominal ``ctrl0`` plus and minus sigma / 1000 leave the
+    state bounds or become non-finite (MuJoCo's warnings kept off stderr)."""
+    from mjx_mppi.baselines._baselines import state_responses
+    from mjx_mppi.tasks._model_check import quiet_mujoco_warnings
+
+    delta = float(np.max(planner.algorithm.sigma)) / 1000
+    controls = np.stack([task.ctrl0 + delta, task.ctrl0 - delta])
+    with quiet_mujoco_warnings() as warnings:
+        states = state_responses(task, controls)
+    lower = np.concatenate([task.qpos_lower, task.qvel_lower])
+    upper = np.concatenate([task.qpos_upper, task.qvel_upper])
+    outside = ~np.isfinite(states) | (states < lower) | (states > upper)
+    return bool(warnings) or bool(outside.any())
 
 
 def update_fields(status) -> dict:
@@ -202,14 +274,24 @@ def no_result(summary: dict) -> str | None:
 
 def _acceptance_line(label: str, summary: dict) -> str:
     """``acceptance  x% <label> (infeasible: cause y%, ...)`` with every cause that occurred."""
-    causes = ", ".join(
-        f"{name} {100 * fraction:.1f}%"
-        for name, fraction in summary["infeasible_by_cause"].items()
-        if fraction > 0
-    )
+    shares = {k: f for k, f in summary["infeasible_by_cause"].items() if f > 0}
+    causes = ", ".join(f"{name} {_percent(fraction)}" for name, fraction in shares.items())
+    # A sample may be infeasible for several causes at once: the shares then overlap.
+    head = "infeasible, overlapping causes" if sum(shares.values()) > 1.0005 else "infeasible"
     return f"acceptance      {100 * summary['mean_acceptance']:.1f}% {label}" + (
-        f" (infeasible: {causes})" if causes else ""
+        f" ({head}: {causes})" if causes else ""
     )
+
+
+def _percent(fraction: float) -> str:
+    """``fraction`` as a percentage of one decimal that never rounds to 0% or 100% unless it is
+    (0.998 is "99.8%", 0.9999 is ">99.9%")."""
+    text = f"{100 * fraction:.1f}%"
+    if fraction < 1 and text == "100.0%":
+        return ">99.9%"
+    if fraction > 0 and text == "0.0%":
+        return "<0.1%"
+    return text
 
 
 def qp_optimum(task) -> float | None:
