@@ -13,7 +13,7 @@ TINY_RUN_XLA_FLAGS = f"--xla_backend_optimization_level=0 {FAST_COMPILE_XLA_FLAG
 
 @pytest.mark.e2e
 def test_plan_writes_summary_and_a_recording_read_back_by_rerun(tmp_path, capsys):
-    from mjx_mppi.recording import read_summary
+    from mjx_mppi.recording import read_properties, read_summary
 
     rrd, summary = tmp_path / "run.rrd", tmp_path / "run.json"
     argv = ["plan", "double_integrator", "--samples", "64", "--iterations", "3", "--sigma", "0.3"]
@@ -41,6 +41,11 @@ def test_plan_writes_summary_and_a_recording_read_back_by_rerun(tmp_path, capsys
         "diagnostics/free_energy",
     } <= recording.entity_paths
     assert any(path.startswith("scene/") for path in recording.entity_paths)
+    # The recording's properties are the summary's configuration, versions and device.
+    properties = read_properties(rrd)
+    assert {k: properties[k] for k in ("config", "versions", "device")} == {
+        k: data[k] for k in ("config", "versions", "device")
+    }
 
 
 @pytest.mark.parametrize(
@@ -117,31 +122,6 @@ sys.meta_path.insert(0, Absent())
 """
 
 
-def _plan_without_warp(out, run):
-    code = WITHOUT_WARP + (
-        "from mjx_mppi.cli._main import main\n"
-        "sys.exit(main(['plan', 'double_integrator', '--samples', '8', '--iterations', '1', "
-        "'--step-size', 'mppi', '--quiet']))\n"
-    )
-    return run(
-        [sys.executable, "-c", code],
-        env_changes={"XLA_FLAGS": TINY_RUN_XLA_FLAGS, "JAX_PLATFORMS": "cpu"},
-        text=True,
-    )
-
-
-@pytest.mark.e2e
-@pytest.mark.job.with_args(_plan_without_warp)
-def test_without_warp_stdout_holds_the_summary_alone(job):
-    """mujoco.mjx prints two "Failed to import warp" lines on stdout where warp-lang is absent:
-    the command's stdout is its summary, and stderr has nothing of them either."""
-    result, _ = job
-    assert result.returncode == 0, result.stderr[-2000:]
-    lines = result.stdout.splitlines()
-    assert lines and "Failed to import" not in result.stdout + result.stderr, result.stdout
-    assert lines[0].startswith("task "), lines[:3]
-
-
 def _plan_help(out, run):
     return run([sys.executable, "-m", "mjx_mppi.cli", "plan", "--help"], text=True)
 
@@ -216,17 +196,27 @@ def test_the_wheel_installs_the_bundled_models_with_the_package(job):
     assert any(name.endswith("entry_points.txt") for name in names)
 
 
-def _cli_process(run, tmp_path, env_changes, *args):
+def _cli_process(run, tmp_path, env_changes, *args, without_warp=False):
+    """A tiny ``mjx-mppi plan double_integrator`` in a process of its own; ``without_warp``
+    makes warp-lang absent in it (``WITHOUT_WARP``)."""
     out = tmp_path / "summary.json"
     out.unlink(missing_ok=True)
+    entry = (
+        [
+            "-c",
+            WITHOUT_WARP + "import runpy; sys.argv[0] = 'mjx-mppi'; "
+            "runpy.run_module('mjx_mppi.cli', run_name='__main__')",
+        ]
+        if without_warp
+        else ["-m", "mjx_mppi.cli"]
+    )
     result = run(
         # The double integrator: the device count does not depend on the task, and it compiles
         # fastest (the step size neither: eta = 1 skips the Lipschitz rule's Hessian program);
         # a tiny run, so XLA's level-0 code generation as in this process.
         [
             sys.executable,
-            "-m",
-            "mjx_mppi.cli",
+            *entry,
             "plan",
             "double_integrator",
             "--iterations",
@@ -253,11 +243,12 @@ def _four_device_settings(out, run):
     return [
         _cli_process(run, out, {}),
         _cli_process(run, out, {"MJX_MPPI_CPU_DEVICES": "4"}, "--no-shard-samples"),
-        # An explicit XLA_FLAGS wins over the default.
+        # An explicit XLA_FLAGS wins over the default; this one runs with warp-lang absent.
         _cli_process(
             run,
             out,
             {"XLA_FLAGS": f"{TINY_RUN_XLA_FLAGS} --xla_force_host_platform_device_count=1"},
+            without_warp=True,
         ),
         _cli_process(run, out, {"MJX_MPPI_CPU_DEVICES": "two"}),
     ]
@@ -286,6 +277,18 @@ def test_the_command_uses_every_cpu_core_unless_told_otherwise(job):
     result, summary = bad
     assert result.returncode == 2 and summary is None
     assert "MJX_MPPI_CPU_DEVICES must be a whole number" in result.stderr
+
+
+@pytest.mark.e2e
+@pytest.mark.job.with_args(_four_device_settings)
+def test_without_warp_stdout_holds_the_summary_alone(job):
+    """mujoco.mjx prints two "Failed to import warp" lines on stdout where warp-lang is absent:
+    the command's stdout is its summary, and stderr has none of them either."""
+    (_, _, (result, summary), _), _ = job
+    assert result.returncode == 0 and summary is not None, result.stderr[-2000:]
+    lines = result.stdout.splitlines()
+    assert "Failed to import" not in result.stdout + result.stderr, result.stdout
+    assert lines and lines[0].startswith("task "), lines[:3]
 
 
 def test_json_summaries_are_strict_json(tmp_path):

@@ -8,6 +8,7 @@ __getattr__, __dir__, __all__ = lazy_exports(
         "Recorder": "._recorder",
         "RecordingWriteError": "._file",
         "read_summary": "._read",
+        "read_properties": "._read",
         "RecordingSummary": "._read",
         "executed_path": "._read",
     },

@@ -56,6 +56,20 @@ def read_summary(path: str | Path) -> RecordingSummary:
     )
 
 
+def read_properties(path: str | Path) -> dict:
+    """The recording properties a ``Recorder.log_properties`` call sent (name -> the JSON data:
+    the command line's ``config``, ``versions`` and ``device``)."""
+    import json
+
+    found = {}
+    for chunk in RrdReader(path).stream():
+        name = chunk.entity_path.removeprefix("/__properties/")
+        if name != chunk.entity_path and "json" in (batch := chunk.to_record_batch()).schema.names:
+            for row in batch.column("json").to_pylist():
+                found[name] = json.loads(row[0])
+    return found
+
+
 def executed_path(
     path: str | Path, mpc_step: int, entity: str = "mpc/executed"
 ) -> list[list[float]]:
