@@ -80,15 +80,46 @@ def _leaf(value) -> tuple[tuple, str]:
     return shape, str(dtype if dtype is not None else np.asarray(value).dtype)
 
 
-def state(template: PlannerState, value: Any, task_name: str, name: str = "state") -> None:
+def signature(tree) -> tuple:
+    """(tree structure, the leaves' shapes and dtypes): what a state of one planner shares."""
+    leaves, treedef = jax.tree.flatten(tree)
+    return treedef, tuple((getattr(x, "shape", None), getattr(x, "dtype", None)) for x in leaves)
+
+
+def state(
+    template: PlannerState,
+    value: Any,
+    task_name: str,
+    name: str = "state",
+    *,
+    expected: tuple | None = None,
+    check_start: bool = True,
+) -> None:
     """``HyperparameterError`` unless ``value`` is a ``PlannerState`` with ``template``'s tree
     structure and leaf shapes and dtypes (``template``: ``jax.eval_shape`` of this planner's
-    init), with a finite start state where its values are known."""
+    init; ``expected``: its `signature`, the fast path), with a finite start state where its
+    values are known (unless ``check_start`` is False: a call that replaces it)."""
     if not isinstance(value, PlannerState):
         raise HyperparameterError(
             f"{name} must be a PlannerState (from this planner's init() or a previous step), "
             f"got {describe(value)}"
         )
+    if expected is None or signature(value) != expected:
+        _mismatch(template, value, task_name, name)
+    if not check_start:
+        return
+    for field in ("qpos0", "qvel0"):
+        start = getattr(value, field)
+        if not traced(start) and not np.isfinite(np.asarray(start)).all():
+            raise HyperparameterError(
+                f"{name}.{field} is not finite ({np.asarray(start).tolist()}): the rollouts "
+                "would start from it; set a finite start (init(qpos0=..., qvel0=...))"
+            )
+
+
+def _mismatch(template: PlannerState, value: PlannerState, task_name: str, name: str) -> None:
+    """The field-by-field comparison behind `state`: raises naming the first field that differs
+    (a leaf's shape or dtype may also differ only in how it is stored: then nothing is raised)."""
     fix = "the state belongs to another task or planner; make one with this planner's init()"
     for field in PlannerState._fields:
         got, want = getattr(value, field), getattr(template, field)
@@ -112,13 +143,6 @@ def state(template: PlannerState, value: Any, task_name: str, name: str = "state
                     f"this planner's (task {task_name!r}) is {_leaf(expected)[0]} "
                     f"{_leaf(expected)[1]}: {fix}"
                 )
-    for field in ("qpos0", "qvel0"):
-        start = getattr(value, field)
-        if not traced(start) and not np.isfinite(np.asarray(start)).all():
-            raise HyperparameterError(
-                f"{name}.{field} is not finite ({np.asarray(start).tolist()}): the rollouts "
-                "would start from it; set a finite start (init(qpos0=..., qvel0=...))"
-            )
 
 
 def plant_vector(name: str, value: Any, length: int, what: str, dtype) -> Any:

@@ -185,6 +185,7 @@ class Planner:
         # a state of another task, a plant state of the wrong shape or a NaN is one line,
         # never an exception from inside MJX or a recompilation.
         self._template: PlannerState | None = None
+        self._signature: tuple | None = None
         checked_state = {"state": self._checked_state}
         plant = {"qpos": self._plant_check("qpos"), "qvel": self._plant_check("qvel")}
         self.make_state = arguments.Checked(
@@ -208,7 +209,12 @@ class Planner:
         self.warm_start = arguments.Checked(
             self._warm_start, jax.jit(self._warm_start), checked_state
         )
-        self.step = arguments.Checked(self._step, jax.jit(self._step), {**checked_state, **plant})
+        # step replaces the state's start with the plant's: only the plant's is checked.
+        self.step = arguments.Checked(
+            self._step,
+            jax.jit(self._step),
+            {"state": lambda v: self._checked_state(v, check_start=False), **plant},
+        )
         self.local_lipschitz = arguments.Checked(
             self._local_lipschitz, jax.jit(self._local_lipschitz), checked_state
         )
@@ -232,9 +238,19 @@ class Planner:
             )
         return self._template
 
-    def _checked_state(self, value, name: str = "state") -> PlannerState:
+    def _checked_state(self, value, name: str = "state", *, check_start: bool = True):
         """``value`` if it is a state of this planner (``arguments.state``)."""
-        arguments.state(self._state_template(), value, self.task.name, name)
+        template = self._state_template()
+        if self._signature is None:
+            self._signature = arguments.signature(template)
+        arguments.state(
+            template,
+            value,
+            self.task.name,
+            name,
+            expected=self._signature,
+            check_start=check_start,
+        )
         return value
 
     def _plant_check(self, name: str):
@@ -676,7 +692,7 @@ class Planner:
     def result(self, info: StepInfo, state: PlannerState) -> PlanResult:
         """The host ``PlanResult`` of ``info`` (one device transfer), carrying ``state``."""
         arguments.step_info(info)
-        self._checked_state(state)
+        self._checked_state(state, check_start=False)
         return PlanResult.from_step(info, state)
 
     def run_chunks(
