@@ -84,7 +84,92 @@ def episode(planner, task, seed: int) -> dict:
     }
 
 
-def run(label: str, modes: list[str], seeds: int) -> dict:
+# The cost-weight grid (``--grid``), fixed before it ran: the file's weights were the first guess
+# (100 / 0.1 / 0.01), and 3 of 20 clip episodes held. Each cell runs clip on the tuning seeds;
+# the chosen cell has the most successes, ties going to the earliest mean hold start, then to
+# the earlier cell in this order. The table's seeds 0..19 are not among the tuning seeds.
+POSITION_WEIGHTS = (100.0, 1000.0)
+VELOCITY_WEIGHTS = (0.1, 1.0, 10.0)
+CONTROL_WEIGHTS = (0.01, 0.1)
+TUNING_SEEDS = range(100, 105)
+TUNED = ROOT / "scripts" / "peer_scenes" / "particle_tuned.toml"
+
+
+def scene_text(position: float, velocity: float, control: float) -> str:
+    """particle.toml with these cost weights (the body's running and terminal weight, qvel's,
+    the controls')."""
+    text = SCENE.read_text()
+    for old, new in (
+        (
+            "weight = 100.0\nterminal_weight = 100.0",
+            f"weight = {position}\nterminal_weight = {position}",
+        ),
+        ("qvel_weight = [0.1, 0.1]", f"qvel_weight = [{velocity}, {velocity}]"),
+        ("control_weight = [0.01, 0.01]", f"control_weight = [{control}, {control}]"),
+    ):
+        assert old in text, old
+        text = text.replace(old, new)
+    return text
+
+
+def grid(out: Path | None) -> dict:
+    """Every cell of the weight grid on the tuning seeds (clip); writes the chosen cell's scene
+    to ``particle_tuned.toml`` beside particle.toml."""
+    import itertools
+    import tempfile
+
+    from mjx_mppi import Planner, Settings, load_task
+
+    cells = []
+    folder = Path(tempfile.mkdtemp(prefix="peer-grid-"))
+    (folder / "particle.xml").write_text((SCENE.parent / "particle.xml").read_text())
+    for position, velocity, control in itertools.product(
+        POSITION_WEIGHTS, VELOCITY_WEIGHTS, CONTROL_WEIGHTS
+    ):
+        path = folder / "particle.toml"
+        path.write_text(scene_text(position, velocity, control))
+        task = load_task(path, control_bounds="clip")
+        planner = Planner(task, Settings().replace(**SETTINGS))
+        episodes = [episode(planner, task, seed) for seed in TUNING_SEEDS]
+        wins = [e for e in episodes if e["success"]]
+        cell = dict(
+            position_weight=position,
+            velocity_weight=velocity,
+            control_weight=control,
+            successes=len(wins),
+            mean_held_from=float(np.mean([e["held_from"] for e in wins])) if wins else None,
+            episodes=episodes,
+        )
+        cells.append(cell)
+        print(
+            f"  w_pos {position:g} w_vel {velocity:g} w_u {control:g}: {len(wins)}/"
+            f"{len(episodes)} held, mean hold start {cell['mean_held_from']}",
+            flush=True,
+        )
+    chosen = min(
+        range(len(cells)),
+        key=lambda i: (-cells[i]["successes"], cells[i]["mean_held_from"] or np.inf, i),
+    )
+    best = cells[chosen]
+    TUNED.write_text(
+        "# particle.toml with the cost weights chosen by scripts/peer_scenes.py --grid (its rule\n"
+        "# and every cell: benchmarks/results/peer_scenes/grid.json)\n"
+        + scene_text(best["position_weight"], best["velocity_weight"], best["control_weight"])
+    )
+    result = dict(
+        rule="most successes on the tuning seeds (clip), then the earliest mean hold start, "
+        "then the earlier cell",
+        tuning_seeds=list(TUNING_SEEDS),
+        cells=cells,
+        chosen=chosen,
+    )
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=1) + "\n")
+    return result
+
+
+def run(label: str, modes: list[str], seeds: int, scene: Path = SCENE) -> dict:
     """Every seed of every mode under this Python's mjx_mppi."""
     import mjx_mppi
     from mjx_mppi import Planner, load_task
@@ -96,7 +181,7 @@ def run(label: str, modes: list[str], seeds: int) -> dict:
         config = PlannerConfig(**SETTINGS)
     arms = {}
     for mode in modes:
-        task = load_task(SCENE, control_bounds=mode)
+        task = load_task(scene, control_bounds=mode)
         planner = Planner(task, config)
         episodes = []
         for seed in range(seeds):
@@ -154,11 +239,18 @@ def main():
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--out")
     parser.add_argument("--table", nargs="+", help="print the paired table of these JSON files")
+    parser.add_argument(
+        "--grid", action="store_true", help="run the cost-weight grid; write particle_tuned.toml"
+    )
+    parser.add_argument("--scene", type=Path, default=SCENE, help="the task file to run")
     args = parser.parse_args()
     if args.table:
         print(table(args.table))
         return
-    result = run(args.label, args.modes, args.seeds)
+    if args.grid:
+        grid(Path(args.out) if args.out else None)
+        return
+    result = run(args.label, args.modes, args.seeds, args.scene)
     try:
         from benchmarks.machine import device_label, machine_info
 
