@@ -510,13 +510,14 @@ def test_a_summary_holds_its_configuration_and_rerun_reproduces_it(tmp_path, cap
         tmp_path / "a.json",
         tmp_path / "b.json",
     )
-    argv = ["plan", str(task), "--samples", "16", "--iterations", "3", "--seed", "7", "--quiet"]
+    argv = ["plan", str(task), "--samples", "16", "--iterations", "3", "--seed", "7"]
+    argv += ["--step-size", "mppi", "--quiet"]
     assert main([*argv, "--json", str(first)]) == 0
     summary = json.loads(first.read_text())
     config = summary["config"]
     assert config["planner"]["seed"] == 7 and config["planner"]["num_samples"] == 16
     assert config["planner"]["temperature"] == 1.0 and config["task_settings"]["horizon"] == 10
-    assert config["options"] == ["--samples", "16", "--iterations", "3", "--seed", "7"]
+    assert config["options"] == [*argv[2:-1]]
     assert summary["versions"]["mujoco"] and summary["versions"]["jax"]
     assert summary["device"]["backend"] == "cpu" and summary["device"]["device_count"] >= 1
     assert main(["rerun", str(first), "--json", str(second), "--quiet"]) == 0

@@ -178,6 +178,20 @@ BAD_CALLS = [
         ["mean must be a real array of shape (10, 1)", "got ndarray of shape (10,)"],
     ),
     (
+        "make_state: a string step",
+        lambda c: c["di"].make_state(
+            np.zeros((10, 1)), jax.random.key(0), "big", np.zeros(1), np.zeros(1)
+        ),
+        ["step_size must be a finite scalar (eta), got str"],
+    ),
+    (
+        "make_state: a complex mean",
+        lambda c: c["di"].make_state(
+            np.zeros((10, 1), complex), jax.random.key(0), 1.0, np.zeros(1), np.zeros(1)
+        ),
+        ["mean must be a real array of shape (10, 1)", "complex128"],
+    ),
+    (
         "make_state: an int as the key",
         lambda c: c["di"].make_state(np.zeros((10, 1)), 0, 1.0, np.zeros(1), np.zeros(1)),
         ["key must be a PRNG key"],

@@ -35,20 +35,17 @@ SCRIPT = textwrap.dedent(
                                 acceptance=np.asarray(info.acceptance).tolist(),
                                 sharding=str(planner.sample_sharding))
         out[name] = plans
-    # A moved goal compiles nothing: the replaced parameter keeps the state's sharding.
+    # A moved goal compiles nothing: the replaced parameter keeps the state's sharding (the
+    # sharded planner's optimize is compiled above, for a state straight from init).
     compiles = []
     jax.monitoring.register_event_duration_secs_listener(
         lambda event, duration, **kw: compiles.append(event) if "backend_compile" in event else 0)
-    state = planner.init()
-    state = planner.with_params(state, {"qpos_target": np.array([0.5])})
-    qpos, qvel = np.asarray(state.qpos0), np.asarray(state.qvel0)
-    counts = []
+    state = planner.with_params(planner.init(), {"qpos_target": np.array([0.5])})
     for moved in (False, True, False):
         if moved:
             state = planner.with_params(state, {"qpos_target": np.array([-0.5])})
-        _, state, _ = planner.step(state, qpos, qvel)
-        counts.append(len(compiles))
-    out["step_compiles"] = counts
+        state, _ = planner.optimize(state)
+    out["moved_goal_compiles"] = len(compiles)
     print(json.dumps(out))
     """
 )
@@ -72,8 +69,7 @@ def test_sharded_plan_equals_single_device_plan_on_four_virtual_devices(job):
     import numpy as np
 
     out = json.loads(result.stdout.strip().splitlines()[-1])
-    first, *later = out.pop("step_compiles")
-    assert later == [first, first], "a moved goal recompiled the sharded step"
+    assert out.pop("moved_goal_compiles") == 0, "a moved goal recompiled the sharded planner"
     for name, plans in out.items():
         single, sharded = plans["false"], plans["true"]
         assert "NamedSharding" in sharded["sharding"] and single["sharding"] == "None"

@@ -277,7 +277,10 @@ class Planner:
         def mean(value):
             shape = (task.horizon, task.nu)
             ok = hasattr(value, "shape") and tuple(value.shape) == shape
-            if not ok or not np.issubdtype(value.dtype, np.number):
+            real = ok and (
+                np.issubdtype(value.dtype, np.floating) or np.issubdtype(value.dtype, np.integer)
+            )
+            if not real:
                 raise HyperparameterError(
                     f"mean must be a real array of shape {shape} (the horizon by the decision "
                     f"actuators; init() also takes (nu,) or a list), got "
@@ -297,9 +300,10 @@ class Planner:
         def step_size(value):
             if arguments.traced(value):
                 return value
-            if not (validate.is_number(value) or np.shape(value) == ()) or not np.isfinite(
-                np.asarray(value, float)
-            ):
+            scalar = validate.is_number(value) or (
+                hasattr(value, "dtype") and np.shape(value) == () and value.dtype.kind in "fiu"
+            )
+            if not scalar or not np.isfinite(np.asarray(value, float)):
                 raise HyperparameterError(
                     f"step_size must be a finite scalar (eta), got {arguments.describe(value)}"
                 )
