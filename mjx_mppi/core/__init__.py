@@ -29,6 +29,7 @@ __getattr__, __dir__, __all__ = lazy_exports(
         "diameter_lipschitz_bound": "._step_size",
         "curvature_estimate": "._step_size",
         "ControlMap": "._splines",
+        "IterationBudget": "._deadline",
         "Hyperparams": "._types",
         "iteration_info": "._types",
         "STATUS_NAMES": "._types",

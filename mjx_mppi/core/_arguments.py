@@ -181,6 +181,22 @@ def count(name: str, value: Any, minimum: int, *, optional: bool = True) -> Any:
     return validate.integer(name, value, minimum)
 
 
+def scalar(name: str, value: Any, what: str, *, minimum: float | None = None) -> Any:
+    """A finite real scalar (>= ``minimum`` where given), as a float; a traced scalar passes."""
+    if traced(value):
+        if np.shape(value) != ():
+            raise HyperparameterError(f"{name} must be a scalar ({what}), got {describe(value)}")
+        return value
+    real = validate.is_number(value) or (
+        hasattr(value, "dtype") and np.shape(value) == () and value.dtype.kind in "fiu"
+    )
+    bound = "" if minimum is None else f" >= {minimum:g}"
+    if not real or not np.isfinite(float(value)) or (minimum is not None and value < minimum):
+        shown = repr(value) if validate.is_number(value) else describe(value)
+        raise HyperparameterError(f"{name} must be a finite number{bound} ({what}), got {shown}")
+    return float(value)
+
+
 def step_info(value: Any, name: str = "info") -> None:
     """``HyperparameterError`` unless ``value`` is a ``StepInfo`` (from ``step``/``summarize``)."""
     if not isinstance(value, StepInfo):

@@ -70,6 +70,11 @@ class SamplingConfig:
     plan_choice: the plan applied and reported. ``"mean"`` (default): the family's mean after
     the last update, as in Algorithm 1. ``"best"`` (an ablation beyond the paper): the cheaper
     of that mean (when feasible) and the best feasible sample evaluated in the run.
+    deadline_ms: a planning step's time budget in milliseconds, or None (default: every step
+    runs up to ``iterations``). With it, each MPC step on the C MuJoCo plant (synchronous or
+    real-time) runs as many updates as the measured times of the steps before it say fit
+    (``mjx_mppi.core._deadline``), at least 1 and at most ``iterations``, the stopping rule
+    still applying; an open-loop plan runs ``iterations``.
     """
 
     num_samples: int = 1024
@@ -80,9 +85,12 @@ class SamplingConfig:
     knots: int | None = None
     spline: str = "zero"
     plan_choice: str = "mean"
+    deadline_ms: float | None = None
 
     def __post_init__(self):
         """Validate every field (``HyperparameterError`` naming it)."""
+        if self.deadline_ms is not None:
+            validate.finite("deadline_ms", self.deadline_ms, positive=True)
         validate.integer("num_samples", self.num_samples, 2)
         validate.integer("iterations", self.iterations, 1)
         validate.finite("tolerance", self.tolerance, positive=True, allow_zero=True)

@@ -44,6 +44,8 @@ from mjx_mppi.core import _free_energy as fe
 from mjx_mppi.core import _sizes as sizes
 from mjx_mppi.core import _step_size as steps
 from mjx_mppi.core._config import ExecutionConfig, SamplingConfig, check_seed
+from mjx_mppi.core._deadline import IterationBudget
+from mjx_mppi.core._plan import Plan
 from mjx_mppi.core._splines import ControlMap, make_control_map
 from mjx_mppi.core._types import (
     NO_FEASIBLE_SAMPLE,
@@ -207,13 +209,43 @@ class Planner:
         )
         self.choose = arguments.Checked(self._choose, jax.jit(self._choose), checked_state)
         self.warm_start = arguments.Checked(
-            self._warm_start, jax.jit(self._warm_start), checked_state
+            self._warm_start,
+            jax.jit(self._warm_start),
+            {
+                **checked_state,
+                "shift": lambda v: (
+                    None
+                    if v is None
+                    else arguments.scalar("shift", v, "control steps to shift by", minimum=0.0)
+                ),
+            },
         )
-        # step replaces the state's start with the plant's: only the plant's is checked.
-        self.step = arguments.Checked(
-            self._step,
-            jax.jit(self._step),
-            {"state": lambda v: self._checked_state(v, check_start=False), **plant},
+        # step and replan replace the state's start with the plant's: only the plant's is
+        # checked.
+        plant_call = {
+            "state": lambda v: self._checked_state(v, check_start=False),
+            **plant,
+            "max_steps": lambda value: arguments.count("max_steps", value, 1),
+        }
+        self.step = arguments.Checked(self._step, jax.jit(self._step), plant_call)
+        self.replan = arguments.Checked(
+            self._replan,
+            jax.jit(self._replan),
+            {
+                **plant_call,
+                "shift": lambda v: arguments.scalar(
+                    "shift", v, "control steps since the state's plan started", minimum=0.0
+                ),
+            },
+        )
+        self.action = arguments.Checked(
+            self._action,
+            jax.jit(self._action, static_argnames="smooth"),
+            {
+                "controls": self._checked_controls,
+                "t": lambda v: arguments.scalar("t", v, "seconds from the plan's start"),
+                "smooth": lambda v: validate.flag("smooth", v),
+            },
         )
         self.local_lipschitz = arguments.Checked(
             self._local_lipschitz, jax.jit(self._local_lipschitz), checked_state
@@ -261,6 +293,21 @@ class Planner:
         return lambda value: arguments.plant_vector(
             name, value, length, what, jnp.result_type(float)
         )
+
+    def _checked_controls(self, value):
+        """A plan's controls (T, nu), as ``step`` and ``replan`` return them."""
+        shape = (self.task.horizon, self.task.nu)
+        if arguments.traced(value) or (
+            hasattr(value, "shape") and tuple(value.shape) == shape and value.dtype.kind == "f"
+        ):
+            return value
+        array = validate.real_array(value) if isinstance(value, (list, tuple)) else None
+        if array is None or array.shape != shape:
+            raise HyperparameterError(
+                f"controls must be a plan's controls, a real array of shape {shape} (the first "
+                f"value of step or replan), got {arguments.describe(value)}"
+            )
+        return array.astype(jnp.result_type(float))
 
     def _checked_iterations(self, value):
         """``num_iterations`` of ``optimize``: None (K) or an integer >= 1 whose diagnostics
@@ -390,6 +437,37 @@ class Planner:
         return terms.cast_params(
             {**self.task.params, **self.task.check_params(params or {})}, jnp.result_type(float)
         )
+
+    @property
+    def control_period_s(self) -> float:
+        """The control period in seconds: the MJCF timestep times ``Task.control_period``."""
+        return float(self.task.mj_model.opt.timestep) * self.task.control_period
+
+    def make_plan(self, controls, start: float = 0.0) -> Plan:
+        """The host ``Plan`` of ``controls`` (T, nu) (``step``'s or ``replan``'s first value)
+        whose first control takes effect at ``start`` (seconds, the caller's clock): read it at
+        any time with ``plan.action(t)`` (numpy, no device call)."""
+        controls = np.asarray(self._checked_controls(controls), np.float64)
+        start = arguments.scalar("start", start, "the time the plan's first control applies")
+        spline = self._controls
+        return Plan(
+            controls=controls,
+            start=start,
+            period=self.control_period_s,
+            spline=spline.spline,
+            knot_times=None if spline.per_step else np.asarray(spline.knot_times),
+            lower=None if self._box is None else self._box[0],
+            upper=None if self._box is None else self._box[1],
+        )
+
+    def iteration_budget(self) -> IterationBudget | None:
+        """A fresh ``IterationBudget`` for ``sampling.deadline_ms`` (None without a deadline):
+        ``budget.next()`` is the ``max_steps`` of the next ``step``/``replan``, ``record(n,
+        seconds)`` its measured time."""
+        deadline = self.sampling.deadline_ms
+        if deadline is None:
+            return None
+        return IterationBudget(deadline / 1000.0, self.sampling.iterations)
 
     @property
     def lipschitz(self) -> float | None:
@@ -640,17 +718,19 @@ class Planner:
         estimate = steps.curvature_estimate(weights, samples, family.covariance(state.theta))
         return jnp.where(jnp.any(sample_out.feasible), estimate, jnp.nan)
 
-    def _warm_start(self, state: PlannerState) -> PlannerState:
+    def _warm_start(self, state: PlannerState, shift=None) -> PlannerState:
         """The next MPC problem's state: the family shifted one control step (``family.shift``:
         the new last step repeats the old last; with knots along ``ControlMap.shift``, the
-        spline evaluated at the shifted knot times), the old problem's best plan forgotten."""
+        spline evaluated at the shifted knot times), or ``shift`` control steps (a real, traced:
+        ``ControlMap.shift_by``), the old problem's best plan forgotten."""
         controls = self._controls
-        theta = self._project(
-            state.family,
-            state.family.shift(state.theta)
-            if controls.per_step
-            else state.family.shift(state.theta, controls.shift),
-        )
+        if shift is not None:
+            moved = state.family.shift(state.theta, lambda x: controls.shift_by(x, shift))
+        elif controls.per_step:
+            moved = state.family.shift(state.theta)
+        else:
+            moved = state.family.shift(state.theta, controls.shift)
+        theta = self._project(state.family, moved)
         return state._replace(
             theta=theta,
             best_controls=state.family.mean(theta),
@@ -658,16 +738,47 @@ class Planner:
             converged=jnp.asarray(False),
         )
 
-    def _step(self, state: PlannerState, qpos, qvel) -> tuple[jax.Array, PlannerState, StepInfo]:
+    def _step(
+        self, state: PlannerState, qpos, qvel, max_steps=None
+    ) -> tuple[jax.Array, PlannerState, StepInfo]:
         """One receding-horizon step from the plant state qpos (nq,), qvel (nv,): the K-loop,
         the plan choice and the warm start. Returns the chosen controls (T, nu) (apply the
-        first row), the warm-started state for the next step and the step's ``StepInfo``."""
+        first row), the warm-started state for the next step and the step's ``StepInfo``.
+        ``max_steps`` (traced, 1..K) runs fewer updates without recompiling (a deadline:
+        ``iteration_budget``)."""
+        controls, solved, info = self._solve(state, qpos, qvel, max_steps)
+        return controls, self._warm_start(solved), info
+
+    def _replan(
+        self, state: PlannerState, qpos, qvel, shift=0.0, max_steps=None
+    ) -> tuple[jax.Array, PlannerState, StepInfo]:
+        """A replan of a planner that runs beside the plant: the state's plan warm-started by
+        ``shift`` control steps (a real >= 0: the time since that plan's start over the control
+        period; ``ControlMap.shift_by``; 0 for the first), then the K-loop from the plant state
+        and the plan choice. Returns the chosen controls (T, nu), the solved state (not
+        warm-started: the next replan shifts it by the time that has passed by then) and the
+        ``StepInfo``. With ``shift = 1`` every call, the sequence of plans is ``step``'s."""
+        return self._solve(self._warm_start(state, shift), qpos, qvel, max_steps)
+
+    def _solve(self, state: PlannerState, qpos, qvel, max_steps):
+        """The K-loop from the plant state and the plan choice: (controls, solved, info)."""
         start = state._replace(
             qpos0=qpos.astype(state.qpos0.dtype), qvel0=qvel.astype(state.qvel0.dtype)
         )
-        solved, diagnostics = self._optimize(start)
+        solved, diagnostics = self._optimize(start, max_steps=max_steps)
         info = self._summary(solved, diagnostics, solved.iteration - start.iteration)
-        return info.choice.controls, self._warm_start(solved), info
+        return info.choice.controls, solved, info
+
+    def _action(self, controls, t, smooth: bool = False):
+        """The control (nu,) of a plan's ``controls`` (T, nu) at ``t`` seconds from its start
+        (``ControlMap.evaluate``: the control step containing t, or with ``smooth`` a linear or
+        cubic spline at t; the first control before 0, the last after the horizon)."""
+        at = jnp.reshape(t / self.control_period_s, (1,))
+        if not smooth or self._controls.per_step:
+            knots, steps_map = controls, make_control_map("zero", None, self.task.horizon)
+            return steps_map.evaluate(knots, at)[0]
+        values = self._controls.evaluate(self._controls.fit(controls), at, smooth=True)[0]
+        return self.task.applied_controls(values)
 
     def _summary(
         self, state: PlannerState, diagnostics: IterationInfo, iterations, choose=None

@@ -31,6 +31,16 @@ paper's decision variable, bit for bit today's plans.
 The warm start evaluates the previous spline one control step later at the knot times,
 ``k'_i = u(t_i + 1)`` (``u(T-1)`` held beyond the horizon): ``k' = S k`` with S the rows
 ``t_i + 1`` of B. Per-step this is the old shift (drop the first control, repeat the last).
+A warm start by a real number ``s`` of control steps (the time elapsed between two replans of a
+planner that runs beside the plant: ``ControlMap.shift_by``) evaluates the spline at
+``t_i + s`` the same way; per-step it holds: ``u'_i = u(floor(i + s))``.
+
+Reading a plan at a time (``ControlMap.evaluate``, ``Planner.action``, ``Plan.action``): the
+rollouts hold control ``u_t`` for the whole control step t, so by default the control at a real
+control step ``c`` is ``u_floor(c)``, the one the planner assumed; ``smooth=True`` evaluates a
+linear or cubic spline at ``c`` itself (as hydrax's ``get_action`` interpolates), which a plant
+faster than the control rate then follows between control steps. Control steps within
+``SNAP = 1e-4`` below an integer count as that integer (``0.15 / 0.05`` is 2.9999998 in float32).
 """
 
 from __future__ import annotations
@@ -43,6 +53,9 @@ import numpy as np
 
 from mjx_mppi._errors import HyperparameterError
 from mjx_mppi.core._families import shift_sequence
+
+# Real control steps this close below an integer count as that integer (float32 times).
+SNAP = 1e-4
 
 
 def knot_times(spline: str, knots: int, horizon: int) -> np.ndarray:
@@ -67,6 +80,11 @@ def _parabola_slopes(times: np.ndarray, values: np.ndarray) -> np.ndarray:
     first = d0[0] - h0[0] * (d1[0] - d0[0]) / (h0[0] + h1[0])
     last = d1[-1] + h1[-1] * (d1[-1] - d0[-1]) / (h0[-1] + h1[-1])
     return np.concatenate([first[None], interior, last[None]])
+
+
+def _slope_matrix(times: np.ndarray) -> np.ndarray:
+    """D (K, K): the knot slopes of ``_parabola_slopes`` are ``D @ values`` (they are linear)."""
+    return _parabola_slopes(times, np.eye(len(times)))
 
 
 def interpolate(spline: str, times: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
@@ -141,6 +159,50 @@ class ControlMap:
         shifted = self.basis[np.minimum(self.knot_times + 1, self.horizon - 1)]
         return jnp.tensordot(
             jnp.asarray(shifted, knots.dtype), knots, axes=1, precision=jax.lax.Precision.HIGHEST
+        )
+
+    def shift_by(self, knots, steps):
+        """The warm start by ``steps`` control steps, a real >= 0 (traceable): the spline at the
+        knot times ``t_i + steps`` (``u(T-1)`` held beyond the horizon); per-step the hold
+        ``u'_i = u(floor(i + steps))``. ``steps = 1`` is ``shift``, 0 the identity. (K, ...)."""
+        at = jnp.asarray(self.knot_times, jnp.result_type(float)) + steps
+        flat = knots.reshape(knots.shape[0], -1)
+        return self.evaluate(flat, at, smooth=True).reshape(knots.shape)
+
+    def evaluate(self, knots, at, *, smooth: bool = False):
+        """The controls of knots (K, nu) at real control steps ``at`` (n,), clamped to
+        ``[0, T-1]``: (n, nu). Traceable. Default the control of the control step containing
+        each (the rollouts' zero-order hold: row ``floor(at)`` of ``B k``); ``smooth`` evaluates
+        a linear or cubic spline at ``at`` itself (per-step and zero-order knots hold either
+        way). Not clipped to the control box (``Task.applied_controls`` does that)."""
+        dtype = jnp.result_type(knots.dtype, float)
+        horizon = self.horizon
+        at = jnp.clip(jnp.asarray(at, dtype), 0, horizon - 1)
+        if not smooth or self.spline == "zero" or self.per_step:
+            step = jnp.clip(jnp.floor(at + SNAP).astype(jnp.int32), 0, horizon - 1)
+            if self.per_step:
+                return knots[step]
+            rows = jnp.asarray(self.basis, dtype)[step]
+            return jnp.tensordot(rows, knots, axes=1, precision=jax.lax.Precision.HIGHEST)
+        times = jnp.asarray(self.knot_times, dtype)
+        segment = jnp.clip(jnp.searchsorted(times, at, side="right") - 1, 0, self.num_knots - 2)
+        width = times[segment + 1] - times[segment]
+        s = ((at - times[segment]) / width)[:, None]
+        left, right = knots[segment], knots[segment + 1]
+        if self.spline == "linear":
+            return (1 - s) * left + s * right
+        slopes = jnp.tensordot(
+            jnp.asarray(_slope_matrix(self.knot_times), dtype),
+            knots,
+            axes=1,
+            precision=jax.lax.Precision.HIGHEST,
+        )
+        scale = width[:, None]
+        return (
+            (2 * s**3 - 3 * s**2 + 1) * left
+            + (s**3 - 2 * s**2 + s) * scale * slopes[segment]
+            + (-2 * s**3 + 3 * s**2) * right
+            + (s**3 - s**2) * scale * slopes[segment + 1]
         )
 
     def knot_hessian(self, hessian, nu: int) -> np.ndarray:
