@@ -58,6 +58,8 @@ _public_getattr, __dir__, __all__ = lazy_exports(
         "MpcConfig": ".mpc._config",
         "MpcResult": ".mpc._episode",
         "run_mpc": ".mpc._loop",
+        "AsyncPlanner": ".mpc._realtime",
+        "Plan": ".core._plan",
         "Settings": "._settings",
         "load_settings": "._settings",
     },

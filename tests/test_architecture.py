@@ -64,6 +64,8 @@ LAYERS = [
     "core._families",
     "core._learned_sigma",
     "core._splines",
+    "core._plan",
+    "core._deadline",
     "core._step_size",
     "core._config",
     "core.algorithms._base",
@@ -82,6 +84,7 @@ LAYERS = [
     "mpc._config",
     "mpc._episode",
     "mpc._mjx_plant",
+    "mpc._realtime",
     "mpc._loop",
     "mpc",
     # baselines: the paper's references

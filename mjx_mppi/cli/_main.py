@@ -87,7 +87,9 @@ def run_mpc_command(args: argparse.Namespace, run: Run, interrupts: Interrupts) 
         def on_step(step, result, info):
             """After each MPC step: record it, advance the bar, stop here if a signal arrived."""
             interrupts.set_phase("running MPC", on_stuck=run.on_stuck)
-            if recorder is not None and run.failure is None:
+            # A real-time episode is recorded after it ends: logging here would take the
+            # plant loop's time.
+            if recorder is not None and run.failure is None and not mpc_config.realtime:
                 logged = result.diagnostics if planner.execution.logged_samples else None
                 try:
                     # The step that stopped the episode (nothing applied) keeps its
@@ -117,6 +119,8 @@ def run_mpc_command(args: argparse.Namespace, run: Run, interrupts: Interrupts) 
         if recorder is not None and mpc_config.plant == "mjx":
             _record_mjx_episode(run, episode)
             bar.update(episode.steps)
+        if recorder is not None and mpc_config.realtime:
+            _record_realtime_episode(run, episode)
     summary = {
         "task": run.task.name,
         "plant": mpc_config.plant,
@@ -125,6 +129,9 @@ def run_mpc_command(args: argparse.Namespace, run: Run, interrupts: Interrupts) 
         "on_infeasible": mpc_config.on_infeasible,
         "hold_steps": mpc_config.hold_steps,
         "stop_at_goal": mpc_config.stop_at_goal,
+        "realtime": mpc_config.realtime,
+        "deadline_ms": planner.sampling.deadline_ms,
+        "control_period_s": planner.control_period_s,
     }
     summary.update(device_fields(planner))
     summary.update(setting_fields(planner, run.initial_mean))
@@ -155,22 +162,52 @@ def _record_mjx_episode(run: Run, episode) -> None:
 
     try:
         for step in range(episode.steps):
-            metrics = dict(
-                plan_cost=episode.plan_cost[step],
-                acceptance=episode.acceptance[step],
-                solve_time=episode.step_time[step],
-                clearance=episode.clearance[step],
-                fallback=float(episode.plan_fallback[step]),
-            )
-            run.recorder.log_mpc_step(
-                step,
-                episode.body_pos[: step + 2],
-                episode.plan_body_pos[step],
-                metrics,
-                qpos=episode.qpos[step + 1],
-            )
+            _log_episode_step(run, episode, step)
     except RecordingWriteError as exc:
         run.failure = exc
+
+
+def _record_realtime_episode(run: Run, episode) -> None:
+    """Logs a real-time episode after it ran: each replan's iterations at the MPC step during
+    which its plan was published, each MPC step, both on the ``wall_time`` timeline too."""
+    from mjx_mppi.recording._file import RecordingWriteError
+
+    stats, period = episode.realtime, run.planner.control_period_s
+    logged = run.planner.execution.logged_samples
+    replans = list(stats.replans)
+    try:
+        for step in range(episode.steps):
+            while replans and replans[0].published < (step + 1) * period:
+                replan = replans.pop(0)
+                diagnostics = replan.result.diagnostics
+                run.recorder.log_iterations(
+                    diagnostics,
+                    diagnostics if logged else None,
+                    mpc_step=step,
+                    wall_time=replan.published,
+                )
+            _log_episode_step(run, episode, step, wall_time=stats.step_wall_times[step])
+    except RecordingWriteError as exc:
+        run.failure = exc
+
+
+def _log_episode_step(run: Run, episode, step: int, wall_time: float | None = None) -> None:
+    """Logs MPC step ``step`` of a finished episode (the MJX plant's, a real-time one's)."""
+    metrics = dict(
+        plan_cost=episode.plan_cost[step],
+        acceptance=episode.acceptance[step],
+        solve_time=episode.step_time[step],
+        clearance=episode.clearance[step],
+        fallback=float(episode.plan_fallback[step]),
+    )
+    run.recorder.log_mpc_step(
+        step,
+        episode.body_pos[: step + 2],
+        episode.plan_body_pos[step],
+        metrics,
+        qpos=episode.qpos[step + 1],
+        wall_time=wall_time,
+    )
 
 
 def _configuration(args: argparse.Namespace, run: Run) -> dict:

@@ -106,6 +106,15 @@ def _planner_options(parser: argparse.ArgumentParser) -> None:
         f"{default('plan_choice')}",
     )
     g.add_argument(
+        "--deadline-ms",
+        type=float,
+        dest="deadline_ms",
+        metavar="MS",
+        help="time budget of an MPC step in milliseconds: each step runs as many of the K "
+        "iterations as the earlier steps' times say fit (C MuJoCo plant) "
+        f"{default('deadline_ms')}",
+    )
+    g.add_argument(
         "--family",
         choices=FAMILIES,
         help="sampling family: gaussian (the paper's fixed covariance sigma^2 I) or log-mppi "
@@ -273,6 +282,20 @@ def _mpc_options(parser: argparse.ArgumentParser) -> None:
         action=argparse.BooleanOptionalAction,
         help="end the episode once the goal is reached (and held); --no-stop-at-goal runs every "
         f"step {default('stop_at_goal')}",
+    )
+    g.add_argument(
+        "--realtime",
+        action=argparse.BooleanOptionalAction,
+        help="run the episode in wall-clock time: the planner replans continuously in a thread "
+        "on the newest plant state while C MuJoCo, paced to the clock, reads the newest plan at "
+        "every physics step; reports the replanning rate and the delay from a state to its plan "
+        f"{default('realtime')}",
+    )
+    g.add_argument(
+        "--compensate-delay",
+        action=argparse.BooleanOptionalAction,
+        help="with --realtime, plan from the state predicted for the time the plan takes effect "
+        f"(--no-compensate-delay: from the measured state) {default('compensate_delay')}",
     )
     g.add_argument(
         "--plant",

@@ -209,6 +209,7 @@ _PLANNER_FLAGS = (
     "sigma_max",
     "knots",
     "spline",
+    "deadline_ms",
 )
 
 
@@ -228,6 +229,8 @@ def _settings(args: argparse.Namespace, initial_mean: np.ndarray):
             on_infeasible=args.on_infeasible,
             hold_steps=args.hold_steps,
             stop_at_goal=args.stop_at_goal,
+            realtime=args.realtime,
+            compensate_delay=args.compensate_delay,
         )
     settings = load_settings(args.task, **options, shard_samples=bool(args.shard_samples))
     if (

@@ -436,5 +436,36 @@ def print_mpc_summary(summary: dict) -> None:
         f"wall time       {summary['wall_time_s']:.2f} s ({1e3 * summary['time_per_step_s']:.1f} "
         "ms per step; "
         f"compilation {summary['compile_time_s']:.1f} s excluded)",
+        *_iteration_lines(summary),
+        *_realtime_lines(summary),
     ]
     _result_lines(summary, lines)
+
+
+def _iteration_lines(summary: dict) -> list[str]:
+    """The iterations per step under a deadline (none without one)."""
+    if summary.get("deadline_ms") is None or summary.get("iterations_min") is None:
+        return []
+    return [
+        f"iterations      {summary['iterations_min']} to {summary['iterations_max']} per step "
+        f"(mean {summary['iterations_mean']:.1f}, at most K = {summary['iterations_per_step']}) "
+        f"within the {summary['deadline_ms']:g} ms deadline; "
+        f"{summary.get('deadline_misses', 0)} steps over it"
+    ]
+
+
+def _realtime_lines(summary: dict) -> list[str]:
+    """The real-time episode's rates and delays (none for a synchronous one)."""
+    stats = summary.get("realtime_stats")
+    if not stats or not stats["replans"]:
+        return []
+    rate = 1.0 / summary["control_period_s"]
+    compensated = "compensated" if stats["compensate_delay"] else "not compensated"
+    return [
+        f"replanning      {stats['replan_rate_hz']:.1f} Hz ({stats['replans']} replans; control "
+        f"rate {rate:.3g} Hz), {stats['planning_ms_mean']:.1f} ms per replan",
+        f"delay           {stats['delay_ms_mean']:.1f} ms mean, {stats['delay_ms_p95']:.1f} ms "
+        f"p95 from a state to the plan using it ({compensated})",
+        f"plant           {stats['plant_late_steps']} of {stats['plant_steps']} physics steps over "
+        f"one timestep late (at most {stats['plant_lateness_ms_max']:.1f} ms)",
+    ]

@@ -41,6 +41,11 @@ class MpcConfig:
     hold_steps: success needs the goal test to hold for this many consecutive MPC steps (1: the
     first touch). stop_at_goal: end the episode once the hold is met (default); False runs all
     ``max_steps`` (success: the hold was met at some point and the episode did not fail).
+    realtime: run the episode in wall-clock time with the planner beside the plant
+    (``mjx_mppi.mpc.AsyncPlanner``: it replans continuously on the newest state while the
+    plant, paced to the wall clock, reads the newest plan at every physics step); C MuJoCo
+    plant only. compensate_delay: under ``realtime``, plan from the state predicted for the
+    time the plan takes effect (default) instead of the measured one.
     """
 
     max_steps: int = 100
@@ -53,6 +58,8 @@ class MpcConfig:
     on_infeasible: str = "best_feasible"
     hold_steps: int = 1
     stop_at_goal: bool = True
+    realtime: bool = False
+    compensate_delay: bool = True
 
     def __post_init__(self):
         """Validate every field; ``goal_coordinates`` and ``initial_mean`` become tuples, so the
@@ -66,6 +73,13 @@ class MpcConfig:
             raise HyperparameterError(
                 f"hold_steps ({self.hold_steps}) cannot exceed max_steps ({self.max_steps}): the "
                 "goal could never be held that long; raise max_steps or lower hold_steps"
+            )
+        validate.flag("realtime", self.realtime)
+        validate.flag("compensate_delay", self.compensate_delay)
+        if self.realtime and self.plant != "mujoco":
+            raise HyperparameterError(
+                f"realtime runs the C MuJoCo plant in wall-clock time, got plant = {self.plant!r}; "
+                'use plant = "mujoco" or drop realtime'
             )
         if not isinstance(self.stop_at_goal, bool):
             raise HyperparameterError(

@@ -98,6 +98,37 @@ def fallback(feasible, best_cost, on_infeasible: str, xp=np):
     return ~feasible & xp.isfinite(best_cost)
 
 
+def with_fallback(result):
+    """A step's host ``PlanResult`` with its best feasible candidate in the plan's place (the
+    ``"best_feasible"`` fallback), labelled so."""
+    return result._replace(
+        controls=result.best_controls,
+        cost=result.best_cost,
+        feasible=True,
+        source="best_feasible",
+        body_pos=result.best_body_pos,
+        qpos=result.best_qpos,
+    )
+
+
+def plan_columns(result, fell_back: bool, num_samples: int) -> dict:
+    """The plan's columns of an episode row (``STEP_COLUMNS``) from the host ``PlanResult`` of
+    the plan applied: its cost, feasibility and path, the step's acceptance, the per-cause
+    fractions of infeasible samples (mean over its iterations) and its iteration count."""
+    return dict(
+        plan_cost=result.cost,
+        plan_feasible=result.feasible,
+        mean_cost=result.final_mean_cost,
+        best_sample_cost=result.best_sample_cost,
+        plan_from_mean=result.source == "mean",
+        plan_fallback=fell_back,
+        plan_body_pos=result.body_pos,
+        acceptance=float(np.mean(result.diagnostics.acceptance)),
+        infeasible=np.mean(result.diagnostics.infeasible_samples, axis=0) / num_samples,
+        iterations=result.iterations,
+    )
+
+
 def stops(feasible, fell_back, on_infeasible: str, xp=np):
     """Whether a step ends the episode for want of a feasible plan (never under ``"mean"``)."""
     if on_infeasible == "mean":
@@ -131,6 +162,8 @@ class MpcResult(NamedTuple):
     goal_steps, first_goal_step, held_from: steps at the goal, the first, and the first step of
     the first run of ``MpcConfig.hold_steps`` consecutive ones (None: not reached, not held);
     no_feasible_plan: the episode stopped for want of a feasible plan (``on_infeasible``);
+    deadline_misses: steps slower than ``SamplingConfig.deadline_ms`` (None without one);
+    realtime: a real-time episode's ``RealtimeStats`` (``MpcConfig.realtime``; None otherwise);
     wall_time: the episode without
     compilation and without the time spent in ``on_step``; compile_time: compilation plus
     one warm-up run of the K-loop (a planner that ran an episode before keeps its compiled
@@ -167,6 +200,8 @@ class MpcResult(NamedTuple):
     first_goal_step: int | None = None
     held_from: int | None = None
     no_feasible_plan: bool = False
+    deadline_misses: int | None = None
+    realtime: Any = None
 
     @property
     def steps(self) -> int:
@@ -200,7 +235,21 @@ class MpcResult(NamedTuple):
             "updates_run": self.updates_run,
             "plant_diverged": self.diverged,
             "no_feasible_plan": self.no_feasible_plan,
+            **_iteration_metrics(self.iterations),
+            **({} if self.deadline_misses is None else {"deadline_misses": self.deadline_misses}),
+            **({} if self.realtime is None else {"realtime_stats": self.realtime.metrics()}),
         }
+
+
+def _iteration_metrics(iterations: np.ndarray) -> dict[str, Any]:
+    """The inner iterations per MPC step: mean, least and most (a deadline varies them)."""
+    if not len(iterations):
+        return {"iterations_mean": math.nan, "iterations_min": None, "iterations_max": None}
+    return {
+        "iterations_mean": float(np.mean(iterations)),
+        "iterations_min": int(np.min(iterations)),
+        "iterations_max": int(np.max(iterations)),
+    }
 
 
 def infeasible_by_cause(fractions: np.ndarray) -> dict[str, float]:
@@ -280,6 +329,8 @@ def episode_result(
     diverged=False,
     hold_steps: int = 1,
     no_feasible_plan: bool = False,
+    deadline_misses: int | None = None,
+    realtime: Any = None,
 ) -> MpcResult:
     """An ``MpcResult`` from its ``STEP_COLUMNS`` (states with the start first, S + 1 rows;
     the rest S rows) and ``updates`` (applied, run), with the executed cost (under ``params``,
@@ -327,6 +378,37 @@ def episode_result(
         at_goal=c["at_goal"].astype(bool),
         **goal_fields(c["at_goal"], hold_steps),
         no_feasible_plan=bool(no_feasible_plan),
+        deadline_misses=deadline_misses,
+        realtime=realtime,
+    )
+
+
+def stopped_episode(
+    task: Task,
+    config: MpcConfig,
+    rows: dict,
+    code: int,
+    step: int,
+    interrupted: str | None,
+    detail: str = "",
+    **fields,
+) -> MpcResult:
+    """The ``MpcResult`` of a host-stepped episode that stopped with ``code`` at ``step`` (its
+    ``detail``: how it diverged, what rejected the plan), from its ``rows`` (``STEP_COLUMNS``
+    lists, the states one longer), trimmed to the controls' length; ``interrupted``: the reason
+    of a Ctrl-C (no success then), else None. ``fields`` go to ``episode_result``."""
+    steps_done = len(rows["controls"])
+    columns = {k: v[: steps_done + (k in ("qpos", "qvel", "body_pos"))] for k, v in rows.items()}
+    success, stopped = outcome(code, step, config, columns["at_goal"], detail)
+    return episode_result(
+        task,
+        columns,
+        success=success and interrupted is None,
+        reason=interrupted or stopped,
+        diverged=code == PLANT_DIVERGED,
+        hold_steps=config.hold_steps,
+        no_feasible_plan=code == NO_FEASIBLE_PLAN and interrupted is None,
+        **fields,
     )
 
 

@@ -36,13 +36,14 @@ from mjx_mppi.mpc._episode import (
     STEP_LIMIT,
     MpcResult,
     advance_hold,
-    episode_result,
     fallback,
     first_mean,
     infeasible_detail,
     make_goal,
-    outcome,
+    plan_columns,
+    stopped_episode,
     stops,
+    with_fallback,
 )
 from mjx_mppi.mpc._mjx_plant import run_mjx_episode
 from mjx_mppi.tasks import _model_check as model_check
@@ -81,7 +82,19 @@ def run_mpc(
     if plant_model is not None:
         _check_plant_model(planner.task, config, plant_model)
     if config.plant == "mjx":
+        if planner.sampling.deadline_ms is not None:
+            raise HyperparameterError(
+                f"deadline_ms ({planner.sampling.deadline_ms:g}) needs a clock between MPC steps, "
+                "and the MJX plant runs the whole episode as one compiled program; use plant = "
+                '"mujoco" or drop deadline_ms'
+            )
         return run_mjx_episode(planner, config, seed=seed, params=params)
+    if config.realtime:
+        from mjx_mppi.mpc._realtime import run_realtime_episode
+
+        return run_realtime_episode(
+            planner, config, seed=seed, params=params, on_step=on_step, plant_model=plant_model
+        )
     return _CPlantEpisode(planner, config, seed, params, on_step, plant_model).run()
 
 
@@ -152,8 +165,14 @@ class _CPlantEpisode:
         # Compile the step (K-loop, plan choice, warm start: one program) outside the timed
         # episode, with host arrays as in the loop (device arrays of another placement would
         # compile again there). A planner that ran an episode before compiles nothing here.
+        # With a deadline (sampling.deadline_ms) each step runs budget.next() updates: an input
+        # of the same compiled step, warmed up here with one.
+        self.budget = planner.iteration_budget()
+        self.limit = () if self.budget is None else (1,)
         jax.block_until_ready(
-            planner.step(self.state, np.asarray(self.state.qpos0), np.asarray(self.state.qvel0))
+            planner.step(
+                self.state, np.asarray(self.state.qpos0), np.asarray(self.state.qvel0), *self.limit
+            )
         )
         self.compile_time = time.perf_counter() - t0
         data = self.data
@@ -183,27 +202,19 @@ class _CPlantEpisode:
         except KeyboardInterrupt:
             # Ctrl-C ends the episode cleanly: the steps done so far are returned (and recorded).
             reason = f"interrupted after {len(self.rows['controls'])} MPC steps"
-        wall_time = time.perf_counter() - start - self.callback_time
-        steps_done = len(self.rows["controls"])
-        columns = {
-            k: v[: steps_done + (k in ("qpos", "qvel", "body_pos"))] for k, v in self.rows.items()
-        }
-        config = self.config
-        success, stopped = outcome(
-            code, step, config, columns["at_goal"], self.divergence or self.infeasible
-        )
-        return episode_result(
+        return stopped_episode(
             self.task,
-            columns,
-            success=success and reason is None,
-            reason=reason or stopped,
-            wall_time=wall_time,
+            self.config,
+            self.rows,
+            code,
+            step,
+            reason,
+            self.divergence or self.infeasible,
+            wall_time=time.perf_counter() - start - self.callback_time,
             compile_time=self.compile_time,
             params=self.params,
             updates=self.updates,
-            diverged=code == PLANT_DIVERGED,
-            hold_steps=config.hold_steps,
-            no_feasible_plan=code == NO_FEASIBLE_PLAN and reason is None,
+            deadline_misses=None if self.budget is None else self.budget.misses,
         )
 
     def _step(self, step: int) -> int:
@@ -211,9 +222,13 @@ class _CPlantEpisode:
         planner, task, data, model = self.planner, self.task, self.data, self.model
         step_start = time.perf_counter()
         dtype = np.dtype(self.state.qpos0.dtype)
+        limit = () if self.budget is None else (self.budget.next(),)
         _, next_state, info = planner.step(
-            self.state, data.qpos.astype(dtype), data.qvel.astype(dtype)
+            self.state, data.qpos.astype(dtype), data.qvel.astype(dtype), *limit
         )
+        if self.budget is not None:
+            jax.block_until_ready(info)
+            self.budget.record(int(info.iterations), time.perf_counter() - step_start)
         result = planner.result(info, next_state)
         self.updates[0] += int(np.sum(result.diagnostics.status == OK))
         self.updates[1] += result.iterations
@@ -233,14 +248,7 @@ class _CPlantEpisode:
             self._report(step, result, applied=False, fell_back=False, step_start=step_start)
             return NO_FEASIBLE_PLAN
         if fell_back:  # the best feasible candidate of the step, in the mean's place
-            result = result._replace(
-                controls=result.best_controls,
-                cost=result.best_cost,
-                feasible=True,
-                source="best_feasible",
-                body_pos=result.best_body_pos,
-                qpos=result.best_qpos,
-            )
+            result = with_fallback(result)
         data.ctrl[:] = np.asarray(task.full_controls(result.controls[0]))
         # The control held for one control period; a state C MuJoCo gave up on (and reset) ends the
         # episode, the step left out of the executed path.
@@ -257,16 +265,7 @@ class _CPlantEpisode:
             qvel=data.qvel.copy(),
             controls=result.controls[0].copy(),
             body_pos=data.xpos[task.body_id].copy(),
-            plan_cost=result.cost,
-            plan_feasible=result.feasible,
-            mean_cost=result.final_mean_cost,
-            best_sample_cost=result.best_sample_cost,
-            plan_from_mean=result.source == "mean",
-            plan_fallback=fell_back,
-            plan_body_pos=result.body_pos,
-            acceptance=float(np.mean(result.diagnostics.acceptance)),
-            infeasible=infeasible,
-            iterations=result.iterations,
+            **plan_columns(result, fell_back, planner.sampling.num_samples),
             clearance=host_clearance(model, data, task.obstacles),
             at_goal=float(self.goal(data, self.params)) <= self.config.goal_tolerance,
             step_time=time.perf_counter() - step_start,

@@ -23,6 +23,8 @@ class RecordingSummary(NamedTuple):
     """Sorted distinct values on the ``mpc_step`` timeline."""
     num_blueprints: int
     """Number of blueprint stores in the file (1 for a `Recorder` file)."""
+    wall_times: tuple[float, ...] = ()
+    """Sorted distinct values on the ``wall_time`` timeline (seconds; a real-time run's)."""
 
 
 def read_summary(path: str | Path) -> RecordingSummary:
@@ -41,18 +43,22 @@ def read_summary(path: str | Path) -> RecordingSummary:
             f"`rerun rrd merge --continue-on-error {path} -o REPAIRED.rrd` and read that."
         ) from error
     entity_paths: set[str] = set()
-    timeline_values: dict[str, set[int]] = {"iteration": set(), "mpc_step": set()}
+    timeline_values: dict[str, set] = {"iteration": set(), "mpc_step": set(), "wall_time": set()}
     for chunk in chunks:
         entity_paths.add(chunk.entity_path.lstrip("/"))
         batch = chunk.to_record_batch()
         for timeline, values in timeline_values.items():
             if timeline in chunk.timeline_names:
-                values.update(batch.column(timeline).to_pylist())
+                column = batch.column(timeline)
+                if timeline == "wall_time":  # a duration in nanoseconds
+                    column = column.cast("int64")
+                values.update(column.to_pylist())
     return RecordingSummary(
         entity_paths=frozenset(entity_paths),
         iterations=tuple(sorted(timeline_values["iteration"])),
         mpc_steps=tuple(sorted(timeline_values["mpc_step"])),
         num_blueprints=len(reader.blueprints()),
+        wall_times=tuple(sorted(v / 1e9 for v in timeline_values["wall_time"])),
     )
 
 

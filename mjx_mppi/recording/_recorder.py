@@ -196,6 +196,7 @@ class Recorder:
         trace: Trace | None = None,
         *,
         mpc_step: int | None = None,
+        wall_time: float | None = None,
     ) -> range:
         """Logs the K iterations of one planner call and flushes them.
 
@@ -207,6 +208,8 @@ class Recorder:
             that traces P sites and bodies ``sample_traced`` (K, M, T+1, P, 3) and
             ``mean_traced`` (K, T+1, P, 3) (``IterationInfo``).
           mpc_step: the MPC step these iterations belong to, stamped on every entry.
+          wall_time: a real-time run's wall-clock time of the plan (seconds from the episode's
+            start), stamped on the ``wall_time`` timeline of every entry.
 
         Returns:
           The ``iteration`` values given to these K iterations.
@@ -222,13 +225,15 @@ class Recorder:
         self._next_iteration += num_iterations
         self._mpc_step_with_iterations = mpc_step
 
-        record_samples.send_scalars(self._columns, diagnostics, SCALAR_FIELDS, iterations, mpc_step)
+        record_samples.send_scalars(
+            self._columns, diagnostics, SCALAR_FIELDS, iterations, mpc_step, wall_time
+        )
         record_samples.send_events(
-            self._columns, np.asarray(diagnostics.status), iterations, mpc_step
+            self._columns, np.asarray(diagnostics.status), iterations, mpc_step, wall_time
         )
         rows = np.flatnonzero(iterations % self.every == 0)
         if rows.size:
-            indexes = record_samples.index_columns(iterations[rows], mpc_step)
+            indexes = record_samples.index_columns(iterations[rows], mpc_step, wall_time)
             record_samples.send_controls(self._columns, np.asarray(diagnostics.mean)[rows], indexes)
             if trace is not None:
                 weights = np.asarray(trace.weights, dtype=np.float64)[rows]
@@ -253,6 +258,7 @@ class Recorder:
         qpos: np.ndarray | None = None,
         plan_qpos: np.ndarray | None = None,
         params: Mapping[str, np.ndarray] | None = None,
+        wall_time: float | None = None,
     ) -> None:
         """Logs one receding-horizon step on the ``mpc_step`` timeline and flushes it.
 
@@ -267,6 +273,8 @@ class Recorder:
           plan_qpos: (T+1, nq) the chosen plan's states: the traced objects' planned paths.
           params: the run-time parameters at this step (``PlannerState.params``: a moved
             target or mocap body); default the last given, else the task's.
+          wall_time: a real-time run's wall-clock time at the end of the step (seconds from
+            the episode's start): also on the ``wall_time`` timeline.
         """
         self._check_open()
         executed_positions = checks.as_path(executed_positions, "executed_positions", "(S, 3)")
@@ -281,7 +289,7 @@ class Recorder:
         if pose is not None:
             self._executed_traced.extend([pose.traced])
         self._executed.extend(executed_positions[self._executed.count :])
-        self._set_time(mpc_step=step)
+        self._set_time(mpc_step=step, wall_time=wall_time)
         for name, value in metrics.items():
             if np.isfinite(value):
                 self._stream.log(["mpc", "metrics", name], rr.Scalars(float(value)))
@@ -301,6 +309,8 @@ class Recorder:
             if pose is not None:
                 # Also on the iteration timeline, at the first iteration planned from this state.
                 indexes = [rr.TimeColumn("mpc_step", sequence=[step])]
+                if wall_time is not None:
+                    indexes.append(rr.TimeColumn("wall_time", duration=[wall_time]))
                 if self._mpc_step_with_iterations == step:
                     indexes.append(rr.TimeColumn("iteration", sequence=[self._next_iteration]))
                 self._send_states([pose], indexes)
@@ -409,7 +419,13 @@ class Recorder:
         if self._closed:
             raise RuntimeError("this Recorder is closed; create a new one to record again.")
 
-    def _set_time(self, *, mpc_step: int | None = None, plan_step: int | None = None) -> None:
+    def _set_time(
+        self,
+        *,
+        mpc_step: int | None = None,
+        plan_step: int | None = None,
+        wall_time: float | None = None,
+    ) -> None:
         """Sets the timelines of the next ``log`` entries: exactly the ones given."""
         # Rerun's time is sticky per thread: clear it so an entry does not inherit the
         # timelines of an earlier call.
@@ -418,6 +434,8 @@ class Recorder:
             self._stream.set_time("mpc_step", sequence=mpc_step)
         if plan_step is not None:
             self._stream.set_time("plan_step", sequence=plan_step)
+        if wall_time is not None:
+            self._stream.set_time("wall_time", duration=float(wall_time))
 
 
 # Held columns above this many bytes are sent without waiting for the flush interval.

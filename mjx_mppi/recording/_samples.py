@@ -78,12 +78,16 @@ def send_controls(stream: rr.RecordingStream, mean: np.ndarray, indexes: list) -
         )
 
 
-def index_columns(iterations: np.ndarray, mpc_step: int | None) -> list[rr.TimeColumn]:
+def index_columns(
+    iterations: np.ndarray, mpc_step: int | None, wall_time: float | None = None
+) -> list[rr.TimeColumn]:
     """The ``iteration`` column of ``iterations`` (R,) and, for an MPC step, the ``mpc_step``
-    column holding it on every row."""
+    column holding it on every row (and the ``wall_time`` one of a real-time run, seconds)."""
     indexes = [rr.TimeColumn("iteration", sequence=iterations)]
     if mpc_step is not None:
         indexes.append(rr.TimeColumn("mpc_step", sequence=np.full(len(iterations), mpc_step)))
+    if wall_time is not None:
+        indexes.append(rr.TimeColumn("wall_time", duration=np.full(len(iterations), wall_time)))
     return indexes
 
 
@@ -93,6 +97,7 @@ def send_scalars(
     fields: Sequence[str],
     iterations: np.ndarray,
     mpc_step: int | None,
+    wall_time: float | None = None,
 ) -> None:
     """``diagnostics/<field>`` for each of ``fields`` of ``diagnostics`` at ``iterations`` (R,),
     (R,) each: one column per field; non-finite values are skipped."""
@@ -103,13 +108,17 @@ def send_scalars(
             columns = rr.Scalars.columns(scalars=values[finite])
             stream.send_columns(
                 f"diagnostics/{name}",
-                indexes=index_columns(iterations[finite], mpc_step),
+                indexes=index_columns(iterations[finite], mpc_step, wall_time),
                 columns=columns,
             )
 
 
 def send_events(
-    stream: rr.RecordingStream, status: np.ndarray, iterations: np.ndarray, mpc_step: int | None
+    stream: rr.RecordingStream,
+    status: np.ndarray,
+    iterations: np.ndarray,
+    mpc_step: int | None,
+    wall_time: float | None = None,
 ) -> None:
     """``diagnostics/events``: a warning for every iteration whose ``status`` (R,) is not 0."""
     bad = np.flatnonzero(status != 0)
@@ -117,7 +126,9 @@ def send_events(
         text = [_STATUS_MESSAGES.get(int(s), f"status {int(s)}") for s in status[bad]]
         columns = rr.TextLog.columns(text=text, level=[rr.TextLogLevel.WARN] * bad.size)
         stream.send_columns(
-            "diagnostics/events", indexes=index_columns(iterations[bad], mpc_step), columns=columns
+            "diagnostics/events",
+            indexes=index_columns(iterations[bad], mpc_step, wall_time),
+            columns=columns,
         )
 
 
