@@ -16,6 +16,7 @@ nav:
       - Tasks: guide/tasks.md
       - The planner: guide/planner.md
       - Closed loop: guide/closed_loop.md
+      - Real-time control: guide/realtime.md
       - Command line: guide/cli.md
       - Recordings: guide/recordings.md
       - Backends and devices: guide/backends.md
@@ -33,6 +34,7 @@ nav:
       - Algorithms compared: algorithms_results.md
       - Spline knots: spline_table.md
       - A peer planner's scene: peer_scenes.md
+      - Real-time control: realtime_results.md
   - Speed: BENCHMARKS.md
   - Tests: testing.md
   - API reference: api.md
