@@ -327,3 +327,16 @@ def test_mpc_realtime_on_the_command_line_reports_rates_and_records_wall_clock_t
     assert recording.mpc_steps == tuple(range(25))
     assert len(recording.wall_times) >= 25
     assert recording.wall_times[-1] == pytest.approx(25 * 0.02, abs=0.2)
+
+
+def test_a_realtime_episode_without_a_first_plan_stops_with_the_reason(
+    planner, point_mass, monkeypatch
+):
+    def no_plan(self, posted, predict):
+        self.failure = "the mean's plan violates: collision, and no sample of the step was feasible"
+        return None
+
+    monkeypatch.setattr(AsyncPlanner, "_replan", no_plan)
+    episode = run_mpc(planner, MpcConfig(max_steps=5, realtime=True))
+    assert episode.steps == 0 and not episode.success and episode.no_feasible_plan
+    assert episode.reason.startswith("no feasible plan at MPC step 0: the mean's plan violates")

@@ -214,13 +214,14 @@ class AsyncPlanner:
 
     def start(self, qpos, qvel, t: float = 0.0, clock: Callable[[], float] | None = None):
         """The first plan, from ``(qpos, qvel)`` at time ``t`` (synchronously: the plant needs a
-        plan before its first step), then the replanning thread. Returns the first ``Replan``."""
+        plan before its first step), then the replanning thread. Returns the first ``Replan``,
+        or None when no plan can be published (``failure`` says why; no thread is started)."""
         if self._thread is not None:
             raise RuntimeError("this AsyncPlanner was started already")
         self.clock = clock or time.perf_counter
         first = self._replan((np.array(qpos), np.array(qvel), float(t)), predict=False)
         if first is None:
-            raise RuntimeError(f"no first plan: {self.failure}")
+            return None
         self._thread = threading.Thread(target=self._run, name="mjx-mppi planner", daemon=True)
         self._thread.start()
         return first
@@ -440,9 +441,10 @@ class _RealtimeEpisode:
         clock = lambda: time.perf_counter() - t0  # noqa: E731 - the plant's clock
         try:
             with model_check.quiet_mujoco_warnings():
-                controller.start(self.data.qpos, self.data.qvel, 0.0, clock)
+                if controller.start(self.data.qpos, self.data.qvel, 0.0, clock) is None:
+                    code, detail = NO_FEASIBLE_PLAN, controller.failure
                 t0 = time.perf_counter()  # the plant starts once its first plan exists
-                for step in range(config.max_steps):
+                for step in range(config.max_steps if code == STEP_LIMIT else 0):
                     code, detail = self._control_period(step, h, period, clock, lateness)
                     if code != STEP_LIMIT:
                         break
