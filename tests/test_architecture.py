@@ -107,6 +107,7 @@ LAYERS = [
     "cli._parser",
     "cli._summary",
     "cli._reproduce",
+    "cli._programs",
     "cli._setup",
     "cli._main",
     "cli.__main__",

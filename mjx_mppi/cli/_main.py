@@ -77,11 +77,15 @@ def _progress(total: int, quiet: bool):
 
 def run_mpc_command(args: argparse.Namespace, run: Run, interrupts: Interrupts) -> dict:
     """One closed-loop episode of the validated ``run``; returns the summary dict."""
+    from mjx_mppi.cli._programs import prepare_mpc
     from mjx_mppi.mpc._loop import run_mpc
     from mjx_mppi.recording._file import RecordingWriteError
 
     planner, mpc_config, recorder = run.planner, run.mpc_config, run.recorder
     interrupts.set_phase("compiling", on_stuck=run.on_stuck)
+    started = time.perf_counter()
+    stored_program = prepare_mpc(run, config_fields(args, run))
+    preparing = time.perf_counter() - started
     with _progress(mpc_config.max_steps, args.quiet) as bar:
 
         def on_step(step, result, info):
@@ -136,6 +140,10 @@ def run_mpc_command(args: argparse.Namespace, run: Run, interrupts: Interrupts) 
     summary.update(device_fields(planner))
     summary.update(setting_fields(planner, run.initial_mean))
     summary.update(episode.metrics())
+    # The stored program was read (or traced and stored) before the episode: its time is part
+    # of the compilation.
+    summary["compile_time_s"] += preparing
+    summary["traced_program"] = stored_program
     if run.failure is not None:
         summary.update(
             success=False,

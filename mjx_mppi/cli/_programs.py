@@ -1,0 +1,217 @@
+"""Traced programs kept between runs of the command: the MPC step, exported once, read back.
+
+JAX's persistent compilation cache (``cli._main._enable_compilation_cache``) keeps XLA's
+compiled executables, but every process still traces and lowers each program again: for the
+Dubins car's MPC step on the 2-core CPU that was 4.7 s of tracing and 1.6 s of lowering of a
+6.7 s warm start. Here the step a command runs (``Planner.step``; ``Planner.replan`` for
+``--realtime``) is exported with ``jax.export`` the first time and stored under
+``<cache>/programs/<key>.jax``; a later run of the same configuration reads it back and calls it
+(``jax.jit(exported.call)``: tracing that is one call), and its compiled form comes from the
+persistent cache as before.
+
+The key is the SHA-256 of everything the program depends on: the run's configuration (the task
+file's and the MJCF's hashes, every option: ``cli._reproduce.config_fields``), the compiled
+model itself (``mj_saveModel``: included files and meshes too), the source of every module of
+this package, the versions of Python, JAX, jaxlib, MuJoCo and MJX, the device kind and count,
+the JAX options that change a trace (x64, matmul precision), and the arguments' tree, shapes,
+dtypes and shardings. Any change is a new key (a new file); nothing is ever read for another
+configuration. A file that cannot be read or called is ignored (and replaced), never fatal.
+``MJX_MPPI_COMPILATION_CACHE=off`` turns this off with the compilation cache.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pickle
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+# What the stored file holds besides the serialized export: a format marker.
+_FORMAT = "mjx-mppi-program-1"
+
+
+def _source_hash() -> str:
+    """SHA-256 of every Python file of this package (a development tree changes without its
+    version number)."""
+    root = Path(__file__).resolve().parent.parent
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(str(path.relative_to(root)).encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def _model_hash(mj_model) -> str:
+    """SHA-256 of the compiled MuJoCo model (everything the MJCF and its includes compiled to)."""
+    import mujoco
+
+    buffer = np.zeros(mujoco.mj_sizeModel(mj_model), np.uint8)
+    mujoco.mj_saveModel(mj_model, None, buffer)
+    return hashlib.sha256(buffer.tobytes()).hexdigest()
+
+
+def _signature(args) -> str:
+    """The arguments' tree and, per leaf, shape, dtype, weak type and sharding."""
+    import jax
+
+    leaves, tree = jax.tree.flatten(args)
+    parts = [str(tree)]
+    for leaf in leaves:
+        aval = jax.typeof(leaf) if hasattr(jax, "typeof") else jax.core.get_aval(leaf)
+        sharding = getattr(leaf, "sharding", None)
+        parts.append(f"{aval} {getattr(aval, 'weak_type', '')} {sharding}")
+    return "\n".join(parts)
+
+
+def program_key(name: str, planner, args, fields: dict) -> str:
+    """The file name (a SHA-256) of program ``name`` of ``planner`` called with ``args``."""
+    import jax
+    import jaxlib
+    import mujoco
+
+    device = jax.devices()[0]
+    parts = {
+        "format": _FORMAT,
+        "name": name,
+        "fields": fields,
+        "model": _model_hash(planner.task.mj_model),
+        "source": _source_hash(),
+        "python": sys.version,
+        "jax": jax.__version__,
+        "jaxlib": jaxlib.__version__,
+        "mujoco": mujoco.__version__,
+        "platform": device.platform,
+        "device_kind": getattr(device, "device_kind", ""),
+        "device_count": jax.device_count(),
+        "x64": bool(jax.config.jax_enable_x64),
+        "precision": str(jax.config.jax_default_matmul_precision),
+        "arguments": _signature(args),
+    }
+    text = json.dumps(parts, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+class ExportedCall:
+    """A stored program in a ``Checked`` function's place: the arguments flattened, the exported
+    function called (jitted once), the outputs unflattened. Arguments of another tree go to the
+    original jitted function (a call this program was not made for)."""
+
+    def __init__(self, exported, in_tree, out_tree, original):
+        import jax
+
+        self._call = jax.jit(exported.call)
+        self._in_tree, self._out_tree, self._original = in_tree, out_tree, original
+        # An exported program's outputs are committed to its device; inputs that are not (a
+        # fresh state, host arrays) would make the next call, on its own outputs, compile
+        # again. On one device every input is committed to it, so every call is alike.
+        self._device = jax.devices()[0] if exported.nr_devices == 1 else None
+
+    def __call__(self, *args):
+        import jax
+
+        leaves, tree = jax.tree.flatten(args)
+        if tree != self._in_tree:
+            return self._original(*args)
+        if self._device is not None:
+            leaves = jax.device_put(leaves, self._device)
+        return jax.tree.unflatten(self._out_tree, self._call(*leaves))
+
+    def __getattr__(self, name: str):
+        return getattr(self._original, name)
+
+
+def _export(checked, args):
+    """(exported, in_tree, out_tree) of the pure function behind ``checked`` at ``args``."""
+    import jax
+    from jax import export
+
+    leaves, in_tree = jax.tree.flatten(args)
+    trees = {}
+
+    def flat(*flat_leaves):
+        out = checked.__wrapped__(*jax.tree.unflatten(in_tree, flat_leaves))
+        out_leaves, trees["out"] = jax.tree.flatten(out)
+        return out_leaves
+
+    exported = export.export(jax.jit(flat))(*leaves)
+    return exported, in_tree, trees["out"]
+
+
+def use_stored_program(planner, name: str, args, fields: dict, directory: Path | None) -> str:
+    """Put program ``name`` (``"step"`` or ``"replan"``) of ``planner`` for ``args`` in place
+    from ``directory`` (exporting and storing it first when absent). Returns what happened:
+    ``"read"``, ``"stored"``, or why neither (``"off"``, an error)."""
+    if directory is None:
+        return "off"
+    from jax import export
+
+    checked = getattr(planner, name)
+    path = directory / f"{program_key(name, planner, args, fields)}.jax"
+    original = checked._jitted
+    if path.is_file():
+        try:
+            blob = pickle.loads(path.read_bytes())
+            if blob["format"] == _FORMAT:
+                exported = export.deserialize(bytearray(blob["exported"]))
+                checked._jitted = ExportedCall(
+                    exported, blob["in_tree"], blob["out_tree"], original
+                )
+                return "read"
+        except Exception as exc:  # noqa: BLE001 - a bad file is replaced, never fatal
+            print(
+                f"mjx-mppi: stored program {path.name} unusable ({exc}); tracing", file=sys.stderr
+            )
+    try:
+        exported, in_tree, out_tree = _export(checked, args)
+        blob = {
+            "format": _FORMAT,
+            "exported": bytes(exported.serialize()),
+            "in_tree": in_tree,
+            "out_tree": out_tree,
+        }
+        directory.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=directory, delete=False, suffix=".tmp") as handle:
+            handle.write(pickle.dumps(blob))
+        os.replace(handle.name, path)
+    except Exception as exc:  # noqa: BLE001 - not exportable: the ordinary jitted function
+        return f"not stored ({type(exc).__name__}: {exc})"
+    checked._jitted = ExportedCall(exported, in_tree, out_tree, original)
+    return "stored"
+
+
+def program_directory() -> Path | None:
+    """Where programs are kept: ``programs/`` beside the compilation cache, None when it is off."""
+    location = os.environ.get(
+        "MJX_MPPI_COMPILATION_CACHE", str(Path.home() / ".cache" / "mjx_mppi" / "jax")
+    )
+    return None if location.lower() == "off" else Path(location) / "programs"
+
+
+def prepare_mpc(run, config_fields: dict) -> str:
+    """Put the program an ``mpc`` command runs in place from the store (``use_stored_program``):
+    ``step`` on the C MuJoCo plant, ``replan`` with ``--realtime``, nothing for the MJX plant
+    (its episode is one program of its own). The key leaves out what is data, not program: the
+    seed, the closed-loop options, the output options."""
+    planner, mpc = run.planner, run.mpc_config
+    if mpc.plant != "mujoco":
+        return "off (the MJX plant's episode is not stored)"
+    config = config_fields["config"]
+    fields: dict[str, Any] = {
+        k: config[k] for k in ("task_sha256", "model_sha256", "task_settings")
+    }
+    fields["planner"] = {k: v for k, v in config["planner"].items() if k != "seed"}
+    state = planner.init()  # the shapes of the episode's state (init is compiled anyway)
+    qpos, qvel = np.asarray(state.qpos0), np.asarray(state.qvel0)
+    limit = () if planner.sampling.deadline_ms is None else (1,)
+    name, args = (
+        ("replan", (state, qpos, qvel, 0.0, *limit))
+        if mpc.realtime
+        else ("step", (state, qpos, qvel, *limit))
+    )
+    return f"{name}: {use_stored_program(planner, name, args, fields, program_directory())}"
