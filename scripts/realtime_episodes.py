@@ -164,11 +164,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     seeds = range(args.seeds)
     results = dict(machine=machine_info(), seeds=list(seeds), runs=[])
+    args.out.mkdir(parents=True, exist_ok=True)
     for name in args.tasks:
         for arm in args.arms:
             results["runs"].append(run_arm(name, arm, seeds, lambda line: print(line, flush=True)))
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "realtime_episodes.json").write_text(json.dumps(results, indent=1, default=str))
+            # Written after every arm: a run cut short keeps the arms it finished.
+            path = args.out / "realtime_episodes.json"
+            path.write_text(json.dumps(results, indent=1, default=str))
     text = table(results)
     (args.out / "realtime_episodes.md").write_text(text + "\n")
     print(text)

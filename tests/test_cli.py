@@ -157,6 +157,7 @@ def test_help_lists_options_with_defaults(job):
         "--knots K",
         "--spline {zero,linear,cubic}",
         "--control-period P",
+        "--deadline-ms MS",
     ):
         assert option in result.stdout
     assert "default: 64" in result.stdout
@@ -167,7 +168,7 @@ def test_help_lists_options_with_defaults(job):
         for line in result.stdout.splitlines()
         if line.startswith("  --") and "--help" not in line
     ]
-    assert result.stdout.count("(default:") == len(options) == 31
+    assert result.stdout.count("(default:") == len(options) == 32
 
 
 def _build_the_wheel(out, run):

@@ -340,3 +340,22 @@ def test_a_realtime_episode_without_a_first_plan_stops_with_the_reason(
     episode = run_mpc(planner, MpcConfig(max_steps=5, realtime=True))
     assert episode.steps == 0 and not episode.success and episode.no_feasible_plan
     assert episode.reason.startswith("no feasible plan at MPC step 0: the mean's plan violates")
+
+
+def test_mpc_with_a_deadline_on_the_command_line_reports_the_iterations_per_step(
+    point_mass_path, tmp_path, capsys
+):
+    import json
+
+    from mjx_mppi.cli import main
+
+    out = tmp_path / "deadline.json"
+    argv = ["mpc", str(point_mass_path), "--deadline-ms", "80", "--iterations", "6"]
+    argv += ["--max-steps", "6", "--no-stop-at-goal", "--hold-steps", "1", "--quiet"]
+    assert main([*argv, "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "per step" in printed and "within the 80 ms deadline" in printed
+    summary = json.loads(out.read_text())
+    assert summary["deadline_ms"] == 80.0 and summary["config"]["planner"]["deadline_ms"] == 80.0
+    assert summary["iterations_min"] == 1 and summary["iterations_max"] <= 6
+    assert isinstance(summary["deadline_misses"], int)

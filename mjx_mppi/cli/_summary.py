@@ -450,8 +450,13 @@ def _iteration_lines(summary: dict) -> list[str]:
         f"iterations      {summary['iterations_min']} to {summary['iterations_max']} per step "
         f"(mean {summary['iterations_mean']:.1f}, at most K = {summary['iterations_per_step']}) "
         f"within the {summary['deadline_ms']:g} ms deadline; "
-        f"{summary.get('deadline_misses', 0)} steps over it"
+        f"{_count(summary.get('deadline_misses', 0), 'step')} over it"
     ]
+
+
+def _count(n: int, noun: str) -> str:
+    """``"1 step"``, ``"3 steps"``."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
 
 
 def _realtime_lines(summary: dict) -> list[str]:
