@@ -4,8 +4,11 @@ The planner is a set of pure functions in the style of optax: ``init(...) -> Pla
 ``update(state) -> (state, IterationInfo)`` for one iteration, ``optimize(state)`` for up to
 K updates with the stationarity stopping rule ``||grad F_hat||_P <= tol`` (Theorem 1) inside
 one jitted ``while_loop``, and ``step(state, qpos, qvel) -> (controls, state, StepInfo)``
-for one receding-horizon step (K-loop, plan choice and warm start in one compiled call).
-``plan()`` is the open-loop host convenience. Options that set shapes (sample count, K,
+for one receding-horizon step (K-loop, plan choice and warm start in one compiled call);
+``replan(state, qpos, qvel, shift)`` for a planner beside the plant (the warm start by the time
+elapsed first, then the K-loop and the plan choice) and ``action(controls, t)`` to read a plan
+at a time (``mjx_mppi.mpc.AsyncPlanner``, docs/guide/realtime.md). ``plan()`` is the open-loop
+host convenience. Options that set shapes (sample count, K,
 logged samples, the algorithm and its step-size policy) are closed over; continuous
 hyperparameters (temperature, step size, tolerance, the algorithm's own) and the family's
 (sigma) live in the state as arrays, so they can be swept without recompiling. The family is
