@@ -19,6 +19,15 @@ import pytest
 # Most seconds from the signal to the process's end (the docs promise "a second or two"; the
 # MPC case evaluates the executed cost, an eager JAX computation of a new length, first).
 LIMIT_S = {"compiling": 3.0, "planning": 3.0, "running MPC": 4.0, "writing": 4.0}
+# The real-time episode also joins its planner thread and writes its recording after the episode.
+REALTIME = "running MPC in real time"
+LIMIT_S[REALTIME] = 6.0
+
+
+def _logged(phase: str) -> str:
+    """The phase the command logs for a case (a real-time episode runs MPC too)."""
+    return "running MPC" if phase == REALTIME else phase
+
 
 SHIM = """
 import os, signal, sys, time
@@ -63,6 +72,13 @@ def _command(phase: str, out) -> tuple[list[str], dict]:
         str(out / "run.json"),
         "--quiet",
     ]
+    if phase == REALTIME:  # conftest's point mass at 20 Hz, paced to the wall clock
+        from conftest import POINT_MASS_TOML, POINT_MASS_XML
+
+        (out / "point_mass.xml").write_text(POINT_MASS_XML)
+        (out / "point_mass.toml").write_text(POINT_MASS_TOML)
+        task = str(out / "point_mass.toml")
+        return ["mpc", task, "--realtime", "--max-steps", "100000", *common], {}
     if (
         phase == "running MPC"
     ):  # sigma 0.1 keeps the double integrator's plans feasible for thousands of steps
@@ -110,7 +126,7 @@ def _signalled(phase: str, sig: signal.Signals):
         try:
             deadline = time.monotonic() + 600
             while (
-                phase not in phases.read_text().splitlines()
+                _logged(phase) not in phases.read_text().splitlines()
                 and process.poll() is None
                 and time.monotonic() < deadline
             ):
@@ -141,7 +157,7 @@ CASES = [
     (phase, sig)
     for phase in ("compiling", "planning", "writing", "running MPC")
     for sig in (signal.SIGINT, signal.SIGTERM)
-]
+] + [(REALTIME, signal.SIGINT)]
 
 
 @pytest.mark.e2e
@@ -156,7 +172,7 @@ CASES = [
 def test_a_signal_ends_the_run_at_once_with_one_line_and_what_ran(phase, sig, job):
     done, _ = job
     err = done["err"]
-    assert phase in done["phases"].splitlines(), (done["phases"], err[-3000:])
+    assert _logged(phase) in done["phases"].splitlines(), (done["phases"], err[-3000:])
     assert done["returncode"] == {signal.SIGINT: 130, signal.SIGTERM: 143}[sig], err[-3000:]
     print(f"{phase} {sig.name}: exit {done['seconds']:.2f} s after the signal")
     assert done["seconds"] < LIMIT_S[phase]
@@ -168,7 +184,8 @@ def test_a_signal_ends_the_run_at_once_with_one_line_and_what_ran(phase, sig, jo
         assert not done["json"].exists() and done["out"] == ""
         return
     summary = json.loads(done["json"].read_text())
-    assert done["out"].count("task            double_integrator") == 1  # the summary, printed once
+    task = "point_mass" if phase == REALTIME else "double_integrator"
+    assert done["out"].count(f"task            {task}") == 1  # the summary, printed once
     if phase == "planning":
         assert (
             summary["interrupted"]
