@@ -244,11 +244,15 @@ goal_tolerance = 0.01
 """
 
 
+def write_point_mass(folder, xml: str = POINT_MASS_XML, toml: str = POINT_MASS_TOML):
+    """The point mass's MJCF and task file written into ``folder``: the task file's path."""
+    (folder / "point_mass.xml").write_text(xml)
+    path = folder / "point_mass.toml"
+    path.write_text(toml)
+    return path
+
+
 @pytest.fixture(scope="session")
 def point_mass_file(tmp_path_factory):
     """A task file of a 2-D point mass (two slide joints, two motors with ctrlrange -1..1)."""
-    folder = tmp_path_factory.mktemp("point_mass")
-    (folder / "point_mass.xml").write_text(POINT_MASS_XML)
-    path = folder / "point_mass.toml"
-    path.write_text(POINT_MASS_TOML)
-    return path
+    return write_point_mass(tmp_path_factory.mktemp("point_mass"))

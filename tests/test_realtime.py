@@ -13,7 +13,7 @@ import conftest
 from mjx_mppi import HyperparameterError, MpcConfig, Planner, Settings, load_task, run_mpc
 from mjx_mppi.core._deadline import IterationBudget
 from mjx_mppi.core._splines import interpolate
-from mjx_mppi.mpc._realtime import AsyncPlanner, host_ctrl
+from mjx_mppi.mpc._realtime import AsyncPlanner
 from mjx_mppi.sim import make_rollout
 
 # conftest's point mass at a 50 Hz control rate.
@@ -47,10 +47,7 @@ hold_steps = 10
 def point_mass_path(tmp_path_factory):
     """The task file of a 2-D point mass at a 50 Hz control rate."""
     folder = tmp_path_factory.mktemp("realtime_point_mass")
-    (folder / "point_mass.xml").write_text(POINT_MASS_XML)
-    path = folder / "point_mass.toml"
-    path.write_text(POINT_MASS_TOML)
-    return path
+    return conftest.write_point_mass(folder, POINT_MASS_XML, POINT_MASS_TOML)
 
 
 @pytest.fixture(scope="module")
@@ -244,7 +241,7 @@ def test_the_state_is_predicted_for_the_time_the_plan_takes_effect(planner, poin
     data = mujoco.MjData(model)
     data.qpos[:], data.qvel[:] = qpos, qvel
     for i in range(7):  # C MuJoCo under the first plan, read at each physics step
-        data.ctrl[:] = host_ctrl(task, first.plan.action(0.01 + i * model.opt.timestep))
+        data.ctrl[:] = task.host_ctrl(first.plan.action(0.01 + i * model.opt.timestep))
         mujoco.mj_step(model, data)
     np.testing.assert_array_equal(predicted[0], data.qpos)
     np.testing.assert_array_equal(predicted[1], data.qvel)

@@ -73,11 +73,9 @@ def _command(phase: str, out) -> tuple[list[str], dict]:
         "--quiet",
     ]
     if phase == REALTIME:  # conftest's point mass at 20 Hz, paced to the wall clock
-        from conftest import POINT_MASS_TOML, POINT_MASS_XML
+        from conftest import write_point_mass
 
-        (out / "point_mass.xml").write_text(POINT_MASS_XML)
-        (out / "point_mass.toml").write_text(POINT_MASS_TOML)
-        task = str(out / "point_mass.toml")
+        task = str(write_point_mass(out))
         return ["mpc", task, "--realtime", "--max-steps", "100000", *common], {}
     if (
         phase == "running MPC"

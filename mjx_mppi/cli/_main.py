@@ -22,13 +22,13 @@ import argparse
 import os
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
 from mjx_mppi._errors import ConfigError
 from mjx_mppi.cli._interrupts import Interrupts
 from mjx_mppi.cli._parser import build_parser
+from mjx_mppi.cli._programs import cache_location
 from mjx_mppi.cli._reproduce import config_fields
 from mjx_mppi.cli._setup import MPC_METRICS, Run, setup
 from mjx_mppi.cli._summary import (
@@ -59,12 +59,10 @@ def _enable_compilation_cache() -> None:
     """JAX's persistent compilation cache for this process (never set at import)."""
     import jax
 
-    location = os.environ.get(
-        "MJX_MPPI_COMPILATION_CACHE", str(Path.home() / ".cache" / "mjx_mppi" / "jax")
-    )
-    if location.lower() == "off":
+    location = cache_location()
+    if location is None:
         return
-    jax.config.update("jax_compilation_cache_dir", location)
+    jax.config.update("jax_compilation_cache_dir", str(location))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
@@ -84,7 +82,8 @@ def run_mpc_command(args: argparse.Namespace, run: Run, interrupts: Interrupts) 
     planner, mpc_config, recorder = run.planner, run.mpc_config, run.recorder
     interrupts.set_phase("compiling", on_stuck=run.on_stuck)
     started = time.perf_counter()
-    stored_program = prepare_mpc(run, config_fields(args, run))
+    fields = config_fields(args, run)
+    stored_program = prepare_mpc(run, fields)
     preparing = time.perf_counter() - started
     with _progress(mpc_config.max_steps, args.quiet) as bar:
 
@@ -160,7 +159,7 @@ def run_mpc_command(args: argparse.Namespace, run: Run, interrupts: Interrupts) 
     summary["executed_controls"] = np.asarray(episode.controls).tolist()
     summary["no_result"] = no_result(summary)
     summary.update(_recording_fields(args))
-    summary.update(_configuration(args, run))
+    summary.update(_configuration(args, run, fields))
     return summary
 
 
@@ -218,12 +217,12 @@ def _log_episode_step(run: Run, episode, step: int, wall_time: float | None = No
     )
 
 
-def _configuration(args: argparse.Namespace, run: Run) -> dict:
-    """The summary's ``config``, ``versions`` and ``device`` (``cli._reproduce``), also sent to
-    the recording as its properties."""
+def _configuration(args: argparse.Namespace, run: Run, fields: dict | None = None) -> dict:
+    """The summary's ``config``, ``versions`` and ``device`` (``cli._reproduce``; ``fields`` when
+    already made), also sent to the recording as its properties."""
     from mjx_mppi.recording._file import RecordingWriteError
 
-    fields = config_fields(args, run)
+    fields = config_fields(args, run) if fields is None else fields
     if run.recorder is not None and run.failure is None:
         try:
             run.recorder.log_properties(fields)

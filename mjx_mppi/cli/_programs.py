@@ -185,12 +185,20 @@ def use_stored_program(planner, name: str, args, fields: dict, directory: Path |
     return "stored"
 
 
-def program_directory() -> Path | None:
-    """Where programs are kept: ``programs/`` beside the compilation cache, None when it is off."""
+def cache_location() -> Path | None:
+    """The command's cache folder: ``MJX_MPPI_COMPILATION_CACHE``, default
+    ``~/.cache/mjx_mppi/jax``; None when it is ``off``. JAX's compilation cache is there
+    (``cli._main``), the stored programs in its ``programs/``."""
     location = os.environ.get(
         "MJX_MPPI_COMPILATION_CACHE", str(Path.home() / ".cache" / "mjx_mppi" / "jax")
     )
-    return None if location.lower() == "off" else Path(location) / "programs"
+    return None if location.lower() == "off" else Path(location)
+
+
+def program_directory() -> Path | None:
+    """Where programs are kept: ``programs/`` beside the compilation cache, None when it is off."""
+    location = cache_location()
+    return None if location is None else location / "programs"
 
 
 def prepare_mpc(run, config_fields: dict) -> str:

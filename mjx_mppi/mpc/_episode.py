@@ -98,6 +98,59 @@ def fallback(feasible, best_cost, on_infeasible: str, xp=np):
     return ~feasible & xp.isfinite(best_cost)
 
 
+def plant_data(model: mujoco.MjModel, task: Task, params) -> mujoco.MjData:
+    """C MuJoCo data of the plant ``model`` at the task's start, its mocap bodies (moved targets,
+    obstacles) where the run-time ``params`` put them, its kinematics computed."""
+    data = mujoco.MjData(model)
+    data.qpos[:], data.qvel[:] = task.qpos0, task.qvel0
+    if model.nmocap:
+        data.mocap_pos[:], data.mocap_quat[:] = params["mocap_pos"], params["mocap_quat"]
+    mujoco.mj_forward(model, data)
+    return data
+
+
+def start_rows(task: Task, data: mujoco.MjData) -> dict[str, list]:
+    """An episode's columns (``STEP_COLUMNS``), the states holding the plant's start in ``data``."""
+    rows: dict[str, list] = {k: [] for k in STEP_COLUMNS}
+    for k, v in (("qpos", data.qpos), ("qvel", data.qvel), ("body_pos", data.xpos[task.body_id])):
+        rows[k].append(v.copy())
+    return rows
+
+
+def append_row(rows: dict[str, list], row: dict) -> None:
+    """Add one step's values (``STEP_COLUMNS``) to the episode's columns. Every column grows
+    together, the controls last: an interrupt never leaves the episode ragged
+    (``stopped_episode`` trims the state columns to the controls' length)."""
+    for k in STEP_COLUMNS:
+        if k != "controls":
+            rows[k].append(row[k])
+    rows["controls"].append(row["controls"])
+
+
+def infeasible_fractions(result, num_samples: int) -> np.ndarray:
+    """The fraction of samples infeasible for each cause (``VIOLATION_NAMES``), mean over the
+    iterations of a step's host ``PlanResult``."""
+    return np.mean(result.diagnostics.infeasible_samples, axis=0) / num_samples
+
+
+def applied_plan(result, on_infeasible: str, num_samples: int) -> tuple[Any, bool, str | None]:
+    """What a host-stepped MPC step applies from its ``PlanResult``: ``(result, fell_back,
+    None)``, the result being the best feasible candidate's where the plan was infeasible and
+    ``on_infeasible`` asks for the fallback; or ``(result, False, why)`` when nothing can be
+    applied (``infeasible_detail``: the constraints that rejected the mean and the samples)."""
+    feasible = np.bool_(result.feasible)
+    fell_back = bool(fallback(feasible, result.best_cost, on_infeasible))
+    if stops(feasible, fell_back, on_infeasible):
+        why = infeasible_detail(
+            result.mean_violation,
+            infeasible_fractions(result, num_samples),
+            np.isfinite(result.best_cost),
+            on_infeasible,
+        )
+        return result, False, why
+    return (with_fallback(result) if fell_back else result), fell_back, None
+
+
 def with_fallback(result):
     """A step's host ``PlanResult`` with its best feasible candidate in the plan's place (the
     ``"best_feasible"`` fallback), labelled so."""
@@ -124,7 +177,7 @@ def plan_columns(result, fell_back: bool, num_samples: int) -> dict:
         plan_fallback=fell_back,
         plan_body_pos=result.body_pos,
         acceptance=float(np.mean(result.diagnostics.acceptance)),
-        infeasible=np.mean(result.diagnostics.infeasible_samples, axis=0) / num_samples,
+        infeasible=infeasible_fractions(result, num_samples),
         iterations=result.iterations,
     )
 

@@ -32,18 +32,17 @@ from mjx_mppi.mpc._episode import (
     GOAL_REACHED,
     NO_FEASIBLE_PLAN,
     PLANT_DIVERGED,
-    STEP_COLUMNS,
     STEP_LIMIT,
     MpcResult,
     advance_hold,
-    fallback,
+    append_row,
+    applied_plan,
     first_mean,
-    infeasible_detail,
     make_goal,
     plan_columns,
+    plant_data,
+    start_rows,
     stopped_episode,
-    stops,
-    with_fallback,
 )
 from mjx_mppi.mpc._mjx_plant import run_mjx_episode
 from mjx_mppi.tasks import _model_check as model_check
@@ -150,43 +149,29 @@ class _CPlantEpisode:
         self.task = task = planner.task
         self.model = task.mj_model if plant_model is None else plant_model
         self.goal = make_goal(task, config)
-        self.data = mujoco.MjData(self.model)
-        self.data.qpos[:], self.data.qvel[:] = task.qpos0, task.qvel0
         t0 = time.perf_counter()
         self.state = planner.init(first_mean(task, config), seed=seed, params=params)
         # The plant's mocap bodies (moved targets, obstacles) follow the planner's parameters.
         self.params = {k: np.asarray(v) for k, v in jax.device_get(self.state.params).items()}
-        if task.mj_model.nmocap:
-            self.data.mocap_pos[:], self.data.mocap_quat[:] = (
-                self.params["mocap_pos"],
-                self.params["mocap_quat"],
-            )
-        mujoco.mj_forward(self.model, self.data)
+        self.data = plant_data(self.model, task, self.params)
         # Compile the step (K-loop, plan choice, warm start: one program) outside the timed
         # episode, with host arrays as in the loop (device arrays of another placement would
         # compile again there). A planner that ran an episode before compiles nothing here.
         # With a deadline (sampling.deadline_ms) each step runs budget.next() updates: an input
         # of the same compiled step, warmed up here with one.
         self.budget = planner.iteration_budget()
-        self.limit = () if self.budget is None else (1,)
+        limit = () if self.budget is None else (1,)
         jax.block_until_ready(
             planner.step(
-                self.state, np.asarray(self.state.qpos0), np.asarray(self.state.qvel0), *self.limit
+                self.state, np.asarray(self.state.qpos0), np.asarray(self.state.qvel0), *limit
             )
         )
         self.compile_time = time.perf_counter() - t0
-        data = self.data
-        self.rows = {k: [] for k in STEP_COLUMNS}
-        for k, v in (
-            ("qpos", data.qpos),
-            ("qvel", data.qvel),
-            ("body_pos", data.xpos[task.body_id]),
-        ):
-            self.rows[k].append(v.copy())
+        self.rows = start_rows(task, self.data)
         self.callback_time = 0.0
         self.updates = [0, 0]  # applied, run: over every planning call
         self.divergence = ""  # how the plant diverged (model_check.DIVERGENCE), if it did
-        self.infeasible = ""  # what rejected the plan of the step that stopped the episode
+        self.infeasible: str | None = None  # what rejected the plan of the step that stopped it
         self.hold = 0  # consecutive steps at the goal
 
     def run(self) -> MpcResult:
@@ -209,7 +194,7 @@ class _CPlantEpisode:
             code,
             step,
             reason,
-            self.divergence or self.infeasible,
+            self.divergence or self.infeasible or "",
             wall_time=time.perf_counter() - start - self.callback_time,
             compile_time=self.compile_time,
             params=self.params,
@@ -232,23 +217,14 @@ class _CPlantEpisode:
         result = planner.result(info, next_state)
         self.updates[0] += int(np.sum(result.diagnostics.status == OK))
         self.updates[1] += result.iterations
-        on_infeasible = self.config.on_infeasible
-        fell_back = bool(fallback(np.bool_(result.feasible), result.best_cost, on_infeasible))
-        # The fraction of samples infeasible for each cause, mean over the step's iterations.
-        infeasible = (
-            np.mean(result.diagnostics.infeasible_samples, axis=0) / planner.sampling.num_samples
+        # The best feasible candidate in the mean's place where the mean is infeasible (with
+        # on_infeasible = "best_feasible"), or nothing to apply.
+        result, fell_back, self.infeasible = applied_plan(
+            result, self.config.on_infeasible, planner.sampling.num_samples
         )
-        if stops(np.bool_(result.feasible), fell_back, on_infeasible):
-            self.infeasible = infeasible_detail(
-                result.mean_violation,
-                infeasible,
-                np.isfinite(result.best_cost),
-                on_infeasible,
-            )
+        if self.infeasible is not None:
             self._report(step, result, applied=False, fell_back=False, step_start=step_start)
             return NO_FEASIBLE_PLAN
-        if fell_back:  # the best feasible candidate of the step, in the mean's place
-            result = with_fallback(result)
         data.ctrl[:] = np.asarray(task.full_controls(result.controls[0]))
         # The control held for one control period; a state C MuJoCo gave up on (and reset) ends the
         # episode, the step left out of the executed path.
@@ -270,7 +246,7 @@ class _CPlantEpisode:
             at_goal=float(self.goal(data, self.params)) <= self.config.goal_tolerance,
             step_time=time.perf_counter() - step_start,
         )
-        self._append(row)
+        append_row(self.rows, row)
         self._report(step, result, applied=True, fell_back=fell_back, row=row)
         self.state = next_state
         self.hold = int(advance_hold(self.hold, row["at_goal"]))
@@ -301,12 +277,3 @@ class _CPlantEpisode:
         }
         self.on_step(step, result, info)
         self.callback_time += time.perf_counter() - callback_start
-
-    def _append(self, row: dict) -> None:
-        """Add one step's values (``STEP_COLUMNS``) to the episode's columns."""
-        # Every column grows together, the controls last: an interrupt never leaves the
-        # episode ragged (run() trims the state columns to the controls' length).
-        for k in STEP_COLUMNS:
-            if k != "controls":
-                self.rows[k].append(row[k])
-        self.rows["controls"].append(row["controls"])

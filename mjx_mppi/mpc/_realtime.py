@@ -60,14 +60,6 @@ from mjx_mppi.tasks._collision import host_clearance
 _LATENCY_WINDOW = 8
 
 
-def host_ctrl(task, control) -> np.ndarray:
-    """The full ``ctrl`` vector (model nu,) of decision controls (nu,), numpy: the plant loop's
-    ``Task.full_controls`` without a device call (the fixed actuators at ``ctrl_fixed``)."""
-    full = np.array(task.ctrl_fixed, np.float64)
-    full[np.asarray(task.decision_actuators)] = control
-    return full
-
-
 @dataclasses.dataclass(frozen=True)
 class Replan:
     """One replan of an ``AsyncPlanner`` (times in seconds on the plant's clock).
@@ -186,10 +178,7 @@ class AsyncPlanner:
         self._state = planner.init(initial_mean, seed=seed, params=params)
         self.params = {k: np.asarray(v) for k, v in jax.device_get(self._state.params).items()}
         self._model = self.task.mj_model if predict_model is None else predict_model
-        self._data = mujoco.MjData(self._model)
-        if self._model.nmocap:
-            self._data.mocap_pos[:] = self.params["mocap_pos"]
-            self._data.mocap_quat[:] = self.params["mocap_quat"]
+        self._data = episodes.plant_data(self._model, self.task, self.params)
         self.timestep = float(self._model.opt.timestep)
         self.period = planner.control_period_s
         self._budget = planner.iteration_budget()
@@ -203,7 +192,6 @@ class AsyncPlanner:
         self._halt = threading.Event()
         self._thread: threading.Thread | None = None
         self._replans: tuple[Replan | None, Replan | None] = (None, None)  # previous, newest
-        self.last_result = None  # the result of a replan that could publish nothing
         self.error: BaseException | None = None
         self.failure: str | None = None
         self.replans: list[Replan] = []
@@ -241,7 +229,7 @@ class AsyncPlanner:
     def ctrl(self, t: float, *, smooth: bool = False) -> np.ndarray:
         """The full ``ctrl`` vector (the model's nu,) at time ``t``: ``action(t)`` with the fixed
         actuators at the task's ``ctrl_fixed``, numpy (``data.ctrl[:] = controller.ctrl(t)``)."""
-        return host_ctrl(self.task, self.action(t, smooth=smooth))
+        return self.task.host_ctrl(self.action(t, smooth=smooth))
 
     def in_effect(self, t: float) -> Replan:
         """The replan whose plan ``action(t)`` reads."""
@@ -323,7 +311,7 @@ class AsyncPlanner:
         # (C MuJoCo's warning callback is process-wide: run_realtime_episode's plant loop
         # collects the thread's warnings with its own.)
         for i in range(steps):
-            data.ctrl[:] = host_ctrl(task, self.action(t_s + i * self.timestep))
+            data.ctrl[:] = task.host_ctrl(self.action(t_s + i * self.timestep))
             mujoco.mj_step(self._model, data)
         if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
             return qpos, qvel  # a prediction C MuJoCo cannot make: plan from the measurement
@@ -348,20 +336,11 @@ class AsyncPlanner:
             self._budget.record(result.iterations, time.perf_counter() - t)
         self.updates[0] += int(np.sum(result.diagnostics.status == OK))
         self.updates[1] += result.iterations
-        feasible = np.bool_(result.feasible)
-        fell_back = bool(episodes.fallback(feasible, result.best_cost, self.on_infeasible))
-        if episodes.stops(feasible, fell_back, self.on_infeasible):
-            infeasible = np.mean(result.diagnostics.infeasible_samples, axis=0)
-            self.failure = episodes.infeasible_detail(
-                result.mean_violation,
-                infeasible / self.planner.sampling.num_samples,
-                np.isfinite(result.best_cost),
-                self.on_infeasible,
-            )
-            self.last_result = result
+        result, fell_back, self.failure = episodes.applied_plan(
+            result, self.on_infeasible, self.planner.sampling.num_samples
+        )
+        if self.failure is not None:
             return None
-        if fell_back:
-            result = episodes.with_fallback(result)
         self._state = solved
         replan = Replan(
             state_time=t_s,
@@ -413,21 +392,8 @@ class _RealtimeEpisode:
             on_infeasible=config.on_infeasible,
         )
         self.params = self.controller.params
-        self.data = data = mujoco.MjData(self.model)
-        data.qpos[:], data.qvel[:] = task.qpos0, task.qvel0
-        if self.model.nmocap:
-            data.mocap_pos[:], data.mocap_quat[:] = (
-                self.params["mocap_pos"],
-                self.params["mocap_quat"],
-            )
-        mujoco.mj_forward(self.model, data)
-        self.rows = {k: [] for k in episodes.STEP_COLUMNS}
-        for k, v in (
-            ("qpos", data.qpos),
-            ("qvel", data.qvel),
-            ("body_pos", data.xpos[task.body_id]),
-        ):
-            self.rows[k].append(v.copy())
+        self.data = episodes.plant_data(self.model, task, self.params)
+        self.rows = episodes.start_rows(task, self.data)
         self.wall_times: list[float] = []
         self.hold = 0
 
@@ -499,7 +465,7 @@ class _RealtimeEpisode:
             control = replan.plan.action(t)
             if first is None:
                 first = (control, replan)
-            data.ctrl[:] = host_ctrl(task, control)
+            data.ctrl[:] = task.host_ctrl(control)
             divergence = model_check.step_or_divergence(self.model, data)
             if divergence:
                 return PLANT_DIVERGED, divergence
@@ -516,10 +482,7 @@ class _RealtimeEpisode:
             at_goal=float(self.goal(data, self.params)) <= self.config.goal_tolerance,
             step_time=replan.duration,
         )
-        for k in episodes.STEP_COLUMNS:
-            if k != "controls":
-                self.rows[k].append(row[k])
-        self.rows["controls"].append(row["controls"])
+        episodes.append_row(self.rows, row)
         self.wall_times.append(clock())
         if self.on_step is not None:
             self.on_step(step, result, self._info(row, replan))

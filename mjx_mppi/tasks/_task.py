@@ -253,11 +253,10 @@ class Task:
             controls, jnp.asarray(self.ctrl_lower, dtype), jnp.asarray(self.ctrl_upper, dtype)
         )
 
-    def plant_controls(self, controls) -> np.ndarray:
-        """Decision controls ``(..., T, nu)`` -> C MuJoCo's ``ctrl`` rows ``(..., T *
-        control_period, model.nu)``, float64
-        on the host, as the rollout applies them (``applied_controls``, ``full_controls``), each
-        held for a control period."""
+    def host_ctrl(self, controls) -> np.ndarray:
+        """Decision controls ``(..., nu)`` -> C MuJoCo's ``ctrl`` ``(..., model.nu)``, float64 on
+        the host (no device call: a plant loop's), as the rollout applies them
+        (``applied_controls``, ``full_controls``)."""
         decision = np.asarray(controls, np.float64)
         full = np.broadcast_to(
             np.asarray(self.ctrl_fixed, np.float64), (*decision.shape[:-1], self.mj_model.nu)
@@ -267,7 +266,13 @@ class Task:
             if self.control_bounds == "clip"
             else decision
         )
-        return np.repeat(full, self.control_period, axis=-2)
+        return full
+
+    def plant_controls(self, controls) -> np.ndarray:
+        """Decision controls ``(..., T, nu)`` -> C MuJoCo's ``ctrl`` rows ``(..., T *
+        control_period, model.nu)``, float64 on the host (``host_ctrl``), each held for a
+        control period."""
+        return np.repeat(self.host_ctrl(controls), self.control_period, axis=-2)
 
     def __repr__(self) -> str:
         """A one-line description: name, horizon, nu, control mode, obstacle count."""
