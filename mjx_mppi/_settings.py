@@ -139,6 +139,8 @@ def settings_from_tables(
             f"{where}: {twice[0]} is given in [controls] and in [planner]; keep it in [controls] "
             "only"
         )
+    # [planner.model] (solver options of the planning model) belongs to the task: load_task.
+    planner = {k: v for k, v in planner.items() if k != "model"}
     _check_keys(planner, planner_option_names(), "planner", where)
     mpc = {
         **{k: v for k, v in mpc.items() if k != "goal"},

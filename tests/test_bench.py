@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
@@ -201,3 +202,28 @@ def test_the_backend_benchmark_runs_without_rerun_or_cvxpy_and_records_what_fail
     assert rows["agreement"]["warp/none"]["feasibility_agreement"] == 1.0
     assert rows["agreement"]["warp/none"]["max_relative_cost_difference"] < 1e-5
     assert "| 8 | " in result.stdout and f"rollouts: {data['machine']['device']}" in result.stdout
+
+
+def test_the_solver_rule_takes_the_fastest_row_that_keeps_the_physics():
+    from benchmarks import solver
+
+    rows = [
+        {"label": "as written", "median_s": 3.0, "keeps_physics": True},
+        {"label": "fast but different", "median_s": 1.0, "keeps_physics": False},
+        {"label": "same and faster", "median_s": 2.0, "keeps_physics": True},
+    ]
+    assert solver.choose(rows)["label"] == "same and faster"
+    assert solver.choose([rows[0] | {"keeps_physics": False}, rows[1]])["label"] == "as written"
+
+
+def test_c_mujocos_solver_work_is_counted_within_the_models_limits():
+    from benchmarks import solver
+    from mjx_mppi import load_task
+
+    task = load_task("cartpole_swingup")
+    controls = np.full((2, task.horizon, 1), 3.0)  # full force: the cart reaches its rail's end
+    work = solver.c_solver_work(task, controls)
+    assert (work["limit_iterations"], work["limit_ls_iterations"]) == (100, 50)  # the MJCF's
+    assert 1 <= work["iterations_max"] <= 100
+    assert 0 < work["iterations_mean"] < work["iterations_max"]  # the limit is hit at some steps
+    assert 1 <= work["ls_evaluations_max"] <= 50

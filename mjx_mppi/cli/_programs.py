@@ -81,6 +81,7 @@ def program_key(name: str, planner, args, fields: dict) -> str:
         "name": name,
         "fields": fields,
         "model": _model_hash(planner.task.mj_model),
+        "planning_model": _model_hash(planner.task.planning_mj_model),
         "source": _source_hash(),
         "python": sys.version,
         "jax": jax.__version__,

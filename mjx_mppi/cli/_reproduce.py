@@ -124,6 +124,7 @@ def config_fields(args, run) -> dict:
             "horizon": run.task.horizon,
             "control_period": run.task.control_period,
             "control_bounds": run.task.control_bounds,
+            "planning_model": dict(run.task.planning_options),
         },
         "planner": _plain(flat_options(planner.algorithm, planner.sampling, planner.execution)),
     }

@@ -86,8 +86,11 @@ def _buffers(planner: Planner, max_steps: int) -> dict:
 
 
 def _plant_model(planner: Planner):
-    """The plant's MJX model: the task's, for the planner's backend."""
-    return planner.task.mjx_model_for(planner.execution.backend, planner.execution.graph_mode)
+    """The plant's MJX model: the task's MJCF as written (not the planning model's solver
+    options, ``Task.planning_options``), for the planner's backend."""
+    return planner.task.mjx_model_for(
+        planner.execution.backend, planner.execution.graph_mode, plant=True
+    )
 
 
 def make_episode(planner: Planner, config: MpcConfig):

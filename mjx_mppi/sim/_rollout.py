@@ -373,7 +373,8 @@ def checked_inputs(task: Task, controls, qpos0=None, qvel0=None) -> tuple:
 
 def make_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = None):
     """The batched, jitted rollout ``(N, T, nu) controls -> Rollout`` from the task's start,
-    stepped by ``backend`` (``"jax"`` or ``"warp"``, ``mjx_mppi.tasks._backend``).
+    stepped by ``backend`` (``"jax"`` or ``"warp"``, ``mjx_mppi.tasks._backend``; ``"auto"``:
+    the one ``model_check.choose_backend`` picks for the task here).
 
     Optional keyword arguments ``qpos0 (nq,)``, ``qvel0 (nv,)`` and ``params`` (a dict of the
     task's parameters, e.g. a moved target) change the start or the cost without recompiling.
@@ -429,7 +430,7 @@ def variant_batch(task: Task, *, seed: int | None = None, variants: int | None =
     leading R axis on the randomised fields, its ``in_axes`` tree), drawn from the task's
     ``[randomize]`` seed and count (or ``seed``/``variants``): what the rollout vmaps over."""
     spec = task.randomization
-    host = randomize.variant_models(task.mj_model, spec, seed=seed, variants=variants)
+    host = randomize.variant_models(task.planning_mj_model, spec, seed=seed, variants=variants)
     model, axes = randomize.batch_model(task.mjx_model, host, spec)
     return (model, randomize.geometry(host, jnp.result_type(float))), (axes, 0)
 

@@ -292,3 +292,57 @@ def _bounded(mj_model: mujoco.MjModel, steps: int, period: int, where: str) -> i
         error=TaskError,
     )
     return steps
+
+
+# The solver options a task's [planner.model] table may set on the planning model (the model the
+# rollouts step; the plant keeps the MJCF's). MJX's JAX solver reads exactly these; its line
+# search is a fixed-length scan of ls_iterations steps, so ls_iterations is its cost per
+# solver iteration under vmap (docs/BENCHMARKS.md, "Solver settings of the planning model").
+PLANNING_SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
+PLANNING_OPTIONS = ("iterations", "ls_iterations", "tolerance", "ls_tolerance", "solver")
+
+
+def planning_model(options: Any, where: str) -> dict[str, Any]:
+    """A task's ``[planner.model]`` table (``make_task(planning_model=...)``) checked: a dict of
+    ``PLANNING_OPTIONS`` (iterations, ls_iterations integers >= 1; tolerance, ls_tolerance
+    finite >= 0 (ls_tolerance > 0); solver "newton" or "cg"), each a ``TaskError`` naming it."""
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise TaskError(
+            f"{where}: [planner.model] must be a table of solver options (e.g. "
+            f"{{ iterations = 4, ls_iterations = 8 }}), got {options!r}"
+        )
+    validate.known_keys(options, PLANNING_OPTIONS, where, "[planner.model]")
+    checked: dict[str, Any] = {}
+    for key, value in options.items():
+        label = f"{where}: [planner.model] {key}"
+        if key in ("iterations", "ls_iterations"):
+            checked[key] = validate.integer(
+                label, value, 1, TaskError, maximum=10_000, why="each is a solver loop per step"
+            )
+        elif key == "solver":
+            if value not in PLANNING_SOLVERS:
+                raise TaskError(
+                    f"{label} must be one of {list(PLANNING_SOLVERS)} (the solvers MJX's JAX "
+                    f"step implements), got {value!r}"
+                )
+            checked[key] = value
+        else:
+            checked[key] = validate.finite(
+                label, value, positive=True, allow_zero=key == "tolerance", error=TaskError
+            )
+    return checked
+
+
+def with_planning_options(mj_model: mujoco.MjModel, options: Mapping[str, Any]):
+    """``mj_model`` itself when ``options`` is empty, else a copy with the solver options set
+    (``planning_model``'s dict): the model the rollouts plan with."""
+    if not options:
+        return mj_model
+    import copy
+
+    model = copy.deepcopy(mj_model)
+    for key, value in options.items():
+        setattr(model.opt, key, int(PLANNING_SOLVERS[value]) if key == "solver" else value)
+    return model

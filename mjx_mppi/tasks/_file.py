@@ -193,7 +193,11 @@ def load_task(name_or_path: str | Path, *, cost: CostFn | None = None, **overrid
             f"{where}: missing required key 'horizon' (number of control steps T; or [controls] "
             "horizon_seconds)"
         )
-    arguments: dict[str, Any] = {"backend": raw.get("planner", {}).get("backend")}
+    planner = raw.get("planner", {})
+    arguments: dict[str, Any] = {
+        "backend": planner.get("backend"),
+        "planning_model": planner.get("model"),
+    }
     for section in ("start", "cost", "bounds", "obstacles"):
         for key, value in raw.get(section, {}).items():
             arguments[_ARGUMENT.get((section, key), key)] = value

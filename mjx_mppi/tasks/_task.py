@@ -32,7 +32,7 @@ import mujoco
 import numpy as np
 
 from mjx_mppi import _validate as validate
-from mjx_mppi._errors import TaskError
+from mjx_mppi._errors import HyperparameterError, TaskError
 from mjx_mppi.tasks import _backend as backends
 from mjx_mppi.tasks import _checks as checks
 from mjx_mppi.tasks import _model_check as model_check
@@ -126,6 +126,9 @@ class Task:
     control_period: int = 1  # simulation steps each control is held for (rollouts and plants)
     randomization: Randomization | None = None
     custom_feasible: FeasibleFn | None = None
+    # Solver options of the planning model ([planner.model], checks.planning_model): the
+    # rollouts step planning_mj_model; the plants (C MuJoCo, MJX) step mj_model as written.
+    planning_options: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
     # The quadratic cost's vectors are run-time parameters (``params``); these read their defaults.
     qpos_target = _default_param("qpos_target", "q* (nq,)")
@@ -152,16 +155,32 @@ class Task:
         compiles nothing)."""
         return self.mjx_model_for("jax")
 
-    def mjx_model_for(self, backend: str = "jax", graph_mode: str | None = None):
+    @functools.cached_property
+    def planning_mj_model(self) -> mujoco.MjModel:
+        """The model the rollouts step: ``mj_model`` with the ``planning_options`` (a task
+        file's ``[planner.model]`` solver settings) set, ``mj_model`` itself without them."""
+        return checks.with_planning_options(self.mj_model, self.planning_options)
+
+    def mjx_model_for(
+        self, backend: str = "jax", graph_mode: str | None = None, *, plant: bool = False
+    ):
         """The MJX model for ``backend`` ("jax" or "warp", ``mjx_mppi.tasks._backend``; Warp in
-        ``graph_mode``), built once per backend and mode; a model the backend cannot step is a
-        one-line ``TaskError`` (``model_check`` checked the JAX backend's rules at load)."""
-        key = (backend, graph_mode)
+        ``graph_mode``) of the planning model (``planning_mj_model``), or with ``plant`` of the
+        MJCF as written (the MJX plant's), built once per backend and mode; a model the backend
+        cannot step is a one-line ``TaskError`` (``model_check`` checked the JAX backend's
+        rules at load)."""
+        if backend not in backends.BACKENDS:
+            raise HyperparameterError(
+                f"backend must be one of {list(backends.BACKENDS)} here, got {backend!r} (a "
+                "planner resolves 'auto' to one of them: Planner(...).execution.backend)"
+            )
+        key = (backend, graph_mode, plant or not self.planning_options)
         if key not in self._mjx_models:
+            model = self.mj_model if plant else self.planning_mj_model
             self._mjx_models[key] = (
-                model_check.put_model(self.mj_model, self.source)
+                model_check.put_model(model, self.source)
                 if backend == "jax"
-                else backends.put_warp_model(self.mj_model, graph_mode, self.source)
+                else backends.put_warp_model(model, graph_mode, self.source)
             )
         return self._mjx_models[key]
 
@@ -388,6 +407,7 @@ def make_task(
     name: str | None = None,
     source: str = "make_task",
     randomize: Mapping[str, Any] | None = None,
+    planning_model: Mapping[str, Any] | None = None,
     **vectors: Sequence[float] | float | None,
 ) -> Task:
     """Build a task from an MJCF path (or a compiled ``mujoco.MjModel``) and Python values, or
@@ -417,10 +437,13 @@ def make_task(
     control periods; ``control_period`` (>= 1) the simulation steps each control is held for.
     ``randomize`` is a task file's ``[randomize]`` section as a dict
     (``mjx_mppi.tasks._randomize``): plan
-    over R model variants. ``backend`` (default ``"jax"``; a task file's ``[planner] backend``) is
-    the MJX backend the model is checked for (``model_check.check_mjx_support``; MuJoCo Warp steps
-    models MJX's JAX step cannot). Raises ``TaskError`` naming the field (``_checked``: what else is
-    refused).
+    over R model variants. ``planning_model`` (a task file's ``[planner.model]``: iterations,
+    ls_iterations, tolerance, ls_tolerance, solver) sets solver options of the model the rollouts
+    step, not of the plant's (``Task.planning_mj_model``). ``backend`` (default ``"jax"``; a task
+    file's ``[planner] backend``) is the MJX backend the model is checked for
+    (``model_check.check_mjx_support``; MuJoCo Warp steps models MJX's JAX step cannot;
+    ``"auto"``: the JAX step's rules, or Warp's where only Warp simulates the model). Raises
+    ``TaskError`` naming the field (``_checked``: what else is refused).
     """
     if protocol.is_definition(model):
         given = {k: v for k, v in locals().items() if k not in ("model", "vectors")}
@@ -489,6 +512,7 @@ def make_task(
             source=where,
             custom_feasible=feasible,
             randomization=parse_randomization(mj_model, randomize, where),
+            planning_options=checks.planning_model(planning_model, where),
         )
     )
 

@@ -32,6 +32,8 @@ from .levers import LEVERS, bench_levers
 from .machine import machine_info
 from .planning import bench_planner, bench_scaling
 from .rollouts import bench_rollouts
+from .solver import SCENES as SOLVER_SCENES
+from .solver import bench_solver
 from .stages import bench_profile
 from .tables import markdown, write_markdown_block
 from .targets import targets
@@ -71,6 +73,12 @@ def section_steps(
         ("mpc", lambda: bench_mpc(dubins, config, log)),
         ("scaling", lambda: bench_scaling(dubins, config, planner_rows(), log)),
         ("levers", lambda: bench_levers(dubins, config, log)),
+        (
+            "solver",
+            lambda: bench_solver(
+                config, log, on_scene=lambda out: (results.__setitem__("solver", out), save())
+            ),
+        ),
         ("profile", lambda: bench_profile(dubins, config, floor, log)),
         ("xla_flags", lambda: bench_xla_flags(config, log, on_row=on_row)),
         ("cache", lambda: bench_cache(log)),
@@ -146,6 +154,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--planner-sizes", type=ints, help="planner N, comma-separated")
     p.add_argument("--iterations", type=int, help="K of the timed plan")
     p.add_argument("--levers", help=f"comma-separated subset of {','.join(LEVERS)}")
+    p.add_argument(
+        "--solver-scenes", help=f"comma-separated subset of {','.join(SOLVER_SCENES)} (solver)"
+    )
     p.add_argument("--lever-rollout-size", type=int, help="rollout N of the levers table")
     p.add_argument("--no-xla-flags", action="store_true", help="skip the XLA_FLAGS child processes")
     p.add_argument(
@@ -177,6 +188,7 @@ def config_from_args(args: argparse.Namespace) -> BenchConfig:
         "planner_sizes": args.planner_sizes,
         "iterations": args.iterations,
         "levers": split(args.levers),
+        "solver_scenes": split(args.solver_scenes),
         "lever_rollout_size": args.lever_rollout_size,
         "xla_flag_variants": () if args.no_xla_flags else split(args.xla_flag_variants),
     }
@@ -196,10 +208,11 @@ def main(argv: list[str] | None = None, *, floor=None) -> int:
             set(config.sections) - set(SECTIONS)
             | set(config.levers) - set(LEVERS)
             | set(config.xla_flag_variants) - set(XLA_FLAG_VARIANTS)
+            | set(config.solver_scenes) - set(SOLVER_SCENES)
         )
         if unknown:
             print(
-                "scripts/bench.py: error: unknown section, lever or XLA_FLAGS variant "
+                "scripts/bench.py: error: unknown section, lever, XLA_FLAGS variant or scene "
                 f"{sorted(unknown)}",
                 file=sys.stderr,
             )

@@ -12,7 +12,7 @@ PAPER_RUNTIME_S = {
 }
 """The paper's Table 1 runtimes, seconds per closed-loop run (its hardware)."""
 
-SECTIONS = ("rollouts", "planner", "mpc", "scaling", "levers", "profile", "cache")
+SECTIONS = ("rollouts", "planner", "mpc", "scaling", "levers", "solver", "profile", "cache")
 """Every section, in the order a run measures them (``xla_flags`` rides on ``levers``)."""
 
 GPU_SIZES = (256, 1024, 4096, 16384, 65536, 131072)
@@ -66,13 +66,17 @@ class BenchConfig:
     max_repeats: int = 200
     max_call_s: float = 3.0
     native_threads: int = 0  # 0: all CPU cores of this process
+    solver_scenes: tuple[str, ...] = ("cartpole_swingup", "arm_reach", "pusher")
+    solver_size: int = 256  # N of the solver section (the bundled contact scenes' own)
+    solver_rounds: int = 7
+    solver_c_samples: int = 16
 
     @classmethod
     def for_backend(cls, backend: str, quick: bool = False) -> BenchConfig:
         """The defaults for ``backend`` ("cpu" or "gpu"); ``quick``: tiny sizes (smoke test)."""
         if quick:
             return cls(
-                sections=("rollouts", "planner", "mpc", "scaling", "levers", "profile"),
+                sections=("rollouts", "planner", "mpc", "scaling", "levers", "solver", "profile"),
                 sizes=(64,),
                 planner_sizes=(64,),
                 iterations=2,
@@ -84,6 +88,9 @@ class BenchConfig:
                 lever_rollout_size=64,
                 profile_sizes=(64,),
                 levers=("baseline", "mjx_options"),
+                solver_size=16,
+                solver_rounds=2,
+                solver_c_samples=2,
                 xla_flag_variants=(),
                 min_repeats=2,
                 min_total_s=0.0,
@@ -91,7 +98,7 @@ class BenchConfig:
             )
         if backend == "gpu":
             return cls(
-                sections=("rollouts", "planner", "mpc", "scaling", "levers", "profile"),
+                sections=("rollouts", "planner", "mpc", "scaling", "levers", "solver", "profile"),
                 sizes=GPU_SIZES,
                 scaling_horizons=(5, 10, 20, 40, 80),
                 scaling_sizes=(1024, 16384),
@@ -99,6 +106,7 @@ class BenchConfig:
                 profile_sizes=(1024, 131072),
                 xla_flag_variants=GPU_FLAG_VARIANTS,
                 max_call_s=2.0,
+                solver_rounds=20,
             )
         # Two CPU cores: compilation dominates, so slow calls get fewer repeats.
         return cls(min_repeats=3, mpc_seeds=(0, 1))

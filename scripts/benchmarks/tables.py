@@ -218,6 +218,59 @@ def levers_table(results: dict) -> list[str]:
     return lines + [""]
 
 
+def _mpc_size(scene: dict) -> str:
+    """"K = 1, N = 256, 30 steps": the planner of a solver scene's MPC-step rows."""
+    first = next(iter(scene["mpc_step"].values()))
+    return f"K = {first['K']}, N = {first['N']}, {first['steps']} steps"
+
+
+def solver_table(results: dict) -> list[str]:
+    """The ``solver`` section: per scene, each [planner.model] row against the MJCF as written,
+    and what C MuJoCo's solver needed on the same controls."""
+    solver = results.get("solver")
+    if not isinstance(solver, dict):
+        return []
+    lines = [
+        "**Solver settings of the planning model** (`[planner.model]`; one rollout program of N "
+        "sample-like controls per row, rows interleaved; states compared with the MJCF as "
+        f"written; rule: {solver.get('rule', '')})",
+        "",
+        "| scene | [planner.model] | rollout ms | compile s | kernels | while loops | "
+        "max abs dq | max cost diff | feasible agree |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    notes = []
+    for name, scene in solver.items():
+        if not isinstance(scene, dict) or "rows" not in scene and "error" not in scene:
+            continue
+        if "error" in scene:
+            lines.append(f"| {name} | failed: {scene['error'][:120]} | | | | | | | |")
+            continue
+        for row in scene["rows"]:
+            mark = " (chosen)" if row["label"] == scene["chosen"] and row["options"] else ""
+            lines.append(
+                f"| {name} (N {scene['N']}, T {scene['T']}) | {row['label']}{mark} | "
+                f"{ms(row['median_s'])} | {row['compile_s']:.1f} | {row['kernels'] or ''} | "
+                f"{row['while_loops']} | {row['max_qpos_difference']:.1e} | "
+                f"{row['max_cost_difference']:.1e} | {100 * row['feasibility_agreement']:.1f}% |"
+            )
+        work = scene["c_mujoco_solver"]
+        mpc = "; ".join(
+            f"{key} {value['ms_per_step']:.2f} ms"
+            for key, value in scene.get("mpc_step", {}).items()
+        )
+        notes.append(
+            f"- {name}: {scene['constraint_rows']} constraint rows at the start; C MuJoCo on the "
+            f"same controls: {work['iterations_mean']:.2f} solver iterations per step (at most "
+            f"{work['iterations_max']} of {work['limit_iterations']}), "
+            f"{work['ls_evaluations_mean']:.2f} line-search evaluations per iteration (at most "
+            f"{work['ls_evaluations_max']} of {work['limit_ls_iterations']}); chosen: "
+            f"{scene['chosen']}, {scene['speedup']:.2f}x the MJCF as written"
+            + (f"; MPC step on the MJX plant ({_mpc_size(scene)}): {mpc}" if mpc else "")
+        )
+    return lines + [""] + notes + [""]
+
+
 def profile_table(results: dict) -> list[str]:
     """Each stage of an MJX step alone, per N: microseconds, kernels, megabytes moved."""
     profile = results.get("profile")
@@ -326,6 +379,7 @@ TABLES = (
     mpc_table,
     scaling_table,
     levers_table,
+    solver_table,
     profile_table,
     xla_flags_table,
     cache_table,
