@@ -220,7 +220,7 @@ def test_bad_backend_options_fail_before_anything_compiles():
     with pytest.raises(HyperparameterError, match="backend must be one of"):
         Settings().replace(backend="cuda")
     with pytest.raises(HyperparameterError, match="applies to backend='warp' only"):
-        Settings().replace(graph_mode="warp")
+        Settings().replace(backend="jax", graph_mode="warp")
     with pytest.raises(
         HyperparameterError, match="shard_samples is not supported with backend='warp'"
     ):

@@ -19,6 +19,7 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from mjx_mppi._errors import TaskError, require_extra
+from mjx_mppi.tasks import _model_check as model_check
 from mjx_mppi.tasks._model_check import quiet_mujoco_warnings
 from mjx_mppi.tasks._task import Task
 
@@ -98,7 +99,7 @@ def nonlinearity(model: mujoco.MjModel) -> str | None:
 
 def _nonlinearities(model: mujoco.MjModel):
     """Each reason ``nonlinearity`` finds, in its order (a generator: the first is enough)."""
-    obj, disabled = mujoco.mjtObj, model.opt.disableflags
+    obj = mujoco.mjtObj
 
     def name(kind, i):
         return mujoco.mj_id2name(model, kind, i) or f"#{i}"
@@ -106,25 +107,9 @@ def _nonlinearities(model: mujoco.MjModel):
     for j in np.flatnonzero(model.jnt_type != int(mujoco.mjtJoint.mjJNT_SLIDE)):
         kind = mujoco.mjtJoint(model.jnt_type[j]).name[6:].lower()
         yield f"joint {name(obj.mjOBJ_JOINT, j)!r} is a {kind} joint (rotations are nonlinear)"
-    if not disabled & int(mujoco.mjtDisableBit.mjDSBL_CONTACT):
-        if model.npair:
-            yield "the model has explicit contact pairs"
-        can = (model.geom_contype[:, None] & model.geom_conaffinity[None, :]) != 0
-        can = (can | can.T) & (model.geom_bodyid[:, None] != model.geom_bodyid[None, :])
-        for a, b in np.argwhere(np.triu(can)):
-            yield (
-                f"geoms {name(obj.mjOBJ_GEOM, a)!r} and {name(obj.mjOBJ_GEOM, b)!r} can collide "
-                "(contacts are nonlinear)"
-            )
-    if not disabled & int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT):
-        for j in np.flatnonzero(model.jnt_limited):
-            yield f"joint {name(obj.mjOBJ_JOINT, j)!r} has a range (a limit constraint)"
-        if model.neq:
-            yield "the model has equality constraints"
-        if np.any(model.tendon_limited):
-            yield "a tendon has a range (a limit constraint)"
-        if np.any(model.dof_frictionloss > 0):
-            yield "a joint has dry friction (frictionloss)"
+    for source in model_check.contact_sources(model):
+        yield f"{source} (contacts are nonlinear)" if source.startswith("geoms") else source
+    yield from model_check.constraint_sources(model)
     yield from _actuator_nonlinearities(model)
     if model.opt.density > 0 or model.opt.viscosity > 0:
         yield "the medium's density or viscosity adds fluid forces"

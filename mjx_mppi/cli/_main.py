@@ -447,11 +447,13 @@ def main(argv: list[str] | None = None) -> int:
 
 def console_main() -> int:
     """The ``mjx-mppi`` console script: ``main`` with every CPU core in use for ``plan`` and
-    ``mpc`` (``devices.use_every_cpu_core``), then ``os._exit`` with its status."""
+    ``mpc`` (``devices.use_every_cpu_core``) and, where warp-lang is installed, JAX's GPU
+    preallocation off (``devices.leave_room_for_warp``), then ``os._exit`` with its status."""
     argv = sys.argv[1:]
     if argv[:1] in (["plan"], ["mpc"], ["rerun"]):
         try:
             devices.use_every_cpu_core()
+            devices.leave_room_for_warp()
         except ConfigError as exc:
             print(f"mjx-mppi: error: {exc}", file=sys.stderr)
             return EXIT_BAD_INPUT

@@ -130,9 +130,10 @@ def _planner_options(parser: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--backend",
-        choices=BACKENDS,
-        help="the MJX implementation the rollouts and the MJX plant step with: jax (MJX's JAX "
-        "step) or warp "
+        choices=("auto", *BACKENDS),
+        help="the MJX implementation the rollouts and the MJX plant step with: auto (MuJoCo "
+        "Warp on a GPU where contacts or constraints can occur and warp-lang is installed, "
+        "else MJX's JAX step; the summary says which and why), jax (MJX's JAX step) or warp "
         f"(MuJoCo Warp; needs warp-lang, the mjx-mppi[warp] extra) {default('backend')}",
     )
     g.add_argument(
@@ -144,7 +145,8 @@ def _planner_options(parser: argparse.ArgumentParser) -> None:
         "evenly "
         "(default: on when JAX runs on a CPU with several cores, where mjx-mppi makes one XLA "
         "device per "
-        "core (see MJX_MPPI_CPU_DEVICES) and N divides evenly, with --backend jax; off elsewhere)",
+        "core (see MJX_MPPI_CPU_DEVICES) and N divides evenly, with --backend jax or auto; off "
+        "elsewhere)",
     )
 
 

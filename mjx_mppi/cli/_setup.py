@@ -235,7 +235,7 @@ def _settings(args: argparse.Namespace, initial_mean: np.ndarray):
     settings = load_settings(args.task, **options, shard_samples=bool(args.shard_samples))
     if (
         args.shard_samples is None
-        and settings.execution.backend == "jax"
+        and settings.execution.backend != "warp"
         and devices.shard_by_default(settings.sampling.num_samples)
     ):
         settings = settings.replace(shard_samples=True)

@@ -70,6 +70,7 @@ def device_fields(planner) -> dict:
         "devices": jax.device_count(),
         "shard_samples": planner.execution.shard_samples,
         "mjx_backend": planner.execution.backend,
+        "mjx_backend_reason": planner.backend_reason,
     }
 
 
@@ -380,6 +381,7 @@ def print_plan_summary(summary: dict) -> None:
         f"local L_hat     {summary['lipschitz_local']:.4g} at the final iterate (feasible samples' "
         "tilted covariance)",
         f"wall time       {summary['wall_time_s']:.2f} s (compilation included)",
+        _backend_line(summary),
     ]
     if any(summary["updates_skipped"].values()):
         skipped = ", ".join(
@@ -392,6 +394,12 @@ def print_plan_summary(summary: dict) -> None:
             f"(skipped: {skipped})",
         )
     _result_lines(summary, lines)
+
+
+def _backend_line(summary: dict) -> str:
+    """The MJX backend the rollouts stepped with, and why (``backend = "auto"``'s choice)."""
+    name = {"jax": "MJX-JAX", "warp": "MJX-Warp"}[summary["mjx_backend"]]
+    return f"backend         {name} ({summary['mjx_backend_reason']})"
 
 
 def _result_lines(summary: dict, lines: list[str]) -> None:
@@ -436,6 +444,7 @@ def print_mpc_summary(summary: dict) -> None:
         f"wall time       {summary['wall_time_s']:.2f} s ({1e3 * summary['time_per_step_s']:.1f} "
         "ms per step; "
         f"compilation {summary['compile_time_s']:.1f} s excluded)",
+        _backend_line(summary),
         *_iteration_lines(summary),
         *_realtime_lines(summary),
     ]

@@ -125,10 +125,14 @@ class ExecutionConfig:
     """How the planner executes, validated on construction; nothing here changes a result
     (the backends compute the same costs, feasibility and distances; sharding the same sums).
 
-    backend: the MJX implementation the rollouts (and the MJX plant) step with, one of
-    ``BACKENDS``: ``"jax"`` (default, MJX's JAX step) or ``"warp"`` (MuJoCo Warp; needs the
-    ``warp`` extra; not with ``shard_samples``).
-    graph_mode: Warp's CUDA graph capture mode, one of ``GRAPH_MODES`` (None: MJX's default).
+    backend: the MJX implementation the rollouts (and the MJX plant) step with: ``"auto"``
+    (default: the planner picks one for the task and device, ``Planner.backend_reason`` says
+    why; ``tasks._model_check.choose_backend``: MJX-Warp on a GPU where contacts or constraints
+    can occur and warp-lang is installed, MJX-JAX elsewhere), ``"jax"`` (MJX's JAX step) or
+    ``"warp"`` (MuJoCo Warp; needs the ``warp`` extra; not with ``shard_samples``). A planner's
+    own ``execution.backend`` is the one it chose.
+    graph_mode: Warp's CUDA graph capture mode, one of ``GRAPH_MODES`` (None: MJX's default);
+    with ``"auto"`` it asks for Warp, and is refused where auto picks MJX-JAX.
     shard_samples: split the N samples across all visible devices (``jax.devices()``, every
     host's after ``jax.distributed.initialize``) with a ``NamedSharding`` along N; N must be a
     multiple of the device count.
@@ -137,7 +141,7 @@ class ExecutionConfig:
     need it (an (m, m) covariance and its eigendecomposition per iteration, so off by default).
     """
 
-    backend: str = "jax"
+    backend: str = "auto"
     graph_mode: str | None = None
     shard_samples: bool = False
     logged_samples: int = 0
@@ -145,13 +149,13 @@ class ExecutionConfig:
 
     def __post_init__(self):
         """Validate every field, and what does not combine with Warp."""
-        validate.one_of("backend", self.backend, BACKENDS)
+        validate.one_of("backend", self.backend, ("auto", *BACKENDS))
         validate.flag("shard_samples", self.shard_samples)
         validate.flag("curvature_diagnostic", self.curvature_diagnostic)
         validate.integer("logged_samples", self.logged_samples, 0)
         if self.graph_mode is not None:
             validate.one_of("graph_mode", self.graph_mode, GRAPH_MODES)
-            if self.backend != "warp":
+            if self.backend == "jax":
                 raise HyperparameterError(
                     f"graph_mode ({self.graph_mode!r}) applies to backend='warp' only; "
                     "drop it or set backend='warp'"

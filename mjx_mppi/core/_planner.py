@@ -34,6 +34,7 @@ sample, as the MJX planners hydrax and judo average clipped samples.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import jax
@@ -66,6 +67,8 @@ from mjx_mppi.core.algorithms._base import Algorithm, Batch
 from mjx_mppi.core.algorithms._mppi import MPPI
 from mjx_mppi.sim import _devices as devices
 from mjx_mppi.sim._rollout import checked_inputs, make_rollout, violation_counts
+from mjx_mppi.tasks import _backend as backends
+from mjx_mppi.tasks import _model_check as model_check
 from mjx_mppi.tasks import _terms as terms
 from mjx_mppi.tasks._task import Task
 
@@ -92,6 +95,33 @@ def _configs(algorithm, sampling, execution):
                 f"{name} must be a {kind.__name__}, got {type(value).__name__}"
             )
     return algorithm, sampling, execution
+
+
+def _resolved_backend(task: Task, execution: ExecutionConfig, custom_rollout: bool):
+    """(``execution`` with ``backend = "auto"`` replaced by the backend chosen for ``task``
+    here, the reason of the backend in use): ``model_check.choose_backend``; a ``graph_mode``
+    where auto picks MJX-JAX is refused with that reason; a Warp run under JAX's default GPU
+    preallocation gets a ``PreallocationWarning`` (``backends.check_preallocation``)."""
+    if custom_rollout:
+        backend = "jax" if execution.backend == "auto" else execution.backend
+        return dataclasses.replace(execution, backend=backend), "a custom rollout (no MJX step)"
+    if execution.backend != "auto":
+        reason = f"backend = {execution.backend!r} was asked for"
+    else:
+        backend, why = model_check.choose_backend(
+            task.planning_mj_model,
+            randomized=task.randomization is not None,
+            shard_samples=execution.shard_samples,
+        )
+        if backend == "jax" and execution.graph_mode is not None:
+            raise HyperparameterError(
+                f"graph_mode ({execution.graph_mode!r}) applies to MJX-Warp, but backend = "
+                f"'auto' chose MJX-JAX here ({why}); set backend = 'warp' or drop graph_mode"
+            )
+        execution, reason = dataclasses.replace(execution, backend=backend), f"auto: {why}"
+    if execution.backend == "warp":
+        backends.check_preallocation()
+    return execution, reason
 
 
 class Planner:
@@ -129,6 +159,7 @@ class Planner:
                 f"Planner needs a Task (from load_task or make_task), got {type(task).__name__}"
             )
         algorithm, sampling, execution = _configs(algorithm, sampling, execution)
+        execution, self.backend_reason = _resolved_backend(task, execution, rollout is not None)
         if execution.logged_samples > sampling.num_samples:
             raise HyperparameterError(
                 f"logged_samples ({execution.logged_samples}) cannot exceed num_samples "

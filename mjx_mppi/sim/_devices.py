@@ -47,6 +47,19 @@ def use_every_cpu_core() -> None:
         os.environ["XLA_FLAGS"] = f"{flags} {CPU_DEVICES_FLAG}={count}".strip()
 
 
+def leave_room_for_warp() -> None:
+    """``XLA_PYTHON_CLIENT_PREALLOCATE=false`` before JAX starts, where warp-lang is installed
+    and the variable is unset: JAX then takes GPU memory as it needs it instead of 75 % of the
+    card at start, which left MuJoCo Warp's CUDA graphs out of memory (the push scene at
+    N = 16384, one H100). No effect on a CPU; nothing once JAX is imported."""
+    import importlib.util
+
+    if "jax" in sys.modules or "XLA_PYTHON_CLIENT_PREALLOCATE" in os.environ:
+        return
+    if importlib.util.find_spec("warp") is not None:
+        os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
+
+
 def shard_by_default(num_samples: int) -> bool:
     """Shard N samples when JAX runs on several CPU devices and N divides evenly among them."""
     import jax

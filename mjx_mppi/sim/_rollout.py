@@ -383,6 +383,10 @@ def make_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = N
     """
     vmapped = {}
     spec = task.randomization
+    if backend == "auto":
+        from mjx_mppi.tasks._model_check import choose_backend
+
+        backend = choose_backend(task.planning_mj_model, randomized=spec is not None)[0]
     if spec is not None and backend != "jax":
         raise HyperparameterError(
             f'{task.source}: [randomize] needs backend = "jax" (the model variants are '

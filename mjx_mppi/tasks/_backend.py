@@ -48,6 +48,38 @@ def require_warp() -> None:
         )
 
 
+class PreallocationWarning(UserWarning):
+    """MJX-Warp on a GPU while JAX preallocates most of the card's memory (its default)."""
+
+
+def check_preallocation() -> None:
+    """A ``PreallocationWarning`` when MJX-Warp will run on a GPU under JAX's default
+    preallocation (75 % of the card taken at start): Warp's CUDA graph creation then runs out of
+    memory (measured: the push scene at N = 16384 on one H100). The fix, before JAX starts:
+    ``XLA_PYTHON_CLIENT_PREALLOCATE=false`` (the command line sets it itself)."""
+    import warnings
+
+    import jax
+
+    if jax.devices()[0].platform not in ("gpu", "cuda"):
+        return
+    if os.environ.get("XLA_PYTHON_CLIENT_PREALLOCATE", "").lower() in ("false", "0"):
+        return
+    if (
+        "XLA_PYTHON_CLIENT_MEM_FRACTION" in os.environ
+        or "XLA_PYTHON_CLIENT_ALLOCATOR" in os.environ
+    ):
+        return  # the user sized JAX's pool: theirs to judge
+    warnings.warn(
+        "MJX-Warp runs on this GPU while JAX preallocates 75% of its memory, which can leave "
+        "Warp's CUDA graphs out of memory (measured at N = 16384); set "
+        "XLA_PYTHON_CLIENT_PREALLOCATE=false in the environment before JAX starts (before the "
+        "first jax call), as the mjx-mppi command does",
+        PreallocationWarning,
+        stacklevel=4,
+    )
+
+
 def quiet_warp() -> None:
     """Silence Warp's start-up banner and its line per kernel module loaded (on stdout), for
     programs whose stdout is their result (the command line, the benchmarks). No-op without Warp."""

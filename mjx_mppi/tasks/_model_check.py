@@ -410,6 +410,38 @@ def _contact_condim(m: mujoco.MjModel, g1: int, g2: int) -> int:
     return int(max(m.geom_condim[g1], m.geom_condim[g2]))
 
 
+def contact_sources(model: mujoco.MjModel):
+    """Each way a contact can occur in ``model`` (contacts not disabled): explicit pairs, then
+    each geom pair of different bodies that passes the contype/conaffinity filter."""
+    obj = mujoco.mjtObj
+    if model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_CONTACT):
+        return
+    if model.npair:
+        yield "the model has explicit contact pairs"
+    can = (model.geom_contype[:, None] & model.geom_conaffinity[None, :]) != 0
+    can = (can | can.T) & (model.geom_bodyid[:, None] != model.geom_bodyid[None, :])
+    for a, b in np.argwhere(np.triu(can)):
+        first = mujoco.mj_id2name(model, obj.mjOBJ_GEOM, a) or f"#{a}"
+        second = mujoco.mj_id2name(model, obj.mjOBJ_GEOM, b) or f"#{b}"
+        yield f"geoms {first!r} and {second!r} can collide"
+
+
+def constraint_sources(model: mujoco.MjModel):
+    """Each constraint ``model`` has besides contacts (constraints not disabled): joint and
+    tendon limits, equality constraints, dry friction."""
+    if model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT):
+        return
+    for j in np.flatnonzero(model.jnt_limited):
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) or f"#{j}"
+        yield f"joint {name!r} has a range (a limit constraint)"
+    if model.neq:
+        yield "the model has equality constraints"
+    if np.any(model.tendon_limited):
+        yield "a tendon has a range (a limit constraint)"
+    if np.any(model.dof_frictionloss > 0):
+        yield "a joint has dry friction (frictionloss)"
+
+
 def mjx_problems(mj_model: mujoco.MjModel, backend: str = "jax") -> list[str]:
     """Every feature of ``mj_model`` MJX cannot simulate with ``backend``, each as ``what: fix``:
     for ``"warp"`` the JAX step's list less what ``WARP_SIMULATES`` (MuJoCo Warp's own
@@ -448,11 +480,71 @@ def refusal(
     return TaskError(f"{where}: MJX cannot simulate this model: {'; '.join(problems)}{hint}")
 
 
+# Where the measurements behind backend = "auto" are (one H100, ../shared/gpu-runs/2026-12-23-h100).
+_MEASURED = "docs/BENCHMARKS.md, MJX-JAX against MJX-Warp"
+
+
+def choose_backend(
+    mj_model: mujoco.MjModel, *, randomized: bool = False, shard_samples: bool = False
+) -> tuple[str, str]:
+    """(the MJX backend ``backend = "auto"`` picks for planning on ``mj_model`` here, why), by
+    the measurements (``_MEASURED``): MJX-Warp on a GPU where contacts or constraints can occur
+    (the 6-object push scene 6-15x faster under Warp), MJX-JAX for smooth dynamics (Dubins
+    rollouts 5x faster under JAX), on a CPU, and wherever Warp cannot serve the run (no
+    warp-lang, float64, model variants, samples split over devices); Warp wherever MJX's JAX
+    step cannot simulate the model and Warp can."""
+    problems = mjx_problems(mj_model, "jax")
+    if problems:
+        problem = problems[0].split(":")[0]
+        return "warp", f"MJX's JAX step cannot simulate this model ({problem}); MuJoCo Warp can"
+    source = next(contact_sources(mj_model), None) or next(constraint_sources(mj_model), None)
+    stay = next(_jax_reasons(mj_model, source, randomized, shard_samples), None)
+    if stay is not None:
+        return "jax", stay
+    return "warp", (
+        f"{source}: MJX-Warp measured 6-15x faster with contacts (6-object push scene, "
+        f"one H100; {_MEASURED})"
+    )
+
+
+def _jax_reasons(mj_model, source: str | None, randomized: bool, shard_samples: bool):
+    """Each reason ``choose_backend`` keeps MJX-JAX for a model both backends simulate, in
+    order (the first is the one given)."""
+    import jax
+
+    platform = jax.devices()[0].platform
+    if platform not in ("gpu", "cuda"):
+        yield f"on the {platform.upper()} (MJX-Warp is chosen on a GPU, where it was measured)"
+        return
+    if randomized:
+        yield "[randomize] plans over model variants, which only MJX-JAX vmaps"
+    if shard_samples:
+        yield "shard_samples splits the samples over devices, which only MJX-JAX does"
+    if jax.config.jax_enable_x64:
+        yield "jax_enable_x64 is on and MJX-Warp steps in float32"
+    from mjx_mppi._mjx import import_mjx
+
+    import_mjx()
+    from mujoco.mjx import warp as mjx_warp
+
+    if not mjx_warp.WARP_INSTALLED:
+        yield "warp-lang is not installed (pip install 'mjx-mppi[warp]' for MJX-Warp)"
+        return
+    if source is None:
+        yield (
+            "no contacts or constraints: MJX-JAX measured faster on smooth dynamics (Dubins "
+            f"rollouts, N = 1024: 2.59 ms against 12.7 ms under Warp, one H100; {_MEASURED})"
+        )
+    elif not backends.warp_accepts(mj_model):
+        yield f"{source}, but MuJoCo Warp does not take this model"
+
+
 def model_backend(backend: str | None, where: str) -> str:
-    """The MJX backend a task's model is checked for: ``backend``, else ``"jax"``."""
+    """The MJX backend a task's model is checked for: ``backend`` (``"auto"``: the JAX step's
+    rules, or Warp's where only Warp simulates the model), else ``"jax"``."""
     chosen = "jax" if backend is None else backend
-    if chosen not in BACKENDS:
-        raise TaskError(f"{where}: backend must be one of {list(BACKENDS)}, got {chosen!r}")
+    if chosen not in (*BACKENDS, "auto"):
+        raise TaskError(f"{where}: backend must be one of {['auto', *BACKENDS]}, got {chosen!r}")
     return chosen
 
 
@@ -463,6 +555,13 @@ def check_mjx_support(mj_model: mujoco.MjModel, where: str, backend: str = "jax"
     cleared (one ``MjxFlagWarning``). Warp: ``mj_model`` unchanged, once MuJoCo Warp's own
     ``put_model`` takes it too (``backend.put_warp_model``: one line naming what Warp lacks, or a
     missing warp-lang)."""
+    if backend == "auto":
+        warp_only = (
+            mjx_problems(mj_model, "jax")
+            and not mjx_problems(mj_model, "warp")
+            and backends.warp_accepts(mj_model)
+        )
+        backend = "warp" if warp_only else "jax"
     problems = mjx_problems(mj_model, backend)
     if problems:
         raise refusal(mj_model, where, problems, backend)
