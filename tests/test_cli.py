@@ -493,7 +493,13 @@ def test_the_mjx_plant_runs_with_samples_sharded_over_cpu_devices(job):
 
 
 def _without_times(summary: dict) -> dict:
-    return {k: v for k, v in summary.items() if "time" not in k and k != "recording"}
+    """A summary less what a second run differs in by design: times, the recording, and
+    whether its traced programs were stored or read."""
+    return {
+        k: v
+        for k, v in summary.items()
+        if "time" not in k and k != "recording" and not k.startswith("traced_program")
+    }
 
 
 def test_a_summary_holds_its_configuration_and_rerun_reproduces_it(tmp_path, capsys):

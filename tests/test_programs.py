@@ -100,3 +100,85 @@ def test_a_stored_replan_called_on_its_own_outputs_compiles_nothing_more(
     for shift in (1.0, 0.4, 2.5):
         _, state, _ = planner.replan(state, q, v, shift)
     assert len(compile_counter) == before, "a call on the program's own outputs compiled again"
+
+
+def _fields():
+    """A ``config_fields`` value of the shape the command line makes (cli._reproduce)."""
+    return {
+        "config": {
+            "task_sha256": "t",
+            "model_sha256": "m",
+            "task_settings": {"horizon": 10},
+            "planner": {"num_samples": 16, "seed": 0},
+            "mpc": {"max_steps": 3, "plant": "mjx", "initial_mean": None},
+        }
+    }
+
+
+class _Run:
+    def __init__(self, planner, mpc_config=None):
+        self.planner, self.mpc_config = planner, mpc_config
+
+
+def _plan(planner):
+    """What a ``plan`` command computes with the planner's programs: the chunks, the choice and
+    the local curvature."""
+    state = planner.init()
+    for state, _ in planner.run_chunks(state, chunk=2, iterations=4):
+        pass
+    choice = planner.choose(state)
+    return np.asarray(state.theta), np.asarray(choice[0]), float(planner.local_lipschitz(state))
+
+
+def test_a_plans_programs_are_stored_at_their_first_call_and_read_back(
+    task_and_settings, tmp_path, monkeypatch
+):
+    monkeypatch.setenv("MJX_MPPI_COMPILATION_CACHE", str(tmp_path))
+    task, settings = task_and_settings
+    plain = _plan(Planner(task, settings))
+    first = Planner(task, settings)
+    wrappers = programs.prepare_plan(_Run(first), _fields())
+    assert set(wrappers) == {"optimize", "choose", "local_lipschitz"}
+    for got, want in zip(_plan(first), plain, strict=True):
+        np.testing.assert_array_equal(got, want)
+    assert {k: w.outcomes for k, w in wrappers.items()} == {
+        "optimize": ["stored"],
+        "choose": ["stored"],
+        "local_lipschitz": ["stored"],
+    }
+    second = Planner(task, settings)
+    wrappers = programs.prepare_plan(_Run(second), _fields())
+    for got, want in zip(_plan(second), plain, strict=True):
+        np.testing.assert_array_equal(got, want)
+    assert all(w.outcomes == ["read"] for w in wrappers.values())
+    # Another static value (a longer chunk) is another program, not a wrong one.
+    state = second.init()
+    second.optimize(state, 3)
+    assert wrappers["optimize"].outcomes == ["read", "stored"]
+
+
+def test_the_mjx_plants_episode_is_stored_and_read_back(task_and_settings, tmp_path, monkeypatch):
+    from mjx_mppi import MpcConfig, run_mpc
+
+    monkeypatch.setenv("MJX_MPPI_COMPILATION_CACHE", str(tmp_path))
+    task, settings = task_and_settings
+    config = MpcConfig(plant="mjx", max_steps=3, goal_tolerance=1e-6)
+    plain = run_mpc(Planner(task, settings), config)
+    outcomes = []
+    for _ in range(2):
+        planner = Planner(task, settings)
+        outcomes.append(programs.prepare_mjx_episode(_Run(planner, config), _fields()))
+        episode = run_mpc(planner, config)
+        np.testing.assert_array_equal(episode.qpos, plain.qpos)
+        np.testing.assert_array_equal(episode.controls, plain.controls)
+        assert episode.compile_time < 0.5 * plain.compile_time  # compiled before run_mpc
+    assert outcomes == ["episode: stored", "episode: read"]
+
+
+def test_the_key_of_an_mjx_data_argument_holds_no_object_address(task_and_settings):
+    from mjx_mppi.mpc import _mjx_plant
+
+    task, settings = task_and_settings
+    planner = Planner(task, settings)
+    state, plant = _mjx_plant.episode_inputs(planner, settings.mpc)
+    assert " at 0x" not in programs._signature((state, plant))

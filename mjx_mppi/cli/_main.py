@@ -239,11 +239,14 @@ def _recording_fields(args: argparse.Namespace) -> dict:
 
 def run_plan(args: argparse.Namespace, run: Run, interrupts: Interrupts) -> dict:
     """Plans the validated ``run``; returns the summary dict."""
+    from mjx_mppi.cli._programs import prepare_plan
     from mjx_mppi.mpc._episode import infeasible_by_cause
 
     planner = run.planner
     t0 = time.perf_counter()
     interrupts.set_phase("compiling", on_stuck=run.on_stuck)
+    fields = config_fields(args, run)
+    stored = prepare_plan(run, fields)
     state = planner.init(run.initial_mean)
     # Compiled (and CVXPY imported) now, not after the last iteration, so that an interrupted
     # plan is summarised at once.
@@ -305,8 +308,9 @@ def run_plan(args: argparse.Namespace, run: Run, interrupts: Interrupts) -> dict
         )
     )
     summary["no_result"] = no_result(summary)
+    summary["traced_programs"] = {k: v.outcomes for k, v in stored.items()}
     summary.update(_recording_fields(args))
-    summary.update(_configuration(args, run))
+    summary.update(_configuration(args, run, fields))
     return summary
 
 

@@ -25,6 +25,7 @@ import hashlib
 import json
 import os
 import pickle
+import re
 import sys
 import tempfile
 from pathlib import Path
@@ -61,7 +62,9 @@ def _signature(args) -> str:
     import jax
 
     leaves, tree = jax.tree.flatten(args)
-    parts = [str(tree)]
+    # A node's static fields may print as objects at an address (MJX's contact metadata: arrays
+    # of the model, which the key holds through the model's hash): the address goes.
+    parts = [re.sub(r" object at 0x[0-9a-fA-F]+", "", str(tree))]
     for leaf in leaves:
         aval = jax.typeof(leaf) if hasattr(jax, "typeof") else jax.core.get_aval(leaf)
         sharding = getattr(leaf, "sharding", None)
@@ -126,22 +129,125 @@ class ExportedCall:
     def __getattr__(self, name: str):
         return getattr(self._original, name)
 
+    def compiled_for(self, *args):
+        """This call compiled now for ``args`` (their leaves placed as ``__call__`` places
+        them): a callable of the same arguments that compiles nothing when called."""
+        import jax
 
-def _export(checked, args):
-    """(exported, in_tree, out_tree) of the pure function behind ``checked`` at ``args``."""
+        leaves, tree = jax.tree.flatten(args)
+        if self._device is not None:
+            leaves = jax.device_put(leaves, self._device)
+        compiled = self._call.lower(*leaves).compile()
+        out_tree, device = self._out_tree, self._device
+
+        def call(*later):
+            flat, _ = jax.tree.flatten(later)
+            if device is not None:
+                flat = jax.device_put(flat, device)
+            return jax.tree.unflatten(out_tree, compiled(*flat))
+
+        return call
+
+
+def _export(checked, args, static: dict[int, Any] | None = None):
+    """(exported, in_tree, out_tree) of the pure function behind ``checked`` at ``args``, the
+    arguments at the positions of ``static`` fixed to its values (what jit takes as static)."""
     import jax
     from jax import export
 
+    static = static or {}
     leaves, in_tree = jax.tree.flatten(args)
     trees = {}
 
     def flat(*flat_leaves):
-        out = checked.__wrapped__(*jax.tree.unflatten(in_tree, flat_leaves))
+        traced = list(jax.tree.unflatten(in_tree, flat_leaves))
+        for position, value in static.items():
+            traced.insert(position, value)
+        out = checked.__wrapped__(*traced)
         out_leaves, trees["out"] = jax.tree.flatten(out)
         return out_leaves
 
     exported = export.export(jax.jit(flat))(*leaves)
     return exported, in_tree, trees["out"]
+
+
+class StoredOnFirstCall:
+    """A ``Checked`` function's jitted function that, at its first call with a new argument
+    structure (tree, shapes and dtypes, and the values of the static positions), reads the
+    program for it from the store or exports and stores it, then calls that (``ExportedCall``).
+    For the programs whose arguments are easiest known at the call (``plan``'s): a failure to
+    read or store falls back to the original jitted function, never an error."""
+
+    def __init__(self, planner, name: str, fields: dict, directory: Path, static=()):
+        checked = getattr(planner, name)
+        self._planner, self._name, self._fields, self._directory = planner, name, fields, directory
+        self._static, self._checked, self._original = tuple(static), checked, checked._jitted
+        self._programs: dict[Any, Any] = {}
+        self.outcomes: list[str] = []
+
+    def __call__(self, *args):
+        import jax
+
+        static = {i: args[i] for i in self._static if i < len(args)}
+        dynamic = tuple(a for i, a in enumerate(args) if i not in static)
+        leaves, tree = jax.tree.flatten(dynamic)
+        shapes = tuple(
+            (getattr(x, "shape", None), str(getattr(x, "dtype", type(x)))) for x in leaves
+        )
+        signature = (tree, shapes, tuple(sorted(static.items())))
+        if signature not in self._programs:
+            self._programs[signature] = self._load(dynamic, static)
+        call = self._programs[signature]
+        return call(*dynamic) if call is not self._original else call(*args)
+
+    def _load(self, dynamic, static):
+        """The program for these arguments: read, or exported and stored, else the original."""
+        fields = {**self._fields, "static": {str(k): repr(v) for k, v in static.items()}}
+        path = self._directory / f"{program_key(self._name, self._planner, dynamic, fields)}.jax"
+        call, outcome = _read(path, self._original)
+        if call is None:
+            call, outcome = _store(path, self._checked, dynamic, static, self._original)
+        self.outcomes.append(outcome)
+        return call
+
+    def __getattr__(self, name: str):
+        return getattr(self._original, name)
+
+
+def _read(path: Path, original):
+    """(the stored program at ``path``, "read"), or (None, why not)."""
+    from jax import export
+
+    if not path.is_file():
+        return None, "absent"
+    try:
+        blob = pickle.loads(path.read_bytes())
+        if blob["format"] == _FORMAT:
+            exported = export.deserialize(bytearray(blob["exported"]))
+            return ExportedCall(exported, blob["in_tree"], blob["out_tree"], original), "read"
+    except Exception as exc:  # noqa: BLE001 - a bad file is replaced, never fatal
+        print(f"mjx-mppi: stored program {path.name} unusable ({exc}); tracing", file=sys.stderr)
+    return None, "unusable"
+
+
+def _store(path: Path, checked, args, static, original):
+    """(the program exported at ``args`` and stored at ``path``, "stored"), or (``original``,
+    why it was not stored)."""
+    try:
+        exported, in_tree, out_tree = _export(checked, args, static)
+        blob = {
+            "format": _FORMAT,
+            "exported": bytes(exported.serialize()),
+            "in_tree": in_tree,
+            "out_tree": out_tree,
+        }
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, delete=False, suffix=".tmp") as handle:
+            handle.write(pickle.dumps(blob))
+        os.replace(handle.name, path)
+    except Exception as exc:  # noqa: BLE001 - not exportable: the ordinary jitted function
+        return original, f"not stored ({type(exc).__name__}: {exc})"
+    return ExportedCall(exported, in_tree, out_tree, original), "stored"
 
 
 def use_stored_program(planner, name: str, args, fields: dict, directory: Path | None) -> str:
@@ -150,40 +256,14 @@ def use_stored_program(planner, name: str, args, fields: dict, directory: Path |
     ``"read"``, ``"stored"``, or why neither (``"off"``, an error)."""
     if directory is None:
         return "off"
-    from jax import export
-
     checked = getattr(planner, name)
     path = directory / f"{program_key(name, planner, args, fields)}.jax"
     original = checked._jitted
-    if path.is_file():
-        try:
-            blob = pickle.loads(path.read_bytes())
-            if blob["format"] == _FORMAT:
-                exported = export.deserialize(bytearray(blob["exported"]))
-                checked._jitted = ExportedCall(
-                    exported, blob["in_tree"], blob["out_tree"], original
-                )
-                return "read"
-        except Exception as exc:  # noqa: BLE001 - a bad file is replaced, never fatal
-            print(
-                f"mjx-mppi: stored program {path.name} unusable ({exc}); tracing", file=sys.stderr
-            )
-    try:
-        exported, in_tree, out_tree = _export(checked, args)
-        blob = {
-            "format": _FORMAT,
-            "exported": bytes(exported.serialize()),
-            "in_tree": in_tree,
-            "out_tree": out_tree,
-        }
-        directory.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=directory, delete=False, suffix=".tmp") as handle:
-            handle.write(pickle.dumps(blob))
-        os.replace(handle.name, path)
-    except Exception as exc:  # noqa: BLE001 - not exportable: the ordinary jitted function
-        return f"not stored ({type(exc).__name__}: {exc})"
-    checked._jitted = ExportedCall(exported, in_tree, out_tree, original)
-    return "stored"
+    call, outcome = _read(path, original)
+    if call is None:
+        call, outcome = _store(path, checked, args, {}, original)
+    checked._jitted = call
+    return outcome
 
 
 def cache_location() -> Path | None:
@@ -202,6 +282,66 @@ def program_directory() -> Path | None:
     return None if location is None else location / "programs"
 
 
+# The programs of a ``plan`` command, each with the positions of its static arguments.
+PLAN_PROGRAMS = {"optimize": (1,), "choose": (), "local_lipschitz": ()}
+
+
+def _program_fields(config_fields: dict) -> dict[str, Any]:
+    """What of a run's configuration a program depends on (``config_fields``'s): the task file's
+    and the MJCF's hashes, the task settings, every planner option but the seed."""
+    config = config_fields["config"]
+    fields: dict[str, Any] = {
+        k: config[k] for k in ("task_sha256", "model_sha256", "task_settings")
+    }
+    fields["planner"] = {k: v for k, v in config["planner"].items() if k != "seed"}
+    return fields
+
+
+def prepare_plan(run, config_fields: dict) -> dict[str, StoredOnFirstCall]:
+    """Put ``StoredOnFirstCall`` in place of the jitted functions a ``plan`` command runs
+    (``PLAN_PROGRAMS``); {} when the store is off. Each wrapper's ``outcomes`` say what its
+    first calls did."""
+    directory = program_directory()
+    if directory is None:
+        return {}
+    fields, wrappers = _program_fields(config_fields), {}
+    for name, static in PLAN_PROGRAMS.items():
+        wrapper = StoredOnFirstCall(run.planner, name, fields, directory, static)
+        getattr(run.planner, name)._jitted = wrappers[name] = wrapper
+    return wrappers
+
+
+def prepare_mjx_episode(run, config_fields: dict) -> str:
+    """The MJX plant's whole episode (one program, ``mpc._mjx_plant.make_episode``) from the
+    store, or exported and stored, then compiled and put in place (``put_episode_program``);
+    the key adds the closed-loop options but the first mean (an input) to ``_program_fields``."""
+    from mjx_mppi.mpc import _mjx_plant
+
+    directory = program_directory()
+    if directory is None:
+        return "episode: off"
+    planner, config = run.planner, run.mpc_config
+    fields = _program_fields(config_fields)
+    fields["mpc"] = {k: v for k, v in config_fields["config"]["mpc"].items() if k != "initial_mean"}
+    args = _mjx_plant.episode_inputs(planner, config)
+    path = directory / f"{program_key('episode', planner, args, fields)}.jax"
+    episode = _EpisodeProgram(_mjx_plant.make_episode(planner, config))
+    call, outcome = _read(path, None)
+    if call is None:
+        call, outcome = _store(path, episode, args, {}, None)
+    if call is None:
+        return f"episode: {outcome}"
+    _mjx_plant.put_episode_program(planner, config, call.compiled_for(*args))
+    return f"episode: {outcome}"
+
+
+class _EpisodeProgram:
+    """An episode function in the shape ``_export`` reads (``__wrapped__``: the pure function)."""
+
+    def __init__(self, function):
+        self.__wrapped__ = function
+
+
 def prepare_mpc(run, config_fields: dict) -> str:
     """Put the program an ``mpc`` command runs in place from the store (``use_stored_program``):
     ``step`` on the C MuJoCo plant, ``replan`` with ``--realtime``, nothing for the MJX plant
@@ -209,12 +349,8 @@ def prepare_mpc(run, config_fields: dict) -> str:
     seed, the closed-loop options, the output options."""
     planner, mpc = run.planner, run.mpc_config
     if mpc.plant != "mujoco":
-        return "off (the MJX plant's episode is not stored)"
-    config = config_fields["config"]
-    fields: dict[str, Any] = {
-        k: config[k] for k in ("task_sha256", "model_sha256", "task_settings")
-    }
-    fields["planner"] = {k: v for k, v in config["planner"].items() if k != "seed"}
+        return prepare_mjx_episode(run, config_fields)
+    fields = _program_fields(config_fields)
     state = planner.init()  # the shapes of the episode's state (init is compiled anyway)
     qpos, qvel = np.asarray(state.qpos0), np.asarray(state.qvel0)
     limit = () if planner.sampling.deadline_ms is None else (1,)

@@ -201,10 +201,9 @@ def make_episode(planner: Planner, config: MpcConfig):
     return episode
 
 
-def run_mjx_episode(
-    planner: Planner, config: MpcConfig, *, seed: int | None = None, params=None
-) -> MpcResult:
-    """One episode on the MJX plant (``run_mpc(..., MpcConfig(plant="mjx"))``)."""
+def episode_inputs(planner: Planner, config: MpcConfig, *, seed=None, params=None):
+    """(the planner's first state, the plant's start ``mjx.Data``) of an episode on the MJX
+    plant: the arguments of its program (``make_episode``)."""
     task, model = planner.task, _plant_model(planner)
     state = planner.init(first_mean(task, config), seed=seed, params=params)
     plant = backends.make_data(task.mj_model, model, planner.execution.backend)
@@ -217,12 +216,30 @@ def run_mjx_episode(
     # are split across, under shard_samples; else on the default device): one program cannot
     # take arguments committed to different devices, and the episode runs the planner's own
     # sharded step, so the samples stay split inside it.
-    plant = jax.device_put(plant, state.qpos0.sharding)
+    return state, jax.device_put(plant, state.qpos0.sharding)
+
+
+def episode_key(config: MpcConfig) -> MpcConfig:
+    """What an episode's program depends on of ``config``: all but the first mean (an input)."""
+    return dataclasses.replace(config, initial_mean=None)
+
+
+def put_episode_program(planner: Planner, config: MpcConfig, program) -> None:
+    """Use ``program`` (a callable ``(state, plant) -> outputs`` of ``make_episode(planner,
+    config)``'s, compiled) for ``planner``'s episodes under ``config``: how the command line
+    puts a stored program in place (``cli._programs``)."""
+    _EPISODES.setdefault(planner, {})[episode_key(config)] = program
+
+
+def run_mjx_episode(
+    planner: Planner, config: MpcConfig, *, seed: int | None = None, params=None
+) -> MpcResult:
+    """One episode on the MJX plant (``run_mpc(..., MpcConfig(plant="mjx"))``)."""
+    task = planner.task
+    state, plant = episode_inputs(planner, config, seed=seed, params=params)
     t0 = time.perf_counter()
     compiled = _EPISODES.setdefault(planner, {})
-    key = dataclasses.replace(
-        config, initial_mean=None
-    )  # the first mean is an input of the program
+    key = episode_key(config)
     if key not in compiled:
         compiled[key] = jax.jit(make_episode(planner, config)).lower(state, plant).compile()
     compile_time = time.perf_counter() - t0
