@@ -401,7 +401,10 @@ def make_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = N
         # One single rollout per batch size N, read from the traced shape: Warp's data
         # template holds the contact pool of all N worlds. Built eagerly (its template and
         # constants are arrays, not tracers of the first program that asked), then reused.
-        worlds = controls.shape[0]
+        # MJX-JAX's rollout does not depend on the batch size: one per-sample rollout (one
+        # jitted function, so traced once) serves every batch, the planner's N + 1 samples and
+        # its plan choice's 2 candidates alike; Warp's data template holds N worlds' contacts.
+        worlds = controls.shape[0] if backend == "warp" else 1
         if worlds not in vmapped:
             with jax.ensure_compile_time_eval():
                 single = make_single_rollout(task, backend, graph_mode=graph_mode, worlds=worlds)
