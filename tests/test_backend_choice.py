@@ -138,3 +138,9 @@ def test_the_command_line_turns_preallocation_off_before_jax_starts():
         check=True,
     ).stdout.split()
     assert kept == ["False", "true"]  # the user's own setting stays
+
+
+@needs_warp
+def test_on_a_gpu_a_contact_cost_term_stays_on_jax(on_a_gpu):
+    backend, reason = choose_backend(load_task("pusher").mj_model, contact_terms=True)
+    assert (backend, reason) == ("jax", "[[cost.contact]] reads MJX-JAX's contact arrays")

@@ -112,6 +112,7 @@ def _resolved_backend(task: Task, execution: ExecutionConfig, custom_rollout: bo
             task.planning_mj_model,
             randomized=task.randomization is not None,
             shard_samples=execution.shard_samples,
+            contact_terms=bool(task.trace.contacts),
         )
         if backend == "jax" and execution.graph_mode is not None:
             raise HyperparameterError(

@@ -266,8 +266,9 @@ def make_single_rollout(
     # its own pass. RK4's last stage leaves them at an intermediate state, so there every
     # state gets its own pass.
     pre_step_valid = task.mj_model.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4
-    # Sensors need the whole forward pass; positions and orientations only the kinematics.
-    refresh = mjx.forward if task.trace.sensors else mjx.kinematics
+    # Sensors and contact terms need the whole forward pass (collisions, constraint forces);
+    # positions and orientations only the kinematics.
+    refresh = mjx.forward if task.trace.sensors or task.trace.contacts else mjx.kinematics
 
     def rollout(controls, qpos0, qvel0, params, variant=None):
         m, geom = (model, None) if variant is None else variant
@@ -386,7 +387,17 @@ def make_rollout(task: Task, backend: str = "jax", *, graph_mode: str | None = N
     if backend == "auto":
         from mjx_mppi.tasks._model_check import choose_backend
 
-        backend = choose_backend(task.planning_mj_model, randomized=spec is not None)[0]
+        backend = choose_backend(
+            task.planning_mj_model,
+            randomized=spec is not None,
+            contact_terms=bool(task.trace.contacts),
+        )[0]
+    if task.trace.contacts and backend != "jax":
+        raise HyperparameterError(
+            f"{task.source}: [[cost.contact]] reads MJX-JAX's contact arrays (MuJoCo Warp keeps "
+            f"its contacts in another layout), got backend = {backend!r}; use backend = 'jax' "
+            "(or 'auto')"
+        )
     if spec is not None and backend != "jax":
         raise HyperparameterError(
             f'{task.source}: [randomize] needs backend = "jax" (the model variants are '

@@ -5,8 +5,8 @@
 ``model``, ``horizon``, ``cost`` and optionally ``feasible`` and ``params``: the task protocol,
 ``mjx_mppi.tasks._protocol``); this package adds what a task is made of and checked with: the
 bundled models, the
-model checks' warnings and what MuJoCo Warp simulates, and the model variants of a
-``[randomize]`` task.
+model checks' warnings, what MuJoCo Warp simulates and which backend ``backend = "auto"``
+picks, and the model variants of a ``[randomize]`` task.
 """
 
 from mjx_mppi._lazy import lazy_exports
@@ -20,6 +20,8 @@ __getattr__, __dir__, __all__ = lazy_exports(
         "ModelWarning": "._model_check",
         "MjxFlagWarning": "._model_check",
         "WARP_SIMULATES": "._model_check",
+        "choose_backend": "._model_check",
+        "PreallocationWarning": "._backend",
         "variant_models": "._randomize",
         "Randomization": "._randomize",
         "respecify": "._randomize",

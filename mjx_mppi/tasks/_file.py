@@ -75,7 +75,7 @@ SCHEMA: dict[str | None, set[str]] = {
     },
     "controls": {"period", "horizon_seconds", "spline", "knots"},
     "start": {"qpos", "qvel", "ctrl"},
-    "cost": {*COST_VECTORS, "site", "body", "joint", "distance"},
+    "cost": {*COST_VECTORS, "site", "body", "joint", "distance", "contact"},
     "trace": {"sites", "bodies", "sensors"},
     "bounds": {*BOUND_VECTORS, "controls"},
     "obstacles": {"geoms", "prefixes", "margin"},
@@ -206,6 +206,7 @@ def load_task(name_or_path: str | Path, *, cost: CostFn | None = None, **overrid
         ("body", "bodies"),
         ("joint", "joints"),
         ("distance", "distances"),
+        ("contact", "contacts"),
     ):
         if key in arguments:
             arguments[argument] = arguments.pop(key)

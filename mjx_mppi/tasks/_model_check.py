@@ -485,7 +485,11 @@ _MEASURED = "docs/BENCHMARKS.md, MJX-JAX against MJX-Warp"
 
 
 def choose_backend(
-    mj_model: mujoco.MjModel, *, randomized: bool = False, shard_samples: bool = False
+    mj_model: mujoco.MjModel,
+    *,
+    randomized: bool = False,
+    shard_samples: bool = False,
+    contact_terms: bool = False,
 ) -> tuple[str, str]:
     """(the MJX backend ``backend = "auto"`` picks for planning on ``mj_model`` here, why), by
     the measurements (``_MEASURED``): MJX-Warp on a GPU where contacts or constraints can occur
@@ -498,7 +502,7 @@ def choose_backend(
         problem = problems[0].split(":")[0]
         return "warp", f"MJX's JAX step cannot simulate this model ({problem}); MuJoCo Warp can"
     source = next(contact_sources(mj_model), None) or next(constraint_sources(mj_model), None)
-    stay = next(_jax_reasons(mj_model, source, randomized, shard_samples), None)
+    stay = next(_jax_reasons(mj_model, source, randomized, shard_samples, contact_terms), None)
     if stay is not None:
         return "jax", stay
     return "warp", (
@@ -507,7 +511,9 @@ def choose_backend(
     )
 
 
-def _jax_reasons(mj_model, source: str | None, randomized: bool, shard_samples: bool):
+def _jax_reasons(
+    mj_model, source: str | None, randomized: bool, shard_samples: bool, contact_terms: bool
+):
     """Each reason ``choose_backend`` keeps MJX-JAX for a model both backends simulate, in
     order (the first is the one given)."""
     import jax
@@ -520,6 +526,8 @@ def _jax_reasons(mj_model, source: str | None, randomized: bool, shard_samples: 
         yield "[randomize] plans over model variants, which only MJX-JAX vmaps"
     if shard_samples:
         yield "shard_samples splits the samples over devices, which only MJX-JAX does"
+    if contact_terms:
+        yield "[[cost.contact]] reads MJX-JAX's contact arrays"
     if jax.config.jax_enable_x64:
         yield "jax_enable_x64 is on and MJX-Warp steps in float32"
     from mjx_mppi._mjx import import_mjx

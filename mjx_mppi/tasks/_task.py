@@ -58,7 +58,8 @@ class Trajectory(NamedTuple):
     The traced objects (``Task.trace``: the sites, bodies and sensors the cost names), keyed
     by name as in ``mjx.Data``: ``site_xpos[name] (T+1, 3)``, ``site_xmat[name] (T+1, 3, 3)``,
     ``xpos[name] (T+1, 3)``, ``xquat[name] (T+1, 4)``, ``sensordata[name] (T+1, dim)``, and
-    each distance term's smallest signed distance ``distance[name] (T+1,)``.
+    each distance term's smallest signed distance ``distance[name] (T+1,)`` and each contact
+    term's quantity ``contact[name] (T+1,)`` (``[[cost.contact]]``).
     """
 
     qpos: Any
@@ -71,6 +72,7 @@ class Trajectory(NamedTuple):
     xquat: Mapping[str, Any] = {}
     sensordata: Mapping[str, Any] = {}
     distance: Mapping[str, Any] = {}
+    contact: Mapping[str, Any] = {}
 
 
 # ``cost(traj)`` or ``cost(traj, params)``: a JAX function of a Trajectory returning a scalar.
@@ -370,11 +372,19 @@ def _check_arguments(mj_model, control_bounds, cost, vectors, where: str, where_
         )
 
 
-def _cost_terms(mj_model, costs, sites, bodies, joints, distances, params, where: str):
+def _cost_terms(mj_model, costs, sites, bodies, joints, distances, contacts, params, where: str):
     """(the named terms, every run-time parameter): the ``[cost]`` vectors, the terms' targets
     and weights, the mocap poses and a custom cost's own ``params``."""
     terms, term_params = cost_terms.parse_terms(
-        mj_model, {"site": sites, "body": bodies, "joint": joints, "distance": distances}, where
+        mj_model,
+        {
+            "site": sites,
+            "body": bodies,
+            "joint": joints,
+            "distance": distances,
+            "contact": contacts,
+        },
+        where,
     )
     builtin = {**costs, **term_params, **cost_terms.mocap_params(mj_model)}
     return terms, {**builtin, **cost_terms.check_user_params(params, builtin, where)}
@@ -402,6 +412,7 @@ def make_task(
     bodies: Sequence[Mapping[str, Any]] | None = None,
     joints: Sequence[Mapping[str, Any]] | None = None,
     distances: Sequence[Mapping[str, Any]] | None = None,
+    contacts: Sequence[Mapping[str, Any]] | None = None,
     trace: Mapping[str, Sequence[str]] | None = None,
     params: Mapping[str, Any] | None = None,
     name: str | None = None,
@@ -424,8 +435,9 @@ def make_task(
     controls
     zero (moved into the ctrlrange), targets and weights zero, bounds infinite,
     ``control_bounds="reject"``.
-    ``sites``/``bodies``/``joints``/``distances`` are named cost terms, lists of dicts as in a
-    task file's ``[[cost.site]]`` / ``[[cost.distance]]`` (``mjx_mppi.tasks._terms``).
+    ``sites``/``bodies``/``joints``/``distances``/``contacts`` are named cost terms, lists of
+    dicts as in a task file's ``[[cost.site]]`` / ``[[cost.distance]]`` / ``[[cost.contact]]``
+    (``mjx_mppi.tasks._terms``).
     ``cost`` replaces the whole cost with a JAX function
     ``cost(traj)`` or ``cost(traj, params)`` of a ``Trajectory`` returning a scalar; ``trace``
     (``{"sites": [...], "bodies": [...], "sensors": [...]}``) names what else it reads, ``params``
@@ -475,7 +487,7 @@ def make_task(
     bounds = checks.bounds(vectors, start_qpos, start_qvel, where)
     body_id = checks.body_id(mj_model, body, where)
     terms, task_params = _cost_terms(
-        mj_model, costs, sites, bodies, joints, distances, params, where
+        mj_model, costs, sites, bodies, joints, distances, contacts, params, where
     )
     mj_model, obstacles = _obstacles(
         mj_model, body, obstacle_geoms, obstacle_prefixes, obstacle_margin, start_qpos, where

@@ -47,6 +47,9 @@ _DISTANCE_KEYS = {"name", "geoms", "prefixes", "others", "other_prefixes", "marg
 # mj_geomDistance reports min(distance, distmax): far enough that no margin reaches it.
 HOST_DISTANCE_MAX = 1e3
 _JOINT_KEYS = {"name", "target", "weight", "terminal_weight", "velocity_target", "velocity_weight"}
+_CONTACT_KEYS = {"name", "geoms", "prefixes", "others", "other_prefixes", "quantity", "weight"}
+# What a [[cost.contact]] term sums over the contacts between its groups, per state.
+CONTACT_QUANTITIES = ("force", "count", "depth")
 # (qpos size, dof count) of each joint type.
 _JOINT_SIZES = {
     mujoco.mjtJoint.mjJNT_FREE: (7, 6),
@@ -100,15 +103,34 @@ class DistanceTerm(NamedTuple):
         return f"distance.{self.name}"
 
 
+class ContactTerm(NamedTuple):
+    """A contact term: its name, the geoms of its first group and of the second (empty: any
+    other geom), and the quantity summed over their contacts per state (``CONTACT_QUANTITIES``:
+    the normal force in newtons, the number of contacts, the penetration depth in metres)."""
+
+    name: str
+    geoms: tuple[int, ...]
+    others: tuple[int, ...]
+    quantity: str = "force"
+    kind: str = "contact"
+    source: str = "param"
+
+    @property
+    def prefix(self) -> str:
+        """The prefix of this term's parameter names, ``"contact.<name>"``."""
+        return f"contact.{self.name}"
+
+
 class Trace(NamedTuple):
     """What a rollout records per state besides qpos/qvel: site and body names (their world
-    position and orientation), sensor names (their ``sensordata`` slice) and the distance
-    terms (their smallest signed distance)."""
+    position and orientation), sensor names (their ``sensordata`` slice), the distance
+    terms (their smallest signed distance) and the contact terms (their quantity)."""
 
     sites: tuple[str, ...] = ()
     bodies: tuple[str, ...] = ()
     sensors: tuple[str, ...] = ()
     distances: tuple[DistanceTerm, ...] = ()
+    contacts: tuple[ContactTerm, ...] = ()
 
 
 def object_id(mj_model: mujoco.MjModel, kind: str, name: Any, where: str) -> int:
@@ -158,7 +180,9 @@ def _entry(kind: str, entry: Any, position: int, where: str) -> tuple[Mapping[st
         raise TaskError(
             f"{where}: {label} must be a table (name = ..., weight = ...), got {entry!r}"
         )
-    allowed = {"joint": _JOINT_KEYS, "distance": _DISTANCE_KEYS}.get(kind, _POINT_KEYS)
+    allowed = {"joint": _JOINT_KEYS, "distance": _DISTANCE_KEYS, "contact": _CONTACT_KEYS}.get(
+        kind, _POINT_KEYS
+    )
     validate.known_keys(entry, allowed, where, label)
     if "name" not in entry:
         raise TaskError(f"{where}: {label} needs a name (the {kind} the term is about)")
@@ -314,6 +338,49 @@ def _distance_term(mj_model, entry: Mapping[str, Any], label: str, where: str):
     return term, params
 
 
+def _contact_term(mj_model, entry: Mapping[str, Any], label: str, where: str):
+    """(ContactTerm, its parameters) of a ``[[cost.contact]]`` entry: a contact must be able to
+    occur between the groups (contacts on, a geom pair of different bodies passing the
+    contype/conaffinity filter, or an explicit ``<pair>``), else the term could never act."""
+    geoms = _geom_group(mj_model, entry, "geoms", "prefixes", label, where)
+    given = entry.get("others") or entry.get("other_prefixes")
+    others = _geom_group(mj_model, entry, "others", "other_prefixes", label, where) if given else ()
+    quantity = entry.get("quantity", "force")
+    if quantity not in CONTACT_QUANTITIES:
+        raise TaskError(
+            f"{where}: {label}.quantity must be one of {list(CONTACT_QUANTITIES)} (the normal "
+            f"force, the number of contacts, the penetration depth), got {quantity!r}"
+        )
+    if not _can_touch(mj_model, geoms, others):
+        raise TaskError(
+            f"{where}: {label}: no contact can occur between its geoms and "
+            f"{'its others' if others else 'any other geom'} (contacts disabled, or every pair "
+            "filtered out by contype/conaffinity or on one body); the term would never act"
+        )
+    name = entry["name"]
+    weight = _array(entry.get("weight", 1.0), (), f"{label}.weight", where, nonnegative=True)
+    return ContactTerm(name, geoms, others, quantity), {f"contact.{name}.weight": weight}
+
+
+def _can_touch(mj_model, geoms: tuple[int, ...], others: tuple[int, ...]) -> bool:
+    """Whether a contact between ``geoms`` and ``others`` (empty: any geom) can occur."""
+    if mj_model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_CONTACT):
+        return False
+    pairs = list(zip(mj_model.pair_geom1.tolist(), mj_model.pair_geom2.tolist(), strict=True))
+    second = set(others) if others else set(range(mj_model.ngeom))
+    if any((a in geoms and b in second) or (b in geoms and a in second) for a, b in pairs):
+        return True
+    for a in geoms:
+        for b in second:
+            if a == b or mj_model.geom_bodyid[a] == mj_model.geom_bodyid[b]:
+                continue
+            if (mj_model.geom_contype[a] & mj_model.geom_conaffinity[b]) or (
+                mj_model.geom_contype[b] & mj_model.geom_conaffinity[a]
+            ):
+                return True
+    return False
+
+
 def _joint_term(mj_model, entry: Mapping[str, Any], label: str, where: str):
     """(CostTerm, its parameters) of a joint term."""
     index = object_id(mj_model, "joint", entry["name"], f"{where}: {label}")
@@ -371,7 +438,7 @@ def parse_terms(mj_model: mujoco.MjModel, sections: Mapping[str, Any], where: st
     """(terms, their default parameters) from ``{"site": [...], "body": [...], "joint": [...]}``
     (lists of tables as in a task file's ``[[cost.site]]``); ``TaskError`` naming the entry."""
     terms, params = [], {}
-    for kind in ("site", "body", "joint", "distance"):
+    for kind in ("site", "body", "joint", "distance", "contact"):
         entries = sections.get(kind) or []
         if (
             isinstance(entries, Mapping)
@@ -386,6 +453,8 @@ def parse_terms(mj_model: mujoco.MjModel, sections: Mapping[str, Any], where: st
             entry, label = _entry(kind, raw, position, where)
             if kind == "distance":
                 term, values = _distance_term(mj_model, entry, label, where)
+            elif kind == "contact":
+                term, values = _contact_term(mj_model, entry, label, where)
             elif kind == "joint":
                 term, values = _joint_term(mj_model, entry, label, where)
             else:
@@ -415,7 +484,11 @@ def make_trace(
             t.source_name for t in terms if t.source == kind
         ]
         names[key] = tuple(dict.fromkeys([*from_terms, *listed]))
-    return Trace(**names, distances=tuple(t for t in terms if t.kind == "distance"))
+    return Trace(
+        **names,
+        distances=tuple(t for t in terms if t.kind == "distance"),
+        contacts=tuple(t for t in terms if t.kind == "contact"),
+    )
 
 
 def mocap_params(mj_model: mujoco.MjModel) -> dict[str, np.ndarray]:
@@ -470,7 +543,70 @@ def observe(model: mujoco.MjModel, trace: Trace, data) -> dict[str, dict[str, An
     }
     if trace.distances:
         observed["distance"] = {t.name: _smallest_distance(model, t, data) for t in trace.distances}
+    if trace.contacts:
+        observed["contact"] = {t.name: contact_quantity(model, t, data) for t in trace.contacts}
     return observed
+
+
+def contact_quantity(model: mujoco.MjModel, term: ContactTerm, data):
+    """The term's quantity summed over the contacts between its groups in ``data`` (after its
+    forward pass): C MuJoCo's contact list and ``mj_contactForce`` for an ``MjData``, MJX's
+    contact arrays and constraint forces for an ``mjx.Data`` (the JAX backend's layout: one
+    slot per candidate contact, active where its distance is below its margin)."""
+    geoms, others = set(term.geoms), set(term.others)
+
+    def matches(a: int, b: int) -> bool:
+        return (a in geoms and (not others or b in others)) or (
+            b in geoms and (not others or a in others)
+        )
+
+    if isinstance(data, mujoco.MjData):
+        total, force = 0.0, np.zeros(6)
+        for i in range(data.ncon):
+            contact = data.contact[i]
+            if contact.exclude or not matches(int(contact.geom[0]), int(contact.geom[1])):
+                continue
+            if term.quantity == "count":
+                total += 1.0
+            elif term.quantity == "depth":
+                total += max(0.0, -float(contact.dist))
+            else:
+                mujoco.mj_contactForce(model, data, i, force)
+                total += float(force[0])
+        return total
+    return _mjx_contact_quantity(model, term, data)
+
+
+def _mjx_contact_quantity(model: mujoco.MjModel, term: ContactTerm, data):
+    """``contact_quantity`` of an ``mjx.Data`` (traceable; the JAX backend's contact layout:
+    the geom ids traced, the constraint addresses and dimensions static)."""
+    contact, dtype = data._impl.contact, data.qpos.dtype
+    if contact.dist.shape[0] == 0:
+        return jnp.asarray(0.0, dtype)
+    first, second = contact.geom[:, 0], contact.geom[:, 1]
+    mine = np.asarray(term.geoms)
+
+    def other(g):
+        return jnp.isin(g, np.asarray(term.others)) if term.others else jnp.ones(g.shape, bool)
+
+    matched = (jnp.isin(first, mine) & other(second)) | (jnp.isin(second, mine) & other(first))
+    address = np.asarray(contact.efc_address)
+    active = matched & (contact.dist < contact.includemargin) & (address >= 0)
+    if term.quantity == "count":
+        return jnp.sum(active.astype(dtype))
+    if term.quantity == "depth":
+        return jnp.sum(jnp.where(active, jnp.maximum(-contact.dist, 0.0), 0.0))
+    dims = np.asarray(contact.dim)
+    pyramidal = model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+    normal = jnp.zeros(dims.shape[0], dtype)
+    for dim in np.unique(dims):
+        rows = np.flatnonzero(dims == dim)
+        # The normal force: the sum of the pyramid's edge forces (mujoco.mjx's _decode_pyramid),
+        # the first row of an elliptic cone.
+        width = (1 if dim == 1 else 2 * (int(dim) - 1)) if pyramidal else 1
+        rows_address = np.maximum(address[rows], 0)[:, None] + np.arange(width)[None]
+        normal = normal.at[rows].set(data._impl.efc_force[rows_address].sum(axis=1))
+    return jnp.sum(jnp.where(active, normal, 0.0))
 
 
 def _smallest_distance(model: mujoco.MjModel, term: DistanceTerm, data):
@@ -549,6 +685,9 @@ def terms_cost(terms: Sequence[CostTerm], traj, params: Mapping[str, Any]):
         if term.kind == "distance":
             gap = jnp.maximum(params[f"{p}.margin"] - traj.distance[term.name][1:], 0.0)
             total = total + params[f"{p}.weight"] * jnp.sum(gap**2)
+            continue
+        if term.kind == "contact":
+            total = total + params[f"{p}.weight"] * jnp.sum(traj.contact[term.name][1:])
             continue
         if term.kind == "joint":
             error = joint_error(term, traj.qpos, params[f"{p}.target"])
