@@ -219,7 +219,7 @@ def levers_table(results: dict) -> list[str]:
 
 
 def _mpc_size(scene: dict) -> str:
-    """"K = 1, N = 256, 30 steps": the planner of a solver scene's MPC-step rows."""
+    """ "K = 1, N = 256, 30 steps": the planner of a solver scene's MPC-step rows."""
     first = next(iter(scene["mpc_step"].values()))
     return f"K = {first['K']}, N = {first['N']}, {first['steps']} steps"
 
