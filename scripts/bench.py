@@ -4,6 +4,7 @@
         --markdown docs/BENCHMARKS.md --plot
     docs/scaling.png
     python scripts/bench.py --quick --json /tmp/bench.json      # smoke run, tiny sizes
+    python scripts/bench.py --sections solver --against HEAD~1   # beside the previous commit
 
 The floor baseline (scripts/benchmarks/jax_floor.py) is loaded from beside the harness.
 """

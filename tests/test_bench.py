@@ -227,3 +227,34 @@ def test_c_mujocos_solver_work_is_counted_within_the_models_limits():
     assert 1 <= work["iterations_max"] <= 100
     assert 0 < work["iterations_mean"] < work["iterations_max"]  # the limit is hit at some steps
     assert 1 <= work["ls_evaluations_max"] <= 50
+
+
+def test_against_runs_the_same_options_and_pairs_the_figures_both_measured():
+    from benchmarks import against
+
+    argv = ["--sections", "solver", "--against", "HEAD~1", "--json", "a.json", "--markdown=B.md"]
+    assert against.child_argv(argv, Path("/t/x.json")) == [
+        "--sections",
+        "solver",
+        "--json",
+        "/t/x.json",
+        "--quiet",
+    ]
+    ours = {
+        "rollouts": {"dubins": {"mjx": [{"N": 64, "median_s": 0.002}, {"N": 128, "median_s": 1.0}]}}
+    }
+    theirs = {"rollouts": {"dubins": {"mjx": [{"N": 64, "median_s": 0.004}]}}}
+    rows = against.comparison({**ours, "against": {"ref": "HEAD~1", "results": theirs}})
+    assert rows == [
+        {
+            "what": "rollouts / dubins / mjx / N=64",
+            "key": "median_s",
+            "this": 0.002,
+            "ref": 0.004,
+            "ratio": 0.5,
+        }
+    ]
+    table = against.comparison_table({**ours, "against": {"ref": "HEAD~1", "results": theirs}})
+    assert "| rollouts / dubins / mjx / N=64 | 2.000 ms | 4.000 ms | 0.50 |" in table
+    failed = against.run_against("no-such-ref", [], print)
+    assert "not a commit" in failed["error"]

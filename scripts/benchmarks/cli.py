@@ -24,6 +24,7 @@ import jax
 
 from mjx_mppi import load_task
 
+from .against import run_against
 from .baselines import FLOOR_PATH, load_floor
 from .children import bench_cache, bench_xla_flags
 from .closed_loop import bench_mpc
@@ -169,6 +170,12 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"the floor module (default: {FLOOR_PATH.parent.name}/{FLOOR_PATH.name} beside the "
         "bench)",
     )
+    p.add_argument(
+        "--against",
+        metavar="REF",
+        help="also run the same benchmark on git commit REF (e.g. HEAD~1) and compare every "
+        "timed figure with it (benchmarks/against.py)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p
 
@@ -218,7 +225,12 @@ def main(argv: list[str] | None = None, *, floor=None) -> int:
             )
             return 2
         floor = floor if floor is not None else load_floor(args.floor)
-        runs = [run(config, floor=floor, json_path=Path(args.json) if args.json else None, log=log)]
+        json_path = Path(args.json) if args.json else None
+        runs = [run(config, floor=floor, json_path=json_path, log=log)]
+        if args.against:
+            runs[0]["against"] = run_against(args.against, list(argv or sys.argv[1:]), log)
+            if json_path is not None:
+                json_path.write_text(json.dumps(runs[0], indent=1, default=float))
         if not args.quiet:
             print(markdown(runs[0]))
     if args.markdown:

@@ -371,6 +371,13 @@ def targets_table(results: dict) -> list[str]:
     return lines + [""]
 
 
+def comparison_table(results: dict) -> list[str]:
+    """``--against``'s table (``against.comparison_table``)."""
+    from .against import comparison_table as table
+
+    return table(results)
+
+
 TABLES = (
     header,
     rollouts_table,
@@ -384,6 +391,7 @@ TABLES = (
     xla_flags_table,
     cache_table,
     targets_table,
+    comparison_table,
 )
 """The parts of a run's markdown, in order."""
 
