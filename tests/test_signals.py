@@ -187,7 +187,9 @@ def test_a_signal_ends_the_run_at_once_with_one_line_and_what_ran(phase, sig, jo
     if phase == "planning":
         assert (
             summary["interrupted"]
-            and summary["iterations"] >= 100
+            # beyond the two warm-up chunks of at most 10 (a timed chunk ran): how far the
+            # plan got in the half second before the signal depends on the machine's load
+            and summary["iterations"] > 20
             and "(interrupted)" in done["out"]
         )
         assert "while planning" in lines[0]

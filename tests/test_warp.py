@@ -489,7 +489,15 @@ def test_the_command_line_plans_a_noslip_scene_with_warp_and_refuses_it_in_one_l
         command + ["--backend", "warp"], capture_output=True, text=True, timeout=300
     )
     assert planned.returncode == 0, planned.stderr[-2000:]
-    assert "Warp" not in planned.stdout  # no banner where the command's output goes
+    # No banner ("Warp 1.18.0 initialized:", "Module ... load on device") where the command's
+    # output goes; the summary's own backend line names MJX-Warp.
+    banner = [
+        line
+        for line in planned.stdout.splitlines()
+        if line.startswith(("Warp ", "Module ", "   CUDA", "   Devices"))
+    ]
+    assert not banner, banner
+    assert "backend         MJX-Warp (backend = 'warp' was asked for)" in planned.stdout
     summary = json.loads((tmp_path / "out.json").read_text())
     assert (
         summary["mjx_backend"] == "warp"

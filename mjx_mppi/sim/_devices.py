@@ -56,7 +56,11 @@ def leave_room_for_warp() -> None:
 
     if "jax" in sys.modules or "XLA_PYTHON_CLIENT_PREALLOCATE" in os.environ:
         return
-    if importlib.util.find_spec("warp") is not None:
+    try:
+        installed = importlib.util.find_spec("warp") is not None
+    except (ImportError, ValueError):  # a finder that refuses it: not usable, so not installed
+        installed = False
+    if installed:
         os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
 
 
