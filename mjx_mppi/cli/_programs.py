@@ -116,42 +116,42 @@ class ExportedCall:
         # again. On one device every input is committed to it, so every call is alike.
         self._device = jax.devices()[0] if exported.nr_devices == 1 else None
 
+    def _place(self, leaves):
+        """``leaves`` committed to the program's device on one device (else as they are)."""
+        import jax
+
+        return leaves if self._device is None else jax.device_put(leaves, self._device)
+
     def __call__(self, *args):
         import jax
 
         leaves, tree = jax.tree.flatten(args)
         if tree != self._in_tree:
             return self._original(*args)
-        if self._device is not None:
-            leaves = jax.device_put(leaves, self._device)
-        return jax.tree.unflatten(self._out_tree, self._call(*leaves))
+        return jax.tree.unflatten(self._out_tree, self._call(*self._place(leaves)))
 
     def __getattr__(self, name: str):
         return getattr(self._original, name)
 
     def compiled_for(self, *args):
-        """This call compiled now for ``args`` (their leaves placed as ``__call__`` places
-        them): a callable of the same arguments that compiles nothing when called."""
+        """This call compiled now for ``args`` (placed as ``__call__`` places them): a callable
+        of the same arguments that compiles nothing when called."""
         import jax
 
-        leaves, tree = jax.tree.flatten(args)
-        if self._device is not None:
-            leaves = jax.device_put(leaves, self._device)
-        compiled = self._call.lower(*leaves).compile()
-        out_tree, device = self._out_tree, self._device
+        compiled = self._call.lower(*self._place(jax.tree.leaves(args))).compile()
 
         def call(*later):
-            flat, _ = jax.tree.flatten(later)
-            if device is not None:
-                flat = jax.device_put(flat, device)
-            return jax.tree.unflatten(out_tree, compiled(*flat))
+            return jax.tree.unflatten(
+                self._out_tree, compiled(*self._place(jax.tree.leaves(later)))
+            )
 
         return call
 
 
-def _export(checked, args, static: dict[int, Any] | None = None):
-    """(exported, in_tree, out_tree) of the pure function behind ``checked`` at ``args``, the
-    arguments at the positions of ``static`` fixed to its values (what jit takes as static)."""
+def _export(function, args, static: dict[int, Any] | None = None):
+    """(exported, in_tree, out_tree) of the pure ``function`` (a ``Checked``'s ``__wrapped__``)
+    at ``args``, the arguments at the positions of ``static`` fixed to its values (what jit takes
+    as static)."""
     import jax
     from jax import export
 
@@ -163,7 +163,7 @@ def _export(checked, args, static: dict[int, Any] | None = None):
         traced = list(jax.tree.unflatten(in_tree, flat_leaves))
         for position, value in static.items():
             traced.insert(position, value)
-        out = checked.__wrapped__(*traced)
+        out = function(*traced)
         out_leaves, trees["out"] = jax.tree.flatten(out)
         return out_leaves
 
@@ -204,9 +204,9 @@ class StoredOnFirstCall:
         """The program for these arguments: read, or exported and stored, else the original."""
         fields = {**self._fields, "static": {str(k): repr(v) for k, v in static.items()}}
         path = self._directory / f"{program_key(self._name, self._planner, dynamic, fields)}.jax"
-        call, outcome = _read(path, self._original)
-        if call is None:
-            call, outcome = _store(path, self._checked, dynamic, static, self._original)
+        call, outcome = _read_or_store(
+            path, self._checked.__wrapped__, dynamic, static, self._original
+        )
         self.outcomes.append(outcome)
         return call
 
@@ -230,11 +230,20 @@ def _read(path: Path, original):
     return None, "unusable"
 
 
-def _store(path: Path, checked, args, static, original):
+def _read_or_store(path: Path, function, args, static, original):
+    """(the program at ``path`` (``_read``), else ``function`` exported at ``args`` and stored
+    there (``_store``); what happened)."""
+    call, outcome = _read(path, original)
+    if call is None:
+        call, outcome = _store(path, function, args, static, original)
+    return call, outcome
+
+
+def _store(path: Path, function, args, static, original):
     """(the program exported at ``args`` and stored at ``path``, "stored"), or (``original``,
     why it was not stored)."""
     try:
-        exported, in_tree, out_tree = _export(checked, args, static)
+        exported, in_tree, out_tree = _export(function, args, static)
         blob = {
             "format": _FORMAT,
             "exported": bytes(exported.serialize()),
@@ -259,10 +268,7 @@ def use_stored_program(planner, name: str, args, fields: dict, directory: Path |
     checked = getattr(planner, name)
     path = directory / f"{program_key(name, planner, args, fields)}.jax"
     original = checked._jitted
-    call, outcome = _read(path, original)
-    if call is None:
-        call, outcome = _store(path, checked, args, {}, original)
-    checked._jitted = call
+    checked._jitted, outcome = _read_or_store(path, checked.__wrapped__, args, {}, original)
     return outcome
 
 
@@ -325,21 +331,12 @@ def prepare_mjx_episode(run, config_fields: dict) -> str:
     fields["mpc"] = {k: v for k, v in config_fields["config"]["mpc"].items() if k != "initial_mean"}
     args = _mjx_plant.episode_inputs(planner, config)
     path = directory / f"{program_key('episode', planner, args, fields)}.jax"
-    episode = _EpisodeProgram(_mjx_plant.make_episode(planner, config))
-    call, outcome = _read(path, None)
-    if call is None:
-        call, outcome = _store(path, episode, args, {}, None)
+    episode = _mjx_plant.make_episode(planner, config)
+    call, outcome = _read_or_store(path, episode, args, {}, None)
     if call is None:
         return f"episode: {outcome}"
     _mjx_plant.put_episode_program(planner, config, call.compiled_for(*args))
     return f"episode: {outcome}"
-
-
-class _EpisodeProgram:
-    """An episode function in the shape ``_export`` reads (``__wrapped__``: the pure function)."""
-
-    def __init__(self, function):
-        self.__wrapped__ = function
 
 
 def prepare_mpc(run, config_fields: dict) -> str:

@@ -37,14 +37,21 @@ _STACK = ("mjx-mppi", "mujoco", "mujoco-mjx", "jax", "jaxlib", "numpy", "rerun-s
 
 def without_outputs(options: list[str]) -> list[str]:
     """``options`` (command-line tokens) less the output options and their values."""
+    return without_options(options, OUTPUT_OPTIONS)
+
+
+def without_options(options: list[str], arities: dict[str, int | str]) -> list[str]:
+    """``options`` (command-line tokens) less the options named in ``arities`` and their values
+    (``arities``: option -> the number of values it takes, 0 or 1, or "?" for an optional one);
+    ``--name=value`` and ``--name value`` alike."""
     kept, skip = [], 0
     for i, token in enumerate(options):
         if skip:
             skip -= 1
             continue
         name = token.split("=", 1)[0]
-        if name in OUTPUT_OPTIONS:
-            takes = OUTPUT_OPTIONS[name]
+        if name in arities:
+            takes = arities[name]
             if "=" not in token:
                 nxt = options[i + 1] if i + 1 < len(options) else None
                 skip = 1 if takes == 1 or (takes == "?" and nxt and not nxt.startswith("-")) else 0

@@ -41,6 +41,7 @@ import numpy as np
 from mjx_mppi._errors import TaskError
 from mjx_mppi._outputs import path_kind, shorten
 from mjx_mppi.tasks import _backend as backends
+from mjx_mppi.tasks import _terms as terms
 from mjx_mppi.tasks._backend import BACKENDS
 
 # Enable flags that only compute diagnostics (mjData.energy, mjData.solver_fwdinv): harmless to
@@ -418,9 +419,7 @@ def contact_sources(model: mujoco.MjModel):
         return
     if model.npair:
         yield "the model has explicit contact pairs"
-    can = (model.geom_contype[:, None] & model.geom_conaffinity[None, :]) != 0
-    can = (can | can.T) & (model.geom_bodyid[:, None] != model.geom_bodyid[None, :])
-    for a, b in np.argwhere(np.triu(can)):
+    for a, b in np.argwhere(np.triu(terms.collision_filter(model))):
         first = mujoco.mj_id2name(model, obj.mjOBJ_GEOM, a) or f"#{a}"
         second = mujoco.mj_id2name(model, obj.mjOBJ_GEOM, b) or f"#{b}"
         yield f"geoms {first!r} and {second!r} can collide"

@@ -367,18 +367,17 @@ def _can_touch(mj_model, geoms: tuple[int, ...], others: tuple[int, ...]) -> boo
     if mj_model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_CONTACT):
         return False
     pairs = list(zip(mj_model.pair_geom1.tolist(), mj_model.pair_geom2.tolist(), strict=True))
-    second = set(others) if others else set(range(mj_model.ngeom))
+    second = list(others) if others else list(range(mj_model.ngeom))
     if any((a in geoms and b in second) or (b in geoms and a in second) for a, b in pairs):
         return True
-    for a in geoms:
-        for b in second:
-            if a == b or mj_model.geom_bodyid[a] == mj_model.geom_bodyid[b]:
-                continue
-            if (mj_model.geom_contype[a] & mj_model.geom_conaffinity[b]) or (
-                mj_model.geom_contype[b] & mj_model.geom_conaffinity[a]
-            ):
-                return True
-    return False
+    return bool(collision_filter(mj_model)[np.ix_(list(geoms), second)].any())
+
+
+def collision_filter(mj_model) -> np.ndarray:
+    """(ngeom, ngeom) bool: the geom pairs of different bodies that the contype/conaffinity
+    filter lets collide (either way round), as MuJoCo's broad phase filters them."""
+    can = (mj_model.geom_contype[:, None] & mj_model.geom_conaffinity[None, :]) != 0
+    return (can | can.T) & (mj_model.geom_bodyid[:, None] != mj_model.geom_bodyid[None, :])
 
 
 def _joint_term(mj_model, entry: Mapping[str, Any], label: str, where: str):

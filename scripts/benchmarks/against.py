@@ -27,19 +27,15 @@ TIMED = ("median_s", "ms_per_step")
 """The keys of a result that are a time per call (seconds or milliseconds)."""
 
 
+# This run's options the child does not get: the outputs and --against, each with one value.
+_LEFT_OUT = {"--against": 1, "--json": 1, "--markdown": 1, "--label": 1, "--plot": 1}
+
+
 def child_argv(argv: list[str], json_path: Path) -> list[str]:
     """This run's options for the child: outputs and ``--against`` left out, ``--json`` set."""
-    out, skip = [], 0
-    for i, word in enumerate(argv):
-        if skip:
-            skip -= 1
-            continue
-        name = word.split("=", 1)[0]
-        if name in ("--against", "--json", "--markdown", "--label", "--plot"):
-            skip = 0 if "=" in word or i + 1 >= len(argv) else 1
-            continue
-        out.append(word)
-    return [*out, "--json", str(json_path), "--quiet"]
+    from mjx_mppi.cli._reproduce import without_options
+
+    return [*without_options(argv, _LEFT_OUT), "--json", str(json_path), "--quiet"]
 
 
 def run_against(ref: str, argv: list[str], log) -> dict[str, Any]:
